@@ -1,0 +1,31 @@
+# Quick start: `make demo` and `make test`. Both build .venv first (idempotent).
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: venv demo test lint bench experiments clean
+
+venv: $(STAMP)
+
+$(STAMP): setup.py setup.cfg package.xml requirements-ros.txt requirements-dev.txt
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements-ros.txt -r requirements-dev.txt
+	$(PY) -m pip install --quiet -e .
+	@touch $(STAMP)
+
+demo: venv
+	$(VENV)/bin/ptmpc demo
+
+test: venv
+	$(PY) -m pytest -q test
+
+lint: venv
+	$(VENV)/bin/ruff check path_tracking_mpc sim_plant test
+
+bench: venv
+	$(VENV)/bin/ptmpc bench
+
+clean:
+	rm -rf $(VENV) build install log runs

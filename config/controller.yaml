@@ -1,0 +1,45 @@
+# Controller, classifier and speed-loop tuning (ROS 2 parameter-file format).
+/**:
+  ros__parameters:
+    mpc:
+      mode: switched                 # original (y1) | beta (y2) | beta_ss (y3) | switched (y2/y3)
+      sample_time: 0.02              # s, Ts of (31)
+      control_horizon: 15            # Nc of (31)
+      prediction_horizon: 50         # Np of (31)
+      weight_heading: 1000.0         # Q[0,0] of (31), on the heading-type error (rad)
+      weight_lateral: 5.0            # Q[1,1] of (31), on e (m)
+      weight_force_rate: 10.0        # R of (31), on delta F_yf in force_unit
+      weight_slack: [10.0, 10.0, 10.0, 10.0]  # W of (31), one per envelope row of (26)
+      # (31) is balanced only with forces in kN: with R = 10 on N^2 a 100 N step would cost
+      # 1e5, a million times a 0.1 m deviation, and the controller would never steer.
+      force_unit: 1000.0             # N per QP force unit
+      # Slew limit of (28) from the actuator: C_f * steering_rate_limit * Ts per tire. A plan
+      # faster than the steering can follow is not drivable (growing yaw oscillation at speed).
+      steering_rate_limit: 0.8       # rad/s, road-wheel rate the controller may plan with
+      # F_yf,max of (30): mu * Fz_f per tire times this factor.
+      front_force_limit_factor: 1.0  # -
+      envelope_enabled: true         # stability envelope (20)-(23), (26)
+      envelope_horizon: 15           # steps; (26) constrains i = k..k+Nc-1
+      slack_quadratic_weight: 10000.0 # extra quadratic slack cost; keeps the QP strictly convex
+      linearization_slip_epsilon: 1.0e-4  # rad; below this |alpha_ss - alpha| (8) uses the tangent
+      min_speed: 3.0                 # m/s, model (16) divides by Ux; below this Ux is clamped
+      osqp_eps_abs: 1.0e-6
+      osqp_eps_rel: 1.0e-6
+      osqp_max_iter: 4000
+    classifier:
+      buffer_time: 0.2               # s, Tb: alpha is recomputed every Tb and held between
+      rms_window: 0.2                # s, window of the RMS of each variable
+      # Table 1: L1, L2 and weight of each variable.
+      yaw_acceleration_limits: [0.25, 1.0]          # rad/s^2
+      lateral_jerk_limits: [3.33, 10.0]             # m/s^3
+      velocity_heading_error_limits: [0.013, 0.04]  # rad
+      velocity_heading_error_rate_limits: [0.03, 0.08]  # rad/s
+      weights: [0.2, 0.2, 0.3, 0.3]
+      transient_threshold: 0.5       # alpha >= this is transient (switch flag 1)
+    speed_controller:
+      kp: 1.0                        # 1/s on speed error
+      ki: 0.2                        # 1/s^2
+      kd: 0.0                        # -
+      integral_limit: 5.0            # m/s, anti-windup clamp on the integral of speed error
+      acceleration_limits: [-10.0, 6.0]  # m/s^2 command saturation
+      feedforward: true              # add a_ref(s) of the speed profile

@@ -1,0 +1,49 @@
+# Vehicle and plant parameters (ROS 2 parameter-file format).
+# Read by every node (--ros-args --params-file config/vehicle.yaml) and by the in-process
+# experiments (path_tracking_mpc.config.load_params). This file is the one source of truth.
+/**:
+  ros__parameters:
+    vehicle:
+      # Table 2 of the paper.
+      mass: 1230.0                       # kg
+      yaw_inertia: 1343.1                # kg m^2
+      cg_to_front_axle: 1.04             # m (a)
+      cg_to_rear_axle: 1.56              # m (b)
+      front_cornering_stiffness: 48840.0 # N/rad
+      rear_cornering_stiffness: 32887.0  # N/rad
+      friction_coefficient: 0.95         # -
+      gravity: 9.81                      # m/s^2
+      # Table 2's stiffness is read as PER TIRE: the "2 C_r" and "2 F_yf" in (16) sum two
+      # tires per axle, and per tire C/Fz is 13.5 1/rad front and 13.6 1/rad rear (a plausible
+      # normalized stiffness); per axle it would be 6.7 1/rad, softer than any road tire.
+      # per_axle divides both values by two.
+      cornering_stiffness_convention: per_tire
+    plant:
+      # Plant-only parameters: the controller never reads these. Values are those of a
+      # 1230 kg compact car; each has its reason in the comment.
+      model: double_track                # double_track (default) | bicycle (the MPC's own model)
+      integration_step: 0.001            # s, fixed-step RK4; 20x finer than control
+      cg_height: 0.50                    # m, compact sedan
+      track_width_front: 1.48            # m
+      track_width_rear: 1.46             # m
+      roll_stiffness_front_share: 0.55   # -, front anti-roll bias of a mildly understeering car
+      steering_time_constant: 0.04       # s, first-order lag of an EPS position loop
+      steering_rate_limit: 0.8           # rad/s road-wheel angle (~46 deg/s, EPS limit)
+      steering_angle_limit: 0.55         # rad road-wheel angle at full lock
+      steering_dead_time: 0.0            # s, extra transport delay (0 = none)
+      drive_time_constant: 0.15          # s, powertrain/brake force build-up
+      max_drive_power: 120000.0          # W, caps traction force at speed
+      max_brake_deceleration: 10.0       # m/s^2, brake system capability (tires limit first)
+      drive_front_share: 0.0             # -, rear-wheel drive
+      brake_front_share: 0.65            # -, typical fixed brake balance
+      drag_area: 0.70                    # m^2, Cd*A = 0.30 * 2.3 m^2
+      air_density: 1.2                   # kg/m^3
+      rolling_resistance: 0.012          # -, passenger tire on asphalt
+      wheel_radius: 0.31                 # m, 205/55 R16
+      noise_enabled: false               # seeded Gaussian sensor noise
+      noise_seed: 1
+      noise_position_std: 0.0            # m
+      noise_yaw_std: 0.0                 # rad
+      noise_velocity_std: 0.0            # m/s
+      noise_yaw_rate_std: 0.0            # rad/s
+      noise_acceleration_std: 0.0        # m/s^2

@@ -1,0 +1,48 @@
+"""ament_python package: colcon build installs nodes under lib/path_tracking_mpc for ros2 run."""
+
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+package_name = "path_tracking_mpc"
+
+
+def tree(src, dst_root):
+    """data_files entries that mirror the directory ``src`` under ``dst_root``."""
+    out = []
+    for dirpath, _, filenames in os.walk(src):
+        files = [os.path.join(dirpath, f) for f in filenames]
+        if files:
+            out.append((os.path.join(dst_root, dirpath), files))
+    return out
+
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml", "README.md"]),
+        *tree("config", "share/" + package_name),
+    ],
+    # ROS wheels stay out of install_requires: a system ROS 2 Jazzy provides rclpy and messages.
+    install_requires=["setuptools", "numpy", "scipy", "osqp", "pyyaml", "matplotlib", "mcap"],
+    zip_safe=True,
+    maintainer="path_tracking_mpc developers",
+    maintainer_email="dev@path-tracking-mpc.invalid",
+    description="Switched-tracking-error MPC path tracking for ROS 2 Jazzy",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "ptmpc = path_tracking_mpc.cli:main",
+            "plant_simulator = sim_plant.plant_node:main",
+            "path_publisher = path_tracking_mpc.nodes.path_publisher:main",
+            "condition_classifier = path_tracking_mpc.nodes.condition_classifier:main",
+            "mpc_controller = path_tracking_mpc.nodes.mpc_controller:main",
+            "bag_recorder = path_tracking_mpc.nodes.bag_recorder:main",
+        ],
+    },
+)
