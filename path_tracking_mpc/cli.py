@@ -1,0 +1,110 @@
+"""``ptmpc``: experiments, the ROS launcher, bag analysis and replay.
+
+Exit codes: 0 success, 1 a run failed or a node died, 2 bad input (config, track, arguments).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from .config import ConfigError
+
+
+def _progress_bar(total: int, desc: str):
+    try:
+        from tqdm import tqdm
+
+        return tqdm(total=total, desc=desc, unit="run", file=sys.stderr, disable=None)
+    except ImportError:  # pragma: no cover
+        class _Bar:
+            def update(self, n=1):
+                pass
+
+            def close(self):
+                pass
+
+            def set_postfix_str(self, s):
+                print(s, file=sys.stderr)
+
+        return _Bar()
+
+
+def _check_track(args) -> None:
+    """Fail early, naming the file and line, on a bad --track."""
+    if getattr(args, "track", None):
+        from .track import load_clothoid_table
+
+        load_clothoid_table(args.track)
+
+
+def cmd_experiment(args) -> int:
+    from . import experiments
+
+    _check_track(args)
+    overrides = experiments.track_overrides(args.track, tuple(args.window) if args.window else None)
+    out = Path(args.out)
+    n = 4 if args.name == "fig4" else 8
+    bar = _progress_bar(n, f"{args.name}")
+
+    def progress(r):
+        bar.update(1)
+        bar.set_postfix_str(f"{r.scenario}/{r.mode} {r.trace.end_reason} in {r.wall_time:.0f}s")
+
+    t0 = time.perf_counter()
+    try:
+        if args.name == "fig4":
+            metrics = experiments.run_fig4(out, args.plant, overrides, args.workers, progress)
+            table = experiments.format_fig4(metrics)
+            ok = all(m["completed"] for m in metrics.values())
+        else:
+            metrics = experiments.run_table3(out, args.plant, overrides, args.workers, progress)
+            table = experiments.format_table3(metrics)
+            ok = all(m["completed"] for sc in metrics.values() for m in sc.values())
+    finally:
+        bar.close()
+    print(table)
+    print(f"wrote {out}/metrics.json and figures in {time.perf_counter() - t0:.1f} s")
+    return 0 if ok else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ptmpc", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    ex = sub.add_parser("experiment", help="in-process experiments of the paper")
+    ex.add_argument("name", choices=["fig4", "table3"])
+    ex.add_argument("--out", required=True)
+    ex.add_argument("--track", help="clothoid table CSV (default: the scenario's)")
+    ex.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
+    ex.add_argument("--plant", choices=["bicycle", "double_track"])
+    ex.add_argument("--workers", type=int, default=2)
+    ex.set_defaults(func=cmd_experiment)
+
+    demo = sub.add_parser("demo", help="the main job: Table 3 on the default plant")
+    demo.add_argument("--out", default=None)
+    demo.add_argument("--workers", type=int, default=2)
+    demo.set_defaults(func=cmd_demo)
+
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"ptmpc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ptmpc: interrupted", file=sys.stderr)
+        return 130
+
+
+def cmd_demo(args) -> int:
+    out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
+    ns = argparse.Namespace(name="table3", out=str(out), track=None, window=None, plant=None,
+                            workers=args.workers)
+    return cmd_experiment(ns)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

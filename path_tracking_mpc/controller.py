@@ -1,0 +1,105 @@
+"""The public controller: a measurement in, a steering angle and an acceleration out.
+
+:class:`PathTrackingController` projects the measured pose on the path (s, e, dpsi), previews
+the curvature over the horizon, picks the tracking error of its mode (``switched`` asks the
+classifier's :class:`~path_tracking_mpc.classifier.Condition`), solves the MPC and maps F_yf to
+steering through (6); the PID speed loop tracks the speed profile. The ``mpc_controller`` node
+and the in-process runner both call :meth:`PathTrackingController.step`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .classifier import Condition, ConditionClassifier
+from .config import ClassifierParams, MpcParams, SpeedControllerParams, VehicleParams
+from .measurement import Measurement, wrap_angle
+from .mpc import MpcSolution, PathTrackingMPC
+from .speed_controller import SpeedController
+
+MODES = ("original", "beta", "beta_ss", "switched")
+
+
+@dataclass(frozen=True)
+class ControlCommand:
+    stamp_ns: int              # stamp of the measurement this command answers
+    steering_angle: float      # rad, road-wheel angle request
+    acceleration: float        # m/s^2, longitudinal acceleration request
+    front_force: float         # N, F_yf* of one front tire
+    tracking_error: str        # original | beta | beta_ss, the one used at this step
+    station: float             # s on the path (m)
+    lateral_error: float       # e (m), left positive
+    heading_error: float       # dpsi (rad)
+    speed_reference: float     # m/s
+    alpha: float               # condition indicator used (nan when not switched)
+    solution: MpcSolution
+
+
+def tracking_error_for(mode: str, condition: Condition | None) -> str:
+    """original -> y1, beta -> y2, beta_ss -> y3; switched -> y3 when transient, else y2 (IV-B)."""
+    if mode == "switched":
+        if condition is None:
+            raise ValueError("switched mode needs the classifier's condition")
+        return "beta_ss" if condition.transient else "beta"
+    if mode not in MODES:
+        raise ValueError(f"unknown controller mode {mode!r}; expected one of {MODES}")
+    return mode
+
+
+class PathTrackingController:
+    """MPC steering + PID speed for one track and speed profile."""
+
+    def __init__(self, vehicle: VehicleParams, mpc_params: MpcParams,
+                 speed_params: SpeedControllerParams, track, profile, mode: str | None = None,
+                 classifier_params: ClassifierParams | None = None):
+        self.mode = mode or mpc_params.mode
+        tracking_error_for(self.mode, Condition(0, 0.0, False, (0,) * 4, (0,) * 4, (0,) * 4, False))
+        self.vehicle = vehicle
+        self.params = mpc_params
+        self.track = track
+        self.profile = profile
+        self.mpc = PathTrackingMPC(vehicle, mpc_params)
+        self.speed = SpeedController(speed_params, mpc_params.sample_time)
+        # Used only when step() gets no condition in switched mode (the standalone API).
+        self.own_classifier = (ConditionClassifier(classifier_params, mpc_params.sample_time, track)
+                               if classifier_params is not None else None)
+        self._horizon_steps = np.arange(mpc_params.prediction_horizon + 1) * mpc_params.sample_time
+        self._s_hint = None
+
+    @classmethod
+    def from_params(cls, params, track, profile, mode: str | None = None) -> "PathTrackingController":
+        """Build from flattened parameters (see :func:`path_tracking_mpc.config.load_params`)."""
+        return cls(VehicleParams.from_params(params), MpcParams.from_params(params),
+                   SpeedControllerParams.from_params(params), track, profile, mode,
+                   ClassifierParams.from_params(params))
+
+    def reset(self) -> None:
+        self.mpc.reset()
+        self.speed.reset()
+        self._s_hint = None
+        if self.own_classifier is not None:
+            self.own_classifier.reset()
+
+    def step(self, m: Measurement, condition: Condition | None = None) -> ControlCommand:
+        if not m.is_finite():
+            raise ValueError(f"non-finite measurement at t={m.time:.3f} s: {m}")
+        if self.mode == "switched" and condition is None:
+            if self.own_classifier is None:
+                raise ValueError("switched mode needs a condition or classifier parameters")
+            condition = self.own_classifier.update(m)
+        tracking_error = tracking_error_for(self.mode, condition)
+        proj = self.track.project(m.x, m.y, s_hint=self._s_hint)
+        self._s_hint = proj.s
+        dpsi = wrap_angle(m.yaw - proj.heading)
+        ux = max(m.vx, self.params.min_speed)
+        # Curvature previewed at the stations the car reaches at constant Ux (section II-A).
+        kappa = self.track.curvature(proj.s + ux * self._horizon_steps)
+        sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error)
+        v_ref = float(self.profile.speed_at(proj.s))
+        a_ref = float(self.profile.acceleration_at(proj.s))
+        accel = self.speed.update(v_ref, m.vx, a_ref)
+        alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
+        return ControlCommand(m.stamp_ns, sol.steering_angle, accel, sol.front_force, tracking_error,
+                              proj.s, proj.lateral_error, dpsi, v_ref, alpha, sol)

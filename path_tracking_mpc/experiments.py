@@ -1,0 +1,182 @@
+"""The paper's experiments in-process: Fig. 4 (constant curvature) and Table 3 (two laps).
+
+Each run is :func:`path_tracking_mpc.runner.run_closed_loop`; runs are independent and go to a
+process pool (2 workers on the 2-core target machine).
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from . import plots
+from .classifier import VARIABLES
+from .config import ClassifierParams, load_scenario_params
+from .controller import MODES
+from .metrics import RunTrace
+
+# Table 3 of the paper (max |e| m, RMS e m, std yaw rate rad/s), for comparison only.
+PAPER_TABLE3 = {
+    "normal": {"original": (0.27, 0.12, 0.10), "beta": (0.22, 0.06, 0.10),
+               "beta_ss": (0.23, 0.07, 0.09), "switched": (0.21, 0.06, 0.09)},
+    "aggressive": {"original": (2.76, 0.68, 0.16), "beta": (0.78, 0.17, 0.15),
+                   "beta_ss": (0.49, 0.13, 0.13), "switched": (0.49, 0.11, 0.13)},
+}
+TABLE3_SCENARIOS = ("normal", "aggressive")
+
+
+@dataclass
+class RunSummary:
+    """What one run hands back to the experiment (picklable, no solver objects)."""
+
+    scenario: str
+    mode: str
+    trace: RunTrace
+    switched: dict          # station, alpha, switch_flag, rms (N, 4)
+    qp_status_counts: dict
+    wall_time: float
+    solve_time_mean: float
+    solve_time_max: float
+
+
+def summarize(result) -> RunSummary:
+    n = len(result.conditions)
+    st = np.array([c.station for c in result.commands]) if n else np.zeros(0)
+    series = {
+        "station": st,
+        "alpha": np.array([c.alpha for c in result.conditions]),
+        "switch_flag": np.array([c.switch_flag for c in result.conditions]),
+        "rms": np.array([c.rms for c in result.conditions]).reshape(-1, 4),
+        "tracking_error": [c.tracking_error for c in result.commands],
+    }
+    times = np.array(result.solve_times) if result.solve_times else np.zeros(1)
+    return RunSummary(result.scenario, result.mode, result.trace, series, result.qp_status_counts,
+                      result.wall_time, float(times.mean()), float(times.max()))
+
+
+def _run_job(job: tuple) -> RunSummary:
+    from .runner import run_closed_loop
+
+    scenario, mode, overrides, plant = job
+    params = load_scenario_params(scenario, overrides)
+    return summarize(run_closed_loop(params, mode=mode, plant_model=plant))
+
+
+def run_jobs(jobs: list[tuple], workers: int = 2, progress: Callable[[RunSummary], None] | None = None):
+    out = []
+    if workers <= 1:
+        for j in jobs:
+            r = _run_job(j)
+            out.append(r)
+            if progress:
+                progress(r)
+        return out
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        futs = [ex.submit(_run_job, j) for j in jobs]
+        for f in futs:
+            r = f.result()
+            out.append(r)
+            if progress:
+                progress(r)
+    return out
+
+
+def track_overrides(track: str | None, window: tuple[float, float] | None) -> dict:
+    o: dict[str, Any] = {}
+    if track is not None:
+        o["scenario.track_file"] = str(Path(track).resolve())
+        if window is None:
+            o["scenario.window"] = [0.0, -1.0]
+    if window is not None:
+        o["scenario.window"] = [float(window[0]), float(window[1])]
+    return o
+
+
+def run_fig4(out: Path, plant: str | None = None, overrides: Mapping | None = None, workers: int = 2,
+             progress=None) -> dict:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [("circle", mode, dict(overrides or {}), plant) for mode in MODES]
+    runs = {r.mode: r for r in run_jobs(jobs, workers, progress)}
+    from .metrics import fig4_metrics
+
+    metrics = {m: fig4_metrics(runs[m].trace, qp_status_counts=runs[m].qp_status_counts) for m in MODES}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    plots.fig4({m: runs[m].trace for m in MODES}, out / "fig4.png")
+    return metrics
+
+
+def run_table3(out: Path, plant: str | None = None, overrides: Mapping | None = None, workers: int = 2,
+               progress=None) -> dict:
+    from .metrics import table3_metrics
+    from .scenario import Scenario
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(sc, mode, dict(overrides or {}), plant) for sc in TABLE3_SCENARIOS for mode in MODES]
+    results = run_jobs(jobs, workers, progress)
+    metrics: dict = {sc: {} for sc in TABLE3_SCENARIOS}
+    by = {(r.scenario, r.mode): r for r in results}
+    for sc in TABLE3_SCENARIOS:
+        params = load_scenario_params(sc, overrides)
+        scen = Scenario.from_params(params)
+        runs = {m: by[(sc, m)] for m in MODES}
+        for m in MODES:
+            metrics[sc][m] = table3_metrics(runs[m].trace, runs[m].qp_status_counts)
+            metrics[sc][m]["solve_time_mean_ms"] = 1e3 * runs[m].solve_time_mean
+            metrics[sc][m]["solve_time_max_ms"] = 1e3 * runs[m].solve_time_max
+        write_scenario_figures(out, sc, scen, {m: runs[m].trace for m in MODES}, runs["switched"].switched,
+                               ClassifierParams.from_params(params))
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    (out / "table3.md").write_text(format_table3(metrics))
+    return metrics
+
+
+def write_scenario_figures(out: Path, name: str, scen, traces: Mapping[str, RunTrace], switched: dict,
+                           cp: ClassifierParams) -> list[Path]:
+    limits = (cp.yaw_acceleration_limits, cp.lateral_jerk_limits, cp.velocity_heading_error_limits,
+              cp.velocity_heading_error_rate_limits)
+    return [
+        plots.track_figure(scen.track, scen.profile, traces, out / f"{name}_track.png",
+                           f"{name}: path, curvature and speed (Fig. 10-11)"),
+        plots.deviation_figure(traces, switched, out / f"{name}_deviation.png",
+                               f"{name}: lateral deviation, alpha and switch flag (Fig. 12)"),
+        plots.classifier_figure(switched, limits, out / f"{name}_classifier.png",
+                                f"{name}: classification variables, RMS (Fig. 13)"),
+    ]
+
+
+def format_table3(metrics: Mapping) -> str:
+    lines = ["| scenario | controller | max dev (m) | RMS dev (m) | std yaw rate (rad/s) | completed "
+             "| paper max | paper RMS | paper std yr |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for sc in TABLE3_SCENARIOS:
+        if sc not in metrics:
+            continue
+        for m in MODES:
+            if m not in metrics[sc]:
+                continue
+            r = metrics[sc][m]
+            pm = PAPER_TABLE3[sc][m]
+            lines.append(f"| {sc} | {m} | {r['max_dev_m']:.3f} | {r['rms_dev_m']:.3f} | "
+                         f"{r['std_yaw_rate_radps']:.3f} | {'yes' if r['completed'] else 'NO'} | "
+                         f"{pm[0]:.2f} | {pm[1]:.2f} | {pm[2]:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def format_fig4(metrics: Mapping) -> str:
+    lines = ["| controller | overshoot (m) | steady-state error (m) | yaw-rate overshoot (rad/s) | completed |",
+             "|---|---|---|---|---|"]
+    for m in MODES:
+        r = metrics[m]
+        lines.append(f"| {m} | {r['overshoot_m']:.3f} | {r['steady_state_error_m']:.4f} | "
+                     f"{r['yaw_rate_overshoot_radps']:.4f} | {'yes' if r['completed'] else 'NO'} |")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["run_fig4", "run_table3", "format_table3", "format_fig4", "PAPER_TABLE3", "VARIABLES"]

@@ -1,0 +1,101 @@
+"""Metrics of Table 3 and Fig. 4 from a run's measurements (in-process or read from a bag).
+
+Everything is recomputed from the measured poses by projecting them on the track, so a run
+and its bag give the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .measurement import Measurement, wrap_angle
+
+
+@dataclass
+class RunTrace:
+    """Time series of one run, one row per control step up to the end step."""
+
+    time: np.ndarray
+    station: np.ndarray
+    lateral_error: np.ndarray
+    heading_error: np.ndarray
+    yaw_rate: np.ndarray
+    sideslip: np.ndarray
+    speed: np.ndarray
+    ax: np.ndarray
+    ay: np.ndarray
+    steering_angle: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    end_reason: str
+
+
+def trace_from_measurements(measurements: Iterable[Measurement], scenario) -> RunTrace:
+    """Project every measurement and cut at the scenario's end rule (inclusive)."""
+    rows = []
+    hint = None
+    reason = "incomplete"
+    for m in measurements:
+        proj = scenario.track.project(m.x, m.y, s_hint=hint)
+        hint = proj.s
+        rows.append((m.time, proj.s, proj.lateral_error, wrap_angle(m.yaw - proj.heading), m.yaw_rate,
+                     m.sideslip, m.vx, m.ax, m.ay, m.steering_angle, m.x, m.y))
+        end = scenario.end_reason(m.stamp_ns, proj.s, proj.lateral_error)
+        if end is not None:
+            reason = end
+            break
+    a = np.array(rows, dtype=float).reshape(-1, 12)
+    return RunTrace(*(a[:, i] for i in range(12)), end_reason=reason)
+
+
+def table3_metrics(trace: RunTrace, qp_status_counts: dict | None = None) -> dict:
+    """Table 3: max |e|, RMS e, std of yaw rate; plus completed, max |beta| and QP statuses."""
+    e = trace.lateral_error
+    out = {
+        "max_dev_m": float(np.max(np.abs(e))) if e.size else float("nan"),
+        "rms_dev_m": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
+        "std_yaw_rate_radps": float(np.std(trace.yaw_rate)) if e.size else float("nan"),
+        "completed": trace.end_reason == "completed",
+        "end_reason": trace.end_reason,
+        "max_sideslip_rad": float(np.max(np.abs(trace.sideslip))) if e.size else float("nan"),
+        "duration_s": float(trace.time[-1] - trace.time[0]) if e.size else 0.0,
+    }
+    if qp_status_counts is not None:
+        out["qp_status_counts"] = dict(sorted(qp_status_counts.items()))
+    return out
+
+
+def fig4_metrics(trace: RunTrace, settle_window: float = 2.0, qp_status_counts: dict | None = None) -> dict:
+    """Fig. 4: overshoot past the path, steady-state |e| and yaw-rate overshoot.
+
+    overshoot_m: the largest excursion to the side opposite the initial offset (0 if none);
+    steady_state_error_m: mean |e| over the last ``settle_window`` s;
+    yaw_rate_overshoot_radps: max r minus its mean over the last ``settle_window`` s
+    (sign-aligned with the turn).
+    """
+    e, r, t = trace.lateral_error, trace.yaw_rate, trace.time
+    side = math.copysign(1.0, e[0]) if e.size and e[0] != 0.0 else 1.0
+    tail = t >= t[-1] - settle_window
+    r_ss = float(np.mean(r[tail]))
+    turn = math.copysign(1.0, r_ss) if r_ss != 0.0 else 1.0
+    out = {
+        "overshoot_m": float(max(0.0, np.max(-side * e))),
+        "steady_state_error_m": float(np.mean(np.abs(e[tail]))),
+        "yaw_rate_overshoot_radps": float(max(0.0, np.max(turn * r) - turn * r_ss)),
+        "completed": trace.end_reason == "completed",
+    }
+    if qp_status_counts is not None:
+        out["qp_status_counts"] = dict(sorted(qp_status_counts.items()))
+    return out
+
+
+def merge_counts(counts: Sequence[dict]) -> dict:
+    out: dict = {}
+    for c in counts:
+        for k, v in c.items():
+            out[k] = out.get(k, 0) + v
+    return out

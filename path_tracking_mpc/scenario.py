@@ -1,0 +1,72 @@
+"""A scenario: its track, speed profile, start state and end rule, from ``scenario.*`` params.
+
+The end rule is one function used by the in-process runner, the launcher and the bag
+analysis, so every route cuts a run at the same control step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+from .config import ScenarioParams
+from .measurement import NS_PER_S
+from .speed_profile import speed_profile_from_scenario
+from .track import Track
+
+# An open-track run that takes longer than this many times the profile's lap time has stalled.
+STALL_FACTOR = 3.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    params: ScenarioParams
+    track: Track
+    profile: Any  # SpeedProfile
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> "Scenario":
+        sc = ScenarioParams.from_params(params)
+        track = Track.from_clothoid_table(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing)
+        return cls(sc, track, speed_profile_from_scenario(track, sc))
+
+    @classmethod
+    def from_parts(cls, params: ScenarioParams, track: Track, profile) -> "Scenario":
+        return cls(params, track, profile)
+
+    @property
+    def initial_speed(self) -> float:
+        sc = self.params
+        return sc.initial_speed if sc.initial_speed >= 0.0 else float(self.profile.speed_at(0.0))
+
+    def initial_state(self) -> dict:
+        """Plant start: on the path at s = 0, offset by e0 and dpsi0, cornering at r = Ux kappa."""
+        sc = self.params
+        x0, y0 = self.track.position(0.0)
+        psi = float(self.track.heading(0.0))
+        e0 = sc.initial_lateral_offset
+        ux = self.initial_speed
+        return dict(x=float(x0) - e0 * math.sin(psi), y=float(y0) + e0 * math.cos(psi),
+                    yaw=psi + sc.initial_heading_offset, vx=ux, vy=0.0,
+                    yaw_rate=ux * float(self.track.curvature(0.0)), steering_angle=0.0, stamp_ns=0)
+
+    def time_limit(self) -> float:
+        sc = self.params
+        if sc.duration > 0.0:
+            return sc.duration
+        return STALL_FACTOR * self.profile.lap_time() + 10.0
+
+    def end_reason(self, stamp_ns: int, station: float, lateral_error: float) -> str | None:
+        """None while running; 'completed', 'deviation' or 'timeout' at the step that ends it."""
+        sc = self.params
+        t = stamp_ns / NS_PER_S
+        if not math.isfinite(lateral_error) or abs(lateral_error) > sc.abort_lateral_deviation:
+            return "deviation"
+        if sc.duration > 0.0:
+            return "completed" if t >= sc.duration - 1e-9 else None
+        if station >= self.track.length:
+            return "completed"
+        if t >= self.time_limit():
+            return "timeout"
+        return None
