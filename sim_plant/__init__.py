@@ -1,0 +1,28 @@
+"""Plant simulators standing in for CarSim: a double-track car (default) and the MPC's own bicycle.
+
+``make_plant(vehicle, plant)`` picks the model named by ``plant.model``. Every plant has the
+interface of :class:`sim_plant.base.Plant`: ``reset``, ``step`` (zero-order hold + fixed-step
+RK4), ``measure`` (a :class:`~path_tracking_mpc.measurement.Measurement`), ``true_state``.
+"""
+
+from __future__ import annotations
+
+from path_tracking_mpc.config import PlantParams, VehicleParams
+
+from .base import Plant
+from .bicycle import BicyclePlant
+from .double_track import DoubleTrackPlant
+
+PLANTS = {cls.model_name: cls for cls in (DoubleTrackPlant, BicyclePlant)}
+
+
+def make_plant(vehicle: VehicleParams, plant: PlantParams) -> Plant:
+    """The plant of ``plant.model`` ("double_track" | "bicycle")."""
+    try:
+        cls = PLANTS[plant.model]
+    except KeyError:
+        raise ValueError(f"unknown plant model '{plant.model}' (known: {', '.join(PLANTS)})") from None
+    return cls(vehicle, plant)
+
+
+__all__ = ["PLANTS", "BicyclePlant", "DoubleTrackPlant", "Plant", "make_plant"]

@@ -1,0 +1,271 @@
+"""Desired speed profile U_xd(s) of the paper's section V (Fig. 11).
+
+The paper sets a combined-acceleration limit ``a_c = sqrt(a_x^2 + a_y^2)`` of (34) per scenario
+(5 m/s^2 normal, 8 m/s^2 aggressive) and generates the profile "based on the curvature of the
+predefined path by the optimal method proposed in [48], which considers the jerk-limits and travel
+time in the cost function". This module solves that problem as one linear program over
+``b = v^2`` at the grid points (the standard convexification of minimum-time speed planning):
+
+* lateral limit ``b |kappa| <= a_c`` and ``b <= v_max^2``;
+* longitudinal acceleration ``a = (b_{i+1} - b_i) / (2 ds)`` (exact for constant acceleration
+  over an interval), ``-a_dec <= a <= a_acc``;
+* the friction circle (34) ``sqrt(a^2 + (b kappa)^2) <= a_c`` at both ends of every interval, as
+  an inscribed polygon (16 chords per quadrant: never above a_c, at most 0.2 % inside it);
+* longitudinal jerk ``|da/dt| = v |da/ds| <= J``, made linear by replacing v with an upper bound
+  ``v_ub`` of every feasible profile (the jerk-free forward/backward-pass profile), which only
+  tightens the constraint, so the solution meets the jerk limit with its own speed;
+* objective: the first-order expansion of the travel time ``sum ds / sqrt(b)`` around ``v_ub``,
+  i.e. maximise ``sum ds b / v_ub^3``.
+
+The curvature used at a grid point is the largest |kappa| of the track within one grid step, so
+the limits hold between grid points too when the profile is interpolated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import LinearConstraint, milp
+
+from .config import ConfigError, ScenarioParams
+from .track import Track
+
+PROFILE_KEYS = ("s", "speed", "acceleration")
+FRICTION_CHORDS = 16  # chords of the inscribed friction-circle polygon per quadrant
+_V_FLOOR = 0.5  # m/s; floor of v_ub in the objective weights
+
+
+@dataclass(frozen=True, eq=False)
+class SpeedProfile:
+    """U_xd(s) and its longitudinal acceleration a_x(s) = v dv/ds at grid points ``s``.
+
+    ``acceleration`` at a grid point is the mean of the constant accelerations of the two
+    adjacent grid intervals (the single adjacent one at the ends)."""
+
+    s: np.ndarray
+    speed: np.ndarray
+    acceleration: np.ndarray
+
+    def __post_init__(self) -> None:
+        arrays = []
+        for name in PROFILE_KEYS:
+            a = np.array(getattr(self, name), dtype=np.float64, copy=True).reshape(-1)
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"speed profile '{name}' must be finite")
+            a.flags.writeable = False
+            arrays.append(a)
+        n = len(arrays[0])
+        if n < 2 or any(len(a) != n for a in arrays):
+            raise ValueError("speed profile arrays need >= 2 entries and equal lengths")
+        if not np.all(np.diff(arrays[0]) > 0.0):
+            raise ValueError("speed profile 's' must increase strictly")
+        if np.any(arrays[1] < 0.0):
+            raise ValueError("speed profile 'speed' must be >= 0")
+        for name, a in zip(PROFILE_KEYS, arrays):
+            object.__setattr__(self, name, a)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, SpeedProfile):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, k), getattr(other, k)) for k in PROFILE_KEYS)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def speed_at(self, s: Any) -> Any:
+        """U_xd(s), linear between grid points, the end values beyond the ends."""
+        v = np.interp(s, self.s, self.speed)
+        return float(v) if np.ndim(v) == 0 else v
+
+    def acceleration_at(self, s: Any) -> Any:
+        """a_x(s), linear between grid points, the end values beyond the ends."""
+        a = np.interp(s, self.s, self.acceleration)
+        return float(a) if np.ndim(a) == 0 else a
+
+    def travel_time(self) -> float:
+        """Time to drive the profile from its first to its last grid point (s); exact for the
+        constant-acceleration intervals ``v^2`` linear in s. Infinite if it stops."""
+        v = self.speed
+        den = v[:-1] + v[1:]
+        if np.any(den <= 0.0):
+            return math.inf
+        return float(np.sum(2.0 * np.diff(self.s) / den))
+
+    def lap_time(self) -> float:
+        """Same as :meth:`travel_time`: the time of one pass over the profile (s)."""
+        return self.travel_time()
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """``{'s', 'speed', 'acceleration'}`` float64 arrays (copies)."""
+        return {k: np.array(getattr(self, k)) for k in PROFILE_KEYS}
+
+    @classmethod
+    def from_arrays(cls, s: Any, speed: Any, acceleration: Any) -> SpeedProfile:
+        """Inverse of :meth:`to_arrays` (bit-identical)."""
+        return cls(s, speed, acceleration)
+
+    def to_array(self) -> np.ndarray:
+        """``(3, n)`` float64 array, rows in :data:`PROFILE_KEYS` order."""
+        return np.stack([getattr(self, k) for k in PROFILE_KEYS])
+
+    @classmethod
+    def from_array(cls, a: Any) -> SpeedProfile:
+        a = np.asarray(a, dtype=np.float64).reshape(3, -1)
+        return cls(*a)
+
+
+def _grid(track: Track, spacing: float | None) -> np.ndarray:
+    length = track.length
+    if spacing is None:
+        spacing = float(np.median(np.diff(track.s_samples)))
+    if not (spacing > 0.0 and math.isfinite(spacing)):
+        raise ValueError(f"spacing must be positive, got {spacing!r}")
+    n = max(1, math.ceil(length / spacing - 1e-9))
+    return np.linspace(0.0, length, n + 1)
+
+
+def _local_curvature(track: Track, grid: np.ndarray) -> np.ndarray:
+    """max |kappa| of the track over [s_{j-1}, s_{j+1}] for every grid point j."""
+    samples = track.to_samples()
+    k_grid = np.abs(track.curvature(grid))
+    k_int = np.maximum(k_grid[:-1], k_grid[1:])
+    idx = np.clip(np.searchsorted(grid, samples["s"], side="right") - 1, 0, len(grid) - 2)
+    np.maximum.at(k_int, idx, np.abs(samples["curvature"]))
+    k_eff = np.empty_like(grid)
+    k_eff[0], k_eff[-1] = k_int[0], k_int[-1]
+    k_eff[1:-1] = np.maximum(k_int[:-1], k_int[1:])
+    return k_eff
+
+
+def _upper_bound(grid: np.ndarray, b_max: np.ndarray, a_acc: float, a_dec: float) -> np.ndarray:
+    """Largest v^2 reachable under the bounds and the pure acceleration limits (no jerk, no
+    friction-circle coupling): an upper bound of every feasible profile."""
+    fwd = 2.0 * a_acc * grid + np.minimum.accumulate(b_max - 2.0 * a_acc * grid)
+    bwd = -2.0 * a_dec * grid + np.minimum.accumulate((b_max + 2.0 * a_dec * grid)[::-1])[::-1]
+    return np.maximum(np.minimum(b_max, np.minimum(fwd, bwd)), 0.0)
+
+
+def compute_speed_profile(track: Track, combined_acceleration_limit: float,
+                          longitudinal_acceleration_limit: float,
+                          longitudinal_deceleration_limit: float, jerk_limit: float,
+                          max_speed: float, spacing: float | None = None,
+                          initial_speed: float | None = None) -> SpeedProfile:
+    """Minimum-time speed profile with the a_c limit of (34), longitudinal acceleration and
+    deceleration limits, a longitudinal jerk limit and ``max_speed`` (section V, Fig. 11).
+
+    ``spacing`` is the grid step (m); None uses the track's median sample spacing. The start
+    speed is free unless ``initial_speed`` caps it. Works for any track: closed tracks are
+    treated as open (free start and end speed)."""
+    a_c = float(combined_acceleration_limit)
+    a_acc = min(float(longitudinal_acceleration_limit), a_c)
+    a_dec = min(float(longitudinal_deceleration_limit), a_c)
+    jerk = float(jerk_limit)
+    v_max = float(max_speed)
+    for name, v in (("combined_acceleration_limit", a_c), ("longitudinal_acceleration_limit", a_acc),
+                    ("longitudinal_deceleration_limit", a_dec), ("jerk_limit", jerk),
+                    ("max_speed", v_max)):
+        if not (v > 0.0 and math.isfinite(v)):
+            raise ValueError(f"{name} must be positive and finite, got {v!r}")
+
+    grid = _grid(track, spacing)
+    n = len(grid)
+    ds = np.diff(grid)
+    kappa = _local_curvature(track, grid)
+    with np.errstate(divide="ignore"):
+        b_max = np.minimum(v_max * v_max, np.where(kappa > 0.0, a_c / kappa, np.inf))
+    if initial_speed is not None and initial_speed >= 0.0:
+        b_max[0] = min(b_max[0], float(initial_speed) ** 2)
+    b_ub = _upper_bound(grid, b_max, a_acc, a_dec)
+    v_ub = np.sqrt(b_ub)
+
+    rows: list[sp.coo_matrix] = []
+    lows: list[np.ndarray] = []
+    highs: list[np.ndarray] = []
+    iv = np.arange(n - 1)
+    # acceleration: -2 a_dec ds <= b_{i+1} - b_i <= 2 a_acc ds
+    rows.append(sp.coo_matrix((np.concatenate((-np.ones(n - 1), np.ones(n - 1))),
+                               (np.concatenate((iv, iv)), np.concatenate((iv, iv + 1)))),
+                              shape=(n - 1, n)))
+    lows.append(-2.0 * a_dec * ds)
+    highs.append(2.0 * a_acc * ds)
+    # jerk at interior points: |a_j - a_{j-1}| <= J ds_avg / v_ub_j
+    if n > 2:
+        j = np.arange(1, n - 1)
+        g0, g1 = 0.5 / ds[:-1], 0.5 / ds[1:]
+        r = np.arange(n - 2)
+        rows.append(sp.coo_matrix((np.concatenate((g0, -(g0 + g1), g1)),
+                                   (np.concatenate((r, r, r)), np.concatenate((j - 1, j, j + 1)))),
+                                  shape=(n - 2, n)))
+        lim = jerk * 0.5 * (ds[:-1] + ds[1:]) / np.maximum(v_ub[1:-1], 1e-6)
+        lows.append(-lim)
+        highs.append(lim)
+    # friction circle (34): sigma cos(th) a_i + sin(th) |kappa_e| b_e <= a_c cos(dth/2), e = i, i+1
+    dth = 0.5 * math.pi / FRICTION_CHORDS
+    theta = (np.arange(FRICTION_CHORDS) + 0.5) * dth
+    rhs = a_c * math.cos(0.5 * dth)
+    y_ub = kappa * b_ub
+    for end in (0, 1):
+        for sign, a_lim in ((1.0, a_acc), (-1.0, a_dec)):
+            ii, tt = np.meshgrid(iv, theta, indexing="ij")
+            ee = ii + end
+            keep = a_lim * np.cos(tt) + y_ub[ee] * np.sin(tt) > rhs
+            ii, tt, ee = ii[keep], tt[keep], ee[keep]
+            if len(ii) == 0:
+                continue
+            m = len(ii)
+            r = np.arange(m)
+            ca = sign * np.cos(tt) * 0.5 / ds[ii]
+            vals = np.concatenate((-ca, ca, np.sin(tt) * kappa[ee]))
+            cols = np.concatenate((ii, ii + 1, ee))
+            rows.append(sp.coo_matrix((vals, (np.concatenate((r, r, r)), cols)), shape=(m, n)))
+            lows.append(np.full(m, -np.inf))
+            highs.append(np.full(m, rhs))
+    weights = np.zeros(n)
+    weights[:-1] += 0.5 * ds
+    weights[1:] += 0.5 * ds
+    weights /= np.maximum(v_ub, _V_FLOOR) ** 3
+    weights /= weights.max()
+    a_mat = sp.vstack(rows, format="csr")
+    res = milp(-weights, constraints=LinearConstraint(a_mat, np.concatenate(lows), np.concatenate(highs)),
+               bounds=(np.zeros(n), b_ub))
+    if res.x is None:
+        raise RuntimeError(f"speed profile LP failed: {res.message}")
+    b = np.clip(res.x, 0.0, b_ub)
+    accel_iv = np.diff(b) / (2.0 * ds)
+    accel = np.empty(n)
+    accel[0], accel[-1] = accel_iv[0], accel_iv[-1]
+    accel[1:-1] = 0.5 * (accel_iv[:-1] + accel_iv[1:])
+    return SpeedProfile(grid, np.sqrt(b), accel)
+
+
+def constant_speed_profile(track: Track, speed: float, spacing: float | None = None) -> SpeedProfile:
+    """U_xd = ``speed`` everywhere, zero acceleration (the constant-speed tests, Fig. 4)."""
+    if not (speed >= 0.0 and math.isfinite(speed)):
+        raise ValueError(f"constant speed must be >= 0, got {speed!r}")
+    grid = _grid(track, spacing)
+    return SpeedProfile(grid, np.full(len(grid), float(speed)), np.zeros(len(grid)))
+
+
+def speed_profile_from_scenario(track: Track, scenario: ScenarioParams) -> SpeedProfile:
+    """The scenario's profile on its grid ``track_sample_spacing``: constant ``initial_speed``
+    when ``constant_speed`` is true, else :func:`compute_speed_profile` with the scenario limits
+    (its start capped at ``initial_speed`` when that is >= 0)."""
+    spacing = scenario.track_sample_spacing
+    if scenario.constant_speed:
+        if scenario.initial_speed < 0.0:
+            raise ConfigError(f"scenario '{scenario.name}': constant_speed needs "
+                              f"initial_speed >= 0, got {scenario.initial_speed}")
+        return constant_speed_profile(track, scenario.initial_speed, spacing)
+    return compute_speed_profile(
+        track,
+        combined_acceleration_limit=scenario.combined_acceleration_limit,
+        longitudinal_acceleration_limit=scenario.longitudinal_acceleration_limit,
+        longitudinal_deceleration_limit=scenario.longitudinal_deceleration_limit,
+        jerk_limit=scenario.jerk_limit,
+        max_speed=scenario.max_speed,
+        spacing=spacing,
+        initial_speed=scenario.initial_speed if scenario.initial_speed >= 0.0 else None,
+    )

@@ -1,0 +1,535 @@
+"""Reference path: a curvature profile integrated to x, y, heading (paper section II-C and V).
+
+The paper's road is "parameterized as a curvature profile that varies with distance along the
+path" (section V, Fig. 10). Here the profile is a table of clothoid segments (curvature linear in
+s per segment, see ``config/tracks/README.md``), integrated exactly for the heading
+(``psi(s) = psi0 + int kappa ds`` is piecewise quadratic) and with Gauss-Legendre quadrature for
+``x = int cos(psi) ds``, ``y = int sin(psi) ds``.
+
+A :class:`Track` is held as samples ``s, x, y, heading, curvature`` with curvature linear between
+samples; every query is computed from those five arrays only, so a track rebuilt with
+:meth:`Track.from_samples` (this is how it travels between ROS nodes, as float64 arrays) answers
+every query with the same bits as the original. Between samples the curve is the clothoid piece
+from the previous sample (never a chord); beyond the ends it continues as the circle/straight of
+the end curvature, which is what the MPC sees when its preview runs past the end.
+
+:meth:`Track.project` gives the foot point on the curve and the tracking errors of (10) and
+(15): the heading deviation ``dpsi = psi - psi_r`` and the lateral deviation ``e``, positive when
+the point is left of the path (REP 103: x forward, y left, heading counter-clockwise).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from bisect import bisect_left, bisect_right
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .config import ConfigError
+from .measurement import wrap_angle
+
+TABLE_COLUMNS = ("segment", "length_m", "start_s_m", "kappa_start_per_m", "kappa_end_per_m")
+CONTIGUITY_TOLERANCE = 1e-3  # m; start_s_m of a row vs start + length of the previous row
+SAMPLE_KEYS = ("s", "x", "y", "heading", "curvature")
+
+# Gauss-Legendre nodes on [0, 1] and weights summing to 1. With at most _MAX_TURN rad of heading
+# change per quadrature piece the 5-point rule is exact to ~1e-16 relative.
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
+_GL_NODES = tuple(float(v) for v in 0.5 * (_GL_X + 1.0))
+_GL_WEIGHTS = tuple(float(v) for v in 0.5 * _GL_W)
+_GL = tuple(zip(_GL_NODES, _GL_WEIGHTS))
+_MAX_TURN = 0.25  # rad of heading change per quadrature piece
+_JUMP_RAMP = 1e-6  # m; a curvature jump in a table becomes a symmetric ramp this long
+_KNOT_MERGE = 1e-9  # m; knots closer than this are merged
+_SINC_SMALL = 1e-4
+
+
+class Projection(NamedTuple):
+    """Foot point of a position on the path."""
+
+    s: float              # m, arc length of the foot point
+    lateral_error: float  # m, e: > 0 when the point is left of the path
+    heading: float        # rad, path heading psi_r at s (unwrapped, continuous in s)
+    curvature: float      # 1/m, kappa at s
+    x: float              # m, foot point
+    y: float              # m
+
+
+# --- clothoid tables ---------------------------------------------------------------------------
+
+
+def load_clothoid_table(path: str | Path) -> np.ndarray:
+    """Read a clothoid segment table; returns an ``(n, 5)`` float64 array in :data:`TABLE_COLUMNS`
+    order. Raises :class:`ConfigError` naming the file and line for a missing column, a
+    non-numeric or non-finite value, a non-positive length, a ``start_s_m`` that does not continue
+    the previous row (tolerance :data:`CONTIGUITY_TOLERANCE`) or an empty table. Blank lines and
+    lines starting with ``#`` are skipped."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read clothoid table {path}: {exc.strerror}") from exc
+    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1)
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise ConfigError(f"{path}: empty clothoid table (no header)")
+    header_line, header_text = lines[0]
+    header = [h.strip() for h in next(csv.reader([header_text]))]
+    missing = [c for c in TABLE_COLUMNS if c not in header]
+    if missing:
+        raise ConfigError(f"{path} line {header_line}: missing column(s) {', '.join(missing)} "
+                          f"(expected {','.join(TABLE_COLUMNS)})")
+    col = [header.index(c) for c in TABLE_COLUMNS]
+    rows: list[list[float]] = []
+    prev_end = None
+    for lineno, ln in lines[1:]:
+        fields = next(csv.reader([ln]))
+        if len(fields) != len(header):
+            raise ConfigError(f"{path} line {lineno}: expected {len(header)} fields, got {len(fields)}")
+        vals = []
+        for name, c in zip(TABLE_COLUMNS, col):
+            try:
+                v = float(fields[c])
+            except ValueError:
+                raise ConfigError(f"{path} line {lineno}: column '{name}' is not a number: "
+                                  f"{fields[c].strip()!r}") from None
+            if not math.isfinite(v):
+                raise ConfigError(f"{path} line {lineno}: column '{name}' must be finite, got {v!r}")
+            vals.append(v)
+        if vals[1] <= 0.0:
+            raise ConfigError(f"{path} line {lineno}: length_m must be positive, got {vals[1]!r}")
+        if prev_end is not None and abs(vals[2] - prev_end) > CONTIGUITY_TOLERANCE:
+            raise ConfigError(f"{path} line {lineno}: start_s_m {vals[2]!r} does not continue the "
+                              f"previous segment, which ends at {prev_end!r} (tolerance "
+                              f"{CONTIGUITY_TOLERANCE} m)")
+        prev_end = vals[2] + vals[1]
+        rows.append(vals)
+    if not rows:
+        raise ConfigError(f"{path}: empty clothoid table (header only)")
+    return np.array(rows, dtype=np.float64)
+
+
+def _curvature_knots(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Knots (s, kappa) of the continuous piecewise-linear curvature of a table (table s)."""
+    start, length, k0, k1 = table[:, 2], table[:, 1], table[:, 3], table[:, 4]
+    n = len(table)
+    ends = np.append(start[1:], start[-1] + length[-1])
+    ks: list[float] = [float(start[0])]
+    kk: list[float] = [float(k0[0])]
+    for i in range(n):
+        b = float(ends[i])
+        left = float(k1[i])
+        if i == n - 1:
+            ks.append(b)
+            kk.append(left)
+            break
+        right = float(k0[i + 1])
+        if left == right:
+            ks.append(b)
+            kk.append(left)
+        else:  # jump: symmetric ramp, same integral of kappa as the step
+            w = min(_JUMP_RAMP, 0.25 * (b - float(start[i])), 0.25 * (float(ends[i + 1]) - b))
+            ks += [b - 0.5 * w, b + 0.5 * w]
+            kk += [left, right]
+    return np.array(ks), np.array(kk)
+
+
+def _integrate(ks: np.ndarray, kk: np.ndarray, spacing: float, psi0: float,
+               origin: tuple[float, float]) -> dict[str, np.ndarray]:
+    """Samples of the curve with piecewise-linear curvature knots (ks from 0, kk)."""
+    lengths = np.diff(ks)
+    counts = np.maximum(1, np.ceil(lengths / spacing - 1e-9).astype(np.int64))
+    slopes = np.diff(kk) / lengths
+    # heading at the knots: exact (trapezoid is exact for linear kappa)
+    hk = psi0 + np.concatenate(([0.0], np.cumsum(lengths * 0.5 * (kk[:-1] + kk[1:]))))
+    piece = np.repeat(np.arange(len(lengths)), counts)          # piece of each sample interval
+    first = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    sub = np.arange(len(piece)) - np.repeat(first, counts)       # index within its piece
+    t0 = lengths[piece] * sub / counts[piece]
+    t1 = lengths[piece] * (sub + 1) / counts[piece]
+    t1[np.cumsum(counts) - 1] = lengths                          # piece ends exactly
+    kp, cp, hp = kk[piece], 0.5 * slopes[piece], hk[piece]
+    turn = np.maximum(np.abs(kk[piece]), np.abs(kk[piece + 1])) * (t1 - t0)
+    m = int(max(1, math.ceil(float(turn.max(initial=0.0)) / _MAX_TURN)))
+    dx = np.zeros(len(piece))
+    dy = np.zeros(len(piece))
+    h = (t1 - t0) / m
+    for p in range(m):
+        for xi, w in _GL:
+            t = t0 + h * (p + xi)
+            psi = hp + t * (kp + cp * t)
+            dx += w * np.cos(psi)
+            dy += w * np.sin(psi)
+    dx *= h
+    dy *= h
+    # cumulative sums in extended precision (x86 long double) keep the error ~1e-13 m per km
+    x = np.concatenate(([0.0], np.cumsum(dx.astype(np.longdouble)).astype(np.float64))) + origin[0]
+    y = np.concatenate(([0.0], np.cumsum(dy.astype(np.longdouble)).astype(np.float64))) + origin[1]
+    s = np.concatenate((ks[piece] + t0, [ks[-1]]))
+    heading = np.concatenate((hp + t0 * (kp + cp * t0), [hk[-1]]))
+    curv = np.concatenate((kp + 2.0 * cp * t0, [kk[-1]]))
+    knot_idx = np.concatenate((first, [len(piece)]))
+    s[knot_idx] = ks
+    heading[knot_idx] = hk
+    curv[knot_idx] = kk
+    return {"s": s, "x": x, "y": y, "heading": heading, "curvature": curv}
+
+
+# --- track -------------------------------------------------------------------------------------
+
+
+def _sinc(a: float) -> float:
+    return 1.0 - a * a / 6.0 if abs(a) < _SINC_SMALL else math.sin(a) / a
+
+
+class Track:
+    """Immutable reference path: samples (s, x, y, heading, curvature), curvature linear between
+    samples, s strictly increasing from 0. ``heading`` is unwrapped (continuous in s)."""
+
+    __slots__ = ("_c", "_cl", "_h", "_hl", "_k", "_kl", "_m", "_ml", "_n", "_s", "_sl", "_x", "_xl",
+                 "_y", "_yl")
+
+    def __init__(self, s: Any, x: Any, y: Any, heading: Any, curvature: Any) -> None:
+        arrays = []
+        for name, v in zip(SAMPLE_KEYS, (s, x, y, heading, curvature)):
+            a = np.array(v, dtype=np.float64, copy=True).reshape(-1)
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"track samples '{name}' must be finite")
+            a.flags.writeable = False
+            arrays.append(a)
+        n = len(arrays[0])
+        if n < 2 or any(len(a) != n for a in arrays):
+            raise ValueError("track samples need >= 2 entries and equal lengths, got "
+                             + ", ".join(f"{k}={len(a)}" for k, a in zip(SAMPLE_KEYS, arrays)))
+        if arrays[0][0] != 0.0 or not np.all(np.diff(arrays[0]) > 0.0):
+            raise ValueError("track samples 's' must start at 0 and increase strictly")
+        sa, xa, ya, ha, ka = arrays
+        c = 0.5 * (np.diff(ka) / np.diff(sa))  # half the curvature slope per interval
+        turn = np.maximum(np.abs(ka[:-1]), np.abs(ka[1:])) * np.diff(sa)
+        m = np.maximum(1, np.ceil(turn / _MAX_TURN)).astype(np.int64)
+        c.flags.writeable = False
+        m.flags.writeable = False
+        setter = object.__setattr__
+        for name, val in (("_s", sa), ("_x", xa), ("_y", ya), ("_h", ha), ("_k", ka), ("_c", c),
+                          ("_m", m), ("_sl", sa.tolist()), ("_xl", xa.tolist()),
+                          ("_yl", ya.tolist()), ("_hl", ha.tolist()), ("_kl", ka.tolist()),
+                          ("_cl", c.tolist()), ("_ml", m.tolist()), ("_n", n)):
+            setter(self, name, val)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("Track is immutable")
+
+    # --- construction / transport ---------------------------------------------------------
+
+    @classmethod
+    def from_samples(cls, s: Any, x: Any, y: Any, heading: Any, curvature: Any) -> Track:
+        """Inverse of :meth:`to_samples` (bit-identical queries)."""
+        return cls(s, x, y, heading, curvature)
+
+    def to_samples(self) -> dict[str, np.ndarray]:
+        """``{'s', 'x', 'y', 'heading', 'curvature'}`` float64 arrays (copies)."""
+        return {k: np.array(a) for k, a in zip(SAMPLE_KEYS, (self._s, self._x, self._y, self._h,
+                                                             self._k))}
+
+    def to_array(self) -> np.ndarray:
+        """The samples stacked as a ``(5, n)`` float64 array, rows in :data:`SAMPLE_KEYS` order."""
+        return np.stack((self._s, self._x, self._y, self._h, self._k))
+
+    @classmethod
+    def from_array(cls, a: Any) -> Track:
+        """Inverse of :meth:`to_array` (also accepts the flattened array)."""
+        a = np.asarray(a, dtype=np.float64).reshape(5, -1)
+        return cls(*a)
+
+    @classmethod
+    def from_clothoid_table(cls, path: str | Path, window: tuple[float, float] = (0.0, -1.0),
+                            sample_spacing: float = 0.5, initial_heading: float = 0.0,
+                            origin: tuple[float, float] = (0.0, 0.0)) -> Track:
+        """Integrate a clothoid table (section V: "a curvature profile that varies with distance
+        along the path") over ``window`` = (s0, s1) of table s; s1 < 0 means the table end. The
+        track's s starts at 0 at s0, where the heading is ``initial_heading`` and the position
+        ``origin``. Samples are at most ``sample_spacing`` apart and include every segment
+        boundary, so the curvature is exactly linear between samples. A curvature jump between
+        rows becomes a symmetric 1e-6 m ramp (same heading change as the step)."""
+        table = load_clothoid_table(path)
+        if not (sample_spacing > 0.0 and math.isfinite(sample_spacing)):
+            raise ConfigError(f"{path}: sample_spacing must be positive, got {sample_spacing!r}")
+        ks, kk = _curvature_knots(table)
+        if not np.all(np.diff(ks) > 0.0):
+            raise ConfigError(f"{path}: segment boundaries (start_s_m) must increase strictly")
+        t_start, t_end = float(ks[0]), float(ks[-1])
+        s0, s1 = float(window[0]), float(window[1])
+        if s1 < 0.0:
+            s1 = t_end
+        tol = 1e-9 * max(1.0, abs(t_end))
+        if not (t_start - tol <= s0 < s1 <= t_end + tol):
+            raise ConfigError(f"{path}: window [{window[0]}, {window[1]}] is not inside the table "
+                              f"s range [{t_start}, {t_end}] (or is empty)")
+        s0, s1 = max(s0, t_start), min(s1, t_end)
+        inner = (ks > s0 + _KNOT_MERGE) & (ks < s1 - _KNOT_MERGE)
+        wks = np.concatenate(([s0], ks[inner], [s1]))
+        wkk = np.interp(wks, ks, kk)
+        wkk[1:-1] = kk[inner]
+        samples = _integrate(wks - s0, wkk, sample_spacing, float(initial_heading),
+                             (float(origin[0]), float(origin[1])))
+        samples["s"][0] = 0.0
+        return cls(**samples)
+
+    # --- properties -------------------------------------------------------------------------
+
+    @property
+    def length(self) -> float:
+        """Arc length of the sampled path (m)."""
+        return self._sl[-1]
+
+    @property
+    def num_samples(self) -> int:
+        return self._n
+
+    @property
+    def s_samples(self) -> np.ndarray:
+        """Read-only view of the sample arc lengths."""
+        return self._s
+
+    def __repr__(self) -> str:
+        return (f"Track(length={self.length:.3f} m, samples={self._n}, "
+                f"curvature=[{self._k.min():.5g}, {self._k.max():.5g}] 1/m)")
+
+    # --- scalar evaluation (pure Python; the hot path of project) ------------------------------
+
+    def _interval(self, s: float) -> int:
+        """-1 before the start, n-1 at/after the end, else the sample interval holding s."""
+        return bisect_right(self._sl, s) - 1
+
+    def _eval(self, j: int, s: float) -> tuple[float, float, float, float]:
+        """(x, y, heading, curvature) at s, with j = :meth:`_interval` (s) or a neighbour."""
+        n = self._n
+        if j < 0 or j >= n - 1:  # extension: circle/straight of the end curvature
+            b = 0 if j < 0 else n - 1
+            u = s - self._sl[b]
+            h0, k0 = self._hl[b], self._kl[b]
+            half = 0.5 * k0 * u
+            chord = u * _sinc(half)
+            mid = h0 + half
+            return (self._xl[b] + chord * math.cos(mid), self._yl[b] + chord * math.sin(mid),
+                    h0 + u * k0, k0)
+        u = s - self._sl[j]
+        h0, k0, c = self._hl[j], self._kl[j], self._cl[j]
+        m = self._ml[j]
+        step = u / m
+        sx = 0.0
+        sy = 0.0
+        for p in range(m):
+            for xi, w in _GL:
+                t = step * (p + xi)
+                psi = h0 + t * (k0 + c * t)
+                sx += w * math.cos(psi)
+                sy += w * math.sin(psi)
+        return (self._xl[j] + step * sx, self._yl[j] + step * sy, h0 + u * (k0 + c * u),
+                k0 + 2.0 * c * u)
+
+    # --- vectorized queries -----------------------------------------------------------------
+
+    def _index(self, s: np.ndarray) -> np.ndarray:
+        return np.searchsorted(self._s, s, side="right") - 1
+
+    def curvature(self, s: Any) -> Any:
+        """kappa(s): linear between samples, the end values beyond the ends."""
+        if np.ndim(s) == 0:
+            return self._eval_scalar(float(s))[3]
+        s = np.asarray(s, dtype=np.float64)
+        j, u, ext = self._split(s)
+        k = self._k[j] + 2.0 * np.where(ext, 0.0, self._c[np.minimum(j, self._n - 2)]) * u
+        return k
+
+    def heading(self, s: Any) -> Any:
+        """psi_r(s) (unwrapped): piecewise quadratic; linear in s beyond the ends."""
+        if np.ndim(s) == 0:
+            return self._eval_scalar(float(s))[2]
+        s = np.asarray(s, dtype=np.float64)
+        j, u, ext = self._split(s)
+        c = np.where(ext, 0.0, self._c[np.minimum(j, self._n - 2)])
+        return self._h[j] + u * (self._k[j] + c * u)
+
+    def position(self, s: Any) -> Any:
+        """(x, y) on the curve at s; arrays give an ``(..., 2)`` array. Between samples the
+        clothoid piece from the previous sample is integrated (5-point Gauss-Legendre)."""
+        if np.ndim(s) == 0:
+            x, y, _, _ = self._eval_scalar(float(s))
+            return np.array((x, y))
+        s = np.asarray(s, dtype=np.float64)
+        shape = s.shape
+        s = s.reshape(-1)
+        j, u, ext = self._split(s)
+        x = np.empty_like(s)
+        y = np.empty_like(s)
+        if np.any(ext):
+            je, ue = j[ext], u[ext]
+            h0, k0 = self._h[je], self._k[je]
+            half = 0.5 * k0 * ue
+            small = np.abs(half) < _SINC_SMALL
+            safe = np.where(small, 1.0, half)
+            sinc = np.where(small, 1.0 - half * half / 6.0, np.sin(safe) / safe)
+            chord = ue * sinc
+            mid = h0 + half
+            x[ext] = self._x[je] + chord * np.cos(mid)
+            y[ext] = self._y[je] + chord * np.sin(mid)
+        inside = ~ext
+        if np.any(inside):
+            ji, ui = j[inside], u[inside]
+            mi = self._m[ji]
+            xi_out = np.empty_like(ui)
+            yi_out = np.empty_like(ui)
+            for m in np.unique(mi).tolist():
+                sel = mi == m
+                jj, uu = ji[sel], ui[sel]
+                h0, k0, c = self._h[jj], self._k[jj], self._c[jj]
+                step = uu / m
+                sx = np.zeros_like(uu)
+                sy = np.zeros_like(uu)
+                for p in range(m):
+                    for xi, w in _GL:
+                        t = step * (p + xi)
+                        psi = h0 + t * (k0 + c * t)
+                        sx += w * np.cos(psi)
+                        sy += w * np.sin(psi)
+                xi_out[sel] = self._x[jj] + step * sx
+                yi_out[sel] = self._y[jj] + step * sy
+            x[inside] = xi_out
+            y[inside] = yi_out
+        return np.stack((x, y), axis=-1).reshape(shape + (2,))
+
+    def heading_error(self, yaw: Any, s: Any) -> Any:
+        """dpsi = wrap(psi - psi_r(s)) of (10), in [-pi, pi)."""
+        if np.ndim(yaw) == 0 and np.ndim(s) == 0:
+            return wrap_angle(float(yaw) - self.heading(float(s)))
+        d = np.asarray(yaw, dtype=np.float64) - self.heading(np.asarray(s, dtype=np.float64))
+        return (d + math.pi) % (2.0 * math.pi) - math.pi
+
+    def _eval_scalar(self, s: float) -> tuple[float, float, float, float]:
+        return self._eval(self._interval(s), s)
+
+    def _split(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Base sample index, offset from it, and whether s is on an end extension."""
+        j = self._index(s)
+        ext = (j < 0) | (j >= self._n - 1)
+        j = np.clip(j, 0, self._n - 1)
+        return j, s - self._s[j], ext
+
+    # --- projection -------------------------------------------------------------------------
+
+    def project(self, x: float, y: float, s_hint: float | None = None,
+                search_radius: float = 50.0) -> Projection:
+        """Foot point of (x, y) on the curve: the nearest sample (within ``s_hint`` +-
+        ``search_radius`` if a hint is given, else the whole track), then safeguarded Newton on
+        the tangency condition ``(p - c(s)) . t(s) = 0`` in the sample interval where it changes
+        sign (golden-section search on the distance as the fallback). Before the start or after
+        the end the foot point lies on the end extension (closed form). The result depends only
+        on (x, y) and the chosen sample, so every process computes the same bits."""
+        x = float(x)
+        y = float(y)
+        sl = self._sl
+        n = self._n
+        if s_hint is None:
+            lo, hi = 0, n
+        else:
+            lo = bisect_left(sl, s_hint - search_radius)
+            hi = bisect_right(sl, s_hint + search_radius)
+            if lo >= n:
+                lo = n - 1
+            if hi <= lo:
+                hi = lo + 1
+        dx = self._x[lo:hi] - x
+        dy = self._y[lo:hi] - y
+        i = lo + int(np.argmin(dx * dx + dy * dy))
+        return self._project_from(i, x, y)
+
+    def _tangency(self, x: float, y: float, i: int) -> float:
+        h = self._hl[i]
+        return (x - self._xl[i]) * math.cos(h) + (y - self._yl[i]) * math.sin(h)
+
+    def _project_from(self, i: int, x: float, y: float) -> Projection:
+        n = self._n
+        sl = self._sl
+        fi = self._tangency(x, y, i)
+        if fi == 0.0:
+            return self._result(i, sl[i], x, y)
+        if fi > 0.0:
+            if i == n - 1:
+                return self._project_extension(n - 1, x, y)
+            if self._tangency(x, y, i + 1) <= 0.0:
+                return self._newton(i, sl[i], sl[i + 1], sl[i], x, y)
+            return self._golden(sl[max(i - 1, 0)], sl[i + 1], x, y)
+        if i == 0:
+            return self._project_extension(0, x, y)
+        if self._tangency(x, y, i - 1) >= 0.0:
+            return self._newton(i - 1, sl[i - 1], sl[i], sl[i], x, y)
+        return self._golden(sl[i - 1], sl[min(i + 1, n - 1)], x, y)
+
+    def _result(self, j: int, s: float, x: float, y: float) -> Projection:
+        cx, cy, h, k = self._eval(j, s)
+        e = (y - cy) * math.cos(h) - (x - cx) * math.sin(h)
+        return Projection(s, e, h, k, cx, cy)
+
+    def _newton(self, j: int, a: float, b: float, s: float, x: float, y: float) -> Projection:
+        """Root of f(s) = (p - c(s)).t(s) in [a, b] (f(a) > 0 > f(b)) inside interval j."""
+        tol = 1e-12 * max(1.0, abs(s))
+        for _ in range(100):
+            cx, cy, h, k = self._eval(j, s)
+            ct, st = math.cos(h), math.sin(h)
+            px, py = x - cx, y - cy
+            f = px * ct + py * st
+            if f == 0.0:
+                break
+            if f > 0.0:
+                a = s
+            else:
+                b = s
+            fp = k * (py * ct - px * st) - 1.0
+            s_new = s - f / fp if fp < 0.0 else a - 1.0
+            if not (a <= s_new <= b):
+                s_new = 0.5 * (a + b)
+            if abs(s_new - s) <= tol or b - a <= tol:
+                s = s_new
+                break
+            s = s_new
+        return self._result(j, s, x, y)
+
+    def _golden(self, a: float, b: float, x: float, y: float) -> Projection:
+        """Fallback: local minimum of the distance on [a, b] (golden-section search)."""
+        g = 0.5 * (math.sqrt(5.0) - 1.0)
+
+        def d2(s: float) -> float:
+            cx, cy, _, _ = self._eval_scalar(s)
+            return (x - cx) ** 2 + (y - cy) ** 2
+
+        c, d = b - g * (b - a), a + g * (b - a)
+        fc, fd = d2(c), d2(d)
+        while b - a > 1e-10 * max(1.0, abs(a)):
+            if fc <= fd:
+                b, d, fd = d, c, fc
+                c = b - g * (b - a)
+                fc = d2(c)
+            else:
+                a, c, fc = c, d, fd
+                d = a + g * (b - a)
+                fd = d2(d)
+        s = 0.5 * (a + b)
+        return self._result(self._interval(s), s, x, y)
+
+    def _project_extension(self, b: int, x: float, y: float) -> Projection:
+        """Foot point on the constant-curvature continuation past sample b (0 or n-1)."""
+        h, k = self._hl[b], self._kl[b]
+        px, py = x - self._xl[b], y - self._yl[b]
+        along = px * math.cos(h) + py * math.sin(h)
+        left = py * math.cos(h) - px * math.sin(h)
+        u = along if k == 0.0 else math.atan2(along * k, 1.0 - left * k) / k
+        s = self._sl[b] + u
+        j = -1 if b == 0 else self._n - 1
+        if b == 0 and s >= 0.0 or b != 0 and s <= self._sl[b]:
+            s = self._sl[b]
+            j = 0 if b == 0 else self._n - 1
+        return self._result(j, s, x, y)

@@ -1,0 +1,131 @@
+"""bag_recorder over real DDS: subprocess recorder, in-process publishers, SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from path_tracking_mpc.bag.reader import BagReader
+
+REPO = Path(__file__).resolve().parents[1]
+N = 25
+
+
+def _env(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    return env
+
+
+def _wait(pred, timeout: float, period: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        time.sleep(period)
+    return pred()
+
+
+def _run_recording(tmp_path: Path, domain: int, sig: int, monkeypatch) -> tuple[Path, str]:
+    """Latched String published *before* the recorder starts, then N Odometry + N diagnostics."""
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node("recorder_test_pub", context=context)
+    out = tmp_path / f"bag_{domain}"
+    proc = None
+    try:
+        latched = node.create_publisher(
+            String, "/test/latched",
+            QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        odom = node.create_publisher(Odometry, "/test/odom", 10)
+        diag = node.create_publisher(
+            DiagnosticArray, "/test/diag",
+            QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+        latched.publish(String(data="map-v1"))
+        topics = "['/test/latched:std_msgs/msg/String', '/test/odom:nav_msgs/msg/Odometry', " \
+                 "'/test/diag']"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "path_tracking_mpc.nodes.bag_recorder", "--ros-args",
+             "-p", f"output_dir:={out}", "-p", f"topics:={topics}",
+             "-p", "discovery_period:=0.2"],
+            env=_env(domain), cwd=str(tmp_path),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        pubs = (latched, odom, diag)
+        assert _wait(lambda: all(p.get_subscription_count() > 0 for p in pubs) or
+                     proc.poll() is not None, 60.0), "recorder never subscribed"
+        assert proc.poll() is None, proc.communicate()[0]
+        time.sleep(0.5)  # let the reader side finish matching too
+        for i in range(N):
+            o = Odometry()
+            o.header.frame_id = "odom"
+            o.header.stamp.sec = 100 + i
+            o.pose.pose.position.x = float(i)
+            odom.publish(o)
+            d = DiagnosticArray()
+            d.status.append(DiagnosticStatus(name=f"s{i}", level=DiagnosticStatus.OK,
+                                             message="ok"))
+            diag.publish(d)
+            time.sleep(0.01)
+        time.sleep(3.0)  # generous: a loaded 2-core box
+        proc.send_signal(sig)
+        log, _ = proc.communicate(timeout=60)
+        assert proc.returncode == 0, log
+        return out, log
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+@pytest.mark.parametrize("sig, domain", [(signal.SIGINT, 131), (signal.SIGTERM, 132)])
+def test_recorder_records_exactly_n(tmp_path, sig, domain, monkeypatch):
+    out, log = _run_recording(tmp_path, domain, sig, monkeypatch)
+    reader = BagReader(out)
+    assert not reader.recovered, "bag was not closed cleanly"
+    topics = reader.topics()
+    assert topics["/test/odom"].count == N, log
+    assert topics["/test/diag"].count == N, log
+    assert topics["/test/latched"].count == 1, log
+    assert topics["/test/diag"].type == "diagnostic_msgs/msg/DiagnosticArray"
+    assert topics["/test/latched"].qos[0]["durability"] == "transient_local"
+    assert topics["/test/odom"].qos[0]["reliability"] == "reliable"
+    assert topics["/test/odom"].type_hash.startswith("RIHS01_")
+
+    msgs = list(reader.messages(["/test/odom"]))
+    assert [m[3].pose.pose.position.x for m in msgs] == [float(i) for i in range(N)]
+    times = [m[2] for m in msgs]
+    assert times == sorted(times) and times[0] > 0
+    raw = list(reader.raw_messages(["/test/odom"]))
+    assert [r.sequence for r in raw] == list(range(1, N + 1))
+    # publish time = DDS source timestamp: set, and not after the receive time
+    assert all(0 < r.publish_time_ns <= r.log_time_ns for r in raw)
+    latched = list(reader.messages(["/test/latched"]))
+    assert latched[0][3].data == "map-v1"
+
+    import yaml
+
+    meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in meta["topics_with_message_count"]}
+    assert counts == {"/test/latched": 1, "/test/odom": N, "/test/diag": N}
+    assert meta["message_count"] == 2 * N + 1

@@ -1,0 +1,152 @@
+"""replay(): republish a bag on DDS; a subscriber gets the same bytes, in order, with /clock."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+
+from path_tracking_mpc.bag.writer import BagWriter
+from path_tracking_mpc.nodes.replay import replay
+
+T0 = 1_000_000_000_000  # 1000 s
+DT = 20_000_000  # 20 ms
+LATCHED = {"depth": 1, "durability": "transient_local"}
+
+
+def _make_bag(path, with_clock=False):
+    from rclpy.serialization import serialize_message
+
+    sent = []
+    with BagWriter(path) as w:
+        w.add_topic("/r/chatter", "std_msgs/msg/String")
+        w.add_topic("/r/latched", "std_msgs/msg/String", LATCHED)
+        if with_clock:
+            w.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+        w.write("/r/latched", String(data="map"), T0)
+        sent.append(("/r/latched", serialize_message(String(data="map"))))
+        for i in range(10):
+            t = T0 + (i + 1) * DT
+            if with_clock:
+                c = Clock()
+                c.clock.sec, c.clock.nanosec = divmod(t, 1_000_000_000)
+                w.write("/clock", c, t)
+            data = serialize_message(String(data=f"msg {i}"))
+            w.write("/r/chatter", data, t)
+            sent.append(("/r/chatter", data))
+    return sent
+
+
+class _Harness:
+    def __init__(self, domain, monkeypatch):
+        monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.sub_node = rclpy.create_node("replay_test_sub", context=self.context)
+        self.pub_node = rclpy.create_node("replay_test_pub", context=self.context)
+        self.received: list[tuple[str, bytes]] = []
+        self.clock: list[int] = []
+        self.lock = threading.Lock()
+        rel = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        for topic, qos in (("/r/chatter", rel), ("/r/latched", latched)):
+            self.sub_node.create_subscription(
+                String, topic, lambda data, t=topic: self._on(t, data), qos, raw=True)
+        self.sub_node.create_subscription(
+            Clock, "/clock",
+            lambda m: self.clock.append(m.clock.sec * 1_000_000_000 + m.clock.nanosec),
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT))
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.sub_node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.running = True
+        self.thread.start()
+
+    def _on(self, topic, data):
+        with self.lock:
+            self.received.append((topic, bytes(data)))
+
+    def _spin(self):
+        while self.running and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def wait_for(self, n, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and len(self.received) < n:
+            time.sleep(0.05)
+
+    def close(self):
+        self.running = False
+        self.thread.join(timeout=10)
+        self.executor.shutdown()
+        self.sub_node.destroy_node()
+        self.pub_node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def test_replay_same_bytes_in_order_with_clock(tmp_path, monkeypatch):
+    sent = _make_bag(tmp_path / "bag")
+    h = _Harness(141, monkeypatch)
+    try:
+        durability = {}
+
+        def watch():
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and not durability:
+                for info in h.sub_node.get_publishers_info_by_topic("/r/latched"):
+                    if info.node_name == "replay_test_pub":
+                        durability["d"] = info.qos_profile.durability
+                time.sleep(0.02)
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        t_start = time.monotonic()
+        n = replay(str(tmp_path / "bag"), rate=2.0, node=h.pub_node, wait_subscribers=60.0)
+        elapsed = time.monotonic() - t_start
+        assert n == len(sent)
+        h.wait_for(len(sent))
+        watcher.join(timeout=60)
+        with h.lock:
+            got = list(h.received)
+        assert got == sent  # identical CDR bytes, recorded order
+        assert elapsed >= 0.9 * (10 * DT / 1e9) / 2.0  # timing scaled by rate
+        assert durability.get("d") == DurabilityPolicy.TRANSIENT_LOCAL
+        assert h.clock, "no /clock received"
+        assert all(T0 <= c <= T0 + 10 * DT for c in h.clock), h.clock
+        assert h.clock == sorted(h.clock)
+    finally:
+        h.close()
+
+
+def test_replay_does_not_duplicate_recorded_clock(tmp_path, monkeypatch):
+    _make_bag(tmp_path / "bag", with_clock=True)
+    h = _Harness(142, monkeypatch)
+    try:
+        n = replay(str(tmp_path / "bag"), rate=5.0, node=h.pub_node, wait_subscribers=60.0,
+                   topics=["/r/chatter", "/clock"])
+        assert n == 20
+        h.wait_for(10)
+        time.sleep(0.5)
+        # only the 10 recorded Clock messages: no generated clock on top
+        assert len(h.clock) <= 10
+        assert [t for t, _ in h.received] == ["/r/chatter"] * 10
+    finally:
+        h.close()
+
+
+def test_replay_rejects_bad_arguments(tmp_path):
+    _make_bag(tmp_path / "bag")
+    with pytest.raises(ValueError):
+        replay(str(tmp_path / "bag"), rate=0.0)
+    with pytest.raises(ValueError):
+        replay(str(tmp_path / "bag"), topics=["/nope"])
