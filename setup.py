@@ -1,6 +1,5 @@
 """ament_python package: colcon build installs nodes under lib/path_tracking_mpc for ros2 run."""
 
-from glob import glob
 import os
 
 from setuptools import find_packages, setup

@@ -22,6 +22,10 @@
       envelope_horizon: 15           # steps; (26) constrains i = k..k+Nc-1
       slack_quadratic_weight: 10000.0 # extra quadratic slack cost; keeps the QP strictly convex
       linearization_slip_epsilon: 1.0e-4  # rad; below this |alpha_ss - alpha| (8) uses the tangent
+      # Not in the paper: the steering actuator's lag (plant.steering_time_constant) is a delay the
+      # 4-state model does not have; the horizon starts from x0 predicted over this delay with
+      # the forces already sent (as Autoware's MPC does). 0 gives the paper's controller exactly.
+      input_delay: 0.04              # s
       min_speed: 3.0                 # m/s, model (16) divides by Ux; below this Ux is clamped
       osqp_eps_abs: 1.0e-6
       osqp_eps_rel: 1.0e-6

@@ -35,7 +35,7 @@
       max_drive_power: 120000.0          # W, caps traction force at speed
       max_brake_deceleration: 10.0       # m/s^2, brake system capability (tires limit first)
       drive_front_share: 1.0             # -, front-wheel drive: 60 % of the weight on the front axle is a front-engined FWD compact
-      brake_front_share: 0.65            # -, typical fixed brake balance
+      brake_front_share: 0.75            # -, above the dynamic front load share at 0.8 g (74 %): proportioning keeps the rear from saturating first
       drag_area: 0.70                    # m^2, Cd*A = 0.30 * 2.3 m^2
       air_density: 1.2                   # kg/m^3
       rolling_resistance: 0.012          # -, passenger tire on asphalt

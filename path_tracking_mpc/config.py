@@ -85,7 +85,7 @@ def _specs(*specs: ParamSpec) -> dict[str, ParamSpec]:
     return {s.name: s for s in specs}
 
 
-F, I, B, S, L = "float", "int", "bool", "str", "float_list"
+F, N, B, S, L = "float", "int", "bool", "str", "float_list"
 BIG = 1.0e9
 
 SCHEMA: dict[str, ParamSpec] = _specs(
@@ -121,7 +121,7 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     ParamSpec("plant.rolling_resistance", F, "Rolling resistance coefficient", 0.0, 0.5),
     ParamSpec("plant.wheel_radius", F, "Wheel radius (m)", 0.05, 3.0),
     ParamSpec("plant.noise_enabled", B, "Enable seeded Gaussian sensor noise"),
-    ParamSpec("plant.noise_seed", I, "Seed of the sensor noise", 0, 2**31 - 1),
+    ParamSpec("plant.noise_seed", N, "Seed of the sensor noise", 0, 2**31 - 1),
     ParamSpec("plant.noise_position_std", F, "Position noise std (m)", 0.0, 10.0),
     ParamSpec("plant.noise_yaw_std", F, "Yaw noise std (rad)", 0.0, 1.0),
     ParamSpec("plant.noise_velocity_std", F, "Velocity noise std (m/s)", 0.0, 10.0),
@@ -130,8 +130,8 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     # --- mpc --------------------------------------------------------------------------------
     ParamSpec("mpc.mode", S, "Tracking error", choices=("original", "beta", "beta_ss", "switched")),
     ParamSpec("mpc.sample_time", F, "Ts (s), (31)", 1e-3, 1.0),
-    ParamSpec("mpc.control_horizon", I, "Nc, (31)", 1, 200),
-    ParamSpec("mpc.prediction_horizon", I, "Np, (31)", 1, 500),
+    ParamSpec("mpc.control_horizon", N, "Nc, (31)", 1, 200),
+    ParamSpec("mpc.prediction_horizon", N, "Np, (31)", 1, 500),
     ParamSpec("mpc.weight_heading", F, "Q[0,0], (31)", 0.0, BIG),
     ParamSpec("mpc.weight_lateral", F, "Q[1,1], (31)", 0.0, BIG),
     ParamSpec("mpc.weight_force_rate", F, "R, (31)", 1e-9, BIG),
@@ -140,13 +140,14 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     ParamSpec("mpc.steering_rate_limit", F, "Planned steering rate limit (rad/s)", 1e-3, 100.0),
     ParamSpec("mpc.front_force_limit_factor", F, "F_yf,max as a share of mu Fz_f", 0.05, 2.0),
     ParamSpec("mpc.envelope_enabled", B, "Use the stability envelope (26)"),
-    ParamSpec("mpc.envelope_horizon", I, "Steps constrained by (26)", 1, 500),
+    ParamSpec("mpc.envelope_horizon", N, "Steps constrained by (26)", 1, 500),
     ParamSpec("mpc.slack_quadratic_weight", F, "Quadratic slack weight", 0.0, BIG),
     ParamSpec("mpc.linearization_slip_epsilon", F, "Tangent fallback of (8) (rad)", 1e-12, 0.1),
+    ParamSpec("mpc.input_delay", F, "Actuator delay compensated by state prediction (s)", 0.0, 1.0),
     ParamSpec("mpc.min_speed", F, "Lowest Ux used in (16) (m/s)", 0.1, 50.0),
     ParamSpec("mpc.osqp_eps_abs", F, "OSQP eps_abs", 1e-12, 1.0),
     ParamSpec("mpc.osqp_eps_rel", F, "OSQP eps_rel", 1e-12, 1.0),
-    ParamSpec("mpc.osqp_max_iter", I, "OSQP max_iter", 10, 10**7),
+    ParamSpec("mpc.osqp_max_iter", N, "OSQP max_iter", 10, 10**7),
     # --- classifier ---------------------------------------------------------------------------
     ParamSpec("classifier.buffer_time", F, "Tb (s): alpha update period", 1e-3, 60.0),
     ParamSpec("classifier.rms_window", F, "RMS window (s)", 1e-3, 60.0),
@@ -448,6 +449,7 @@ class MpcParams:
     envelope_horizon: int
     slack_quadratic_weight: float
     linearization_slip_epsilon: float
+    input_delay: float
     min_speed: float
     osqp_eps_abs: float
     osqp_eps_rel: float

@@ -170,7 +170,8 @@ def format_table3(metrics: Mapping) -> str:
 
 
 def format_fig4(metrics: Mapping) -> str:
-    lines = ["| controller | overshoot (m) | steady-state error (m) | yaw-rate overshoot (rad/s) | completed |",
+    lines = ["| controller | overshoot (m) | steady-state error (m) | yaw-rate overshoot (rad/s) "
+             "| completed |",
              "|---|---|---|---|---|"]
     for m in MODES:
         r = metrics[m]

@@ -70,23 +70,26 @@ def table3_metrics(trace: RunTrace, qp_status_counts: dict | None = None) -> dic
 
 
 def fig4_metrics(trace: RunTrace, settle_window: float = 2.0, qp_status_counts: dict | None = None) -> dict:
-    """Fig. 4: overshoot past the path, steady-state |e| and yaw-rate overshoot.
+    """Fig. 4: overshoot, steady-state error and yaw-rate overshoot of the offset recovery.
 
-    overshoot_m: the largest excursion to the side opposite the initial offset (0 if none);
+    overshoot_m: how far e swings past its settled value, against the initial offset
+    (the classic step-response overshoot, 0 for a monotone approach);
     steady_state_error_m: mean |e| over the last ``settle_window`` s;
-    yaw_rate_overshoot_radps: max r minus its mean over the last ``settle_window`` s
-    (sign-aligned with the turn).
+    yaw_rate_overshoot_radps: peak of r beyond its settled value, in the turn's direction.
     """
     e, r, t = trace.lateral_error, trace.yaw_rate, trace.time
     side = math.copysign(1.0, e[0]) if e.size and e[0] != 0.0 else 1.0
     tail = t >= t[-1] - settle_window
+    e_ss = float(np.mean(e[tail]))
     r_ss = float(np.mean(r[tail]))
     turn = math.copysign(1.0, r_ss) if r_ss != 0.0 else 1.0
     out = {
-        "overshoot_m": float(max(0.0, np.max(-side * e))),
+        "overshoot_m": float(max(0.0, np.max(-side * (e - e_ss)))),
         "steady_state_error_m": float(np.mean(np.abs(e[tail]))),
         "yaw_rate_overshoot_radps": float(max(0.0, np.max(turn * r) - turn * r_ss)),
         "completed": trace.end_reason == "completed",
+        "settled_lateral_error_m": e_ss,
+        "max_sideslip_rad": float(np.max(np.abs(trace.sideslip))),
     }
     if qp_status_counts is not None:
         out["qp_status_counts"] = dict(sorted(qp_status_counts.items()))

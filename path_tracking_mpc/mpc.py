@@ -15,7 +15,6 @@ sparsity pattern, set up once in OSQP and afterwards only updated and warm-start
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -185,6 +184,9 @@ class PathTrackingMPC:
         self._a_mask_t = a_mask.T.copy()
         self._m_rows = m_rows
         self._solver = None
+        self.delay_steps = int(round(params.input_delay / params.sample_time))
+        # Forces sent but still in the actuator (delay compensation), oldest first.
+        self._force_history: list[float] = [0.0] * self.delay_steps
         self._prev_force = 0.0      # F_yf applied at the last step (N)
         self._prev_plan = None      # last optimal z, for warm start and fallback
         self.status_counts: dict[str, int] = {}
@@ -200,6 +202,7 @@ class PathTrackingMPC:
 
     def reset(self, front_force: float = 0.0) -> None:
         self._prev_force = float(front_force)
+        self._force_history = [float(front_force)] * self.delay_steps
         self._prev_plan = None
         self.status_counts = {}
         self._solver = None
@@ -222,6 +225,12 @@ class PathTrackingMPC:
         A, B, Bk, d = continuous_model(v, ux, lin)
         Ad, Bd_all = discretize_zoh(A, np.column_stack([B * unit, Bk, d]), p.sample_time)
         bd, bkd, dd = Bd_all[:, 0], Bd_all[:, 1], Bd_all[:, 2]
+        if self.delay_steps:
+            # Input-delay compensation: the forces already sent act during the delay, so the
+            # horizon starts from the state they lead to (0 delay: the paper's model as is).
+            for j, f in enumerate(self._force_history):
+                x0 = Ad @ x0 + bd * (f / unit) + bkd * kappa[j] + dd
+            kappa = np.concatenate([kappa[self.delay_steps:], np.full(self.delay_steps, kappa[-1])])
 
         # Free response (z = 0) and impulse responses h_m = Ad^m bd.
         x_free = np.empty((npred + 1, 4))
@@ -315,7 +324,10 @@ class PathTrackingMPC:
         self._prev_plan = z
         force = float(z[0] * unit)                                           # (33)
         self._prev_force = force
-        steering = front_steering_angle(v, ux, sideslip, yaw_rate, force)    # (6)
+        if self.delay_steps:
+            self._force_history = self._force_history[1:] + [force]
+        # (6) at the state the force will meet: the measured one, or the delay-predicted one.
+        steering = front_steering_angle(v, ux, float(x0[0]), float(x0[1]), force)
         x_pred = np.empty((npred + 1, 4))
         x_pred[0] = x0
         x_pred[1:] = x_free[1:] + gamma @ z[:nc]

@@ -28,7 +28,8 @@ class Scenario:
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "Scenario":
         sc = ScenarioParams.from_params(params)
-        track = Track.from_clothoid_table(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing)
+        track = Track.from_clothoid_table(sc.track_file, window=sc.window,
+                                          sample_spacing=sc.track_sample_spacing)
         return cls(sc, track, speed_profile_from_scenario(track, sc))
 
     @classmethod

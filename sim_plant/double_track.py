@@ -53,7 +53,10 @@ x forward, y left). Modelling choices, each with its reason:
 * Drive/brake: request ``m a_cmd``; traction limited by ``max_drive_power / max(vx, 1 m/s)``,
   braking by ``m max_brake_deceleration``; first-order lag ``drive_time_constant`` (a state, the
   delivered force). Drive force split front/rear by ``drive_front_share``, brake force by
-  ``brake_front_share``, then equally left/right (open differential). Brake force fades to zero
+  ``brake_front_share``; drive equally left/right (open differential), brake left/right in
+  proportion to the wheel loads (ABS/EBD modulation: a hydraulic split with equal pressure would
+  saturate the unloaded inner rear wheel under trail braking and spin the car at a fraction of its
+  grip). Brake force fades to zero
   below 1 m/s so brakes hold rather than reverse the car.
 * Resistances: aero drag ``0.5 rho CdA vx |vx|`` along -x (body frame, no aero side force) and
   rolling resistance ``Crr m g`` opposing vx, faded linearly below 1 m/s (no sign chatter at
@@ -174,15 +177,6 @@ def _make_derivative(vehicle, plant):
         else:
             d_force = 0.0
             fx_total = request
-        if fx_total >= 0.0:
-            fxf = fx_total * half_drive_f
-            fxr = fx_total * half_drive_r
-        else:
-            if vx < FADE_SPEED:
-                fade = vx * inv_fade if vx > 0.0 else 0.0
-                fx_total *= fade
-            fxf = fx_total * half_brake_f
-            fxr = fx_total * half_brake_r
         # --- vertical loads (filtered accelerations)
         dl = k_long * axf
         dyf = k_latf * ayf
@@ -191,6 +185,23 @@ def _make_derivative(vehicle, plant):
         fz_fr = fz0f - dl + dyf
         fz_rl = fz0r + dl - dyr
         fz_rr = fz0r + dl + dyr
+        if fx_total >= 0.0:  # open differential: equal drive force left/right
+            fx_rq_fl = fx_rq_fr = fx_total * half_drive_f
+            fx_rq_rl = fx_rq_rr = fx_total * half_drive_r
+        else:
+            if vx < FADE_SPEED:
+                fade = vx * inv_fade if vx > 0.0 else 0.0
+                fx_total *= fade
+            # ABS/EBD: within an axle the brake force follows the wheel loads, so the unloaded
+            # inner wheel is not driven to locking while the outer one has grip to spare.
+            fxf = 2.0 * fx_total * half_brake_f
+            fxr = 2.0 * fx_total * half_brake_r
+            sf = fz_fl + fz_fr
+            sr = fz_rl + fz_rr
+            wf = fz_fl / sf if sf > 0.0 else 0.5
+            wr = fz_rl / sr if sr > 0.0 else 0.5
+            fx_rq_fl, fx_rq_fr = fxf * wf, fxf * (1.0 - wf)
+            fx_rq_rl, fx_rq_rr = fxr * wr, fxr * (1.0 - wr)
         # --- tan(slip) per wheel: tan(atan(v) - delta) = (v - tan d) / (1 + v tan d)
         cd = cos(delta)
         sd = sin(delta)
@@ -201,14 +212,14 @@ def _make_derivative(vehicle, plant):
         vr = vy - rb
         uf = vx - r * yf
         v = vf / max(1.0, uf)
-        fx_fl, fy_fl = tire(fz_fl, fxf, v - td, 1.0 + v * td, cf_num, inv_fz0f)
+        fx_fl, fy_fl = tire(fz_fl, fx_rq_fl, v - td, 1.0 + v * td, cf_num, inv_fz0f)
         uf = vx + r * yf
         v = vf / max(1.0, uf)
-        fx_fr, fy_fr = tire(fz_fr, fxf, v - td, 1.0 + v * td, cf_num, inv_fz0f)
+        fx_fr, fy_fr = tire(fz_fr, fx_rq_fr, v - td, 1.0 + v * td, cf_num, inv_fz0f)
         ur = vx - r * yr
-        fx_rl, fy_rl = tire(fz_rl, fxr, vr / max(1.0, ur), 1.0, cr_num, inv_fz0r)
+        fx_rl, fy_rl = tire(fz_rl, fx_rq_rl, vr / max(1.0, ur), 1.0, cr_num, inv_fz0r)
         ur = vx + r * yr
-        fx_rr, fy_rr = tire(fz_rr, fxr, vr / max(1.0, ur), 1.0, cr_num, inv_fz0r)
+        fx_rr, fy_rr = tire(fz_rr, fx_rq_rr, vr / max(1.0, ur), 1.0, cr_num, inv_fz0r)
         # --- body forces
         fxs = fx_fl + fx_fr
         fys = fy_fl + fy_fr
@@ -228,7 +239,7 @@ def _make_derivative(vehicle, plant):
               + yf * ((fx_fr - fx_fl) * cd - (fy_fr - fy_fl) * sd) + yr * (fx_rr - fx_rl))
         if out is not None:
             out.update(fz=(fz_fl, fz_fr, fz_rl, fz_rr), fx=(fx_fl, fx_fr, fx_rl, fx_rr),
-                       fy=(fy_fl, fy_fr, fy_rl, fy_rr), fx_request=(fxf, fxf, fxr, fxr),
+                       fy=(fy_fl, fy_fr, fy_rl, fy_rr), fx_request=(fx_rq_fl, fx_rq_fr, fx_rq_rl, fx_rq_rr),
                        drive_force=fx_total, resistance=resist, mz=mz)
         c = cos(psi)
         s = sin(psi)

@@ -117,7 +117,8 @@ def test_steering_map_inverts_front_tire(vehicle):
 
 @pytest.fixture()
 def mpc(params, vehicle):
-    return PathTrackingMPC(vehicle, MpcParams.from_params(params))
+    """The paper's MPC exactly: no input-delay compensation."""
+    return PathTrackingMPC(vehicle, replace(MpcParams.from_params(params), input_delay=0.0))
 
 
 def test_qp_respects_force_and_slew_limits(mpc):
@@ -162,3 +163,24 @@ def test_osqp_is_set_up_once(mpc):
         mpc.solve(0.0, 0.0, 0.0, 0.5 - 0.05 * k, 20.0, np.full(51, 0.01), "beta_ss")
     assert mpc._solver is solver
     assert mpc.status_counts == {"solved": 6}
+
+
+def test_input_delay_compensation_starts_from_predicted_state(params, vehicle):
+    mp = replace(MpcParams.from_params(params), input_delay=0.04)
+    mpc = PathTrackingMPC(vehicle, mp)
+    assert mpc.delay_steps == 2
+    kappa = np.full(51, 0.01)
+    first = mpc.solve(0.0, 0.2, 0.0, 0.3, 20.0, kappa, "beta")
+    second = mpc.solve(0.005, 0.21, 0.01, 0.28, 20.0, kappa, "beta")
+    # The second horizon starts where the two forces already sent (first step: the initial force
+    # 0 and F1) take the measured state through the discrete model.
+    lin = second.rear
+    A, B, Bk, d = continuous_model(vehicle, 20.0, lin)
+    Ad, Bd = discretize_zoh(A, np.column_stack([B, Bk, d]), 0.02)
+    x = np.array([0.005, 0.21, 0.01, 0.28])
+    for f in (0.0, first.front_force):
+        x = Ad @ x + Bd @ np.array([f, 0.01, 1.0])
+    np.testing.assert_allclose(second.predicted_states[0], x, rtol=1e-9, atol=1e-12)
+    # (6) maps the force at the predicted state.
+    assert second.steering_angle == pytest.approx(
+        front_steering_angle(vehicle, 20.0, x[0], x[1], second.front_force))

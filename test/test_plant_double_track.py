@@ -283,3 +283,22 @@ def test_faster_than_real_time(params):
         plant.step(0.03 * math.sin(0.2 * k), 0.3, DT)
         plant.measure()
     assert time.perf_counter() - t0 < 2.0 / 2
+
+
+def test_brake_force_follows_wheel_loads_within_an_axle(params):
+    """ABS/EBD split: under trail braking the inner wheels brake less, in proportion to Fz."""
+    v, p0 = params
+    p = replace(p0, drive_time_constant=0.0)
+    plant = DoubleTrackPlant(v, p)
+    plant.reset(0.0, 0.0, 0.0, 30.0)
+    for _ in range(25):  # brake at 6 m/s^2 while turning left for 0.5 s
+        plant.step(0.03, -6.0, 0.02)
+    wf = plant.wheel_forces()
+    fz, fxr = wf["fz"], wf["fx_request"]
+    assert fz[0] < fz[1] and fz[2] < fz[3]  # left (inner) wheels unloaded
+    assert fxr[0] / fxr[1] == pytest.approx(fz[0] / fz[1], rel=1e-9)
+    assert fxr[2] / fxr[3] == pytest.approx(fz[2] / fz[3], rel=1e-9)
+    front = (fxr[0] + fxr[1]) / (sum(fxr))
+    assert front == pytest.approx(p.brake_front_share, rel=1e-9)
+    # The car stays stable: a small steer under hard braking does not spin it.
+    assert abs(plant.measure().sideslip) < 0.05

@@ -1,0 +1,63 @@
+"""Each controller closes the loop on both plants; the high-speed offset test."""
+
+import numpy as np
+import pytest
+
+from path_tracking_mpc.config import load_scenario_params
+from path_tracking_mpc.controller import MODES
+from path_tracking_mpc.metrics import fig4_metrics, table3_metrics
+from path_tracking_mpc.runner import run_closed_loop
+
+# 400 m of the racing road with two corners and a curvature reversal, normal driving.
+SHORT = {"scenario.window": [2600.0, 3000.0]}
+
+
+@pytest.mark.parametrize("plant", ["bicycle", "double_track"])
+@pytest.mark.parametrize("mode", MODES)
+def test_controller_tracks_short_track(plant, mode):
+    params = load_scenario_params("normal", SHORT)
+    result = run_closed_loop(params, mode=mode, plant_model=plant)
+    m = table3_metrics(result.trace, result.qp_status_counts)
+    assert m["completed"], m
+    assert result.trace.station[-1] >= 400.0
+    # Normal driving (a_c = 5): every controller stays within half a metre; y2/y3 within 0.25 m.
+    assert m["max_dev_m"] < (0.6 if mode == "original" else 0.25), m
+    assert m["qp_status_counts"].get("solved", 0) >= 0.99 * len(result.commands)
+    # The speed loop follows the profile.
+    ref = np.array([c.speed_reference for c in result.commands])
+    assert np.mean(np.abs(ref - result.trace.speed[:len(ref)])) < 1.0
+
+
+def test_switched_uses_both_tracking_errors_when_transient():
+    params = load_scenario_params("aggressive", {"scenario.window": [2750.0, 3000.0]})
+    result = run_closed_loop(params, mode="switched")
+    used = {c.tracking_error for c in result.commands}
+    assert used == {"beta", "beta_ss"}
+    for cond, cmd in zip(result.conditions, result.commands):
+        assert cmd.tracking_error == ("beta_ss" if cond.alpha >= 0.5 else "beta")
+
+
+def test_offset_at_30_mps_dies_out_without_yaw_oscillation():
+    params = load_scenario_params("circle", {
+        "scenario.track_file": "tracks/straight.csv", "scenario.max_speed": 30.0,
+        "scenario.initial_speed": 30.0, "scenario.duration": 10.0})
+    for mode in ("beta", "switched"):
+        result = run_closed_loop(params, mode=mode, plant_model="double_track")
+        tr = result.trace
+        assert tr.end_reason == "completed"
+        assert abs(tr.lateral_error[0]) == pytest.approx(0.5, abs=1e-6)
+        late = tr.time > 6.0
+        assert np.max(np.abs(tr.lateral_error[late])) < 0.02
+        # Yaw-rate envelope shrinks: the last 4 s are far calmer than the first 2 s.
+        early = tr.time < 2.0
+        assert np.max(np.abs(tr.yaw_rate[late])) < 0.1 * np.max(np.abs(tr.yaw_rate[early]))
+
+
+def test_original_keeps_a_static_error_on_the_circle():
+    """Section III-B: y1 drives dpsi (not dphi) to zero, so e cannot vanish when beta != 0."""
+    params = load_scenario_params("circle")
+    m1 = fig4_metrics(run_closed_loop(params, mode="original", plant_model="bicycle").trace)
+    m2 = fig4_metrics(run_closed_loop(params, mode="beta", plant_model="bicycle").trace)
+    assert m1["completed"] and m2["completed"]
+    assert m1["steady_state_error_m"] > 0.2
+    assert m2["steady_state_error_m"] < 0.02
