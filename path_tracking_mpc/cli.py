@@ -88,6 +88,17 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--workers", type=int, default=2)
     demo.set_defaults(func=cmd_demo)
 
+    la = sub.add_parser("launch", help="one scenario on the ROS 2 stack (one process per node), scored "
+                                       "from its bag")
+    from .launcher import add_arguments as _launch_arguments
+
+    _launch_arguments(la)
+    la.set_defaults(func=cmd_launch)
+
+    bench = sub.add_parser("bench", help="speed and memory figures of the core")
+    bench.add_argument("--json", default=None, help="also write the figures as JSON")
+    bench.set_defaults(func=lambda a: __import__("path_tracking_mpc.bench", fromlist=["main"]).main(a.json))
+
     args = parser.parse_args(argv)
     try:
         return args.func(args)
@@ -104,6 +115,12 @@ def cmd_demo(args) -> int:
     ns = argparse.Namespace(name="table3", out=str(out), track=None, window=None, plant=None,
                             workers=args.workers)
     return cmd_experiment(ns)
+
+
+def cmd_launch(args) -> int:
+    from .launcher import run_cli
+
+    return run_cli(args)
 
 
 if __name__ == "__main__":

@@ -7,6 +7,8 @@ process pool (2 workers on the 2-core target machine).
 from __future__ import annotations
 
 import json
+import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,7 +78,10 @@ def run_jobs(jobs: list[tuple], workers: int = 2, progress: Callable[[RunSummary
             if progress:
                 progress(r)
         return out
-    with ProcessPoolExecutor(max_workers=workers) as ex:
+    # One BLAS thread per worker: the matrices are tiny and extra threads only contend for 2 cores.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex:
         futs = [ex.submit(_run_job, j) for j in jobs]
         for f in futs:
             r = f.result()

@@ -1,0 +1,67 @@
+"""ptmpc experiment: outputs, schema and errors (exit code 2 naming the key or line)."""
+
+import json
+import subprocess
+import sys
+
+from path_tracking_mpc.controller import MODES
+
+
+def ptmpc(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", *args], capture_output=True,
+                          text=True, **kw)
+
+
+def test_fig4_writes_metrics_and_figure(tmp_path):
+    res = ptmpc("experiment", "fig4", "--out", str(tmp_path), "--plant", "bicycle")
+    assert res.returncode == 0, res.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(m) == set(MODES)
+    for mode in MODES:
+        assert {"overshoot_m", "steady_state_error_m", "yaw_rate_overshoot_radps", "completed"} <= set(m[mode])
+        assert m[mode]["completed"] is True
+    assert (tmp_path / "fig4.png").stat().st_size > 10_000
+    assert "| original |" in res.stdout
+
+
+def test_table3_on_a_custom_track_and_window(tmp_path):
+    track = tmp_path / "t.csv"
+    track.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
+                     "0,50,0,0,0\n1,60,50,0,0.02\n2,60,110,0.02,0.02\n3,60,170,0.02,-0.01\n4,80,230,-0.01,0\n")
+    res = ptmpc("experiment", "table3", "--out", str(tmp_path / "o"), "--track", str(track),
+                "--window", "0", "300", "--workers", "1")
+    assert res.returncode == 0, res.stderr
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert set(m) == {"normal", "aggressive"}
+    for sc in m.values():
+        assert set(sc) == set(MODES)
+        for r in sc.values():
+            assert {"max_dev_m", "rms_dev_m", "std_yaw_rate_radps", "completed"} <= set(r)
+            assert r["rms_dev_m"] <= r["max_dev_m"]
+    table = (tmp_path / "o" / "table3.md").read_text()
+    assert table.count("\n") == 2 + 8
+    for name in ("normal_track.png", "normal_deviation.png", "aggressive_classifier.png"):
+        assert (tmp_path / "o" / name).is_file()
+
+
+def test_bad_track_file_names_the_line(tmp_path):
+    track = tmp_path / "bad.csv"
+    track.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n0,50,0,0,0\n1,abc,50,0,0\n")
+    res = ptmpc("experiment", "table3", "--out", str(tmp_path / "o"), "--track", str(track))
+    assert res.returncode == 2
+    assert "bad.csv" in res.stderr and "line 3" in res.stderr
+    assert "Traceback" not in res.stderr
+
+
+def test_bad_config_names_the_key(tmp_path, monkeypatch):
+    import shutil
+    from path_tracking_mpc.config import default_config_dir
+
+    cfg = tmp_path / "config"
+    shutil.copytree(default_config_dir(), cfg)
+    text = (cfg / "controller.yaml").read_text().replace("weight_lateral: 5.0", "weight_lateral: -5.0")
+    (cfg / "controller.yaml").write_text(text)
+    env = dict(__import__("os").environ, PTMPC_CONFIG_DIR=str(cfg))
+    res = ptmpc("experiment", "fig4", "--out", str(tmp_path / "o"), env=env)
+    assert res.returncode == 2
+    assert "mpc.weight_lateral" in res.stderr
