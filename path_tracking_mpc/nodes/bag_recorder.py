@@ -48,6 +48,7 @@ from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -165,7 +166,10 @@ class BagRecorder(Node):
         self._errors = 0
 
         period = float(self.get_parameter("discovery_period").value)
-        self._timer = self.create_timer(period if period > 0 else 0.5, self._discover)
+        # Steady clock: with use_sim_time a sim-time timer would wait for /clock, which the
+        # plant only publishes once everybody (the recorder too) is subscribed.
+        self._timer = self.create_timer(period if period > 0 else 0.5, self._discover,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         what = "all topics" if self._record_all else ", ".join(sorted(self._wanted))
         self.get_logger().info(f"recording {what} to {path}")
         self._discover()

@@ -1,0 +1,150 @@
+"""Metrics of a ROS run computed from its bag, in the schema of the in-process experiments.
+
+:func:`measurements_from_bag` rebuilds one :class:`~path_tracking_mpc.measurement.Measurement`
+per stamp from /vehicle/odometry + /vehicle/imu + /vehicle/steering (the first message of each
+stamp: lockstep resends repeat a stamp with identical content). :func:`run_metrics_from_bag`
+cuts them with the scenario's end rule (:func:`~path_tracking_mpc.metrics.trace_from_measurements`)
+and computes :func:`~path_tracking_mpc.metrics.fig4_metrics` for the ``circle`` scenario, else
+:func:`~path_tracking_mpc.metrics.table3_metrics` plus the solve times. The QP status counts come
+from /control/diagnostics, counting one status per answered stamp before the end step (the
+in-process runner does not answer the measurement that ends the run).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import ros_io
+from .measurement import Measurement
+
+FIG4_SCENARIOS = ("circle",)
+#: metadata.yaml custom_data key holding the run's merged parameter file
+PARAMS_KEY = "path_tracking_mpc/params.yaml"
+
+
+def store_params_in_bag(bag_dir, params_text: str) -> bool:
+    """Put the run's parameter file into the bag's ``metadata.yaml`` ``custom_data`` (after the
+    recorder closed it). Returns False when the bag has no metadata.yaml."""
+    from .bag.reader import read_metadata
+    from .bag.writer import write_metadata_yaml
+
+    info = read_metadata(bag_dir)
+    if info is None:
+        return False
+    custom = dict(info.get("custom_data") or {})
+    custom[PARAMS_KEY] = params_text
+    info["custom_data"] = custom
+    write_metadata_yaml(bag_dir, info)
+    return True
+
+
+def params_from_bag(bag_dir) -> dict:
+    """The parameters of a run: ``custom_data`` of the bag, else ``params.yaml`` beside it."""
+    import tempfile
+
+    from .bag.reader import read_metadata
+    from .config import ConfigError, load_params
+
+    text = ((read_metadata(bag_dir) or {}).get("custom_data") or {}).get(PARAMS_KEY)
+    if text is None:
+        beside = Path(bag_dir).parent / "params.yaml"
+        if not beside.is_file():
+            raise ConfigError(f"{bag_dir}: no parameters in the bag metadata and no {beside}")
+        return load_params([beside])
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "params.yaml"
+        f.write_text(text)
+        return load_params([f])
+
+
+def _by_stamp(bag_dir, topic: str) -> dict[int, Any]:
+    """First message of each header stamp on ``topic``."""
+    from .bag.reader import BagReader
+
+    out: dict[int, Any] = {}
+    reader = BagReader(bag_dir)
+    if topic not in reader.topics():
+        return out
+    for _, _, _, msg in reader.messages([topic]):
+        out.setdefault(ros_io.header_stamp_ns(msg), msg)
+    return out
+
+
+def topic_counts(bag_dir) -> dict[str, int]:
+    """Messages per topic in the bag (from the MCAP summary)."""
+    from .bag.reader import BagReader
+
+    return {name: info.count for name, info in sorted(BagReader(bag_dir).topics().items())}
+
+
+def measurements_from_bag(bag_dir) -> list[Measurement]:
+    """One Measurement per stamp that has odometry, imu and steering, in stamp order."""
+    odom = _by_stamp(bag_dir, ros_io.TOPIC_ODOMETRY)
+    imu = _by_stamp(bag_dir, ros_io.TOPIC_IMU)
+    steer = _by_stamp(bag_dir, ros_io.TOPIC_STEERING)
+    stamps = sorted(set(odom) & set(imu) & set(steer))
+    return [ros_io.measurement_from_msgs(odom[s], imu[s], steer[s]) for s in stamps]
+
+
+def diagnostics_from_bag(bag_dir) -> dict[int, dict[str, str]]:
+    """stamp -> key/values of the ``mpc_controller`` status (first message per stamp)."""
+    out = {}
+    for stamp, msg in _by_stamp(bag_dir, ros_io.TOPIC_DIAGNOSTICS).items():
+        values = ros_io.diagnostics_values(msg)
+        if values is not None:
+            out[stamp] = values
+    return out
+
+
+def _load_params(bag_dir, params) -> dict:
+    from .config import load_params
+
+    if params is None:
+        return params_from_bag(bag_dir)
+    if isinstance(params, Mapping):
+        return dict(params)
+    return load_params([Path(params)])
+
+
+def run_metrics_from_bag(bag_dir, params=None, scenario=None) -> dict:
+    """The metrics dict of one run. ``params``: the flat dict, a params.yaml path, or None (the
+    parameters stored with the bag, see :func:`params_from_bag`)."""
+    from .metrics import fig4_metrics, table3_metrics, trace_from_measurements
+    from .scenario import Scenario
+
+    params = _load_params(bag_dir, params)
+    scenario = scenario or Scenario.from_params(params)
+    ms = measurements_from_bag(bag_dir)
+    if not ms:
+        raise ValueError(f"{bag_dir}: no complete measurement (odometry + imu + steering) in the bag")
+    trace = trace_from_measurements(ms, scenario)
+    n = len(trace.time)
+    answered = [m.stamp_ns for m in ms[:n - 1 if trace.end_reason != "incomplete" else n]]
+    diags = diagnostics_from_bag(bag_dir)
+    counts = Counter(diags[s]["qp_status"] for s in answered if s in diags)
+    missing = sum(1 for s in answered if s not in diags)
+    if missing:
+        counts["missing_diagnostics"] = missing
+    if scenario.params.name in FIG4_SCENARIOS:
+        return fig4_metrics(trace, qp_status_counts=dict(counts))
+    out = table3_metrics(trace, dict(counts))
+    times = np.array([float(diags[s]["solve_time_ms"]) for s in answered if s in diags])
+    out["solve_time_mean_ms"] = float(times.mean()) if times.size else float("nan")
+    out["solve_time_max_ms"] = float(times.max()) if times.size else float("nan")
+    return out
+
+
+def in_process_metrics(result) -> dict:
+    """The same dict for an in-process :class:`~path_tracking_mpc.runner.RunResult`."""
+    if result.scenario in FIG4_SCENARIOS:
+        return result.fig4_metrics()
+    out = result.table3_metrics()
+    times = np.array(result.solve_times) * 1e3 if result.solve_times else np.full(1, np.nan)
+    out["solve_time_mean_ms"] = float(times.mean())
+    out["solve_time_max_ms"] = float(times.max())
+    return out

@@ -1,0 +1,547 @@
+"""``ptmpc launch``: run one scenario on the DDS stack, one OS process per node, and score it.
+
+There is no ``ros2 launch`` here (no ``launch`` package on PyPI wheels), so this module is the
+launcher. For ``ptmpc launch --scenario S --controller C [--plant P] [--track F --window S0 S1]
+[--realtime] --out DIR [--timeout T]`` it
+
+1. resolves the parameters (:func:`~path_tracking_mpc.config.load_scenario_params` + the
+   controller/plant/track overrides, ``scenario.track_file`` made absolute) and writes ONE merged
+   parameter file ``DIR/params.yaml`` that every node reads;
+2. picks a free ROS_DOMAIN_ID in 1..101 (:func:`pick_domain_id`: starting at ``pid % 101``, the
+   first domain whose lock file ``$TMPDIR/ptmpc_domain_<id>.lock`` it can ``flock`` and whose
+   first Fast DDS participant ports ``7410 + 250 id + 2 i`` (i < 10) are free), and sets
+   ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` for the children, so parallel runs never talk to
+   each other (``--domain-id`` forces one);
+3. starts each node exactly as ``ros2 run`` would - ``python -m <module> --ros-args --params-file
+   DIR/params.yaml -p use_sim_time:=true -r __node:=<name>`` - plus the ``bag_recorder``
+   (DIR/bag, every topic of :data:`~path_tracking_mpc.ros_io.TOPIC_TYPES`); stdout and stderr of
+   each go to ``DIR/logs/<node>.log``;
+4. waits until the graph is connected (the recorder subscribed to every topic, classifier and
+   controller to the sensor and planning topics, the plant to the command, /plant/start ready)
+   and calls ``/plant/start``; the nodes' ``min_subscribers`` make sure no publisher sends
+   before the recorder (and the other readers) matched;
+5. shows progress (time or station, from /control/diagnostics) until /plant/status says
+   ``finished:<reason>`` or ``--timeout`` wall seconds pass; stops every process (SIGINT, then
+   SIGTERM and SIGKILL after a grace period);
+6. writes ``DIR/metrics.json`` computed FROM THE BAG (:mod:`path_tracking_mpc.analysis`) in the
+   schema of the in-process experiment for one run, and ``DIR/run.json`` (timings, domain, topic
+   counts).
+
+Exit status: 0 completed, 1 incomplete run (timeout, deviation) or a node process died (its name
+and the last lines of its log are printed), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from . import ros_io
+from .config import (
+    ConfigError,
+    load_scenario_params,
+    resolve_track_file,
+    to_param_file_text,
+)
+
+DOMAIN_RANGE = (1, 101)
+GRACE_SECONDS = 10.0
+
+#: (node name, module) in start order; the recorder first so it is up early
+NODES = (
+    ("bag_recorder", "path_tracking_mpc.nodes.bag_recorder"),
+    ("path_publisher", "path_tracking_mpc.nodes.path_publisher"),
+    ("condition_classifier", "path_tracking_mpc.nodes.condition_classifier"),
+    ("mpc_controller", "path_tracking_mpc.nodes.mpc_controller"),
+    ("plant_simulator", "sim_plant.plant_node"),
+)
+
+
+class LaunchError(RuntimeError):
+    """The run could not be carried out (a node died, the graph never connected)."""
+
+
+# --- parameters --------------------------------------------------------------------------------
+
+def resolve_params(scenario: str, controller: str | None = None, plant: str | None = None,
+                   track: str | None = None, window: tuple[float, float] | None = None,
+                   overrides: Mapping[str, Any] | None = None) -> dict:
+    """The merged, validated parameters of one run (track file made absolute)."""
+    from .experiments import track_overrides
+
+    o: dict[str, Any] = dict(track_overrides(track, window))
+    if controller is not None:
+        o["mpc.mode"] = controller
+    if plant is not None:
+        o["plant.model"] = plant
+    o.update(overrides or {})
+    params = load_scenario_params(scenario, o)
+    params["scenario.track_file"] = str(resolve_track_file(params))
+    return params
+
+
+def write_params_file(params: Mapping[str, Any], path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("# Merged parameters of one ptmpc launch run (every node reads this file).\n"
+                    + to_param_file_text(params))
+    return path
+
+
+# --- domain ids ----------------------------------------------------------------------------------
+
+def _ports_free(domain: int, participants: int = 10) -> bool:
+    for i in range(participants):
+        port = 7410 + 250 * domain + 2 * i
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("0.0.0.0", port))
+            except OSError:
+                return False
+    return True
+
+
+class DomainLease:
+    """A ROS domain id held (via ``flock``) until :meth:`release`."""
+
+    def __init__(self, domain_id: int, lock_file=None):
+        self.domain_id = domain_id
+        self._lock = lock_file
+
+    def release(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+
+def pick_domain_id(lo: int = DOMAIN_RANGE[0], hi: int = DOMAIN_RANGE[1]) -> DomainLease:
+    """A domain id in [lo, hi] no other ptmpc run holds and no DDS participant uses."""
+    import fcntl
+
+    n = hi - lo + 1
+    start = os.getpid() % n
+    for i in range(n):
+        d = lo + (start + i) % n
+        f = open(Path(tempfile.gettempdir()) / f"ptmpc_domain_{d}.lock", "w")  # noqa: SIM115 - held
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        if not _ports_free(d):
+            f.close()
+            continue
+        return DomainLease(d, f)
+    raise LaunchError(f"no free ROS domain id in {lo}..{hi}")
+
+
+def child_env(domain_id: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONUNBUFFERED"] = "1"
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    root = str(Path(__file__).resolve().parents[1])
+    if (Path(root) / "sim_plant").is_dir():  # running from a source tree
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def node_command(module: str, name: str, params_file, extra: list[str] = ()) -> list[str]:
+    """``python -m module --ros-args --params-file F -p use_sim_time:=true -r __node:=name ...``
+    (``params_file``: a path, a list of paths - later files win - or None)."""
+    cmd = [sys.executable, "-m", module, "--ros-args"]
+    if params_file is None:
+        files = []
+    elif isinstance(params_file, (list, tuple)):
+        files = list(params_file)
+    else:
+        files = [params_file]
+    for f in files:
+        cmd += ["--params-file", str(f)]
+    cmd += ["-p", "use_sim_time:=true", "-r", f"__node:={name}"]
+    for item in extra:
+        cmd += ["-p", item]
+    return cmd
+
+
+# --- processes -----------------------------------------------------------------------------------
+
+@dataclass
+class Child:
+    name: str
+    cmd: list[str]
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    _log: Any = None
+
+    def start(self, env: Mapping[str, str], cwd: Path) -> None:
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 - open for the child's lifetime
+        self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=dict(env), cwd=str(cwd),
+                                     start_new_session=True)
+
+    def poll(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    def tail(self, lines: int = 15) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace")
+        except OSError:
+            return ""
+        return "\n".join(text.rstrip().splitlines()[-lines:])
+
+    def close_log(self) -> None:
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+
+def stop_children(children: list[Child], grace: float = GRACE_SECONDS) -> dict[str, int | None]:
+    """SIGINT everyone, then SIGTERM, then SIGKILL; returns the exit codes."""
+    alive = [c for c in children if c.poll() is None]
+    for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        for c in alive:
+            try:
+                c.proc.send_signal(sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + wait
+        while alive and time.monotonic() < deadline:
+            alive = [c for c in alive if c.poll() is None]
+            time.sleep(0.05)
+        if not alive:
+            break
+    for c in children:
+        c.close_log()
+    return {c.name: c.poll() for c in children}
+
+
+# --- the run -------------------------------------------------------------------------------------
+
+@dataclass
+class LaunchOptions:
+    scenario: str = "circle"
+    controller: str | None = None
+    plant: str | None = None
+    track: str | None = None
+    window: tuple[float, float] | None = None
+    realtime: bool = False
+    out: Path = Path("runs/launch")
+    timeout: float | None = None          # wall seconds for the run (after start)
+    startup_timeout: float = 120.0        # wall seconds for the graph to connect
+    overrides: dict = field(default_factory=dict)
+    domain_id: int | None = None
+    progress: bool = True
+
+
+@dataclass
+class LaunchResult:
+    exit_code: int
+    status: str
+    metrics: dict | None
+    run: dict
+    failed_node: str | None = None
+
+
+def _recorder_topics() -> str:
+    items = ", ".join(f"'{name}:{t}'" for name, t in ros_io.TOPIC_TYPES.items())
+    return f"topics:=[{items}]"
+
+
+def _expected_subscriptions(mode: str) -> dict[str, list[str]]:
+    sensors = [ros_io.TOPIC_ODOMETRY, ros_io.TOPIC_IMU, ros_io.TOPIC_STEERING]
+    ctrl = sensors + [ros_io.TOPIC_TRACK, ros_io.TOPIC_SPEED_PROFILE]
+    if mode == "switched":
+        ctrl.append(ros_io.TOPIC_CONDITION)
+    return {
+        "bag_recorder": list(ros_io.TOPIC_TYPES),
+        "condition_classifier": sensors + [ros_io.TOPIC_TRACK],
+        "mpc_controller": ctrl,
+        "plant_simulator": [ros_io.TOPIC_COMMAND],
+    }
+
+
+class _Progress:
+    def __init__(self, total: float, unit: str, enabled: bool):
+        self.bar = None
+        self.value = 0.0
+        if enabled:
+            try:
+                from tqdm import tqdm
+
+                self.bar = tqdm(total=round(total, 2), unit=unit, file=sys.stderr, disable=None,
+                                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} {unit} [{elapsed}<{remaining}]")
+            except ImportError:  # pragma: no cover
+                self.bar = None
+
+    def update(self, value: float) -> None:
+        if self.bar is not None and value > self.value:
+            self.bar.update(value - self.value)
+        self.value = max(self.value, value)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def launch(opts: LaunchOptions) -> LaunchResult:
+    """Run one scenario on the ROS stack (see the module docstring)."""
+    from .scenario import Scenario
+
+    out = Path(opts.out).resolve()
+    bag_dir = out / "bag"
+    if bag_dir.exists() and any(bag_dir.iterdir()):
+        raise ConfigError(f"{bag_dir} already holds a bag; use a new --out directory")
+    params = resolve_params(opts.scenario, opts.controller, opts.plant, opts.track, opts.window,
+                            opts.overrides)
+    scenario = Scenario.from_params(params)
+    params_file = write_params_file(params, out / "params.yaml")
+    (out / "logs").mkdir(parents=True, exist_ok=True)
+    mode = params["mpc.mode"]
+    sim_total = scenario.params.duration if scenario.params.duration > 0 else scenario.track.length
+    timeout = opts.timeout if opts.timeout is not None else 120.0 + 20.0 * scenario.time_limit()
+
+    lease = DomainLease(opts.domain_id) if opts.domain_id is not None else pick_domain_id()
+    env = child_env(lease.domain_id)
+    extra = {
+        "bag_recorder": [f"output_dir:={bag_dir}", _recorder_topics()],
+        "path_publisher": [],
+        "condition_classifier": [f"min_subscribers:={2 if mode == 'switched' else 1}"],
+        "mpc_controller": ["min_subscribers:=2"],
+        "plant_simulator": ["autostart:=false", "min_subscribers:=3",
+                            f"lockstep:={'false' if opts.realtime else 'true'}"],
+    }
+    children = [Child(name, node_command(module, name, params_file, extra[name]),
+                      out / "logs" / f"{name}.log") for name, module in NODES]
+    run: dict[str, Any] = {"scenario": opts.scenario, "controller": mode, "plant": params["plant.model"],
+                           "lockstep": not opts.realtime, "domain_id": lease.domain_id,
+                           "params_file": str(params_file), "bag": str(bag_dir),
+                           "commands": {c.name: c.cmd for c in children}}
+    status = "not started"
+    failed = None
+    t0 = time.perf_counter()
+    try:
+        for c in children:
+            c.start(env, out)
+        status, failed, t_run, sim_end = _supervise(children, lease.domain_id, mode, timeout, opts, sim_total,
+                                                           scenario.params.duration > 0)
+    finally:
+        codes = stop_children(children)
+        lease.release()
+    run["exit_codes"] = codes
+    run["status"] = status
+    run["wall_time_s"] = time.perf_counter() - t0
+    if failed is not None:
+        run["failed_node"] = failed
+        (out / "run.json").write_text(json.dumps(run, indent=2))
+        return LaunchResult(1, status, None, run, failed)
+    run["run_wall_time_s"] = t_run
+    run["sim_time_s"] = sim_end
+    run["wall_s_per_sim_s"] = t_run / sim_end if sim_end else None
+    from . import analysis
+
+    metrics = None
+    try:
+        analysis.store_params_in_bag(bag_dir, params_file.read_text())
+        metrics = analysis.run_metrics_from_bag(bag_dir, params, scenario)
+        run["topic_counts"] = analysis.topic_counts(bag_dir)
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    except (OSError, ValueError) as exc:
+        run["analysis_error"] = str(exc)
+    (out / "run.json").write_text(json.dumps(run, indent=2))
+    ok = metrics is not None and bool(metrics.get("completed")) and status.startswith(ros_io.STATUS_FINISHED)
+    return LaunchResult(0 if ok else 1, status, metrics, run)
+
+
+def _dead(children: list[Child]) -> Child | None:
+    for c in children:
+        if c.poll() is not None:
+            return c
+    return None
+
+
+def _supervise(children, domain_id: int, mode: str, timeout: float, opts: LaunchOptions, sim_total: float,
+               timed: bool):
+    """Graph wait, start, progress, end. Returns (status, failed node, run wall time, sim end)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("ptmpc_launcher", context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    state = {"status": "", "t": 0.0, "s": 0.0}
+
+    def on_status(msg):
+        state["status"] = msg.data
+
+    def on_diag(msg):
+        values = ros_io.diagnostics_values(msg)
+        state["t"] = ros_io.header_stamp_ns(msg) / 1e9
+        if values is not None:
+            try:
+                state["s"] = float(values["station"])
+            except (KeyError, ValueError):
+                pass
+
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    sub_status = node.create_subscription(String, ros_io.TOPIC_STATUS, on_status, ros_io.latched_qos())
+    sub_diag = node.create_subscription(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS, on_diag,
+                                        QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    client = node.create_client(Trigger, ros_io.SERVICE_START)
+    expected = _expected_subscriptions(mode)
+    progress = None
+    try:
+        # --- 1. graph connected ------------------------------------------------------------------
+        deadline = time.monotonic() + opts.startup_timeout
+        missing: list[str] = ["everything"]
+        last_check = 0.0
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            dead = _dead(children)
+            if dead is not None:
+                return _died(dead)
+            if time.monotonic() - last_check < 0.2:
+                continue
+            last_check = time.monotonic()
+            missing = _missing_connections(node, expected)
+            if sub_status.get_publisher_count() < 1:
+                missing.append(f"ptmpc_launcher <- {ros_io.TOPIC_STATUS}")
+            if sub_diag.get_publisher_count() < 1:
+                missing.append(f"ptmpc_launcher <- {ros_io.TOPIC_DIAGNOSTICS}")
+            if not client.service_is_ready():
+                missing.append(f"service {ros_io.SERVICE_START}")
+            if not missing:
+                break
+            if time.monotonic() > deadline:
+                raise LaunchError("the ROS graph did not connect within "
+                                  f"{opts.startup_timeout:.0f} s; missing: " + "; ".join(missing))
+        # --- 2. start -----------------------------------------------------------------------------
+        future = client.call_async(Trigger.Request())
+        deadline = time.monotonic() + 30.0
+        while not future.done():
+            executor.spin_once(timeout_sec=0.05)
+            dead = _dead(children)
+            if dead is not None:
+                return _died(dead)
+            if time.monotonic() > deadline:
+                raise LaunchError(f"{ros_io.SERVICE_START} did not answer within 30 s")
+        if not future.result().success:
+            raise LaunchError(f"{ros_io.SERVICE_START} refused: {future.result().message}")
+        t_start = time.perf_counter()
+        unit = "s" if timed else "m"
+        progress = _Progress(sim_total, unit, opts.progress)
+        # --- 3. run -------------------------------------------------------------------------------
+        deadline = time.monotonic() + timeout
+        while not state["status"].startswith(ros_io.STATUS_FINISHED):
+            executor.spin_once(timeout_sec=0.05)
+            dead = _dead(children)
+            if dead is not None:
+                return _died(dead)
+            progress.update(state["t"] if unit == "s" else state["s"])
+            if time.monotonic() > deadline:
+                state["status"] = f"timeout after {timeout:.0f} s wall"
+                break
+        t_run = time.perf_counter() - t_start
+        # Let the recorder take the last messages before everybody is stopped.
+        settle = time.monotonic() + 1.0
+        while time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.05)
+        dead = _dead(children)
+        if dead is not None:
+            return _died(dead)
+        return state["status"], None, t_run, state["t"]
+    finally:
+        if progress is not None:
+            progress.close()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def _died(child: Child):
+    code = child.poll()
+    return f"node '{child.name}' died with exit code {code}", child.name, 0.0, 0.0
+
+
+def _missing_connections(node, expected: Mapping[str, list[str]]) -> list[str]:
+    missing = []
+    for topic in sorted({t for topics in expected.values() for t in topics}):
+        subs = {i.node_name for i in node.get_subscriptions_info_by_topic(topic)}
+        for name, topics in expected.items():
+            if topic in topics and name not in subs:
+                missing.append(f"{name} <- {topic}")
+    return missing
+
+
+# --- CLI ---------------------------------------------------------------------------------------
+
+def add_arguments(p) -> None:
+    from .controller import MODES
+
+    p.add_argument("--scenario", default="circle", help="circle | normal | aggressive (config/scenarios)")
+    p.add_argument("--controller", choices=list(MODES), help="mpc.mode (default: the params file's)")
+    p.add_argument("--plant", choices=["bicycle", "double_track"])
+    p.add_argument("--track", help="clothoid table CSV (default: the scenario's)")
+    p.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
+    p.add_argument("--realtime", action="store_true", help="real-time plant instead of lockstep")
+    p.add_argument("--out", required=True, help="run directory (params.yaml, logs/, bag/, metrics.json)")
+    p.add_argument("--timeout", type=float, help="wall seconds for the run (default 120 + 20 x time limit)")
+    p.add_argument("--duration", type=float, help="override scenario.duration (s)")
+    p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID to use (default: a free one)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run_cli(args) -> int:
+    overrides = {}
+    if getattr(args, "duration", None) is not None:
+        overrides["scenario.duration"] = float(args.duration)
+    if args.track:
+        from .track import load_clothoid_table
+
+        load_clothoid_table(args.track)
+    opts = LaunchOptions(scenario=args.scenario, controller=args.controller, plant=args.plant,
+                         track=args.track,
+                         window=tuple(args.window) if args.window else None, realtime=args.realtime,
+                         out=Path(args.out), timeout=args.timeout, overrides=overrides,
+                         domain_id=args.domain_id, progress=not args.no_progress)
+    try:
+        res = launch(opts)
+    except LaunchError as exc:
+        print(f"ptmpc launch: error: {exc}", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    if res.failed_node is not None:
+        log = out / "logs" / f"{res.failed_node}.log"
+        tail = "\n".join(log.read_text(errors="replace").rstrip().splitlines()[-15:]) if log.exists() else ""
+        print(f"ptmpc launch: error: {res.status}; last lines of {log}:\n{tail}", file=sys.stderr)
+        return 1
+    run = res.run
+    print(f"status: {res.status} (domain {run['domain_id']}, {run['run_wall_time_s']:.1f} s wall for "
+          f"{run['sim_time_s']:.2f} s simulated"
+          + (f", {run['wall_s_per_sim_s']:.2f} wall s per sim s)" if run.get('wall_s_per_sim_s') else ")"))
+    if res.metrics is not None:
+        print(json.dumps(res.metrics, indent=2))
+        print(f"wrote {out}/metrics.json, {out}/run.json, bag {out}/bag, logs {out}/logs")
+    else:
+        print(f"ptmpc launch: no metrics: {run.get('analysis_error')}", file=sys.stderr)
+    return res.exit_code

@@ -1,0 +1,216 @@
+"""``plant_simulator``: the simulated car as a ROS 2 node (publishes /clock and the sensors).
+
+Run: ``plant_simulator --ros-args --params-file params.yaml -p use_sim_time:=true`` (or
+``python -m sim_plant.plant_node ...``). Parameters: every ``vehicle.*``, ``plant.*`` and
+``scenario.*`` entry of the schema plus ``mpc.sample_time`` (see
+:mod:`path_tracking_mpc.ros_params`), and node-local ones:
+
+* ``lockstep`` (bool, true): wait for the command of measurement k before stepping to k + 1;
+  false: real time, a wall-clock timer every Ts applies the latest command (zero if none).
+* ``autostart`` (bool, true): start by itself once the odometry publisher has
+  ``min_subscribers`` matched readers; false: wait for the ``/plant/start`` service
+  (std_srvs/Trigger). Either way the first measurement waits until odometry, imu and steering
+  all have ``min_subscribers`` matched readers.
+* ``min_subscribers`` (int, 1), ``resend_period`` (s of wall time, 1.0): republish measurement k
+  when its command has not come within this time (lockstep).
+* ``config_dir``: where relative ``scenario.track_file`` paths resolve.
+
+Publishes /clock (rosgraph_msgs/Clock), /vehicle/odometry (nav_msgs/Odometry, map -> base_link),
+/vehicle/imu (sensor_msgs/Imu), /vehicle/steering (sensor_msgs/JointState) and /plant/status
+(std_msgs/String, latched: ``running``, then ``finished:<end_reason>``); subscribes
+/control/command (sensor_msgs/JointState). The topic table and the lockstep protocol are in
+:mod:`path_tracking_mpc.ros_io`.
+
+The start state and the end rule come from :class:`~path_tracking_mpc.scenario.Scenario`; the end
+rule is applied to every published measurement with the same ``s_hint`` chaining as
+:func:`path_tracking_mpc.runner.run_closed_loop`. After the end rule fires the node stops stepping
+and keeps spinning until it is shut down.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from rclpy.node import Node
+
+from path_tracking_mpc import ros_io
+from path_tracking_mpc.config import ConfigError
+from path_tracking_mpc.measurement import as_transmitted
+from path_tracking_mpc.ros_params import (
+    NODE_PREFIXES,
+    declare_core_parameters,
+    declare_local,
+)
+
+NODE_NAME = "plant_simulator"
+
+WAITING, STARTING, RUNNING, FINISHED = "waiting", "starting", "running", "finished"
+
+
+class PlantNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.state = WAITING
+        self.published = 0        # measurement publications (resends included)
+        self.resends = 0
+        self.steps = 0
+
+    def setup(self) -> None:
+        from nav_msgs.msg import Odometry
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import Imu, JointState
+        from std_msgs.msg import String
+        from std_srvs.srv import Trigger
+
+        from path_tracking_mpc.runner import make_plant_for
+        from path_tracking_mpc.scenario import Scenario
+
+        prefixes, extra = NODE_PREFIXES[NODE_NAME]
+        params = declare_core_parameters(self, prefixes, extra)
+        self.lockstep = bool(declare_local(self, "lockstep", True, "Wait for each command (lockstep)"))
+        self.autostart = bool(declare_local(self, "autostart", True,
+                                            "Start once min_subscribers readers are matched"))
+        self.min_subscribers = int(declare_local(self, "min_subscribers", 1,
+                                                 "Matched readers needed on each sensor topic", 0, 1000))
+        self.resend_period = float(declare_local(self, "resend_period", 1.0,
+                                                 "Republish measurement k after this wall time (s)",
+                                                 0.01, 3600.0))
+        try:
+            self.scenario = Scenario.from_params(params)
+            self.plant = make_plant_for(params)
+        except (OSError, ValueError) as exc:
+            raise ConfigError(str(exc)) from exc
+        self.ts = float(params["mpc.sample_time"])
+        self.plant.reset(**self.scenario.initial_state())
+        self._hint = None
+        self._last_msgs = None
+        self._pending_stamp = None
+        self._latest_cmd = (0.0, 0.0)
+        self._held_cmd = (0.0, 0.0)
+        self._last_pub = ros_io.WallTimer()
+
+        qos, latched = ros_io.data_qos(), ros_io.latched_qos()
+        self.pub_clock = self.create_publisher(Clock, ros_io.TOPIC_CLOCK, ros_io.clock_qos())
+        self.pub_odom = self.create_publisher(Odometry, ros_io.TOPIC_ODOMETRY, qos)
+        self.pub_imu = self.create_publisher(Imu, ros_io.TOPIC_IMU, qos)
+        self.pub_steer = self.create_publisher(JointState, ros_io.TOPIC_STEERING, qos)
+        self.pub_status = self.create_publisher(String, ros_io.TOPIC_STATUS, latched)
+        self._String = String
+        self.create_subscription(JointState, ros_io.TOPIC_COMMAND, self._on_command, qos)
+        self.create_service(Trigger, ros_io.SERVICE_START, self._on_start)
+        clock = ros_io.steady_clock()
+        self._poll = self.create_timer(0.02, self._on_poll, clock=clock)
+        self._rt_timer = None
+        if not self.lockstep:
+            self._rt_timer = self.create_timer(self.ts, self._on_realtime_tick, clock=clock, autostart=False)
+        sc = self.scenario.params
+        until = f"duration {sc.duration:.2f} s" if sc.duration > 0 else "to the end"
+        self.get_logger().info(
+            f"scenario '{sc.name}' ({self.scenario.track.length:.1f} m, {until}), plant "
+            f"{self.plant.__class__.__name__}, Ts={self.ts} s, "
+            f"{'lockstep' if self.lockstep else 'real time'}; "
+            + ("autostart" if self.autostart else f"waiting for {ros_io.SERVICE_START}"))
+
+    # --- start ---------------------------------------------------------------------------------
+
+    def _on_start(self, request, response):
+        if self.state == WAITING:
+            self.state = STARTING
+            response.success = True
+            response.message = "starting"
+            self._on_poll()
+        else:
+            response.success = self.state in (STARTING, RUNNING)
+            response.message = f"already {self.state}"
+        return response
+
+    def _subscribers_ready(self) -> bool:
+        n = self.min_subscribers
+        return all(p.get_subscription_count() >= n for p in (self.pub_odom, self.pub_imu, self.pub_steer))
+
+    def _on_poll(self) -> None:
+        if self.state == WAITING and self.autostart and self.pub_odom.get_subscription_count() >= \
+                self.min_subscribers:
+            self.state = STARTING
+        if self.state == STARTING and self._subscribers_ready():
+            self._begin()
+        elif self.state == RUNNING and self.lockstep and self._last_pub.elapsed() > self.resend_period:
+            self.resends += 1
+            self.get_logger().warning(
+                f"no command for t={self._pending_stamp / 1e9:.3f} s within {self.resend_period} s; "
+                f"resending the measurement ({self.resends} resends)", throttle_duration_sec=5.0)
+            self._publish(*self._last_msgs)
+
+    def _begin(self) -> None:
+        self.state = RUNNING
+        self.pub_status.publish(self._String(data=ros_io.STATUS_RUNNING))
+        self.get_logger().info("running")
+        self._measure_and_publish()
+        if self._rt_timer is not None and self.state == RUNNING:
+            self._rt_timer.reset()
+
+    # --- loop ----------------------------------------------------------------------------------
+
+    def _publish(self, clock, odom, imu, steer) -> None:
+        self.pub_clock.publish(clock)
+        self.pub_odom.publish(odom)
+        self.pub_imu.publish(imu)
+        self.pub_steer.publish(steer)
+        self.published += 1
+        self._last_pub.reset()
+
+    def _measure_and_publish(self) -> None:
+        raw = self.plant.measure()
+        msgs = (ros_io.clock_msg(raw.stamp_ns), *ros_io.measurement_to_msgs(raw))
+        self._last_msgs = msgs
+        self._pending_stamp = raw.stamp_ns
+        self._publish(*msgs)
+        m = as_transmitted(raw)  # what every subscriber rebuilds, as runner.py sees it
+        proj = self.scenario.track.project(m.x, m.y, s_hint=self._hint)
+        self._hint = proj.s
+        reason = self.scenario.end_reason(m.stamp_ns, proj.s, proj.lateral_error)
+        if reason is not None:
+            self._finish(reason, m.time, proj.s)
+
+    def _finish(self, reason: str, t: float, s: float) -> None:
+        self.state = FINISHED
+        if self._rt_timer is not None:
+            self._rt_timer.cancel()
+        self.pub_status.publish(self._String(data=f"{ros_io.STATUS_FINISHED}:{reason}"))
+        self.get_logger().info(f"finished: {reason} at t={t:.3f} s, s={s:.2f} m after {self.steps} steps "
+                               f"({self.published} measurement publications, {self.resends} resends)")
+
+    def _step(self, steering: float, acceleration: float) -> None:
+        self.plant.step(steering, acceleration, self.ts)
+        self.steps += 1
+        self._measure_and_publish()
+
+    def _on_command(self, msg) -> None:
+        try:
+            stamp, steering, accel, _ = ros_io.command_from_msg(msg)
+        except ValueError as exc:
+            self.get_logger().error(f"bad command message: {exc}", throttle_duration_sec=2.0)
+            return
+        if not ros_io.all_finite((steering, accel)):
+            self.get_logger().error(f"non-finite command at t={stamp / 1e9:.3f} s "
+                                    f"({steering}, {accel}); holding the last one", throttle_duration_sec=2.0)
+            steering, accel = self._held_cmd
+        self._latest_cmd = (steering, accel)
+        if self.state != RUNNING or not self.lockstep or stamp != self._pending_stamp:
+            return
+        self._held_cmd = (steering, accel)
+        self._step(steering, accel)
+
+    def _on_realtime_tick(self) -> None:
+        if self.state != RUNNING:
+            return
+        self._held_cmd = self._latest_cmd
+        self._step(*self._latest_cmd)
+
+
+def main(args=None) -> int:
+    return ros_io.run_node(PlantNode, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
