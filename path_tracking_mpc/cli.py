@@ -71,6 +71,11 @@ def cmd_experiment(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["replay"]:
+        from .nodes.replay import main as replay_main
+
+        return replay_main(argv[1:])
     parser = argparse.ArgumentParser(prog="ptmpc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -83,9 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--workers", type=int, default=2)
     ex.set_defaults(func=cmd_experiment)
 
-    demo = sub.add_parser("demo", help="the main job: Table 3 on the default plant")
-    demo.add_argument("--out", default=None)
-    demo.add_argument("--workers", type=int, default=2)
+    demo = sub.add_parser("demo", help="the main job: Table 3 on the ROS 2 stack, report from the bags")
+    demo.add_argument("--out", default=None, help="default runs/<timestamp>")
+    demo.add_argument("--workers", type=int, default=2, help="runs at a time")
+    demo.add_argument("--in-process", action="store_true", help="the in-process experiment instead")
     demo.set_defaults(func=cmd_demo)
 
     la = sub.add_parser("launch", help="one scenario on the ROS 2 stack (one process per node), scored "
@@ -94,6 +100,19 @@ def main(argv: list[str] | None = None) -> int:
 
     _launch_arguments(la)
     la.set_defaults(func=cmd_launch)
+
+    an = sub.add_parser("analyze", help="metrics.json and Fig. 10-13 figures of one bag")
+    an.add_argument("bag", help="bag directory (or a launcher run directory holding bag/)")
+    an.add_argument("--out", required=True)
+    an.set_defaults(func=cmd_analyze)
+
+    cmp_ = sub.add_parser("compare", help="Table 3 of several bags beside the paper's, overlay plots")
+    cmp_.add_argument("bags", nargs="+")
+    cmp_.add_argument("--out", required=True)
+    cmp_.set_defaults(func=cmd_compare)
+
+    # replay parses its own arguments (see path_tracking_mpc.nodes.replay)
+    sub.add_parser("replay", help="republish a bag on DDS with its QoS and /clock, as ros2 bag play")
 
     bench = sub.add_parser("bench", help="speed and memory figures of the core")
     bench.add_argument("--json", default=None, help="also write the figures as JSON")
@@ -112,9 +131,32 @@ def main(argv: list[str] | None = None) -> int:
 
 def cmd_demo(args) -> int:
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
-    ns = argparse.Namespace(name="table3", out=str(out), track=None, window=None, plant=None,
-                            workers=args.workers)
-    return cmd_experiment(ns)
+    if args.in_process:
+        ns = argparse.Namespace(name="table3", out=str(out), track=None, window=None, plant=None,
+                                workers=args.workers)
+        return cmd_experiment(ns)
+    from .demo import run_demo
+
+    return run_demo(out, parallel=args.workers)
+
+
+def cmd_analyze(args) -> int:
+    import json
+
+    from .report import analyze
+
+    metrics = analyze(args.bag, args.out)
+    print(json.dumps(metrics, indent=2))
+    print(f"wrote {args.out}/metrics.json and figures")
+    return 0 if metrics.get("completed") else 1
+
+
+def cmd_compare(args) -> int:
+    from .report import compare
+
+    print(compare(args.bags, args.out))
+    print(f"wrote {args.out}/table3.md, metrics.json and overlay figures")
+    return 0
 
 
 def cmd_launch(args) -> int:

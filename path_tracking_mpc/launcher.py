@@ -331,6 +331,11 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     status = "not started"
     failed = None
     t0 = time.perf_counter()
+
+    def on_sigterm(signum, frame):  # stop the children like on Ctrl-C, never orphan them
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         for c in children:
             c.start(env, out)
@@ -339,6 +344,7 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     finally:
         codes = stop_children(children)
         lease.release()
+        signal.signal(signal.SIGTERM, old_term)
     run["exit_codes"] = codes
     run["status"] = status
     run["wall_time_s"] = time.perf_counter() - t0

@@ -18,7 +18,8 @@ def test_fig4_writes_metrics_and_figure(tmp_path):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert set(m) == set(MODES)
     for mode in MODES:
-        assert {"overshoot_m", "steady_state_error_m", "yaw_rate_overshoot_radps", "completed"} <= set(m[mode])
+        keys = {"overshoot_m", "steady_state_error_m", "yaw_rate_overshoot_radps", "completed"}
+        assert keys <= set(m[mode])
         assert m[mode]["completed"] is True
     assert (tmp_path / "fig4.png").stat().st_size > 10_000
     assert "| original |" in res.stdout

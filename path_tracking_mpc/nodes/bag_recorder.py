@@ -29,7 +29,7 @@ Behaviour (mirrors ``ros2 bag record``):
 * Log time (MCAP ``log_time``, rosbag2 ``recv_timestamp``) = receive time on the node clock, i.e. sim
   time with ``use_sim_time:=true``.  While a sim clock still reads 0 (no ``/clock`` yet) we use the
   message's ``header.stamp`` if its first field is a ``std_msgs/Header`` with a non-zero stamp,
-  else wall time (``time.time_ns()``) - so such early messages may be on a different time base.
+  else sim time 0 (with ``use_sim_time``) or wall time (without).
   Publish time = the DDS source timestamp from the message info (falls back to the log time).
 * SIGINT and SIGTERM (our handlers, rclpy's are disabled) stop spinning, drain already received
   messages, close the bag (summary + metadata.yaml), then exit 0.  Bad topic specs, unknown types,
@@ -252,7 +252,15 @@ class BagRecorder(Node):
             stamp = _header_stamp_ns(data)
             if stamp > 0:
                 return stamp
-        return time.time_ns()
+        # A sim clock that has not started yet: the message belongs to sim time 0, not to the
+        # wall clock (which would put it decades after the run and wreck the bag's duration).
+        return 0 if self._use_sim_time() else time.time_ns()
+
+    def _use_sim_time(self) -> bool:
+        try:
+            return bool(self.get_parameter("use_sim_time").value)
+        except Exception:  # noqa: BLE001 - parameter missing: a wall-clock recorder
+            return False
 
     def _on_message(self, name: str, data: bytes, info: Any) -> None:
         if self.writer.closed:

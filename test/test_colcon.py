@@ -1,0 +1,59 @@
+"""``colcon build`` of a copy of the repository installs the ament_python package like ROS expects."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXECUTABLES = ("plant_simulator", "path_publisher", "condition_classifier", "mpc_controller", "bag_recorder",
+               "ptmpc")
+IGNORE = shutil.ignore_patterns(".venv", ".git", "__pycache__", "*.egg-info", ".pytest_cache", ".ruff_cache",
+                                "runs", "build", "install", "log", "*.mcap")
+
+
+def _colcon() -> str | None:
+    beside = Path(sys.executable).parent / "colcon"
+    if beside.is_file():
+        return str(beside)
+    return shutil.which("colcon")
+
+
+def test_colcon_build_installs_the_package(tmp_path):
+    colcon = _colcon()
+    if colcon is None:
+        pytest.skip("colcon is not installed (pip install colcon-common-extensions)")
+    src = tmp_path / "src" / "path_tracking_mpc"
+    shutil.copytree(ROOT, src, ignore=IGNORE)
+    env = dict(os.environ)
+    env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
+    r = subprocess.run([colcon, "build", "--base-paths", str(tmp_path / "src"), "--build-base",
+                        str(tmp_path / "build"), "--install-base", str(tmp_path / "install")],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    pkg = tmp_path / "install" / "path_tracking_mpc"
+    for exe in EXECUTABLES:
+        assert (pkg / "lib" / "path_tracking_mpc" / exe).is_file(), exe
+    assert (pkg / "share" / "ament_index" / "resource_index" / "packages" / "path_tracking_mpc").is_file()
+    assert (pkg / "share" / "path_tracking_mpc" / "package.xml").is_file()
+    assert (pkg / "share" / "path_tracking_mpc" / "config" / "vehicle.yaml").is_file()
+    # The installed executable runs like `ros2 run path_tracking_mpc condition_classifier` and
+    # refuses to start without its parameters, naming them.
+    site = next(pkg.glob("lib/python3*/site-packages"))
+    env["PYTHONPATH"] = str(site)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    from path_tracking_mpc.launcher import pick_domain_id
+
+    lease = pick_domain_id()
+    env["ROS_DOMAIN_ID"] = str(lease.domain_id)
+    try:
+        r = subprocess.run([str(pkg / "lib" / "path_tracking_mpc" / "condition_classifier"), "--ros-args"],
+                           env=env, capture_output=True, text=True, timeout=120)
+    finally:
+        lease.release()
+    assert r.returncode != 0 and "classifier.buffer_time" in r.stdout + r.stderr, r.stdout + r.stderr

@@ -1,0 +1,179 @@
+"""``ptmpc launch`` end to end: every node in its own process, metrics from the bag.
+
+The identity requirement: in lockstep the launcher's metrics (computed from the bag) equal the
+in-process :func:`~path_tracking_mpc.runner.run_closed_loop` metrics to 1e-9 - in fact the
+measurements, conditions and commands in the bag are bit-identical to the in-process ones.
+Each launch picks its own ROS domain (launcher.pick_domain_id) with LOCALHOST discovery.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from path_tracking_mpc import analysis, ros_io  # noqa: E402
+from path_tracking_mpc.launcher import resolve_params  # noqa: E402
+
+DURATION = 2.0
+TOL = 1e-9
+
+
+def launch_cmd(out: Path, mode: str, *extra: str, scenario: str = "circle") -> list[str]:
+    return [sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--scenario", scenario,
+            "--controller", mode, "--out", str(out), "--no-progress", "--timeout", "300", *extra]
+
+
+#: (scenario, controller, launch arguments, in-process overrides): the Fig. 4 circle cut to 2 s,
+#: and 60 m of the paper's road (ends by station, Table 3 metrics)
+CASES = {
+    "circle-beta": ("circle", "beta", ["--duration", "2"], dict(overrides={"scenario.duration": DURATION})),
+    "road-switched": ("normal", "switched", ["--window", "1990", "2050"], dict(window=(1990.0, 2050.0))),
+}
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    return env
+
+
+def _first_per_stamp(bag: Path, topic: str) -> dict:
+    from path_tracking_mpc.bag.reader import BagReader
+
+    out: dict = {}
+    for _, _, _, msg in BagReader(bag).messages([topic]):
+        out.setdefault(ros_io.header_stamp_ns(msg), msg)
+    return out
+
+
+def _diffs(expected: dict, got: dict) -> dict:
+    assert set(expected) == set(got), (sorted(expected), sorted(got))
+    out = {}
+    for k, v in expected.items():
+        if k.startswith("solve_time"):  # wall-clock, not part of the identity
+            continue
+        if isinstance(v, float):
+            out[k] = abs(v - got[k])
+        else:
+            assert got[k] == v, (k, v, got[k])
+    return out
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_launch_matches_in_process_run(case, tmp_path):
+    from path_tracking_mpc.bag.reader import BagReader
+    from path_tracking_mpc.runner import run_closed_loop
+
+    scenario, mode, args, resolve = CASES[case]
+    out = tmp_path / "run"
+    t0 = time.perf_counter()
+    r = subprocess.run(launch_cmd(out, mode, *args, scenario=scenario), capture_output=True, text=True,
+                       env=_env(), timeout=600)
+    wall = time.perf_counter() - t0
+    assert r.returncode == 0, r.stdout + r.stderr
+    got = json.loads((out / "metrics.json").read_text())
+    assert analysis.run_metrics_from_bag(out / "bag") == got  # the bag alone (params in its metadata)
+    run = json.loads((out / "run.json").read_text())
+    assert run["status"] == "finished:completed"
+    assert all(code == 0 for code in run["exit_codes"].values()), run["exit_codes"]
+
+    params = resolve_params(scenario, mode, **resolve)
+    ref = run_closed_loop(params)
+    expected = analysis.in_process_metrics(ref)
+    diffs = _diffs(expected, got)
+    assert all(d <= TOL for d in diffs.values()), diffs
+    print(f"\n{case}: max abs metric diffs {diffs}; launch {wall:.1f} s wall, run "
+          f"{run['run_wall_time_s']:.2f} s for {run['sim_time_s']:.2f} s simulated "
+          f"({run['wall_s_per_sim_s']:.2f} wall s per sim s)")
+
+    # The bag holds exactly the in-process data flow.
+    bag = out / "bag"
+    ms = analysis.measurements_from_bag(bag)
+    assert ms == ref.measurements
+    counts = analysis.topic_counts(bag)
+    plant_log = (out / "logs" / "plant_simulator.log").read_text()
+    found = re.search(r"\((\d+) measurement publications, (\d+) resends\)", plant_log)
+    pubs, resends = map(int, found.groups())
+    assert pubs == len(ref.measurements) + resends
+    for topic in (ros_io.TOPIC_ODOMETRY, ros_io.TOPIC_IMU, ros_io.TOPIC_STEERING):
+        assert counts[topic] == pubs, (topic, counts)
+    for topic in (ros_io.TOPIC_TRACK, ros_io.TOPIC_SPEED_PROFILE, ros_io.TOPIC_PATH):
+        assert counts[topic] == 1, (topic, counts)
+    n = len(ref.commands)  # the measurement that ends the run is not answered in-process
+    conds = _first_per_stamp(bag, ros_io.TOPIC_CONDITION)
+    cmds = _first_per_stamp(bag, ros_io.TOPIC_COMMAND)
+    diags = _first_per_stamp(bag, ros_io.TOPIC_DIAGNOSTICS)
+    preds = _first_per_stamp(bag, ros_io.TOPIC_PREDICTED_PATH)
+    stamps = [m.stamp_ns for m in ref.measurements[:n]]
+    assert all(s in conds and s in cmds and s in diags and s in preds for s in stamps)
+    assert counts[ros_io.TOPIC_DIAGNOSTICS] == len(diags)  # one solve per stamp
+    for s, c, k in zip(stamps, ref.conditions, ref.commands):
+        cond = ros_io.condition_from_msg(conds[s])
+        assert (cond.alpha, cond.transient, cond.rms) == (c.alpha, c.transient, c.rms)
+        assert ros_io.command_from_msg(cmds[s])[1:] == (k.steering_angle, k.acceleration, k.front_force)
+    statuses = [msg.data for _, _, _, msg in BagReader(bag).messages([ros_io.TOPIC_STATUS])]
+    assert "finished:completed" in statuses  # (log times: "running" came before /clock ran)
+    assert (out / "params.yaml").is_file() and (out / "logs" / "mpc_controller.log").is_file()
+
+
+def _find_pid(params_file: Path, node: str, timeout: float = 120.0) -> int | None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for d in Path("/proc").iterdir():
+            if not d.name.isdigit():
+                continue
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if str(params_file).encode() in cmd and f"__node:={node}".encode() in cmd:
+                return int(d.name)
+        time.sleep(0.2)
+    return None
+
+
+def test_launch_names_a_node_that_dies(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(launch_cmd(out, "switched", "--duration", "60"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env())
+    try:
+        plant_log = out / "logs" / "plant_simulator.log"
+        deadline = time.monotonic() + 180.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if plant_log.is_file() and "running" in plant_log.read_text():
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()
+        pid = _find_pid(out / "params.yaml", "condition_classifier")
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(60)
+    assert proc.returncode != 0
+    assert "condition_classifier" in stderr and "died" in stderr, stdout + stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["failed_node"] == "condition_classifier"
+    # every other process was stopped
+    assert all(code is not None for code in run["exit_codes"].values())
+
+
+def test_launch_refuses_an_existing_bag(tmp_path):
+    out = tmp_path / "run"
+    (out / "bag").mkdir(parents=True)
+    (out / "bag" / "x.mcap").write_bytes(b"")
+    r = subprocess.run(launch_cmd(out, "beta", "--duration", "2"), capture_output=True, text=True, env=_env(),
+                       timeout=300)
+    assert r.returncode == 2 and "already holds a bag" in r.stderr

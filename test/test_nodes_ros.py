@@ -1,0 +1,421 @@
+"""Each ROS node in its own process, driven by a test node publishing inputs and checking outputs.
+
+Every test leases its own ROS_DOMAIN_ID (launcher.pick_domain_id) and uses
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, so tests never see each other or other runs.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from path_tracking_mpc import ros_io  # noqa: E402
+from path_tracking_mpc.launcher import child_env, node_command, pick_domain_id, resolve_params  # noqa: E402
+from path_tracking_mpc.launcher import write_params_file  # noqa: E402
+
+WAIT = 60.0  # generous: a loaded 2-core machine starts a Python ROS node in a few seconds
+
+MODULES = {
+    "plant_simulator": "sim_plant.plant_node",
+    "path_publisher": "path_tracking_mpc.nodes.path_publisher",
+    "condition_classifier": "path_tracking_mpc.nodes.condition_classifier",
+    "mpc_controller": "path_tracking_mpc.nodes.mpc_controller",
+}
+
+
+class Harness:
+    """A test node in its own rclpy context plus the node processes under test."""
+
+    def __init__(self, domain_id: int, tmp: Path):
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self.domain_id = domain_id
+        self.tmp = tmp
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("test_harness", context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+
+    def start(self, name: str, params_file: Path | None, *extra: str) -> subprocess.Popen:
+        log = self.tmp / f"{name}.log"
+        self.logs[name] = log
+        with open(log, "wb") as f:
+            p = subprocess.Popen(node_command(MODULES[name], name, params_file, list(extra)), stdout=f,
+                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                 env=child_env(self.domain_id), start_new_session=True)
+        self.procs[name] = p
+        return p
+
+    def log(self, name: str) -> str:
+        return self.logs[name].read_text(errors="replace")
+
+    def spin_until(self, pred, timeout: float = WAIT, proc: str | None = None) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+            if pred():
+                return True
+            if proc is not None and self.procs[proc].poll() is not None:
+                raise AssertionError(f"{proc} died ({self.procs[proc].returncode}):\n{self.log(proc)}")
+        return pred()
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def collect(self, msg_type, topic: str, qos=None) -> list:
+        out: list = []
+        self.node.create_subscription(msg_type, topic, out.append, qos or ros_io.data_qos())
+        return out
+
+    def stop(self, name: str, timeout: float = 20.0) -> int:
+        p = self.procs[name]
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        return p.returncode
+
+    def close(self) -> None:
+        for name in list(self.procs):
+            self.stop(name)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def ros(tmp_path, monkeypatch):
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    lease = pick_domain_id()
+    h = Harness(lease.domain_id, tmp_path)
+    try:
+        yield h
+    finally:
+        h.close()
+        lease.release()
+
+
+@pytest.fixture(scope="module")
+def params():
+    return resolve_params("circle", overrides={"scenario.duration": 2.0})
+
+
+@pytest.fixture(scope="module")
+def scenario(params):
+    from path_tracking_mpc.scenario import Scenario
+
+    return Scenario.from_params(params)
+
+
+@pytest.fixture
+def params_file(params, tmp_path):
+    return write_params_file(params, tmp_path / "params.yaml")
+
+
+@pytest.fixture(scope="module")
+def measurements(params):
+    """The first measurements of the in-process closed loop (as transmitted)."""
+    from path_tracking_mpc.runner import run_closed_loop
+
+    return run_closed_loop(params, mode="beta").measurements[:12]
+
+
+def received(m):
+    """The Measurement a subscriber rebuilds from m's three messages."""
+    return ros_io.measurement_from_msgs(*ros_io.measurement_to_msgs(m))
+
+
+class SensorPublisher:
+    def __init__(self, h: Harness):
+        from nav_msgs.msg import Odometry
+        from sensor_msgs.msg import Imu, JointState
+
+        q = ros_io.data_qos()
+        self.h = h
+        self.pubs = [h.node.create_publisher(Odometry, ros_io.TOPIC_ODOMETRY, q),
+                     h.node.create_publisher(Imu, ros_io.TOPIC_IMU, q),
+                     h.node.create_publisher(JointState, ros_io.TOPIC_STEERING, q)]
+
+    def wait_matched(self) -> None:
+        assert self.h.spin_until(lambda: all(p.get_subscription_count() >= 1 for p in self.pubs))
+
+    def publish(self, m) -> None:
+        for pub, msg in zip(self.pubs, ros_io.measurement_to_msgs(m)):
+            pub.publish(msg)
+
+
+def publish_planning(h: Harness, scenario, profile: bool = True):
+    from std_msgs.msg import Float64MultiArray
+
+    pubs = [h.node.create_publisher(Float64MultiArray, ros_io.TOPIC_TRACK, ros_io.latched_qos())]
+    pubs[0].publish(ros_io.track_to_msg(scenario.track))
+    if profile:
+        pubs.append(h.node.create_publisher(Float64MultiArray, ros_io.TOPIC_SPEED_PROFILE,
+                                            ros_io.latched_qos()))
+        pubs[1].publish(ros_io.profile_to_msg(scenario.profile))
+    return pubs
+
+
+# --- (1) nodes driven by a test node ---------------------------------------------------------------
+
+def test_path_publisher_latched_track_rebuilds_identically(ros, scenario):
+    from nav_msgs.msg import Path as PathMsg
+    from std_msgs.msg import Float64MultiArray
+
+    from path_tracking_mpc.config import default_param_files
+
+    tracks = ros.collect(Float64MultiArray, ros_io.TOPIC_TRACK, ros_io.latched_qos())
+    profiles = ros.collect(Float64MultiArray, ros_io.TOPIC_SPEED_PROFILE, ros_io.latched_qos())
+    paths = ros.collect(PathMsg, ros_io.TOPIC_PATH, ros_io.latched_qos())
+    # the shipped files as they are (several --params-file, track_file relative to config_dir)
+    ros.start("path_publisher", default_param_files("circle"))
+    assert ros.spin_until(lambda: tracks and profiles and paths, proc="path_publisher")
+    msg = tracks[0]
+    assert [d.label for d in msg.layout.dim] == ["samples", "s,x,y,heading,curvature"]
+    track = ros_io.track_from_msg(msg)
+    ref = scenario.track
+    for k, v in ref.to_samples().items():
+        assert np.array_equal(track.to_samples()[k], v), k
+    for x, y in [(10.0, 1.0), (-5.0, 30.0), (40.0, 60.0)]:
+        assert track.project(x, y) == ref.project(x, y)
+    assert [d.label for d in profiles[0].layout.dim] == ["samples", "s,speed,acceleration"]
+    assert ros_io.profile_from_msg(profiles[0]) == scenario.profile
+    assert len(paths[0].poses) == ref.num_samples and paths[0].header.frame_id == "map"
+    assert ros.stop("path_publisher") == 0
+
+
+def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params, params_file, scenario,
+                                                                      measurements):
+    from sensor_msgs.msg import JointState
+
+    from path_tracking_mpc.classifier import ConditionClassifier
+    from path_tracking_mpc.config import ClassifierParams
+
+    conds = ros.collect(JointState, ros_io.TOPIC_CONDITION)
+    sensors = SensorPublisher(ros)
+    ros.start("condition_classifier", params_file)
+    sensors.wait_matched()
+    # a measurement before the track is buffered and answered once the track arrives
+    sensors.publish(measurements[0])
+    from std_msgs.msg import Float64MultiArray
+
+    empty = ros.node.create_publisher(Float64MultiArray, ros_io.TOPIC_TRACK, ros_io.latched_qos())
+    assert ros.spin_until(lambda: empty.get_subscription_count() >= 1)
+    empty.publish(Float64MultiArray())  # an invalid track: logged, the node waits for a valid one
+    assert ros.spin_until(lambda: "invalid /planning/track" in ros.log("condition_classifier"))
+    assert conds == [] and ros.procs["condition_classifier"].poll() is None
+    ros.node.destroy_publisher(empty)
+    publish_planning(ros, scenario, profile=False)
+    assert ros.spin_until(lambda: len(conds) == 1, proc="condition_classifier")
+    for i, m in enumerate(measurements[1:], start=1):
+        sensors.publish(m)
+        assert ros.spin_until(lambda: len(conds) == i + 1, proc="condition_classifier")
+    sensors.publish(measurements[5])      # a lockstep resend of an old stamp: ignored
+    sensors.publish(measurements[-1])     # a resend of the last stamp: cached answer
+    assert ros.spin_until(lambda: len(conds) == len(measurements) + 1)
+    ros.spin_for(0.5)
+    assert len(conds) == len(measurements) + 1
+    ref = ConditionClassifier(ClassifierParams.from_params(params), params["mpc.sample_time"], scenario.track)
+    expected = [ref.update(received(m)) for m in measurements]
+    got = [ros_io.condition_from_msg(c) for c in conds]
+    assert [c.stamp_ns for c in got] == [m.stamp_ns for m in measurements] + [measurements[-1].stamp_ns]
+    for e, g in zip(expected, got):
+        assert (g.alpha, g.transient, g.rms, g.raw) == (e.alpha, e.transient, e.rms, e.raw)
+        assert g.updated == e.updated
+    assert list(conds[-1].position) == list(conds[-2].position)
+    assert list(conds[0].name) == list(ros_io.CONDITION_NAMES)
+    assert ros.stop("condition_classifier") == 0
+
+
+def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scenario, measurements):
+    from dataclasses import replace
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path as PathMsg
+    from sensor_msgs.msg import JointState
+
+    from path_tracking_mpc.controller import PathTrackingController
+
+    cmds = ros.collect(JointState, ros_io.TOPIC_COMMAND)
+    diags = ros.collect(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS)
+    preds = ros.collect(PathMsg, ros_io.TOPIC_PREDICTED_PATH)
+    sensors = SensorPublisher(ros)
+    ros.start("mpc_controller", params_file, "mpc.mode:=beta")
+    publish_planning(ros, scenario)
+    sensors.wait_matched()
+    ref = PathTrackingController.from_params(params, scenario.track, scenario.profile, "beta")
+    sensors.publish(measurements[0])
+    assert ros.spin_until(lambda: cmds and diags and preds, proc="mpc_controller")
+    e0 = ref.step(received(measurements[0]))
+    stamp, steer, accel, force = ros_io.command_from_msg(cmds[0])
+    assert stamp == measurements[0].stamp_ns and math.isfinite(steer)
+    assert (steer, accel, force) == (e0.steering_angle, e0.acceleration, e0.front_force)
+    values = ros_io.diagnostics_values(diags[0])
+    assert values["qp_status"] == e0.solution.status and values["tracking_error"] == "beta"
+    assert float(values["station"]) == e0.station
+    assert len(preds[0].poses) == params["mpc.prediction_horizon"]
+    # NaN odometry: logged, not answered, the node keeps running
+    bad = replace(measurements[1], x=float("nan"))
+    sensors.publish(bad)
+    ros.spin_for(1.5)
+    assert len(cmds) == 1 and ros.procs["mpc_controller"].poll() is None
+    assert "non-finite" in ros.log("mpc_controller")
+    sensors.publish(measurements[1])
+    assert ros.spin_until(lambda: len(cmds) == 2, proc="mpc_controller")
+    e1 = ref.step(received(measurements[1]))
+    assert ros_io.command_from_msg(cmds[1])[1:3] == (e1.steering_angle, e1.acceleration)
+    sensors.publish(measurements[1])      # repeated stamp: the cached command, no second solve
+    assert ros.spin_until(lambda: len(cmds) == 3)
+    ros.spin_for(0.3)
+    assert len(diags) == 2 and list(cmds[2].position) == list(cmds[1].position)
+    assert ros.stop("mpc_controller") == 0
+
+
+def test_controller_switched_waits_for_the_condition(ros, params, params_file, scenario, measurements):
+    from sensor_msgs.msg import JointState
+
+    from path_tracking_mpc.classifier import ConditionClassifier
+    from path_tracking_mpc.config import ClassifierParams
+    from path_tracking_mpc.controller import PathTrackingController
+
+    cmds = ros.collect(JointState, ros_io.TOPIC_COMMAND)
+    cond_pub = ros.node.create_publisher(JointState, ros_io.TOPIC_CONDITION, ros_io.data_qos())
+    sensors = SensorPublisher(ros)
+    ros.start("mpc_controller", params_file, "mpc.mode:=switched")
+    publish_planning(ros, scenario)
+    sensors.wait_matched()
+    assert ros.spin_until(lambda: cond_pub.get_subscription_count() >= 1)
+    m = received(measurements[0])
+    sensors.publish(measurements[0])
+    ros.spin_for(1.0)
+    assert cmds == []
+    cond = ConditionClassifier(ClassifierParams.from_params(params), params["mpc.sample_time"],
+                               scenario.track).update(m)
+    cond_pub.publish(ros_io.condition_to_msg(cond))
+    assert ros.spin_until(lambda: cmds, proc="mpc_controller")
+    ref = PathTrackingController.from_params(params, scenario.track, scenario.profile, "switched")
+    ref = ref.step(m, cond)
+    assert ros_io.command_from_msg(cmds[0])[1] == ref.steering_angle
+    assert ros.stop("mpc_controller") == 0
+
+
+def test_plant_publishes_initial_state_and_steps_once_per_command(ros, params, tmp_path):
+    from nav_msgs.msg import Odometry
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Imu, JointState
+    from std_msgs.msg import String
+    from std_srvs.srv import Trigger
+
+    from path_tracking_mpc.measurement import as_transmitted
+    from path_tracking_mpc.runner import make_plant_for
+    from path_tracking_mpc.scenario import Scenario
+
+    short = dict(params, **{"scenario.duration": 0.06})  # the end rule fires at measurement 3
+    pfile = write_params_file(short, tmp_path / "short.yaml")
+    odom = ros.collect(Odometry, ros_io.TOPIC_ODOMETRY)
+    imu = ros.collect(Imu, ros_io.TOPIC_IMU)
+    steer = ros.collect(JointState, ros_io.TOPIC_STEERING)
+    clock = ros.collect(Clock, ros_io.TOPIC_CLOCK, ros_io.clock_qos())
+    status = ros.collect(String, ros_io.TOPIC_STATUS, ros_io.latched_qos())
+    cmd_pub = ros.node.create_publisher(JointState, ros_io.TOPIC_COMMAND, ros_io.data_qos())
+    client = ros.node.create_client(Trigger, ros_io.SERVICE_START)
+    ros.start("plant_simulator", pfile, "autostart:=false", "resend_period:=0.7")
+    assert ros.spin_until(lambda: client.service_is_ready() and cmd_pub.get_subscription_count() >= 1,
+                          proc="plant_simulator")
+    ros.spin_for(0.5)
+    assert odom == []  # not started yet
+    fut = client.call_async(Trigger.Request())
+    assert ros.spin_until(lambda: fut.done() and len(odom) and len(imu) and len(steer),
+                          proc="plant_simulator")
+    assert fut.result().success
+
+    scen = Scenario.from_params(short)
+    plant = make_plant_for(short)
+    plant.reset(**scen.initial_state())
+
+    def rx(i):
+        return ros_io.measurement_from_msgs(odom[i], imu[i], steer[i])
+
+    assert rx(0) == as_transmitted(plant.measure())
+    assert odom[0].header.frame_id == "map" and odom[0].child_frame_id == "base_link"
+    assert ros_io.header_stamp_ns(odom[0]) == 0
+    assert ros.spin_until(lambda: status and status[-1].data == "running")
+    # a command for another stamp does nothing; with no answer the plant resends measurement 0
+    cmd_pub.publish(ros_io.command_to_msg(12345, 0.01, 0.0, 0.0))
+    assert ros.spin_until(lambda: min(len(odom), len(imu), len(steer)) >= 2, timeout=10.0)
+    assert ros_io.header_stamp_ns(odom[1]) == 0 and rx(1) == rx(0)
+    def by_stamp(msgs, stamp):
+        return next((x for x in msgs if ros_io.header_stamp_ns(x) == stamp), None)
+
+    ts_ns = round(short["mpc.sample_time"] * 1e9)
+    for k, (d, a) in enumerate([(0.01, 0.5), (0.02, -0.5), (0.0, 0.0)]):
+        cmd_pub.publish(ros_io.command_to_msg(k * ts_ns, d, a, 0.0))
+        plant.step(d, a, short["mpc.sample_time"])
+        parts = (odom, imu, steer)
+        assert ros.spin_until(lambda: all(by_stamp(p, (k + 1) * ts_ns) for p in parts))
+        got = ros_io.measurement_from_msgs(*(by_stamp(p, (k + 1) * ts_ns) for p in parts))
+        assert got == as_transmitted(plant.measure())
+    assert ros.spin_until(lambda: status and status[-1].data.startswith("finished"))
+    assert status[-1].data == "finished:completed"
+    assert ros_io.header_stamp_ns(odom[-1]) == round(0.06 * 1e9)
+    ros.spin_for(1.0)
+    assert ros_io.header_stamp_ns(odom[-1]) == round(0.06 * 1e9)  # no stepping after the end
+    assert clock and clock[-1].clock.sec * 10**9 + clock[-1].clock.nanosec == round(0.06 * 1e9)
+    assert ros.stop("plant_simulator") == 0
+
+
+# --- (2) bad parameters: exit non-zero at start, naming the parameter ------------------------------
+
+def _run_node(name: str, params_file, *extra: str, domain_id: int) -> subprocess.CompletedProcess:
+    return subprocess.run(node_command(MODULES[name], name, params_file, list(extra)), capture_output=True,
+                          text=True, env=child_env(domain_id), timeout=120)
+
+
+@pytest.mark.parametrize("name, extra, needle", [
+    ("condition_classifier", ["classifier.bogus_gain:=1.0"], "classifier.bogus_gain"),
+    ("mpc_controller", ["mpc.prediction_horizon:=0"], "mpc.prediction_horizon"),
+    ("plant_simulator", ["vehicle.mass:=-5.0"], "vehicle.mass"),
+    ("path_publisher", ["scenario.track_file:=/nonexistent/track.csv"], "/nonexistent/track.csv"),
+    ("mpc_controller", ["mpc.mode:=fancy"], "mpc.mode"),
+])
+def test_node_refuses_bad_parameter(name, extra, needle, params_file):
+    with _lease() as domain:
+        r = _run_node(name, params_file, *extra, domain_id=domain)
+    assert r.returncode != 0, r.stdout + r.stderr
+    assert needle in r.stdout + r.stderr
+
+
+def test_node_without_parameters_names_the_missing_ones():
+    with _lease() as domain:
+        r = _run_node("condition_classifier", None, domain_id=domain)
+    assert r.returncode != 0
+    out = r.stdout + r.stderr
+    assert "missing parameter(s)" in out and "classifier.buffer_time" in out and "mpc.sample_time" in out
+
+
+class _lease:
+    def __enter__(self) -> int:
+        self.lease = pick_domain_id()
+        return self.lease.domain_id
+
+    def __exit__(self, *exc) -> None:
+        self.lease.release()
+

@@ -1,0 +1,99 @@
+"""Issue 4: replaying a recorded run into a fresh condition_classifier gives the recorded alpha.
+
+A short switched run on the aggressive road (it switches) is launched on the DDS stack; its bag's
+sensor and planning topics are then republished by ``ptmpc replay`` (with /clock from the log
+times) into a new ``condition_classifier`` process in another domain. Every recorded stamp must
+come back with bit-identical alpha, switch flag and RMS values.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+from path_tracking_mpc import ros_io  # noqa: E402
+
+DOMAIN = 173
+
+
+def _env(domain: int) -> dict:
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(domain)
+    return env
+
+
+def _recorded_conditions(bag) -> dict:
+    from path_tracking_mpc.bag.reader import BagReader
+
+    out: dict = {}
+    for _, _, _, msg in BagReader(bag).messages([ros_io.TOPIC_CONDITION]):
+        out.setdefault(ros_io.header_stamp_ns(msg), tuple(msg.position))
+    return out
+
+
+def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
+    run = tmp_path / "run"
+    launch = subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", "launch",
+                             "--scenario", "aggressive",
+                             "--controller", "switched", "--window", "2800", "2900", "--out", str(run),
+                             "--no-progress", "--timeout", "300"], capture_output=True, text=True,
+                            env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
+    assert launch.returncode == 0, launch.stderr[-3000:]
+    from path_tracking_mpc.bag.reader import read_metadata
+
+    meta = read_metadata(run / "bag")
+    # every message is on the sim-time base: the bag spans the run, not decades of wall clock
+    assert meta["duration"]["nanoseconds"] < 60 * 10**9, meta["duration"]
+    recorded = _recorded_conditions(run / "bag")
+    assert len(recorded) > 100
+    assert max(v[0] for v in recorded.values()) > 0.5  # the run does switch
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    env = _env(DOMAIN)
+    classifier = subprocess.Popen(
+        [sys.executable, "-m", "path_tracking_mpc.nodes.condition_classifier", "--ros-args",
+         "--params-file", str(run / "params.yaml"), "-p", "use_sim_time:=true"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    got: dict = {}
+    try:
+        node = rclpy.create_node("replay_probe", context=ctx)
+        node.create_subscription(JointState, ros_io.TOPIC_CONDITION,
+                                 lambda m: got.setdefault(ros_io.header_stamp_ns(m), tuple(m.position)),
+                                 ros_io.data_qos())
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        topics = [ros_io.TOPIC_ODOMETRY, ros_io.TOPIC_IMU, ros_io.TOPIC_STEERING, ros_io.TOPIC_TRACK]
+        replay = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.cli", "replay", str(run / "bag"),
+                                   "--rate", "1.0", "--wait-subscribers", "60", "--delay", "1.0",
+                                   "--topics", *topics], env=env, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT, text=True)
+        deadline = time.monotonic() + 180
+        while time.monotonic() < deadline and (replay.poll() is None or len(got) < len(recorded)):
+            ex.spin_once(timeout_sec=0.1)
+            if replay.poll() is not None and time.monotonic() > deadline - 170 and len(got) >= len(recorded):
+                break
+        t_end = time.monotonic() + 3
+        while time.monotonic() < t_end and len(got) < len(recorded):
+            ex.spin_once(timeout_sec=0.1)
+        assert replay.wait(timeout=30) == 0, replay.stdout.read()
+    finally:
+        classifier.terminate()
+        out, _ = classifier.communicate(timeout=30)
+        rclpy.shutdown(context=ctx)
+    assert set(recorded) <= set(got), (len(recorded), len(got), out[-2000:])
+    for stamp, values in recorded.items():
+        assert got[stamp] == values, stamp  # alpha, switch flag, RMS: bit for bit
