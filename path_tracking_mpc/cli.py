@@ -40,11 +40,18 @@ def _check_track(args) -> None:
         load_clothoid_table(args.track)
 
 
+def _file_overrides(args) -> dict:
+    from .config import overrides_from_files
+
+    return overrides_from_files(getattr(args, "params", None) or [])
+
+
 def cmd_experiment(args) -> int:
     from . import experiments
 
     _check_track(args)
-    overrides = experiments.track_overrides(args.track, tuple(args.window) if args.window else None)
+    overrides = _file_overrides(args)
+    overrides.update(experiments.track_overrides(args.track, tuple(args.window) if args.window else None))
     out = Path(args.out)
     n = 4 if args.name == "fig4" else 8
     bar = _progress_bar(n, f"{args.name}")
@@ -86,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
     ex.add_argument("--plant", choices=["bicycle", "double_track"])
     ex.add_argument("--workers", type=int, default=2)
+    ex.add_argument("--params", nargs="+", metavar="FILE",
+                    help="ROS parameter files applied over the shipped ones (e.g. another car)")
     ex.set_defaults(func=cmd_experiment)
 
     demo = sub.add_parser("demo", help="the main job: Table 3 on the ROS 2 stack, report from the bags")

@@ -143,6 +143,7 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     ParamSpec("mpc.envelope_horizon", N, "Steps constrained by (26)", 1, 500),
     ParamSpec("mpc.slack_quadratic_weight", F, "Quadratic slack weight", 0.0, BIG),
     ParamSpec("mpc.linearization_slip_epsilon", F, "Tangent fallback of (8) (rad)", 1e-12, 0.1),
+    ParamSpec("mpc.beta_ss_preview", B, "beta_ss of (13) at the previewed curvature (else at step k)"),
     ParamSpec("mpc.input_delay", F, "Actuator delay compensated by state prediction (s)", 0.0, 1.0),
     ParamSpec("mpc.min_speed", F, "Lowest Ux used in (16) (m/s)", 0.1, 50.0),
     ParamSpec("mpc.osqp_eps_abs", F, "OSQP eps_abs", 1e-12, 1.0),
@@ -316,6 +317,20 @@ def load_scenario_params(scenario: str = "normal", overrides: Mapping[str, Any] 
     return load_params(default_param_files(scenario, config_dir), overrides)
 
 
+def overrides_from_files(files: Iterable[Path | str]) -> dict[str, Any]:
+    """Validated parameters of user parameter files (e.g. another car's ``vehicle.*``), for use
+    as overrides on top of the shipped files. A relative ``scenario.track_file`` in such a file
+    is taken relative to that file."""
+    out: dict[str, Any] = {}
+    for f in files:
+        f = Path(f)
+        vals = validate_params(read_param_file(f), str(f), require_all=False)
+        if "scenario.track_file" in vals and not Path(vals["scenario.track_file"]).is_absolute():
+            vals["scenario.track_file"] = str((f.parent / vals["scenario.track_file"]).resolve())
+        out.update(vals)
+    return out
+
+
 def resolve_track_file(params: Mapping[str, Any]) -> Path:
     """Absolute path of ``scenario.track_file`` (relative paths are to the config dir)."""
     p = Path(params["scenario.track_file"])
@@ -449,6 +464,7 @@ class MpcParams:
     envelope_horizon: int
     slack_quadratic_weight: float
     linearization_slip_epsilon: float
+    beta_ss_preview: bool
     input_delay: float
     min_speed: float
     osqp_eps_abs: float

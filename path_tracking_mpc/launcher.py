@@ -515,10 +515,14 @@ def add_arguments(p) -> None:
     p.add_argument("--duration", type=float, help="override scenario.duration (s)")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID to use (default: a free one)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--params", nargs="+", metavar="FILE",
+                   help="ROS parameter files applied over the shipped ones (e.g. another car)")
 
 
 def run_cli(args) -> int:
-    overrides = {}
+    from .config import overrides_from_files
+
+    overrides = overrides_from_files(getattr(args, "params", None) or [])
     if getattr(args, "duration", None) is not None:
         overrides["scenario.duration"] = float(args.duration)
     if args.track:

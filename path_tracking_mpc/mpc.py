@@ -250,7 +250,10 @@ class PathTrackingMPC:
         C = output_matrix(tracking_error)
         y_offset = np.zeros((npred, 2))
         if tracking_error == "beta_ss":
-            y_offset[:, 0] = steady_state_sideslip(v, ux, kappa[1:npred + 1])  # d3 of (17)
+            # d3 of (17): beta_ss of (13) "a priori" from kappa and Ux at step k, constant over the
+            # horizon as in (17); beta_ss_preview evaluates it at the previewed curvature instead.
+            kap = kappa[1:npred + 1] if p.beta_ss_preview else kappa[0]
+            y_offset[:, 0] = steady_state_sideslip(v, ux, kap)
         psi = np.einsum("ij,rjc->ric", C, gamma).reshape(2 * npred, nc)
         y0 = (x_free[1:] @ C.T + y_offset).reshape(2 * npred)
         qdiag = np.tile([p.weight_heading, p.weight_lateral], npred)
@@ -335,4 +338,5 @@ class PathTrackingMPC:
         return MpcSolution(front_force=force, steering_angle=steering, tracking_error=tracking_error,
                            status=status, solved=bool(solved), solve_time=time.perf_counter() - t0,
                            iterations=int(res.info.iter), predicted_states=x_pred,
-                           predicted_forces=forces, slack=z[nc:].copy(), rear=lin)
+                           predicted_forces=forces, slack=z[nc:].copy(), rear=lin,
+                           extras={"heading_offset": y_offset[:, 0]})

@@ -184,3 +184,16 @@ def test_input_delay_compensation_starts_from_predicted_state(params, vehicle):
     # (6) maps the force at the predicted state.
     assert second.steering_angle == pytest.approx(
         front_steering_angle(vehicle, 20.0, x[0], x[1], second.front_force))
+
+
+def test_beta_ss_offset_of_y3(params, vehicle):
+    """d3 of (17): beta_ss at step k over the whole horizon, or previewed when asked."""
+    kappa = np.linspace(0.0, 0.02, 51)
+    for preview in (False, True):
+        mp = replace(MpcParams.from_params(params), input_delay=0.0, beta_ss_preview=preview)
+        sol = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 0.0, 20.0, kappa, "beta_ss")
+        off = sol.extras["heading_offset"]
+        expected = steady_state_sideslip(vehicle, 20.0, kappa[1:] if preview else np.full(50, kappa[0]))
+        np.testing.assert_allclose(off, expected)
+    sol = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 0.0, 20.0, kappa, "beta")
+    assert np.all(sol.extras["heading_offset"] == 0.0)
