@@ -66,3 +66,19 @@ def test_bad_config_names_the_key(tmp_path, monkeypatch):
     res = ptmpc("experiment", "fig4", "--out", str(tmp_path / "o"), env=env)
     assert res.returncode == 2
     assert "mpc.weight_lateral" in res.stderr
+
+
+def test_params_overlay_changes_the_run_and_rejects_unknown_keys(tmp_path):
+    base = ptmpc("experiment", "fig4", "--out", str(tmp_path / "a"), "--plant", "bicycle")
+    assert base.returncode == 0, base.stderr
+    f = tmp_path / "car.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    vehicle:\n      mass: 1600.0\n      yaw_inertia: 2400.0\n")
+    other = ptmpc("experiment", "fig4", "--out", str(tmp_path / "b"), "--plant", "bicycle",
+                  "--params", str(f))
+    assert other.returncode == 0, other.stderr
+    a = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    b = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert a["beta"]["steady_state_error_m"] != b["beta"]["steady_state_error_m"]
+    f.write_text("/**:\n  ros__parameters:\n    vehicle:\n      masss: 1600.0\n")
+    bad = ptmpc("experiment", "fig4", "--out", str(tmp_path / "c"), "--params", str(f))
+    assert bad.returncode == 2 and "vehicle.masss" in bad.stderr

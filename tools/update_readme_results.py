@@ -2,8 +2,9 @@
 
     .venv/bin/python tools/update_readme_results.py [--out docs/results]
 
-Runs ``ptmpc experiment fig4`` and ``ptmpc experiment table3``, copies their Markdown tables and
-one figure into ``docs/``, and rewrites the text between the results markers of README.md.
+Runs ``ptmpc experiment fig4`` and, unless ``--demo RUN_DIR`` names a finished ``make demo`` run
+(whose bag-based report is then used), ``ptmpc experiment table3``; copies the Markdown tables and
+figures into ``docs/`` and rewrites the text between the results markers of README.md.
 """
 
 from __future__ import annotations
@@ -22,25 +23,43 @@ BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=str(ROOT / "docs" / "results"))
+    ap.add_argument("--demo", help="a finished `make demo` run directory (runs/<timestamp>)")
     args = ap.parse_args()
     out = Path(args.out)
     ptmpc = [sys.executable, "-m", "path_tracking_mpc.cli"]
     subprocess.run(ptmpc + ["experiment", "fig4", "--out", str(out / "fig4")], check=False)
-    subprocess.run(ptmpc + ["experiment", "table3", "--out", str(out / "table3")], check=False)
+    if args.demo:
+        t3 = Path(args.demo) / "report"
+        source = (f"`make demo` (the ROS 2 stack, metrics from the bags; run `{Path(args.demo).name}`) "
+                  "and `ptmpc experiment fig4`")
+    else:
+        t3 = out / "table3"
+        subprocess.run(ptmpc + ["experiment", "table3", "--out", str(t3)], check=False)
+        source = "`ptmpc experiment fig4` and `ptmpc experiment table3` (in-process)"
     from path_tracking_mpc.experiments import format_fig4
 
     fig4 = format_fig4(json.loads((out / "fig4" / "metrics.json").read_text()))
-    table3 = (out / "table3" / "table3.md").read_text()
+    table3 = (t3 / "table3.md").read_text()
     figs = ROOT / "docs" / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     for src, dst in [(out / "fig4" / "fig4.png", "fig4.png"),
-                     (out / "table3" / "aggressive_deviation.png", "aggressive_deviation.png"),
-                     (out / "table3" / "aggressive_classifier.png", "aggressive_classifier.png")]:
+                     (t3 / "aggressive_deviation.png", "aggressive_deviation.png"),
+                     (t3 / "aggressive_classifier.png", "aggressive_classifier.png")]:
         shutil.copy(src, figs / dst)
+    variants = []
+    for name, title in [("paper_exact_controller", "the paper's controller exactly (`mpc.input_delay: 0`)"),
+                        ("sports_car", "another car (`config/variants/sports_car.yaml`: 1400 kg, "
+                                       "stiff tires, mu 1.1)")]:
+        vout = out / name
+        subprocess.run(ptmpc + ["experiment", "table3", "--out", str(vout), "--params",
+                                str(ROOT / "config" / "variants" / f"{name}.yaml")], check=False)
+        variants += [f"**Table 3 with {title}** (`ptmpc experiment table3 --params "
+                     f"config/variants/{name}.yaml`):", "", (vout / "table3.md").read_text()]
     block = "\n".join([
         BEGIN,
-        "Produced by `tools/update_readme_results.py` (runs `ptmpc experiment fig4` and",
-        "`ptmpc experiment table3` on the default `double_track` plant); not typed by hand.",
+        f"Produced by `tools/update_readme_results.py` from {source},",
+        "on the default `double_track` plant; not typed by hand. The in-process experiment and the",
+        "DDS stack give the same numbers bit for bit.",
         "",
         "**Fig. 4 (constant curvature 0.02 1/m, a_y = 6 m/s^2, e0 = 0.5 m):**",
         "",
@@ -48,6 +67,7 @@ def main() -> int:
         "**Table 3 (ours beside the paper's):**",
         "",
         table3,
+        *variants,
         "![Fig. 4](docs/figures/fig4.png)",
         "",
         "![aggressive lap, Fig. 12](docs/figures/aggressive_deviation.png)",

@@ -1,5 +1,5 @@
 # A second car, to run the same controller on a vehicle it was not developed on:
-#   ptmpc experiment table3 --out DIR --params config/vehicles/sports_car.yaml
+#   ptmpc experiment table3 --out DIR --params config/variants/sports_car.yaml
 # A 1400 kg rear-drive sports coupe on stiff, grippy tires. Stiffness is given per axle here
 # (cornering_stiffness_convention: per_axle), as most data sheets do.
 /**:
