@@ -179,6 +179,8 @@ def format_fig4(metrics: Mapping) -> str:
              "| completed |",
              "|---|---|---|---|---|"]
     for m in MODES:
+        if m not in metrics:
+            continue
         r = metrics[m]
         lines.append(f"| {m} | {r['overshoot_m']:.3f} | {r['steady_state_error_m']:.4f} | "
                      f"{r['yaw_rate_overshoot_radps']:.4f} | {'yes' if r['completed'] else 'NO'} |")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Mapping
 
 from .config import ScenarioParams
@@ -53,6 +54,10 @@ class Scenario:
                     yaw_rate=ux * float(self.track.curvature(0.0)), steering_angle=0.0, stamp_ns=0)
 
     def time_limit(self) -> float:
+        return self._time_limit
+
+    @cached_property
+    def _time_limit(self) -> float:
         sc = self.params
         if sc.duration > 0.0:
             return sc.duration

@@ -1,0 +1,63 @@
+"""Issue 4: ``ptmpc analyze`` and ``ptmpc compare`` on bags the launcher wrote, lockstep and real time."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+
+def ptmpc(*args):
+    return subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", *args], capture_output=True,
+                          text=True, env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"),
+                          timeout=600)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    lock = ptmpc("launch", "--scenario", "circle", "--controller", "beta", "--duration", "2", "--out",
+                 str(root / "lockstep"), "--no-progress", "--timeout", "300")
+    assert lock.returncode == 0, lock.stderr[-3000:]
+    rt = ptmpc("launch", "--scenario", "circle", "--controller", "switched", "--duration", "3", "--realtime",
+               "--out", str(root / "realtime"), "--no-progress", "--timeout", "300")
+    assert rt.returncode == 0, rt.stderr[-3000:]
+    return root
+
+
+def test_analyze_lockstep_bag_reproduces_launch_metrics(runs, tmp_path):
+    res = ptmpc("analyze", str(runs / "lockstep" / "bag"), "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    got = json.loads((tmp_path / "metrics.json").read_text())
+    launched = json.loads((runs / "lockstep" / "metrics.json").read_text())
+    for key in ("overshoot_m", "steady_state_error_m", "yaw_rate_overshoot_radps", "completed"):
+        assert got[key] == launched[key]
+    for name in ("circle_beta_fig4.png", "circle_beta_track.png", "circle_beta_deviation.png",
+                 "circle_beta_classifier.png"):
+        assert (tmp_path / name).stat().st_size > 5000
+
+
+def test_analyze_realtime_bag(runs, tmp_path):
+    res = ptmpc("analyze", str(runs / "realtime"), "--out", str(tmp_path))  # a run dir works too
+    assert res.returncode == 0, res.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["completed"] is True
+    # Real time at 50 Hz on the circle: the offset is still being taken out, no divergence.
+    assert m["steady_state_error_m"] < 0.5
+    assert sum(m["qp_status_counts"].values()) > 100
+
+
+def test_compare_two_bags(runs, tmp_path):
+    res = ptmpc("compare", str(runs / "lockstep" / "bag"), str(runs / "realtime" / "bag"),
+                "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    table = (tmp_path / "table3.md").read_text()
+    assert "| beta |" in table and "| switched |" in table
+    assert (tmp_path / "circle_deviation.png").is_file() and (tmp_path / "circle_fig4.png").is_file()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(m["circle"]) == {"beta", "switched"}
