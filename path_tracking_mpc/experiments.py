@@ -175,14 +175,15 @@ def format_table3(metrics: Mapping) -> str:
 
 
 def format_fig4(metrics: Mapping) -> str:
-    lines = ["| controller | overshoot (m) | steady-state error (m) | yaw-rate overshoot (rad/s) "
-             "| completed |",
-             "|---|---|---|---|---|"]
+    lines = ["| controller | overshoot (m) | peak past the path (m) | steady-state error (m) "
+             "| yaw-rate overshoot (rad/s) | completed |",
+             "|---|---|---|---|---|---|"]
     for m in MODES:
         if m not in metrics:
             continue
         r = metrics[m]
-        lines.append(f"| {m} | {r['overshoot_m']:.3f} | {r['steady_state_error_m']:.4f} | "
+        lines.append(f"| {m} | {r['overshoot_m']:.4f} | {r.get('peak_past_path_m', float('nan')):.3f} | "
+                     f"{r['steady_state_error_m']:.4f} | "
                      f"{r['yaw_rate_overshoot_radps']:.4f} | {'yes' if r['completed'] else 'NO'} |")
     return "\n".join(lines) + "\n"
 

@@ -73,7 +73,10 @@ def fig4_metrics(trace: RunTrace, settle_window: float = 2.0, qp_status_counts: 
     """Fig. 4: overshoot, steady-state error and yaw-rate overshoot of the offset recovery.
 
     overshoot_m: how far e swings past its settled value, against the initial offset
-    (the classic step-response overshoot, 0 for a monotone approach);
+    (the classic step-response overshoot, 0 for a monotone approach; the paper reports
+    overshoot and static error separately);
+    peak_past_path_m: the largest excursion to the other side of the path (includes a static
+    error on that side);
     steady_state_error_m: mean |e| over the last ``settle_window`` s;
     yaw_rate_overshoot_radps: peak of r beyond its settled value, in the turn's direction.
     """
@@ -85,6 +88,7 @@ def fig4_metrics(trace: RunTrace, settle_window: float = 2.0, qp_status_counts: 
     turn = math.copysign(1.0, r_ss) if r_ss != 0.0 else 1.0
     out = {
         "overshoot_m": float(max(0.0, np.max(-side * (e - e_ss)))),
+        "peak_past_path_m": float(max(0.0, np.max(-side * e))),
         "steady_state_error_m": float(np.mean(np.abs(e[tail]))),
         "yaw_rate_overshoot_radps": float(max(0.0, np.max(turn * r) - turn * r_ss)),
         "completed": trace.end_reason == "completed",

@@ -57,3 +57,18 @@ def test_colcon_build_installs_the_package(tmp_path):
     finally:
         lease.release()
     assert r.returncode != 0 and "classifier.buffer_time" in r.stdout + r.stderr, r.stdout + r.stderr
+    # The installed package finds its installed config through the ament index, not the source tree.
+    env["AMENT_PREFIX_PATH"] = str(pkg)
+    env.pop("PTMPC_CONFIG_DIR", None)
+    probe = subprocess.run([sys.executable, "-c", "import path_tracking_mpc.config as c; "
+                            "print(c.__file__); print(c.default_config_dir())"],
+                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert probe.returncode == 0, probe.stderr
+    module_file, config_dir = probe.stdout.split()
+    assert module_file.startswith(str(pkg)) and config_dir.startswith(str(pkg)), probe.stdout
+    out = tmp_path / "fig4"
+    r = subprocess.run([str(pkg / "lib" / "path_tracking_mpc" / "ptmpc"), "experiment", "fig4", "--plant",
+                        "bicycle", "--out", str(out), "--workers", "1"],
+                       cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (out / "metrics.json").is_file()

@@ -15,5 +15,5 @@
       constant_speed: true
       initial_lateral_offset: 0.5
       initial_heading_offset: 0.0
-      duration: 8.0
+      duration: 15.0                  # s; long enough for every controller to settle
       abort_lateral_deviation: 8.0
