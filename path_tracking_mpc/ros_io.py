@@ -472,6 +472,22 @@ def steady_clock():
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
+def answered_before(node, stamp_ns: int, publish: Callable[[Any], None]) -> bool:
+    """Lockstep bookkeeping shared by the classifier and controller nodes.
+
+    False for a new stamp (the caller computes its answer and sets ``node.last_stamp`` and
+    ``node.cached``). True when the stamp was already handled: a repeat (the plant's resend) is
+    answered again from ``node.cached`` without touching any state; an older stamp is dropped.
+    """
+    last = node.last_stamp
+    if last is None or stamp_ns > last:
+        return False
+    if stamp_ns == last:
+        node.republished += 1
+        publish(node.cached)
+    return True
+
+
 def all_finite(values: Iterable[float]) -> bool:
     return all(math.isfinite(float(v)) for v in values)
 

@@ -315,6 +315,7 @@ class DoubleTrackPlant(Plant):
             x4, y4, p4, u4, v4, r4, d4, f4, a4, b4, _, _ = f(
                 psi + h * p3, vx + h * u3, vy + h * v3, r + h * r3, d + h * d3, F + h * f3,
                 axf + h * a3, ayf + h * b3, target, req)
+            # RK4 unrolled by hand in each plant: this loop runs 4000 times per simulated second
             X += h6 * (x1 + 2.0 * (x2 + x3) + x4)
             Y += h6 * (y1 + 2.0 * (y2 + y3) + y4)
             psi += h6 * (p1 + 2.0 * (p2 + p3) + p4)

@@ -84,13 +84,8 @@ class ConditionClassifierNode(Node):
             self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s skipped",
                                     throttle_duration_sec=2.0)
             return
-        if self.last_stamp is not None:
-            if m.stamp_ns == self.last_stamp:
-                self.republished += 1
-                self.pub.publish(self.cached)
-                return
-            if m.stamp_ns < self.last_stamp:
-                return
+        if ros_io.answered_before(self, m.stamp_ns, self.pub.publish):
+            return
         self.pending[m.stamp_ns] = m
         while len(self.pending) > MAX_PENDING:
             del self.pending[min(self.pending)]

@@ -143,13 +143,8 @@ class MpcControllerNode(Node):
             self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s: not answered",
                                     throttle_duration_sec=2.0)
             return
-        if self.last_stamp is not None:
-            if m.stamp_ns == self.last_stamp:
-                self.republished += 1
-                self.pub_cmd.publish(self.cached)
-                return
-            if m.stamp_ns < self.last_stamp:
-                return
+        if ros_io.answered_before(self, m.stamp_ns, self.pub_cmd.publish):
+            return
         self.pending[m.stamp_ns] = m
         self._process()
 
