@@ -27,6 +27,8 @@
       track_width_front: 1.48            # m
       track_width_rear: 1.46             # m
       roll_stiffness_front_share: 0.55   # -, front anti-roll bias of a mildly understeering car
+      load_transfer_time_constant: 0.05  # s, lag of load transfer: a lumped stand-in for roll/pitch dynamics
+      stiffness_load_peak: 2.0           # Fz/Fz_static where cornering stiffness peaks (degressive, Magic-Formula shape)
       steering_time_constant: 0.04       # s, first-order lag of an EPS position loop
       steering_rate_limit: 0.8           # rad/s road-wheel angle (~46 deg/s, EPS limit)
       steering_angle_limit: 0.55         # rad road-wheel angle at full lock

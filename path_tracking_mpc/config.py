@@ -107,6 +107,8 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     ParamSpec("plant.track_width_front", F, "Front track width (m)", 0.3, 5.0),
     ParamSpec("plant.track_width_rear", F, "Rear track width (m)", 0.3, 5.0),
     ParamSpec("plant.roll_stiffness_front_share", F, "Front share of roll stiffness", 0.0, 1.0),
+    ParamSpec("plant.load_transfer_time_constant", F, "Lag of the load transfer (s)", 1e-3, 5.0),
+    ParamSpec("plant.stiffness_load_peak", F, "Fz/Fz_static where cornering stiffness peaks", 1.0, 10.0),
     ParamSpec("plant.steering_time_constant", F, "Steering actuator lag (s)", 0.0, 2.0),
     ParamSpec("plant.steering_rate_limit", F, "Steering rate limit (rad/s)", 1e-3, 100.0),
     ParamSpec("plant.steering_angle_limit", F, "Steering angle limit (rad)", 1e-3, 1.5),
@@ -421,6 +423,8 @@ class PlantParams:
     track_width_front: float
     track_width_rear: float
     roll_stiffness_front_share: float
+    load_transfer_time_constant: float
+    stiffness_load_peak: float
     steering_time_constant: float
     steering_rate_limit: float
     steering_angle_limit: float

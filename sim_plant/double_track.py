@@ -30,13 +30,13 @@ x forward, y left). Modelling choices, each with its reason:
   clamped at >= 0 (wheel lift).
 * Algebraic loop: the load transfer needs ax, ay, which need the tire forces, which need the
   loads. It is cut with FIRST-ORDER FILTERED accelerations ``d a_f/dt = (a - a_f) / tau_lt``
-  (two extra ODE states, ``tau_lt`` = :data:`LOAD_TRANSFER_TIME_CONSTANT` = 0.05 s): a lumped
+  (two extra ODE states, ``tau_lt`` = ``plant.load_transfer_time_constant``): a lumped
   stand-in for the roll/pitch settling of the sprung mass (body roll modes are ~1.5 Hz, well
   damped). Filtered states keep the right-hand side a smooth function of the state, so RK4
   keeps its 4th order (using the previous step's acceleration would make it 1st order).
 * Load sensitivity of the cornering stiffness: degressive, in the Magic-Formula form
   ``C(Fz) = C0 sin(2 atan(Fz / (k Fz0))) / sin(2 atan(1 / k))``
-  ``= C0 x (k^2 + 1) / (k^2 + x^2)``, ``x = Fz / Fz0``, ``k =`` :data:`STIFFNESS_LOAD_PEAK`
+  ``= C0 x (k^2 + 1) / (k^2 + x^2)``, ``x = Fz / Fz0``, ``k =`` ``plant.stiffness_load_peak``
   = 2.0 (the stiffness peaks at twice the static load, a typical MF ``p_Ky2`` of a passenger
   tire). At the static load it is exactly Table 2's C; for small x it is ~ C0 x (so
   ``C Fz / Fz_static`` to first order). Reason: with a purely linear ``C ~ Fz`` the Fiala force
@@ -78,10 +78,6 @@ from collections import deque
 
 from .base import Plant
 
-#: s, time constant of the filtered accelerations used for load transfer (see module docstring)
-LOAD_TRANSFER_TIME_CONSTANT = 0.05
-#: Fz / Fz_static at which the cornering stiffness peaks (Magic-Formula p_Ky2 form)
-STIFFNESS_LOAD_PEAK = 2.0
 #: m/s, below this speed brake force and rolling resistance fade out linearly
 FADE_SPEED = 1.0
 
@@ -105,7 +101,7 @@ def _make_derivative(vehicle, plant):
     fz0r = vehicle.rear_tire_load
     inv_fz0f = 1.0 / fz0f
     inv_fz0r = 1.0 / fz0r
-    kk = STIFFNESS_LOAD_PEAK * STIFFNESS_LOAD_PEAK
+    kk = plant.stiffness_load_peak * plant.stiffness_load_peak
     # C(Fz) = C0 x (k^2 + 1) / (k^2 + x^2): fold C0 (k^2 + 1) into one constant per axle
     cf_num = vehicle.front_tire_stiffness * (kk + 1.0)
     cr_num = vehicle.rear_tire_stiffness * (kk + 1.0)
@@ -125,7 +121,7 @@ def _make_derivative(vehicle, plant):
     k_drag = 0.5 * plant.air_density * plant.drag_area
     f_roll = plant.rolling_resistance * m * g
     inv_fade = 1.0 / FADE_SPEED
-    inv_tau_lt = 1.0 / LOAD_TRANSFER_TIME_CONSTANT
+    inv_tau_lt = 1.0 / plant.load_transfer_time_constant
     cos, sin, tan, sqrt = math.cos, math.sin, math.tan, math.sqrt
 
     def tire(fz, fx, num, den, c_num, inv_fz0):
