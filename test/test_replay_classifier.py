@@ -62,7 +62,9 @@ def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
     env = _env(DOMAIN)
     classifier = subprocess.Popen(
         [sys.executable, "-m", "path_tracking_mpc.nodes.condition_classifier", "--ros-args",
-         "--params-file", str(run / "params.yaml"), "-p", "use_sim_time:=true"],
+         "--params-file", str(run / "params.yaml"), "-p", "use_sim_time:=true",
+         # hold answers until this test's reader is matched, so none is published into the void
+         "-p", "min_subscribers:=1"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
