@@ -240,6 +240,7 @@ class LaunchOptions:
     out: Path = Path("runs/launch")
     timeout: float | None = None          # wall seconds for the run (after start)
     startup_timeout: float = 120.0        # wall seconds for the graph to connect
+    stall_timeout: float = 60.0           # lockstep: wall seconds without a new control step
     overrides: dict = field(default_factory=dict)
     domain_id: int | None = None
     progress: bool = True
@@ -458,13 +459,22 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
         progress = _Progress(sim_total, unit, opts.progress)
         # --- 3. run -------------------------------------------------------------------------------
         deadline = time.monotonic() + timeout
+        last_t, last_advance = state["t"], time.monotonic()
         while not state["status"].startswith(ros_io.STATUS_FINISHED):
             executor.spin_once(timeout_sec=0.05)
             dead = _dead(children)
             if dead is not None:
                 return _died(dead)
             progress.update(state["t"] if unit == "s" else state["s"])
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if state["t"] != last_t:
+                last_t, last_advance = state["t"], now
+            elif not opts.realtime and now - last_advance > opts.stall_timeout:
+                # every process is alive but the loop stopped (e.g. a measurement nobody answers)
+                state["status"] = (f"stalled: no control step for {opts.stall_timeout:.0f} s wall at sim "
+                                   f"t = {last_t:.2f} s (see the node logs)")
+                break
+            if now > deadline:
                 state["status"] = f"timeout after {timeout:.0f} s wall"
                 break
         t_run = time.perf_counter() - t_start
@@ -515,6 +525,8 @@ def add_arguments(p) -> None:
     p.add_argument("--duration", type=float, help="override scenario.duration (s)")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID to use (default: a free one)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--stall-timeout", type=float, default=60.0,
+                   help="lockstep: give up after this many wall seconds without a control step")
     p.add_argument("--params", nargs="+", metavar="FILE",
                    help="ROS parameter files applied over the shipped ones (e.g. another car)")
 
@@ -533,7 +545,8 @@ def run_cli(args) -> int:
                          track=args.track,
                          window=tuple(args.window) if args.window else None, realtime=args.realtime,
                          out=Path(args.out), timeout=args.timeout, overrides=overrides,
-                         domain_id=args.domain_id, progress=not args.no_progress)
+                         domain_id=args.domain_id, progress=not args.no_progress,
+                         stall_timeout=args.stall_timeout)
     try:
         res = launch(opts)
     except LaunchError as exc:

@@ -170,6 +170,42 @@ def test_launch_names_a_node_that_dies(tmp_path):
     assert all(code is not None for code in run["exit_codes"].values())
 
 
+def test_launch_reports_a_stalled_loop(tmp_path):
+    """A node that is alive but silent (SIGSTOP) stops lockstep; the launcher says so and exits 1."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(launch_cmd(out, "beta", "--duration", "60", "--stall-timeout", "5"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+    pid = None
+    try:
+        plant_log = out / "logs" / "plant_simulator.log"
+        deadline = time.monotonic() + 180.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if plant_log.is_file() and "running" in plant_log.read_text():
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(1.0)
+        pid = _find_pid(out / "params.yaml", "mpc_controller")
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)
+        t0 = time.monotonic()
+        stdout, stderr = proc.communicate(timeout=180)
+        waited = time.monotonic() - t0
+    finally:
+        if pid is not None:
+            try:
+                os.kill(pid, signal.SIGCONT)
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(60)
+    assert proc.returncode == 1, stdout + stderr
+    assert "stalled" in stdout + stderr
+    assert waited < 60.0  # the stall timeout, not the overall run timeout, ended it
+
+
 def test_launch_refuses_an_existing_bag(tmp_path):
     out = tmp_path / "run"
     (out / "bag").mkdir(parents=True)
