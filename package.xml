@@ -20,8 +20,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <exec_depend>python3-osqp-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
+  <!-- osqp and mcap have no rosdep key: `pip install osqp mcap` (see README, "Ways in") -->
+  <exec_depend>std_srvs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>ament_flake8</test_depend>
