@@ -28,6 +28,10 @@ from .config import MpcParams, VehicleParams
 
 TRACKING_ERRORS = ("original", "beta", "beta_ss")
 SOLVED_STATUSES = ("solved", "solved inaccurate")
+# osqp 1.x renamed `polish` and made solve() take raise_error; keep 0.6 (older installs) working.
+_OSQP_MAJOR = int(str(getattr(osqp, "__version__", "1")).split(".")[0] or 1)
+_POLISH_KEY = "polishing" if _OSQP_MAJOR >= 1 else "polish"
+_WARM_KEY = "warm_starting" if _OSQP_MAJOR >= 1 else "warm_start"
 
 
 @dataclass(frozen=True)
@@ -303,15 +307,15 @@ class PathTrackingMPC:
             Ac = self._csc(self._a_mask_t, (self._m_rows, self.nz))
             Ac.data = ax
             self._solver.setup(Pc, q, Ac, lo, up, verbose=False, eps_abs=p.osqp_eps_abs,
-                               eps_rel=p.osqp_eps_rel, max_iter=p.osqp_max_iter, polishing=True,
-                               warm_starting=True)
+                               eps_rel=p.osqp_eps_rel, max_iter=p.osqp_max_iter,
+                               **{_POLISH_KEY: True, _WARM_KEY: True})
         else:
             self._solver.update(Px=px, Ax=ax, q=q, l=lo, u=up)
             if self._prev_plan is not None:  # shifted previous plan as the warm start
                 z_ws = np.concatenate([self._prev_plan[1:nc], self._prev_plan[nc - 1:nc],
                                        self._prev_plan[nc:]])
                 self._solver.warm_start(x=z_ws)
-        res = self._solver.solve(raise_error=False)
+        res = self._solver.solve(raise_error=False) if _OSQP_MAJOR >= 1 else self._solver.solve()
         status = str(res.info.status)
         solved = status in SOLVED_STATUSES and res.x is not None and np.all(np.isfinite(res.x))
         if solved:
