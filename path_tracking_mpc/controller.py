@@ -55,7 +55,8 @@ class PathTrackingController:
                  speed_params: SpeedControllerParams, track, profile, mode: str | None = None,
                  classifier_params: ClassifierParams | None = None):
         self.mode = mode or mpc_params.mode
-        tracking_error_for(self.mode, Condition(0, 0.0, False, (0,) * 4, (0,) * 4, (0,) * 4, False))
+        if self.mode not in MODES:
+            raise ValueError(f"unknown controller mode {self.mode!r}; expected one of {MODES}")
         self.vehicle = vehicle
         self.params = mpc_params
         self.track = track

@@ -28,3 +28,19 @@ def test_core_does_not_import_rclpy():
     code = ("import sys, path_tracking_mpc, path_tracking_mpc.runner, path_tracking_mpc.experiments, "
             "path_tracking_mpc.bag, sim_plant; assert 'rclpy' not in sys.modules, 'rclpy imported'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_controller_rejects_unknown_mode_and_nan():
+    import math
+
+    import pytest
+
+    from path_tracking_mpc import Measurement, PathTrackingController, Scenario, load_scenario_params
+
+    params = load_scenario_params("normal", {"scenario.window": [2600.0, 2700.0]})
+    scenario = Scenario.from_params(params)
+    with pytest.raises(ValueError, match="unknown controller mode"):
+        PathTrackingController.from_params(params, scenario.track, scenario.profile, mode="y4")
+    ctrl = PathTrackingController.from_params(params, scenario.track, scenario.profile, mode="beta")
+    with pytest.raises(ValueError, match="non-finite measurement"):
+        ctrl.step(Measurement(0, math.nan, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0))
