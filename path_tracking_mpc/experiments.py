@@ -17,7 +17,6 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from . import plots
-from .classifier import VARIABLES
 from .config import ClassifierParams, load_scenario_params
 from .controller import MODES
 from .metrics import RunTrace
@@ -188,4 +187,4 @@ def format_fig4(metrics: Mapping) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["run_fig4", "run_table3", "format_table3", "format_fig4", "PAPER_TABLE3", "VARIABLES"]
+__all__ = ["run_fig4", "run_table3", "format_table3", "format_fig4", "PAPER_TABLE3"]
