@@ -44,6 +44,9 @@
       velocity_heading_error_rate_limits: [0.03, 0.08]  # rad/s
       weights: [0.2, 0.2, 0.3, 0.3]
       transient_threshold: 0.5       # alpha >= this is transient (switch flag 1)
+      # Not in the paper: first-order low-pass (s) of r, a_y and dphi before the finite
+      # differences, for noisy sensors. 0 = the paper's classifier on raw signals.
+      measurement_filter_time_constant: 0.0
     speed_controller:
       kp: 1.0                        # 1/s on speed error
       ki: 0.2                        # 1/s^2

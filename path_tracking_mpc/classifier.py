@@ -13,6 +13,11 @@ contradicts the stated purpose of Tb (0.2 s, resolving the ~7 Hz vehicle dynamic
 as "n < 10 (= Tb/Ts)": alpha is recomputed every Tb = 0.2 s and held in between.
 ``classifier.buffer_time`` sets Tb; ``classifier.rms_window`` the RMS window (default Tb: one
 buffer of samples, so each update sees exactly the samples since the previous one).
+
+Sensor noise. The variables are finite differences, so measurement noise goes straight into
+them (with 0.1 m/s^2 of a_y noise the lateral jerk alone reads ~7 m/s^3, above L1).
+``classifier.measurement_filter_time_constant`` > 0 passes r, a_y and dphi through a first-order
+low-pass before differencing; 0 (the default) is the paper's classifier on raw signals.
 """
 
 from __future__ import annotations
@@ -69,13 +74,15 @@ class ConditionClassifier:
         self.p = params
         self.ts = sample_time
         self.track = track
+        tau = params.measurement_filter_time_constant
+        self._gain = 1.0 if tau <= 0.0 else sample_time / (tau + sample_time)  # discrete 1st order
         self.update_steps = max(1, int(round(params.buffer_time / sample_time)))
         self.window_steps = max(1, int(round(params.rms_window / sample_time)))
         self.reset()
 
     def reset(self) -> None:
         self._buf = deque(maxlen=self.window_steps)
-        self._prev = None  # (yaw_rate, ay, dphi)
+        self._prev = None  # (yaw_rate, ay, dphi), filtered
         self._n = 0
         self._s_hint = None
         self._alpha = 0.0
@@ -87,13 +94,16 @@ class ConditionClassifier:
         proj = self.track.project(m.x, m.y, s_hint=self._s_hint)
         self._s_hint = proj.s
         dphi = wrap_angle(m.yaw - proj.heading) + m.sideslip
+        r, ay = m.yaw_rate, m.ay
         if self._prev is None:
             raw = (0.0, 0.0, dphi, 0.0)
         else:
             r0, ay0, dphi0 = self._prev
-            raw = ((m.yaw_rate - r0) / self.ts, (m.ay - ay0) / self.ts, dphi,
-                   wrap_angle(dphi - dphi0) / self.ts)
-        self._prev = (m.yaw_rate, m.ay, dphi)
+            if self._gain < 1.0:
+                g = self._gain
+                r, ay, dphi = r0 + g * (r - r0), ay0 + g * (ay - ay0), dphi0 + g * wrap_angle(dphi - dphi0)
+            raw = ((r - r0) / self.ts, (ay - ay0) / self.ts, dphi, wrap_angle(dphi - dphi0) / self.ts)
+        self._prev = (r, ay, dphi)
         return raw
 
     def update(self, m: Measurement) -> Condition:

@@ -161,6 +161,8 @@ SCHEMA: dict[str, ParamSpec] = _specs(
               length=2),
     ParamSpec("classifier.weights", L, "Weights, Table 1", 0.0, BIG, length=4),
     ParamSpec("classifier.transient_threshold", F, "alpha threshold", 0.0, 1.0),
+    ParamSpec("classifier.measurement_filter_time_constant", F,
+              "Low-pass of r, a_y, dphi before differencing (s); 0: raw, as the paper", 0.0, 10.0),
     # --- speed controller -----------------------------------------------------------------------
     ParamSpec("speed_controller.kp", F, "Proportional gain (1/s)", 0.0, 1e3),
     ParamSpec("speed_controller.ki", F, "Integral gain (1/s^2)", 0.0, 1e3),
@@ -491,6 +493,7 @@ class ClassifierParams:
     velocity_heading_error_rate_limits: tuple
     weights: tuple
     transient_threshold: float
+    measurement_filter_time_constant: float
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "ClassifierParams":

@@ -93,3 +93,29 @@ def test_transient_threshold(cp):
         c.update(meas(k, yaw_rate=2.0 * k * 0.02))
     cond = c.update(meas(10, yaw_rate=2.0 * 10 * 0.02))
     assert cond.alpha == 1.0 and cond.transient and cond.switch_flag == 1
+
+
+def test_measurement_filter_reduces_noise_driven_alpha(cp):
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    noise = [(0.005 * rng.standard_normal(), 0.1 * rng.standard_normal(), 0.002 * rng.standard_normal())
+             for _ in range(200)]
+
+    def run(params):
+        c = ConditionClassifier(params, 0.02, StraightTrack())
+        out = []
+        for k, (nr, nay, nyaw) in enumerate(noise):
+            out.append(c.update(meas(k, yaw_rate=nr, ay=nay, yaw=nyaw)))
+        return out
+
+    raw = run(cp)
+    assert cp.measurement_filter_time_constant == 0.0
+    filtered = run(replace(cp, measurement_filter_time_constant=0.1))
+    # Straight driving with sensor noise: raw differencing reads well above L1, the filter does not.
+    assert np.mean([c.alpha for c in raw[20:]]) > 0.3
+    assert np.mean([c.alpha for c in filtered[20:]]) < 0.5 * np.mean([c.alpha for c in raw[20:]])
+    # A real ramp still registers through the filter (yaw acceleration 2 rad/s^2 > L2).
+    c = ConditionClassifier(replace(cp, measurement_filter_time_constant=0.1), 0.02, StraightTrack())
+    conds = [c.update(meas(k, yaw_rate=2.0 * k * 0.02)) for k in range(60)]
+    assert conds[-1].rms[0] > 1.0
