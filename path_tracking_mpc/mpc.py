@@ -184,6 +184,21 @@ class PathTrackingMPC:
         for j in range(4):
             a_mask[2 * nc + j:2 * nc + 4 * self.ne:4, nc + j] = True
         a_mask[-4:, nc:] = np.eye(4, dtype=bool)
+        # Step-independent parts of the constraints: (30) identity, (28) difference operator,
+        # slack columns of (26), slack >= 0; their bounds.
+        fmax, dfmax = self.force_max / self.unit, self.force_rate_max / self.unit
+        at = np.zeros((m_rows, nz))
+        at[:nc, :nc] = np.eye(nc)
+        at[nc:2 * nc, :nc] = D
+        for j in range(4):
+            at[2 * nc + j:2 * nc + 4 * self.ne:4, nc + j] = -1.0
+        at[-4:, nc:] = np.eye(4)
+        lo_t = np.full(m_rows, -np.inf)
+        up_t = np.full(m_rows, np.inf)
+        lo_t[:nc], up_t[:nc] = -fmax, fmax
+        lo_t[nc:2 * nc], up_t[nc:2 * nc] = -dfmax, dfmax
+        lo_t[-4:] = 0.0
+        self._a_template, self._lo_template, self._up_template = at, lo_t, up_t
         self._p_mask_t = p_mask.T.copy()
         self._a_mask_t = a_mask.T.copy()
         self._m_rows = m_rows
@@ -270,15 +285,12 @@ class PathTrackingMPC:
         q[:nc] = 2.0 * (psi_q @ y0) - 2.0 * p.weight_force_rate * f_prev * self._D[0]
         q[nc:] = p.weight_slack
 
-        # Constraints: (30) bounds, (28) slew, (26) envelope with slacks, slacks >= 0.
-        Am = np.zeros((self._m_rows, self.nz))
-        lo = np.empty(self._m_rows)
-        up = np.empty(self._m_rows)
+        # Constraints: (30) bounds, (28) slew, (26) envelope with slacks, slacks >= 0. The constant
+        # rows and bounds come from templates built once; only what depends on the step is set.
         fmax, dfmax = self.force_max / unit, self.force_rate_max / unit
-        Am[:nc, :nc] = np.eye(nc)
-        lo[:nc], up[:nc] = -fmax, fmax
-        Am[nc:2 * nc, :nc] = self._D
-        lo[nc:2 * nc], up[nc:2 * nc] = -dfmax, dfmax
+        Am = self._a_template.copy()
+        lo = self._lo_template.copy()
+        up = self._up_template.copy()
         lo[nc] += f_prev
         up[nc] += f_prev
         H, G = stability_envelope(v, ux)
@@ -288,15 +300,11 @@ class PathTrackingMPC:
         rows = Am[r0:r0 + 4 * ne]
         rows[0::4, :nc], rows[1::4, :nc] = hg[:, 0], -hg[:, 0]
         rows[2::4, :nc], rows[3::4, :nc] = hg[:, 1], -hg[:, 1]
-        for j in range(4):
-            rows[j::4, nc + j] = -1.0
-        env_up = np.empty((ne, 4))
-        env_up[:, 0], env_up[:, 1] = G[0] - hx[:, 0], G[0] + hx[:, 0]
-        env_up[:, 2], env_up[:, 3] = G[1] - hx[:, 1], G[1] + hx[:, 1]
-        lo[r0:r0 + 4 * ne] = -np.inf
-        up[r0:r0 + 4 * ne] = env_up.reshape(-1) if p.envelope_enabled else np.inf
-        Am[-4:, nc:] = np.eye(4)
-        lo[-4:], up[-4:] = 0.0, np.inf
+        if p.envelope_enabled:
+            env_up = np.empty((ne, 4))
+            env_up[:, 0], env_up[:, 1] = G[0] - hx[:, 0], G[0] + hx[:, 0]
+            env_up[:, 2], env_up[:, 3] = G[1] - hx[:, 1], G[1] + hx[:, 1]
+            up[r0:r0 + 4 * ne] = env_up.reshape(-1)
 
         px = P.T[self._p_mask_t]
         ax = Am.T[self._a_mask_t]

@@ -142,18 +142,23 @@ def _find_pid(params_file: Path, node: str, timeout: float = 120.0) -> int | Non
     return None
 
 
+def _wait_until_running(proc, out: Path, timeout: float = 180.0) -> None:
+    """Block until the launched plant logs that the run started (the launcher must be alive)."""
+    plant_log = out / "logs" / "plant_simulator.log"
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        if plant_log.is_file() and "running" in plant_log.read_text():
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+
+
 def test_launch_names_a_node_that_dies(tmp_path):
     out = tmp_path / "run"
     proc = subprocess.Popen(launch_cmd(out, "switched", "--duration", "60"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=_env())
     try:
-        plant_log = out / "logs" / "plant_simulator.log"
-        deadline = time.monotonic() + 180.0
-        while time.monotonic() < deadline and proc.poll() is None:
-            if plant_log.is_file() and "running" in plant_log.read_text():
-                break
-            time.sleep(0.2)
-        assert proc.poll() is None, proc.communicate()
+        _wait_until_running(proc, out)
         pid = _find_pid(out / "params.yaml", "condition_classifier")
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
@@ -177,13 +182,7 @@ def test_launch_reports_a_stalled_loop(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
     pid = None
     try:
-        plant_log = out / "logs" / "plant_simulator.log"
-        deadline = time.monotonic() + 180.0
-        while time.monotonic() < deadline and proc.poll() is None:
-            if plant_log.is_file() and "running" in plant_log.read_text():
-                break
-            time.sleep(0.2)
-        assert proc.poll() is None, proc.communicate()
+        _wait_until_running(proc, out)
         time.sleep(1.0)
         pid = _find_pid(out / "params.yaml", "mpc_controller")
         assert pid is not None
