@@ -20,7 +20,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import Imu, PointCloud2, PointField
 from std_msgs.msg import Float64MultiArray, String
 
@@ -80,9 +80,17 @@ def _messages():
     ]
 
 
+RAW_TOPICS = {spec[0] for j, spec in enumerate(_messages()) if j % 2}
+
+
 @pytest.fixture(params=["zstd", "lz4"])
 def bag(tmp_path, request):
-    """(bag dir, topic -> CDR bytes written, compression, topic -> message objects)."""
+    """(bag dir, topic -> CDR bytes written, compression, topic -> message objects).
+
+    Topics at even positions go to the writer as message objects, the others as CDR bytes.
+    CDR alignment padding is uninitialised memory in rclpy's serialiser, so two serialisations
+    of one message may differ in those bytes: compare bytes only where the writer got bytes.
+    """
     out = tmp_path / "test_bag"
     written: dict[str, list[bytes]] = {}
     objects: dict[str, list] = {}
@@ -159,7 +167,9 @@ def test_our_reader(bag):
     # (compare objects: CDR alignment padding bytes are not deterministic across serialisations)
     assert got == objects
     raw = list(read_raw(out, topics=["/odom"]))
-    assert [r.data for r in raw] == written["/odom"]
+    assert [deserialize_message(r.data, Odometry) for r in raw] == objects["/odom"]
+    raw_imu = list(read_raw(out, topics=["/imu"]))  # written as bytes: stored verbatim
+    assert [r.data for r in raw_imu] == written["/imu"]
     assert [r.sequence for r in raw] == list(range(1, 8))
     assert all(r.publish_time_ns == r.log_time_ns - 500 for r in raw)
     odom = list(reader.messages(["/odom"]))
@@ -184,7 +194,8 @@ def test_rosbags_reader_and_typesys_from_stored_msgdef(bag):
         assert path_conn.ext.offered_qos_profiles[0].durability.name == "TRANSIENT_LOCAL"
         got: dict[str, list] = {}
         for conn, _, raw in reader.messages():
-            assert bytes(raw) in written[conn.topic]
+            if conn.topic in RAW_TOPICS:
+                assert bytes(raw) in written[conn.topic]
             got.setdefault(conn.topic, []).append(store.deserialize_cdr(raw, conn.msgtype))
     assert [m.pose.pose.position.x for m in got["/odom"]] == [0.5 * i for i in range(7)]
     assert [m.header.stamp.sec for m in got["/odom"]] == list(range(10, 17))
@@ -192,9 +203,8 @@ def test_rosbags_reader_and_typesys_from_stored_msgdef(bag):
     assert got["/chatter"][0].data == "héllo"
     assert len(got["/path"][0].poses) == 4
     assert bytes(got["/cloud"][0].data) == bytes([0, 0, 128, 63, 0, 0, 0, 64])
+    assert got["/diagnostics"] and got["/odom"]  # object-written topics were decoded too
     # rosbags-serialised CDR deserialises in rclpy to the original message
-    from rclpy.serialization import deserialize_message
-
     again = store.serialize_cdr(got["/diagnostics"][1], "diagnostic_msgs/msg/DiagnosticArray")
     assert deserialize_message(bytes(again), DiagnosticArray) == objects["/diagnostics"][1]
 
