@@ -488,6 +488,27 @@ def answered_before(node, stamp_ns: int, publish: Callable[[Any], None]) -> bool
     return True
 
 
+def accept_measurement(node, m: Measurement, publish: Callable[[Any], None], skipped: str) -> bool:
+    """The lockstep gate in front of the classifier and the controller: True for a new, finite
+    measurement. A non-finite one is logged (``skipped`` says what happens to it) and dropped; a
+    repeated or older stamp goes to :func:`answered_before`."""
+    if not m.is_finite():
+        node.get_logger().error(f"non-finite measurement at t={m.time:.3f} s {skipped}",
+                                throttle_duration_sec=2.0)
+        return False
+    return not answered_before(node, m.stamp_ns, publish)
+
+
+def parse_or_log(node, msg, parse: Callable[[Any], Any], topic: str):
+    """``parse(msg)``, or None after logging why a latched planning input (track, speed profile)
+    was refused; the node keeps what it had and waits for a valid one."""
+    try:
+        return parse(msg)
+    except ValueError as exc:
+        node.get_logger().error(f"invalid {topic}: {exc}; waiting for a valid one")
+        return None
+
+
 def all_finite(values: Iterable[float]) -> bool:
     return all(math.isfinite(float(v)) for v in values)
 

@@ -64,10 +64,8 @@ class ConditionClassifierNode(Node):
     def _on_track(self, msg) -> None:
         from ..classifier import ConditionClassifier
 
-        try:
-            track = ros_io.track_from_msg(msg)
-        except ValueError as exc:
-            self.get_logger().error(f"invalid {ros_io.TOPIC_TRACK}: {exc}; waiting for a valid one")
+        track = ros_io.parse_or_log(self, msg, ros_io.track_from_msg, ros_io.TOPIC_TRACK)
+        if track is None:
             return
         samples = track.to_samples()
         if self.track_samples is not None:
@@ -80,11 +78,7 @@ class ConditionClassifierNode(Node):
         self._process()
 
     def _on_measurement(self, m) -> None:
-        if not m.is_finite():
-            self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s skipped",
-                                    throttle_duration_sec=2.0)
-            return
-        if ros_io.answered_before(self, m.stamp_ns, self.pub.publish):
+        if not ros_io.accept_measurement(self, m, self.pub.publish, "skipped"):
             return
         self.pending[m.stamp_ns] = m
         while len(self.pending) > MAX_PENDING:

@@ -90,10 +90,8 @@ class MpcControllerNode(Node):
     # --- planning inputs -------------------------------------------------------------------------
 
     def _on_track(self, msg) -> None:
-        try:
-            track = ros_io.track_from_msg(msg)
-        except ValueError as exc:
-            self.get_logger().error(f"invalid {ros_io.TOPIC_TRACK}: {exc}; waiting for a valid one")
+        track = ros_io.parse_or_log(self, msg, ros_io.track_from_msg, ros_io.TOPIC_TRACK)
+        if track is None:
             return
         if self.track is not None and ros_io.same_arrays(track.to_samples(), self.track.to_samples()):
             return
@@ -102,10 +100,8 @@ class MpcControllerNode(Node):
         self._build()
 
     def _on_profile(self, msg) -> None:
-        try:
-            profile = ros_io.profile_from_msg(msg)
-        except ValueError as exc:
-            self.get_logger().error(f"invalid {ros_io.TOPIC_SPEED_PROFILE}: {exc}; waiting for a valid one")
+        profile = ros_io.parse_or_log(self, msg, ros_io.profile_from_msg, ros_io.TOPIC_SPEED_PROFILE)
+        if profile is None:
             return
         if self.profile is not None and profile == self.profile:
             return
@@ -139,11 +135,7 @@ class MpcControllerNode(Node):
         self._process()
 
     def _on_measurement(self, m) -> None:
-        if not m.is_finite():
-            self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s: not answered",
-                                    throttle_duration_sec=2.0)
-            return
-        if ros_io.answered_before(self, m.stamp_ns, self.pub_cmd.publish):
+        if not ros_io.accept_measurement(self, m, self.pub_cmd.publish, "not answered"):
             return
         self.pending[m.stamp_ns] = m
         self._process()
