@@ -22,10 +22,12 @@
       envelope_horizon: 15           # steps; (26) constrains i = k..k+Nc-1
       slack_quadratic_weight: 10000.0 # extra quadratic slack cost; keeps the QP strictly convex
       linearization_slip_epsilon: 1.0e-4  # rad; below this |alpha_ss - alpha| (8) uses the tangent
-      # beta_ss of (13) for y3: false = from kappa and Ux at step k, constant over the horizon
-      # (the paper: "known at each sampling instant ... a priori", d3 constant in (17));
-      # true = evaluated at the curvature previewed for each horizon step.
-      beta_ss_preview: false
+      # beta_ss of (13) for y3's offset d3 of (17). step = from kappa and Ux at step k, constant
+      # over the horizon (the paper: "known at each sampling instant ... a priori", d3 constant in
+      # (17)); curvature_preview = at the curvature previewed for each horizon step;
+      # profile_preview = at the previewed curvature and the profile's speed there;
+      # measured_lateral_acceleration = F_yr^ss of (7) from the measured a_y. README: y3 readings.
+      beta_ss_source: step
       # Not in the paper: the steering actuator's lag (plant.steering_time_constant) is a delay the
       # 4-state model does not have; the horizon starts from x0 predicted over this delay with
       # the forces already sent (as Autoware's MPC does). 0 gives the paper's controller exactly.

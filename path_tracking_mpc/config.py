@@ -145,7 +145,8 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     ParamSpec("mpc.envelope_horizon", N, "Steps constrained by (26)", 1, 500),
     ParamSpec("mpc.slack_quadratic_weight", F, "Quadratic slack weight", 0.0, BIG),
     ParamSpec("mpc.linearization_slip_epsilon", F, "Tangent fallback of (8) (rad)", 1e-12, 0.1),
-    ParamSpec("mpc.beta_ss_preview", B, "beta_ss of (13) at the previewed curvature (else at step k)"),
+    ParamSpec("mpc.beta_ss_source", S, "Reading of beta_ss in (13) for y3 (see mpc.BETA_SS_SOURCES)",
+              choices=("step", "curvature_preview", "profile_preview", "measured_lateral_acceleration")),
     ParamSpec("mpc.input_delay", F, "Actuator delay compensated by state prediction (s)", 0.0, 1.0),
     ParamSpec("mpc.min_speed", F, "Lowest Ux used in (16) (m/s)", 0.1, 50.0),
     ParamSpec("mpc.osqp_eps_abs", F, "OSQP eps_abs", 1e-12, 1.0),
@@ -470,7 +471,7 @@ class MpcParams:
     envelope_horizon: int
     slack_quadratic_weight: float
     linearization_slip_epsilon: float
-    beta_ss_preview: bool
+    beta_ss_source: str
     input_delay: float
     min_speed: float
     osqp_eps_abs: float

@@ -96,8 +96,12 @@ class PathTrackingController:
         dpsi = wrap_angle(m.yaw - proj.heading)
         ux = max(m.vx, self.params.min_speed)
         # Curvature previewed at the stations the car reaches at constant Ux (section II-A).
-        kappa = self.track.curvature(proj.s + ux * self._horizon_steps)
-        sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error)
+        stations = proj.s + ux * self._horizon_steps
+        kappa = self.track.curvature(stations)
+        speed_preview = (self.profile.speed_at(stations) if tracking_error == "beta_ss"
+                         and self.params.beta_ss_source == "profile_preview" else None)
+        sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error,
+                             speed_preview=speed_preview, lateral_acceleration=m.ay)
         v_ref = float(self.profile.speed_at(proj.s))
         a_ref = float(self.profile.acceleration_at(proj.s))
         accel = self.speed.update(v_ref, m.vx, a_ref)

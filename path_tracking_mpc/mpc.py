@@ -27,6 +27,12 @@ from . import tire
 from .config import MpcParams, VehicleParams
 
 TRACKING_ERRORS = ("original", "beta", "beta_ss")
+#: readings of beta_ss in (13) for y3's offset d3 of (17) (``mpc.beta_ss_source``):
+#: ``step`` kappa and Ux at step k, held over the horizon (the paper: "a priori", d3 constant);
+#: ``curvature_preview`` kappa previewed at each horizon step, Ux of step k;
+#: ``profile_preview`` kappa and the speed profile's U_xd previewed at each horizon step;
+#: ``measured_lateral_acceleration`` F_yr^ss of (7) from the measured a_y instead of Ux^2 kappa.
+BETA_SS_SOURCES = ("step", "curvature_preview", "profile_preview", "measured_lateral_acceleration")
 SOLVED_STATUSES = ("solved", "solved inaccurate")
 # osqp 1.x renamed `polish` and made solve() take raise_error; keep 0.6 (older installs) working.
 _OSQP_MAJOR = int(str(getattr(osqp, "__version__", "1")).split(".")[0] or 1)
@@ -66,10 +72,15 @@ def rear_tire_linearization(v: VehicleParams, speed: float, curvature: float, si
     return RearTireLinearization(force, slip, max(float(stiffness), 0.0), ss_force, float(ss_slip))
 
 
-def steady_state_sideslip(v: VehicleParams, speed: float, curvature):
-    """Equation (13): beta_ss = f_tire^-1(F_yr^ss) + b kappa, with F_yr^ss of (7) per tire."""
+def steady_state_sideslip(v: VehicleParams, speed, curvature, lateral_acceleration=None):
+    """Equation (13): beta_ss = f_tire^-1(F_yr^ss) + b kappa, with F_yr^ss of (7) per tire.
+
+    ``speed`` and ``curvature`` may be arrays (a preview). With ``lateral_acceleration`` (m/s^2)
+    F_yr^ss = m a / L a_y replaces the path's m a / L Ux^2 kappa of (7)."""
     curvature = np.asarray(curvature, dtype=float)
-    ss_force = v.mass * v.cg_to_front_axle / v.wheelbase * speed**2 * curvature / 2.0
+    speed = np.asarray(speed, dtype=float)
+    a_y = speed**2 * curvature if lateral_acceleration is None else lateral_acceleration
+    ss_force = v.mass * v.cg_to_front_axle / v.wheelbase * a_y / 2.0
     slip = tire.slip_angle(ss_force, v.rear_tire_stiffness, v.friction_coefficient, v.rear_tire_load)
     return slip + v.cg_to_rear_axle * curvature
 
@@ -228,8 +239,13 @@ class PathTrackingMPC:
 
     # ----------------------------------------------------------------------------------
     def solve(self, sideslip: float, yaw_rate: float, heading_error: float, lateral_error: float,
-              speed: float, curvature_preview, tracking_error: str) -> MpcSolution:
-        """One receding-horizon step; ``curvature_preview`` holds kappa at steps 0..Np."""
+              speed: float, curvature_preview, tracking_error: str, speed_preview=None,
+              lateral_acceleration: float | None = None) -> MpcSolution:
+        """One receding-horizon step; ``curvature_preview`` holds kappa at steps 0..Np.
+
+        ``speed_preview`` (U_xd at steps 0..Np) and ``lateral_acceleration`` (measured a_y) are
+        read only by the ``profile_preview`` and ``measured_lateral_acceleration`` readings of
+        beta_ss (``mpc.beta_ss_source``)."""
         t0 = time.perf_counter()
         v, p = self.v, self.p
         nc, npred, ne, unit = self.nc, self.np_, self.ne, self.unit
@@ -237,6 +253,13 @@ class PathTrackingMPC:
         kappa = np.asarray(curvature_preview, dtype=float)
         if kappa.shape[0] < npred + 1:
             kappa = np.concatenate([kappa, np.full(npred + 1 - kappa.shape[0], kappa[-1])])
+        ux_prev = None
+        if tracking_error == "beta_ss" and p.beta_ss_source == "profile_preview":
+            if speed_preview is None:
+                raise ValueError("beta_ss_source 'profile_preview' needs speed_preview")
+            ux_prev = np.maximum(np.asarray(speed_preview, dtype=float), p.min_speed)
+            if ux_prev.shape[0] < npred + 1:
+                ux_prev = np.concatenate([ux_prev, np.full(npred + 1 - ux_prev.shape[0], ux_prev[-1])])
         x0 = np.array([sideslip, yaw_rate, heading_error, lateral_error], dtype=float)
 
         lin = rear_tire_linearization(v, ux, float(kappa[0]), sideslip, yaw_rate,
@@ -250,6 +273,8 @@ class PathTrackingMPC:
             for j, f in enumerate(self._force_history):
                 x0 = Ad @ x0 + bd * (f / unit) + bkd * kappa[j] + dd
             kappa = np.concatenate([kappa[self.delay_steps:], np.full(self.delay_steps, kappa[-1])])
+            if ux_prev is not None:
+                ux_prev = np.concatenate([ux_prev[self.delay_steps:], np.full(self.delay_steps, ux_prev[-1])])
 
         # Free response (z = 0) and impulse responses h_m = Ad^m bd.
         x_free = np.empty((npred + 1, 4))
@@ -270,9 +295,20 @@ class PathTrackingMPC:
         y_offset = np.zeros((npred, 2))
         if tracking_error == "beta_ss":
             # d3 of (17): beta_ss of (13) "a priori" from kappa and Ux at step k, constant over the
-            # horizon as in (17); beta_ss_preview evaluates it at the previewed curvature instead.
-            kap = kappa[1:npred + 1] if p.beta_ss_preview else kappa[0]
-            y_offset[:, 0] = steady_state_sideslip(v, ux, kap)
+            # horizon as in (17) (``step``, the default); the other readings: BETA_SS_SOURCES.
+            src = p.beta_ss_source
+            if src == "step":
+                y_offset[:, 0] = steady_state_sideslip(v, ux, kappa[0])
+            elif src == "curvature_preview":
+                y_offset[:, 0] = steady_state_sideslip(v, ux, kappa[1:npred + 1])
+            elif src == "profile_preview":
+                y_offset[:, 0] = steady_state_sideslip(v, ux_prev[1:npred + 1], kappa[1:npred + 1])
+            elif src == "measured_lateral_acceleration":
+                if lateral_acceleration is None:
+                    raise ValueError("beta_ss_source 'measured_lateral_acceleration' needs the measured a_y")
+                y_offset[:, 0] = steady_state_sideslip(v, ux, kappa[0], float(lateral_acceleration))
+            else:  # validated by the schema
+                raise ValueError(f"unknown beta_ss_source {src!r}; expected one of {BETA_SS_SOURCES}")
         psi = np.einsum("ij,rjc->ric", C, gamma).reshape(2 * npred, nc)
         y0 = (x_free[1:] @ C.T + y_offset).reshape(2 * npred)
         qdiag = np.tile([p.weight_heading, p.weight_lateral], npred)

@@ -8,8 +8,8 @@ import pytest
 
 from path_tracking_mpc import tire
 from path_tracking_mpc.config import MpcParams
-from path_tracking_mpc.mpc import (PathTrackingMPC, continuous_model, discretize_zoh, front_steering_angle,
-                                   output_matrix, rear_tire_linearization, stability_envelope,
+from path_tracking_mpc.mpc import (BETA_SS_SOURCES, PathTrackingMPC, continuous_model, discretize_zoh,
+                                   front_steering_angle, output_matrix, rear_tire_linearization, stability_envelope,
                                    steady_state_sideslip)
 
 
@@ -187,13 +187,29 @@ def test_input_delay_compensation_starts_from_predicted_state(params, vehicle):
 
 
 def test_beta_ss_offset_of_y3(params, vehicle):
-    """d3 of (17): beta_ss at step k over the whole horizon, or previewed when asked."""
+    """d3 of (17) under each reading of (13): step k held, previewed curvature, previewed
+    curvature and profile speed, F_yr^ss from the measured a_y."""
     kappa = np.linspace(0.0, 0.02, 51)
-    for preview in (False, True):
-        mp = replace(MpcParams.from_params(params), input_delay=0.0, beta_ss_preview=preview)
-        sol = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 0.0, 20.0, kappa, "beta_ss")
-        off = sol.extras["heading_offset"]
-        expected = steady_state_sideslip(vehicle, 20.0, kappa[1:] if preview else np.full(50, kappa[0]))
-        np.testing.assert_allclose(off, expected)
+    speeds = np.linspace(20.0, 15.0, 51)
+    a_y = 3.0
+    def per_tire(f):
+        return tire.slip_angle(f, vehicle.rear_tire_stiffness, vehicle.friction_coefficient,
+                               vehicle.rear_tire_load)
+
+    mab = vehicle.mass * vehicle.cg_to_front_axle / vehicle.wheelbase / 2.0
+    b = vehicle.cg_to_rear_axle
+    expected = {
+        "step": np.full(50, per_tire(mab * 20.0**2 * kappa[0]) + b * kappa[0]),
+        "curvature_preview": per_tire(mab * 20.0**2 * kappa[1:]) + b * kappa[1:],
+        "profile_preview": per_tire(mab * speeds[1:]**2 * kappa[1:]) + b * kappa[1:],
+        "measured_lateral_acceleration": np.full(50, per_tire(mab * a_y) + b * kappa[0]),
+    }
+    assert set(expected) == set(BETA_SS_SOURCES)
+    for source, want in expected.items():
+        mp = replace(MpcParams.from_params(params), input_delay=0.0, beta_ss_source=source)
+        sol = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 0.0, 20.0, kappa, "beta_ss",
+                                                 speed_preview=speeds, lateral_acceleration=a_y)
+        np.testing.assert_allclose(sol.extras["heading_offset"], want, rtol=1e-12, err_msg=source)
+    assert not np.allclose(expected["profile_preview"], expected["curvature_preview"])
     sol = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 0.0, 20.0, kappa, "beta")
     assert np.all(sol.extras["heading_offset"] == 0.0)
