@@ -9,7 +9,8 @@ import pytest
 from path_tracking_mpc import tire
 from path_tracking_mpc.config import MpcParams
 from path_tracking_mpc.mpc import (BETA_SS_SOURCES, PathTrackingMPC, continuous_model, discretize_zoh,
-                                   front_steering_angle, output_matrix, rear_tire_linearization, stability_envelope,
+                                   front_steering_angle, output_matrix, rear_tire_linearization,
+                                   stability_envelope,
                                    steady_state_sideslip)
 
 
