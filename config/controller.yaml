@@ -53,6 +53,22 @@
       kp: 1.0                        # 1/s on speed error
       ki: 0.2                        # 1/s^2
       kd: 0.0                        # -
-      integral_limit: 5.0            # m/s, anti-windup clamp on the integral of speed error
-      acceleration_limits: [-10.0, 6.0]  # m/s^2 command saturation
+      integral_limit: 5.0            # m/s, clamp on the integral of speed error
+      # m/s^2 command saturation; the upper one is further held to the drive budget of
+      # drive_limits.py when speed_profile.drive_limits_enabled, and the integral is frozen
+      # whenever the command is held at a limit (conditional integration: no windup)
+      acceleration_limits: [-10.0, 6.0]
       feedforward: true              # add a_ref(s) of the speed profile
+      # Not in the paper: a_ref read at s + v * this, the powertrain's force build-up time
+      # (a car's data: ~0.15 s), so the car does not fall behind each acceleration ramp.
+      feedforward_preview_time: 0.15 # s
+      # Not in the paper: add drag + rolling + cornering resistance of the drive model
+      # (drive_limits.py); the integral then corrects only model error.
+      resistance_feedforward: true
+    speed_profile:
+      # Not in the paper (README, "A speed demand the car can drive"): the profile's a_x is bounded
+      # by the powertrain and the driven wheels' friction ellipse (drive_limits.py, from vehicle.*),
+      # and the speed loop's command by the same budget. false = the paper's a_c-only profile.
+      drive_limits_enabled: true
+      friction_utilization: 0.9      # share of mu Fz at a driven wheel the planner may budget
+      power_utilization: 0.9         # share of vehicle.max_drive_power the planner may budget

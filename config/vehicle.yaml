@@ -18,15 +18,23 @@
       # normalized stiffness); per axle it would be 6.7 1/rad, softer than any road tire.
       # per_axle divides both values by two.
       cornering_stiffness_convention: per_tire
-    plant:
-      # Plant-only parameters: the controller never reads these. Values are those of a
-      # 1230 kg compact car; each has its reason in the comment.
-      model: double_track                # double_track (default) | bicycle (the MPC's own model)
-      integration_step: 0.001            # s, fixed-step RK4; 20x finer than control
+      # Beyond Table 2: what is known of the car (a data sheet). The speed planner and the speed
+      # loop bound the longitudinal demand with these (path_tracking_mpc/drive_limits.py); the
+      # double_track plant is built from the same values. Values of a 1230 kg FWD compact car.
       cg_height: 0.50                    # m, compact sedan
       track_width_front: 1.48            # m
       track_width_rear: 1.46             # m
       roll_stiffness_front_share: 0.55   # -, front anti-roll bias of a mildly understeering car
+      max_drive_power: 120000.0          # W, caps traction force at speed
+      drive_front_share: 1.0             # -, front-wheel drive: 60 % of the weight on the front axle is a front-engined FWD compact
+      drag_area: 0.70                    # m^2, Cd*A = 0.30 * 2.3 m^2
+      air_density: 1.2                   # kg/m^3
+      rolling_resistance: 0.012          # -, passenger tire on asphalt
+    plant:
+      # Plant-only parameters: the simulator's own physics and actuators, which the controller
+      # and the planner never read (load-sensitivity shape, lags, brake system, noise).
+      model: double_track                # double_track (default) | bicycle (the MPC's own model)
+      integration_step: 0.001            # s, fixed-step RK4; 20x finer than control
       load_transfer_time_constant: 0.05  # s, lag of load transfer: a lumped stand-in for roll/pitch dynamics
       stiffness_load_peak: 2.0           # Fz/Fz_static where cornering stiffness peaks (degressive, Magic-Formula shape)
       steering_time_constant: 0.04       # s, first-order lag of an EPS position loop
@@ -34,13 +42,8 @@
       steering_angle_limit: 0.55         # rad road-wheel angle at full lock
       steering_dead_time: 0.0            # s, extra transport delay (0 = none)
       drive_time_constant: 0.15          # s, powertrain/brake force build-up
-      max_drive_power: 120000.0          # W, caps traction force at speed
       max_brake_deceleration: 10.0       # m/s^2, brake system capability (tires limit first)
-      drive_front_share: 1.0             # -, front-wheel drive: 60 % of the weight on the front axle is a front-engined FWD compact
       brake_front_share: 0.75            # -, above the dynamic front load share at 0.8 g (74 %): proportioning keeps the rear from saturating first
-      drag_area: 0.70                    # m^2, Cd*A = 0.30 * 2.3 m^2
-      air_density: 1.2                   # kg/m^3
-      rolling_resistance: 0.012          # -, passenger tire on asphalt
       wheel_radius: 0.31                 # m, 205/55 R16
       noise_enabled: false               # seeded Gaussian sensor noise
       noise_seed: 1

@@ -91,6 +91,20 @@ def measurements_from_bag(bag_dir) -> list[Measurement]:
     return [ros_io.measurement_from_msgs(odom[s], imu[s], steer[s]) for s in stamps]
 
 
+def utilization_from_bag(bag_dir) -> dict[int, tuple[float, float]]:
+    """stamp -> (front, rear) tire utilization from /plant/tire_utilization (empty if absent)."""
+    from .bag.reader import BagReader
+
+    reader = BagReader(bag_dir)
+    out: dict[int, tuple[float, float]] = {}
+    if ros_io.TOPIC_TIRE_UTILIZATION not in reader.topics():
+        return out
+    for _, _, _, msg in reader.messages([ros_io.TOPIC_TIRE_UTILIZATION]):
+        stamp, front, rear = ros_io.utilization_from_msg(msg)
+        out.setdefault(stamp, (front, rear))
+    return out
+
+
 def diagnostics_from_bag(bag_dir) -> dict[int, dict[str, str]]:
     """stamp -> key/values of the ``mpc_controller`` status (first message per stamp)."""
     out = {}
@@ -122,7 +136,7 @@ def run_metrics_from_bag(bag_dir, params=None, scenario=None) -> dict:
     ms = measurements_from_bag(bag_dir)
     if not ms:
         raise ValueError(f"{bag_dir}: no complete measurement (odometry + imu + steering) in the bag")
-    trace = trace_from_measurements(ms, scenario)
+    trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag_dir))
     n = len(trace.time)
     answered = [m.stamp_ns for m in ms[:n - 1 if trace.end_reason != "incomplete" else n]]
     diags = diagnostics_from_bag(bag_dir)

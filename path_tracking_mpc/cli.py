@@ -53,7 +53,7 @@ def cmd_experiment(args) -> int:
     overrides = _file_overrides(args)
     overrides.update(experiments.track_overrides(args.track, tuple(args.window) if args.window else None))
     out = Path(args.out)
-    n = 4 if args.name == "fig4" else 8
+    n = {"fig4": 4, "table3": 8, "y3": 23}[args.name]
     bar = _progress_bar(n, f"{args.name}")
 
     def progress(r):
@@ -66,6 +66,11 @@ def cmd_experiment(args) -> int:
             metrics = experiments.run_fig4(out, args.plant, overrides, args.workers, progress)
             table = experiments.format_fig4(metrics)
             ok = all(m["completed"] for m in metrics.values())
+        elif args.name == "y3":
+            metrics = experiments.run_y3_readings(out, args.plant, overrides, args.workers, progress)
+            table = experiments.format_y3_readings(metrics)
+            ok = all(r["completed"] for rows in metrics.values() for modes in rows.values()
+                     for r in modes.values())
         else:
             metrics = experiments.run_table3(out, args.plant, overrides, args.workers, progress)
             table = experiments.format_table3(metrics)
@@ -87,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
 
     ex = sub.add_parser("experiment", help="in-process experiments of the paper")
-    ex.add_argument("name", choices=["fig4", "table3"])
+    ex.add_argument("name", choices=["fig4", "table3", "y3"],
+                    help="fig4, table3, or y3 (every reading of beta_ss in (13), see the README)")
     ex.add_argument("--out", required=True)
     ex.add_argument("--track", help="clothoid table CSV (default: the scenario's)")
     ex.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))

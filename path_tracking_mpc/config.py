@@ -100,13 +100,19 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     ParamSpec("vehicle.gravity", F, "Gravity g (m/s^2)", 1.0, 20.0),
     ParamSpec("vehicle.cornering_stiffness_convention", S,
               "Whether Table 2 stiffness is per tire or per axle", choices=("per_tire", "per_axle")),
+    # --- vehicle: what is known of the car beyond Table 2 (speed planner, speed loop, plant) --
+    ParamSpec("vehicle.cg_height", F, "CG height (m)", 0.0, 3.0),
+    ParamSpec("vehicle.track_width_front", F, "Front track width (m)", 0.3, 5.0),
+    ParamSpec("vehicle.track_width_rear", F, "Rear track width (m)", 0.3, 5.0),
+    ParamSpec("vehicle.roll_stiffness_front_share", F, "Front share of roll stiffness", 0.0, 1.0),
+    ParamSpec("vehicle.max_drive_power", F, "Max drive power (W)", 1.0, BIG),
+    ParamSpec("vehicle.drive_front_share", F, "Front share of drive force", 0.0, 1.0),
+    ParamSpec("vehicle.drag_area", F, "Cd*A (m^2)", 0.0, 20.0),
+    ParamSpec("vehicle.air_density", F, "Air density (kg/m^3)", 0.0, 5.0),
+    ParamSpec("vehicle.rolling_resistance", F, "Rolling resistance coefficient", 0.0, 0.5),
     # --- plant: simulator only ------------------------------------------------------------
     ParamSpec("plant.model", S, "Plant model", choices=("double_track", "bicycle")),
     ParamSpec("plant.integration_step", F, "RK4 step (s)", 1e-5, 0.02),
-    ParamSpec("plant.cg_height", F, "CG height (m)", 0.0, 3.0),
-    ParamSpec("plant.track_width_front", F, "Front track width (m)", 0.3, 5.0),
-    ParamSpec("plant.track_width_rear", F, "Rear track width (m)", 0.3, 5.0),
-    ParamSpec("plant.roll_stiffness_front_share", F, "Front share of roll stiffness", 0.0, 1.0),
     ParamSpec("plant.load_transfer_time_constant", F, "Lag of the load transfer (s)", 1e-3, 5.0),
     ParamSpec("plant.stiffness_load_peak", F, "Fz/Fz_static where cornering stiffness peaks", 1.0, 10.0),
     ParamSpec("plant.steering_time_constant", F, "Steering actuator lag (s)", 0.0, 2.0),
@@ -114,13 +120,8 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     ParamSpec("plant.steering_angle_limit", F, "Steering angle limit (rad)", 1e-3, 1.5),
     ParamSpec("plant.steering_dead_time", F, "Steering dead time (s)", 0.0, 1.0),
     ParamSpec("plant.drive_time_constant", F, "Drive/brake force lag (s)", 0.0, 5.0),
-    ParamSpec("plant.max_drive_power", F, "Max drive power (W)", 1.0, BIG),
     ParamSpec("plant.max_brake_deceleration", F, "Brake capability (m/s^2)", 0.1, 50.0),
-    ParamSpec("plant.drive_front_share", F, "Front share of drive force", 0.0, 1.0),
     ParamSpec("plant.brake_front_share", F, "Front share of brake force", 0.0, 1.0),
-    ParamSpec("plant.drag_area", F, "Cd*A (m^2)", 0.0, 20.0),
-    ParamSpec("plant.air_density", F, "Air density (kg/m^3)", 0.0, 5.0),
-    ParamSpec("plant.rolling_resistance", F, "Rolling resistance coefficient", 0.0, 0.5),
     ParamSpec("plant.wheel_radius", F, "Wheel radius (m)", 0.05, 3.0),
     ParamSpec("plant.noise_enabled", B, "Enable seeded Gaussian sensor noise"),
     ParamSpec("plant.noise_seed", N, "Seed of the sensor noise", 0, 2**31 - 1),
@@ -171,6 +172,17 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     ParamSpec("speed_controller.integral_limit", F, "Anti-windup clamp (m/s)", 0.0, 1e3),
     ParamSpec("speed_controller.acceleration_limits", L, "Command limits (m/s^2)", -100.0, 100.0, length=2),
     ParamSpec("speed_controller.feedforward", B, "Add a_ref(s)"),
+    ParamSpec("speed_controller.feedforward_preview_time", F,
+              "Read a_ref at s + v T, T this preview (s): the powertrain's lag", 0.0, 5.0),
+    ParamSpec("speed_controller.resistance_feedforward", B,
+              "Add the drive model's resistance / m (needs speed_profile.drive_limits_enabled)"),
+    # --- speed profile and speed loop budget: what the car can drive ---------------------------
+    ParamSpec("speed_profile.drive_limits_enabled", B,
+              "Bound the profile's a_x by the powertrain and the driven wheels' friction ellipse"),
+    ParamSpec("speed_profile.friction_utilization", F,
+              "Share of mu Fz the planner and the speed loop may use at a driven wheel", 0.05, 1.0),
+    ParamSpec("speed_profile.power_utilization", F,
+              "Share of vehicle.max_drive_power the planner and the speed loop may use", 0.05, 1.0),
     # --- scenario -------------------------------------------------------------------------------
     ParamSpec("scenario.name", S, "Scenario name"),
     ParamSpec("scenario.track_file", S, "Clothoid table (relative to the config dir or absolute)"),
@@ -262,6 +274,12 @@ def read_param_file(path: Path | str) -> dict[str, Any]:
     return out
 
 
+#: parameters that moved out of ``plant.*``: the speed planner and the speed loop need them too
+MOVED = {f"plant.{k}": f"vehicle.{k}" for k in (
+    "cg_height", "track_width_front", "track_width_rear", "roll_stiffness_front_share",
+    "max_drive_power", "drive_front_share", "drag_area", "air_density", "rolling_resistance")}
+
+
 def validate_params(raw: Mapping[str, Any], source: str = "", require_all: bool = True,
                     prefixes: Iterable[str] | None = None) -> dict[str, Any]:
     """Check names, types and ranges against :data:`SCHEMA`; return validated values."""
@@ -269,7 +287,8 @@ def validate_params(raw: Mapping[str, Any], source: str = "", require_all: bool 
     for name, value in raw.items():
         spec = SCHEMA.get(name)
         if spec is None:
-            raise ConfigError(f"unknown parameter '{name}'" + (f" (in {source})" if source else ""))
+            hint = f"; it is now '{MOVED[name]}'" if name in MOVED else ""
+            raise ConfigError(f"unknown parameter '{name}'" + (f" (in {source})" if source else "") + hint)
         out[name] = spec.validate(value, source)
     if require_all:
         wanted = [n for n in SCHEMA if prefixes is None or n.split(".")[0] in set(prefixes)]
@@ -385,6 +404,17 @@ class VehicleParams:
     rear_cornering_stiffness: float
     friction_coefficient: float
     gravity: float
+    # Beyond Table 2: the car's geometry, drivetrain and resistances. The speed planner and the
+    # speed loop use them (drive_limits.py); the double-track plant uses the same values.
+    cg_height: float
+    track_width_front: float
+    track_width_rear: float
+    roll_stiffness_front_share: float
+    max_drive_power: float
+    drive_front_share: float
+    drag_area: float
+    air_density: float
+    rolling_resistance: float
     cornering_stiffness_convention: str = "per_tire"
 
     @classmethod
@@ -422,10 +452,6 @@ class VehicleParams:
 class PlantParams:
     model: str
     integration_step: float
-    cg_height: float
-    track_width_front: float
-    track_width_rear: float
-    roll_stiffness_front_share: float
     load_transfer_time_constant: float
     stiffness_load_peak: float
     steering_time_constant: float
@@ -433,13 +459,8 @@ class PlantParams:
     steering_angle_limit: float
     steering_dead_time: float
     drive_time_constant: float
-    max_drive_power: float
     max_brake_deceleration: float
-    drive_front_share: float
     brake_front_share: float
-    drag_area: float
-    air_density: float
-    rolling_resistance: float
     wheel_radius: float
     noise_enabled: bool
     noise_seed: int
@@ -511,11 +532,24 @@ class SpeedControllerParams:
     integral_limit: float
     acceleration_limits: tuple
     feedforward: bool
+    feedforward_preview_time: float
+    resistance_feedforward: bool
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "SpeedControllerParams":
         p = _from_section(cls, params, "speed_controller")
         return _replace(p, acceleration_limits=tuple(p.acceleration_limits))
+
+
+@dataclass(frozen=True)
+class SpeedProfileParams:
+    drive_limits_enabled: bool
+    friction_utilization: float
+    power_utilization: float
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> "SpeedProfileParams":
+        return _from_section(cls, params, "speed_profile")
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .classifier import Condition, ConditionClassifier
-from .config import ClassifierParams, MpcParams, SpeedControllerParams, VehicleParams
+from .config import ClassifierParams, MpcParams, SpeedControllerParams, SpeedProfileParams, VehicleParams
+from .drive_limits import DriveLimits
 from .measurement import Measurement, wrap_angle
 from .mpc import MpcSolution, PathTrackingMPC
 from .speed_controller import SpeedController
@@ -53,7 +54,7 @@ class PathTrackingController:
 
     def __init__(self, vehicle: VehicleParams, mpc_params: MpcParams,
                  speed_params: SpeedControllerParams, track, profile, mode: str | None = None,
-                 classifier_params: ClassifierParams | None = None):
+                 classifier_params: ClassifierParams | None = None, drive_limits: DriveLimits | None = None):
         self.mode = mode or mpc_params.mode
         if self.mode not in MODES:
             raise ValueError(f"unknown controller mode {self.mode!r}; expected one of {MODES}")
@@ -62,19 +63,27 @@ class PathTrackingController:
         self.track = track
         self.profile = profile
         self.mpc = PathTrackingMPC(vehicle, mpc_params)
-        self.speed = SpeedController(speed_params, mpc_params.sample_time)
+        # The speed loop's drive budget: the car's limits the profile was planned with.
+        budget = None
+        if drive_limits is not None:
+            v_top = max(float(np.max(profile.speed)) * 1.5, 10.0)
+            budget = drive_limits.table(v_top, 2.0 * vehicle.friction_coefficient * vehicle.gravity)
+        self.speed = SpeedController(speed_params, mpc_params.sample_time, budget)
         # Used only when step() gets no condition in switched mode (the standalone API).
         self.own_classifier = (ConditionClassifier(classifier_params, mpc_params.sample_time, track)
                                if classifier_params is not None else None)
         self._horizon_steps = np.arange(mpc_params.prediction_horizon + 1) * mpc_params.sample_time
         self._s_hint = None
+        self._ff_preview = speed_params.feedforward_preview_time
 
     @classmethod
     def from_params(cls, params, track, profile, mode: str | None = None) -> "PathTrackingController":
         """Build from flattened parameters (see :func:`path_tracking_mpc.config.load_params`)."""
+        limits = (DriveLimits.from_params(params)
+                  if SpeedProfileParams.from_params(params).drive_limits_enabled else None)
         return cls(VehicleParams.from_params(params), MpcParams.from_params(params),
                    SpeedControllerParams.from_params(params), track, profile, mode,
-                   ClassifierParams.from_params(params))
+                   ClassifierParams.from_params(params), limits)
 
     def reset(self) -> None:
         self.mpc.reset()
@@ -103,8 +112,8 @@ class PathTrackingController:
         sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error,
                              speed_preview=speed_preview, lateral_acceleration=m.ay)
         v_ref = float(self.profile.speed_at(proj.s))
-        a_ref = float(self.profile.acceleration_at(proj.s))
-        accel = self.speed.update(v_ref, m.vx, a_ref)
+        a_ref = float(self.profile.acceleration_at(proj.s + max(m.vx, 0.0) * self._ff_preview))
+        accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
         return ControlCommand(m.stamp_ns, sol.steering_angle, accel, sol.front_force, tracking_error,
                               proj.s, proj.lateral_error, dpsi, v_ref, alpha, sol)

@@ -141,6 +141,64 @@ def run_table3(out: Path, plant: str | None = None, overrides: Mapping | None = 
     return metrics
 
 
+def run_y3_readings(out: Path, plant: str | None = None, overrides: Mapping | None = None, workers: int = 2,
+                    progress=None) -> dict:
+    """The y3 question (README, "Reading beta_ss of (13)"): every reading of
+    ``mpc.beta_ss_source`` on both laps (beta_ss and switched) and on Fig. 4 (beta_ss), beside the
+    reading-independent beta controller."""
+    from .metrics import fig4_metrics, table3_metrics
+    from .mpc import BETA_SS_SOURCES
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = dict(overrides or {})
+    jobs = [(sc, "beta", base, plant) for sc in ("circle", *TABLE3_SCENARIOS)]
+    for src in BETA_SS_SOURCES:
+        o = {**base, "mpc.beta_ss_source": src}
+        jobs += [("circle", "beta_ss", o, plant)]
+        jobs += [(sc, m, o, plant) for sc in TABLE3_SCENARIOS for m in ("beta_ss", "switched")]
+    results = run_jobs(jobs, workers, progress)
+    metrics: dict = {"beta": {}}
+    for (sc, mode, o, _), r in zip(jobs, results):
+        key = "beta" if mode == "beta" else o["mpc.beta_ss_source"]
+        row = (fig4_metrics(r.trace, qp_status_counts=r.qp_status_counts) if sc == "circle"
+               else table3_metrics(r.trace, r.qp_status_counts))
+        if mode == "switched":
+            flags = r.switched["switch_flag"]
+            row["transient_share"] = float(np.mean(flags)) if len(flags) else 0.0
+        metrics.setdefault(key, {}).setdefault(sc, {})[mode] = row
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    (out / "y3_readings.md").write_text(format_y3_readings(metrics))
+    return metrics
+
+
+def format_y3_readings(metrics: Mapping) -> str:
+    """One row per reading: Fig. 4 of beta_ss, both laps' RMS/max of beta_ss and switched."""
+    lines = ["| reading of (13) | Fig. 4 overshoot (m) | Fig. 4 static error (m) | Fig. 4 yaw-rate overshoot "
+             "(rad/s) | normal beta_ss RMS / max (m) | normal switched RMS / max (m) "
+             "| aggressive beta_ss RMS / max (m) | aggressive switched RMS / max (m) "
+             "| aggressive transient share |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def lap(r):
+        return f"{r['rms_dev_m']:.3f} / {r['max_dev_m']:.3f}" + ("" if r["completed"] else " (NO)")
+
+    for key, rows in metrics.items():
+        mode = "beta" if key == "beta" else "beta_ss"
+        c = rows["circle"][mode]
+        fig = (f"{c['overshoot_m']:.4f} | {c['steady_state_error_m']:.4f} | "
+               f"{c['yaw_rate_overshoot_radps']:.4f}")
+        if key == "beta":
+            lines.append(f"| (beta, y2: no beta_ss) | {fig} | {lap(rows['normal']['beta'])} | - "
+                         f"| {lap(rows['aggressive']['beta'])} | - | - |")
+            continue
+        lines.append(f"| `{key}` | {fig} | {lap(rows['normal']['beta_ss'])} "
+                     f"| {lap(rows['normal']['switched'])} "
+                     f"| {lap(rows['aggressive']['beta_ss'])} | {lap(rows['aggressive']['switched'])} "
+                     f"| {rows['aggressive']['switched']['transient_share']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_scenario_figures(out: Path, name: str, scen, traces: Mapping[str, RunTrace], switched: dict,
                            cp: ClassifierParams) -> list[Path]:
     limits = (cp.yaw_acceleration_limits, cp.lateral_jerk_limits, cp.velocity_heading_error_limits,
@@ -157,8 +215,8 @@ def write_scenario_figures(out: Path, name: str, scen, traces: Mapping[str, RunT
 
 def format_table3(metrics: Mapping) -> str:
     lines = ["| scenario | controller | max dev (m) | RMS dev (m) | std yaw rate (rad/s) | completed "
-             "| paper max | paper RMS | paper std yr |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| paper max | paper RMS | paper std yr | max speed err (m/s) | max front / rear tire use |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for sc in TABLE3_SCENARIOS:
         if sc not in metrics:
             continue
@@ -167,9 +225,13 @@ def format_table3(metrics: Mapping) -> str:
                 continue
             r = metrics[sc][m]
             pm = PAPER_TABLE3[sc][m]
+            nan = float("nan")
             lines.append(f"| {sc} | {m} | {r['max_dev_m']:.3f} | {r['rms_dev_m']:.3f} | "
                          f"{r['std_yaw_rate_radps']:.3f} | {'yes' if r['completed'] else 'NO'} | "
-                         f"{pm[0]:.2f} | {pm[1]:.2f} | {pm[2]:.2f} |")
+                         f"{pm[0]:.2f} | {pm[1]:.2f} | {pm[2]:.2f} | "
+                         f"{r.get('max_speed_error_mps', nan):.3f} | "
+                         f"{r.get('max_front_utilization', nan):.3f} / "
+                         f"{r.get('max_rear_utilization', nan):.3f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -187,4 +249,5 @@ def format_fig4(metrics: Mapping) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["run_fig4", "run_table3", "format_table3", "format_fig4", "PAPER_TABLE3"]
+__all__ = ["run_fig4", "run_table3", "run_y3_readings", "format_table3", "format_fig4",
+           "format_y3_readings", "PAPER_TABLE3"]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -32,24 +32,40 @@ class RunTrace:
     x: np.ndarray
     y: np.ndarray
     end_reason: str
+    speed_reference: np.ndarray      # U_xd of the profile at the station (m/s)
+    front_utilization: np.ndarray    # the plant's most used front wheel, |F| / (mu Fz); nan: not reported
+    rear_utilization: np.ndarray
 
 
-def trace_from_measurements(measurements: Iterable[Measurement], scenario) -> RunTrace:
-    """Project every measurement and cut at the scenario's end rule (inclusive)."""
+def trace_from_measurements(measurements: Iterable[Measurement], scenario,
+                            utilization: Mapping[int, tuple[float, float]] | None = None) -> RunTrace:
+    """Project every measurement and cut at the scenario's end rule (inclusive).
+
+    ``utilization``: stamp -> (front, rear) tire utilization where the plant reports it."""
     rows = []
     hint = None
     reason = "incomplete"
+    utilization = utilization or {}
+    nan2 = (math.nan, math.nan)
     for m in measurements:
         proj = scenario.track.project(m.x, m.y, s_hint=hint)
         hint = proj.s
         rows.append((m.time, proj.s, proj.lateral_error, wrap_angle(m.yaw - proj.heading), m.yaw_rate,
-                     m.sideslip, m.vx, m.ax, m.ay, m.steering_angle, m.x, m.y))
+                     m.sideslip, m.vx, m.ax, m.ay, m.steering_angle, m.x, m.y,
+                     *utilization.get(m.stamp_ns, nan2)))
         end = scenario.end_reason(m.stamp_ns, proj.s, proj.lateral_error)
         if end is not None:
             reason = end
             break
-    a = np.array(rows, dtype=float).reshape(-1, 12)
-    return RunTrace(*(a[:, i] for i in range(12)), end_reason=reason)
+    a = np.array(rows, dtype=float).reshape(-1, 14)
+    v_ref = np.asarray(scenario.profile.speed_at(a[:, 1]), dtype=float).reshape(-1)
+    return RunTrace(*(a[:, i] for i in range(12)), end_reason=reason, speed_reference=v_ref,
+                    front_utilization=a[:, 12], rear_utilization=a[:, 13])
+
+
+def _finite_max(x: np.ndarray) -> float | None:
+    x = x[np.isfinite(x)]
+    return float(np.max(x)) if x.size else None
 
 
 def table3_metrics(trace: RunTrace, qp_status_counts: dict | None = None) -> dict:
@@ -64,8 +80,25 @@ def table3_metrics(trace: RunTrace, qp_status_counts: dict | None = None) -> dic
         "max_sideslip_rad": float(np.max(np.abs(trace.sideslip))) if e.size else float("nan"),
         "duration_s": float(trace.time[-1] - trace.time[0]) if e.size else 0.0,
     }
+    out.update(speed_and_grip_metrics(trace))
     if qp_status_counts is not None:
         out["qp_status_counts"] = dict(sorted(qp_status_counts.items()))
+    return out
+
+
+def speed_and_grip_metrics(trace: RunTrace) -> dict:
+    """Speed tracking (profile U_xd at the station vs the measured vx) and, where the plant reports
+    it, the peak tire utilization of each axle: an infeasible demand shows in these numbers."""
+    dv = trace.speed_reference - trace.speed
+    out = {
+        "rms_speed_error_mps": float(np.sqrt(np.mean(dv**2))) if dv.size else float("nan"),
+        "max_speed_error_mps": float(np.max(np.abs(dv))) if dv.size else float("nan"),
+    }
+    for name, arr in (("max_front_utilization", trace.front_utilization),
+                      ("max_rear_utilization", trace.rear_utilization)):
+        peak = _finite_max(arr)
+        if peak is not None:
+            out[name] = peak
     return out
 
 
@@ -95,6 +128,7 @@ def fig4_metrics(trace: RunTrace, settle_window: float = 2.0, qp_status_counts: 
         "settled_lateral_error_m": e_ss,
         "max_sideslip_rad": float(np.max(np.abs(trace.sideslip))),
     }
+    out.update(speed_and_grip_metrics(trace))
     if qp_status_counts is not None:
         out["qp_status_counts"] = dict(sorted(qp_status_counts.items()))
     return out

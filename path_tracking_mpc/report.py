@@ -63,7 +63,7 @@ def find_bag(path) -> Path:
 
 
 def load_bag_run(path) -> BagRun:
-    from .analysis import measurements_from_bag, params_from_bag, run_metrics_from_bag
+    from .analysis import measurements_from_bag, params_from_bag, run_metrics_from_bag, utilization_from_bag
     from .metrics import trace_from_measurements
     from .scenario import Scenario
 
@@ -72,7 +72,7 @@ def load_bag_run(path) -> BagRun:
     scenario = Scenario.from_params(params)
     metrics = run_metrics_from_bag(bag, params, scenario)
     ms = measurements_from_bag(bag)
-    trace = trace_from_measurements(ms, scenario)
+    trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag))
     conds = _conditions_by_stamp(bag)
     stamps = [m.stamp_ns for m in ms[:len(trace.time)]]
     keep = [i for i, s in enumerate(stamps) if s in conds]

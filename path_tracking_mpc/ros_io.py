@@ -23,6 +23,9 @@ Topics (all absolute; rename with ``-r /old:=/new``)::
   /control/predicted_path  nav_msgs/Path                  DATA              map; m
   /control/diagnostics     diagnostic_msgs/DiagnosticArray DATA             status "mpc_controller"
   /plant/status            std_msgs/String                LATCHED           running | finished:<reason>
+  /plant/tire_utilization  std_msgs/Float64MultiArray     DATA              (1, 3): stamp_ns, front, rear;
+                                                                           |F| / (mu Fz) of each axle's
+                                                                           most used wheel (plant truth)
   /plant/start (service)   std_srvs/Trigger                                 starts the plant
 
 ``DATA`` is RELIABLE + VOLATILE + KEEP_LAST(100) (a lockstep run must never drop a sample),
@@ -90,6 +93,7 @@ TOPIC_COMMAND = "/control/command"
 TOPIC_PREDICTED_PATH = "/control/predicted_path"
 TOPIC_DIAGNOSTICS = "/control/diagnostics"
 TOPIC_STATUS = "/plant/status"
+TOPIC_TIRE_UTILIZATION = "/plant/tire_utilization"
 SERVICE_START = "/plant/start"
 
 MAP_FRAME = "map"
@@ -110,6 +114,7 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_PREDICTED_PATH: "nav_msgs/msg/Path",
     TOPIC_DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     TOPIC_STATUS: "std_msgs/msg/String",
+    TOPIC_TIRE_UTILIZATION: "std_msgs/msg/Float64MultiArray",
 }
 
 CONDITION_NAMES = ("alpha", "switch_flag", "updated", "rms_yaw_acceleration", "rms_lateral_jerk",
@@ -118,6 +123,7 @@ CONDITION_NAMES = ("alpha", "switch_flag", "updated", "rms_yaw_acceleration", "r
 COMMAND_NAMES = ("steering_angle", "acceleration", "front_lateral_force")
 TRACK_LABEL = "s,x,y,heading,curvature"
 PROFILE_LABEL = "s,speed,acceleration"
+UTILIZATION_LABEL = "stamp_ns,front,rear"
 DIAGNOSTIC_NAME = "mpc_controller"
 DIAGNOSTIC_KEYS = ("solve_time_ms", "qp_status", "iterations", "tracking_error", "alpha",
                    "front_lateral_force", "station", "lateral_error")
@@ -251,7 +257,7 @@ class MeasurementAssembler:
 
 # --- track and speed profile <-> Float64MultiArray ----------------------------------------
 
-def matrix_msg(columns: Mapping[str, np.ndarray], keys: Iterable[str]):
+def matrix_msg(columns: Mapping[str, np.ndarray], keys: Iterable[str], min_rows: int = 2):
     """Float64MultiArray ``(n, len(keys))`` row-major; dim[0] 'samples', dim[1] the column list."""
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
@@ -264,7 +270,7 @@ def matrix_msg(columns: Mapping[str, np.ndarray], keys: Iterable[str]):
     return Float64MultiArray(layout=layout, data=a.reshape(-1).tolist())
 
 
-def matrix_from_msg(msg, label: str) -> dict[str, np.ndarray]:
+def matrix_from_msg(msg, label: str, min_rows: int = 2) -> dict[str, np.ndarray]:
     """Inverse of :func:`matrix_msg`; checks the layout (ValueError naming what is wrong)."""
     dims = list(msg.layout.dim)
     if len(dims) != 2 or dims[0].label != "samples" or dims[1].label != label:
@@ -274,8 +280,8 @@ def matrix_from_msg(msg, label: str) -> dict[str, np.ndarray]:
     keys = label.split(",")
     data = np.asarray(msg.data, dtype=np.float64)
     off = int(msg.layout.data_offset)
-    if c != len(keys) or n < 2 or data.size < off + n * c:
-        raise ValueError(f"layout ({n}, {c}) does not fit {data.size} values (need >= 2 samples)")
+    if c != len(keys) or n < min_rows or data.size < off + n * c:
+        raise ValueError(f"layout ({n}, {c}) does not fit {data.size} values (need >= {min_rows} samples)")
     a = data[off:off + n * c].reshape(n, c)
     return {k: np.ascontiguousarray(a[:, i]) for i, k in enumerate(keys)}
 
@@ -289,6 +295,17 @@ def track_from_msg(msg):
 
     cols = matrix_from_msg(msg, TRACK_LABEL)
     return Track.from_samples(**cols)
+
+
+def utilization_to_msg(stamp_ns: int, front: float, rear: float):
+    """One row ``stamp_ns, front, rear`` (the stamp as float64: exact below 2^53 ns, 104 days)."""
+    return matrix_msg({"stamp_ns": [float(stamp_ns)], "front": [front], "rear": [rear]},
+                      UTILIZATION_LABEL.split(","), min_rows=1)
+
+
+def utilization_from_msg(msg) -> tuple[int, float, float]:
+    cols = matrix_from_msg(msg, UTILIZATION_LABEL, min_rows=1)
+    return int(cols["stamp_ns"][0]), float(cols["front"][0]), float(cols["rear"][0])
 
 
 def profile_to_msg(profile):

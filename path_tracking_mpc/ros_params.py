@@ -7,8 +7,8 @@ min/max, ``read_only``) and WITHOUT a default: values come from ``--ros-args --p
 message naming the parameter(s):
 
 * unknown names under our prefixes (``vehicle.``, ``plant.``, ``mpc.``, ``classifier.``,
-  ``speed_controller.``, ``scenario.``) that are not in the schema - rclpy silently ignores
-  overrides nobody declares, so the node's parameter overrides are inspected;
+  ``speed_controller.``, ``speed_profile.``, ``scenario.``) that are not in the schema - rclpy
+  silently ignores overrides nobody declares, so the node's parameter overrides are inspected;
 * wrong types, non-finite or out-of-range values (checked with the schema's own rules, which also
   accept an integer for a floating-point parameter: ``mass: 1500`` is coerced to 1500.0);
 * missing values (:func:`~path_tracking_mpc.config.validate_params` with ``require_all``).
@@ -24,14 +24,14 @@ from typing import Any
 
 from .config import SCHEMA, ConfigError, ParamSpec, default_config_dir, validate_params
 
-OUR_PREFIXES = ("vehicle", "plant", "mpc", "classifier", "speed_controller", "scenario")
+OUR_PREFIXES = ("vehicle", "plant", "mpc", "classifier", "speed_controller", "speed_profile", "scenario")
 
 #: prefixes each node declares, plus single extra names
 NODE_PREFIXES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
-    "plant_simulator": (("vehicle", "plant", "scenario"), ("mpc.sample_time",)),
-    "path_publisher": (("scenario",), ()),
+    "plant_simulator": (("vehicle", "plant", "scenario", "speed_profile"), ("mpc.sample_time",)),
+    "path_publisher": (("scenario", "vehicle", "speed_profile"), ()),
     "condition_classifier": (("classifier", "mpc"), ()),
-    "mpc_controller": (("vehicle", "mpc", "speed_controller", "classifier"), ()),
+    "mpc_controller": (("vehicle", "mpc", "speed_controller", "classifier", "speed_profile"), ()),
 }
 
 

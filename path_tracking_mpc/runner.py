@@ -71,11 +71,15 @@ def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_mo
     measurements: list[Measurement] = []
     conditions: list[Condition] = []
     commands: list[ControlCommand] = []
+    utilization: dict[int, tuple[float, float]] = {}
     hint = None
     total = scenario.params.duration if scenario.params.duration > 0 else scenario.track.length
     while True:
         m = as_transmitted(plant.measure())
         measurements.append(m)
+        use = plant.tire_utilization()
+        if use is not None:
+            utilization[m.stamp_ns] = use
         proj = scenario.track.project(m.x, m.y, s_hint=hint)
         hint = proj.s
         if scenario.end_reason(m.stamp_ns, proj.s, proj.lateral_error) is not None:
@@ -87,7 +91,7 @@ def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_mo
         plant.step(cmd.steering_angle, cmd.acceleration, ts)
         if progress is not None and len(measurements) % 25 == 0:
             progress(m.time if scenario.params.duration > 0 else proj.s, total)
-    trace = trace_from_measurements(measurements, scenario)
+    trace = trace_from_measurements(measurements, scenario, utilization)
     return RunResult(scenario.params.name, controller.mode, plant.__class__.__name__, measurements,
                      conditions, commands, trace, dict(controller.mpc.status_counts),
                      time.perf_counter() - t_wall, [c.solution.solve_time for c in commands])

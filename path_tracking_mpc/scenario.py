@@ -11,7 +11,8 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Mapping
 
-from .config import ScenarioParams
+from .config import ScenarioParams, SpeedProfileParams
+from .drive_limits import DriveLimits
 from .measurement import NS_PER_S
 from .speed_profile import speed_profile_from_scenario
 from .track import Track
@@ -31,7 +32,9 @@ class Scenario:
         sc = ScenarioParams.from_params(params)
         track = Track.from_clothoid_table(sc.track_file, window=sc.window,
                                           sample_spacing=sc.track_sample_spacing)
-        return cls(sc, track, speed_profile_from_scenario(track, sc))
+        limits = (DriveLimits.from_params(params)
+                  if SpeedProfileParams.from_params(params).drive_limits_enabled else None)
+        return cls(sc, track, speed_profile_from_scenario(track, sc, limits))
 
     @classmethod
     def from_parts(cls, params: ScenarioParams, track: Track, profile) -> "Scenario":

@@ -19,6 +19,18 @@ time in the cost function". This module solves that problem as one linear progra
 
 The curvature used at a grid point is the largest |kappa| of the track within one grid step, so
 the limits hold between grid points too when the profile is interpolated.
+
+What the car can drive (not in the paper; ``speed_profile.drive_limits_enabled``): with a
+:class:`~path_tracking_mpc.drive_limits.DriveLimits` the profile also keeps
+
+* ``b |kappa|`` at or below the largest a_y at which the car can hold its speed, and ``v`` below
+  its top speed (full capability);
+* the acceleration of every interval at or below the car's acceleration budget
+  (:meth:`~path_tracking_mpc.drive_limits.DriveLimits.acceleration_budget`: power, drag,
+  rolling and cornering drag, and the inner driven wheel's friction ellipse under an open
+  differential). The budget falls with v and a_y, so evaluating it at the jerk-free upper bound
+  ``v_ub`` of every feasible profile (now a forward pass under the same budget) makes the linear
+  constraint safe: the solution's own (v, a_y) is never higher, its budget never lower.
 """
 
 from __future__ import annotations
@@ -140,25 +152,50 @@ def _local_curvature(track: Track, grid: np.ndarray) -> np.ndarray:
     return k_eff
 
 
-def _upper_bound(grid: np.ndarray, b_max: np.ndarray, a_acc: float, a_dec: float) -> np.ndarray:
+def _upper_bound(grid: np.ndarray, b_max: np.ndarray, a_acc: float, a_dec: float,
+                 kappa: np.ndarray | None = None, limits=None) -> np.ndarray:
     """Largest v^2 reachable under the bounds and the pure acceleration limits (no jerk, no
-    friction-circle coupling): an upper bound of every feasible profile."""
-    fwd = 2.0 * a_acc * grid + np.minimum.accumulate(b_max - 2.0 * a_acc * grid)
+    friction-circle coupling): an upper bound of every feasible profile. With ``limits`` the
+    forward pass also obeys the car's acceleration budget at its own (v, a_y)."""
     bwd = -2.0 * a_dec * grid + np.minimum.accumulate((b_max + 2.0 * a_dec * grid)[::-1])[::-1]
-    return np.maximum(np.minimum(b_max, np.minimum(fwd, bwd)), 0.0)
+    cap = np.maximum(np.minimum(b_max, bwd), 0.0)
+    if limits is None:
+        fwd = 2.0 * a_acc * grid + np.minimum.accumulate(b_max - 2.0 * a_acc * grid)
+        return np.maximum(np.minimum(cap, fwd), 0.0)
+    return _forward_pass(grid, cap, a_acc, kappa, limits)
+
+
+def _forward_pass(grid, cap, a_acc, kappa, limits) -> np.ndarray:
+    """b_{i+1} = min(cap_{i+1}, b_i + 2 ds min(a_acc, budget(v_i, kappa_i b_i))), sequential.
+
+    The budget comes from a table over (v, a_y) (one vectorized evaluation); an interpolation
+    error only moves this bound, never the safety of the LP (see the module docstring)."""
+    v_top = math.sqrt(max(float(np.max(cap)), 1e-12))
+    table = limits.table(v_top * 1.0001 + 1e-6, float(np.max(kappa * cap)) * 1.0001 + 1e-6)
+    ds = np.diff(grid).tolist()
+    k = kappa.tolist()
+    c = cap.tolist()
+    out = [c[0]]
+    b = c[0]
+    budget, sqrt = table.acceleration, math.sqrt
+    for i, d in enumerate(ds):
+        b = min(c[i + 1], max(b + 2.0 * d * min(a_acc, budget(sqrt(b), k[i] * b)), 0.0))
+        out.append(b)
+    return np.array(out)
 
 
 def compute_speed_profile(track: Track, combined_acceleration_limit: float,
                           longitudinal_acceleration_limit: float,
                           longitudinal_deceleration_limit: float, jerk_limit: float,
                           max_speed: float, spacing: float | None = None,
-                          initial_speed: float | None = None) -> SpeedProfile:
+                          initial_speed: float | None = None, drive_limits=None) -> SpeedProfile:
     """Minimum-time speed profile with the a_c limit of (34), longitudinal acceleration and
     deceleration limits, a longitudinal jerk limit and ``max_speed`` (section V, Fig. 11).
 
     ``spacing`` is the grid step (m); None uses the track's median sample spacing. The start
     speed is free unless ``initial_speed`` caps it. Works for any track: closed tracks are
-    treated as open (free start and end speed)."""
+    treated as open (free start and end speed). ``drive_limits``
+    (:class:`~path_tracking_mpc.drive_limits.DriveLimits`) adds what the car can drive."""
     a_c = float(combined_acceleration_limit)
     a_acc = min(float(longitudinal_acceleration_limit), a_c)
     a_dec = min(float(longitudinal_deceleration_limit), a_c)
@@ -176,9 +213,17 @@ def compute_speed_profile(track: Track, combined_acceleration_limit: float,
     kappa = _local_curvature(track, grid)
     with np.errstate(divide="ignore"):
         b_max = np.minimum(v_max * v_max, np.where(kappa > 0.0, a_c / kappa, np.inf))
+    if drive_limits is not None:
+        full = drive_limits.full_capability
+        b_max = np.minimum(b_max, full.top_speed(v_max) ** 2)
+        # a_y the car can hold at speed: evaluated at the capped speed, which only lowers it
+        for _ in range(2):
+            ay_hold = full.max_lateral_acceleration_holding_speed(np.sqrt(b_max))
+            with np.errstate(divide="ignore"):
+                b_max = np.minimum(b_max, np.where(kappa > 0.0, ay_hold / kappa, np.inf))
     if initial_speed is not None and initial_speed >= 0.0:
         b_max[0] = min(b_max[0], float(initial_speed) ** 2)
-    b_ub = _upper_bound(grid, b_max, a_acc, a_dec)
+    b_ub = _upper_bound(grid, b_max, a_acc, a_dec, kappa, drive_limits)
     v_ub = np.sqrt(b_ub)
 
     rows: list[sp.coo_matrix] = []
@@ -190,7 +235,13 @@ def compute_speed_profile(track: Track, combined_acceleration_limit: float,
                                (np.concatenate((iv, iv)), np.concatenate((iv, iv + 1)))),
                               shape=(n - 1, n)))
     lows.append(-2.0 * a_dec * ds)
-    highs.append(2.0 * a_acc * ds)
+    if drive_limits is None:
+        highs.append(2.0 * a_acc * ds)
+    else:
+        # the car's budget at the upper bound of (v, a_y) at either end of the interval
+        budget = drive_limits.acceleration_budget(v_ub, kappa * b_ub)
+        budget = np.maximum(np.where(np.isfinite(budget), budget, 0.0), 0.0)
+        highs.append(2.0 * np.minimum(a_acc, np.minimum(budget[:-1], budget[1:])) * ds)
     # jerk at interior points: |a_j - a_{j-1}| <= J ds_avg / v_ub_j
     if n > 2:
         j = np.arange(1, n - 1)
@@ -249,10 +300,10 @@ def constant_speed_profile(track: Track, speed: float, spacing: float | None = N
     return SpeedProfile(grid, np.full(len(grid), float(speed)), np.zeros(len(grid)))
 
 
-def speed_profile_from_scenario(track: Track, scenario: ScenarioParams) -> SpeedProfile:
+def speed_profile_from_scenario(track: Track, scenario: ScenarioParams, drive_limits=None) -> SpeedProfile:
     """The scenario's profile on its grid ``track_sample_spacing``: constant ``initial_speed``
     when ``constant_speed`` is true, else :func:`compute_speed_profile` with the scenario limits
-    (its start capped at ``initial_speed`` when that is >= 0)."""
+    (its start capped at ``initial_speed`` when that is >= 0) and the car's ``drive_limits``."""
     spacing = scenario.track_sample_spacing
     if scenario.constant_speed:
         if scenario.initial_speed < 0.0:
@@ -268,4 +319,5 @@ def speed_profile_from_scenario(track: Track, scenario: ScenarioParams) -> Speed
         max_speed=scenario.max_speed,
         spacing=spacing,
         initial_speed=scenario.initial_speed if scenario.initial_speed >= 0.0 else None,
+        drive_limits=drive_limits,
     )

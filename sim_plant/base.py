@@ -128,6 +128,10 @@ class Plant(ABC):
         out.update(self._extra_state())
         return out
 
+    def tire_utilization(self) -> tuple[float, float] | None:
+        """(front, rear) share of the friction limit in use, for the metrics; None: not modelled."""
+        return None
+
     @property
     def sideslip(self) -> float:
         """True beta = atan2(vy, vx) at the CG (the state beta of (1))."""

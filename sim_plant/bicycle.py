@@ -107,3 +107,10 @@ class BicyclePlant(Plant):
             "fyf": 2.0 * lateral_force_scalar(alpha_f, v.front_tire_stiffness, mu, v.front_tire_load),
             "fyr": 2.0 * lateral_force_scalar(alpha_r, v.rear_tire_stiffness, mu, v.rear_tire_load),
         }
+
+    def tire_utilization(self) -> tuple[float, float]:
+        """(front, rear) |F_y| / (mu F_z) of one tire (the bicycle has no longitudinal tire force)."""
+        f = self.axle_forces()
+        v = self.vehicle
+        mu = v.friction_coefficient
+        return (abs(f["fyf"]) / (2.0 * mu * v.front_tire_load), abs(f["fyr"]) / (2.0 * mu * v.rear_tire_load))

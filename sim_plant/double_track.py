@@ -3,7 +3,8 @@
 It plays the role CarSim plays in the paper's Section V: a vehicle model that deliberately
 DIFFERS from the controller's single-track Fiala model (1)-(5), with effects a real car has and
 the MPC does not know about. Every parameter is read from ``config/vehicle.yaml``
-(``vehicle.*``: Table 2, the same values the controller uses; ``plant.*``: the car around it).
+(``vehicle.*``: Table 2 and the car's data sheet, the same values the controller and the speed
+planner use; ``plant.*``: the simulator's own physics and actuators, which they never read).
 Nothing here is tuned to the controller.
 
 Body: 3-DOF planar rigid body (vx, vy, r at the CG) plus pose X, Y, psi::
@@ -94,9 +95,9 @@ def _make_derivative(vehicle, plant):
     mu = vehicle.friction_coefficient
     inv_m = 1.0 / m
     inv_izz = 1.0 / vehicle.yaw_inertia
-    yf = 0.5 * plant.track_width_front
-    yr = 0.5 * plant.track_width_rear
-    h = plant.cg_height
+    yf = 0.5 * vehicle.track_width_front
+    yr = 0.5 * vehicle.track_width_rear
+    h = vehicle.cg_height
     fz0f = vehicle.front_tire_load
     fz0r = vehicle.rear_tire_load
     inv_fz0f = 1.0 / fz0f
@@ -106,20 +107,20 @@ def _make_derivative(vehicle, plant):
     cf_num = vehicle.front_tire_stiffness * (kk + 1.0)
     cr_num = vehicle.rear_tire_stiffness * (kk + 1.0)
     k_long = m * h / wb * 0.5                                   # per wheel, per m/s^2 of ax
-    k_latf = plant.roll_stiffness_front_share * m * h / plant.track_width_front
-    k_latr = (1.0 - plant.roll_stiffness_front_share) * m * h / plant.track_width_rear
+    k_latf = vehicle.roll_stiffness_front_share * m * h / vehicle.track_width_front
+    k_latr = (1.0 - vehicle.roll_stiffness_front_share) * m * h / vehicle.track_width_rear
     tau_s = plant.steering_time_constant
     inv_tau_s = 1.0 / tau_s if tau_s > 0.0 else 0.0
     rate = plant.steering_rate_limit
     tau_d = plant.drive_time_constant
     inv_tau_d = 1.0 / tau_d if tau_d > 0.0 else 0.0
-    p_max = plant.max_drive_power
-    half_drive_f = 0.5 * plant.drive_front_share
-    half_drive_r = 0.5 * (1.0 - plant.drive_front_share)
+    p_max = vehicle.max_drive_power
+    half_drive_f = 0.5 * vehicle.drive_front_share
+    half_drive_r = 0.5 * (1.0 - vehicle.drive_front_share)
     half_brake_f = 0.5 * plant.brake_front_share
     half_brake_r = 0.5 * (1.0 - plant.brake_front_share)
-    k_drag = 0.5 * plant.air_density * plant.drag_area
-    f_roll = plant.rolling_resistance * m * g
+    k_drag = 0.5 * vehicle.air_density * vehicle.drag_area
+    f_roll = vehicle.rolling_resistance * m * g
     inv_fade = 1.0 / FADE_SPEED
     inv_tau_lt = 1.0 / plant.load_transfer_time_constant
     cos, sin, tan, sqrt = math.cos, math.sin, math.tan, math.sqrt
@@ -343,3 +344,13 @@ class DoubleTrackPlant(Plant):
         out: dict = {}
         self._eval(out)
         return out
+
+    def tire_utilization(self) -> tuple[float, float]:
+        """(front, rear) utilization of the axle's most used wheel: sqrt(Fx^2 + Fy^2) / (mu Fz)
+        (1 = on the friction ellipse; a lifted wheel counts as 1)."""
+        w = self.wheel_forces()
+        mu = self.vehicle.friction_coefficient
+        use = []
+        for fz, fx, fy in zip(w["fz"], w["fx"], w["fy"]):
+            use.append(math.hypot(fx, fy) / (mu * fz) if fz > 0.0 else 1.0)
+        return max(use[0], use[1]), max(use[2], use[3])

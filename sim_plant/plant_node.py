@@ -17,7 +17,8 @@ Run: ``plant_simulator --ros-args --params-file params.yaml -p use_sim_time:=tru
 
 Publishes /clock (rosgraph_msgs/Clock), /vehicle/odometry (nav_msgs/Odometry, map -> base_link),
 /vehicle/imu (sensor_msgs/Imu), /vehicle/steering (sensor_msgs/JointState) and /plant/status
-(std_msgs/String, latched: ``running``, then ``finished:<end_reason>``); subscribes
+(std_msgs/String, latched: ``running``, then ``finished:<end_reason>``) and
+/plant/tire_utilization (std_msgs/Float64MultiArray, where the plant models it); subscribes
 /control/command (sensor_msgs/JointState). The topic table and the lockstep protocol are in
 :mod:`path_tracking_mpc.ros_io`.
 
@@ -59,7 +60,7 @@ class PlantNode(Node):
         from nav_msgs.msg import Odometry
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import Imu, JointState
-        from std_msgs.msg import String
+        from std_msgs.msg import Float64MultiArray, String
         from std_srvs.srv import Trigger
 
         from path_tracking_mpc.runner import make_plant_for
@@ -95,6 +96,7 @@ class PlantNode(Node):
         self.pub_imu = self.create_publisher(Imu, ros_io.TOPIC_IMU, qos)
         self.pub_steer = self.create_publisher(JointState, ros_io.TOPIC_STEERING, qos)
         self.pub_status = self.create_publisher(String, ros_io.TOPIC_STATUS, latched)
+        self.pub_utilization = self.create_publisher(Float64MultiArray, ros_io.TOPIC_TIRE_UTILIZATION, qos)
         self._String = String
         self.create_subscription(JointState, ros_io.TOPIC_COMMAND, self._on_command, qos)
         self.create_service(Trigger, ros_io.SERVICE_START, self._on_start)
@@ -165,6 +167,9 @@ class PlantNode(Node):
         self._last_msgs = msgs
         self._pending_stamp = raw.stamp_ns
         self._publish(*msgs)
+        use = self.plant.tire_utilization()
+        if use is not None:  # plant truth for the metrics, once per stamp (not resent)
+            self.pub_utilization.publish(ros_io.utilization_to_msg(raw.stamp_ns, *use))
         m = as_transmitted(raw)  # what every subscriber rebuilds, as runner.py sees it
         proj = self.scenario.track.project(m.x, m.y, s_hint=self._hint)
         self._hint = proj.s

@@ -69,8 +69,8 @@ def test_steady_turn_measurement_consistent(params):
 @pytest.mark.parametrize("speed,delta", [(15.0, 0.02), (20.0, 0.02)])
 def test_reduces_to_bicycle_without_load_transfer(params, speed, delta):
     v, p = params
-    p0 = replace(p, cg_height=0.0, drag_area=0.0, rolling_resistance=0.0)
-    dt_plant, bi_plant = DoubleTrackPlant(v, p0), BicyclePlant(v, replace(p0, model="bicycle"))
+    v = replace(v, cg_height=0.0, drag_area=0.0, rolling_resistance=0.0)
+    dt_plant, bi_plant = DoubleTrackPlant(v, p), BicyclePlant(v, replace(p, model="bicycle"))
     for plant in (dt_plant, bi_plant):
         plant.reset(0.0, 0.0, 0.0, speed)
     m = hold_speed_run(dt_plant, speed, delta, 8.0)
@@ -87,7 +87,7 @@ def test_roll_stiffness_distribution_shifts_balance(params):
     v, p = params
     rates = []
     for share in (0.3, 0.55, 0.8):
-        plant = DoubleTrackPlant(v, replace(p, roll_stiffness_front_share=share))
+        plant = DoubleTrackPlant(replace(v, roll_stiffness_front_share=share), p)
         plant.reset(0.0, 0.0, 0.0, 15.0)
         m = hold_speed_run(plant, 15.0, 0.03, 8.0)
         assert m.ay == pytest.approx(m.vx * m.yaw_rate, rel=1e-4)  # a steady turn, ay ~ 2.6 m/s^2
@@ -107,10 +107,10 @@ def test_load_transfer_sums_to_weight(params):
     assert axf > 0.5 and ayf > 3.0
     fz = plant.wheel_forces()["fz"]
     assert sum(fz) == pytest.approx(v.mass * v.gravity, rel=1e-12)
-    m, h, L = v.mass, p.cg_height, v.wheelbase
+    m, h, L = v.mass, v.cg_height, v.wheelbase
     d_long = m * axf * h / L / 2
-    d_f = p.roll_stiffness_front_share * m * ayf * h / p.track_width_front
-    d_r = (1 - p.roll_stiffness_front_share) * m * ayf * h / p.track_width_rear
+    d_f = v.roll_stiffness_front_share * m * ayf * h / v.track_width_front
+    d_r = (1 - v.roll_stiffness_front_share) * m * ayf * h / v.track_width_rear
     f0 = v.mass * v.gravity * v.cg_to_rear_axle / L / 2
     r0 = v.mass * v.gravity * v.cg_to_front_axle / L / 2
     assert fz == pytest.approx((f0 - d_long - d_f, f0 - d_long + d_f, r0 + d_long - d_r,
@@ -122,7 +122,8 @@ def test_load_transfer_sums_to_weight(params):
 
 def test_friction_ellipse_reduces_lateral_capacity(params):
     v, p = params
-    p_instant = replace(p, drive_time_constant=0.0, max_drive_power=1e8, cg_height=0.0, drive_front_share=0.0)
+    p_instant = replace(p, drive_time_constant=0.0)
+    v = replace(v, max_drive_power=1e8, cg_height=0.0, drive_front_share=0.0)
     mu = v.friction_coefficient
     plant = DoubleTrackPlant(v, p_instant)
     plant.reset(0.0, 0.0, 0.0, 20.0, vy=0.3)  # rear slip alpha_r = atan(0.015)
@@ -198,15 +199,15 @@ def test_dead_time_delays_response(params):
 
 def test_coasting_drag_and_rolling_resistance(params):
     v, p = params
-    k = 0.5 * p.air_density * p.drag_area / v.mass
+    k = 0.5 * v.air_density * v.drag_area / v.mass
     v0, t = 30.0, 10.0
-    plant = DoubleTrackPlant(v, replace(p, rolling_resistance=0.0))
+    plant = DoubleTrackPlant(replace(v, rolling_resistance=0.0), p)
     plant.reset(0.0, 0.0, 0.0, v0)
     plant.step(0.0, 0.0, t)
     assert plant.measure().vx == pytest.approx(v0 / (1 + k * v0 * t), rel=1e-9)  # dv/dt = -k v^2
     assert plant.measure().ax == pytest.approx(-k * plant.measure().vx ** 2, rel=1e-9)
     # with rolling resistance dv/dt = -k v^2 - Crr g: v = sqrt(c/k) tan(atan(v0 sqrt(k/c)) - sqrt(kc) t)
-    c = p.rolling_resistance * v.gravity
+    c = v.rolling_resistance * v.gravity
     plant = DoubleTrackPlant(v, p)
     plant.reset(0.0, 0.0, 0.0, v0)
     plant.step(0.0, 0.0, t)
@@ -220,7 +221,7 @@ def test_coasting_drag_and_rolling_resistance(params):
 
 def test_drive_force_lag_and_power_limit(params):
     v, p = params
-    plant = DoubleTrackPlant(v, replace(p, drag_area=0.0, rolling_resistance=0.0))
+    plant = DoubleTrackPlant(replace(v, drag_area=0.0, rolling_resistance=0.0), p)
     plant.reset(0.0, 0.0, 0.0, 10.0)
     plant.step(0.0, 2.0, p.drive_time_constant)
     f = plant.true_state["drive_force_state"]
@@ -228,7 +229,7 @@ def test_drive_force_lag_and_power_limit(params):
     plant.reset(0.0, 0.0, 0.0, 40.0)
     plant.step(0.0, 10.0, 2.0)
     s = plant.true_state
-    assert s["ax"] == pytest.approx(p.max_drive_power / s["vx"] / v.mass, rel=1e-9)
+    assert s["ax"] == pytest.approx(v.max_drive_power / s["vx"] / v.mass, rel=1e-9)
 
 
 def test_noise_seeded_reproducible_and_off_exact(params):

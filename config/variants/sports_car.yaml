@@ -13,8 +13,8 @@
       rear_cornering_stiffness: 200000.0
       friction_coefficient: 1.1
       cornering_stiffness_convention: per_axle
-    plant:
       cg_height: 0.45
       drive_front_share: 0.0
-      brake_front_share: 0.68
       max_drive_power: 250000.0
+    plant:
+      brake_front_share: 0.68
