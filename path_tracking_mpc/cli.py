@@ -73,7 +73,7 @@ def cmd_experiment(args) -> int:
                      for r in modes.values())
         else:
             metrics = experiments.run_table3(out, args.plant, overrides, args.workers, progress)
-            table = experiments.format_table3(metrics)
+            table = experiments.format_table3(metrics) + "\n" + experiments.format_classifier_summary(metrics)
             ok = all(m["completed"] for sc in metrics.values() for m in sc.values())
     finally:
         bar.close()

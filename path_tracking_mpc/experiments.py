@@ -134,11 +134,53 @@ def run_table3(out: Path, plant: str | None = None, overrides: Mapping | None = 
             metrics[sc][m] = table3_metrics(runs[m].trace, runs[m].qp_status_counts)
             metrics[sc][m]["solve_time_mean_ms"] = 1e3 * runs[m].solve_time_mean
             metrics[sc][m]["solve_time_max_ms"] = 1e3 * runs[m].solve_time_max
+        metrics[sc]["switched"]["classifier"] = classifier_summary(runs["switched"].switched,
+                                                                   ClassifierParams.from_params(params))
         write_scenario_figures(out, sc, scen, {m: runs[m].trace for m in MODES}, runs["switched"].switched,
                                ClassifierParams.from_params(params))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    (out / "table3.md").write_text(format_table3(metrics))
+    (out / "table3.md").write_text(format_table3(metrics) + "\n" + format_classifier_summary(metrics))
     return metrics
+
+
+def classifier_summary(switched: Mapping, cp: ClassifierParams) -> dict:
+    """How close the switched run came to switching: peak alpha, the share of steps transient,
+    and each variable's peak RMS beside Table 1's L1/L2 (the question of Fig. 13)."""
+    from .classifier import VARIABLES
+
+    rms = np.asarray(switched["rms"]).reshape(-1, 4)
+    alpha = np.asarray(switched["alpha"], dtype=float)
+    flags = np.asarray(switched["switch_flag"], dtype=float)
+    station = np.asarray(switched["station"], dtype=float)
+    limits = (cp.yaw_acceleration_limits, cp.lateral_jerk_limits, cp.velocity_heading_error_limits,
+              cp.velocity_heading_error_rate_limits)
+    out = {"max_alpha": float(alpha.max()) if alpha.size else float("nan"),
+           "station_of_max_alpha_m": float(station[int(np.argmax(alpha))]) if alpha.size else float("nan"),
+           "transient_share": float(flags.mean()) if flags.size else 0.0,
+           "threshold": cp.transient_threshold, "variables": {}}
+    for i, name in enumerate(VARIABLES):
+        col = rms[:, i] if rms.size else np.zeros(1)
+        out["variables"][name] = {"max_rms": float(col.max()), "L1": limits[i][0], "L2": limits[i][1],
+                                  "share_above_L1": float(np.mean(col > limits[i][0])),
+                                  "weight": cp.weights[i]}
+    return out
+
+
+def format_classifier_summary(metrics: Mapping) -> str:
+    """Markdown: per lap, each variable's peak RMS against L1/L2, peak alpha, transient share."""
+    lines = ["| lap | variable | peak RMS | L1 | L2 | share of steps above L1 | weight |",
+             "|---|---|---|---|---|---|---|"]
+    for sc in TABLE3_SCENARIOS:
+        c = metrics.get(sc, {}).get("switched", {}).get("classifier")
+        if not c:
+            continue
+        for name, v in c["variables"].items():
+            lines.append(f"| {sc} | {name} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
+                         f"{v['share_above_L1']:.3f} | {v['weight']:.1f} |")
+        lines.append(f"| {sc} | **alpha** | {c['max_alpha']:.3f} "
+                     f"(s = {c['station_of_max_alpha_m']:.0f} m) | | "
+                     f"{c['threshold']:.2f} | {c['transient_share']:.3f} (transient) | |")
+    return "\n".join(lines) + "\n"
 
 
 def run_y3_readings(out: Path, plant: str | None = None, overrides: Mapping | None = None, workers: int = 2,

@@ -115,7 +115,7 @@ def analyze(path, out) -> dict:
 
 def compare(paths: Sequence, out) -> str:
     """Table 3 of several bags beside the paper's (Markdown) and overlay plots per scenario."""
-    from .experiments import format_fig4, format_table3
+    from .experiments import classifier_summary, format_classifier_summary, format_fig4, format_table3
 
     runs = [load_bag_run(p) for p in paths]
     out = Path(out)
@@ -128,8 +128,13 @@ def compare(paths: Sequence, out) -> str:
         by_scenario[r.scenario_name][r.mode] = r
     parts = []
     laps = {sc: {m: r.metrics for m, r in d.items()} for sc, d in by_scenario.items() if sc != "circle"}
+    for sc, d in by_scenario.items():
+        sw = d.get("switched")
+        if sc != "circle" and sw is not None and sw.series["alpha"].size:
+            sw.metrics["classifier"] = classifier_summary(sw.series, ClassifierParams.from_params(sw.params))
     if laps:
         parts.append(format_table3(laps))
+        parts.append(format_classifier_summary(laps))
     if "circle" in by_scenario:
         circle = {m: r.metrics for m, r in by_scenario["circle"].items()}
         parts.append(format_fig4(circle))

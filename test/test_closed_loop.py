@@ -61,3 +61,21 @@ def test_original_keeps_a_static_error_on_the_circle():
     assert m1["completed"] and m2["completed"]
     assert m1["steady_state_error_m"] > 0.2
     assert m2["steady_state_error_m"] < 0.02
+
+
+def test_aggressive_lap_on_a_profile_the_car_can_drive():
+    """Issue 7's targets on the default car: with the profile bounded by what the car can drive
+    and a speed loop that cannot wind up, switched tracks the aggressive lap to the paper's own
+    figures (RMS <= 0.11 m, max <= 0.49 m) and the speed follows within 1 m/s; original is worst.
+    With the paper's a_c-only profile the same controller misses these by far."""
+    params = load_scenario_params("aggressive")
+    sw = table3_metrics(run_closed_loop(params, mode="switched").trace)
+    orig = table3_metrics(run_closed_loop(params, mode="original").trace)
+    assert sw["completed"] and orig["completed"]
+    assert sw["rms_dev_m"] <= 0.11 and sw["max_dev_m"] <= 0.49, sw
+    assert sw["max_speed_error_mps"] <= 1.0, sw
+    assert orig["rms_dev_m"] > 2.0 * sw["rms_dev_m"]
+    assert sw["max_front_utilization"] <= 1.0 + 1e-9
+    paper_profile = {**params, "speed_profile.drive_limits_enabled": False}
+    old = table3_metrics(run_closed_loop(paper_profile, mode="switched").trace)
+    assert old["rms_dev_m"] > 2.0 * sw["rms_dev_m"] and old["max_speed_error_mps"] > 1.5, old
