@@ -46,6 +46,14 @@ def main() -> int:
                      (t3 / "aggressive_deviation.png", "aggressive_deviation.png"),
                      (t3 / "aggressive_classifier.png", "aggressive_classifier.png")]:
         shutil.copy(src, figs / dst)
+    subprocess.run(ptmpc + ["experiment", "y3", "--out", str(out / "y3")], check=False)
+    y3 = (out / "y3" / "y3_readings.md").read_text()
+    subprocess.run(ptmpc + ["experiment", "table3", "--window", "0", "-1", "--out", str(out / "full_line")],
+                   check=False)
+    full_line = (out / "full_line" / "table3.md").read_text().split("\n\n")[0] + "\n"
+    subprocess.run(ptmpc + ["experiment", "table3", "--plant", "bicycle", "--out", str(out / "bicycle")],
+                   check=False)
+    bicycle = (out / "bicycle" / "table3.md").read_text().split("\n\n")[0] + "\n"
     variants = []
     for name, title in [("paper_exact_controller", "the paper's controller exactly (`mpc.input_delay: 0`)"),
                         ("sports_car", "another car (`config/variants/sports_car.yaml`: 1400 kg, "
@@ -68,6 +76,19 @@ def main() -> int:
         "",
         table3,
         *variants,
+        "**The full shipped racing line (4.5 km, `ptmpc experiment table3 --window 0 -1`)**, the same",
+        "scenarios on the whole Thunderhill line (the paper's columns do not apply to it):",
+        "",
+        full_line,
+        "**Table 3 on the `bicycle` plant, the MPC's own model** "
+        "(`ptmpc experiment table3 --plant bicycle`):",
+        "",
+        bicycle,
+        "**Every reading of beta_ss in (13)** (`ptmpc experiment y3`; `mpc.beta_ss_source`, see",
+        "\"Reading beta_ss of (13)\" below; Fig. 4 columns for the beta_ss controller, static error = "
+        "steady-state error):",
+        "",
+        y3,
         "![Fig. 4](docs/figures/fig4.png)",
         "",
         "![aggressive lap, Fig. 12](docs/figures/aggressive_deviation.png)",
