@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 from .config import ClassifierParams
 from .measurement import Measurement, wrap_angle
+from .track import FrenetTracker
 
 VARIABLES = ("yaw_acceleration", "lateral_jerk", "velocity_heading_error", "velocity_heading_error_rate")
 
@@ -74,6 +75,7 @@ class ConditionClassifier:
         self.p = params
         self.ts = sample_time
         self.track = track
+        self._frenet = FrenetTracker(track)
         tau = params.measurement_filter_time_constant
         self._gain = 1.0 if tau <= 0.0 else sample_time / (tau + sample_time)  # discrete 1st order
         self.update_steps = max(1, int(round(params.buffer_time / sample_time)))
@@ -84,16 +86,15 @@ class ConditionClassifier:
         self._buf = deque(maxlen=self.window_steps)
         self._prev = None  # (yaw_rate, ay, dphi), filtered
         self._n = 0
-        self._s_hint = None
+        self._frenet.reset()
         self._alpha = 0.0
         self._rms = (0.0, 0.0, 0.0, 0.0)
         self._mem = (0.0, 0.0, 0.0, 0.0)
 
     def variables(self, m: Measurement) -> tuple[float, float, float, float]:
         """Instantaneous yaw acceleration, lateral jerk, dphi (11) and its rate."""
-        proj = self.track.project(m.x, m.y, s_hint=self._s_hint)
-        self._s_hint = proj.s
-        dphi = wrap_angle(m.yaw - proj.heading) + m.sideslip
+        proj = self._frenet.project(m.x, m.y)
+        dphi = self._frenet.heading_error(m.yaw, proj) + m.sideslip
         r, ay = m.yaw_rate, m.ay
         if self._prev is None:
             raw = (0.0, 0.0, dphi, 0.0)

@@ -246,8 +246,17 @@ def _flatten(prefix: str, tree: Mapping[str, Any], out: dict[str, Any], source: 
             out[name] = value
 
 
-def read_param_file(path: Path | str) -> dict[str, Any]:
-    """Flattened ``ros__parameters`` of every node section of a ROS 2 parameter file."""
+def _section_applies(section: str, node_name: str | None) -> bool:
+    """Whether a parameter-file section (``/**``, ``/*``, ``name``, ``/name``) is for the node."""
+    if node_name is None:
+        return True
+    key = str(section).lstrip("/")
+    return key in ("**", "*") or key == node_name.lstrip("/")
+
+
+def read_param_file(path: Path | str, node_name: str | None = None) -> dict[str, Any]:
+    """Flattened ``ros__parameters`` of a ROS 2 parameter file: of every node section, or of the
+    sections that apply to ``node_name`` (``/**``, ``/*`` and the node's own) as rclpy reads it."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -270,7 +279,8 @@ def read_param_file(path: Path | str) -> dict[str, Any]:
         params = section["ros__parameters"]
         if not isinstance(params, Mapping):
             raise ConfigError(f"{path}: '{node}.ros__parameters' must be a mapping")
-        _flatten("", params, out, str(path))
+        if _section_applies(node, node_name):
+            _flatten("", params, out, str(path))
     return out
 
 

@@ -16,7 +16,8 @@ import numpy as np
 from .classifier import Condition, ConditionClassifier
 from .config import ClassifierParams, MpcParams, SpeedControllerParams, SpeedProfileParams, VehicleParams
 from .drive_limits import DriveLimits
-from .measurement import Measurement, wrap_angle
+from .measurement import Measurement
+from .track import FrenetTracker
 from .mpc import MpcSolution, PathTrackingMPC
 from .speed_controller import SpeedController
 
@@ -73,7 +74,7 @@ class PathTrackingController:
         self.own_classifier = (ConditionClassifier(classifier_params, mpc_params.sample_time, track)
                                if classifier_params is not None else None)
         self._horizon_steps = np.arange(mpc_params.prediction_horizon + 1) * mpc_params.sample_time
-        self._s_hint = None
+        self._frenet = FrenetTracker(track)
         self._ff_preview = speed_params.feedforward_preview_time
 
     @classmethod
@@ -88,7 +89,7 @@ class PathTrackingController:
     def reset(self) -> None:
         self.mpc.reset()
         self.speed.reset()
-        self._s_hint = None
+        self._frenet.reset()
         if self.own_classifier is not None:
             self.own_classifier.reset()
 
@@ -100,9 +101,8 @@ class PathTrackingController:
                 raise ValueError("switched mode needs a condition or classifier parameters")
             condition = self.own_classifier.update(m)
         tracking_error = tracking_error_for(self.mode, condition)
-        proj = self.track.project(m.x, m.y, s_hint=self._s_hint)
-        self._s_hint = proj.s
-        dpsi = wrap_angle(m.yaw - proj.heading)
+        proj = self._frenet.project(m.x, m.y)
+        dpsi = self._frenet.heading_error(m.yaw, proj)
         ux = max(m.vx, self.params.min_speed)
         # Curvature previewed at the stations the car reaches at constant Ux (section II-A).
         stations = proj.s + ux * self._horizon_steps

@@ -12,7 +12,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .measurement import Measurement, wrap_angle
+from .measurement import Measurement
 
 
 @dataclass
@@ -43,17 +43,16 @@ def trace_from_measurements(measurements: Iterable[Measurement], scenario,
 
     ``utilization``: stamp -> (front, rear) tire utilization where the plant reports it."""
     rows = []
-    hint = None
+    monitor = scenario.monitor()
     reason = "incomplete"
     utilization = utilization or {}
     nan2 = (math.nan, math.nan)
     for m in measurements:
-        proj = scenario.track.project(m.x, m.y, s_hint=hint)
-        hint = proj.s
-        rows.append((m.time, proj.s, proj.lateral_error, wrap_angle(m.yaw - proj.heading), m.yaw_rate,
+        proj, end = monitor.check(m.stamp_ns, m.x, m.y)
+        dpsi = monitor.tracker.heading_error(m.yaw, proj)
+        rows.append((m.time, proj.s, proj.lateral_error, dpsi, m.yaw_rate,
                      m.sideslip, m.vx, m.ax, m.ay, m.steering_angle, m.x, m.y,
                      *utilization.get(m.stamp_ns, nan2)))
-        end = scenario.end_reason(m.stamp_ns, proj.s, proj.lateral_error)
         if end is not None:
             reason = end
             break

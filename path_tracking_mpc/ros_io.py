@@ -445,6 +445,9 @@ def run_node(make_node: Callable[[], Any], args: list[str] | None = None) -> int
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+    from .ros_params import set_process_args
+
+    set_process_args(args)
     rclpy.init(args=args)
     node = None
     rc = 0

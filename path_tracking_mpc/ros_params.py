@@ -2,16 +2,22 @@
 
 Every parameter a node needs (by prefix, see :data:`NODE_PREFIXES`) is declared with a
 ``ParameterDescriptor`` (description, ``FloatingPointRange``/``IntegerRange`` from the schema's
-min/max, ``read_only``) and WITHOUT a default: values come from ``--ros-args --params-file FILE``
-(several files allowed, later wins) or ``-p name:=value``. At start a node refuses, with one
-message naming the parameter(s):
+min/max, ``read_only``). The code carries no defaults: a node starts with the package's shipped
+parameter files (:func:`shipped_param_files`: ``config/vehicle.yaml``, ``controller.yaml`` and
+``scenarios/normal.yaml``, found through the ament index in an install), so
+``ros2 run path_tracking_mpc <node>`` with no arguments just starts; ``--ros-args --params-file
+FILE`` (several allowed, later wins; ``/**`` and the node's own section) and ``-p name:=value``
+override them. The values are built here from the command line with public rclpy API only
+(``declare_parameter(..., ignore_override=True)`` with the validated value). At start a node
+refuses, with one message naming the parameter(s) and exit code 2:
 
 * unknown names under our prefixes (``vehicle.``, ``plant.``, ``mpc.``, ``classifier.``,
-  ``speed_controller.``, ``speed_profile.``, ``scenario.``) that are not in the schema - rclpy
-  silently ignores overrides nobody declares, so the node's parameter overrides are inspected;
+  ``speed_controller.``, ``speed_profile.``, ``scenario.``) that are not in the schema (rclpy would
+  silently ignore an override nobody declares);
 * wrong types, non-finite or out-of-range values (checked with the schema's own rules, which also
   accept an integer for a floating-point parameter: ``mass: 1500`` is coerced to 1500.0);
-* missing values (:func:`~path_tracking_mpc.config.validate_params` with ``require_all``).
+* missing values (a shipped file edited down; :func:`~path_tracking_mpc.config.validate_params`
+  with ``require_all``).
 
 ``scenario.track_file`` relative paths resolve against the node parameter ``config_dir``
 (default: :func:`~path_tracking_mpc.config.default_config_dir`); absolute paths are used as-is.
@@ -19,10 +25,23 @@ message naming the parameter(s):
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
-from .config import SCHEMA, ConfigError, ParamSpec, default_config_dir, validate_params
+import yaml
+
+from .config import (
+    MOVED,
+    SCHEMA,
+    ConfigError,
+    ParamSpec,
+    default_config_dir,
+    default_param_files,
+    read_param_file,
+    validate_params,
+)
 
 OUR_PREFIXES = ("vehicle", "plant", "mpc", "classifier", "speed_controller", "speed_profile", "scenario")
 
@@ -65,27 +84,77 @@ def descriptor_for(spec: ParamSpec):
     return d
 
 
-def parameter_overrides(node) -> dict[str, Any]:
-    """``name -> rclpy Parameter`` the node got from ``--params-file`` / ``-p`` (rclpy keeps them in
-    ``Node._parameter_overrides``; there is no public accessor)."""
-    return getattr(node, "_parameter_overrides", {}) or {}
+# --- the node's parameter values, built from its command line (public rclpy API only) ---------
+
+_PROCESS_ARGS: list[str] | None = None
+
+
+def set_process_args(args: list[str] | None) -> None:
+    """The argv ``run_node`` gave ``rclpy.init`` (None: ``sys.argv``); read by the nodes."""
+    global _PROCESS_ARGS
+    _PROCESS_ARGS = list(args) if args is not None else None
+
+
+def ros_parameter_args(argv: Iterable[str]) -> tuple[list[Path], list[tuple[str | None, str, Any]]]:
+    """``--params-file FILE`` and ``-p [node:]name:=value`` of every ``--ros-args`` block of argv,
+    in order. Values are YAML, as ROS parses them (``1500`` an integer, ``[1, 2]`` a list)."""
+    files: list[Path] = []
+    assigns: list[tuple[str | None, str, Any]] = []
+    tokens = list(argv)
+    i, in_ros = 0, False
+    while i < len(tokens):
+        t = tokens[i]
+        if t == "--ros-args":
+            in_ros = True
+        elif t == "--":
+            in_ros = False
+        elif in_ros and t == "--params-file" and i + 1 < len(tokens):
+            files.append(Path(tokens[i + 1]))
+            i += 1
+        elif in_ros and t in ("-p", "--param") and i + 1 < len(tokens):
+            item = tokens[i + 1]
+            i += 1
+            if ":=" not in item:
+                raise ConfigError(f"bad parameter argument '{item}' (expected name:=value)")
+            key, text = item.split(":=", 1)
+            node, _, name = key.rpartition(":")
+            try:
+                value = yaml.safe_load(text) if text != "" else ""
+            except yaml.YAMLError as exc:
+                raise ConfigError(f"parameter '{name}': cannot parse value {text!r}: {exc}") from exc
+            assigns.append((node or None, name, value))
+        i += 1
+    return files, assigns
+
+
+def shipped_param_files() -> list[Path]:
+    """The package's own configuration, the values a node starts with when nothing overrides
+    them: ``vehicle.yaml``, ``controller.yaml`` and ``scenarios/normal.yaml`` of
+    :func:`~path_tracking_mpc.config.default_config_dir` (the source tree in a venv, the ament
+    share directory ``share/path_tracking_mpc/config`` in a colcon install)."""
+    return default_param_files("normal")
+
+
+def node_parameter_values(node_name: str, argv: Iterable[str] | None = None) -> dict[str, Any]:
+    """Every parameter value of node ``node_name``: the shipped files, then each ``--params-file``
+    (its ``/**`` and ``node_name`` sections), then each ``-p`` (later wins). Raw, not validated."""
+    files, assigns = ros_parameter_args(sys.argv if argv is None else argv)
+    values: dict[str, Any] = {}
+    for f in [*shipped_param_files(), *files]:
+        values.update(read_param_file(f, node_name))
+    for node, name, value in assigns:
+        if node is None or node.lstrip("/") == node_name:
+            values[name] = value
+    return values
+
+
+def _process_values(node) -> dict[str, Any]:
+    return node_parameter_values(node.get_name(), _PROCESS_ARGS)
 
 
 def unknown_parameters(names: Iterable[str]) -> list[str]:
     """Names under our prefixes that the schema does not know."""
     return sorted(n for n in names if n.split(".")[0] in OUR_PREFIXES and n not in SCHEMA)
-
-
-def _coerce_override(node, name: str, spec: ParamSpec, param) -> None:
-    """Integer values for floating-point parameters become doubles (the YAML ``1500`` case)."""
-    from rclpy.parameter import Parameter
-
-    t = param.type_
-    if spec.kind == "float" and t == Parameter.Type.INTEGER:
-        node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(param.value))
-    elif spec.kind == "float_list" and t == Parameter.Type.INTEGER_ARRAY:
-        node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE_ARRAY,
-                                                    [float(v) for v in param.value])
 
 
 def _plain(value: Any) -> Any:
@@ -97,39 +166,28 @@ def _plain(value: Any) -> Any:
 def declare_core_parameters(node, prefixes: Iterable[str], extra: Iterable[str] = ()) -> dict[str, Any]:
     """Declare the schema parameters of ``prefixes`` (+ ``extra`` names) on ``node``, check them and
     return the validated flat dict (with ``_config_dir``). Raises :class:`ConfigError`."""
-    from rclpy.exceptions import ParameterUninitializedException
-    from rclpy.parameter import Parameter
-
     prefixes = tuple(prefixes)
     extra = tuple(extra)
     source = f"ROS parameters of node '{node.get_name()}'"
-    overrides = parameter_overrides(node)
-    unknown = unknown_parameters(overrides)
+    given = _process_values(node)
+    unknown = unknown_parameters(given)
     if unknown:
+        moved = [f"'{n}' is now '{MOVED[n]}'" for n in unknown if n in MOVED]
         raise ConfigError("unknown parameter(s) " + ", ".join(f"'{n}'" for n in unknown)
-                          + f" ({source}; not in path_tracking_mpc.config.SCHEMA)")
+                          + f" ({source}; not in path_tracking_mpc.config.SCHEMA"
+                          + ("; " + ", ".join(moved) if moved else "") + ")")
     names = [n for n in SCHEMA if n.split(".")[0] in prefixes or n in extra]
+    values = {n: given[n] for n in names if n in given}
+    # type / range / finite with the schema's wording; integers for doubles become floats
+    values = validate_params(values, source, require_all=False)
     for name in names:
-        spec = SCHEMA[name]
-        if name in overrides:
-            p = overrides[name]
-            if p.type_ == Parameter.Type.NOT_SET:
-                raise ConfigError(f"parameter '{name}' ({source}): no value")
-            spec.validate(_plain(p.value), source)  # type / range / finite, schema wording
-            _coerce_override(node, name, spec, p)
-    values: dict[str, Any] = {}
-    for name in names:
-        spec = SCHEMA[name]
+        if name not in values:
+            continue
         try:
-            node.declare_parameter(name, _ptype(spec), descriptor_for(spec))
+            # our validated value, not rclpy's raw override (an int for a double would fail)
+            node.declare_parameter(name, values[name], descriptor_for(SCHEMA[name]), ignore_override=True)
         except Exception as exc:
             raise ConfigError(f"parameter '{name}' ({source}): {exc}") from exc
-        try:
-            v = node.get_parameter(name).value
-        except ParameterUninitializedException:
-            continue
-        if v is not None:
-            values[name] = _plain(v)
     out = validate_params(values, source, require_all=True, prefixes=prefixes)
     missing = [n for n in extra if n not in out]
     if missing:
@@ -163,13 +221,12 @@ def declare_local(node, name: str, default: Any, description: str, lo=None, hi=N
                   read_only: bool = True) -> Any:
     """Declare a node-local parameter with a default (lockstep, autostart, ...) and return its value.
     Bad types or ranges raise :class:`ConfigError` naming the parameter."""
-    from rclpy.parameter import Parameter
-
-    ov = parameter_overrides(node).get(name)
-    if isinstance(default, float) and ov is not None and ov.type_ == Parameter.Type.INTEGER:
-        node._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE, float(ov.value))
+    value = _process_values(node).get(name, default)
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
     try:
-        node.declare_parameter(name, default, _local_descriptor(description, read_only, lo, hi))
+        node.declare_parameter(name, value, _local_descriptor(description, read_only, lo, hi),
+                               ignore_override=True)
         return node.get_parameter(name).value
     except Exception as exc:
         raise ConfigError(f"parameter '{name}' of node '{node.get_name()}': {exc}") from exc

@@ -72,7 +72,7 @@ def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_mo
     conditions: list[Condition] = []
     commands: list[ControlCommand] = []
     utilization: dict[int, tuple[float, float]] = {}
-    hint = None
+    monitor = scenario.monitor()
     total = scenario.params.duration if scenario.params.duration > 0 else scenario.track.length
     while True:
         m = as_transmitted(plant.measure())
@@ -80,9 +80,8 @@ def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_mo
         use = plant.tire_utilization()
         if use is not None:
             utilization[m.stamp_ns] = use
-        proj = scenario.track.project(m.x, m.y, s_hint=hint)
-        hint = proj.s
-        if scenario.end_reason(m.stamp_ns, proj.s, proj.lateral_error) is not None:
+        proj, reason = monitor.check(m.stamp_ns, m.x, m.y)
+        if reason is not None:
             break
         cond = classifier.update(m)
         cmd = controller.step(m, cond)

@@ -15,7 +15,7 @@ from .config import ScenarioParams, SpeedProfileParams
 from .drive_limits import DriveLimits
 from .measurement import NS_PER_S
 from .speed_profile import speed_profile_from_scenario
-from .track import Track
+from .track import FrenetTracker, Projection, Track
 
 # An open-track run that takes longer than this many times the profile's lap time has stalled.
 STALL_FACTOR = 3.0
@@ -66,6 +66,10 @@ class Scenario:
             return sc.duration
         return STALL_FACTOR * self.profile.lap_time() + 10.0
 
+    def monitor(self) -> "RunMonitor":
+        """A fresh project-then-end-rule loop for one run (see :class:`RunMonitor`)."""
+        return RunMonitor(self)
+
     def end_reason(self, stamp_ns: int, station: float, lateral_error: float) -> str | None:
         """None while running; 'completed', 'deviation' or 'timeout' at the step that ends it."""
         sc = self.params
@@ -79,3 +83,18 @@ class Scenario:
         if t >= self.time_limit():
             return "timeout"
         return None
+
+
+class RunMonitor:
+    """Project each measurement of a run, then apply the scenario's end rule: the one loop of
+    the in-process runner, the plant node and the metrics, so every route ends a run at the same
+    control step."""
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.tracker = FrenetTracker(scenario.track)
+
+    def check(self, stamp_ns: int, x: float, y: float) -> tuple[Projection, str | None]:
+        """The foot point of (x, y) and None while running, or the reason the run ends here."""
+        proj = self.tracker.project(x, y)
+        return proj, self.scenario.end_reason(stamp_ns, proj.s, proj.lateral_error)

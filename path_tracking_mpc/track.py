@@ -533,3 +533,31 @@ class Track:
             s = self._sl[b]
             j = 0 if b == 0 else self._n - 1
         return self._result(j, s, x, y)
+
+
+class FrenetTracker:
+    """The Frenet frame of successive poses on one track: each projection starts its search from
+    the previous foot point (``s_hint``), so a car is never projected onto a far-away part of a
+    track that comes back near itself.
+
+    The one projection every route uses: the in-process runner and the plant node (end rule),
+    the metrics (from the measurements or a bag), the classifier (dphi) and the controller
+    (s, e, dpsi). Each consumer owns one; fed the same poses in the same order, all of them
+    compute the same bits, which is what makes the DDS stack equal the in-process run."""
+
+    def __init__(self, track: Track):
+        self.track = track
+        self._hint: float | None = None
+
+    def reset(self) -> None:
+        self._hint = None
+
+    def project(self, x: float, y: float) -> Projection:
+        """Foot point of (x, y), searched around the last one; remembers it."""
+        proj = self.track.project(x, y, s_hint=self._hint)
+        self._hint = proj.s
+        return proj
+
+    def heading_error(self, yaw: float, proj: Projection) -> float:
+        """dpsi of (10): vehicle heading minus path heading, wrapped to (-pi, pi]."""
+        return wrap_angle(yaw - proj.heading)

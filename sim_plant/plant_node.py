@@ -23,9 +23,9 @@ Publishes /clock (rosgraph_msgs/Clock), /vehicle/odometry (nav_msgs/Odometry, ma
 :mod:`path_tracking_mpc.ros_io`.
 
 The start state and the end rule come from :class:`~path_tracking_mpc.scenario.Scenario`; the end
-rule is applied to every published measurement with the same ``s_hint`` chaining as
-:func:`path_tracking_mpc.runner.run_closed_loop`. After the end rule fires the node stops stepping
-and keeps spinning until it is shut down.
+rule is applied to every published measurement through the same
+:class:`~path_tracking_mpc.scenario.RunMonitor` as :func:`path_tracking_mpc.runner.run_closed_loop`.
+After the end rule fires the node stops stepping and keeps spinning until it is shut down.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ class PlantNode(Node):
             raise ConfigError(str(exc)) from exc
         self.ts = float(params["mpc.sample_time"])
         self.plant.reset(**self.scenario.initial_state())
-        self._hint = None
+        self._monitor = self.scenario.monitor()
         self._last_msgs = None
         self._pending_stamp = None
         self._latest_cmd = (0.0, 0.0)
@@ -171,9 +171,7 @@ class PlantNode(Node):
         if use is not None:  # plant truth for the metrics, once per stamp (not resent)
             self.pub_utilization.publish(ros_io.utilization_to_msg(raw.stamp_ns, *use))
         m = as_transmitted(raw)  # what every subscriber rebuilds, as runner.py sees it
-        proj = self.scenario.track.project(m.x, m.y, s_hint=self._hint)
-        self._hint = proj.s
-        reason = self.scenario.end_reason(m.stamp_ns, proj.s, proj.lateral_error)
+        proj, reason = self._monitor.check(m.stamp_ns, m.x, m.y)
         if reason is not None:
             self._finish(reason, m.time, proj.s)
 

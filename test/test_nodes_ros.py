@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -399,16 +400,58 @@ def _run_node(name: str, params_file, *extra: str, domain_id: int) -> subprocess
 def test_node_refuses_bad_parameter(name, extra, needle, params_file):
     with _lease() as domain:
         r = _run_node(name, params_file, *extra, domain_id=domain)
-    assert r.returncode != 0, r.stdout + r.stderr
+    assert r.returncode == 2, r.stdout + r.stderr
     assert needle in r.stdout + r.stderr
 
 
-def test_node_without_parameters_names_the_missing_ones():
+def test_node_refuses_an_old_plant_name_and_says_where_it_moved():
     with _lease() as domain:
-        r = _run_node("condition_classifier", None, domain_id=domain)
-    assert r.returncode != 0
+        r = _run_node("plant_simulator", None, "plant.cg_height:=0.5", domain_id=domain)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "plant.cg_height" in r.stdout + r.stderr and "vehicle.cg_height" in r.stdout + r.stderr
+
+
+def test_node_reads_only_its_own_and_wildcard_sections(tmp_path):
+    """A parameter file section for another node does not reach this one."""
+    f = tmp_path / "other.yaml"
+    f.write_text("mpc_controller:\n  ros__parameters:\n    classifier:\n      bogus: 1.0\n"
+                 "/**:\n  ros__parameters:\n    classifier:\n      transient_threshold: 2.0\n")
+    with _lease() as domain:
+        r = _run_node("condition_classifier", f, domain_id=domain)
     out = r.stdout + r.stderr
-    assert "missing parameter(s)" in out and "classifier.buffer_time" in out and "mpc.sample_time" in out
+    assert r.returncode == 2 and "classifier.transient_threshold" in out and "bogus" not in out, out
+
+
+@pytest.mark.parametrize("name", sorted(MODULES))
+def test_node_without_arguments_starts_with_the_shipped_config(ros, name, tmp_path):
+    """``ros2 run path_tracking_mpc <node>`` with no arguments: the shipped parameter files,
+    the node stays up and is in the graph; ``-p`` still overrides a value."""
+    extra = ["mpc.weight_lateral:=7"] if name == "mpc_controller" else []
+    log = tmp_path / f"{name}.log"
+    with open(log, "w") as f:
+        proc = subprocess.Popen([sys.executable, "-m", MODULES[name], "--ros-args",
+                                 *sum((["-p", e] for e in extra), [])],
+                                stdout=f, stderr=subprocess.STDOUT, env=child_env(ros.domain_id))
+    try:
+        assert ros.spin_until(lambda: name in ros.node.get_node_names() or proc.poll() is not None,
+                              timeout=60.0)
+        assert proc.poll() is None, log.read_text()
+        assert name in ros.node.get_node_names()
+        if name == "mpc_controller":
+            from rcl_interfaces.srv import GetParameters
+
+            cli = ros.node.create_client(GetParameters, f"/{name}/get_parameters")
+            assert cli.wait_for_service(timeout_sec=20.0)
+            fut = cli.call_async(GetParameters.Request(names=["mpc.weight_lateral", "mpc.weight_heading"]))
+            assert ros.spin_until(fut.done, timeout=20.0)
+            values = [v.double_value for v in fut.result().values]
+            assert values == [7.0, 1000.0]  # -p override (an integer, coerced) and the shipped value
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
 
 
 class _lease:

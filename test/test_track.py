@@ -330,3 +330,28 @@ def test_projection_near_the_centre_of_curvature(circle):
         assert pr.lateral_error == pytest.approx(R - 0.3, abs=1e-7)
         assert math.hypot(pr.x - x, pr.y - y) == pytest.approx(R - 0.3, abs=1e-7)
         assert math.atan2(pr.y - R, pr.x) == pytest.approx(ang, abs=1e-6)
+
+
+def test_frenet_tracker_follows_the_car_where_the_track_comes_back_near_itself(tmp_path):
+    """Two parallel straights 10 m apart joined by a hairpin: 6 m left of the first straight the
+    car is nearer the second one. The global foot point jumps there; the tracker, chained from
+    the previous foot point, stays on the straight the car drives on."""
+    from path_tracking_mpc.track import FrenetTracker
+
+    f = tmp_path / "hairpin.csv"
+    f.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
+                 f"0,200.0,0.0,0.0,0.0\n1,{5 * math.pi!r},200.0,0.2,0.2\n"
+                 f"2,200.0,{200 + 5 * math.pi!r},0.0,0.0\n")
+    track = Track.from_clothoid_table(f)
+    tracker = FrenetTracker(track)
+    for s in np.arange(0.0, 101.0, 1.0):  # the car drifts left: 0 m at the start, 6 m from s = 60 m
+        x, y = track.position(s)
+        h = float(track.heading(s))
+        e = 6.0 * min(1.0, s / 60.0)
+        proj = tracker.project(float(x) - e * math.sin(h), float(y) + e * math.cos(h))
+        assert proj.s == pytest.approx(s, abs=1e-6)
+        assert proj.lateral_error == pytest.approx(e, abs=1e-6)
+    assert track.project(float(x) - 6.0 * math.sin(h), float(y) + 6.0 * math.cos(h)).s > 300.0
+    assert tracker.heading_error(h + 2 * math.pi + 0.1, proj) == pytest.approx(0.1)
+    tracker.reset()
+    assert tracker.project(float(x) - 6.0 * math.sin(h), float(y) + 6.0 * math.cos(h)).s > 300.0
