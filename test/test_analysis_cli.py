@@ -11,6 +11,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+pytestmark = pytest.mark.ros
+
 
 def ptmpc(*args):
     return subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", *args], capture_output=True,

@@ -15,6 +15,8 @@ from path_tracking_mpc.bag.writer import BagWriter
 
 rclpy = pytest.importorskip("rclpy")
 
+pytestmark = pytest.mark.ros
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry

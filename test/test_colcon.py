@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = ("plant_simulator", "path_publisher", "condition_classifier", "mpc_controller", "bag_recorder",
                "ptmpc")

@@ -21,6 +21,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+pytestmark = pytest.mark.ros
+
 from path_tracking_mpc import analysis, ros_io  # noqa: E402
 from path_tracking_mpc.launcher import resolve_params  # noqa: E402
 

@@ -18,6 +18,8 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
+pytestmark = pytest.mark.ros
+
 from path_tracking_mpc import ros_io  # noqa: E402
 from path_tracking_mpc.launcher import child_env, node_command, pick_domain_id, resolve_params  # noqa: E402
 from path_tracking_mpc.launcher import write_params_file  # noqa: E402

@@ -17,6 +17,8 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+pytestmark = pytest.mark.ros
+
 from path_tracking_mpc import ros_io  # noqa: E402
 
 DOMAIN = 173
@@ -42,7 +44,7 @@ def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
     run = tmp_path / "run"
     launch = subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", "launch",
                              "--scenario", "aggressive",
-                             "--controller", "switched", "--window", "2800", "2900", "--out", str(run),
+                             "--controller", "switched", "--window", "2750", "2900", "--out", str(run),
                              "--no-progress", "--timeout", "300"], capture_output=True, text=True,
                             env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
     assert launch.returncode == 0, launch.stderr[-3000:]
