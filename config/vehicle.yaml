@@ -35,6 +35,7 @@
       # and the planner never read (load-sensitivity shape, lags, brake system, noise).
       model: double_track                # double_track (default) | bicycle (the MPC's own model)
       integration_step: 0.001            # s, fixed-step RK4; 20x finer than control
+      compiled: true                     # RK4 compiled with numba (pip extra "fast"); false or numba missing: pure Python, same results to 1e-9
       load_transfer_time_constant: 0.05  # s, lag of load transfer: a lumped stand-in for roll/pitch dynamics
       stiffness_load_peak: 2.0           # Fz/Fz_static where cornering stiffness peaks (degressive, Magic-Formula shape)
       steering_time_constant: 0.04       # s, first-order lag of an EPS position loop

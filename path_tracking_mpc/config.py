@@ -113,6 +113,7 @@ SCHEMA: dict[str, ParamSpec] = _specs(
     # --- plant: simulator only ------------------------------------------------------------
     ParamSpec("plant.model", S, "Plant model", choices=("double_track", "bicycle")),
     ParamSpec("plant.integration_step", F, "RK4 step (s)", 1e-5, 0.02),
+    ParamSpec("plant.compiled", B, "Compile the RK4 with numba (else, or without numba: pure Python)"),
     ParamSpec("plant.load_transfer_time_constant", F, "Lag of the load transfer (s)", 1e-3, 5.0),
     ParamSpec("plant.stiffness_load_peak", F, "Fz/Fz_static where cornering stiffness peaks", 1.0, 10.0),
     ParamSpec("plant.steering_time_constant", F, "Steering actuator lag (s)", 0.0, 2.0),
@@ -452,6 +453,7 @@ class VehicleParams:
 class PlantParams:
     model: str
     integration_step: float
+    compiled: bool
     load_transfer_time_constant: float
     stiffness_load_peak: float
     steering_time_constant: float

@@ -21,6 +21,7 @@ the true values are returned exactly and no random numbers are drawn.
 from __future__ import annotations
 
 import math
+import warnings
 from abc import ABC, abstractmethod
 
 import numpy as np
@@ -41,6 +42,8 @@ class Plant(ABC):
         self.vehicle = vehicle
         self.params = plant
         self.integration_step = float(plant.integration_step)
+        #: True when the RK4 loop runs compiled (``plant.compiled`` and numba importable)
+        self.compiled = self._want_compiled()
         self._rng = None
         # body states common to all plants
         self._X = self._Y = self._psi = 0.0
@@ -151,6 +154,20 @@ class Plant(ABC):
         return self._delta
 
     # --- for subclasses --------------------------------------------------------------------
+
+    def _want_compiled(self) -> bool:
+        """``plant.compiled``, unless numba is missing: then warn and use the pure-Python loop."""
+        if not self.params.compiled:
+            return False
+        from . import _kernels
+
+        if not _kernels.AVAILABLE:
+            warnings.warn(f"plant.compiled is true but numba is not importable ({_kernels.IMPORT_ERROR}): "
+                          f"the {self.model_name} plant runs its pure-Python RK4 (same results, "
+                          "~10x slower); `pip install numba` (extra \"fast\") to compile it",
+                          RuntimeWarning, stacklevel=3)
+            return False
+        return True
 
     def _clamp_steer(self, delta: float) -> float:
         lim = self.params.steering_angle_limit

@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from path_tracking_mpc.tire import lateral_force_scalar
 
 from .base import Plant
@@ -42,6 +44,14 @@ class BicyclePlant(Plant):
             m=v.mass, izz=v.yaw_inertia, a=v.cg_to_front_axle, b=v.cg_to_rear_axle,
             cf=v.front_tire_stiffness, cr=v.rear_tire_stiffness, mu=v.friction_coefficient,
             fzf=v.front_tire_load, fzr=v.rear_tire_load)
+        if self.compiled:
+            from . import _kernels
+
+            self._k = np.array([1.0 / v.mass, 1.0 / v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle,
+                                v.front_tire_stiffness, v.rear_tire_stiffness, v.friction_coefficient,
+                                v.front_tire_load, v.rear_tire_load], dtype=float)
+            self._kderiv = _kernels.bi_deriv
+            self._kintegrate = _kernels.bi_integrate
 
     @staticmethod
     def _make_derivative(m, izz, a, b, cf, cr, mu, fzf, fzr):
@@ -65,6 +75,17 @@ class BicyclePlant(Plant):
         return deriv
 
     def _integrate(self, n_steps: int, steering_command: float, acceleration_command: float) -> None:
+        if self.compiled:
+            delta = self._clamp_steer(steering_command)
+            self._X, self._Y, self._psi, self._vx, self._vy, self._r = self._kintegrate(
+                self._k, self._X, self._Y, self._psi, self._vx, self._vy, self._r, delta,
+                acceleration_command, n_steps, self.integration_step)
+            self._delta = delta
+        else:
+            self._integrate_python(n_steps, steering_command, acceleration_command)
+
+    def _integrate_python(self, n_steps: int, steering_command: float, acceleration_command: float) -> None:
+        """The reference RK4 loop (``plant.compiled: false`` or numba missing)."""
         f = self._deriv
         h = self.integration_step
         hh = 0.5 * h
@@ -92,7 +113,8 @@ class BicyclePlant(Plant):
 
     def _body_accelerations(self) -> tuple[float, float]:
         # ax = dvx/dt - r vy = a_cmd exactly; ay = dvy/dt + r vx = sum of lateral forces / m
-        ay = self._deriv(self._psi, self._vx, self._vy, self._r, self._delta, self._accel_cmd)[6]
+        args = (self._psi, self._vx, self._vy, self._r, self._delta, self._accel_cmd)
+        ay = (self._kderiv(self._k, *args) if self.compiled else self._deriv(*args))[6]
         return self._accel_cmd, ay
 
     def axle_forces(self) -> dict:

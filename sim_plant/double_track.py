@@ -77,6 +77,8 @@ from __future__ import annotations
 import math
 from collections import deque
 
+import numpy as np
+
 from .base import Plant
 
 #: m/s, below this speed brake force and rolling resistance fade out linearly
@@ -85,44 +87,76 @@ FADE_SPEED = 1.0
 WHEELS = ("fl", "fr", "rl", "rr")
 
 
-def _make_derivative(vehicle, plant):
-    """Right-hand side of the double-track model with all constants bound as closure locals."""
+#: the constants of the right-hand side, in the order of the compiled kernel's constant array
+CONSTANTS = ("mu", "inv_m", "inv_izz", "a", "b", "yf", "yr", "fz0f", "fz0r", "inv_fz0f", "inv_fz0r", "kk",
+             "cf_num", "cr_num", "k_long", "k_latf", "k_latr", "inv_tau_s", "rate", "inv_tau_d", "p_max",
+             "half_drive_f", "half_drive_r", "half_brake_f", "half_brake_r", "k_drag", "f_roll",
+             "fade_speed", "inv_fade", "inv_tau_lt")
+
+
+def model_constants(vehicle, plant) -> dict[str, float]:
+    """The scalar constants of the right-hand side (names of :data:`CONSTANTS`)."""
     m = vehicle.mass
     g = vehicle.gravity
     a = vehicle.cg_to_front_axle
     b = vehicle.cg_to_rear_axle
     wb = a + b
-    mu = vehicle.friction_coefficient
-    inv_m = 1.0 / m
-    inv_izz = 1.0 / vehicle.yaw_inertia
-    yf = 0.5 * vehicle.track_width_front
-    yr = 0.5 * vehicle.track_width_rear
     h = vehicle.cg_height
     fz0f = vehicle.front_tire_load
     fz0r = vehicle.rear_tire_load
-    inv_fz0f = 1.0 / fz0f
-    inv_fz0r = 1.0 / fz0r
     kk = plant.stiffness_load_peak * plant.stiffness_load_peak
-    # C(Fz) = C0 x (k^2 + 1) / (k^2 + x^2): fold C0 (k^2 + 1) into one constant per axle
-    cf_num = vehicle.front_tire_stiffness * (kk + 1.0)
-    cr_num = vehicle.rear_tire_stiffness * (kk + 1.0)
-    k_long = m * h / wb * 0.5                                   # per wheel, per m/s^2 of ax
-    k_latf = vehicle.roll_stiffness_front_share * m * h / vehicle.track_width_front
-    k_latr = (1.0 - vehicle.roll_stiffness_front_share) * m * h / vehicle.track_width_rear
     tau_s = plant.steering_time_constant
-    inv_tau_s = 1.0 / tau_s if tau_s > 0.0 else 0.0
-    rate = plant.steering_rate_limit
     tau_d = plant.drive_time_constant
-    inv_tau_d = 1.0 / tau_d if tau_d > 0.0 else 0.0
-    p_max = vehicle.max_drive_power
-    half_drive_f = 0.5 * vehicle.drive_front_share
-    half_drive_r = 0.5 * (1.0 - vehicle.drive_front_share)
-    half_brake_f = 0.5 * plant.brake_front_share
-    half_brake_r = 0.5 * (1.0 - plant.brake_front_share)
-    k_drag = 0.5 * vehicle.air_density * vehicle.drag_area
-    f_roll = vehicle.rolling_resistance * m * g
-    inv_fade = 1.0 / FADE_SPEED
-    inv_tau_lt = 1.0 / plant.load_transfer_time_constant
+    c = {
+        "mu": vehicle.friction_coefficient,
+        "inv_m": 1.0 / m,
+        "inv_izz": 1.0 / vehicle.yaw_inertia,
+        "a": a,
+        "b": b,
+        "yf": 0.5 * vehicle.track_width_front,
+        "yr": 0.5 * vehicle.track_width_rear,
+        "fz0f": fz0f,
+        "fz0r": fz0r,
+        "inv_fz0f": 1.0 / fz0f,
+        "inv_fz0r": 1.0 / fz0r,
+        "kk": kk,
+        # C(Fz) = C0 x (k^2 + 1) / (k^2 + x^2): fold C0 (k^2 + 1) into one constant per axle
+        "cf_num": vehicle.front_tire_stiffness * (kk + 1.0),
+        "cr_num": vehicle.rear_tire_stiffness * (kk + 1.0),
+        "k_long": m * h / wb * 0.5,                                 # per wheel, per m/s^2 of ax
+        "k_latf": vehicle.roll_stiffness_front_share * m * h / vehicle.track_width_front,
+        "k_latr": (1.0 - vehicle.roll_stiffness_front_share) * m * h / vehicle.track_width_rear,
+        "inv_tau_s": 1.0 / tau_s if tau_s > 0.0 else 0.0,
+        "rate": plant.steering_rate_limit,
+        "inv_tau_d": 1.0 / tau_d if tau_d > 0.0 else 0.0,
+        "p_max": vehicle.max_drive_power,
+        "half_drive_f": 0.5 * vehicle.drive_front_share,
+        "half_drive_r": 0.5 * (1.0 - vehicle.drive_front_share),
+        "half_brake_f": 0.5 * plant.brake_front_share,
+        "half_brake_r": 0.5 * (1.0 - plant.brake_front_share),
+        "k_drag": 0.5 * vehicle.air_density * vehicle.drag_area,
+        "f_roll": vehicle.rolling_resistance * m * g,
+        "fade_speed": FADE_SPEED,
+        "inv_fade": 1.0 / FADE_SPEED,
+        "inv_tau_lt": 1.0 / plant.load_transfer_time_constant,
+    }
+    assert tuple(c) == CONSTANTS
+    return c
+
+
+def _make_derivative(vehicle, plant):
+    """Right-hand side of the double-track model with all constants bound as closure locals.
+
+    The pure-Python reference; :mod:`sim_plant._kernels` compiles the same equations.
+    """
+    c = model_constants(vehicle, plant)
+    mu, inv_m, inv_izz, a, b, yf, yr = c["mu"], c["inv_m"], c["inv_izz"], c["a"], c["b"], c["yf"], c["yr"]
+    fz0f, fz0r, inv_fz0f, inv_fz0r, kk = c["fz0f"], c["fz0r"], c["inv_fz0f"], c["inv_fz0r"], c["kk"]
+    cf_num, cr_num, k_long, k_latf, k_latr = c["cf_num"], c["cr_num"], c["k_long"], c["k_latf"], c["k_latr"]
+    inv_tau_s, rate, inv_tau_d, p_max = c["inv_tau_s"], c["rate"], c["inv_tau_d"], c["p_max"]
+    half_drive_f, half_drive_r = c["half_drive_f"], c["half_drive_r"]
+    half_brake_f, half_brake_r = c["half_brake_f"], c["half_brake_r"]
+    k_drag, f_roll, inv_fade, inv_tau_lt = c["k_drag"], c["f_roll"], c["inv_fade"], c["inv_tau_lt"]
     cos, sin, tan, sqrt = math.cos, math.sin, math.tan, math.sqrt
 
     def tire(fz, fx, num, den, c_num, inv_fz0):
@@ -260,10 +294,21 @@ class DoubleTrackPlant(Plant):
         self._axf = 0.0
         self._ayf = 0.0
         self._fifo = deque()
+        if self.compiled:
+            from . import _kernels
+
+            self._k = np.array(list(model_constants(self.vehicle, p).values()), dtype=float)
+            self._kderiv = _kernels.dt_deriv_full
+            self._kintegrate = _kernels.dt_integrate
+            self._ring = np.zeros(self._n_dead)  # dead-time FIFO as a ring buffer, oldest at _head
+            self._head = 0
 
     def _reset_extra(self) -> None:
         self._force = 0.0
         self._fifo = deque([self._delta] * self._n_dead, maxlen=self._n_dead) if self._n_dead else None
+        if self.compiled:
+            self._ring[:] = self._delta
+            self._head = 0
         # start the filtered accelerations at the equilibrium of the reset state (fixed point)
         self._axf = self._ayf = 0.0
         for _ in range(4):
@@ -275,13 +320,35 @@ class DoubleTrackPlant(Plant):
         return max(self._brake_limit, f)
 
     def _target(self) -> float:
-        return self._fifo[0] if self._fifo is not None else self._clamp_steer(self._steer_cmd)
+        if not self._n_dead:
+            return self._clamp_steer(self._steer_cmd)
+        return float(self._ring[self._head]) if self.compiled else self._fifo[0]
 
     def _eval(self, out=None):
-        return self._deriv(self._psi, self._vx, self._vy, self._r, self._delta, self._force,
-                           self._axf, self._ayf, self._target(), self._request(self._accel_cmd), out)
+        args = (self._psi, self._vx, self._vy, self._r, self._delta, self._force,
+                self._axf, self._ayf, self._target(), self._request(self._accel_cmd))
+        if not self.compiled:
+            return self._deriv(*args, out)
+        d = self._kderiv(self._k, *args)
+        if out is not None:
+            out.update(fz=d[12:16], fx=d[16:20], fy=d[20:24], fx_request=d[24:28], drive_force=d[28],
+                       resistance=d[29], mz=d[30])
+        return d
 
     def _integrate(self, n_steps: int, steering_command: float, acceleration_command: float) -> None:
+        if self.compiled:
+            (self._X, self._Y, self._psi, self._vx, self._vy, self._r, self._delta, self._force, self._axf,
+             self._ayf, self._head) = self._kintegrate(
+                self._k, self._X, self._Y, self._psi, self._vx, self._vy, self._r, self._delta, self._force,
+                self._axf, self._ayf, n_steps, self._clamp_steer(steering_command),
+                self._request(acceleration_command), self._ring, self._head,
+                self.params.steering_time_constant <= 0.0,
+                self.params.steering_rate_limit * self.integration_step, self.integration_step)
+        else:
+            self._integrate_python(n_steps, steering_command, acceleration_command)
+
+    def _integrate_python(self, n_steps: int, steering_command: float, acceleration_command: float) -> None:
+        """The reference RK4 loop (``plant.compiled: false`` or numba missing)."""
         f = self._deriv
         h = self.integration_step
         hh = 0.5 * h

@@ -14,10 +14,13 @@ from sim_plant import BicyclePlant, DoubleTrackPlant, make_plant
 DT = 0.02  # control period (s)
 
 
-@pytest.fixture(scope="module")
-def params():
+@pytest.fixture(scope="module", params=[False, True], ids=["pure", "compiled"])
+def params(request):
+    """Every test runs the pure-Python reference and the numba-compiled RK4 (plant.compiled)."""
+    if request.param:
+        pytest.importorskip("numba")
     p = load_scenario_params("normal")
-    return VehicleParams.from_params(p), PlantParams.from_params(p)
+    return VehicleParams.from_params(p), replace(PlantParams.from_params(p), compiled=request.param)
 
 
 def hold_speed_run(plant, speed, delta, seconds):
