@@ -21,6 +21,8 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- osqp and mcap have no rosdep key: `pip install osqp mcap` (see README, "Ways in") -->
+  <!-- optional, no rosdep key: numba compiles the plant's RK4 (plant.compiled: true, ~15x faster);
+       `pip install numba`. Without it the plant runs in pure Python after a warning. -->
   <exec_depend>std_srvs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

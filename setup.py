@@ -28,6 +28,9 @@ setup(
     ],
     # ROS wheels stay out of install_requires: a system ROS 2 Jazzy provides rclpy and messages.
     install_requires=["setuptools", "numpy", "scipy", "osqp", "pyyaml", "matplotlib", "mcap"],
+    # "fast": numba compiles the plants' RK4 loops (plant.compiled); without it they run in pure
+    # Python (same results, ~15x slower) after a warning.
+    extras_require={"fast": ["numba"]},
     zip_safe=True,
     maintainer="path_tracking_mpc developers",
     maintainer_email="dev@path-tracking-mpc.invalid",

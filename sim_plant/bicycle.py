@@ -52,6 +52,8 @@ class BicyclePlant(Plant):
                                 v.front_tire_load, v.rear_tire_load], dtype=float)
             self._kderiv = _kernels.bi_deriv
             self._kintegrate = _kernels.bi_integrate
+            # compile (or load from numba's cache) now, not inside the first step: zero steps
+            self._kintegrate(self._k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, self.integration_step)
 
     @staticmethod
     def _make_derivative(m, izz, a, b, cf, cr, mu, fzf, fzr):

@@ -68,8 +68,12 @@ x forward, y left). Modelling choices, each with its reason:
   ``steering_rate_limit``. With a zero time constant the angle moves toward the target at most
   ``rate_limit * h`` per integration step (exact discrete rate limiter).
 
-Speed: the right-hand side is plain scalar ``math`` with constants bound as closure locals; one
-sim second costs ~4000 evaluations (RK4 at 1 kHz).
+Speed: one sim second costs ~4000 evaluations of the right-hand side (RK4 at 1 kHz). Here it is
+plain scalar ``math`` with constants bound as closure locals (~60x real time): the reference.
+With ``plant.compiled: true`` (the shipped setting) the same equations and RK4 loop run compiled
+by numba (:mod:`sim_plant._kernels`, ~1000x real time with a measure() per 20 ms step); they
+match this reference to 1e-9 (bit for bit on the test laps). Without numba the plant warns and
+runs the reference.
 """
 
 from __future__ import annotations
@@ -302,6 +306,9 @@ class DoubleTrackPlant(Plant):
             self._kintegrate = _kernels.dt_integrate
             self._ring = np.zeros(self._n_dead)  # dead-time FIFO as a ring buffer, oldest at _head
             self._head = 0
+            # compile (or load from numba's cache) now, not inside the first step: zero steps
+            self._kintegrate(self._k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0,
+                             self._ring, 0, False, 0.0, self.integration_step)
 
     def _reset_extra(self) -> None:
         self._force = 0.0

@@ -109,7 +109,8 @@ class PlantNode(Node):
         until = f"duration {sc.duration:.2f} s" if sc.duration > 0 else "to the end"
         self.get_logger().info(
             f"scenario '{sc.name}' ({self.scenario.track.length:.1f} m, {until}), plant "
-            f"{self.plant.__class__.__name__}, Ts={self.ts} s, "
+            f"{self.plant.__class__.__name__} ({'compiled' if self.plant.compiled else 'pure Python'} RK4), "
+            f"Ts={self.ts} s, "
             f"{'lockstep' if self.lockstep else 'real time'}; "
             + ("autostart" if self.autostart else f"waiting for {ros_io.SERVICE_START}"))
 
