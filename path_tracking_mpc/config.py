@@ -220,9 +220,13 @@ def default_config_dir() -> Path:
         return Path(get_package_share_directory(PACKAGE_NAME)) / "config"
     except Exception:  # noqa: BLE001 - fall through to the error below
         pass
-    share = Path(os.sys.prefix) / "share" / PACKAGE_NAME / "config"
-    if share.is_dir():
-        return share
+    # a colcon install run without sourcing it: <prefix>/lib/pythonX.Y/site-packages/<pkg>/config.py
+    for prefix in (Path(os.sys.prefix), PACKAGE_ROOT.parents[3] if len(PACKAGE_ROOT.parents) > 3 else None):
+        if prefix is None:
+            continue
+        share = prefix / "share" / PACKAGE_NAME / "config"
+        if (share / "vehicle.yaml").is_file():
+            return share
     raise ConfigError("cannot find the config directory; set PTMPC_CONFIG_DIR")
 
 

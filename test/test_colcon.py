@@ -44,21 +44,34 @@ def test_colcon_build_installs_the_package(tmp_path):
     assert (pkg / "share" / "ament_index" / "resource_index" / "packages" / "path_tracking_mpc").is_file()
     assert (pkg / "share" / "path_tracking_mpc" / "package.xml").is_file()
     assert (pkg / "share" / "path_tracking_mpc" / "config" / "vehicle.yaml").is_file()
-    # The installed executable runs like `ros2 run path_tracking_mpc condition_classifier` and
-    # refuses to start without its parameters, naming them.
+    # The installed executable runs like `ros2 run path_tracking_mpc condition_classifier`: with no
+    # arguments it starts with the installed shipped config and stays up; a bad value exits 2.
     site = next(pkg.glob("lib/python3*/site-packages"))
     env["PYTHONPATH"] = str(site)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("PTMPC_CONFIG_DIR", None)
     from path_tracking_mpc.launcher import pick_domain_id
 
+    exe = str(pkg / "lib" / "path_tracking_mpc" / "condition_classifier")
     lease = pick_domain_id()
     env["ROS_DOMAIN_ID"] = str(lease.domain_id)
+    log = tmp_path / "classifier.log"
     try:
-        r = subprocess.run([str(pkg / "lib" / "path_tracking_mpc" / "condition_classifier"), "--ros-args"],
-                           env=env, capture_output=True, text=True, timeout=120)
+        with open(log, "w") as f:
+            proc = subprocess.Popen([exe, "--ros-args"], env=env, stdout=f, stderr=subprocess.STDOUT,
+                                    cwd=tmp_path)
+        try:
+            proc.wait(timeout=8.0)
+        except subprocess.TimeoutExpired:
+            pass
+        assert proc.poll() is None, log.read_text()
+        proc.terminate()
+        proc.wait(timeout=20)
+        r = subprocess.run([exe, "--ros-args", "-p", "classifier.buffer_time:=-1.0"], env=env,
+                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
     finally:
         lease.release()
-    assert r.returncode != 0 and "classifier.buffer_time" in r.stdout + r.stderr, r.stdout + r.stderr
+    assert r.returncode == 2 and "classifier.buffer_time" in r.stdout + r.stderr, r.stdout + r.stderr
     # The installed package finds its installed config through the ament index, not the source tree.
     env["AMENT_PREFIX_PATH"] = str(pkg)
     env.pop("PTMPC_CONFIG_DIR", None)
