@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test lint bench experiments clean
+.PHONY: venv demo test test-fast lint bench experiments clean
 
 venv: $(STAMP)
 
@@ -20,6 +20,10 @@ demo: venv
 
 test: venv
 	$(PY) -m pytest -q test
+
+# the core only (no rclpy/DDS, no full laps): a quick check while editing
+test-fast: venv
+	$(PY) -m pytest -q -m "not ros and not slow" test
 
 lint: venv
 	$(VENV)/bin/ruff check path_tracking_mpc sim_plant test

@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from path_tracking_mpc.controller import MODES
 
 
@@ -25,6 +27,7 @@ def test_fig4_writes_metrics_and_figure(tmp_path):
     assert "| original |" in res.stdout
 
 
+@pytest.mark.slow
 def test_table3_on_a_custom_track_and_window(tmp_path):
     track = tmp_path / "t.csv"
     track.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"

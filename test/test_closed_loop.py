@@ -63,6 +63,7 @@ def test_original_keeps_a_static_error_on_the_circle():
     assert m2["steady_state_error_m"] < 0.02
 
 
+@pytest.mark.slow
 def test_aggressive_lap_on_a_profile_the_car_can_drive():
     """Issue 7's targets on the default car: with the profile bounded by what the car can drive
     and a speed loop that cannot wind up, switched tracks the aggressive lap to the paper's own
