@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -81,127 +81,19 @@ class ParamSpec:
             raise ConfigError(bad + f"{value!r} is above the maximum {self.max}")
 
 
-def _specs(*specs: ParamSpec) -> dict[str, ParamSpec]:
-    return {s.name: s for s in specs}
-
-
-F, N, B, S, L = "float", "int", "bool", "str", "float_list"
 BIG = 1.0e9
+_KINDS = {"float": "float", "int": "int", "bool": "bool", "str": "str", "tuple": "float_list"}
 
-SCHEMA: dict[str, ParamSpec] = _specs(
-    # --- vehicle: the controller's model (Table 2) ---------------------------------------
-    ParamSpec("vehicle.mass", F, "Vehicle mass m (kg), Table 2", 1.0, BIG),
-    ParamSpec("vehicle.yaw_inertia", F, "Yaw inertia Izz (kg m^2), Table 2", 1.0, BIG),
-    ParamSpec("vehicle.cg_to_front_axle", F, "a: CG to front axle (m), Table 2", 0.05, 10.0),
-    ParamSpec("vehicle.cg_to_rear_axle", F, "b: CG to rear axle (m), Table 2", 0.05, 10.0),
-    ParamSpec("vehicle.front_cornering_stiffness", F, "C_alpha_f (N/rad), Table 2", 1.0, BIG),
-    ParamSpec("vehicle.rear_cornering_stiffness", F, "C_alpha_r (N/rad), Table 2", 1.0, BIG),
-    ParamSpec("vehicle.friction_coefficient", F, "Tire-road friction mu, Table 2", 0.05, 3.0),
-    ParamSpec("vehicle.gravity", F, "Gravity g (m/s^2)", 1.0, 20.0),
-    ParamSpec("vehicle.cornering_stiffness_convention", S,
-              "Whether Table 2 stiffness is per tire or per axle", choices=("per_tire", "per_axle")),
-    # --- vehicle: what is known of the car beyond Table 2 (speed planner, speed loop, plant) --
-    ParamSpec("vehicle.cg_height", F, "CG height (m)", 0.0, 3.0),
-    ParamSpec("vehicle.track_width_front", F, "Front track width (m)", 0.3, 5.0),
-    ParamSpec("vehicle.track_width_rear", F, "Rear track width (m)", 0.3, 5.0),
-    ParamSpec("vehicle.roll_stiffness_front_share", F, "Front share of roll stiffness", 0.0, 1.0),
-    ParamSpec("vehicle.max_drive_power", F, "Max drive power (W)", 1.0, BIG),
-    ParamSpec("vehicle.drive_front_share", F, "Front share of drive force", 0.0, 1.0),
-    ParamSpec("vehicle.drag_area", F, "Cd*A (m^2)", 0.0, 20.0),
-    ParamSpec("vehicle.air_density", F, "Air density (kg/m^3)", 0.0, 5.0),
-    ParamSpec("vehicle.rolling_resistance", F, "Rolling resistance coefficient", 0.0, 0.5),
-    # --- plant: simulator only ------------------------------------------------------------
-    ParamSpec("plant.model", S, "Plant model", choices=("double_track", "bicycle")),
-    ParamSpec("plant.integration_step", F, "RK4 step (s)", 1e-5, 0.02),
-    ParamSpec("plant.compiled", B, "Compile the RK4 with numba (else, or without numba: pure Python)"),
-    ParamSpec("plant.load_transfer_time_constant", F, "Lag of the load transfer (s)", 1e-3, 5.0),
-    ParamSpec("plant.stiffness_load_peak", F, "Fz/Fz_static where cornering stiffness peaks", 1.0, 10.0),
-    ParamSpec("plant.steering_time_constant", F, "Steering actuator lag (s)", 0.0, 2.0),
-    ParamSpec("plant.steering_rate_limit", F, "Steering rate limit (rad/s)", 1e-3, 100.0),
-    ParamSpec("plant.steering_angle_limit", F, "Steering angle limit (rad)", 1e-3, 1.5),
-    ParamSpec("plant.steering_dead_time", F, "Steering dead time (s)", 0.0, 1.0),
-    ParamSpec("plant.drive_time_constant", F, "Drive/brake force lag (s)", 0.0, 5.0),
-    ParamSpec("plant.max_brake_deceleration", F, "Brake capability (m/s^2)", 0.1, 50.0),
-    ParamSpec("plant.brake_front_share", F, "Front share of brake force", 0.0, 1.0),
-    ParamSpec("plant.wheel_radius", F, "Wheel radius (m)", 0.05, 3.0),
-    ParamSpec("plant.noise_enabled", B, "Enable seeded Gaussian sensor noise"),
-    ParamSpec("plant.noise_seed", N, "Seed of the sensor noise", 0, 2**31 - 1),
-    ParamSpec("plant.noise_position_std", F, "Position noise std (m)", 0.0, 10.0),
-    ParamSpec("plant.noise_yaw_std", F, "Yaw noise std (rad)", 0.0, 1.0),
-    ParamSpec("plant.noise_velocity_std", F, "Velocity noise std (m/s)", 0.0, 10.0),
-    ParamSpec("plant.noise_yaw_rate_std", F, "Yaw rate noise std (rad/s)", 0.0, 1.0),
-    ParamSpec("plant.noise_acceleration_std", F, "Acceleration noise std (m/s^2)", 0.0, 10.0),
-    # --- mpc --------------------------------------------------------------------------------
-    ParamSpec("mpc.mode", S, "Tracking error", choices=("original", "beta", "beta_ss", "switched")),
-    ParamSpec("mpc.sample_time", F, "Ts (s), (31)", 1e-3, 1.0),
-    ParamSpec("mpc.control_horizon", N, "Nc, (31)", 1, 200),
-    ParamSpec("mpc.prediction_horizon", N, "Np, (31)", 1, 500),
-    ParamSpec("mpc.weight_heading", F, "Q[0,0], (31)", 0.0, BIG),
-    ParamSpec("mpc.weight_lateral", F, "Q[1,1], (31)", 0.0, BIG),
-    ParamSpec("mpc.weight_force_rate", F, "R, (31)", 1e-9, BIG),
-    ParamSpec("mpc.weight_slack", L, "W, (31)", 0.0, BIG, length=4),
-    ParamSpec("mpc.force_unit", F, "N per QP force unit", 1e-3, 1e6),
-    ParamSpec("mpc.steering_rate_limit", F, "Planned steering rate limit (rad/s)", 1e-3, 100.0),
-    ParamSpec("mpc.front_force_limit_factor", F, "F_yf,max as a share of mu Fz_f", 0.05, 2.0),
-    ParamSpec("mpc.envelope_enabled", B, "Use the stability envelope (26)"),
-    ParamSpec("mpc.envelope_horizon", N, "Steps constrained by (26)", 1, 500),
-    ParamSpec("mpc.slack_quadratic_weight", F, "Quadratic slack weight", 0.0, BIG),
-    ParamSpec("mpc.linearization_slip_epsilon", F, "Tangent fallback of (8) (rad)", 1e-12, 0.1),
-    ParamSpec("mpc.beta_ss_source", S, "Reading of beta_ss in (13) for y3 (see mpc.BETA_SS_SOURCES)",
-              choices=("step", "curvature_preview", "profile_preview", "measured_lateral_acceleration")),
-    ParamSpec("mpc.input_delay", F, "Actuator delay compensated by state prediction (s)", 0.0, 1.0),
-    ParamSpec("mpc.min_speed", F, "Lowest Ux used in (16) (m/s)", 0.1, 50.0),
-    ParamSpec("mpc.osqp_eps_abs", F, "OSQP eps_abs", 1e-12, 1.0),
-    ParamSpec("mpc.osqp_eps_rel", F, "OSQP eps_rel", 1e-12, 1.0),
-    ParamSpec("mpc.osqp_max_iter", N, "OSQP max_iter", 10, 10**7),
-    # --- classifier ---------------------------------------------------------------------------
-    ParamSpec("classifier.buffer_time", F, "Tb (s): alpha update period", 1e-3, 60.0),
-    ParamSpec("classifier.rms_window", F, "RMS window (s)", 1e-3, 60.0),
-    ParamSpec("classifier.yaw_acceleration_limits", L, "L1, L2 (rad/s^2), Table 1", 0.0, BIG, length=2),
-    ParamSpec("classifier.lateral_jerk_limits", L, "L1, L2 (m/s^3), Table 1", 0.0, BIG, length=2),
-    ParamSpec("classifier.velocity_heading_error_limits", L, "L1, L2 (rad), Table 1", 0.0, BIG, length=2),
-    ParamSpec("classifier.velocity_heading_error_rate_limits", L, "L1, L2 (rad/s), Table 1", 0.0, BIG,
-              length=2),
-    ParamSpec("classifier.weights", L, "Weights, Table 1", 0.0, BIG, length=4),
-    ParamSpec("classifier.transient_threshold", F, "alpha threshold", 0.0, 1.0),
-    ParamSpec("classifier.measurement_filter_time_constant", F,
-              "Low-pass of r, a_y, dphi before differencing (s); 0: raw, as the paper", 0.0, 10.0),
-    # --- speed controller -----------------------------------------------------------------------
-    ParamSpec("speed_controller.kp", F, "Proportional gain (1/s)", 0.0, 1e3),
-    ParamSpec("speed_controller.ki", F, "Integral gain (1/s^2)", 0.0, 1e3),
-    ParamSpec("speed_controller.kd", F, "Derivative gain (-)", 0.0, 1e3),
-    ParamSpec("speed_controller.integral_limit", F, "Anti-windup clamp (m/s)", 0.0, 1e3),
-    ParamSpec("speed_controller.acceleration_limits", L, "Command limits (m/s^2)", -100.0, 100.0, length=2),
-    ParamSpec("speed_controller.feedforward", B, "Add a_ref(s)"),
-    ParamSpec("speed_controller.feedforward_preview_time", F,
-              "Read a_ref at s + v T, T this preview (s): the powertrain's lag", 0.0, 5.0),
-    ParamSpec("speed_controller.resistance_feedforward", B,
-              "Add the drive model's resistance / m (needs speed_profile.drive_limits_enabled)"),
-    # --- speed profile and speed loop budget: what the car can drive ---------------------------
-    ParamSpec("speed_profile.drive_limits_enabled", B,
-              "Bound the profile's a_x by the powertrain and the driven wheels' friction ellipse"),
-    ParamSpec("speed_profile.friction_utilization", F,
-              "Share of mu Fz the planner and the speed loop may use at a driven wheel", 0.05, 1.0),
-    ParamSpec("speed_profile.power_utilization", F,
-              "Share of vehicle.max_drive_power the planner and the speed loop may use", 0.05, 1.0),
-    # --- scenario -------------------------------------------------------------------------------
-    ParamSpec("scenario.name", S, "Scenario name"),
-    ParamSpec("scenario.track_file", S, "Clothoid table (relative to the config dir or absolute)"),
-    ParamSpec("scenario.window", L, "s window [start, end] of the table (end < 0: to the end)",
-              -BIG, BIG, length=2),
-    ParamSpec("scenario.track_sample_spacing", F, "Sample spacing of the integrated path (m)", 0.01, 10.0),
-    ParamSpec("scenario.combined_acceleration_limit", F, "a_c of (34) (m/s^2)", 0.1, 30.0),
-    ParamSpec("scenario.longitudinal_acceleration_limit", F, "Drive accel limit (m/s^2)", 0.01, 30.0),
-    ParamSpec("scenario.longitudinal_deceleration_limit", F, "Brake decel limit (m/s^2)", 0.01, 30.0),
-    ParamSpec("scenario.jerk_limit", F, "Longitudinal jerk limit (m/s^3)", 0.01, 1000.0),
-    ParamSpec("scenario.max_speed", F, "v_max (m/s)", 0.5, 150.0),
-    ParamSpec("scenario.initial_speed", F, "Initial speed (m/s), < 0: profile", -1.0, 150.0),
-    ParamSpec("scenario.constant_speed", B, "Hold initial_speed instead of the profile"),
-    ParamSpec("scenario.initial_lateral_offset", F, "e0 (m)", -20.0, 20.0),
-    ParamSpec("scenario.initial_heading_offset", F, "dpsi0 (rad)", -1.0, 1.0),
-    ParamSpec("scenario.duration", F, "Duration (s), 0: to the end of the track", 0.0, 1e5),
-    ParamSpec("scenario.abort_lateral_deviation", F, "Abort beyond this |e| (m)", 0.01, 1e3),
-)
+
+def param(description: str, min: float | None = None, max: float | None = None, *,  # noqa: A002
+          choices: tuple[str, ...] | None = None, length: int | None = None):
+    """A parameter field of a section dataclass: its schema entry lives in the field's metadata
+    (the type comes from the annotation: float, int, bool, str, or tuple for a list of floats)."""
+    return field(metadata={"description": description, "min": min, "max": max, "choices": choices,
+                           "length": length})
+
+# SCHEMA (every parameter's name, type, range and description) is derived from the section
+# dataclasses below, after they are defined.
 
 PACKAGE_ROOT = Path(__file__).resolve().parent
 
@@ -336,8 +228,9 @@ def _check_cross(p: Mapping[str, Any]) -> None:
 
 
 def load_params(files: Iterable[Path | str], overrides: Mapping[str, Any] | None = None,
-                require_all: bool = True) -> dict[str, Any]:
-    """Merge parameter files (later wins), apply overrides, validate. Adds ``_config_dir``."""
+                require_all: bool = True) -> Params:
+    """Merge parameter files (later wins), apply overrides, validate: one :class:`Params`, whose
+    ``config_dir`` is the first file's directory."""
     files = [Path(f) for f in files]
     merged: dict[str, Any] = {}
     for f in files:
@@ -346,12 +239,11 @@ def load_params(files: Iterable[Path | str], overrides: Mapping[str, Any] | None
     if overrides:
         merged.update(validate_params(dict(overrides), "overrides", require_all=False))
     out = validate_params(merged, ", ".join(str(f) for f in files), require_all=require_all)
-    out["_config_dir"] = str(files[0].parent) if files else str(default_config_dir())
-    return out
+    return Params(out, files[0].parent if files else default_config_dir())
 
 
 def load_scenario_params(scenario: str = "normal", overrides: Mapping[str, Any] | None = None,
-                         config_dir: Path | None = None) -> dict[str, Any]:
+                         config_dir: Path | None = None) -> Params:
     """The shipped vehicle, controller and scenario files, merged and validated."""
     return load_params(default_param_files(scenario, config_dir), overrides)
 
@@ -371,10 +263,12 @@ def overrides_from_files(files: Iterable[Path | str]) -> dict[str, Any]:
 
 
 def resolve_track_file(params: Mapping[str, Any]) -> Path:
-    """Absolute path of ``scenario.track_file`` (relative paths are to the config dir)."""
+    """Absolute path of ``scenario.track_file`` (relative paths are to the config dir: a
+    :class:`Params`' own, else the shipped one)."""
     p = Path(params["scenario.track_file"])
     if not p.is_absolute():
-        p = Path(params.get("_config_dir", default_config_dir())) / p
+        base = getattr(params, "config_dir", None) or params.get("_config_dir") or default_config_dir()
+        p = Path(base) / p
     return p
 
 
@@ -401,6 +295,13 @@ def to_param_file_text(params: Mapping[str, Any], node: str = "/**") -> str:
 # --- typed views -----------------------------------------------------------------------------
 
 
+def _typed_section(cls, params: Mapping[str, Any], prefix: str):
+    """The typed section ``prefix`` of any parameter mapping (cached on a :class:`Params`)."""
+    if isinstance(params, Params):
+        return params._section(prefix)
+    return cls._build(params)
+
+
 def _from_section(cls, params: Mapping[str, Any], prefix: str):
     sec = section(params, prefix)
     names = [f.name for f in fields(cls)]
@@ -411,30 +312,35 @@ def _from_section(cls, params: Mapping[str, Any], prefix: str):
 class VehicleParams:
     """Table 2 plus g; stiffness given per tire after the convention is applied."""
 
-    mass: float
-    yaw_inertia: float
-    cg_to_front_axle: float
-    cg_to_rear_axle: float
-    front_cornering_stiffness: float
-    rear_cornering_stiffness: float
-    friction_coefficient: float
-    gravity: float
+    mass: float = param('Vehicle mass m (kg), Table 2', 1.0, BIG)
+    yaw_inertia: float = param('Yaw inertia Izz (kg m^2), Table 2', 1.0, BIG)
+    cg_to_front_axle: float = param('a: CG to front axle (m), Table 2', 0.05, 10.0)
+    cg_to_rear_axle: float = param('b: CG to rear axle (m), Table 2', 0.05, 10.0)
+    front_cornering_stiffness: float = param('C_alpha_f (N/rad), Table 2', 1.0, BIG)
+    rear_cornering_stiffness: float = param('C_alpha_r (N/rad), Table 2', 1.0, BIG)
+    friction_coefficient: float = param('Tire-road friction mu, Table 2', 0.05, 3.0)
+    gravity: float = param('Gravity g (m/s^2)', 1.0, 20.0)
     # Beyond Table 2: the car's geometry, drivetrain and resistances. The speed planner and the
     # speed loop use them (drive_limits.py); the double-track plant uses the same values.
-    cg_height: float
-    track_width_front: float
-    track_width_rear: float
-    roll_stiffness_front_share: float
-    max_drive_power: float
-    drive_front_share: float
-    drag_area: float
-    air_density: float
-    rolling_resistance: float
-    cornering_stiffness_convention: str = "per_tire"
+    cg_height: float = param('CG height (m)', 0.0, 3.0)
+    track_width_front: float = param('Front track width (m)', 0.3, 5.0)
+    track_width_rear: float = param('Rear track width (m)', 0.3, 5.0)
+    roll_stiffness_front_share: float = param('Front share of roll stiffness', 0.0, 1.0)
+    max_drive_power: float = param('Max drive power (W)', 1.0, BIG)
+    drive_front_share: float = param('Front share of drive force', 0.0, 1.0)
+    drag_area: float = param('Cd*A (m^2)', 0.0, 20.0)
+    air_density: float = param('Air density (kg/m^3)', 0.0, 5.0)
+    rolling_resistance: float = param('Rolling resistance coefficient', 0.0, 0.5)
+    cornering_stiffness_convention: str = param(
+        'Whether Table 2 stiffness is per tire or per axle', choices=('per_tire', 'per_axle'))
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "VehicleParams":
-        return _from_section(cls, params, "vehicle")
+        return _typed_section(cls, params, "vehicle")
+
+    @classmethod
+    def _build(cls, values: Mapping[str, Any]) -> "VehicleParams":
+        return _from_section(cls, values, "vehicle")
 
     @property
     def wheelbase(self) -> float:
@@ -465,76 +371,91 @@ class VehicleParams:
 
 @dataclass(frozen=True)
 class PlantParams:
-    model: str
-    integration_step: float
-    compiled: bool
-    load_transfer_time_constant: float
-    stiffness_load_peak: float
-    steering_time_constant: float
-    steering_rate_limit: float
-    steering_angle_limit: float
-    steering_dead_time: float
-    drive_time_constant: float
-    max_brake_deceleration: float
-    brake_front_share: float
-    wheel_radius: float
-    noise_enabled: bool
-    noise_seed: int
-    noise_position_std: float
-    noise_yaw_std: float
-    noise_velocity_std: float
-    noise_yaw_rate_std: float
-    noise_acceleration_std: float
+    model: str = param('Plant model', choices=('double_track', 'bicycle'))
+    integration_step: float = param('RK4 step (s)', 1e-05, 0.02)
+    compiled: bool = param('Compile the RK4 with numba (else, or without numba: pure Python)')
+    load_transfer_time_constant: float = param('Lag of the load transfer (s)', 0.001, 5.0)
+    stiffness_load_peak: float = param('Fz/Fz_static where cornering stiffness peaks', 1.0, 10.0)
+    steering_time_constant: float = param('Steering actuator lag (s)', 0.0, 2.0)
+    steering_rate_limit: float = param('Steering rate limit (rad/s)', 0.001, 100.0)
+    steering_angle_limit: float = param('Steering angle limit (rad)', 0.001, 1.5)
+    steering_dead_time: float = param('Steering dead time (s)', 0.0, 1.0)
+    drive_time_constant: float = param('Drive/brake force lag (s)', 0.0, 5.0)
+    max_brake_deceleration: float = param('Brake capability (m/s^2)', 0.1, 50.0)
+    brake_front_share: float = param('Front share of brake force', 0.0, 1.0)
+    wheel_radius: float = param('Wheel radius (m)', 0.05, 3.0)
+    noise_enabled: bool = param('Enable seeded Gaussian sensor noise')
+    noise_seed: int = param('Seed of the sensor noise', 0, 2147483647)
+    noise_position_std: float = param('Position noise std (m)', 0.0, 10.0)
+    noise_yaw_std: float = param('Yaw noise std (rad)', 0.0, 1.0)
+    noise_velocity_std: float = param('Velocity noise std (m/s)', 0.0, 10.0)
+    noise_yaw_rate_std: float = param('Yaw rate noise std (rad/s)', 0.0, 1.0)
+    noise_acceleration_std: float = param('Acceleration noise std (m/s^2)', 0.0, 10.0)
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "PlantParams":
-        return _from_section(cls, params, "plant")
+        return _typed_section(cls, params, "plant")
+
+    @classmethod
+    def _build(cls, values: Mapping[str, Any]) -> "PlantParams":
+        return _from_section(cls, values, "plant")
 
 
 @dataclass(frozen=True)
 class MpcParams:
-    mode: str
-    sample_time: float
-    control_horizon: int
-    prediction_horizon: int
-    weight_heading: float
-    weight_lateral: float
-    weight_force_rate: float
-    weight_slack: tuple
-    force_unit: float
-    steering_rate_limit: float
-    front_force_limit_factor: float
-    envelope_enabled: bool
-    envelope_horizon: int
-    slack_quadratic_weight: float
-    linearization_slip_epsilon: float
-    beta_ss_source: str
-    input_delay: float
-    min_speed: float
-    osqp_eps_abs: float
-    osqp_eps_rel: float
-    osqp_max_iter: int
+    mode: str = param('Tracking error', choices=('original', 'beta', 'beta_ss', 'switched'))
+    sample_time: float = param('Ts (s), (31)', 0.001, 1.0)
+    control_horizon: int = param('Nc, (31)', 1, 200)
+    prediction_horizon: int = param('Np, (31)', 1, 500)
+    weight_heading: float = param('Q[0,0], (31)', 0.0, BIG)
+    weight_lateral: float = param('Q[1,1], (31)', 0.0, BIG)
+    weight_force_rate: float = param('R, (31)', 1e-09, BIG)
+    weight_slack: tuple = param('W, (31)', 0.0, BIG, length=4)
+    force_unit: float = param('N per QP force unit', 0.001, 1000000.0)
+    steering_rate_limit: float = param('Planned steering rate limit (rad/s)', 0.001, 100.0)
+    front_force_limit_factor: float = param('F_yf,max as a share of mu Fz_f', 0.05, 2.0)
+    envelope_enabled: bool = param('Use the stability envelope (26)')
+    envelope_horizon: int = param('Steps constrained by (26)', 1, 500)
+    slack_quadratic_weight: float = param('Quadratic slack weight', 0.0, BIG)
+    linearization_slip_epsilon: float = param('Tangent fallback of (8) (rad)', 1e-12, 0.1)
+    beta_ss_source: str = param(
+        'Reading of beta_ss in (13) for y3 (see mpc.BETA_SS_SOURCES)',
+        choices=('step', 'curvature_preview', 'profile_preview', 'measured_lateral_acceleration'))
+    input_delay: float = param('Actuator delay compensated by state prediction (s)', 0.0, 1.0)
+    min_speed: float = param('Lowest Ux used in (16) (m/s)', 0.1, 50.0)
+    osqp_eps_abs: float = param('OSQP eps_abs', 1e-12, 1.0)
+    osqp_eps_rel: float = param('OSQP eps_rel', 1e-12, 1.0)
+    osqp_max_iter: int = param('OSQP max_iter', 10, 10000000)
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "MpcParams":
+        return _typed_section(cls, params, "mpc")
+
+    @classmethod
+    def _build(cls, params: Mapping[str, Any]) -> "MpcParams":
         p = _from_section(cls, params, "mpc")
         return _replace(p, weight_slack=tuple(p.weight_slack))
 
 
 @dataclass(frozen=True)
 class ClassifierParams:
-    buffer_time: float
-    rms_window: float
-    yaw_acceleration_limits: tuple
-    lateral_jerk_limits: tuple
-    velocity_heading_error_limits: tuple
-    velocity_heading_error_rate_limits: tuple
-    weights: tuple
-    transient_threshold: float
-    measurement_filter_time_constant: float
+    buffer_time: float = param('Tb (s): alpha update period', 0.001, 60.0)
+    rms_window: float = param('RMS window (s)', 0.001, 60.0)
+    yaw_acceleration_limits: tuple = param('L1, L2 (rad/s^2), Table 1', 0.0, BIG, length=2)
+    lateral_jerk_limits: tuple = param('L1, L2 (m/s^3), Table 1', 0.0, BIG, length=2)
+    velocity_heading_error_limits: tuple = param('L1, L2 (rad), Table 1', 0.0, BIG, length=2)
+    velocity_heading_error_rate_limits: tuple = param('L1, L2 (rad/s), Table 1', 0.0, BIG, length=2)
+    weights: tuple = param('Weights, Table 1', 0.0, BIG, length=4)
+    transient_threshold: float = param('alpha threshold', 0.0, 1.0)
+    measurement_filter_time_constant: float = param(
+        'Low-pass of r, a_y, dphi before differencing (s); 0: raw, as the paper', 0.0, 10.0)
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "ClassifierParams":
+        return _typed_section(cls, params, "classifier")
+
+    @classmethod
+    def _build(cls, params: Mapping[str, Any]) -> "ClassifierParams":
         p = _from_section(cls, params, "classifier")
         return _replace(p, **{f.name: tuple(getattr(p, f.name)) for f in fields(cls)
                               if isinstance(getattr(p, f.name), list)})
@@ -542,57 +463,163 @@ class ClassifierParams:
 
 @dataclass(frozen=True)
 class SpeedControllerParams:
-    kp: float
-    ki: float
-    kd: float
-    integral_limit: float
-    acceleration_limits: tuple
-    feedforward: bool
-    feedforward_preview_time: float
-    resistance_feedforward: bool
+    kp: float = param('Proportional gain (1/s)', 0.0, 1000.0)
+    ki: float = param('Integral gain (1/s^2)', 0.0, 1000.0)
+    kd: float = param('Derivative gain (-)', 0.0, 1000.0)
+    integral_limit: float = param('Anti-windup clamp (m/s)', 0.0, 1000.0)
+    acceleration_limits: tuple = param('Command limits (m/s^2)', -100.0, 100.0, length=2)
+    feedforward: bool = param('Add a_ref(s)')
+    feedforward_preview_time: float = param(
+        "Read a_ref at s + v T, T this preview (s): the powertrain's lag", 0.0, 5.0)
+    resistance_feedforward: bool = param(
+        "Add the drive model's resistance / m (needs speed_profile.drive_limits_enabled)")
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "SpeedControllerParams":
+        return _typed_section(cls, params, "speed_controller")
+
+    @classmethod
+    def _build(cls, params: Mapping[str, Any]) -> "SpeedControllerParams":
         p = _from_section(cls, params, "speed_controller")
         return _replace(p, acceleration_limits=tuple(p.acceleration_limits))
 
 
 @dataclass(frozen=True)
 class SpeedProfileParams:
-    drive_limits_enabled: bool
-    friction_utilization: float
-    power_utilization: float
+    drive_limits_enabled: bool = param(
+        "Bound the profile's a_x by the powertrain and the driven wheels' friction ellipse")
+    friction_utilization: float = param(
+        'Share of mu Fz the planner and the speed loop may use at a driven wheel', 0.05, 1.0)
+    power_utilization: float = param(
+        'Share of vehicle.max_drive_power the planner and the speed loop may use', 0.05, 1.0)
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "SpeedProfileParams":
-        return _from_section(cls, params, "speed_profile")
+        return _typed_section(cls, params, "speed_profile")
+
+    @classmethod
+    def _build(cls, values: Mapping[str, Any]) -> "SpeedProfileParams":
+        return _from_section(cls, values, "speed_profile")
 
 
 @dataclass(frozen=True)
 class ScenarioParams:
-    name: str
-    track_file: str
-    window: tuple
-    track_sample_spacing: float
-    combined_acceleration_limit: float
-    longitudinal_acceleration_limit: float
-    longitudinal_deceleration_limit: float
-    jerk_limit: float
-    max_speed: float
-    initial_speed: float
-    constant_speed: bool
-    initial_lateral_offset: float
-    initial_heading_offset: float
-    duration: float
-    abort_lateral_deviation: float
+    name: str = param('Scenario name')
+    track_file: str = param('Clothoid table (relative to the config dir or absolute)')
+    window: tuple = param('s window [start, end] of the table (end < 0: to the end)', -BIG, BIG, length=2)
+    track_sample_spacing: float = param('Sample spacing of the integrated path (m)', 0.01, 10.0)
+    combined_acceleration_limit: float = param('a_c of (34) (m/s^2)', 0.1, 30.0)
+    longitudinal_acceleration_limit: float = param('Drive accel limit (m/s^2)', 0.01, 30.0)
+    longitudinal_deceleration_limit: float = param('Brake decel limit (m/s^2)', 0.01, 30.0)
+    jerk_limit: float = param('Longitudinal jerk limit (m/s^3)', 0.01, 1000.0)
+    max_speed: float = param('v_max (m/s)', 0.5, 150.0)
+    initial_speed: float = param('Initial speed (m/s), < 0: profile', -1.0, 150.0)
+    constant_speed: bool = param('Hold initial_speed instead of the profile')
+    initial_lateral_offset: float = param('e0 (m)', -20.0, 20.0)
+    initial_heading_offset: float = param('dpsi0 (rad)', -1.0, 1.0)
+    duration: float = param('Duration (s), 0: to the end of the track', 0.0, 100000.0)
+    abort_lateral_deviation: float = param('Abort beyond this |e| (m)', 0.01, 1000.0)
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "ScenarioParams":
+        return _typed_section(cls, params, "scenario")
+
+    @classmethod
+    def _build(cls, params: Mapping[str, Any]) -> "ScenarioParams":
         p = _from_section(cls, params, "scenario")
         return _replace(p, window=tuple(p.window), track_file=str(resolve_track_file(params)))
 
 
 def _replace(obj, **changes):
-    from dataclasses import replace
-
     return replace(obj, **changes)
+
+
+#: prefix -> section dataclass; the schema and the typed parameter object are built from these
+SECTIONS: dict[str, type] = {
+    "vehicle": VehicleParams, "plant": PlantParams, "mpc": MpcParams, "classifier": ClassifierParams,
+    "speed_controller": SpeedControllerParams, "speed_profile": SpeedProfileParams,
+    "scenario": ScenarioParams,
+}
+
+
+def _schema() -> dict[str, ParamSpec]:
+    out: dict[str, ParamSpec] = {}
+    for prefix, cls in SECTIONS.items():
+        for f in fields(cls):
+            meta = f.metadata
+            out[f"{prefix}.{f.name}"] = ParamSpec(
+                f"{prefix}.{f.name}", _KINDS[str(f.type)], meta["description"], meta["min"], meta["max"],
+                meta["choices"], meta["length"])
+    return out
+
+
+#: every parameter: name -> type, range, description (ROS descriptors too), from the dataclasses
+SCHEMA: dict[str, ParamSpec] = _schema()
+
+
+class Params(Mapping):
+    """One validated, frozen parameter set, built once: a mapping of the ROS parameter names
+    (``vehicle.mass``, as the nodes declare them) and the typed sections as attributes
+    (``params.vehicle.mass``). ``config_dir`` is where it was read from; a relative
+    ``scenario.track_file`` is made absolute against it on construction. A node holds only its
+    own prefixes: a section it lacks raises :class:`ConfigError` naming it."""
+
+    __slots__ = ("_values", "_sections", "config_dir")
+
+    def __init__(self, values: Mapping[str, Any], config_dir: Path | str | None = None):
+        vals = dict(values)
+        vals.pop("_config_dir", None)
+        cfg = Path(config_dir) if config_dir else None
+        if "scenario.track_file" in vals:
+            t = Path(vals["scenario.track_file"])
+            if not t.is_absolute():
+                vals["scenario.track_file"] = str((cfg or default_config_dir()) / t)
+        object.__setattr__(self, "_values", vals)
+        object.__setattr__(self, "_sections", {})
+        object.__setattr__(self, "config_dir", cfg)
+
+    def __setattr__(self, name, value):
+        raise AttributeError("Params is frozen; use with_overrides()")
+
+    def __getitem__(self, name: str) -> Any:
+        return self._values[name]
+
+    def __iter__(self):
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __repr__(self) -> str:
+        return f"Params({len(self._values)} values, config_dir={str(self.config_dir)!r})"
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "Params":
+        """A new parameter set with ``overrides`` (validated with the schema) applied."""
+        merged = dict(self._values)
+        merged.update(validate_params(dict(overrides), "overrides", require_all=False))
+        _check_cross(merged)
+        return Params(merged, self.config_dir)
+
+    def _section(self, prefix: str):
+        cached = self._sections.get(prefix)
+        if cached is None:
+            cls = SECTIONS[prefix]
+            missing = [n for n in (f"{prefix}.{f.name}" for f in fields(cls)) if n not in self._values]
+            if missing:
+                raise ConfigError("missing parameter(s): " + ", ".join(missing))
+            cached = self._sections[prefix] = cls._build(self._values)
+        return cached
+
+    vehicle = property(lambda self: self._section("vehicle"), doc="Table 2 and the car's data")
+    plant = property(lambda self: self._section("plant"), doc="the simulator (PlantParams)")
+    mpc = property(lambda self: self._section("mpc"), doc="the MPC (MpcParams)")
+    classifier = property(lambda self: self._section("classifier"), doc="the classifier (ClassifierParams)")
+    speed_controller = property(lambda self: self._section("speed_controller"), doc="SpeedControllerParams")
+    speed_profile = property(lambda self: self._section("speed_profile"), doc="SpeedProfileParams")
+    scenario = property(lambda self: self._section("scenario"), doc="ScenarioParams")
+
+
+def as_params(params: Mapping[str, Any]) -> Params:
+    """``params`` itself if it is a :class:`Params`, else a Params of the mapping (e.g. a dict
+    made with ``{**params, ...}``; relative track files resolve against the shipped config)."""
+    return params if isinstance(params, Params) else Params(params)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .classifier import Condition, ConditionClassifier
-from .config import ClassifierParams, MpcParams, SpeedControllerParams, SpeedProfileParams, VehicleParams
+from .config import ClassifierParams, MpcParams, SpeedControllerParams, VehicleParams, as_params
 from .drive_limits import DriveLimits
 from .measurement import Measurement
 from .track import FrenetTracker
@@ -54,9 +54,10 @@ class PathTrackingController:
     """MPC steering + PID speed for one track and speed profile."""
 
     def __init__(self, vehicle: VehicleParams, mpc_params: MpcParams,
-                 speed_params: SpeedControllerParams, track, profile, mode: str | None = None,
+                 speed_params: SpeedControllerParams, track, profile,
                  classifier_params: ClassifierParams | None = None, drive_limits: DriveLimits | None = None):
-        self.mode = mode or mpc_params.mode
+        # the mode has one way in: mpc.mode of the parameters
+        self.mode = mpc_params.mode
         if self.mode not in MODES:
             raise ValueError(f"unknown controller mode {self.mode!r}; expected one of {MODES}")
         self.vehicle = vehicle
@@ -78,13 +79,12 @@ class PathTrackingController:
         self._ff_preview = speed_params.feedforward_preview_time
 
     @classmethod
-    def from_params(cls, params, track, profile, mode: str | None = None) -> "PathTrackingController":
-        """Build from flattened parameters (see :func:`path_tracking_mpc.config.load_params`)."""
-        limits = (DriveLimits.from_params(params)
-                  if SpeedProfileParams.from_params(params).drive_limits_enabled else None)
-        return cls(VehicleParams.from_params(params), MpcParams.from_params(params),
-                   SpeedControllerParams.from_params(params), track, profile, mode,
-                   ClassifierParams.from_params(params), limits)
+    def from_params(cls, params, track, profile) -> "PathTrackingController":
+        """Build from the parameters (:func:`path_tracking_mpc.config.load_params`); the mode is
+        ``mpc.mode`` (``params.with_overrides({"mpc.mode": "beta"})`` for another)."""
+        p = as_params(params)
+        limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
+        return cls(p.vehicle, p.mpc, p.speed_controller, track, profile, p.classifier, limits)
 
     def reset(self) -> None:
         self.mpc.reset()

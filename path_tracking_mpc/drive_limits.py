@@ -49,7 +49,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import tire
-from .config import SpeedProfileParams, VehicleParams
+from .config import VehicleParams, as_params
 
 _FIXED_POINT_ITERATIONS = 12  # a_x <-> load transfer; a contraction (|slope| ~ 0.2) on any car
 _BISECTION_ITERATIONS = 50
@@ -65,8 +65,8 @@ class DriveLimits:
 
     @classmethod
     def from_params(cls, params) -> "DriveLimits":
-        sp = SpeedProfileParams.from_params(params)
-        return cls(VehicleParams.from_params(params), sp.friction_utilization, sp.power_utilization)
+        p = as_params(params)
+        return cls(p.vehicle, p.speed_profile.friction_utilization, p.speed_profile.power_utilization)
 
     def resistance(self, speed, lateral_acceleration=0.0):
         """Drag, rolling resistance and cornering drag (N) at ``speed`` (m/s) and a_y (m/s^2)."""

@@ -50,7 +50,6 @@ from . import ros_io
 from .config import (
     ConfigError,
     load_scenario_params,
-    resolve_track_file,
     to_param_file_text,
 )
 
@@ -75,8 +74,8 @@ class LaunchError(RuntimeError):
 
 def resolve_params(scenario: str, controller: str | None = None, plant: str | None = None,
                    track: str | None = None, window: tuple[float, float] | None = None,
-                   overrides: Mapping[str, Any] | None = None) -> dict:
-    """The merged, validated parameters of one run (track file made absolute)."""
+                   overrides: Mapping[str, Any] | None = None):
+    """The merged, validated parameters of one run (a Params: track file absolute)."""
     from .experiments import track_overrides
 
     o: dict[str, Any] = dict(track_overrides(track, window))
@@ -85,9 +84,7 @@ def resolve_params(scenario: str, controller: str | None = None, plant: str | No
     if plant is not None:
         o["plant.model"] = plant
     o.update(overrides or {})
-    params = load_scenario_params(scenario, o)
-    params["scenario.track_file"] = str(resolve_track_file(params))
-    return params
+    return load_scenario_params(scenario, o)
 
 
 def write_params_file(params: Mapping[str, Any], path: Path) -> Path:

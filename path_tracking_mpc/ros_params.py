@@ -35,6 +35,7 @@ import yaml
 from .config import (
     MOVED,
     SCHEMA,
+    Params,
     ConfigError,
     ParamSpec,
     default_config_dir,
@@ -165,7 +166,8 @@ def _plain(value: Any) -> Any:
 
 def declare_core_parameters(node, prefixes: Iterable[str], extra: Iterable[str] = ()) -> dict[str, Any]:
     """Declare the schema parameters of ``prefixes`` (+ ``extra`` names) on ``node``, check them and
-    return the validated flat dict (with ``_config_dir``). Raises :class:`ConfigError`."""
+    return them as one :class:`~path_tracking_mpc.config.Params` (with its ``config_dir``).
+    Raises :class:`ConfigError`."""
     prefixes = tuple(prefixes)
     extra = tuple(extra)
     source = f"ROS parameters of node '{node.get_name()}'"
@@ -202,8 +204,8 @@ def declare_core_parameters(node, prefixes: Iterable[str], extra: Iterable[str] 
         cfg = str(node.get_parameter("config_dir").value or default_dir)
         if not cfg:
             raise ConfigError("parameter 'config_dir' is empty and no default config directory exists")
-        out["_config_dir"] = cfg
-    return out
+        return Params(out, cfg)
+    return Params(out)
 
 
 def _local_descriptor(description: str, read_only: bool = False, lo=None, hi=None):

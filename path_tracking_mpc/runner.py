@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping
 
 from .classifier import Condition, ConditionClassifier
-from .config import ClassifierParams, MpcParams, PlantParams, VehicleParams
+from .config import as_params
 from .controller import ControlCommand, PathTrackingController
 from .measurement import Measurement, as_transmitted
 from .metrics import RunTrace, fig4_metrics, table3_metrics, trace_from_measurements
@@ -50,24 +50,29 @@ class RunResult:
 def make_plant_for(params: Mapping[str, Any], plant_model: str | None = None):
     from sim_plant import make_plant
 
-    plant_params = PlantParams.from_params(params)
-    if plant_model is not None:
-        plant_params = replace(plant_params, model=plant_model)
-    return make_plant(VehicleParams.from_params(params), plant_params)
+    p = as_params(params)
+    plant_params = p.plant if plant_model is None else replace(p.plant, model=plant_model)
+    return make_plant(p.vehicle, plant_params)
 
 
 def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_model: str | None = None,
                     scenario: Scenario | None = None,
                     progress: Callable[[float, float], None] | None = None) -> RunResult:
-    """Run one scenario to its end rule; ``progress(station_or_time, total)`` is optional."""
+    """Run one scenario to its end rule; ``progress(station_or_time, total)`` is optional.
+
+    ``mode`` (original | beta | beta_ss | switched), if given, overrides ``mpc.mode``: the
+    controller reads its mode from the parameters only."""
     t_wall = time.perf_counter()
+    params = as_params(params)
+    if mode is not None:  # the run's controller: the one way in is mpc.mode
+        params = params.with_overrides({"mpc.mode": mode})
     scenario = scenario or Scenario.from_params(params)
-    mpc_params = MpcParams.from_params(params)
+    mpc_params = params.mpc
     ts = mpc_params.sample_time
     plant = make_plant_for(params, plant_model)
     plant.reset(**scenario.initial_state())
-    classifier = ConditionClassifier(ClassifierParams.from_params(params), ts, scenario.track)
-    controller = PathTrackingController.from_params(params, scenario.track, scenario.profile, mode)
+    classifier = ConditionClassifier(params.classifier, ts, scenario.track)
+    controller = PathTrackingController.from_params(params, scenario.track, scenario.profile)
     measurements: list[Measurement] = []
     conditions: list[Condition] = []
     commands: list[ControlCommand] = []

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Mapping
 
-from .config import ScenarioParams, SpeedProfileParams
+from .config import ScenarioParams, as_params
 from .drive_limits import DriveLimits
 from .measurement import NS_PER_S
 from .speed_profile import speed_profile_from_scenario
@@ -29,11 +29,11 @@ class Scenario:
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "Scenario":
-        sc = ScenarioParams.from_params(params)
+        p = as_params(params)
+        sc = p.scenario
         track = Track.from_clothoid_table(sc.track_file, window=sc.window,
                                           sample_spacing=sc.track_sample_spacing)
-        limits = (DriveLimits.from_params(params)
-                  if SpeedProfileParams.from_params(params).drive_limits_enabled else None)
+        limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
         return cls(sc, track, speed_profile_from_scenario(track, sc, limits))
 
     @classmethod

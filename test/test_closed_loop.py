@@ -77,6 +77,6 @@ def test_aggressive_lap_on_a_profile_the_car_can_drive():
     assert sw["max_speed_error_mps"] <= 1.0, sw
     assert orig["rms_dev_m"] > 2.0 * sw["rms_dev_m"]
     assert sw["max_front_utilization"] <= 1.0 + 1e-9
-    paper_profile = {**params, "speed_profile.drive_limits_enabled": False}
+    paper_profile = params.with_overrides({"speed_profile.drive_limits_enabled": False})
     old = table3_metrics(run_closed_loop(paper_profile, mode="switched").trace)
     assert old["rms_dev_m"] > 2.0 * sw["rms_dev_m"] and old["max_speed_error_mps"] > 1.5, old

@@ -156,6 +156,6 @@ def test_profile_never_asks_more_than_the_car_can_give(params, car, name):
 
 def test_scenario_uses_the_drive_limits_switch(params):
     on = Scenario.from_params(params)
-    off = Scenario.from_params({**params, "speed_profile.drive_limits_enabled": False})
+    off = Scenario.from_params(params.with_overrides({"speed_profile.drive_limits_enabled": False}))
     assert on.profile.lap_time() > off.profile.lap_time()
     assert np.max(on.profile.acceleration) <= np.max(off.profile.acceleration)

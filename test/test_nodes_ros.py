@@ -264,7 +264,8 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     ros.start("mpc_controller", params_file, "mpc.mode:=beta")
     publish_planning(ros, scenario)
     sensors.wait_matched()
-    ref = PathTrackingController.from_params(params, scenario.track, scenario.profile, "beta")
+    ref = PathTrackingController.from_params(params.with_overrides({"mpc.mode": "beta"}), scenario.track,
+                                             scenario.profile)
     sensors.publish(measurements[0])
     assert ros.spin_until(lambda: cmds and diags and preds, proc="mpc_controller")
     e0 = ref.step(received(measurements[0]))
@@ -314,7 +315,8 @@ def test_controller_switched_waits_for_the_condition(ros, params, params_file, s
                                scenario.track).update(m)
     cond_pub.publish(ros_io.condition_to_msg(cond))
     assert ros.spin_until(lambda: cmds, proc="mpc_controller")
-    ref = PathTrackingController.from_params(params, scenario.track, scenario.profile, "switched")
+    ref = PathTrackingController.from_params(params.with_overrides({"mpc.mode": "switched"}), scenario.track,
+                                             scenario.profile)
     ref = ref.step(m, cond)
     assert ros_io.command_from_msg(cmds[0])[1] == ref.steering_angle
     assert ros.stop("mpc_controller") == 0

@@ -9,10 +9,13 @@ def test_readme_api_drives_a_plant():
     from sim_plant import make_plant
     from path_tracking_mpc.config import PlantParams, VehicleParams
 
-    params = load_scenario_params("normal", {"scenario.window": [2600.0, 2800.0]})
+    params = load_scenario_params("normal", {"scenario.window": [2600.0, 2800.0], "mpc.mode": "switched"})
     scenario = Scenario.from_params(params)
-    controller = PathTrackingController.from_params(params, scenario.track, scenario.profile, mode="switched")
-    plant = make_plant(VehicleParams.from_params(params), PlantParams.from_params(params))
+    controller = PathTrackingController.from_params(params, scenario.track, scenario.profile)
+    assert controller.mode == "switched" and params.mpc.mode == "switched"
+    plant = make_plant(params.vehicle, params.plant)
+    assert VehicleParams.from_params(params) is params.vehicle  # built once
+    assert PlantParams.from_params(dict(params)) == params.plant
     plant.reset(**scenario.initial_state())
     for _ in range(400):
         s = plant.measure()
@@ -36,11 +39,14 @@ def test_controller_rejects_unknown_mode_and_nan():
     import pytest
 
     from path_tracking_mpc import Measurement, PathTrackingController, Scenario, load_scenario_params
+    from path_tracking_mpc.config import ConfigError
 
     params = load_scenario_params("normal", {"scenario.window": [2600.0, 2700.0]})
     scenario = Scenario.from_params(params)
-    with pytest.raises(ValueError, match="unknown controller mode"):
-        PathTrackingController.from_params(params, scenario.track, scenario.profile, mode="y4")
-    ctrl = PathTrackingController.from_params(params, scenario.track, scenario.profile, mode="beta")
+    with pytest.raises(ConfigError, match="mpc.mode"):
+        params.with_overrides({"mpc.mode": "y4"})
+    ctrl = PathTrackingController.from_params(params.with_overrides({"mpc.mode": "beta"}), scenario.track,
+                                              scenario.profile)
+    assert ctrl.mode == "beta" and params.mpc.mode == "switched"  # the original is frozen
     with pytest.raises(ValueError, match="non-finite measurement"):
         ctrl.step(Measurement(0, math.nan, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0))

@@ -112,9 +112,10 @@ def test_feedforward_preview_reads_ahead(params, tmp_path):
     sp = SpeedControllerParams.from_params(params)
     out = []
     for preview in (0.0, 0.15):
-        p2 = {**params, "speed_controller.feedforward_preview_time": preview,
-              "speed_controller.resistance_feedforward": False, "speed_profile.drive_limits_enabled": False}
-        ctl = PathTrackingController.from_params(p2, track, profile, mode="beta")
+        p2 = params.with_overrides({"speed_controller.feedforward_preview_time": preview, "mpc.mode": "beta",
+                                    "speed_controller.resistance_feedforward": False,
+                                    "speed_profile.drive_limits_enabled": False})
+        ctl = PathTrackingController.from_params(p2, track, profile)
         m = Measurement(stamp_ns=0, x=98.0, y=0.0, yaw=0.0, vx=20.0, vy=0.0, yaw_rate=0.0, ax=0.0, ay=0.0,
                         steering_angle=0.0)
         out.append(ctl.step(m).acceleration)

@@ -116,7 +116,7 @@ class MpcControllerNode(Node):
             return
         if self.controller is not None:
             self.get_logger().warning("new track or speed profile: the controller restarts")
-        self.controller = PathTrackingController.from_params(self.params, self.track, self.profile, self.mode)
+        self.controller = PathTrackingController.from_params(self.params, self.track, self.profile)
         self._process()
 
     # --- measurements ----------------------------------------------------------------------------
