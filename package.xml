@@ -20,7 +20,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- osqp and mcap have no rosdep key: `pip install osqp mcap` (see README, "Ways in") -->
+  <!-- osqp, daqp and mcap have no rosdep key: `pip install osqp daqp mcap` (see README, "Ways in") -->
   <exec_depend>std_srvs</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

@@ -27,7 +27,7 @@ setup(
         *tree("config", "share/" + package_name),
     ],
     # ROS wheels stay out of install_requires: a system ROS 2 Jazzy provides rclpy and messages.
-    install_requires=["setuptools", "numpy", "scipy", "osqp", "pyyaml", "matplotlib", "mcap"],
+    install_requires=["setuptools", "numpy", "scipy", "osqp", "daqp", "pyyaml", "matplotlib", "mcap"],
     zip_safe=True,
     maintainer="path_tracking_mpc developers",
     maintainer_email="dev@path-tracking-mpc.invalid",

@@ -33,6 +33,13 @@
       # the forces already sent (as Autoware's MPC does). 0 gives the paper's controller exactly.
       input_delay: 0.04              # s
       min_speed: 3.0                 # m/s, model (16) divides by Ux; below this Ux is clamped
+      # QP backend (path_tracking_mpc/qp_solvers.py). daqp = dense dual active set, the exact
+      # optimum of the 19-variable QP in ~0.04 ms (`ptmpc bench`); osqp = ADMM, the design card's
+      # solver (~0.5 ms, ~130 iterations). Both stop at an iteration bound, never on wall time.
+      qp_solver: daqp
+      daqp_max_iter: 1000            # active-set iterations (one constraint added/removed each)
+      daqp_primal_tol: 1.0e-6        # DAQP primal feasibility tolerance (QP units)
+      daqp_dual_tol: 1.0e-12         # DAQP dual feasibility tolerance
       osqp_eps_abs: 1.0e-6
       osqp_eps_rel: 1.0e-6
       osqp_max_iter: 4000

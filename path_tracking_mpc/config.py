@@ -149,6 +149,10 @@ SCHEMA: dict[str, ParamSpec] = _specs(
               choices=("step", "curvature_preview", "profile_preview", "measured_lateral_acceleration")),
     ParamSpec("mpc.input_delay", F, "Actuator delay compensated by state prediction (s)", 0.0, 1.0),
     ParamSpec("mpc.min_speed", F, "Lowest Ux used in (16) (m/s)", 0.1, 50.0),
+    ParamSpec("mpc.qp_solver", S, "QP backend (see qp_solvers.QP_SOLVERS)", choices=("daqp", "osqp")),
+    ParamSpec("mpc.daqp_max_iter", N, "DAQP iter_limit (active-set changes)", 1, 10**6),
+    ParamSpec("mpc.daqp_primal_tol", F, "DAQP primal_tol", 1e-15, 1.0),
+    ParamSpec("mpc.daqp_dual_tol", F, "DAQP dual_tol", 1e-15, 1.0),
     ParamSpec("mpc.osqp_eps_abs", F, "OSQP eps_abs", 1e-12, 1.0),
     ParamSpec("mpc.osqp_eps_rel", F, "OSQP eps_rel", 1e-12, 1.0),
     ParamSpec("mpc.osqp_max_iter", N, "OSQP max_iter", 10, 10**7),
@@ -474,6 +478,10 @@ class MpcParams:
     beta_ss_source: str
     input_delay: float
     min_speed: float
+    qp_solver: str
+    daqp_max_iter: int
+    daqp_primal_tol: float
+    daqp_dual_tol: float
     osqp_eps_abs: float
     osqp_eps_rel: float
     osqp_max_iter: int

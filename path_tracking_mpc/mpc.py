@@ -9,8 +9,10 @@ QP scaling: forces enter the QP in ``force_unit`` (kN by default). With Q = diag
 step cost 0.1, 0.05 and 0.1: the weights of (31) are balanced. In N the rate term would be
 1e6 times larger and the controller would barely steer.
 
-The QP is condensed (decision variables: Nc forces and four envelope slacks), built in a fixed
-sparsity pattern, set up once in OSQP and afterwards only updated and warm-started.
+The QP is condensed (decision variables: Nc forces and four envelope slacks). Per step:
+linearize the rear tire (7)-(9), discretize (16) by (18), :func:`condense` the prediction over
+Np steps, fill the QP of (24)-(30) into the fixed :class:`QpLayout`, and solve it with the
+backend of ``mpc.qp_solver`` (:mod:`path_tracking_mpc.qp_solvers`).
 """
 
 from __future__ import annotations
@@ -19,12 +21,11 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import osqp
-import scipy.sparse as sp
 from scipy.linalg import expm
 
 from . import tire
 from .config import MpcParams, VehicleParams
+from .qp_solvers import QPResult, QuadraticProgram, make_qp_solver
 
 TRACKING_ERRORS = ("original", "beta", "beta_ss")
 #: readings of beta_ss in (13) for y3's offset d3 of (17) (``mpc.beta_ss_source``):
@@ -33,11 +34,8 @@ TRACKING_ERRORS = ("original", "beta", "beta_ss")
 #: ``profile_preview`` kappa and the speed profile's U_xd previewed at each horizon step;
 #: ``measured_lateral_acceleration`` F_yr^ss of (7) from the measured a_y instead of Ux^2 kappa.
 BETA_SS_SOURCES = ("step", "curvature_preview", "profile_preview", "measured_lateral_acceleration")
-SOLVED_STATUSES = ("solved", "solved inaccurate")
-# osqp 1.x renamed `polish` and made solve() take raise_error; keep 0.6 (older installs) working.
-_OSQP_MAJOR = int(str(getattr(osqp, "__version__", "1")).split(".")[0] or 1)
-_POLISH_KEY = "polishing" if _OSQP_MAJOR >= 1 else "polish"
-_WARM_KEY = "warm_starting" if _OSQP_MAJOR >= 1 else "warm_start"
+#: prefix of the status of a step whose QP was not solved (the shifted previous plan is applied)
+FALLBACK = "fallback"
 
 
 @dataclass(frozen=True)
@@ -150,9 +148,9 @@ class MpcSolution:
     front_force: float            # F_yf* of (33), one tire (N)
     steering_angle: float         # delta of (6) (rad)
     tracking_error: str           # original | beta | beta_ss
-    status: str                   # OSQP status, or "fallback" text
+    status: str                   # "solved" (or OSQP's "solved inaccurate"), else "fallback: <reason>"
     solved: bool
-    solve_time: float             # s, build + solve
+    solve_time: float             # s, build + solve (extras["qp_solve_time"]: the backend alone)
     iterations: int
     predicted_states: np.ndarray  # (Np + 1, 4): x_0 .. x_Np
     predicted_forces: np.ndarray  # (Np,) N
@@ -161,8 +159,83 @@ class MpcSolution:
     extras: dict = field(default_factory=dict)
 
 
+class QpLayout:
+    """Where the variables and rows of the condensed QP (24)-(30) live.
+
+    Variables ``z`` (``nz = Nc + 4``): ``forces`` F_yf at k..k+Nc-1 in force_unit (the last one
+    is held to Np by (29)), then ``slacks``, one per envelope row type of (26). Simple bounds
+    on ``z``: (30) on the forces, slack >= 0. General rows: ``slew`` (28), ``Nc`` rows of the
+    difference operator, then ``envelope`` (26), four rows per constrained step i = 1..Ne:
+    ``+H0 x_i - s0``, ``-H0 x_i - s1``, ``+H1 x_i - s2``, ``-H1 x_i - s3`` (H of (20)-(23)).
+    """
+
+    n_slack = 4
+
+    def __init__(self, control_horizon: int, envelope_horizon: int):
+        nc, ne = int(control_horizon), int(envelope_horizon)
+        self.nc, self.ne = nc, ne
+        self.nz = nc + self.n_slack
+        self.forces = slice(0, nc)
+        self.slacks = slice(nc, self.nz)
+        self.slew = slice(0, nc)
+        self.envelope = slice(nc, nc + 4 * ne)
+        self.m = nc + 4 * ne
+        #: difference operator of (27): dF = D z_forces - e1 F_prev
+        self.D = np.eye(nc) - np.eye(nc, k=-1)
+
+    def envelope_rows(self, a: np.ndarray) -> np.ndarray:
+        """View of the envelope rows of ``a`` (rows first) as (Ne, output j, sign, ...)."""
+        return a[self.envelope].reshape(self.ne, 2, 2, *a.shape[1:])
+
+    def p_pattern(self) -> np.ndarray:
+        """Nonzeros of P at every step: the dense force block and the diagonal slack block."""
+        mask = np.zeros((self.nz, self.nz), dtype=bool)
+        mask[self.forces, self.forces] = True
+        mask[self.slacks, self.slacks] = np.eye(self.n_slack, dtype=bool)
+        return mask
+
+    def a_pattern(self) -> np.ndarray:
+        """Nonzeros of the general rows at every step."""
+        mask = np.zeros((self.m, self.nz), dtype=bool)
+        mask[self.slew, self.forces] = self.D != 0
+        mask[self.envelope, self.forces] = True
+        env = self.envelope_rows(mask)
+        for j in range(2):
+            for sign in range(2):
+                env[:, j, sign, self.nc + 2 * j + sign] = True
+        return mask
+
+
+@dataclass
+class Prediction:
+    """The condensed prediction: x_{r+1} = x_free[r + 1] + gamma[r] @ z_forces, r = 0..Np-1."""
+
+    x_free: np.ndarray  # (Np + 1, 4): x_0 .. x_Np with all forces 0
+    gamma: np.ndarray   # (Np, 4, Nc): d x_{r+1} / d z_forces; the last force held past Nc (29)
+
+
+def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0: np.ndarray,
+             kappa: np.ndarray, control_horizon: int, prediction_horizon: int) -> Prediction:
+    """Stack the discrete model x_{i+1} = Ad x_i + bd F_i + bkd kappa_i + dd of (18) over Np steps."""
+    nc, npred = control_horizon, prediction_horizon
+    # Free response (z = 0) and impulse responses h_m = Ad^m bd.
+    x_free = np.empty((npred + 1, 4))
+    x_free[0] = x0
+    h = np.empty((npred, 4))
+    h[0] = bd
+    for i in range(npred):
+        x_free[i + 1] = Ad @ x_free[i] + bkd * kappa[i] + dd
+        if i + 1 < npred:
+            h[i + 1] = Ad @ h[i]
+    gamma = np.zeros((npred, 4, nc))
+    for c in range(nc - 1):
+        gamma[c:, :, c] = h[:npred - c]
+    gamma[nc - 1:, :, nc - 1] = np.cumsum(h, axis=0)[:npred - nc + 1]
+    return Prediction(x_free, gamma)
+
+
 class PathTrackingMPC:
-    """Condensed QP (24)-(30) over Nc front forces and four slacks, solved by OSQP."""
+    """Condensed QP (24)-(30) over Nc front forces and four slacks (backend: ``mpc.qp_solver``)."""
 
     def __init__(self, vehicle: VehicleParams, params: MpcParams):
         self.v = vehicle
@@ -175,69 +248,100 @@ class PathTrackingMPC:
         self.force_max = params.front_force_limit_factor * v.friction_coefficient * v.front_tire_load
         # (28): the force change the steering actuator can deliver in one period.
         self.force_rate_max = v.front_tire_stiffness * params.steering_rate_limit * params.sample_time
-        nz = self.nc + 4
-        self.nz = nz
-        nc = self.nc
-        # Difference operator of (27): dF = D z - e1 F_prev.
-        D = np.eye(nc) - np.eye(nc, k=-1)
-        self._D = D
-        self._DtD = D.T @ D
-        # Fixed sparsity patterns.
-        p_mask = np.zeros((nz, nz), dtype=bool)
-        p_mask[:nc, :nc] = np.triu(np.ones((nc, nc), dtype=bool))
-        p_mask[nc:, nc:] = np.eye(4, dtype=bool)
-        m_rows = 2 * nc + 4 * self.ne + 4
-        a_mask = np.zeros((m_rows, nz), dtype=bool)
-        a_mask[:nc, :nc] = np.eye(nc, dtype=bool)
-        a_mask[nc:2 * nc, :nc] = D != 0
-        env = slice(2 * nc, 2 * nc + 4 * self.ne)
-        a_mask[env, :nc] = True
-        for j in range(4):
-            a_mask[2 * nc + j:2 * nc + 4 * self.ne:4, nc + j] = True
-        a_mask[-4:, nc:] = np.eye(4, dtype=bool)
-        # Step-independent parts of the constraints: (30) identity, (28) difference operator,
-        # slack columns of (26), slack >= 0; their bounds.
-        fmax, dfmax = self.force_max / self.unit, self.force_rate_max / self.unit
-        at = np.zeros((m_rows, nz))
-        at[:nc, :nc] = np.eye(nc)
-        at[nc:2 * nc, :nc] = D
-        for j in range(4):
-            at[2 * nc + j:2 * nc + 4 * self.ne:4, nc + j] = -1.0
-        at[-4:, nc:] = np.eye(4)
-        lo_t = np.full(m_rows, -np.inf)
-        up_t = np.full(m_rows, np.inf)
-        lo_t[:nc], up_t[:nc] = -fmax, fmax
-        lo_t[nc:2 * nc], up_t[nc:2 * nc] = -dfmax, dfmax
-        lo_t[-4:] = 0.0
-        self._a_template, self._lo_template, self._up_template = at, lo_t, up_t
-        self._p_mask_t = p_mask.T.copy()
-        self._a_mask_t = a_mask.T.copy()
-        self._m_rows = m_rows
-        self._solver = None
+        self.layout = lay = QpLayout(self.nc, self.ne)
+        self.nz = lay.nz
+        nc, fmax, dfmax = self.nc, self.force_max / self.unit, self.force_rate_max / self.unit
+        # Everything that depends on the parameters only, built once.
+        # Cost (25): the constant part of P (rate weight R of (27), quadratic slack weight).
+        p_const = np.zeros((lay.nz, lay.nz))
+        p_const[lay.forces, lay.forces] = 2.0 * params.weight_force_rate * (lay.D.T @ lay.D)
+        p_const[lay.slacks, lay.slacks] = np.eye(lay.n_slack) * params.slack_quadratic_weight
+        self._p_const = p_const
+        self._q_slack = np.asarray(params.weight_slack, dtype=float)
+        self._qdiag = np.tile([params.weight_heading, params.weight_lateral], self.np_)
+        # Simple bounds: (30) on the forces, slacks >= 0.
+        self._lb = np.concatenate([np.full(nc, -fmax), np.zeros(lay.n_slack)])
+        self._ub = np.concatenate([np.full(nc, fmax), np.full(lay.n_slack, np.inf)])
+        # General rows: (28) difference operator, slack columns of (26); their bounds.
+        a = np.zeros((lay.m, lay.nz))
+        a[lay.slew, lay.forces] = lay.D
+        env = lay.envelope_rows(a)
+        for j in range(2):
+            for sign in range(2):
+                env[:, j, sign, nc + 2 * j + sign] = -1.0
+        self._a_template = a
+        self._lo_template = np.full(lay.m, -np.inf)
+        self._up_template = np.full(lay.m, np.inf)
+        self._lo_template[lay.slew], self._up_template[lay.slew] = -dfmax, dfmax
+        self._solver = make_qp_solver(params.qp_solver, params, lay.p_pattern(), lay.a_pattern())
         self.delay_steps = int(round(params.input_delay / params.sample_time))
         # Forces sent but still in the actuator (delay compensation), oldest first.
         self._force_history: list[float] = [0.0] * self.delay_steps
         self._prev_force = 0.0      # F_yf applied at the last step (N)
-        self._prev_plan = None      # last optimal z, for warm start and fallback
+        self._prev_plan = None      # last z (optimal or fallback), for warm start and fallback
         self.status_counts: dict[str, int] = {}
+        #: set to a list to keep every step's (QuadraticProgram, QPResult), e.g. for ``ptmpc bench``
+        self.qp_log: list | None = None
 
-    @staticmethod
-    def _csc(mask_t: np.ndarray, shape):
-        cols, rows = np.nonzero(mask_t)  # column-major order of the original matrix
-        indptr = np.zeros(shape[1] + 1, dtype=np.int64)
-        np.add.at(indptr, cols + 1, 1)
-        indptr = np.cumsum(indptr)
-        data = np.ones(len(rows))
-        return sp.csc_matrix((data, rows.astype(np.int64), indptr), shape=shape)
+    @property
+    def fallbacks(self) -> int:
+        """Steps since the last reset whose QP was not solved (the shifted last plan was applied)."""
+        return sum(n for s, n in self.status_counts.items() if s.startswith(FALLBACK))
 
     def reset(self, front_force: float = 0.0) -> None:
         self._prev_force = float(front_force)
         self._force_history = [float(front_force)] * self.delay_steps
         self._prev_plan = None
         self.status_counts = {}
-        self._solver = None
+        self._solver.reset()
 
     # ----------------------------------------------------------------------------------
+    def build_qp(self, pred: Prediction, C: np.ndarray, y_offset: np.ndarray, H: np.ndarray,
+                 G: np.ndarray, f_prev: float) -> QuadraticProgram:
+        """The QP of (24)-(30) in the layout, from the condensed prediction; ``f_prev`` in force_unit.
+
+        Cost (25): sum_i ||C x_i + offset_i||_Q^2 + R dF^2 + slack terms; (28) slew rows with the
+        previous force in the first row; (26) envelope rows over Ne steps with slacks.
+        """
+        p, lay = self.p, self.layout
+        nc, npred, ne = self.nc, self.np_, self.ne
+        psi = np.einsum("ij,rjc->ric", C, pred.gamma).reshape(2 * npred, nc)
+        y0 = (pred.x_free[1:] @ C.T + y_offset).reshape(2 * npred)
+        psi_q = psi.T * self._qdiag
+        P = self._p_const.copy()
+        P[lay.forces, lay.forces] += 2.0 * (psi_q @ psi)
+        q = np.empty(lay.nz)
+        q[lay.forces] = 2.0 * (psi_q @ y0)
+        q[0] -= 2.0 * p.weight_force_rate * f_prev
+        q[lay.slacks] = self._q_slack
+        A = self._a_template.copy()
+        lo = self._lo_template.copy()
+        up = self._up_template.copy()
+        lo[0] += f_prev
+        up[0] += f_prev
+        hg = np.einsum("hj,rjc->rhc", H, pred.gamma[:ne])  # (ne, 2, nc)
+        env = lay.envelope_rows(A)
+        env[:, :, 0, lay.forces] = hg
+        env[:, :, 1, lay.forces] = -hg
+        if p.envelope_enabled:
+            hx = pred.x_free[1:ne + 1] @ H.T                  # (ne, 2)
+            env_up = lay.envelope_rows(up)
+            env_up[:, :, 0] = G - hx
+            env_up[:, :, 1] = G + hx
+        return QuadraticProgram(P, q, self._lb, self._ub, A, lo, up)
+
+    def _fallback_plan(self, f_prev: float) -> np.ndarray:
+        """The shifted last plan; if none, the last force held; within (28) and (30)."""
+        nc = self.nc
+        fmax, dfmax = self.force_max / self.unit, self.force_rate_max / self.unit
+        if self._prev_plan is not None:
+            z = np.concatenate([self._prev_plan[1:nc], self._prev_plan[nc - 1:nc], np.zeros(4)])
+        else:
+            z = np.concatenate([np.full(nc, f_prev), np.zeros(4)])
+        z[:nc] = np.clip(z[:nc], -fmax, fmax)
+        z[0] = np.clip(z[0], f_prev - dfmax, f_prev + dfmax)
+        return z
+
     def solve(self, sideslip: float, yaw_rate: float, heading_error: float, lateral_error: float,
               speed: float, curvature_preview, tracking_error: str, speed_preview=None,
               lateral_acceleration: float | None = None) -> MpcSolution:
@@ -248,7 +352,7 @@ class PathTrackingMPC:
         beta_ss (``mpc.beta_ss_source``)."""
         t0 = time.perf_counter()
         v, p = self.v, self.p
-        nc, npred, ne, unit = self.nc, self.np_, self.ne, self.unit
+        nc, npred, unit = self.nc, self.np_, self.unit
         ux = max(float(speed), p.min_speed)
         kappa = np.asarray(curvature_preview, dtype=float)
         if kappa.shape[0] < npred + 1:
@@ -276,21 +380,7 @@ class PathTrackingMPC:
             if ux_prev is not None:
                 ux_prev = np.concatenate([ux_prev[self.delay_steps:], np.full(self.delay_steps, ux_prev[-1])])
 
-        # Free response (z = 0) and impulse responses h_m = Ad^m bd.
-        x_free = np.empty((npred + 1, 4))
-        x_free[0] = x0
-        h = np.empty((npred, 4))
-        h[0] = bd
-        for i in range(npred):
-            x_free[i + 1] = Ad @ x_free[i] + bkd * kappa[i] + dd
-            if i + 1 < npred:
-                h[i + 1] = Ad @ h[i]
-        # Gamma[r] maps z to x_{r+1}; the last force is held past Nc, constraint (29).
-        gamma = np.zeros((npred, 4, nc))
-        for c in range(nc - 1):
-            gamma[c:, :, c] = h[:npred - c]
-        gamma[nc - 1:, :, nc - 1] = np.cumsum(h, axis=0)[:npred - nc + 1]
-
+        pred = condense(Ad, bd, bkd, dd, x0, kappa, nc, npred)
         C = output_matrix(tracking_error)
         y_offset = np.zeros((npred, 2))
         if tracking_error == "beta_ss":
@@ -309,68 +399,19 @@ class PathTrackingMPC:
                 y_offset[:, 0] = steady_state_sideslip(v, ux, kappa[0], float(lateral_acceleration))
             else:  # validated by the schema
                 raise ValueError(f"unknown beta_ss_source {src!r}; expected one of {BETA_SS_SOURCES}")
-        psi = np.einsum("ij,rjc->ric", C, gamma).reshape(2 * npred, nc)
-        y0 = (x_free[1:] @ C.T + y_offset).reshape(2 * npred)
-        qdiag = np.tile([p.weight_heading, p.weight_lateral], npred)
-        psi_q = psi.T * qdiag
         f_prev = self._prev_force / unit
-        P = np.zeros((self.nz, self.nz))
-        P[:nc, :nc] = 2.0 * (psi_q @ psi + p.weight_force_rate * self._DtD)
-        P[nc:, nc:] = np.eye(4) * p.slack_quadratic_weight
-        q = np.zeros(self.nz)
-        q[:nc] = 2.0 * (psi_q @ y0) - 2.0 * p.weight_force_rate * f_prev * self._D[0]
-        q[nc:] = p.weight_slack
-
-        # Constraints: (30) bounds, (28) slew, (26) envelope with slacks, slacks >= 0. The constant
-        # rows and bounds come from templates built once; only what depends on the step is set.
-        fmax, dfmax = self.force_max / unit, self.force_rate_max / unit
-        Am = self._a_template.copy()
-        lo = self._lo_template.copy()
-        up = self._up_template.copy()
-        lo[nc] += f_prev
-        up[nc] += f_prev
         H, G = stability_envelope(v, ux)
-        hg = np.einsum("hj,rjc->rhc", H, gamma[:ne])  # (ne, 2, nc)
-        hx = x_free[1:ne + 1] @ H.T                     # (ne, 2)
-        r0 = 2 * nc
-        rows = Am[r0:r0 + 4 * ne]
-        rows[0::4, :nc], rows[1::4, :nc] = hg[:, 0], -hg[:, 0]
-        rows[2::4, :nc], rows[3::4, :nc] = hg[:, 1], -hg[:, 1]
-        if p.envelope_enabled:
-            env_up = np.empty((ne, 4))
-            env_up[:, 0], env_up[:, 1] = G[0] - hx[:, 0], G[0] + hx[:, 0]
-            env_up[:, 2], env_up[:, 3] = G[1] - hx[:, 1], G[1] + hx[:, 1]
-            up[r0:r0 + 4 * ne] = env_up.reshape(-1)
-
-        px = P.T[self._p_mask_t]
-        ax = Am.T[self._a_mask_t]
-        if self._solver is None:
-            self._solver = osqp.OSQP()
-            Pc = self._csc(self._p_mask_t, (self.nz, self.nz))
-            Pc.data = px
-            Ac = self._csc(self._a_mask_t, (self._m_rows, self.nz))
-            Ac.data = ax
-            self._solver.setup(Pc, q, Ac, lo, up, verbose=False, eps_abs=p.osqp_eps_abs,
-                               eps_rel=p.osqp_eps_rel, max_iter=p.osqp_max_iter,
-                               **{_POLISH_KEY: True, _WARM_KEY: True})
-        else:
-            self._solver.update(Px=px, Ax=ax, q=q, l=lo, u=up)
-            if self._prev_plan is not None:  # shifted previous plan as the warm start
-                z_ws = np.concatenate([self._prev_plan[1:nc], self._prev_plan[nc - 1:nc],
-                                       self._prev_plan[nc:]])
-                self._solver.warm_start(x=z_ws)
-        res = self._solver.solve(raise_error=False) if _OSQP_MAJOR >= 1 else self._solver.solve()
-        status = str(res.info.status)
-        solved = status in SOLVED_STATUSES and res.x is not None and np.all(np.isfinite(res.x))
-        if solved:
-            z = np.asarray(res.x, dtype=float)
+        qp = self.build_qp(pred, C, y_offset, H, G, f_prev)
+        warm = None
+        if self._prev_plan is not None:  # shifted previous plan as the warm start
+            warm = np.concatenate([self._prev_plan[1:nc], self._prev_plan[nc - 1:nc], self._prev_plan[nc:]])
+        res: QPResult = self._solver.solve(qp, warm)
+        if self.qp_log is not None:
+            self.qp_log.append((qp, res))
+        if res.solved:
+            z, status = res.x, res.status
         else:  # keep the shifted last plan; if none, hold the last force within the slew limit
-            if self._prev_plan is not None:
-                z = np.concatenate([self._prev_plan[1:nc], self._prev_plan[nc - 1:nc], np.zeros(4)])
-            else:
-                z = np.concatenate([np.full(nc, f_prev), np.zeros(4)])
-            z[:nc] = np.clip(z[:nc], -fmax, fmax)
-            z[0] = np.clip(z[0], f_prev - dfmax, f_prev + dfmax)
+            z, status = self._fallback_plan(f_prev), f"{FALLBACK}: {res.status}"
         self.status_counts[status] = self.status_counts.get(status, 0) + 1
         self._prev_plan = z
         force = float(z[0] * unit)                                           # (33)
@@ -381,10 +422,10 @@ class PathTrackingMPC:
         steering = front_steering_angle(v, ux, float(x0[0]), float(x0[1]), force)
         x_pred = np.empty((npred + 1, 4))
         x_pred[0] = x0
-        x_pred[1:] = x_free[1:] + gamma @ z[:nc]
+        x_pred[1:] = pred.x_free[1:] + pred.gamma @ z[:nc]
         forces = np.concatenate([z[:nc], np.full(npred - nc, z[nc - 1])]) * unit
         return MpcSolution(front_force=force, steering_angle=steering, tracking_error=tracking_error,
-                           status=status, solved=bool(solved), solve_time=time.perf_counter() - t0,
-                           iterations=int(res.info.iter), predicted_states=x_pred,
+                           status=status, solved=bool(res.solved), solve_time=time.perf_counter() - t0,
+                           iterations=res.iterations, predicted_states=x_pred,
                            predicted_forces=forces, slack=z[nc:].copy(), rear=lin,
-                           extras={"heading_offset": y_offset[:, 0]})
+                           extras={"heading_offset": y_offset[:, 0], "qp_solve_time": res.solve_time})

@@ -157,7 +157,10 @@ def test_prediction_is_consistent_with_discrete_model(mpc, vehicle):
         np.testing.assert_allclose(sol.predicted_states[i + 1], x, rtol=1e-8, atol=1e-10)
 
 
-def test_osqp_is_set_up_once(mpc):
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_qp_solver_is_set_up_once(params, vehicle, backend):
+    mpc = PathTrackingMPC(vehicle, replace(MpcParams.from_params(params), input_delay=0.0, qp_solver=backend))
+    assert mpc._solver.name == backend
     mpc.solve(0.0, 0.0, 0.0, 0.5, 20.0, np.zeros(51), "beta")
     solver = mpc._solver
     for k in range(5):
@@ -214,3 +217,16 @@ def test_beta_ss_offset_of_y3(params, vehicle):
     assert not np.allclose(expected["profile_preview"], expected["curvature_preview"])
     sol = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 0.0, 20.0, kappa, "beta")
     assert np.all(sol.extras["heading_offset"] == 0.0)
+
+
+@pytest.mark.parametrize("backend,limit", [("daqp", {"daqp_max_iter": 1}), ("osqp", {"osqp_max_iter": 10})])
+def test_unsolved_qp_falls_back_to_the_shifted_plan_and_is_counted(params, vehicle, backend, limit):
+    mp = replace(MpcParams.from_params(params), input_delay=0.0, qp_solver=backend)
+    ok = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 1.0, 20.0, np.zeros(51), "beta")
+    assert ok.solved and ok.status == "solved"
+    mpc = PathTrackingMPC(vehicle, replace(mp, **limit))
+    sol = mpc.solve(0.0, 0.0, 0.0, 1.0, 20.0, np.zeros(51), "beta")
+    assert not sol.solved and sol.status.startswith("fallback: ")
+    # No previous plan: the last force (0) held.
+    assert sol.front_force == 0.0
+    assert mpc.fallbacks == 1 and mpc.status_counts == {sol.status: 1}
