@@ -17,11 +17,11 @@ backend of ``mpc.qp_solver`` (:mod:`path_tracking_mpc.qp_solvers`).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
 from . import tire
 from .config import MpcParams, VehicleParams
@@ -62,11 +62,11 @@ def rear_tire_linearization(v: VehicleParams, speed: float, curvature: float, si
     slip = sideslip - v.cg_to_rear_axle * yaw_rate / speed                      # (5)
     force = tire.lateral_force_scalar(slip, c_r, mu, fz_r)
     ss_force = v.mass * v.cg_to_front_axle / v.wheelbase * speed**2 * curvature / 2.0  # (7), per tire
-    ss_slip = tire.slip_angle(ss_force, c_r, mu, fz_r)
+    ss_slip = tire.slip_angle_scalar(ss_force, c_r, mu, fz_r)
     if abs(ss_slip - slip) > slip_epsilon:
         stiffness = -(ss_force - force) / (ss_slip - slip)                      # (8)
     else:
-        stiffness = tire.cornering_stiffness_at(slip, c_r, mu, fz_r)
+        stiffness = tire.cornering_stiffness_scalar(slip, c_r, mu, fz_r)
     return RearTireLinearization(force, slip, max(float(stiffness), 0.0), ss_force, float(ss_slip))
 
 
@@ -75,6 +75,12 @@ def steady_state_sideslip(v: VehicleParams, speed, curvature, lateral_accelerati
 
     ``speed`` and ``curvature`` may be arrays (a preview). With ``lateral_acceleration`` (m/s^2)
     F_yr^ss = m a / L a_y replaces the path's m a / L Ux^2 kappa of (7)."""
+    if isinstance(speed, float) and isinstance(curvature, float):  # one step: scalar math
+        a_y = speed**2 * curvature if lateral_acceleration is None else float(lateral_acceleration)
+        ss_force = v.mass * v.cg_to_front_axle / v.wheelbase * a_y / 2.0
+        slip = tire.slip_angle_scalar(ss_force, v.rear_tire_stiffness, v.friction_coefficient,
+                                      v.rear_tire_load)
+        return slip + v.cg_to_rear_axle * curvature
     curvature = np.asarray(curvature, dtype=float)
     speed = np.asarray(speed, dtype=float)
     a_y = speed**2 * curvature if lateral_acceleration is None else lateral_acceleration
@@ -100,6 +106,49 @@ def continuous_model(v: VehicleParams, speed: float, lin: RearTireLinearization)
     return A, B, Bk, d
 
 
+#: Taylor coefficients 1/k!, k = 0..15, as 4 blocks of 4 for Paterson-Stockmeyer in expm_small
+_TAYLOR = np.array([[1.0 / math.factorial(4 * b + j) for j in range(4)] for b in range(4)])
+
+
+def expm_small(X: np.ndarray) -> np.ndarray:
+    """exp(X) of a small dense matrix: scaling and squaring with a degree-15 Taylor polynomial.
+
+    X is scaled by 2^-s to a 1-norm <= 1/2 (bounded by sqrt(n) times the Frobenius norm),
+    where the Taylor remainder is below 0.5^16/16! < 1e-18, then squared s times. Agrees with
+    ``scipy.linalg.expm`` to 1e-12 (test_mpc_equations) in about a third of its time on the
+    7x7 matrix of (18), in numpy alone.
+    """
+    n = X.shape[0]
+    flat = X.reshape(-1)
+    norm = math.sqrt(n * float(flat @ flat))  # >= the 1-norm (Cauchy-Schwarz per column)
+    if not math.isfinite(norm):
+        return np.full((n, n), np.nan)
+    s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    if s:
+        X = X * (0.5 ** s)
+    W = np.empty((4, n, n))  # I, X, X^2, X^3
+    W[0] = _eye(n)
+    W[1] = X
+    np.matmul(X, X, out=W[2])
+    np.matmul(W[2], X, out=W[3])
+    X4 = W[3] @ X
+    b0, b1, b2, b3 = (_TAYLOR @ W.reshape(4, n * n)).reshape(4, n, n)  # sum_j X^j / (4b + j)!
+    E = b0 + X4 @ (b1 + X4 @ (b2 + X4 @ b3))
+    for _ in range(s):
+        E = E @ E
+    return E
+
+
+_EYES: dict[int, np.ndarray] = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    e = _EYES.get(n)
+    if e is None:
+        e = _EYES[n] = np.eye(n)
+    return e
+
+
 def discretize_zoh(A, inputs, ts: float):
     """Exact zero-order-hold discretization (18) of ``x' = A x + sum_j b_j u_j``.
 
@@ -110,18 +159,21 @@ def discretize_zoh(A, inputs, ts: float):
     M = np.zeros((n + k, n + k))
     M[:n, :n] = A
     M[:n, n:] = inputs
-    E = expm(M * ts)
+    E = expm_small(M * ts)
     return E[:n, :n], E[:n, n:]
 
 
-def stability_envelope(v: VehicleParams, speed: float):
+def stability_envelope(v: VehicleParams, speed: float, alpha_sat: float | None = None):
     """Equations (20)-(23): H (2x4) and G (2,) with |H x| <= G.
 
     Row 0: |beta - b r / Ux| <= alpha_r,sat (21)-(22); row 1: |r| <= g mu / Ux (20).
     alpha_r,sat is the Fiala saturation slip of one rear tire, arctan(3 mu Fz_r / C_r): (22)
-    with the rear load m g a/L and the rear stiffness taken for the same tire(s).
+    with the rear load m g a/L and the rear stiffness taken for the same tire(s). It depends
+    on the vehicle only; ``alpha_sat`` passes it in precomputed.
     """
-    alpha_sat = float(tire.saturation_slip(v.rear_tire_stiffness, v.friction_coefficient, v.rear_tire_load))
+    if alpha_sat is None:
+        alpha_sat = float(tire.saturation_slip(v.rear_tire_stiffness, v.friction_coefficient,
+                                               v.rear_tire_load))
     r_max = v.gravity * v.friction_coefficient / speed
     H = np.array([[1.0, -v.cg_to_rear_axle / speed, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
     return H, np.array([alpha_sat, r_max])
@@ -139,8 +191,9 @@ def output_matrix(tracking_error: str):
 def front_steering_angle(v: VehicleParams, speed: float, sideslip: float, yaw_rate: float,
                          front_force: float) -> float:
     """Equation (6): delta = beta + a r / Ux - f_tire^-1(F_yf)."""
-    slip = tire.slip_angle(front_force, v.front_tire_stiffness, v.friction_coefficient, v.front_tire_load)
-    return sideslip + v.cg_to_front_axle * yaw_rate / speed - float(slip)
+    slip = tire.slip_angle_scalar(front_force, v.front_tire_stiffness, v.friction_coefficient,
+                                  v.front_tire_load)
+    return sideslip + v.cg_to_front_axle * yaw_rate / speed - slip
 
 
 @dataclass
@@ -159,6 +212,21 @@ class MpcSolution:
     extras: dict = field(default_factory=dict)
 
 
+def _gather_index(control_horizon: int, prediction_horizon: int) -> np.ndarray:
+    """Index (Np, Nc) into [h_0..h_{Np-1}, s_0..s_{Np-1}, 0] that places each response in gamma.
+
+    Column c < Nc-1 of gamma[r] is the impulse response h_{r-c} = Ad^{r-c} bd (0 for r < c);
+    the last column is the step response s_{r-Nc+1} = sum_{m <= r-Nc+1} h_m, the last force
+    held past Nc by (29).
+    """
+    nc, npred = control_horizon, prediction_horizon
+    r = np.arange(npred)[:, None]
+    c = np.arange(nc)[None, :]
+    idx = np.where(r >= c, r - c, 2 * npred)
+    idx[:, nc - 1] = np.where(r[:, 0] >= nc - 1, npred + r[:, 0] - (nc - 1), 2 * npred)
+    return idx
+
+
 class QpLayout:
     """Where the variables and rows of the condensed QP (24)-(30) live.
 
@@ -167,13 +235,18 @@ class QpLayout:
     on ``z``: (30) on the forces, slack >= 0. General rows: ``slew`` (28), ``Nc`` rows of the
     difference operator, then ``envelope`` (26), four rows per constrained step i = 1..Ne:
     ``+H0 x_i - s0``, ``-H0 x_i - s1``, ``+H1 x_i - s2``, ``-H1 x_i - s3`` (H of (20)-(23)).
+
+    It also owns the gathers from the condensed responses (:class:`Prediction`) to the QP:
+    with ``O = [C; H]`` and ``R = responses @ O.T`` (2 Np + 1, 4), ``take(R, output_take)``
+    is d y / d z_forces transposed (Nc, 2 Np) for the cost and ``take(R, envelope_take) *
+    envelope_sign`` the force columns of the envelope rows.
     """
 
     n_slack = 4
 
-    def __init__(self, control_horizon: int, envelope_horizon: int):
-        nc, ne = int(control_horizon), int(envelope_horizon)
-        self.nc, self.ne = nc, ne
+    def __init__(self, control_horizon: int, prediction_horizon: int, envelope_horizon: int):
+        nc, npred, ne = int(control_horizon), int(prediction_horizon), int(envelope_horizon)
+        self.nc, self.np_, self.ne = nc, npred, ne
         self.nz = nc + self.n_slack
         self.forces = slice(0, nc)
         self.slacks = slice(nc, self.nz)
@@ -182,6 +255,17 @@ class QpLayout:
         self.m = nc + 4 * ne
         #: difference operator of (27): dF = D z_forces - e1 F_prev
         self.D = np.eye(nc) - np.eye(nc, k=-1)
+        #: (Np, Nc) into responses: column c of gamma[r] (see _gather_index)
+        self.gather = _gather_index(nc, npred)
+        g = self.gather
+        # gamma as (4 Np, Nc): [4 r + j, c] = responses[gather[r, c], j]
+        self.state_take = (4 * g[:, None, :] + np.arange(4)[None, :, None]).reshape(4 * npred, nc)
+        # psi^T[c, 2 r + j] = R[gather[r, c], j], output j of C (0: heading-type, 1: e)
+        self.output_take = (4 * g.T[:, :, None] + np.arange(2)).reshape(nc, 2 * npred)
+        # envelope row (i, j, sign): sign * R[gather[i, c], 2 + j]
+        env = 4 * g[:ne, None, None, :] + 2 + np.arange(2)[None, :, None, None] + np.zeros((1, 1, 2, 1), int)
+        self.envelope_take = env.reshape(4 * ne, nc)
+        self.envelope_sign = np.tile([[1.0], [-1.0]], (2 * ne, 1))
 
     def envelope_rows(self, a: np.ndarray) -> np.ndarray:
         """View of the envelope rows of ``a`` (rows first) as (Ne, output j, sign, ...)."""
@@ -208,30 +292,68 @@ class QpLayout:
 
 @dataclass
 class Prediction:
-    """The condensed prediction: x_{r+1} = x_free[r + 1] + gamma[r] @ z_forces, r = 0..Np-1."""
+    """The condensed prediction over Np steps: x_{r+1} = x_free[r + 1] + gamma[r] @ z_forces.
 
-    x_free: np.ndarray  # (Np + 1, 4): x_0 .. x_Np with all forces 0
-    gamma: np.ndarray   # (Np, 4, Nc): d x_{r+1} / d z_forces; the last force held past Nc (29)
+    ``gamma`` (Np, 4, Nc) is not stored: its columns are the impulse responses h_m = Ad^m bd
+    and, in the last column, the step response (the last force held past Nc, (29)); both are
+    kept once in ``responses`` and placed by ``index`` (see :func:`_gather_index`).
+    """
+
+    x_free: np.ndarray      # (Np + 1, 4): x_0 .. x_Np with all forces 0
+    responses: np.ndarray   # (2 Np + 1, 4): h_0 .. h_{Np-1}, s_0 .. s_{Np-1}, 0
+    index: np.ndarray       # (Np, Nc) into responses
+    state_take: np.ndarray  # (4 Np, Nc) flat into responses: gamma as (4 Np, Nc)
+
+    @property
+    def gamma(self) -> np.ndarray:
+        """d x_{r+1} / d z_forces, (Np, 4, Nc)."""
+        return self.responses[self.index].transpose(0, 2, 1)
+
+    def outputs(self, out: np.ndarray) -> np.ndarray:
+        """d (out x_{r+1}) / d z_forces as (Np, Nc, rows of out): one product, then one gather."""
+        return (self.responses @ out.T)[self.index]
+
+    def states(self, z_forces: np.ndarray) -> np.ndarray:
+        """x_0 .. x_Np under the forces ``z_forces`` (force_unit)."""
+        x = self.x_free.copy()
+        x[1:] += (np.take(self.responses, self.state_take) @ z_forces).reshape(-1, 4)
+        return x
 
 
 def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0: np.ndarray,
-             kappa: np.ndarray, control_horizon: int, prediction_horizon: int) -> Prediction:
-    """Stack the discrete model x_{i+1} = Ad x_i + bd F_i + bkd kappa_i + dd of (18) over Np steps."""
+             kappa: np.ndarray, control_horizon: int, prediction_horizon: int,
+             layout: "QpLayout | None" = None) -> Prediction:
+    """Stack the discrete model x_{i+1} = Ad x_i + bd F_i + bkd kappa_i + dd of (18) over Np steps.
+
+    Three responses are propagated at once: the free response (kappa and d, from x0), the
+    impulse response of a force at step 0 and its step response. Each is the prefix sum
+    y_i = sum_{j <= i} Ad^(i-j) u_j, done by doubling (log2 Np batched products with
+    Ad, Ad^2, Ad^4, ...) instead of Np sequential ones. ``layout`` (a :class:`QpLayout` of
+    the same horizons) passes the gather indices precomputed.
+    """
     nc, npred = control_horizon, prediction_horizon
-    # Free response (z = 0) and impulse responses h_m = Ad^m bd.
+    # u[i] rows: [free-response input, impulse input, step input] at step i (row vectors).
+    u = np.zeros((npred, 3, 4))
+    u[:, 0] = kappa[:npred, None] * bkd + dd
+    u[0, 0] += Ad @ x0
+    u[0, 1] = bd
+    u[:, 2] = bd
+    power_t, shift = Ad.T, 1
+    while shift < npred:  # after this pass u[i] = sum over i - 2 shift < j <= i of Ad^(i-j) u[j]
+        u[shift:] += (u[:-shift].reshape(-1, 4) @ power_t).reshape(-1, 3, 4)
+        shift *= 2
+        if shift < npred:
+            power_t = power_t @ power_t
     x_free = np.empty((npred + 1, 4))
     x_free[0] = x0
-    h = np.empty((npred, 4))
-    h[0] = bd
-    for i in range(npred):
-        x_free[i + 1] = Ad @ x_free[i] + bkd * kappa[i] + dd
-        if i + 1 < npred:
-            h[i + 1] = Ad @ h[i]
-    gamma = np.zeros((npred, 4, nc))
-    for c in range(nc - 1):
-        gamma[c:, :, c] = h[:npred - c]
-    gamma[nc - 1:, :, nc - 1] = np.cumsum(h, axis=0)[:npred - nc + 1]
-    return Prediction(x_free, gamma)
+    x_free[1:] = u[:, 0]
+    responses = np.empty((2 * npred + 1, 4))
+    responses[:npred] = u[:, 1]
+    responses[npred:2 * npred] = u[:, 2]
+    responses[-1] = 0.0
+    if layout is None:
+        layout = QpLayout(nc, npred, 0)
+    return Prediction(x_free, responses, layout.gather, layout.state_take)
 
 
 class PathTrackingMPC:
@@ -248,7 +370,7 @@ class PathTrackingMPC:
         self.force_max = params.front_force_limit_factor * v.friction_coefficient * v.front_tire_load
         # (28): the force change the steering actuator can deliver in one period.
         self.force_rate_max = v.front_tire_stiffness * params.steering_rate_limit * params.sample_time
-        self.layout = lay = QpLayout(self.nc, self.ne)
+        self.layout = lay = QpLayout(self.nc, self.np_, self.ne)
         self.nz = lay.nz
         nc, fmax, dfmax = self.nc, self.force_max / self.unit, self.force_rate_max / self.unit
         # Everything that depends on the parameters only, built once.
@@ -273,6 +395,10 @@ class PathTrackingMPC:
         self._lo_template = np.full(lay.m, -np.inf)
         self._up_template = np.full(lay.m, np.inf)
         self._lo_template[lay.slew], self._up_template[lay.slew] = -dfmax, dfmax
+        self._outputs = {e: output_matrix(e) for e in TRACKING_ERRORS}
+        self._alpha_sat = float(tire.saturation_slip(v.rear_tire_stiffness, v.friction_coefficient,
+                                                     v.rear_tire_load))
+        self._held_forces = np.minimum(np.arange(self.np_), nc - 1)  # z index of F at each step
         self._solver = make_qp_solver(params.qp_solver, params, lay.p_pattern(), lay.a_pattern())
         self.delay_steps = int(round(params.input_delay / params.sample_time))
         # Forces sent but still in the actuator (delay compensation), oldest first.
@@ -304,12 +430,13 @@ class PathTrackingMPC:
         previous force in the first row; (26) envelope rows over Ne steps with slacks.
         """
         p, lay = self.p, self.layout
-        nc, npred, ne = self.nc, self.np_, self.ne
-        psi = np.einsum("ij,rjc->ric", C, pred.gamma).reshape(2 * npred, nc)
+        npred, ne = self.np_, self.ne
+        R = pred.responses @ np.vstack([C, H]).T          # (2 Np + 1, 4): C rows, then H rows
+        psi_t = np.take(R, lay.output_take)                # d y / d z_forces, transposed (Nc, 2 Np)
         y0 = (pred.x_free[1:] @ C.T + y_offset).reshape(2 * npred)
-        psi_q = psi.T * self._qdiag
+        psi_q = psi_t * self._qdiag
         P = self._p_const.copy()
-        P[lay.forces, lay.forces] += 2.0 * (psi_q @ psi)
+        P[lay.forces, lay.forces] += 2.0 * (psi_q @ psi_t.T)
         q = np.empty(lay.nz)
         q[lay.forces] = 2.0 * (psi_q @ y0)
         q[0] -= 2.0 * p.weight_force_rate * f_prev
@@ -319,10 +446,7 @@ class PathTrackingMPC:
         up = self._up_template.copy()
         lo[0] += f_prev
         up[0] += f_prev
-        hg = np.einsum("hj,rjc->rhc", H, pred.gamma[:ne])  # (ne, 2, nc)
-        env = lay.envelope_rows(A)
-        env[:, :, 0, lay.forces] = hg
-        env[:, :, 1, lay.forces] = -hg
+        A[lay.envelope, lay.forces] = np.take(R, lay.envelope_take) * lay.envelope_sign
         if p.envelope_enabled:
             hx = pred.x_free[1:ne + 1] @ H.T                  # (ne, 2)
             env_up = lay.envelope_rows(up)
@@ -380,8 +504,10 @@ class PathTrackingMPC:
             if ux_prev is not None:
                 ux_prev = np.concatenate([ux_prev[self.delay_steps:], np.full(self.delay_steps, ux_prev[-1])])
 
-        pred = condense(Ad, bd, bkd, dd, x0, kappa, nc, npred)
-        C = output_matrix(tracking_error)
+        pred = condense(Ad, bd, bkd, dd, x0, kappa, nc, npred, self.layout)
+        C = self._outputs.get(tracking_error)
+        if C is None:
+            C = output_matrix(tracking_error)  # raises, naming the known ones
         y_offset = np.zeros((npred, 2))
         if tracking_error == "beta_ss":
             # d3 of (17): beta_ss of (13) "a priori" from kappa and Ux at step k, constant over the
@@ -400,10 +526,10 @@ class PathTrackingMPC:
             else:  # validated by the schema
                 raise ValueError(f"unknown beta_ss_source {src!r}; expected one of {BETA_SS_SOURCES}")
         f_prev = self._prev_force / unit
-        H, G = stability_envelope(v, ux)
+        H, G = stability_envelope(v, ux, self._alpha_sat)
         qp = self.build_qp(pred, C, y_offset, H, G, f_prev)
         warm = None
-        if self._prev_plan is not None:  # shifted previous plan as the warm start
+        if self._prev_plan is not None and self._solver.uses_warm_start:  # the shifted previous plan
             warm = np.concatenate([self._prev_plan[1:nc], self._prev_plan[nc - 1:nc], self._prev_plan[nc:]])
         res: QPResult = self._solver.solve(qp, warm)
         if self.qp_log is not None:
@@ -420,10 +546,8 @@ class PathTrackingMPC:
             self._force_history = self._force_history[1:] + [force]
         # (6) at the state the force will meet: the measured one, or the delay-predicted one.
         steering = front_steering_angle(v, ux, float(x0[0]), float(x0[1]), force)
-        x_pred = np.empty((npred + 1, 4))
-        x_pred[0] = x0
-        x_pred[1:] = pred.x_free[1:] + pred.gamma @ z[:nc]
-        forces = np.concatenate([z[:nc], np.full(npred - nc, z[nc - 1])]) * unit
+        x_pred = pred.states(z[:nc])
+        forces = np.take(z, self._held_forces) * unit                     # (29)
         return MpcSolution(front_force=force, steering_angle=steering, tracking_error=tracking_error,
                            status=status, solved=bool(res.solved), solve_time=time.perf_counter() - t0,
                            iterations=res.iterations, predicted_states=x_pred,

@@ -82,6 +82,7 @@ class QPSolver(Protocol):
     """What the MPC needs of a backend."""
 
     name: str
+    uses_warm_start: bool  # whether solve() reads warm_start (else the MPC does not build it)
 
     def solve(self, qp: QuadraticProgram, warm_start: np.ndarray | None = None) -> QPResult:
         """Solve ``qp``; ``warm_start`` is a primal guess (backends may ignore it)."""
@@ -94,6 +95,7 @@ class DaqpSolver:
     """DAQP through its reusable ``daqp.Model`` workspace, cold-started at every solve."""
 
     name = "daqp"
+    uses_warm_start = False
 
     def __init__(self, max_iter: int, primal_tol: float, dual_tol: float):
         import daqp
@@ -145,6 +147,7 @@ class OsqpSolver:
     """
 
     name = "osqp"
+    uses_warm_start = True
 
     def __init__(self, p_pattern: np.ndarray, a_pattern: np.ndarray, eps_abs: float, eps_rel: float,
                  max_iter: int):

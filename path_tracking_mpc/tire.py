@@ -68,3 +68,19 @@ def slip_angle(force, c_alpha, mu, fz):
     z = 1.0 - np.cbrt(1.0 - ratio)
     alpha = -np.sign(force) * np.arctan(3.0 * peak * z / c_alpha)
     return alpha if alpha.ndim else float(alpha)
+
+
+def slip_angle_scalar(force: float, c_alpha: float, mu: float, fz: float) -> float:
+    """Scalar :func:`slip_angle` (the MPC's per-step (6), (8) and (13); no numpy overhead)."""
+    peak = mu * fz
+    ratio = min(max(abs(force) / peak, 0.0), 1.0)
+    z = 1.0 - math.cbrt(1.0 - ratio)
+    alpha = math.atan(3.0 * peak * z / c_alpha)
+    return -alpha if force > 0.0 else (alpha if force < 0.0 else 0.0)
+
+
+def cornering_stiffness_scalar(alpha: float, c_alpha: float, mu: float, fz: float) -> float:
+    """Scalar :func:`cornering_stiffness_at`."""
+    t = math.tan(abs(alpha))
+    z = c_alpha * t / (3.0 * mu * fz)
+    return c_alpha * (1.0 + t * t) * (1.0 - z) ** 2 if z < 1.0 else 0.0

@@ -230,3 +230,30 @@ def test_unsolved_qp_falls_back_to_the_shifted_plan_and_is_counted(params, vehic
     # No previous plan: the last force (0) held.
     assert sol.front_force == 0.0
     assert mpc.fallbacks == 1 and mpc.status_counts == {sol.status: 1}
+
+
+def test_discretization_matches_scipy_expm_to_1e12(vehicle):
+    """(18) by expm_small against scipy's expm over the speeds, curvatures and slips of a lap."""
+    from scipy.linalg import expm
+
+    from path_tracking_mpc.mpc import expm_small
+
+    worst = 0.0
+    for ux in (3.0, 8.0, 15.0, 25.0, 40.0):
+        for kappa in (-0.05, 0.0, 0.02, 0.1):
+            for beta, r in ((0.0, 0.0), (0.05, 0.4), (-0.1, 0.9), (0.2, -1.0)):
+                lin = rear_tire_linearization(vehicle, ux, kappa, beta, r)
+                A, B, Bk, d = continuous_model(vehicle, ux, lin)
+                inputs = np.column_stack([B * 1000.0, Bk, d])
+                M = np.zeros((7, 7))
+                M[:4, :4], M[:4, 4:] = A, inputs
+                for ts in (0.02, 0.1):
+                    ref = expm(M * ts)
+                    err = np.max(np.abs(expm_small(M * ts) - ref)) / max(1.0, np.max(np.abs(ref)))
+                    worst = max(worst, err)
+                    Ad, Bd = discretize_zoh(A, inputs, ts)
+                    np.testing.assert_allclose(np.hstack([Ad, Bd]), ref[:4], rtol=0,
+                                               atol=1e-12 * np.abs(ref).max())
+    assert worst < 1e-12
+    X = np.random.default_rng(0).normal(size=(6, 6)) * 3.0  # a large norm: several squarings
+    np.testing.assert_allclose(expm_small(X), expm(X), rtol=1e-11, atol=1e-12)
