@@ -28,6 +28,8 @@ setup(
     ],
     # ROS wheels stay out of install_requires: a system ROS 2 Jazzy provides rclpy and messages.
     install_requires=["setuptools", "numpy", "scipy", "osqp", "daqp", "pyyaml", "matplotlib", "mcap"],
+    # Benchmark-only packages (`pip install .[bench]`): ptmpc bench runs without them.
+    extras_require={"bench": ["cvxpy"]},
     zip_safe=True,
     maintainer="path_tracking_mpc developers",
     maintainer_email="dev@path-tracking-mpc.invalid",

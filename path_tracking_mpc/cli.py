@@ -123,9 +123,11 @@ def main(argv: list[str] | None = None) -> int:
     # replay parses its own arguments (see path_tracking_mpc.nodes.replay)
     sub.add_parser("replay", help="republish a bag on DDS with its QoS and /clock, as ros2 bag play")
 
-    bench = sub.add_parser("bench", help="speed and memory figures of the core")
-    bench.add_argument("--json", default=None, help="also write the figures as JSON")
-    bench.set_defaults(func=lambda a: __import__("path_tracking_mpc.bench", fromlist=["main"]).main(a.json))
+    bench = sub.add_parser("bench", help="speed figures of the core over one aggressive lap (table + JSON)")
+    bench.add_argument("--out", default=None, help="write DIR/bench.json (and the Table 3 run under DIR)")
+    bench.add_argument("--json", default=None, help="also write the figures as JSON to this file")
+    bench.add_argument("--no-table3", action="store_true", help="skip table3_wall_s (the 8 Table 3 laps)")
+    bench.set_defaults(func=cmd_bench)
 
     args = parser.parse_args(argv)
     try:
@@ -147,6 +149,12 @@ def cmd_demo(args) -> int:
     from .demo import run_demo
 
     return run_demo(out, parallel=args.workers)
+
+
+def cmd_bench(args) -> int:
+    from .bench import main as bench_main
+
+    return bench_main(args.json, args.out, table3=not args.no_table3)
 
 
 def cmd_analyze(args) -> int:

@@ -58,8 +58,11 @@ def make_plant_for(params: Mapping[str, Any], plant_model: str | None = None):
 
 def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_model: str | None = None,
                     scenario: Scenario | None = None,
-                    progress: Callable[[float, float], None] | None = None) -> RunResult:
-    """Run one scenario to its end rule; ``progress(station_or_time, total)`` is optional."""
+                    progress: Callable[[float, float], None] | None = None,
+                    qp_log: list | None = None) -> RunResult:
+    """Run one scenario to its end rule; ``progress(station_or_time, total)`` is optional.
+
+    ``qp_log``, a list, receives every step's (QuadraticProgram, QPResult) (``ptmpc bench``)."""
     t_wall = time.perf_counter()
     scenario = scenario or Scenario.from_params(params)
     mpc_params = MpcParams.from_params(params)
@@ -68,6 +71,7 @@ def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_mo
     plant.reset(**scenario.initial_state())
     classifier = ConditionClassifier(ClassifierParams.from_params(params), ts, scenario.track)
     controller = PathTrackingController.from_params(params, scenario.track, scenario.profile, mode)
+    controller.mpc.qp_log = qp_log
     measurements: list[Measurement] = []
     conditions: list[Condition] = []
     commands: list[ControlCommand] = []

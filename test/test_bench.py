@@ -1,0 +1,46 @@
+"""ptmpc bench's reference figures on a few captured QPs (the full bench is not run in tests)."""
+
+import sys
+
+import numpy as np
+import pytest
+
+from path_tracking_mpc.bench import TARGETS, check_targets, qp_reference_figures
+
+
+@pytest.fixture(scope="module")
+def qp_log():
+    from path_tracking_mpc import load_scenario_params
+    from path_tracking_mpc.runner import run_closed_loop
+
+    log: list = []
+    params = load_scenario_params("aggressive", {"scenario.window": [2600.0, 2700.0]})
+    run_closed_loop(params, mode="switched", qp_log=log)
+    assert len(log) > 50
+    return log[:40]
+
+
+def test_reference_figures_agree_with_the_dense_floor(qp_log):
+    out = qp_reference_figures(qp_log, cvxpy_every=20)
+    assert out["qp_compared"] == len(qp_log) and out["reference_unsolved"] == 0
+    assert out["qp_max_abs_diff"] <= 1e-6  # our daqp backend vs one-shot daqp: the same optimum
+    assert out["dense_qp_ms"]["median"] > 0
+    if out["cvxpy_step_ms"]["median"] is not None:
+        assert out["clarabel_tight_max_abs_diff"] <= 1e-4
+
+
+def test_bench_works_without_cvxpy(qp_log, monkeypatch):
+    monkeypatch.setitem(sys.modules, "cvxpy", None)  # import cvxpy raises ImportError
+    out = qp_reference_figures(qp_log[:5])
+    assert out["cvxpy_step_ms"] == {"median": None}
+    assert "not installed" in out["cvxpy_note"]
+
+
+def test_targets_are_checked_by_direction():
+    b = {"mpc_step_ms": {"median": 0.2, "p99": 0.7, "max": 1.0}, "qp_max_abs_diff": 1e-6,
+         "cvxpy_over_ours": 10.0, "ours_over_dense": None, "inprocess_lap_rtf": 40.0, "table3_wall_s": 20.0}
+    t = check_targets(b)
+    assert set(t) == set(TARGETS)
+    assert t["mpc_step_ms.median"] and not t["mpc_step_ms.p99"] and t["mpc_step_ms.max"]
+    assert not t["cvxpy_over_ours"] and t["ours_over_dense"] is None and t["inprocess_lap_rtf"]
+    assert np.isfinite(b["qp_max_abs_diff"])
