@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test lint bench experiments clean
+.PHONY: venv demo test lint bench mutate experiments clean
 
 venv: $(STAMP)
 
@@ -27,5 +27,11 @@ lint: venv
 bench: venv
 	$(VENV)/bin/ptmpc bench
 
+# Mutation testing of mpc.py, tire.py and classifier.py (setup.cfg [mutmut]); survivors are listed.
+mutate: venv
+	$(PY) -m pip install --quiet mutmut
+	$(VENV)/bin/mutmut run --max-children 2 || true
+	$(VENV)/bin/mutmut results
+
 clean:
-	rm -rf $(VENV) build install log runs
+	rm -rf $(VENV) build install log runs mutants

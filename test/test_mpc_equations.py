@@ -97,7 +97,7 @@ def test_envelope_values(vehicle):
     assert G[1] == pytest.approx(9.81 * 0.95 / 20.0)  # (20)
     # (22) with the rear tire's own load and stiffness: atan(3 * 0.95 * 2413.26 / 32887)
     assert G[0] == pytest.approx(math.atan(3 * 0.95 * 2413.26 / 32887.0), rel=1e-6)
-    np.testing.assert_allclose(H @ np.array([0.05, 0.4, 0, 0]), [0.05 - 1.56 * 0.4 / 20, 0.4])
+    np.testing.assert_allclose(H @ np.array([0.05, 0.4, 0.3, -2.0]), [0.05 - 1.56 * 0.4 / 20, 0.4])
 
 
 def test_output_matrices():
@@ -193,7 +193,7 @@ def test_input_delay_compensation_starts_from_predicted_state(params, vehicle):
 def test_beta_ss_offset_of_y3(params, vehicle):
     """d3 of (17) under each reading of (13): step k held, previewed curvature, previewed
     curvature and profile speed, F_yr^ss from the measured a_y."""
-    kappa = np.linspace(0.0, 0.02, 51)
+    kappa = np.linspace(0.005, 0.02, 51)  # kappa_0 != 0: the step reading is not trivially 0
     speeds = np.linspace(20.0, 15.0, 51)
     a_y = 3.0
     def per_tire(f):
@@ -251,9 +251,32 @@ def test_discretization_matches_scipy_expm_to_1e12(vehicle):
                     ref = expm(M * ts)
                     err = np.max(np.abs(expm_small(M * ts) - ref)) / max(1.0, np.max(np.abs(ref)))
                     worst = max(worst, err)
+                    assert err < 2e-13, (ux, kappa, beta, r, ts, err)
                     Ad, Bd = discretize_zoh(A, inputs, ts)
                     np.testing.assert_allclose(np.hstack([Ad, Bd]), ref[:4], rtol=0,
                                                atol=1e-12 * np.abs(ref).max())
     assert worst < 1e-12
     X = np.random.default_rng(0).normal(size=(6, 6)) * 3.0  # a large norm: several squarings
     np.testing.assert_allclose(expm_small(X), expm(X), rtol=1e-11, atol=1e-12)
+
+
+def test_fallback_applies_the_shifted_previous_plan_within_the_slew_limit(params, vehicle):
+    mp = replace(MpcParams.from_params(params), input_delay=0.0, qp_solver="daqp")
+    mpc = PathTrackingMPC(vehicle, mp)
+    first = mpc.solve(0.0, 0.0, 0.0, 2.0, 20.0, np.zeros(51), "beta")
+    assert first.solved
+    plan = first.predicted_forces[:mpc.nc] / mp.force_unit
+    mpc._solver.settings["iter_limit"] = 1  # the next QP is not solved
+    mpc._solver.reset()
+    second = mpc.solve(0.0, 0.0, 0.0, 2.0, 20.0, np.zeros(51), "beta")
+    assert not second.solved and mpc.fallbacks == 1
+    want = np.concatenate([plan[1:], plan[-1:]])
+    dfmax = mpc.force_rate_max / mp.force_unit
+    want[0] = np.clip(want[0], plan[0] - dfmax, plan[0] + dfmax)
+    np.testing.assert_allclose(second.predicted_forces[:mpc.nc] / mp.force_unit, want, rtol=0, atol=1e-12)
+    assert np.all(second.slack == 0.0)
+    # A plan beyond (30) (the limit lowered after planning) is clipped to it.
+    mpc.force_max = 0.5 * abs(plan).max() * mp.force_unit
+    mpc.force_rate_max = 1e9
+    third = mpc.solve(0.0, 0.0, 0.0, 2.0, 20.0, np.zeros(51), "beta")
+    assert np.max(np.abs(third.predicted_forces)) == pytest.approx(mpc.force_max, rel=1e-12)
