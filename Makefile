@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test test-fast lint bench experiments clean
+.PHONY: venv demo test test-fast lint bench mutate experiments clean
 
 venv: $(STAMP)
 
@@ -31,5 +31,11 @@ lint: venv
 bench: venv
 	$(VENV)/bin/ptmpc bench
 
+# Mutation testing of mpc.py, tire.py and classifier.py (setup.cfg [mutmut]); survivors are listed.
+mutate: venv
+	$(PY) -m pip install --quiet mutmut
+	$(VENV)/bin/mutmut run --max-children 2 || true
+	$(VENV)/bin/mutmut results
+
 clean:
-	rm -rf $(VENV) build install log runs
+	rm -rf $(VENV) build install log runs mutants

@@ -27,10 +27,11 @@ setup(
         *tree("config", "share/" + package_name),
     ],
     # ROS wheels stay out of install_requires: a system ROS 2 Jazzy provides rclpy and messages.
-    install_requires=["setuptools", "numpy", "scipy", "osqp", "pyyaml", "matplotlib", "mcap"],
+    install_requires=["setuptools", "numpy", "scipy", "osqp", "daqp", "pyyaml", "matplotlib", "mcap"],
     # "fast": numba compiles the plants' RK4 loops (plant.compiled); without it they run in pure
-    # Python (same results, ~15x slower) after a warning.
-    extras_require={"fast": ["numba"]},
+    # Python (same results, ~15x slower) after a warning. "bench": benchmark-only packages
+    # (`pip install .[bench]`); ptmpc bench runs without them.
+    extras_require={"fast": ["numba"], "bench": ["cvxpy"]},
     zip_safe=True,
     maintainer="path_tracking_mpc developers",
     maintainer_email="dev@path-tracking-mpc.invalid",

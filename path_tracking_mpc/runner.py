@@ -57,11 +57,13 @@ def make_plant_for(params: Mapping[str, Any], plant_model: str | None = None):
 
 def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_model: str | None = None,
                     scenario: Scenario | None = None,
-                    progress: Callable[[float, float], None] | None = None) -> RunResult:
+                    progress: Callable[[float, float], None] | None = None,
+                    qp_log: list | None = None) -> RunResult:
     """Run one scenario to its end rule; ``progress(station_or_time, total)`` is optional.
 
     ``mode`` (original | beta | beta_ss | switched), if given, overrides ``mpc.mode``: the
-    controller reads its mode from the parameters only."""
+    controller reads its mode from the parameters only. ``qp_log``, a list, receives every
+    step's (QuadraticProgram, QPResult) (``ptmpc bench``)."""
     t_wall = time.perf_counter()
     params = as_params(params)
     if mode is not None:  # the run's controller: the one way in is mpc.mode
@@ -73,6 +75,7 @@ def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_mo
     plant.reset(**scenario.initial_state())
     classifier = ConditionClassifier(params.classifier, ts, scenario.track)
     controller = PathTrackingController.from_params(params, scenario.track, scenario.profile)
+    controller.mpc.qp_log = qp_log
     measurements: list[Measurement] = []
     conditions: list[Condition] = []
     commands: list[ControlCommand] = []

@@ -97,7 +97,7 @@ def test_envelope_values(vehicle):
     assert G[1] == pytest.approx(9.81 * 0.95 / 20.0)  # (20)
     # (22) with the rear tire's own load and stiffness: atan(3 * 0.95 * 2413.26 / 32887)
     assert G[0] == pytest.approx(math.atan(3 * 0.95 * 2413.26 / 32887.0), rel=1e-6)
-    np.testing.assert_allclose(H @ np.array([0.05, 0.4, 0, 0]), [0.05 - 1.56 * 0.4 / 20, 0.4])
+    np.testing.assert_allclose(H @ np.array([0.05, 0.4, 0.3, -2.0]), [0.05 - 1.56 * 0.4 / 20, 0.4])
 
 
 def test_output_matrices():
@@ -157,7 +157,10 @@ def test_prediction_is_consistent_with_discrete_model(mpc, vehicle):
         np.testing.assert_allclose(sol.predicted_states[i + 1], x, rtol=1e-8, atol=1e-10)
 
 
-def test_osqp_is_set_up_once(mpc):
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_qp_solver_is_set_up_once(params, vehicle, backend):
+    mpc = PathTrackingMPC(vehicle, replace(MpcParams.from_params(params), input_delay=0.0, qp_solver=backend))
+    assert mpc._solver.name == backend
     mpc.solve(0.0, 0.0, 0.0, 0.5, 20.0, np.zeros(51), "beta")
     solver = mpc._solver
     for k in range(5):
@@ -190,7 +193,7 @@ def test_input_delay_compensation_starts_from_predicted_state(params, vehicle):
 def test_beta_ss_offset_of_y3(params, vehicle):
     """d3 of (17) under each reading of (13): step k held, previewed curvature, previewed
     curvature and profile speed, F_yr^ss from the measured a_y."""
-    kappa = np.linspace(0.0, 0.02, 51)
+    kappa = np.linspace(0.005, 0.02, 51)  # kappa_0 != 0: the step reading is not trivially 0
     speeds = np.linspace(20.0, 15.0, 51)
     a_y = 3.0
     def per_tire(f):
@@ -214,3 +217,66 @@ def test_beta_ss_offset_of_y3(params, vehicle):
     assert not np.allclose(expected["profile_preview"], expected["curvature_preview"])
     sol = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 0.0, 20.0, kappa, "beta")
     assert np.all(sol.extras["heading_offset"] == 0.0)
+
+
+@pytest.mark.parametrize("backend,limit", [("daqp", {"daqp_max_iter": 1}), ("osqp", {"osqp_max_iter": 10})])
+def test_unsolved_qp_falls_back_to_the_shifted_plan_and_is_counted(params, vehicle, backend, limit):
+    mp = replace(MpcParams.from_params(params), input_delay=0.0, qp_solver=backend)
+    ok = PathTrackingMPC(vehicle, mp).solve(0.0, 0.0, 0.0, 1.0, 20.0, np.zeros(51), "beta")
+    assert ok.solved and ok.status == "solved"
+    mpc = PathTrackingMPC(vehicle, replace(mp, **limit))
+    sol = mpc.solve(0.0, 0.0, 0.0, 1.0, 20.0, np.zeros(51), "beta")
+    assert not sol.solved and sol.status.startswith("fallback: ")
+    # No previous plan: the last force (0) held.
+    assert sol.front_force == 0.0
+    assert mpc.fallbacks == 1 and mpc.status_counts == {sol.status: 1}
+
+
+def test_discretization_matches_scipy_expm_to_1e12(vehicle):
+    """(18) by expm_small against scipy's expm over the speeds, curvatures and slips of a lap."""
+    from scipy.linalg import expm
+
+    from path_tracking_mpc.mpc import expm_small
+
+    worst = 0.0
+    for ux in (3.0, 8.0, 15.0, 25.0, 40.0):
+        for kappa in (-0.05, 0.0, 0.02, 0.1):
+            for beta, r in ((0.0, 0.0), (0.05, 0.4), (-0.1, 0.9), (0.2, -1.0)):
+                lin = rear_tire_linearization(vehicle, ux, kappa, beta, r)
+                A, B, Bk, d = continuous_model(vehicle, ux, lin)
+                inputs = np.column_stack([B * 1000.0, Bk, d])
+                M = np.zeros((7, 7))
+                M[:4, :4], M[:4, 4:] = A, inputs
+                for ts in (0.02, 0.1):
+                    ref = expm(M * ts)
+                    err = np.max(np.abs(expm_small(M * ts) - ref)) / max(1.0, np.max(np.abs(ref)))
+                    worst = max(worst, err)
+                    assert err < 2e-13, (ux, kappa, beta, r, ts, err)
+                    Ad, Bd = discretize_zoh(A, inputs, ts)
+                    np.testing.assert_allclose(np.hstack([Ad, Bd]), ref[:4], rtol=0,
+                                               atol=1e-12 * np.abs(ref).max())
+    assert worst < 1e-12
+    X = np.random.default_rng(0).normal(size=(6, 6)) * 3.0  # a large norm: several squarings
+    np.testing.assert_allclose(expm_small(X), expm(X), rtol=1e-11, atol=1e-12)
+
+
+def test_fallback_applies_the_shifted_previous_plan_within_the_slew_limit(params, vehicle):
+    mp = replace(MpcParams.from_params(params), input_delay=0.0, qp_solver="daqp")
+    mpc = PathTrackingMPC(vehicle, mp)
+    first = mpc.solve(0.0, 0.0, 0.0, 2.0, 20.0, np.zeros(51), "beta")
+    assert first.solved
+    plan = first.predicted_forces[:mpc.nc] / mp.force_unit
+    mpc._solver.settings["iter_limit"] = 1  # the next QP is not solved
+    mpc._solver.reset()
+    second = mpc.solve(0.0, 0.0, 0.0, 2.0, 20.0, np.zeros(51), "beta")
+    assert not second.solved and mpc.fallbacks == 1
+    want = np.concatenate([plan[1:], plan[-1:]])
+    dfmax = mpc.force_rate_max / mp.force_unit
+    want[0] = np.clip(want[0], plan[0] - dfmax, plan[0] + dfmax)
+    np.testing.assert_allclose(second.predicted_forces[:mpc.nc] / mp.force_unit, want, rtol=0, atol=1e-12)
+    assert np.all(second.slack == 0.0)
+    # A plan beyond (30) (the limit lowered after planning) is clipped to it.
+    mpc.force_max = 0.5 * abs(plan).max() * mp.force_unit
+    mpc.force_rate_max = 1e9
+    third = mpc.solve(0.0, 0.0, 0.0, 2.0, 20.0, np.zeros(51), "beta")
+    assert np.max(np.abs(third.predicted_forces)) == pytest.approx(mpc.force_max, rel=1e-12)
