@@ -37,6 +37,9 @@ TARGETS = {  # figure: (bound, "<=" or ">=")
     "mpc_step_ms.median": (0.25, "<="), "mpc_step_ms.p99": (0.6, "<="), "mpc_step_ms.max": (2.0, "<="),
     "qp_max_abs_diff": (1e-4, "<="), "cvxpy_over_ours": (30.0, ">="), "ours_over_dense": (3.0, "<="),
     "inprocess_lap_rtf": (30.0, ">="), "table3_wall_s": (30.0, "<="),
+    # --stack (issue 9): the DDS stack, one process per node
+    "fullstack_lap_rtf": (10.0, ">="), "startup_s": (3.0, "<="), "realtime_deadline_misses": (0, "<="),
+    "realtime_metrics_rel_diff": (0.01, "<="),
 }
 
 
@@ -274,9 +277,71 @@ def format_bench(b: dict) -> str:
     return "\n".join(lines)
 
 
-def main(json_out: str | None = None, out_dir: str | None = None, table3: bool = True) -> int:
+def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressive") -> dict:
+    """The DDS stack: one aggressive switched lap in lockstep and one in real time, through
+    ``ptmpc launch``; figures from their run.json and metrics.json."""
+    import tempfile
+
+    from .launcher import LaunchOptions, launch
+
+    base = Path(out_dir) / "stack" if out_dir else Path(tempfile.mkdtemp(prefix="ptmpc_bench_stack_"))
+    out: dict = {}
+    runs = {}
+    for name, realtime in (("lockstep", False), ("realtime", True)):
+        d = base / name
+        if d.exists():
+            import shutil
+
+            shutil.rmtree(d)
+        r = launch(LaunchOptions(scenario=scenario, controller="switched", realtime=realtime, out=d,
+                                 progress=False))
+        runs[name] = r
+    lock, rt = runs["lockstep"].run, runs["realtime"].run
+    out["fullstack_lap_rtf"] = (lock["sim_time_s"] / lock["run_wall_time_s"]
+                                if lock.get("run_wall_time_s") else None)
+    out["fullstack_wall_s_per_sim_s"] = lock.get("wall_s_per_sim_s")
+    out["startup_s"] = lock.get("startup_s")
+    timing = rt.get("timing") or {}
+    out["realtime_deadline_misses"] = timing.get("deadline_misses")
+    out["realtime_max_latency_ms"] = timing.get("max_latency_ms")
+    out["realtime_dropped"] = timing.get("dropped")
+    out["lockstep_max_latency_ms"] = (lock.get("timing") or {}).get("max_latency_ms")
+    m_l, m_r = runs["lockstep"].metrics or {}, runs["realtime"].metrics or {}
+    diffs = [abs(m_r[k] - m_l[k]) / abs(m_l[k]) for k in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps")
+             if k in m_l and k in m_r and m_l[k]]
+    out["realtime_metrics_rel_diff"] = max(diffs) if diffs else None
+    out["stack_runs"] = {k: {"exit_code": v.exit_code, "status": v.status, "dir": str(base / k)}
+                         for k, v in runs.items()}
+    return out
+
+
+def format_stack(b: dict) -> str:
+    rows = [("fullstack_lap_rtf", _fmt(b["fullstack_lap_rtf"])), ("startup_s", _fmt(b["startup_s"])),
+            ("realtime_deadline_misses", _fmt(b["realtime_deadline_misses"])),
+            ("realtime_max_latency_ms", _fmt(b["realtime_max_latency_ms"])),
+            ("realtime_dropped", _fmt(b["realtime_dropped"])),
+            ("realtime_metrics_rel_diff", _fmt(b["realtime_metrics_rel_diff"])),
+            ("lockstep_max_latency_ms", _fmt(b["lockstep_max_latency_ms"]))]
+    tg = check_targets(b)
+    w0 = max(len(r[0]) for r in rows)
+    lines = ["DDS stack (ptmpc launch, aggressive switched lap):"]
+    for k, v in rows:
+        mark = ""
+        if k in TARGETS and tg.get(k) is not None:
+            bound, op = TARGETS[k]
+            mark = f"{op} {bound:g} {'ok' if tg[k] else 'MISSED'}"
+        lines.append(f"{k:<{w0}}  {v:>10}  {mark}".rstrip())
+    return "\n".join(lines)
+
+
+def main(json_out: str | None = None, out_dir: str | None = None, table3: bool = True,
+         stack: bool = False) -> int:
     b = run_bench(out_dir=out_dir, table3=table3)
     print(format_bench(b))
+    if stack:
+        b.update(run_stack_bench(out_dir))
+        b["targets"] = check_targets(b)
+        print(format_stack(b))
     text = json.dumps(b, indent=2)
     if out_dir:
         Path(out_dir).mkdir(parents=True, exist_ok=True)

@@ -133,6 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("--out", default=None, help="write DIR/bench.json (and the Table 3 run under DIR)")
     bench.add_argument("--json", default=None, help="also write the figures as JSON to this file")
     bench.add_argument("--no-table3", action="store_true", help="skip table3_wall_s (the 8 Table 3 laps)")
+    bench.add_argument("--stack", action="store_true",
+                       help="also the DDS stack: lockstep and real-time laps (fullstack_lap_rtf, startup_s, "
+                            "realtime deadline misses and latency)")
     bench.set_defaults(func=cmd_bench)
 
     args = parser.parse_args(argv)
@@ -160,7 +163,7 @@ def cmd_demo(args) -> int:
 def cmd_bench(args) -> int:
     from .bench import main as bench_main
 
-    return bench_main(args.json, args.out, table3=not args.no_table3)
+    return bench_main(args.json, args.out, table3=not args.no_table3, stack=args.stack)
 
 
 def cmd_analyze(args) -> int:

@@ -329,6 +329,7 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     status = "not started"
     failed = None
     t0 = time.perf_counter()
+    info: dict[str, Any] = {"t0": t0}
 
     def on_sigterm(signum, frame):  # stop the children like on Ctrl-C, never orphan them
         raise KeyboardInterrupt
@@ -338,7 +339,7 @@ def launch(opts: LaunchOptions) -> LaunchResult:
         for c in children:
             c.start(env, out)
         status, failed, t_run, sim_end = _supervise(children, lease.domain_id, mode, timeout, opts, sim_total,
-                                                           scenario.params.duration > 0)
+                                                           scenario.params.duration > 0, info)
     finally:
         codes = stop_children(children)
         lease.release()
@@ -352,6 +353,11 @@ def launch(opts: LaunchOptions) -> LaunchResult:
         return LaunchResult(1, status, None, run, failed)
     run["run_wall_time_s"] = t_run
     run["sim_time_s"] = sim_end
+    # from the start of the launch to the first control step (process start, graph, /plant/start)
+    run["startup_s"] = info.get("startup_s")
+    # the plant's deadline counts (/plant/timing): command later than its period, worst latency,
+    # measurements never answered
+    run["timing"] = info.get("timing")
     run["wall_s_per_sim_s"] = t_run / sim_end if sim_end else None
     from . import analysis
 
@@ -376,14 +382,14 @@ def _dead(children: list[Child]) -> Child | None:
 
 
 def _supervise(children, domain_id: int, mode: str, timeout: float, opts: LaunchOptions, sim_total: float,
-               timed: bool):
+               timed: bool, info: dict):
     """Graph wait, start, progress, end. Returns (status, failed node, run wall time, sim end)."""
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
-    from std_msgs.msg import String
+    from std_msgs.msg import Float64MultiArray, String
     from std_srvs.srv import Trigger
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -397,6 +403,12 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
     def on_status(msg):
         state["status"] = msg.data
 
+    def on_timing(msg):
+        try:
+            info["timing"] = ros_io.timing_from_msg(msg)
+        except ValueError:
+            pass
+
     def on_diag(msg):
         values = ros_io.diagnostics_values(msg)
         state["t"] = ros_io.header_stamp_ns(msg) / 1e9
@@ -409,6 +421,7 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     sub_status = node.create_subscription(String, ros_io.TOPIC_STATUS, on_status, ros_io.latched_qos())
+    node.create_subscription(Float64MultiArray, ros_io.TOPIC_TIMING, on_timing, ros_io.latched_qos())
     sub_diag = node.create_subscription(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS, on_diag,
                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     client = node.create_client(Trigger, ros_io.SERVICE_START)
@@ -452,6 +465,7 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
         if not future.result().success:
             raise LaunchError(f"{ros_io.SERVICE_START} refused: {future.result().message}")
         t_start = time.perf_counter()
+        info["startup_s"] = t_start - info["t0"]
         unit = "s" if timed else "m"
         progress = _Progress(sim_total, unit, opts.progress)
         # --- 3. run -------------------------------------------------------------------------------

@@ -23,6 +23,9 @@ Topics (all absolute; rename with ``-r /old:=/new``)::
   /control/predicted_path  nav_msgs/Path                  DATA              map; m
   /control/diagnostics     diagnostic_msgs/DiagnosticArray DATA             status "mpc_controller"
   /plant/status            std_msgs/String                LATCHED           running | finished:<reason>
+  /plant/timing            std_msgs/Float64MultiArray     LATCHED           (1, 5): published, answered,
+                                                                           deadline_misses, max_latency_ms,
+                                                                           dropped (1 Hz and at the end)
   /plant/tire_utilization  std_msgs/Float64MultiArray     DATA              (1, 3): stamp_ns, front, rear;
                                                                            |F| / (mu Fz) of each axle's
                                                                            most used wheel (plant truth)
@@ -94,6 +97,7 @@ TOPIC_PREDICTED_PATH = "/control/predicted_path"
 TOPIC_DIAGNOSTICS = "/control/diagnostics"
 TOPIC_STATUS = "/plant/status"
 TOPIC_TIRE_UTILIZATION = "/plant/tire_utilization"
+TOPIC_TIMING = "/plant/timing"
 SERVICE_START = "/plant/start"
 
 MAP_FRAME = "map"
@@ -115,6 +119,7 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
     TOPIC_STATUS: "std_msgs/msg/String",
     TOPIC_TIRE_UTILIZATION: "std_msgs/msg/Float64MultiArray",
+    TOPIC_TIMING: "std_msgs/msg/Float64MultiArray",
 }
 
 CONDITION_NAMES = ("alpha", "switch_flag", "updated", "rms_yaw_acceleration", "rms_lateral_jerk",
@@ -124,6 +129,7 @@ COMMAND_NAMES = ("steering_angle", "acceleration", "front_lateral_force")
 TRACK_LABEL = "s,x,y,heading,curvature"
 PROFILE_LABEL = "s,speed,acceleration"
 UTILIZATION_LABEL = "stamp_ns,front,rear"
+TIMING_LABEL = "published,answered,deadline_misses,max_latency_ms,dropped"
 DIAGNOSTIC_NAME = "mpc_controller"
 DIAGNOSTIC_KEYS = ("solve_time_ms", "qp_status", "iterations", "tracking_error", "alpha",
                    "front_lateral_force", "station", "lateral_error")
@@ -306,6 +312,17 @@ def utilization_to_msg(stamp_ns: int, front: float, rear: float):
 def utilization_from_msg(msg) -> tuple[int, float, float]:
     cols = matrix_from_msg(msg, UTILIZATION_LABEL, min_rows=1)
     return int(cols["stamp_ns"][0]), float(cols["front"][0]), float(cols["rear"][0])
+
+
+def timing_to_msg(summary: Mapping[str, float]):
+    """One row of the loop's deadline counts (:mod:`~path_tracking_mpc.loop_timing`)."""
+    keys = TIMING_LABEL.split(",")
+    return matrix_msg({k: [float(summary[k])] for k in keys}, keys, min_rows=1)
+
+
+def timing_from_msg(msg) -> dict[str, float]:
+    cols = matrix_from_msg(msg, TIMING_LABEL, min_rows=1)
+    return {k: (float(v[0]) if k == "max_latency_ms" else int(v[0])) for k, v in cols.items()}
 
 
 def profile_to_msg(profile):

@@ -31,11 +31,13 @@ After the end rule fires the node stops stepping and keeps spinning until it is 
 from __future__ import annotations
 
 import sys
+import time
 
 from rclpy.node import Node
 
 from path_tracking_mpc import ros_io
 from path_tracking_mpc.config import ConfigError
+from path_tracking_mpc.loop_timing import CommandTiming
 from path_tracking_mpc.measurement import as_transmitted
 from path_tracking_mpc.ros_params import (
     NODE_PREFIXES,
@@ -97,6 +99,9 @@ class PlantNode(Node):
         self.pub_steer = self.create_publisher(JointState, ros_io.TOPIC_STEERING, qos)
         self.pub_status = self.create_publisher(String, ros_io.TOPIC_STATUS, latched)
         self.pub_utilization = self.create_publisher(Float64MultiArray, ros_io.TOPIC_TIRE_UTILIZATION, qos)
+        self.pub_timing = self.create_publisher(Float64MultiArray, ros_io.TOPIC_TIMING, latched)
+        self.timing = CommandTiming(self.ts)
+        self._last_timing_pub = time.monotonic()
         self._String = String
         self.create_subscription(JointState, ros_io.TOPIC_COMMAND, self._on_command, qos)
         self.create_service(Trigger, ros_io.SERVICE_START, self._on_start)
@@ -132,6 +137,9 @@ class PlantNode(Node):
         return all(p.get_subscription_count() >= n for p in (self.pub_odom, self.pub_imu, self.pub_steer))
 
     def _on_poll(self) -> None:
+        if self.state == RUNNING and time.monotonic() - self._last_timing_pub >= 1.0:
+            self._last_timing_pub = time.monotonic()
+            self.pub_timing.publish(ros_io.timing_to_msg(self.timing.summary()))
         if self.state == WAITING and self.autostart and self.pub_odom.get_subscription_count() >= \
                 self.min_subscribers:
             self.state = STARTING
@@ -155,6 +163,7 @@ class PlantNode(Node):
     # --- loop ----------------------------------------------------------------------------------
 
     def _publish(self, clock, odom, imu, steer) -> None:
+        self.timing.on_published(self._pending_stamp, time.monotonic())
         self.pub_clock.publish(clock)
         self.pub_odom.publish(odom)
         self.pub_imu.publish(imu)
@@ -180,11 +189,14 @@ class PlantNode(Node):
         self.state = FINISHED
         if self._rt_timer is not None:
             self._rt_timer.cancel()
+        self.timing.finish(self._pending_stamp)
+        self.pub_timing.publish(ros_io.timing_to_msg(self.timing.summary()))
         self.pub_status.publish(self._String(data=f"{ros_io.STATUS_FINISHED}:{reason}"))
         self.get_logger().info(f"finished: {reason} at t={t:.3f} s, s={s:.2f} m after {self.steps} steps "
                                f"({self.published} measurement publications, {self.resends} resends)")
 
     def _step(self, steering: float, acceleration: float) -> None:
+        self.timing.on_step_past(self._pending_stamp)
         self.plant.step(steering, acceleration, self.ts)
         self.steps += 1
         self._measure_and_publish()
@@ -199,6 +211,7 @@ class PlantNode(Node):
             self.get_logger().error(f"non-finite command at t={stamp / 1e9:.3f} s "
                                     f"({steering}, {accel}); holding the last one", throttle_duration_sec=2.0)
             steering, accel = self._held_cmd
+        self.timing.on_command(stamp, time.monotonic())
         self._latest_cmd = (steering, accel)
         if self.state != RUNNING or not self.lockstep or stamp != self._pending_stamp:
             return

@@ -88,6 +88,12 @@ def test_launch_matches_in_process_run(case, tmp_path):
     run = json.loads((out / "run.json").read_text())
     assert run["status"] == "finished:completed"
     assert all(code == 0 for code in run["exit_codes"].values()), run["exit_codes"]
+    # the plant's deadline counts travel on /plant/timing into run.json: in lockstep every
+    # measurement but the last is answered, none dropped
+    timing = run["timing"]
+    assert timing["answered"] >= timing["published"] - 1 and timing["dropped"] == 0, timing
+    assert timing["published"] >= round(run["sim_time_s"] / 0.02), timing
+    assert 0.0 < timing["max_latency_ms"] < 60e3 and 0.0 < run["startup_s"] < run["wall_time_s"]
 
     params = resolve_params(scenario, mode, **resolve)
     ref = run_closed_loop(params)
