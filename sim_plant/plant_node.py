@@ -196,7 +196,13 @@ class PlantNode(Node):
                                f"({self.published} measurement publications, {self.resends} resends)")
 
     def _step(self, steering: float, acceleration: float) -> None:
+        misses = self.timing.deadline_misses
         self.timing.on_step_past(self._pending_stamp)
+        if self.timing.deadline_misses > misses:
+            self.get_logger().warning(
+                f"no command for t={self._pending_stamp / 1e9:.3f} s within its period "
+                f"({self.timing.deadline_misses} deadlines missed); applying the last one",
+                throttle_duration_sec=1.0)
         self.plant.step(steering, acceleration, self.ts)
         self.steps += 1
         self._measure_and_publish()
