@@ -27,6 +27,7 @@
       roll_stiffness_front_share: 0.55   # -, front anti-roll bias of a mildly understeering car
       max_drive_power: 120000.0          # W, caps traction force at speed
       drive_front_share: 1.0             # -, front-wheel drive: 60 % of the weight on the front axle is a front-engined FWD compact
+      brake_front_share: 0.75            # -, above the dynamic front load share at 0.8 g (74 %): proportioning keeps the rear from saturating first
       drag_area: 0.70                    # m^2, Cd*A = 0.30 * 2.3 m^2
       air_density: 1.2                   # kg/m^3
       rolling_resistance: 0.012          # -, passenger tire on asphalt
@@ -44,7 +45,6 @@
       steering_dead_time: 0.0            # s, extra transport delay (0 = none)
       drive_time_constant: 0.15          # s, powertrain/brake force build-up
       max_brake_deceleration: 10.0       # m/s^2, brake system capability (tires limit first)
-      brake_front_share: 0.75            # -, above the dynamic front load share at 0.8 g (74 %): proportioning keeps the rear from saturating first
       wheel_radius: 0.31                 # m, 205/55 R16
       noise_enabled: false               # seeded Gaussian sensor noise
       noise_seed: 1

@@ -55,11 +55,11 @@ def params_from_bag(bag_dir) -> dict:
         beside = Path(bag_dir).parent / "params.yaml"
         if not beside.is_file():
             raise ConfigError(f"{bag_dir}: no parameters in the bag metadata and no {beside}")
-        return load_params([beside])
+        return load_params([beside], migrate=True)
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / "params.yaml"
         f.write_text(text)
-        return load_params([f])
+        return load_params([f], migrate=True)  # a bag of an older version: moved names renamed
 
 
 def _by_stamp(bag_dir, topic: str) -> dict[int, Any]:

@@ -184,7 +184,8 @@ def read_param_file(path: Path | str, node_name: str | None = None) -> dict[str,
 #: parameters that moved out of ``plant.*``: the speed planner and the speed loop need them too
 MOVED = {f"plant.{k}": f"vehicle.{k}" for k in (
     "cg_height", "track_width_front", "track_width_rear", "roll_stiffness_front_share",
-    "max_drive_power", "drive_front_share", "drag_area", "air_density", "rolling_resistance")}
+    "max_drive_power", "drive_front_share", "brake_front_share", "drag_area", "air_density",
+    "rolling_resistance")}
 
 
 def validate_params(raw: Mapping[str, Any], source: str = "", require_all: bool = True,
@@ -228,13 +229,16 @@ def _check_cross(p: Mapping[str, Any]) -> None:
 
 
 def load_params(files: Iterable[Path | str], overrides: Mapping[str, Any] | None = None,
-                require_all: bool = True) -> Params:
+                require_all: bool = True, migrate: bool = False) -> Params:
     """Merge parameter files (later wins), apply overrides, validate: one :class:`Params`, whose
-    ``config_dir`` is the first file's directory."""
+    ``config_dir`` is the first file's directory. ``migrate`` renames parameters that moved
+    (:data:`MOVED`, e.g. in the stored parameters of an older bag) instead of refusing them."""
     files = [Path(f) for f in files]
     merged: dict[str, Any] = {}
     for f in files:
         raw = read_param_file(f)
+        if migrate:
+            raw = {MOVED.get(k, k): v for k, v in raw.items()}
         merged.update(validate_params(raw, str(f), require_all=False))
     if overrides:
         merged.update(validate_params(dict(overrides), "overrides", require_all=False))
@@ -328,6 +332,7 @@ class VehicleParams:
     roll_stiffness_front_share: float = param('Front share of roll stiffness', 0.0, 1.0)
     max_drive_power: float = param('Max drive power (W)', 1.0, BIG)
     drive_front_share: float = param('Front share of drive force', 0.0, 1.0)
+    brake_front_share: float = param('Front share of brake force', 0.0, 1.0)
     drag_area: float = param('Cd*A (m^2)', 0.0, 20.0)
     air_density: float = param('Air density (kg/m^3)', 0.0, 5.0)
     rolling_resistance: float = param('Rolling resistance coefficient', 0.0, 0.5)
@@ -382,7 +387,6 @@ class PlantParams:
     steering_dead_time: float = param('Steering dead time (s)', 0.0, 1.0)
     drive_time_constant: float = param('Drive/brake force lag (s)', 0.0, 5.0)
     max_brake_deceleration: float = param('Brake capability (m/s^2)', 0.1, 50.0)
-    brake_front_share: float = param('Front share of brake force', 0.0, 1.0)
     wheel_radius: float = param('Wheel radius (m)', 0.05, 3.0)
     noise_enabled: bool = param('Enable seeded Gaussian sensor noise')
     noise_seed: int = param('Seed of the sensor noise', 0, 2147483647)

@@ -36,6 +36,11 @@ longitudinal load transfer, which for a front-driven car takes load off the driv
 its speed at that a_y; :meth:`DriveLimits.max_lateral_acceleration_holding_speed` gives the
 largest a_y where it still can.
 
+Braking (:meth:`DriveLimits.max_brake_force`): the brake force is split ``brake_front_share``
+front/rear and within an axle in proportion to the wheel loads (ABS/EBD), so each AXLE binds:
+``(F_b s)^2 + F_y,axle^2 <= (u mu F_z,axle)^2`` with the longitudinal load
+transfer of the deceleration onto the front (a fixed point again); the resistance helps.
+
 The BUDGET (:meth:`DriveLimits.drive_force_budget`) is what the planner may ask and the speed loop
 may command: the drive force within the utilizations, but never less than what holds the speed
 where the car at its full capability can hold it. Near the limit (the aggressive lap's a_y = 8
@@ -155,7 +160,47 @@ class DriveLimits:
         resist = np.broadcast_to(self.resistance(vv, aa) / m, budget.shape)
         # where an axle cannot carry a_y: a large negative budget (brake), finite for interpolation
         budget = np.where(np.isfinite(budget), budget, resist - 10.0 * self.vehicle.gravity)
-        return BudgetTable(v_axis, ay_axis, budget, np.array(resist))
+        brake = np.broadcast_to(self.max_brake_force(vv, aa) / m, budget.shape)
+        return BudgetTable(v_axis, ay_axis, budget, np.array(resist), np.array(brake))
+
+    def max_brake_force(self, speed, lateral_acceleration):
+        """Largest brake force F_b >= 0 (N) the axles allow at (v, a_y) within the friction
+        utilization: each axle's share of F_b and its lateral force inside u mu Fz of the axle,
+        with the load transfer of the resulting deceleration. The rear's room shrinks as the
+        deceleration grows, so the largest feasible deceleration is found by bisection (the
+        capacity falls and the need rises with it: one crossing)."""
+        v = self.vehicle
+        m, h, L = v.mass, v.cg_height, v.wheelbase
+        ay = np.abs(np.asarray(lateral_acceleration, dtype=float))
+        mu = self.friction_utilization * v.friction_coefficient
+        resist = self.resistance(speed, lateral_acceleration)
+        shape = np.broadcast(np.asarray(speed, dtype=float), ay).shape
+        axles = [(share, fz0, sign, lever) for share, fz0, sign, lever in (
+            (v.brake_front_share, v.front_tire_load, 1.0, v.cg_to_rear_axle),
+            (1.0 - v.brake_front_share, v.rear_tire_load, -1.0, v.cg_to_front_axle)) if share > 0.0]
+
+        def capacity(decel):
+            best = np.full(shape, np.inf)
+            for share, fz0, sign, lever in axles:
+                fz_axle = np.maximum(2.0 * fz0 + sign * m * decel * h / L, 0.0)
+                room = np.sqrt(np.maximum((mu * fz_axle) ** 2 - (m * ay * lever / L) ** 2, 0.0))
+                best = np.minimum(best, room / share)
+            return best
+
+        lo = np.zeros(shape)
+        hi = np.full(shape, 3.0 * v.friction_coefficient * v.gravity)
+        for _ in range(_BISECTION_ITERATIONS):
+            mid = 0.5 * (lo + hi)
+            ok = capacity(mid) >= np.maximum(m * mid - resist, 0.0)
+            lo = np.where(ok, mid, lo)
+            hi = np.where(ok, hi, mid)
+        return np.maximum(m * lo - resist, 0.0)
+
+    def braking_budget(self, speed, lateral_acceleration):
+        """Largest deceleration (m/s^2, >= 0) the planner may ask and the speed loop command at
+        (v, a_y): (max brake force + resistance) / m."""
+        force = self.max_brake_force(speed, lateral_acceleration)
+        return (force + self.resistance(speed, lateral_acceleration)) / self.vehicle.mass
 
     def max_acceleration(self, speed, lateral_acceleration):
         """Largest a_x (m/s^2) the car can drive: (max drive force - resistance) / m; -inf where an
@@ -190,10 +235,11 @@ class BudgetTable:
     """Bilinear lookup of :meth:`DriveLimits.drive_force_budget` / m and resistance / m over a
     (v, a_y) grid; arguments beyond the grid are clipped to its edge."""
 
-    def __init__(self, v_axis, ay_axis, drive_per_mass, resistance_per_mass):
+    def __init__(self, v_axis, ay_axis, drive_per_mass, resistance_per_mass, brake_per_mass):
         self.v_axis, self.ay_axis = v_axis, ay_axis
         self._drive = drive_per_mass.tolist()
         self._resist = resistance_per_mass.tolist()
+        self._brake = brake_per_mass.tolist()
         self._dv = float(v_axis[1] - v_axis[0])
         self._da = float(ay_axis[1] - ay_axis[0])
         self._nv, self._na = len(v_axis) - 1, len(ay_axis) - 1
@@ -214,6 +260,15 @@ class BudgetTable:
     def resistance_acceleration(self, speed: float, lateral_acceleration: float) -> float:
         """Resistance / m (m/s^2): drag, rolling and cornering drag."""
         return self._lookup(self._resist, speed, lateral_acceleration)
+
+    def brake_deceleration(self, speed: float, lateral_acceleration: float) -> float:
+        """Brake force budget / m (m/s^2, >= 0): the largest braking command."""
+        return self._lookup(self._brake, speed, lateral_acceleration)
+
+    def deceleration(self, speed: float, lateral_acceleration: float) -> float:
+        """Braking budget (m/s^2, >= 0): brake budget plus resistance, over m."""
+        return (self.brake_deceleration(speed, lateral_acceleration)
+                + self.resistance_acceleration(speed, lateral_acceleration))
 
     def acceleration(self, speed: float, lateral_acceleration: float) -> float:
         """Acceleration budget (m/s^2): drive budget minus resistance, over m."""

@@ -3,9 +3,10 @@
 Beyond the paper's "PID longitudinal controller", two things a real powertrain needs
 (README, "A speed demand the car can drive"):
 
-* the command stays inside the drive budget the profile assumed
-  (:meth:`~path_tracking_mpc.drive_limits.DriveLimits.drive_force_budget` at the measured speed
-  and a_y), and the integral only integrates while the command is not held at a limit
+* the command stays inside the drive and brake budgets the profile assumed
+  (:meth:`~path_tracking_mpc.drive_limits.DriveLimits.drive_force_budget` and
+  :meth:`~path_tracking_mpc.drive_limits.DriveLimits.max_brake_force` at the measured speed and
+  a_y), and the integral only integrates while the command is not held at a limit
   (conditional integration), so the loop cannot wind up against the car's power or friction
   limit, not only against its own ``acceleration_limits``;
 * the profile's acceleration is fed forward from ``feedforward_preview_time`` ahead
@@ -50,6 +51,7 @@ class SpeedController:
             if p.resistance_feedforward:
                 ff += self.budget.resistance_acceleration(speed, lateral_acceleration)
             hi = min(hi, self.budget.drive_acceleration(speed, lateral_acceleration))
+            lo = max(lo, -self.budget.brake_deceleration(speed, lateral_acceleration))
             hi = max(hi, lo)
         trial = self._integral + err * self.ts
         trial = min(max(trial, -p.integral_limit), p.integral_limit)

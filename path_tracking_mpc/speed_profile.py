@@ -156,13 +156,48 @@ def _upper_bound(grid: np.ndarray, b_max: np.ndarray, a_acc: float, a_dec: float
                  kappa: np.ndarray | None = None, limits=None) -> np.ndarray:
     """Largest v^2 reachable under the bounds and the pure acceleration limits (no jerk, no
     friction-circle coupling): an upper bound of every feasible profile. With ``limits`` the
-    forward pass also obeys the car's acceleration budget at its own (v, a_y)."""
-    bwd = -2.0 * a_dec * grid + np.minimum.accumulate((b_max + 2.0 * a_dec * grid)[::-1])[::-1]
-    cap = np.maximum(np.minimum(b_max, bwd), 0.0)
+    forward pass also obeys the car's acceleration budget at its own (v, a_y) and the backward
+    pass its braking budget at its own a_y."""
     if limits is None:
+        bwd = -2.0 * a_dec * grid + np.minimum.accumulate((b_max + 2.0 * a_dec * grid)[::-1])[::-1]
+        cap = np.maximum(np.minimum(b_max, bwd), 0.0)
         fwd = 2.0 * a_acc * grid + np.minimum.accumulate(b_max - 2.0 * a_acc * grid)
         return np.maximum(np.minimum(cap, fwd), 0.0)
+    cap = _backward_pass(grid, b_max, a_dec, kappa, limits)
     return _forward_pass(grid, cap, a_acc, kappa, limits)
+
+
+class _BrakingBudget:
+    """The planner's braking budget as a function of a_y alone (m/s^2): the car's deceleration
+    budget without the aerodynamic drag's help (so it does not grow with v), made non-increasing
+    in a_y and read at the next grid point up. Read at an upper bound of a_y it is therefore
+    never above the budget at the profile's own (v, a_y)."""
+
+    def __init__(self, limits, max_lateral_acceleration: float, points: int = 400):
+        self.step = max(float(max_lateral_acceleration), 1e-3) / (points - 1)
+        ay = np.arange(points) * self.step
+        self.values = np.minimum.accumulate(limits.braking_budget(0.0, ay))
+
+    def __call__(self, lateral_acceleration):
+        idx = np.ceil(np.abs(np.asarray(lateral_acceleration, dtype=float)) / self.step - 1e-12)
+        return self.values[np.clip(idx.astype(int), 0, len(self.values) - 1)]
+
+
+def _backward_pass(grid, b_max, a_dec, kappa, limits) -> np.ndarray:
+    """b_{i-1} = min(b_max_{i-1}, b_i + 2 ds min(a_dec, braking(kappa_i b_i))), sequential."""
+    braking = _BrakingBudget(limits, float(np.max(kappa * b_max[np.isfinite(b_max)])) * 1.0001 + 1e-6)
+    vals, step, last = braking.values.tolist(), braking.step, len(braking.values) - 1
+    ds = np.diff(grid).tolist()
+    k = kappa.tolist()
+    c = b_max.tolist()
+    out = [0.0] * len(c)
+    b = out[-1] = c[-1]
+    ceil = math.ceil
+    for i in range(len(ds) - 1, -1, -1):
+        idx = min(max(ceil(k[i + 1] * b / step - 1e-12), 0), last)
+        b = min(c[i], b + 2.0 * ds[i] * min(a_dec, vals[idx]))
+        out[i] = b
+    return np.maximum(np.array(out), 0.0)
 
 
 def _forward_pass(grid, cap, a_acc, kappa, limits) -> np.ndarray:
@@ -234,7 +269,13 @@ def compute_speed_profile(track: Track, combined_acceleration_limit: float,
     rows.append(sp.coo_matrix((np.concatenate((-np.ones(n - 1), np.ones(n - 1))),
                                (np.concatenate((iv, iv)), np.concatenate((iv, iv + 1)))),
                               shape=(n - 1, n)))
-    lows.append(-2.0 * a_dec * ds)
+    if drive_limits is None:
+        lows.append(-2.0 * a_dec * ds)
+    else:
+        # the car's braking budget at the upper bound of a_y at either end of the interval
+        braking = _BrakingBudget(drive_limits, float(np.max(kappa * b_ub)) * 1.0001 + 1e-6)
+        bb = braking(kappa * b_ub)
+        lows.append(-2.0 * np.minimum(a_dec, np.minimum(bb[:-1], bb[1:])) * ds)
     if drive_limits is None:
         highs.append(2.0 * a_acc * ds)
     else:

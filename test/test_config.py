@@ -62,3 +62,18 @@ def test_round_trip_param_file(tmp_path):
 def test_unknown_scenario():
     with pytest.raises(ConfigError, match="unknown scenario 'sunday'"):
         default_param_files("sunday")
+
+
+def test_moved_parameters_named_or_migrated(tmp_path):
+    """plant.cg_height & co. moved to vehicle.*: a file naming the old key is refused with the new
+    name; the stored parameters of an older bag are migrated (load_params(migrate=True))."""
+    from path_tracking_mpc.config import MOVED, load_scenario_params, to_param_file_text
+
+    p = dict(load_scenario_params("normal"))
+    old = {({v: k for k, v in MOVED.items()}.get(k, k)): v for k, v in p.items()}
+    f = tmp_path / "old.yaml"
+    f.write_text(to_param_file_text(old))
+    with pytest.raises(ConfigError, match="it is now 'vehicle"):
+        load_params([f])
+    q = load_params([f], migrate=True)
+    assert q.vehicle.cg_height == p["vehicle.cg_height"] and q.vehicle.brake_front_share == 0.75

@@ -76,6 +76,28 @@ def test_inner_driven_wheel_and_cornering_drag_by_hand(car):
     assert limits.max_acceleration(v, 1.05 * mu * car.gravity) == -math.inf
 
 
+def test_braking_budget_by_hand(car):
+    """No CG height: the brake force splits brake_front_share front/rear and each axle may carry
+    u mu Fz_axle, so F_b = min(u mu 2 Fz0f / s, u mu 2 Fz0r / (1 - s)) on a straight; with a_y each
+    axle keeps sqrt((u mu Fz)^2 - Fy^2). The deceleration budget adds the resistance."""
+    flat = replace(car, cg_height=0.0)
+    u = 0.9
+    limits = DriveLimits(flat, u, 1.0)
+    mu, s_f = car.friction_coefficient, car.brake_front_share
+    f_front, f_rear = u * mu * 2 * car.front_tire_load, u * mu * 2 * car.rear_tire_load
+    want = min(f_front / s_f, f_rear / (1 - s_f))
+    assert limits.max_brake_force(10.0, 0.0) == pytest.approx(want, rel=1e-9)
+    ay = 5.0
+    fyf = car.mass * ay * car.cg_to_rear_axle / car.wheelbase
+    fyr = car.mass * ay * car.cg_to_front_axle / car.wheelbase
+    want = min(math.sqrt(f_front**2 - fyf**2) / s_f, math.sqrt(f_rear**2 - fyr**2) / (1 - s_f))
+    assert limits.max_brake_force(10.0, ay) == pytest.approx(want, rel=1e-9)
+    assert limits.braking_budget(10.0, ay) == pytest.approx(
+        (want + float(limits.resistance(10.0, ay))) / car.mass, rel=1e-9)
+    # with CG height the deceleration unloads the rear: less budget than the flat car's
+    assert DriveLimits(car, u, 1.0).max_brake_force(10.0, ay) < want
+
+
 def test_budget_holds_speed_where_the_car_can_and_falls_with_speed_and_ay(car):
     limits = DriveLimits(car, 0.9, 0.9)
     full = limits.full_capability
@@ -146,12 +168,17 @@ def test_profile_never_asks_more_than_the_car_can_give(params, car, name):
     assert np.all(a_iv <= allowed + 1e-6), float(np.max(a_iv - allowed))
     hold = limits.full_capability.max_lateral_acceleration_holding_speed(v)
     assert np.all(v * v * np.abs(track.curvature(s)) <= hold + 1e-6)
+    # and it never brakes harder than the axles can at its own (v, a_y)
+    brake = limits.braking_budget(v, v * v * kappa)
+    assert np.all(a_iv >= -np.minimum(brake[:-1], brake[1:]) - 1e-6), float(np.min(a_iv + brake[:-1]))
     # the same check fails for the paper's a_c-only profile on the default car: it is not vacuous
     if name == "fwd_compact":
         q = compute_speed_profile(track, **kw)
         a_q = np.diff(q.speed**2) / (2.0 * np.diff(q.s))
         b_q = limits.acceleration_budget(q.speed, q.speed**2 * kappa)
         assert np.max(a_q - np.minimum(b_q[:-1], b_q[1:])) > 0.5
+        r_q = limits.braking_budget(q.speed, q.speed**2 * kappa)
+        assert np.min(a_q + np.minimum(r_q[:-1], r_q[1:])) < -0.5  # it also brakes beyond the rear's grip
 
 
 def test_scenario_uses_the_drive_limits_switch(params):

@@ -303,6 +303,6 @@ def test_brake_force_follows_wheel_loads_within_an_axle(params):
     assert fxr[0] / fxr[1] == pytest.approx(fz[0] / fz[1], rel=1e-9)
     assert fxr[2] / fxr[3] == pytest.approx(fz[2] / fz[3], rel=1e-9)
     front = (fxr[0] + fxr[1]) / (sum(fxr))
-    assert front == pytest.approx(p.brake_front_share, rel=1e-9)
+    assert front == pytest.approx(v.brake_front_share, rel=1e-9)
     # The car stays stable: a small steer under hard braking does not spin it.
     assert abs(plant.measure().sideslip) < 0.05

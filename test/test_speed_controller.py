@@ -74,6 +74,10 @@ def test_command_held_to_the_drive_budget_and_integral_frozen(params):
     assert c._integral == frozen
     # cornering lowers the budget
     assert c.update(40.0, 30.0, 0.0, lateral_acceleration=7.0) < top
+    # and braking is held to the brake budget
+    floor = -budget.brake_deceleration(30.0, 6.0)
+    assert floor > sp.acceleration_limits[0]
+    assert c.update(10.0, 30.0, 0.0, lateral_acceleration=6.0) == pytest.approx(floor)
 
 
 def test_no_windup_against_the_power_limit(params):

@@ -16,5 +16,4 @@
       cg_height: 0.45
       drive_front_share: 0.0
       max_drive_power: 250000.0
-    plant:
       brake_front_share: 0.68
