@@ -31,7 +31,7 @@ setup(
     # "fast": numba compiles the plants' RK4 loops (plant.compiled); without it they run in pure
     # Python (same results, ~15x slower) after a warning. "bench": benchmark-only packages
     # (`pip install .[bench]`); ptmpc bench runs without them.
-    extras_require={"fast": ["numba"], "bench": ["cvxpy"]},
+    extras_require={"fast": ["numba"], "bench": ["cvxpy"], "live": ["foxglove-sdk"]},
     zip_safe=True,
     maintainer="path_tracking_mpc developers",
     maintainer_email="dev@path-tracking-mpc.invalid",
@@ -46,6 +46,7 @@ setup(
             "condition_classifier = path_tracking_mpc.nodes.condition_classifier:main",
             "mpc_controller = path_tracking_mpc.nodes.mpc_controller:main",
             "bag_recorder = path_tracking_mpc.nodes.bag_recorder:main",
+            "foxglove_live = path_tracking_mpc.nodes.foxglove_live:main",
         ],
     },
 )

@@ -241,6 +241,8 @@ class LaunchOptions:
     overrides: dict = field(default_factory=dict)
     domain_id: int | None = None
     progress: bool = True
+    foxglove_port: int | None = None        # serve the run live over Foxglove WebSocket (foxglove_live)
+    foxglove_host: str = "127.0.0.1"
 
 
 @dataclass
@@ -320,8 +322,17 @@ def launch(opts: LaunchOptions) -> LaunchResult:
         "plant_simulator": ["autostart:=false", "min_subscribers:=3",
                             f"lockstep:={'false' if opts.realtime else 'true'}"],
     }
+    nodes = list(NODES)
+    if opts.foxglove_port is not None:
+        try:
+            import foxglove  # noqa: F401 - only to fail early with a clear message
+        except ImportError as exc:
+            raise ConfigError("--foxglove needs the optional package foxglove-sdk "
+                              "(pip install foxglove-sdk, or the package's extra [live])") from exc
+        nodes.append(("foxglove_live", "path_tracking_mpc.nodes.foxglove_live"))
+        extra["foxglove_live"] = [f"port:={opts.foxglove_port}", f"host:={opts.foxglove_host}"]
     children = [Child(name, node_command(module, name, params_file, extra[name]),
-                      out / "logs" / f"{name}.log") for name, module in NODES]
+                      out / "logs" / f"{name}.log") for name, module in nodes]
     run: dict[str, Any] = {"scenario": opts.scenario, "controller": mode, "plant": params["plant.model"],
                            "lockstep": not opts.realtime, "domain_id": lease.domain_id,
                            "params_file": str(params_file), "bag": str(bag_dir),
@@ -536,6 +547,12 @@ def add_arguments(p) -> None:
     p.add_argument("--duration", type=float, help="override scenario.duration (s)")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID to use (default: a free one)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="serve the run live over the Foxglove WebSocket protocol (default port 8765; "
+                        "needs foxglove-sdk)")
+    p.add_argument("--foxglove-host", default="127.0.0.1",
+                   help="address the Foxglove server binds (default 127.0.0.1, like the localhost-only "
+                        "discovery)")
     p.add_argument("--stall-timeout", type=float, default=60.0,
                    help="lockstep: give up after this many wall seconds without a control step")
     p.add_argument("--params", nargs="+", metavar="FILE",
@@ -557,7 +574,8 @@ def run_cli(args) -> int:
                          window=tuple(args.window) if args.window else None, realtime=args.realtime,
                          out=Path(args.out), timeout=args.timeout, overrides=overrides,
                          domain_id=args.domain_id, progress=not args.no_progress,
-                         stall_timeout=args.stall_timeout)
+                         stall_timeout=args.stall_timeout, foxglove_port=args.foxglove,
+                         foxglove_host=args.foxglove_host)
     try:
         res = launch(opts)
     except LaunchError as exc:

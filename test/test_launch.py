@@ -220,3 +220,73 @@ def test_launch_refuses_an_existing_bag(tmp_path):
     r = subprocess.run(launch_cmd(out, "beta", "--duration", "2"), capture_output=True, text=True, env=_env(),
                        timeout=300)
     assert r.returncode == 2 and "already holds a bag" in r.stderr
+
+
+def test_launch_serves_the_run_live_over_foxglove(tmp_path):
+    """``ptmpc launch --foxglove PORT``: a Foxglove WebSocket client (subprotocol foxglove.sdk.v1)
+    sees the stack's channels advertised with ros2msg schemas and receives odometry as CDR."""
+    import asyncio
+    import socket
+    import struct
+
+    pytest.importorskip("foxglove")
+    websockets = pytest.importorskip("websockets")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "live"
+    proc = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--scenario", "circle",
+                             "--controller", "beta", "--duration", "20", "--out", str(out), "--no-progress",
+                             "--foxglove", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+
+    async def client():
+        deadline = time.monotonic() + 90.0
+        ws = None
+        while ws is None:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+            except OSError:
+                assert time.monotonic() < deadline and proc.poll() is None, "no Foxglove server came up"
+                await asyncio.sleep(0.2)
+        assert ws.subprotocol == "foxglove.sdk.v1"
+        channels = {}
+        while ros_io.TOPIC_ODOMETRY not in channels:
+            msg = json.loads(await asyncio.wait_for(ws.recv(), 30.0))
+            if msg.get("op") == "advertise":
+                channels.update({c["topic"]: c for c in msg["channels"]})
+        odom = channels[ros_io.TOPIC_ODOMETRY]
+        assert odom["encoding"] == "cdr" and odom["schemaName"] == "nav_msgs/msg/Odometry"
+        assert "MSG: geometry_msgs/PoseWithCovariance" in odom["schema"]
+        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": odom["id"]}]}))
+        while True:
+            data = await asyncio.wait_for(ws.recv(), 60.0)
+            if isinstance(data, bytes) and data[0] == 1 and struct.unpack_from("<I", data, 1)[0] == 7:
+                await ws.close()
+                return data
+
+    try:
+        data = asyncio.run(client())
+        from rclpy.serialization import deserialize_message
+        from nav_msgs.msg import Odometry
+
+        m = deserialize_message(data[13:], Odometry)  # op, subscription id, log time, CDR payload
+        assert m.header.frame_id == "map"
+    finally:
+        rest, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, rest
+
+
+def test_launch_foxglove_without_the_sdk_is_a_clear_error(tmp_path):
+    code = ("import sys, builtins; real = builtins.__import__\n"
+            "def imp(name, *a, **k):\n"
+            "    if name == 'foxglove' or name.startswith('foxglove.'):\n"
+            "        raise ImportError(name)\n"
+            "    return real(name, *a, **k)\n"
+            "builtins.__import__ = imp\n"
+            "from path_tracking_mpc.cli import main\n"
+            f"sys.exit(main(['launch', '--scenario', 'circle', '--out', {str(tmp_path / 'x')!r}, "
+            "'--foxglove']))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "foxglove-sdk" in r.stderr, r.stdout + r.stderr
+    assert not (tmp_path / "x" / "bag").exists()
