@@ -33,6 +33,16 @@
       # the forces already sent (as Autoware's MPC does). 0 gives the paper's controller exactly.
       input_delay: 0.04              # s
       min_speed: 3.0                 # m/s, model (16) divides by Ux; below this Ux is clamped
+      # Not in the paper: at and near standstill (16) is not defined; below this speed a kinematic
+      # law steers instead: delta = atan(L kappa) - dpsi - atan(k e / (v + 1 m/s)) (Stanley-like),
+      # reported as law "low_speed" (and counted in qp_status_counts).
+      low_speed_threshold: 1.0       # m/s
+      low_speed_lateral_gain: 1.0    # 1/s, k of that law
+      # Not in the paper: after this many unsolved QPs in a row (each applies the shifted previous
+      # plan, counted as "fallback: <reason>") the controller sends the safe command: steering
+      # held at the measured angle, braking at safe_stop_deceleration (law "safe_stop").
+      max_consecutive_fallbacks: 5
+      safe_stop_deceleration: 4.0    # m/s^2
       # QP backend (path_tracking_mpc/qp_solvers.py). daqp = dense dual active set, the exact
       # optimum of the 19-variable QP in ~0.04 ms (`ptmpc bench`); osqp = ADMM, the design card's
       # solver (~0.5 ms, ~130 iterations). Both stop at an iteration bound, never on wall time.

@@ -427,6 +427,11 @@ class MpcParams:
         choices=('step', 'curvature_preview', 'profile_preview', 'measured_lateral_acceleration'))
     input_delay: float = param('Actuator delay compensated by state prediction (s)', 0.0, 1.0)
     min_speed: float = param('Lowest Ux used in (16) (m/s)', 0.1, 50.0)
+    low_speed_threshold: float = param('Below this speed (m/s) the low-speed law steers instead of the MPC',
+                                       0.0, 50.0)
+    low_speed_lateral_gain: float = param('k of the low-speed law atan(k e / (v + 1)) (1/s)', 0.0, 100.0)
+    max_consecutive_fallbacks: int = param('Unsolved QPs in a row before the safe command', 1, 10**6)
+    safe_stop_deceleration: float = param('Braking of the safe command (m/s^2)', 0.1, 20.0)
     qp_solver: str = param('QP backend (see qp_solvers.QP_SOLVERS)', choices=('daqp', 'osqp'))
     daqp_max_iter: int = param('DAQP iter_limit (active-set changes)', 1, 10**6)
     daqp_primal_tol: float = param('DAQP primal_tol', 1e-15, 1.0)

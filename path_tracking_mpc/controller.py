@@ -9,6 +9,7 @@ and the in-process runner both call :meth:`PathTrackingController.step`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ from .mpc import MpcSolution, PathTrackingMPC
 from .speed_controller import SpeedController
 
 MODES = ("original", "beta", "beta_ss", "switched")
+LOW_SPEED = "low_speed"  # status and law of the steps the low-speed law answers
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,7 @@ class ControlCommand:
     speed_reference: float     # m/s
     alpha: float               # condition indicator used (nan when not switched)
     solution: MpcSolution
+    law: str = "mpc"           # mpc | low_speed (kinematic law near standstill) | safe_stop
 
 
 def tracking_error_for(mode: str, condition: Condition | None) -> str:
@@ -76,6 +79,8 @@ class PathTrackingController:
                                if classifier_params is not None else None)
         self._horizon_steps = np.arange(mpc_params.prediction_horizon + 1) * mpc_params.sample_time
         self._frenet = FrenetTracker(track)
+        self.consecutive_fallbacks = 0  # unsolved QPs in a row
+        self.safe_stops = 0             # safe commands sent after max_consecutive_fallbacks
         self._ff_preview = speed_params.feedforward_preview_time
 
     @classmethod
@@ -90,6 +95,7 @@ class PathTrackingController:
         self.mpc.reset()
         self.speed.reset()
         self._frenet.reset()
+        self.consecutive_fallbacks = 0
         if self.own_classifier is not None:
             self.own_classifier.reset()
 
@@ -107,13 +113,43 @@ class PathTrackingController:
         # Curvature previewed at the stations the car reaches at constant Ux (section II-A).
         stations = proj.s + ux * self._horizon_steps
         kappa = self.track.curvature(stations)
+        v_ref = float(self.profile.speed_at(proj.s))
+        a_ref = float(self.profile.acceleration_at(proj.s + max(m.vx, 0.0) * self._ff_preview))
+        alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
+        if m.vx < self.params.low_speed_threshold:
+            return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
         speed_preview = (self.profile.speed_at(stations) if tracking_error == "beta_ss"
                          and self.params.beta_ss_source == "profile_preview" else None)
         sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error,
                              speed_preview=speed_preview, lateral_acceleration=m.ay)
-        v_ref = float(self.profile.speed_at(proj.s))
-        a_ref = float(self.profile.acceleration_at(proj.s + max(m.vx, 0.0) * self._ff_preview))
+        self.consecutive_fallbacks = 0 if sol.solved else self.consecutive_fallbacks + 1
+        if self.consecutive_fallbacks >= self.params.max_consecutive_fallbacks:
+            # the QP failed N times in a row: hold the steering where it is and brake
+            self.safe_stops += 1
+            return ControlCommand(m.stamp_ns, m.steering_angle, -self.params.safe_stop_deceleration,
+                                  sol.front_force, tracking_error, proj.s, proj.lateral_error, dpsi, v_ref,
+                                  alpha, sol, law="safe_stop")
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
-        alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
         return ControlCommand(m.stamp_ns, sol.steering_angle, accel, sol.front_force, tracking_error,
                               proj.s, proj.lateral_error, dpsi, v_ref, alpha, sol)
+
+    def _low_speed(self, m: Measurement, proj, dpsi: float, kappa: float, tracking_error: str, v_ref: float,
+                   a_ref: float, alpha: float) -> ControlCommand:
+        """Near standstill (16) divides by Ux ~ 0: a kinematic law steers instead,
+        delta = atan(L kappa) - dpsi - atan(k e / (v + 1 m/s)) (path curvature feedforward, heading
+        and Stanley lateral feedback; well defined at v = 0). The speed loop runs as usual."""
+        v = max(m.vx, 0.0)
+        e = proj.lateral_error
+        delta = (math.atan(self.vehicle.wheelbase * kappa) - dpsi
+                 - math.atan(self.params.low_speed_lateral_gain * e / (v + 1.0)))
+        npred = self.params.prediction_horizon
+        x0 = np.array([m.sideslip if m.vx > 0.1 else 0.0, m.yaw_rate, dpsi, e])
+        sol = MpcSolution(front_force=0.0, steering_angle=delta, tracking_error=tracking_error,
+                          status=LOW_SPEED, solved=True, solve_time=0.0, iterations=0,
+                          predicted_states=np.tile(x0, (npred + 1, 1)), predicted_forces=np.zeros(npred),
+                          slack=np.zeros(4))
+        self.mpc.status_counts[LOW_SPEED] = self.mpc.status_counts.get(LOW_SPEED, 0) + 1
+        self.mpc.reset_plan()
+        accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
+        return ControlCommand(m.stamp_ns, delta, accel, 0.0, tracking_error, proj.s, e, dpsi, v_ref, alpha,
+                              sol, law=LOW_SPEED)

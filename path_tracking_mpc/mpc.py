@@ -421,6 +421,13 @@ class PathTrackingMPC:
         self.status_counts = {}
         self._solver.reset()
 
+    def reset_plan(self) -> None:
+        """Forget the previous force and plan (another law steered this step): the next QP's
+        (27)-(28) start from zero force, with no warm start; the status counts are kept."""
+        self._prev_force = 0.0
+        self._force_history = [0.0] * self.delay_steps
+        self._prev_plan = None
+
     # ----------------------------------------------------------------------------------
     def build_qp(self, pred: Prediction, C: np.ndarray, y_offset: np.ndarray, H: np.ndarray,
                  G: np.ndarray, f_prev: float) -> QuadraticProgram:

@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 
 def test_readme_api_drives_a_plant():
     from path_tracking_mpc import Measurement, PathTrackingController, Scenario, load_scenario_params
@@ -50,3 +52,71 @@ def test_controller_rejects_unknown_mode_and_nan():
     assert ctrl.mode == "beta" and params.mpc.mode == "switched"  # the original is frozen
     with pytest.raises(ValueError, match="non-finite measurement"):
         ctrl.step(Measurement(0, math.nan, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+
+def _controller_on_a_straight(params, overrides=None):
+    import numpy as np
+
+    from path_tracking_mpc import PathTrackingController
+    from path_tracking_mpc.speed_profile import SpeedProfile
+    from path_tracking_mpc.track import Track
+
+    n = 401
+    s = np.linspace(0.0, 200.0, n)
+    track = Track.from_samples(s=s, x=s.copy(), y=np.zeros(n), heading=np.zeros(n), curvature=np.zeros(n))
+    profile = SpeedProfile(s, np.full(n, 5.0), np.zeros(n))
+    p = params.with_overrides({"mpc.mode": "beta", **(overrides or {})})
+    return PathTrackingController.from_params(p, track, profile)
+
+
+def test_low_speed_law_at_standstill(params):
+    """Below mpc.low_speed_threshold (16) is not used: the kinematic law steers toward the path,
+    well defined at v = 0, and the step is reported and counted as low_speed."""
+    import math
+
+    from path_tracking_mpc import Measurement
+
+    ctrl = _controller_on_a_straight(params)
+    k = params.mpc.low_speed_lateral_gain
+    for v in (0.0, 0.5):
+        m = Measurement(stamp_ns=int(v * 1e9), x=10.0, y=0.8, yaw=0.05, vx=v, vy=0.0, yaw_rate=0.0, ax=0.0,
+                        ay=0.0, steering_angle=0.0)
+        cmd = ctrl.step(m)
+        assert cmd.law == "low_speed" and cmd.solution.status == "low_speed"
+        assert cmd.steering_angle == pytest.approx(-0.05 - math.atan(k * 0.8 / (v + 1.0)), rel=1e-12)
+        assert cmd.acceleration > 0.0  # the speed loop pulls away toward 5 m/s
+    assert ctrl.mpc.status_counts["low_speed"] == 2
+    fast = ctrl.step(Measurement(stamp_ns=2 * 10**9, x=10.0, y=0.8, yaw=0.05, vx=5.0, vy=0.0, yaw_rate=0.0,
+                                 ax=0.0, ay=0.0, steering_angle=0.0))
+    assert fast.law == "mpc" and fast.solution.status == "solved"
+
+
+def test_safe_command_after_consecutive_qp_failures(params, monkeypatch):
+    """Every QP fails (the backend is made to fail): each step applies the shifted previous plan
+    and is counted; from the N-th failure in a row the command holds the steering and brakes."""
+    from path_tracking_mpc import Measurement
+
+    n = params.mpc.max_consecutive_fallbacks
+    ctrl = _controller_on_a_straight(params)
+    ok = ctrl.step(Measurement(stamp_ns=0, x=10.0, y=0.3, yaw=0.0, vx=5.0, vy=0.0, yaw_rate=0.0, ax=0.0,
+                               ay=0.0, steering_angle=0.01))
+    assert ok.law == "mpc" and ok.solution.solved
+    solver = ctrl.mpc._solver
+
+    def failing(*args, **kwargs):
+        from path_tracking_mpc.qp_solvers import QPResult
+
+        res = real(*args, **kwargs)
+        return QPResult(None, "forced failure", False, res.iterations, res.solve_time)
+
+    real = solver.solve
+    monkeypatch.setattr(solver, "solve", failing)
+    laws = []
+    for k in range(1, n + 2):
+        cmd = ctrl.step(Measurement(stamp_ns=k * 20_000_000, x=10.0 + 0.1 * k, y=0.3, yaw=0.0, vx=5.0, vy=0.0,
+                                    yaw_rate=0.0, ax=0.0, ay=0.0, steering_angle=0.012))
+        laws.append(cmd.law)
+        assert not cmd.solution.solved and cmd.solution.status.startswith("fallback")
+    assert laws == ["mpc"] * (n - 1) + ["safe_stop"] * 2
+    assert cmd.steering_angle == 0.012 and cmd.acceleration == -params.mpc.safe_stop_deceleration
+    assert ctrl.safe_stops == 2 and ctrl.mpc.fallbacks == n + 1
