@@ -16,8 +16,9 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from path_tracking_mpc.bag.writer import BagWriter
-from path_tracking_mpc.nodes.replay import replay
+from path_tracking_mpc.bag.writer import BagWriter  # noqa: E402
+from path_tracking_mpc.launcher import pick_domain_id  # noqa: E402
+from path_tracking_mpc.nodes.replay import replay  # noqa: E402
 
 T0 = 1_000_000_000_000  # 1000 s
 DT = 20_000_000  # 20 ms
@@ -48,7 +49,9 @@ def _make_bag(path, with_clock=False):
 
 
 class _Harness:
-    def __init__(self, domain, monkeypatch):
+    def __init__(self, monkeypatch):
+        self.lease = pick_domain_id()  # never a fixed id: parallel suites must not cross-talk
+        domain = self.lease.domain_id
         monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
         self.context = rclpy.Context()
@@ -56,6 +59,7 @@ class _Harness:
         self.sub_node = rclpy.create_node("replay_test_sub", context=self.context)
         self.pub_node = rclpy.create_node("replay_test_pub", context=self.context)
         self.received: list[tuple[str, bytes]] = []
+        self.arrival: list[float] = []
         self.clock: list[int] = []
         self.lock = threading.Lock()
         rel = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
@@ -77,6 +81,7 @@ class _Harness:
     def _on(self, topic, data):
         with self.lock:
             self.received.append((topic, bytes(data)))
+            self.arrival.append(time.monotonic())
 
     def _spin(self):
         while self.running and self.context.ok():
@@ -94,11 +99,12 @@ class _Harness:
         self.sub_node.destroy_node()
         self.pub_node.destroy_node()
         rclpy.shutdown(context=self.context)
+        self.lease.release()
 
 
 def test_replay_same_bytes_in_order_with_clock(tmp_path, monkeypatch):
     sent = _make_bag(tmp_path / "bag")
-    h = _Harness(141, monkeypatch)
+    h = _Harness(monkeypatch)
     try:
         durability = {}
 
@@ -120,8 +126,12 @@ def test_replay_same_bytes_in_order_with_clock(tmp_path, monkeypatch):
         watcher.join(timeout=60)
         with h.lock:
             got = list(h.received)
+            arrival = list(h.arrival)
         assert got == sent  # identical CDR bytes, recorded order
-        assert elapsed >= 0.9 * (10 * DT / 1e9) / 2.0  # timing scaled by rate
+        # recorded timing scaled by the rate: the 10 chatter messages span 9 DT / 2 on arrival
+        span = arrival[-1] - arrival[1]
+        assert 0.8 * 9 * DT / 1e9 / 2.0 <= span <= 9 * DT / 1e9 / 2.0 + 0.5, span
+        assert elapsed >= 0.9 * (10 * DT / 1e9) / 2.0
         assert durability.get("d") == DurabilityPolicy.TRANSIENT_LOCAL
         assert h.clock, "no /clock received"
         assert all(T0 <= c <= T0 + 10 * DT for c in h.clock), h.clock
@@ -132,15 +142,19 @@ def test_replay_same_bytes_in_order_with_clock(tmp_path, monkeypatch):
 
 def test_replay_does_not_duplicate_recorded_clock(tmp_path, monkeypatch):
     _make_bag(tmp_path / "bag", with_clock=True)
-    h = _Harness(142, monkeypatch)
+    h = _Harness(monkeypatch)
     try:
         n = replay(str(tmp_path / "bag"), rate=5.0, node=h.pub_node, wait_subscribers=60.0,
                    topics=["/r/chatter", "/clock"])
         assert n == 20
         h.wait_for(10)
+        deadline = time.monotonic() + 10.0
+        while len(h.clock) < 10 and time.monotonic() < deadline:
+            time.sleep(0.05)
         time.sleep(0.5)
-        # only the 10 recorded Clock messages: no generated clock on top
-        assert len(h.clock) <= 10
+        # exactly the 10 recorded Clock messages: none lost, no generated clock on top
+        assert len(h.clock) == 10, h.clock
+        assert h.clock == [T0 + (i + 1) * DT for i in range(10)]
         assert [t for t, _ in h.received] == ["/r/chatter"] * 10
     finally:
         h.close()

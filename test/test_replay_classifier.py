@@ -21,7 +21,6 @@ pytestmark = pytest.mark.ros
 
 from path_tracking_mpc import ros_io  # noqa: E402
 
-DOMAIN = 173
 
 
 def _env(domain: int) -> dict:
@@ -61,14 +60,17 @@ def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    env = _env(DOMAIN)
+    from path_tracking_mpc.launcher import pick_domain_id
+
+    lease = pick_domain_id()  # never a fixed id: parallel suites must not cross-talk
+    env = _env(lease.domain_id)
     classifier = subprocess.Popen(
         [sys.executable, "-m", "path_tracking_mpc.nodes.condition_classifier", "--ros-args",
          "--params-file", str(run / "params.yaml"), "-p", "use_sim_time:=true",
          # hold answers until this test's reader is matched, so none is published into the void
          "-p", "min_subscribers:=1"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    os.environ["ROS_DOMAIN_ID"] = str(DOMAIN)
+    os.environ["ROS_DOMAIN_ID"] = str(lease.domain_id)
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -98,6 +100,7 @@ def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
         classifier.terminate()
         out, _ = classifier.communicate(timeout=30)
         rclpy.shutdown(context=ctx)
+        lease.release()
     assert set(recorded) <= set(got), (len(recorded), len(got), out[-2000:])
     for stamp, values in recorded.items():
         assert got[stamp] == values, stamp  # alpha, switch flag, RMS: bit for bit
