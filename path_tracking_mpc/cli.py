@@ -35,9 +35,9 @@ def _progress_bar(total: int, desc: str):
 def _check_track(args) -> None:
     """Fail early, naming the file and line, on a bad --track."""
     if getattr(args, "track", None):
-        from .track import load_clothoid_table
+        from .track import load_track_file
 
-        load_clothoid_table(args.track)
+        load_track_file(args.track)
 
 
 def _file_overrides(args) -> dict:

@@ -521,6 +521,8 @@ class ScenarioParams:
     track_file: str = param('Clothoid table (relative to the config dir or absolute)')
     window: tuple = param('s window [start, end] of the table (end < 0: to the end)', -BIG, BIG, length=2)
     track_sample_spacing: float = param('Sample spacing of the integrated path (m)', 0.01, 10.0)
+    point_track_smoothing: float = param('RMS noise of an x-y point track, for its smoothing spline (m)',
+                                         0.0, 10.0)
     combined_acceleration_limit: float = param('a_c of (34) (m/s^2)', 0.1, 30.0)
     longitudinal_acceleration_limit: float = param('Drive accel limit (m/s^2)', 0.01, 30.0)
     longitudinal_deceleration_limit: float = param('Brake decel limit (m/s^2)', 0.01, 30.0)

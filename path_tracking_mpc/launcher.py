@@ -566,9 +566,9 @@ def run_cli(args) -> int:
     if getattr(args, "duration", None) is not None:
         overrides["scenario.duration"] = float(args.duration)
     if args.track:
-        from .track import load_clothoid_table
+        from .track import load_track_file
 
-        load_clothoid_table(args.track)
+        load_track_file(args.track)
     opts = LaunchOptions(scenario=args.scenario, controller=args.controller, plant=args.plant,
                          track=args.track,
                          window=tuple(args.window) if args.window else None, realtime=args.realtime,

@@ -31,8 +31,8 @@ class Scenario:
     def from_params(cls, params: Mapping[str, Any]) -> "Scenario":
         p = as_params(params)
         sc = p.scenario
-        track = Track.from_clothoid_table(sc.track_file, window=sc.window,
-                                          sample_spacing=sc.track_sample_spacing)
+        track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
+                                smoothing=sc.point_track_smoothing)
         limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
         return cls(sc, track, speed_profile_from_scenario(track, sc, limits))
 

@@ -112,6 +112,75 @@ def load_clothoid_table(path: str | Path) -> np.ndarray:
     return np.array(rows, dtype=np.float64)
 
 
+# --- x-y point tracks ---------------------------------------------------------------------------
+
+XY_COLUMNS = ("x_m", "y_m")
+#: 1/m; a point track whose smoothed curvature exceeds this (a 2 m radius) is refused at load time
+MAX_POINT_TRACK_CURVATURE = 0.5
+#: 1/m^2; and where the curvature changes faster than this (a spike no car can follow)
+MAX_POINT_TRACK_CURVATURE_RATE = 0.05
+
+
+def track_file_format(path: str | Path) -> str:
+    """``'points'`` for an x-y CSV (header with ``x_m,y_m``), else ``'clothoid'``."""
+    try:
+        with open(path) as f:
+            for ln in f:
+                if ln.strip() and not ln.lstrip().startswith("#"):
+                    cols = [c.strip() for c in ln.split(",")]
+                    return "points" if all(c in cols for c in XY_COLUMNS) else "clothoid"
+    except OSError as exc:
+        raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
+    return "clothoid"
+
+
+def load_track_file(path: str | Path) -> None:
+    """Check a track file of either format (clothoid table or x-y points), naming the line of the
+    first problem (:class:`ConfigError`)."""
+    if track_file_format(path) == "points":
+        load_xy_points(path)
+    else:
+        load_clothoid_table(path)
+
+
+def load_xy_points(path: str | Path) -> np.ndarray:
+    """Read an x-y centre line CSV (header ``x_m,y_m``, more columns allowed): ``(n, 2)`` float64.
+    Raises :class:`ConfigError` naming the file and line for a non-numeric or non-finite value, a
+    point repeating the previous one, or fewer than 4 points."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
+    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1)
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    header = [h.strip() for h in next(csv.reader([lines[0][1]]))] if lines else []
+    if not all(c in header for c in XY_COLUMNS):
+        raise ConfigError(f"{path}: expected a header with columns {','.join(XY_COLUMNS)}")
+    col = [header.index(c) for c in XY_COLUMNS]
+    pts: list[tuple[float, float]] = []
+    for lineno, ln in lines[1:]:
+        fields = next(csv.reader([ln]))
+        if len(fields) != len(header):
+            raise ConfigError(f"{path} line {lineno}: expected {len(header)} fields, got {len(fields)}")
+        vals = []
+        for name, c in zip(XY_COLUMNS, col):
+            try:
+                v = float(fields[c])
+            except ValueError:
+                raise ConfigError(f"{path} line {lineno}: column '{name}' is not a number: "
+                                  f"{fields[c].strip()!r}") from None
+            if not math.isfinite(v):
+                raise ConfigError(f"{path} line {lineno}: column '{name}' must be finite, got {v!r}")
+            vals.append(v)
+        if pts and math.hypot(vals[0] - pts[-1][0], vals[1] - pts[-1][1]) < 1e-6:
+            raise ConfigError(f"{path} line {lineno}: point ({vals[0]}, {vals[1]}) repeats the previous one")
+        pts.append((vals[0], vals[1]))
+    if len(pts) < 4:
+        raise ConfigError(f"{path}: a point track needs at least 4 points, got {len(pts)}")
+    return np.array(pts, dtype=np.float64)
+
+
 def _curvature_knots(table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Knots (s, kappa) of the continuous piecewise-linear curvature of a table (table s)."""
     start, length, k0, k1 = table[:, 2], table[:, 1], table[:, 3], table[:, 4]
@@ -277,6 +346,69 @@ class Track:
                              (float(origin[0]), float(origin[1])))
         samples["s"][0] = 0.0
         return cls(**samples)
+
+    @classmethod
+    def from_points(cls, path: str | Path, window: tuple[float, float] = (0.0, -1.0),
+                    sample_spacing: float = 0.5, smoothing: float = 0.05) -> Track:
+        """An x-y centre line (:func:`load_xy_points`) as a track: a cubic smoothing spline
+        through the points (``smoothing`` = the points' RMS noise in m; 0 interpolates), resampled
+        every ``sample_spacing`` m of arc length, with heading and curvature from the spline's
+        derivatives. Refused, naming the nearest input point, where the curvature exceeds
+        :data:`MAX_POINT_TRACK_CURVATURE` or changes faster than
+        :data:`MAX_POINT_TRACK_CURVATURE_RATE` (a curvature the MPC cannot follow). ``window``
+        cuts (s0, s1) of the path's own arc length (s1 < 0: its end)."""
+        from scipy.interpolate import splev, splprep
+
+        pts = load_xy_points(path)
+        if not (sample_spacing > 0.0 and math.isfinite(sample_spacing)):
+            raise ConfigError(f"{path}: sample_spacing must be positive, got {sample_spacing!r}")
+        chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
+        n = len(pts)
+        tck, _ = splprep([pts[:, 0], pts[:, 1]], u=chord, k=3, s=n * float(smoothing) ** 2)
+        u_fine = np.linspace(0.0, chord[-1], max(4000, 40 * n))
+        dx, dy = splev(u_fine, tck, der=1)
+        speed = np.hypot(dx, dy)
+        s_fine = np.concatenate(([0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(u_fine))))
+        total = float(s_fine[-1])
+        s0, s1 = float(window[0]), float(window[1])
+        if s1 < 0.0:
+            s1 = total
+        if not (0.0 <= s0 < s1 <= total + 1e-9):
+            raise ConfigError(f"{path}: window [{window[0]}, {window[1]}] is not inside the path's "
+                              f"length [0, {total:.3f}] m (or is empty)")
+        m = max(2, math.ceil((s1 - s0) / sample_spacing - 1e-9) + 1)
+        s = np.linspace(s0, min(s1, total), m)
+        u = np.interp(s, s_fine, u_fine)
+        x, y = splev(u, tck)
+        dx, dy = splev(u, tck, der=1)
+        ddx, ddy = splev(u, tck, der=2)
+        heading = np.unwrap(np.arctan2(dy, dx))
+        curvature = (dx * ddy - dy * ddx) / np.hypot(dx, dy) ** 3
+        rate = np.abs(np.diff(curvature)) / np.diff(s)
+
+        def nearest_point(i: int) -> str:
+            j = int(np.argmin(np.hypot(pts[:, 0] - x[i], pts[:, 1] - y[i])))
+            return f"near point {j + 1} ({pts[j, 0]:.3f}, {pts[j, 1]:.3f}), s = {s[i]:.1f} m"
+
+        if np.max(np.abs(curvature)) > MAX_POINT_TRACK_CURVATURE:
+            i = int(np.argmax(np.abs(curvature)))
+            raise ConfigError(f"{path}: curvature {curvature[i]:.3f} 1/m {nearest_point(i)} exceeds "
+                              f"{MAX_POINT_TRACK_CURVATURE} 1/m (a {1 / MAX_POINT_TRACK_CURVATURE:.0f} m "
+                              "radius); smooth the line or raise the smoothing")
+        if len(rate) and np.max(rate) > MAX_POINT_TRACK_CURVATURE_RATE:
+            i = int(np.argmax(rate))
+            raise ConfigError(f"{path}: curvature changes by {rate[i]:.3f} 1/m per m {nearest_point(i)} "
+                              f"(limit {MAX_POINT_TRACK_CURVATURE_RATE}): a spike the MPC cannot follow; "
+                              "smooth the line or raise the smoothing")
+        return cls(s - s[0], np.asarray(x), np.asarray(y), heading, curvature)
+
+    @classmethod
+    def from_file(cls, path: str | Path, window: tuple[float, float] = (0.0, -1.0),
+                  sample_spacing: float = 0.5, smoothing: float = 0.05) -> Track:
+        """A clothoid table or an x-y point CSV, by its header (:func:`track_file_format`)."""
+        if track_file_format(path) == "points":
+            return cls.from_points(path, window, sample_spacing, smoothing)
+        return cls.from_clothoid_table(path, window=window, sample_spacing=sample_spacing)
 
     # --- properties -------------------------------------------------------------------------
 

@@ -355,3 +355,51 @@ def test_frenet_tracker_follows_the_car_where_the_track_comes_back_near_itself(t
     assert tracker.heading_error(h + 2 * math.pi + 0.1, proj) == pytest.approx(0.1)
     tracker.reset()
     assert tracker.project(float(x) - 6.0 * math.sin(h), float(y) + 6.0 * math.cos(h)).s > 300.0
+
+
+def _write_points(path, pts):
+    path.write_text("x_m,y_m\n" + "".join(f"{float(x)!r},{float(y)!r}\n" for x, y in pts))
+    return path
+
+
+def test_xy_point_track_matches_the_circle_it_samples(tmp_path):
+    """A 3/4 circle of radius 60 m given as points every ~2 m with 2 cm noise: the smoothed track
+    has the circle's curvature and length, and a run on it completes."""
+    rng = np.random.default_rng(3)
+    th = np.linspace(-math.pi / 2, math.pi, 142)
+    pts = np.column_stack([60 * np.cos(th), 60 + 60 * np.sin(th)]) + rng.normal(0.0, 0.02, (len(th), 2))
+    f = _write_points(tmp_path / "circle_points.csv", pts)
+    track = Track.from_file(f, sample_spacing=0.5, smoothing=0.02)
+    assert track.length == pytest.approx(0.75 * 2 * math.pi * 60, rel=2e-3)
+    mid = (track.s_samples > 20) & (track.s_samples < track.length - 20)
+    np.testing.assert_allclose(track.curvature(track.s_samples[mid]), 1 / 60, rtol=0.05)
+    assert track.project(60.0, 60.0).lateral_error == pytest.approx(60.0 - 60.0, abs=0.1)
+
+    from path_tracking_mpc import load_scenario_params
+    from path_tracking_mpc.runner import run_closed_loop
+
+    p = load_scenario_params("normal", {"scenario.track_file": str(f), "scenario.window": [0.0, -1.0],
+                                        "scenario.point_track_smoothing": 0.02})
+    m = run_closed_loop(p, "switched").table3_metrics()
+    assert m["completed"] and m["max_dev_m"] < 0.3, m
+
+
+@pytest.mark.parametrize("rows, needle", [
+    ([(0, 0), (1, 0), ("nan", 0), (3, 0), (4, 0)], "line 4: column 'x_m' must be finite"),
+    ([(0, 0), (1, 0), (1, 0), (3, 0), (4, 0)], "line 4: point (1.0, 0.0) repeats"),
+    ([(0, 0), (1, 0), (2, 0)], "at least 4 points"),
+])
+def test_xy_point_track_bad_input_names_the_line(tmp_path, rows, needle):
+    f = tmp_path / "bad.csv"
+    f.write_text("x_m,y_m\n" + "".join(f"{x},{y}\n" for x, y in rows))
+    with pytest.raises(ConfigError) as e:
+        Track.from_file(f)
+    assert needle in str(e.value) and "bad.csv" in str(e.value)
+
+
+def test_xy_point_track_refuses_a_kink_naming_the_point(tmp_path):
+    """A straight line with a 90 degree corner at point 21: the curvature no car follows."""
+    pts = [(float(i), 0.0) for i in range(21)] + [(20.0, float(j)) for j in range(1, 21)]
+    f = _write_points(tmp_path / "kink.csv", pts)
+    with pytest.raises(ConfigError, match=r"near point (20|21|22) \(20\.000, [01]\.000\)"):
+        Track.from_file(f, smoothing=0.0)

@@ -6,6 +6,7 @@
       track_file: tracks/circle_kappa_0p02.csv
       window: [0.0, -1.0]             # whole table
       track_sample_spacing: 0.5
+      point_track_smoothing: 0.05     # m, RMS noise of an x-y point track (x_m,y_m CSV) for its smoothing spline
       combined_acceleration_limit: 6.0
       longitudinal_acceleration_limit: 3.0
       longitudinal_deceleration_limit: 6.0

@@ -6,6 +6,7 @@
       track_file: tracks/thunderhill_race_clothoids.csv   # relative to the config directory
       window: [1990.0, 3490.0]        # m of the table; the paper's 1.5 km road
       track_sample_spacing: 0.5       # m between stored samples of the integrated clothoids
+      point_track_smoothing: 0.05     # m, RMS noise of an x-y point track (x_m,y_m CSV) for its smoothing spline
       combined_acceleration_limit: 5.0   # a_c of (34), m/s^2
       longitudinal_acceleration_limit: 3.0  # m/s^2, drive side (power-limited car)
       longitudinal_deceleration_limit: 5.0  # m/s^2, brake side (paper: peak -a_c)
