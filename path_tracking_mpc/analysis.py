@@ -5,9 +5,11 @@ per stamp from /vehicle/odometry + /vehicle/imu + /vehicle/steering (the first m
 stamp: lockstep resends repeat a stamp with identical content). :func:`run_metrics_from_bag`
 cuts them with the scenario's end rule (:func:`~path_tracking_mpc.metrics.trace_from_measurements`)
 and computes :func:`~path_tracking_mpc.metrics.fig4_metrics` for the ``circle`` scenario, else
-:func:`~path_tracking_mpc.metrics.table3_metrics` plus the solve times. The QP status counts come
-from /control/diagnostics, counting one status per answered stamp before the end step (the
-in-process runner does not answer the measurement that ends the run).
+:func:`~path_tracking_mpc.metrics.table3_metrics` plus the solve times. The QP status counts and
+solve times come from /control/mpc_step (:func:`mpc_steps_from_bag`; bags recorded before it
+existed carry the same values as strings on /control/diagnostics, which is read instead),
+counting one status per answered stamp before the end step (the in-process runner does not
+answer the measurement that ends the run).
 """
 
 from __future__ import annotations
@@ -105,13 +107,24 @@ def utilization_from_bag(bag_dir) -> dict[int, tuple[float, float]]:
     return out
 
 
-def diagnostics_from_bag(bag_dir) -> dict[int, dict[str, str]]:
-    """stamp -> key/values of the ``mpc_controller`` status (first message per stamp)."""
-    out = {}
-    for stamp, msg in _by_stamp(bag_dir, ros_io.TOPIC_DIAGNOSTICS).items():
-        values = ros_io.diagnostics_values(msg)
-        if values is not None:
-            out[stamp] = values
+def mpc_steps_from_bag(bag_dir) -> dict[int, dict[str, Any]]:
+    """stamp -> the /control/mpc_step row (:func:`~path_tracking_mpc.ros_codecs.mpc_step_from_msg`:
+    ``qp_status`` and ``tracking_error`` as strings), first row per stamp. An old bag without the
+    topic: the same values parsed from its /control/diagnostics strings."""
+    from .bag.reader import BagReader
+
+    reader = BagReader(bag_dir)
+    topics = reader.topics()
+    out: dict[int, dict[str, Any]] = {}
+    if ros_io.TOPIC_MPC_STEP in topics:
+        for _, _, _, msg in reader.messages([ros_io.TOPIC_MPC_STEP]):
+            row = ros_io.mpc_step_from_msg(msg)
+            out.setdefault(row["stamp_ns"], row)
+    elif ros_io.LEGACY_TOPIC_CONTROL_DIAGNOSTICS in topics:
+        for stamp, msg in _by_stamp(bag_dir, ros_io.LEGACY_TOPIC_CONTROL_DIAGNOSTICS).items():
+            values = ros_io.legacy_diagnostics_values(msg)
+            if values is not None:
+                out[stamp] = values
     return out
 
 
@@ -139,7 +152,7 @@ def run_metrics_from_bag(bag_dir, params=None, scenario=None) -> dict:
     trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag_dir))
     n = len(trace.time)
     answered = [m.stamp_ns for m in ms[:n - 1 if trace.end_reason != "incomplete" else n]]
-    diags = diagnostics_from_bag(bag_dir)
+    diags = mpc_steps_from_bag(bag_dir)
     counts = Counter(diags[s]["qp_status"] for s in answered if s in diags)
     missing = sum(1 for s in answered if s not in diags)
     if missing:
@@ -147,7 +160,7 @@ def run_metrics_from_bag(bag_dir, params=None, scenario=None) -> dict:
     if scenario.params.name in FIG4_SCENARIOS:
         return fig4_metrics(trace, qp_status_counts=dict(counts))
     out = table3_metrics(trace, dict(counts))
-    times = np.array([float(diags[s]["solve_time_ms"]) for s in answered if s in diags])
+    times = np.array([diags[s]["solve_time_ms"] for s in answered if s in diags], dtype=float)
     out["solve_time_mean_ms"] = float(times.mean()) if times.size else float("nan")
     out["solve_time_max_ms"] = float(times.max()) if times.size else float("nan")
     return out

@@ -20,7 +20,7 @@ launcher. For ``ptmpc launch --scenario S --controller C [--plant P] [--track F 
    controller to the sensor and planning topics, the plant to the command, /plant/start ready)
    and calls ``/plant/start``; the nodes' ``min_subscribers`` make sure no publisher sends
    before the recorder (and the other readers) matched;
-5. shows progress (time or station, from /control/diagnostics) until /plant/status says
+5. shows progress (time or station, from /control/mpc_step) until /plant/status says
    ``finished:<reason>`` or ``--timeout`` wall seconds pass; stops every process (SIGINT, then
    SIGTERM and SIGKILL after a grace period);
 6. writes ``DIR/metrics.json`` computed FROM THE BAG (:mod:`path_tracking_mpc.analysis`) in the
@@ -385,7 +385,6 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
                timed: bool, info: dict):
     """Graph wait, start, progress, end. Returns (status, failed node, run wall time, sim end)."""
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -409,20 +408,19 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
         except ValueError:
             pass
 
-    def on_diag(msg):
-        values = ros_io.diagnostics_values(msg)
-        state["t"] = ros_io.header_stamp_ns(msg) / 1e9
-        if values is not None:
-            try:
-                state["s"] = float(values["station"])
-            except (KeyError, ValueError):
-                pass
+    def on_step(msg):
+        try:
+            values = ros_io.mpc_step_from_msg(msg)
+        except ValueError:
+            return
+        state["t"] = values["stamp_ns"] / 1e9
+        state["s"] = values["station"]
 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     sub_status = node.create_subscription(String, ros_io.TOPIC_STATUS, on_status, ros_io.latched_qos())
     node.create_subscription(Float64MultiArray, ros_io.TOPIC_TIMING, on_timing, ros_io.latched_qos())
-    sub_diag = node.create_subscription(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS, on_diag,
+    sub_step = node.create_subscription(Float64MultiArray, ros_io.TOPIC_MPC_STEP, on_step,
                                         QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     client = node.create_client(Trigger, ros_io.SERVICE_START)
     expected = _expected_subscriptions(mode)
@@ -443,8 +441,8 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
             missing = _missing_connections(node, expected)
             if sub_status.get_publisher_count() < 1:
                 missing.append(f"ptmpc_launcher <- {ros_io.TOPIC_STATUS}")
-            if sub_diag.get_publisher_count() < 1:
-                missing.append(f"ptmpc_launcher <- {ros_io.TOPIC_DIAGNOSTICS}")
+            if sub_step.get_publisher_count() < 1:
+                missing.append(f"ptmpc_launcher <- {ros_io.TOPIC_MPC_STEP}")
             if not client.service_is_ready():
                 missing.append(f"service {ros_io.SERVICE_START}")
             if not missing:

@@ -2,9 +2,9 @@
 
 Everything comes from the bag: the measured odometry/IMU/steering (projected on the track the
 run used, its parameters stored in the bag's metadata), the classifier's ``/classifier/condition``
-and the controller's ``/control/diagnostics``. Figures are the paper's Fig. 10-13 (and Fig. 4 for
-the circle) drawn by :mod:`path_tracking_mpc.plots`, the same functions the in-process
-experiments use.
+and the controller's ``/control/mpc_step`` (``/control/diagnostics`` in old bags). Figures are the
+paper's Fig. 10-13 (and Fig. 4 for the circle) drawn by :mod:`path_tracking_mpc.plots`, the same
+functions the in-process experiments use.
 """
 
 from __future__ import annotations

@@ -19,8 +19,9 @@ Publishes /clock (rosgraph_msgs/Clock), /vehicle/odometry (nav_msgs/Odometry, ma
 /vehicle/imu (sensor_msgs/Imu), /vehicle/steering (sensor_msgs/JointState) and /plant/status
 (std_msgs/String, latched: ``running``, then ``finished:<end_reason>``) and
 /plant/tire_utilization (std_msgs/Float64MultiArray, where the plant models it); subscribes
-/control/command (sensor_msgs/JointState). The topic table and the lockstep protocol are in
-:mod:`path_tracking_mpc.ros_io`.
+/control/command (sensor_msgs/JointState). /diagnostics at 1 Hz: WARN on lockstep resends, missed
+control deadlines (real time) and while waiting to start, ERROR on rejected (bad or non-finite)
+commands. The topic table and the lockstep protocol are in :mod:`path_tracking_mpc.ros_interface`.
 
 The start state and the end rule come from :class:`~path_tracking_mpc.scenario.Scenario`; the end
 rule is applied to every published measurement through the same
@@ -33,17 +34,27 @@ from __future__ import annotations
 import sys
 import time
 
+from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import Trigger
 
-from path_tracking_mpc import ros_io
+from path_tracking_mpc import ros_codecs as codecs
+from path_tracking_mpc import ros_interface as iface
 from path_tracking_mpc.config import ConfigError
 from path_tracking_mpc.loop_timing import CommandTiming
 from path_tracking_mpc.measurement import as_transmitted
+from path_tracking_mpc.ros_diagnostics import NodeDiagnostics
+from path_tracking_mpc.ros_node import WallTimer, all_finite, spin, steady_clock
 from path_tracking_mpc.ros_params import (
     NODE_PREFIXES,
     declare_core_parameters,
     declare_local,
 )
+from path_tracking_mpc.runner import make_plant_for
+from path_tracking_mpc.scenario import Scenario
 
 NODE_NAME = "plant_simulator"
 
@@ -57,17 +68,6 @@ class PlantNode(Node):
         self.published = 0        # measurement publications (resends included)
         self.resends = 0
         self.steps = 0
-
-    def setup(self) -> None:
-        from nav_msgs.msg import Odometry
-        from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import Imu, JointState
-        from std_msgs.msg import Float64MultiArray, String
-        from std_srvs.srv import Trigger
-
-        from path_tracking_mpc.runner import make_plant_for
-        from path_tracking_mpc.scenario import Scenario
-
         prefixes, extra = NODE_PREFIXES[NODE_NAME]
         params = declare_core_parameters(self, prefixes, extra)
         self.lockstep = bool(declare_local(self, "lockstep", True, "Wait for each command (lockstep)"))
@@ -90,22 +90,23 @@ class PlantNode(Node):
         self._pending_stamp = None
         self._latest_cmd = (0.0, 0.0)
         self._held_cmd = (0.0, 0.0)
-        self._last_pub = ros_io.WallTimer()
+        self._last_pub = WallTimer()
+        self._reported_misses = 0
 
-        qos, latched = ros_io.data_qos(), ros_io.latched_qos()
-        self.pub_clock = self.create_publisher(Clock, ros_io.TOPIC_CLOCK, ros_io.clock_qos())
-        self.pub_odom = self.create_publisher(Odometry, ros_io.TOPIC_ODOMETRY, qos)
-        self.pub_imu = self.create_publisher(Imu, ros_io.TOPIC_IMU, qos)
-        self.pub_steer = self.create_publisher(JointState, ros_io.TOPIC_STEERING, qos)
-        self.pub_status = self.create_publisher(String, ros_io.TOPIC_STATUS, latched)
-        self.pub_utilization = self.create_publisher(Float64MultiArray, ros_io.TOPIC_TIRE_UTILIZATION, qos)
-        self.pub_timing = self.create_publisher(Float64MultiArray, ros_io.TOPIC_TIMING, latched)
+        qos, latched = iface.data_qos(), iface.latched_qos()
+        self.pub_clock = self.create_publisher(Clock, iface.TOPIC_CLOCK, iface.clock_qos())
+        self.pub_odom = self.create_publisher(Odometry, iface.TOPIC_ODOMETRY, qos)
+        self.pub_imu = self.create_publisher(Imu, iface.TOPIC_IMU, qos)
+        self.pub_steer = self.create_publisher(JointState, iface.TOPIC_STEERING, qos)
+        self.pub_status = self.create_publisher(String, iface.TOPIC_STATUS, latched)
+        self.pub_utilization = self.create_publisher(Float64MultiArray, iface.TOPIC_TIRE_UTILIZATION, qos)
+        self.pub_timing = self.create_publisher(Float64MultiArray, iface.TOPIC_TIMING, latched)
         self.timing = CommandTiming(self.ts)
         self._last_timing_pub = time.monotonic()
-        self._String = String
-        self.create_subscription(JointState, ros_io.TOPIC_COMMAND, self._on_command, qos)
-        self.create_service(Trigger, ros_io.SERVICE_START, self._on_start)
-        clock = ros_io.steady_clock()
+        self.diagnostics = NodeDiagnostics(self, self._summary)
+        self.create_subscription(JointState, iface.TOPIC_COMMAND, self._on_command, qos)
+        self.create_service(Trigger, iface.SERVICE_START, self._on_start)
+        clock = steady_clock()
         self._poll = self.create_timer(0.02, self._on_poll, clock=clock)
         self._rt_timer = None
         if not self.lockstep:
@@ -117,7 +118,23 @@ class PlantNode(Node):
             f"{self.plant.__class__.__name__} ({'compiled' if self.plant.compiled else 'pure Python'} RK4), "
             f"Ts={self.ts} s, "
             f"{'lockstep' if self.lockstep else 'real time'}; "
-            + ("autostart" if self.autostart else f"waiting for {ros_io.SERVICE_START}"))
+            + ("autostart" if self.autostart else f"waiting for {iface.SERVICE_START}"))
+
+    # --- health --------------------------------------------------------------------------------
+
+    def _summary(self):
+        summary = self.timing.summary()
+        misses = int(summary["deadline_misses"])
+        if not self.lockstep and misses > self._reported_misses:
+            self.diagnostics.warn(f"{misses - self._reported_misses} control deadline(s) missed")
+        self._reported_misses = misses
+        if self.state == WAITING:
+            self.diagnostics.warn("waiting for " + ("subscribers" if self.autostart else iface.SERVICE_START))
+        values = {"state": self.state, "lockstep": self.lockstep, "steps": self.steps,
+                  "measurement publications": self.published, "resends": self.resends}
+        values.update({f"timing {k}": v for k, v in summary.items()})
+        t = "" if self._pending_stamp is None else f" at t={self._pending_stamp / 1e9:.3f} s"
+        return f"{self.state}{t}", values
 
     # --- start ---------------------------------------------------------------------------------
 
@@ -139,7 +156,7 @@ class PlantNode(Node):
     def _on_poll(self) -> None:
         if self.state == RUNNING and time.monotonic() - self._last_timing_pub >= 1.0:
             self._last_timing_pub = time.monotonic()
-            self.pub_timing.publish(ros_io.timing_to_msg(self.timing.summary()))
+            self.pub_timing.publish(codecs.timing_to_msg(self.timing.summary()))
         if self.state == WAITING and self.autostart and self.pub_odom.get_subscription_count() >= \
                 self.min_subscribers:
             self.state = STARTING
@@ -150,11 +167,12 @@ class PlantNode(Node):
             self.get_logger().warning(
                 f"no command for t={self._pending_stamp / 1e9:.3f} s within {self.resend_period} s; "
                 f"resending the measurement ({self.resends} resends)", throttle_duration_sec=5.0)
+            self.diagnostics.warn(f"lockstep resend: no command within {self.resend_period} s")
             self._publish(*self._last_msgs)
 
     def _begin(self) -> None:
         self.state = RUNNING
-        self.pub_status.publish(self._String(data=ros_io.STATUS_RUNNING))
+        self.pub_status.publish(String(data=iface.STATUS_RUNNING))
         self.get_logger().info("running")
         self._measure_and_publish()
         if self._rt_timer is not None and self.state == RUNNING:
@@ -173,13 +191,13 @@ class PlantNode(Node):
 
     def _measure_and_publish(self) -> None:
         raw = self.plant.measure()
-        msgs = (ros_io.clock_msg(raw.stamp_ns), *ros_io.measurement_to_msgs(raw))
+        msgs = (codecs.clock_msg(raw.stamp_ns), *codecs.measurement_to_msgs(raw))
         self._last_msgs = msgs
         self._pending_stamp = raw.stamp_ns
         self._publish(*msgs)
         use = self.plant.tire_utilization()
         if use is not None:  # plant truth for the metrics, once per stamp (not resent)
-            self.pub_utilization.publish(ros_io.utilization_to_msg(raw.stamp_ns, *use))
+            self.pub_utilization.publish(codecs.utilization_to_msg(raw.stamp_ns, *use))
         m = as_transmitted(raw)  # what every subscriber rebuilds, as runner.py sees it
         proj, reason = self._monitor.check(m.stamp_ns, m.x, m.y)
         if reason is not None:
@@ -190,8 +208,8 @@ class PlantNode(Node):
         if self._rt_timer is not None:
             self._rt_timer.cancel()
         self.timing.finish(self._pending_stamp)
-        self.pub_timing.publish(ros_io.timing_to_msg(self.timing.summary()))
-        self.pub_status.publish(self._String(data=f"{ros_io.STATUS_FINISHED}:{reason}"))
+        self.pub_timing.publish(codecs.timing_to_msg(self.timing.summary()))
+        self.pub_status.publish(String(data=f"{iface.STATUS_FINISHED}:{reason}"))
         self.get_logger().info(f"finished: {reason} at t={t:.3f} s, s={s:.2f} m after {self.steps} steps "
                                f"({self.published} measurement publications, {self.resends} resends)")
 
@@ -203,13 +221,15 @@ class PlantNode(Node):
 
     def _on_command(self, msg) -> None:
         try:
-            stamp, steering, accel, _ = ros_io.command_from_msg(msg)
+            stamp, steering, accel, _ = codecs.command_from_msg(msg)
         except ValueError as exc:
             self.get_logger().error(f"bad command message: {exc}", throttle_duration_sec=2.0)
+            self.diagnostics.error("rejected a bad command message")
             return
-        if not ros_io.all_finite((steering, accel)):
+        if not all_finite((steering, accel)):
             self.get_logger().error(f"non-finite command at t={stamp / 1e9:.3f} s "
                                     f"({steering}, {accel}); holding the last one", throttle_duration_sec=2.0)
+            self.diagnostics.error("rejected a non-finite command (held the last one)")
             steering, accel = self._held_cmd
         self.timing.on_command(stamp, time.monotonic())
         self._latest_cmd = (steering, accel)
@@ -226,7 +246,7 @@ class PlantNode(Node):
 
 
 def main(args=None) -> int:
-    return ros_io.run_node(PlantNode, args)
+    return spin(PlantNode, NODE_NAME, args)
 
 
 if __name__ == "__main__":

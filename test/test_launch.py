@@ -120,15 +120,20 @@ def test_launch_matches_in_process_run(case, tmp_path):
     n = len(ref.commands)  # the measurement that ends the run is not answered in-process
     conds = _first_per_stamp(bag, ros_io.TOPIC_CONDITION)
     cmds = _first_per_stamp(bag, ros_io.TOPIC_COMMAND)
-    diags = _first_per_stamp(bag, ros_io.TOPIC_DIAGNOSTICS)
+    steps = analysis.mpc_steps_from_bag(bag)
     preds = _first_per_stamp(bag, ros_io.TOPIC_PREDICTED_PATH)
     stamps = [m.stamp_ns for m in ref.measurements[:n]]
-    assert all(s in conds and s in cmds and s in diags and s in preds for s in stamps)
-    assert counts[ros_io.TOPIC_DIAGNOSTICS] == len(diags)  # one solve per stamp
+    assert all(s in conds and s in cmds and s in steps and s in preds for s in stamps)
+    assert counts[ros_io.TOPIC_MPC_STEP] == len(steps)  # one solve per stamp
+    # every node reports its health on /diagnostics (1 Hz)
+    names = {st.name for _, _, _, a in BagReader(bag).messages([ros_io.TOPIC_DIAGNOSTICS]) for st in a.status}
+    assert {"plant_simulator", "path_publisher", "condition_classifier", "mpc_controller",
+            "bag_recorder"} <= names, names
     for s, c, k in zip(stamps, ref.conditions, ref.commands):
         cond = ros_io.condition_from_msg(conds[s])
         assert (cond.alpha, cond.transient, cond.rms) == (c.alpha, c.transient, c.rms)
         assert ros_io.command_from_msg(cmds[s])[1:] == (k.steering_angle, k.acceleration, k.front_force)
+        assert (steps[s]["qp_status"], steps[s]["station"]) == (k.solution.status, k.station)
     statuses = [msg.data for _, _, _, msg in BagReader(bag).messages([ros_io.TOPIC_STATUS])]
     assert "finished:completed" in statuses  # (log times: "running" came before /clock ran)
     assert (out / "params.yaml").is_file() and (out / "logs" / "mpc_controller.log").is_file()

@@ -254,12 +254,14 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path as PathMsg
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
     from path_tracking_mpc.controller import PathTrackingController
 
     cmds = ros.collect(JointState, ros_io.TOPIC_COMMAND)
-    diags = ros.collect(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS)
+    steps = ros.collect(Float64MultiArray, ros_io.TOPIC_MPC_STEP)
     preds = ros.collect(PathMsg, ros_io.TOPIC_PREDICTED_PATH)
+    health = ros.collect(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS)
     sensors = SensorPublisher(ros)
     ros.start("mpc_controller", params_file, "mpc.mode:=beta")
     publish_planning(ros, scenario)
@@ -267,19 +269,26 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     ref = PathTrackingController.from_params(params.with_overrides({"mpc.mode": "beta"}), scenario.track,
                                              scenario.profile)
     sensors.publish(measurements[0])
-    assert ros.spin_until(lambda: cmds and diags and preds, proc="mpc_controller")
+    assert ros.spin_until(lambda: cmds and steps and preds, proc="mpc_controller")
     e0 = ref.step(received(measurements[0]))
     stamp, steer, accel, force = ros_io.command_from_msg(cmds[0])
     assert stamp == measurements[0].stamp_ns and math.isfinite(steer)
     assert (steer, accel, force) == (e0.steering_angle, e0.acceleration, e0.front_force)
-    values = ros_io.diagnostics_values(diags[0])
-    assert values["qp_status"] == e0.solution.status and values["tracking_error"] == "beta"
-    assert float(values["station"]) == e0.station
+    row = ros_io.mpc_step_from_msg(steps[0])
+    assert [d.label for d in steps[0].layout.dim] == ["samples", ros_io.MPC_STEP_LABEL]
+    assert row["stamp_ns"] == stamp and row["qp_status"] == e0.solution.status
+    assert row["tracking_error"] == "beta" and row["station"] == e0.station
+    assert (row["lateral_error"], row["steering_angle"]) == (e0.lateral_error, e0.steering_angle)
     assert len(preds[0].poses) == params["mpc.prediction_horizon"]
-    # NaN odometry: logged, not answered, the node keeps running
+    # NaN odometry: logged, not answered, the node keeps running; /diagnostics says ERROR why
     bad = replace(measurements[1], x=float("nan"))
     sensors.publish(bad)
-    ros.spin_for(1.5)
+
+    def status_with(level: bytes, text: str):
+        return next((st for a in health for st in a.status
+                     if st.name == "mpc_controller" and st.level == level and text in st.message), None)
+
+    assert ros.spin_until(lambda: status_with(b"\x02", "non-finite"), timeout=10.0)
     assert len(cmds) == 1 and ros.procs["mpc_controller"].poll() is None
     assert "non-finite" in ros.log("mpc_controller")
     sensors.publish(measurements[1])
@@ -289,7 +298,14 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     sensors.publish(measurements[1])      # repeated stamp: the cached command, no second solve
     assert ros.spin_until(lambda: len(cmds) == 3)
     ros.spin_for(0.3)
-    assert len(diags) == 2 and list(cmds[2].position) == list(cmds[1].position)
+    assert len(steps) == 2 and list(cmds[2].position) == list(cmds[1].position)
+    assert ros.spin_until(lambda: status_with(b"\x01", "lockstep repeat"), timeout=10.0)
+    n = len(health)
+    assert ros.spin_until(lambda: len(health) >= n + 2, timeout=10.0)  # 1 Hz with nothing going on
+    last = health[-1].status[0]
+    assert last.level == b"\x00" and last.hardware_id == "path_tracking_mpc", last
+    values = {kv.key: kv.value for kv in last.values}
+    assert values["answered"] == "2" and values["lockstep repeats"] == "1", values
     assert ros.stop("mpc_controller") == 0
 
 

@@ -31,6 +31,8 @@ Behaviour (mirrors ``ros2 bag record``):
   message's ``header.stamp`` if its first field is a ``std_msgs/Header`` with a non-zero stamp,
   else sim time 0 (with ``use_sim_time``) or wall time (without).
   Publish time = the DDS source timestamp from the message info (falls back to the log time).
+* /diagnostics at 1 Hz: the message and topic counts; ERROR for topics it cannot record and write
+  errors.
 * SIGINT and SIGTERM (our handlers, rclpy's are disabled) stop spinning, drain already received
   messages, close the bag (summary + metadata.yaml), then exit 0.  Bad topic specs, unknown types,
   type mismatches and write errors are logged and skipped; the node keeps running.
@@ -59,6 +61,7 @@ from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 from path_tracking_mpc.bag.reader import get_message_class
 from path_tracking_mpc.bag.schema import normalize_type
 from path_tracking_mpc.bag.writer import BagWriter
+from path_tracking_mpc.ros_diagnostics import NodeDiagnostics
 
 __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 
@@ -170,9 +173,17 @@ class BagRecorder(Node):
         # plant only publishes once everybody (the recorder too) is subscribed.
         self._timer = self.create_timer(period if period > 0 else 0.5, self._discover,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.diagnostics = NodeDiagnostics(self, self._summary)
         what = "all topics" if self._record_all else ", ".join(sorted(self._wanted))
         self.get_logger().info(f"recording {what} to {path}")
         self._discover()
+
+    def _summary(self):
+        if self._failed:
+            self.diagnostics.error("cannot record " + ", ".join(sorted(self._failed)))
+        return (f"recording {len(self._subs)} topics to {self.bag_path}",
+                {"messages": self.writer.message_count, "topics": len(self._subs),
+                 "write errors": self._errors})
 
     # ------------------------------------------------------------------ discovery
     def _discover(self) -> None:
@@ -273,6 +284,7 @@ class BagRecorder(Node):
             self.writer.write(name, data, log_time, publish_time)
         except Exception as exc:  # noqa: BLE001
             self._errors += 1
+            self.diagnostics.error("failed to write a message")
             if self._errors <= 10 or self._errors % 1000 == 0:
                 self.get_logger().error(f"failed to write a message on {name}: {exc}")
 

@@ -9,8 +9,9 @@ many matched readers (the launcher sets it so the recorder never misses the firs
 Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by ``header.stamp`` into
 the :class:`~path_tracking_mpc.measurement.Measurement` the in-process runner sees) and the
 latched /planning/track. Publishes /classifier/condition (sensor_msgs/JointState, stamped with the
-measurement's stamp; ``position`` holds :data:`~path_tracking_mpc.ros_io.CONDITION_NAMES`:
-alpha, switch_flag, updated, the four RMS values and the four instantaneous variables).
+measurement's stamp; ``position`` holds :data:`~path_tracking_mpc.ros_interface.CONDITION_NAMES`:
+alpha, switch_flag, updated, the four RMS values and the four instantaneous variables) and
+/diagnostics at 1 Hz (WARN: waiting for the track, lockstep repeats; ERROR: rejected inputs).
 
 :meth:`~path_tracking_mpc.classifier.ConditionClassifier.update` runs exactly once per new stamp,
 in stamp order. A repeated stamp (the plant's lockstep resend) republishes the cached condition;
@@ -23,8 +24,15 @@ from __future__ import annotations
 import sys
 
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
-from .. import ros_io
+from .. import ros_codecs as codecs
+from .. import ros_interface as iface
+from ..classifier import ConditionClassifier
+from ..ros_diagnostics import NodeDiagnostics
+from ..ros_lockstep import LockstepGate, subscribe_measurements
+from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
 from ..ros_params import NODE_PREFIXES, declare_core_parameters, declare_local
 
 NODE_NAME = "condition_classifier"
@@ -34,42 +42,40 @@ MAX_PENDING = 1000
 class ConditionClassifierNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        prefixes, extra = NODE_PREFIXES[NODE_NAME]
+        self.params = declare_core_parameters(self, prefixes, extra)
+        self.cparams = self.params.classifier
+        self.ts = float(self.params["mpc.sample_time"])
+        self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
+                                                 "Matched readers needed before publishing", 0, 1000))
         self.classifier = None
         self.track_samples = None
         self.pending: dict = {}
-        self.last_stamp = None
-        self.cached = None
-        self.updates = 0
-        self.republished = 0
-
-    def setup(self) -> None:
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
-
-        from ..config import ClassifierParams
-
-        prefixes, extra = NODE_PREFIXES[NODE_NAME]
-        params = declare_core_parameters(self, prefixes, extra)
-        self.cparams = ClassifierParams.from_params(params)
-        self.ts = float(params["mpc.sample_time"])
-        self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
-                                                 "Matched readers needed before publishing", 0, 1000))
-        self.pub = self.create_publisher(JointState, ros_io.TOPIC_CONDITION, ros_io.data_qos())
-        self.create_subscription(Float64MultiArray, ros_io.TOPIC_TRACK, self._on_track, ros_io.latched_qos())
-        ros_io.subscribe_measurements(self, self._on_measurement)
-        self.create_timer(0.05, self._process, clock=ros_io.steady_clock())
+        self.pub = self.create_publisher(JointState, iface.TOPIC_CONDITION, iface.data_qos())
+        self.gate = LockstepGate(self.pub.publish)
+        self.diagnostics = NodeDiagnostics(self, self._summary)
+        self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())
+        subscribe_measurements(self, self._on_measurement)
+        self.create_timer(0.05, self._process, clock=steady_clock())
         self.get_logger().info(f"Ts={self.ts} s, Tb={self.cparams.buffer_time} s; waiting for "
-                               f"{ros_io.TOPIC_TRACK}")
+                               f"{iface.TOPIC_TRACK}")
+
+    def _summary(self):
+        if self.classifier is None:
+            self.diagnostics.warn(f"waiting for {iface.TOPIC_TRACK}")
+        values = {"updates": self.gate.answers, "lockstep repeats": self.gate.repeats,
+                  "rejected measurements": self.gate.rejected, "pending": len(self.pending)}
+        if self.gate.cached is not None:
+            values["alpha"] = repr(float(self.gate.cached.position[0]))
+        return f"{self.gate.answers} updates", values
 
     def _on_track(self, msg) -> None:
-        from ..classifier import ConditionClassifier
-
-        track = ros_io.parse_or_log(self, msg, ros_io.track_from_msg, ros_io.TOPIC_TRACK)
+        track = parse_or_log(self, msg, codecs.track_from_msg, iface.TOPIC_TRACK, self.diagnostics)
         if track is None:
             return
         samples = track.to_samples()
         if self.track_samples is not None:
-            if ros_io.same_arrays(samples, self.track_samples):
+            if same_arrays(samples, self.track_samples):
                 return
             self.get_logger().warning("a different track arrived: the classifier restarts")
         self.track_samples = samples
@@ -78,7 +84,15 @@ class ConditionClassifierNode(Node):
         self._process()
 
     def _on_measurement(self, m) -> None:
-        if not ros_io.accept_measurement(self, m, self.pub.publish, "skipped"):
+        verdict = self.gate.admit(m)
+        if verdict == LockstepGate.NON_FINITE:
+            self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s skipped",
+                                    throttle_duration_sec=2.0)
+            self.diagnostics.error("rejected a non-finite measurement")
+            return
+        if verdict == LockstepGate.REPEAT:
+            self.diagnostics.warn("lockstep repeat answered from the cache")
+        if verdict != LockstepGate.NEW:
             return
         self.pending[m.stamp_ns] = m
         while len(self.pending) > MAX_PENDING:
@@ -93,14 +107,11 @@ class ConditionClassifierNode(Node):
         for stamp in sorted(self.pending):
             m = self.pending.pop(stamp)
             cond = self.classifier.update(m)
-            self.updates += 1
-            self.cached = ros_io.condition_to_msg(cond)
-            self.last_stamp = stamp
-            self.pub.publish(self.cached)
+            self.gate.answered(stamp, codecs.condition_to_msg(cond))
 
 
 def main(args=None) -> int:
-    return ros_io.run_node(ConditionClassifierNode, args)
+    return spin(ConditionClassifierNode, NODE_NAME, args)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ Run: ``mpc_controller --ros-args --params-file params.yaml -p use_sim_time:=true
 mode with ``-p mpc.mode:=beta``). Parameters: every ``vehicle.*``, ``mpc.*``,
 ``speed_controller.*`` and ``classifier.*`` entry of the schema (see
 :mod:`path_tracking_mpc.ros_params`); node-local ``min_subscribers`` (int, 0): do not answer
-before /control/command and /control/diagnostics have that many matched readers and
+before /control/command and /control/mpc_step have that many matched readers and
 /control/predicted_path at least one (the launcher uses it so the recorder never misses a reply).
 
 Both loops live here: :class:`~path_tracking_mpc.controller.PathTrackingController` runs the MPC
@@ -18,9 +18,12 @@ with the measurement's stamp:
 * /control/command (sensor_msgs/JointState): steering_angle (rad, road wheel), acceleration
   (m/s^2), front_lateral_force (N, one tire);
 * /control/predicted_path (nav_msgs/Path, map): the MPC's x_1..x_Np mapped along the track;
-* /control/diagnostics (diagnostic_msgs/DiagnosticArray): status ``mpc_controller`` with
-  solve_time_ms, qp_status, iterations, tracking_error, alpha, front_lateral_force, station,
-  lateral_error; level OK when the QP solved, else WARN.
+* /control/mpc_step (std_msgs/Float64MultiArray): one row of
+  :data:`~path_tracking_mpc.ros_interface.MPC_STEP_LABEL` (QP status code, solve time, ...);
+
+and /diagnostics at 1 Hz: WARN on QP fallbacks, solve times over ``mpc.sample_time`` and
+lockstep repeats, ERROR on rejected inputs (non-finite measurements, bad track, profile or
+condition messages) and failed steps.
 
 Each new stamp is answered once (the MPC warm start and the PID integrate exactly once per
 stamp); a repeated stamp republishes the cached command; older stamps are ignored. If several
@@ -32,10 +35,18 @@ from __future__ import annotations
 
 import sys
 
+from nav_msgs.msg import Path
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
-from .. import ros_io
-from ..config import ConfigError
+from .. import ros_codecs as codecs
+from .. import ros_interface as iface
+from ..config import MpcParams
+from ..controller import PathTrackingController
+from ..ros_diagnostics import NodeDiagnostics
+from ..ros_lockstep import LockstepGate, subscribe_measurements
+from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
 from ..ros_params import NODE_PREFIXES, declare_core_parameters, declare_local
 
 NODE_NAME = "mpc_controller"
@@ -44,63 +55,69 @@ NODE_NAME = "mpc_controller"
 class MpcControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        prefixes, extra = NODE_PREFIXES[NODE_NAME]
+        self.params = declare_core_parameters(self, prefixes, extra)
+        self.mode = self.params["mpc.mode"]
+        self.mpc_params = MpcParams.from_params(self.params)
+        self.cparams = self.params.classifier
+        self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
+                                                 "Matched readers needed before answering", 0, 1000))
         self.controller = None
         self.track = None
         self.profile = None
         self.pending: dict = {}
         self.conditions: dict = {}
-        self.last_stamp = None
-        self.cached = None
-        self.answered = 0
-        self.republished = 0
-
-    def setup(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray
-        from nav_msgs.msg import Path
-        from sensor_msgs.msg import JointState
-        from std_msgs.msg import Float64MultiArray
-
-        from ..config import ClassifierParams, MpcParams
-        from ..controller import MODES
-
-        prefixes, extra = NODE_PREFIXES[NODE_NAME]
-        self.params = declare_core_parameters(self, prefixes, extra)
-        self.mode = self.params["mpc.mode"]
-        if self.mode not in MODES:  # pragma: no cover - the schema checks the choices
-            raise ConfigError(f"parameter 'mpc.mode': unknown mode {self.mode!r}")
-        self.mpc_params = MpcParams.from_params(self.params)
-        self.cparams = ClassifierParams.from_params(self.params)
-        self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
-                                                 "Matched readers needed before answering", 0, 1000))
-        qos, latched = ros_io.data_qos(), ros_io.latched_qos()
-        self.pub_cmd = self.create_publisher(JointState, ros_io.TOPIC_COMMAND, qos)
-        self.pub_pred = self.create_publisher(Path, ros_io.TOPIC_PREDICTED_PATH, qos)
-        self.pub_diag = self.create_publisher(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS, qos)
-        self.create_subscription(Float64MultiArray, ros_io.TOPIC_TRACK, self._on_track, latched)
-        self.create_subscription(Float64MultiArray, ros_io.TOPIC_SPEED_PROFILE, self._on_profile, latched)
+        self._solve_ms: list[float] = []
+        qos, latched = iface.data_qos(), iface.latched_qos()
+        self.pub_cmd = self.create_publisher(JointState, iface.TOPIC_COMMAND, qos)
+        self.pub_pred = self.create_publisher(Path, iface.TOPIC_PREDICTED_PATH, qos)
+        self.pub_step = self.create_publisher(Float64MultiArray, iface.TOPIC_MPC_STEP, qos)
+        self.gate = LockstepGate(self.pub_cmd.publish)
+        self.diagnostics = NodeDiagnostics(self, self._summary)
+        self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
+        self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
         if self.mode == "switched":
-            self.create_subscription(JointState, ros_io.TOPIC_CONDITION, self._on_condition, qos)
-        ros_io.subscribe_measurements(self, self._on_measurement)
-        self.create_timer(0.05, self._process, clock=ros_io.steady_clock())
+            self.create_subscription(JointState, iface.TOPIC_CONDITION, self._on_condition, qos)
+        subscribe_measurements(self, self._on_measurement)
+        self.create_timer(0.05, self._process, clock=steady_clock())
         mp = self.mpc_params
         self.get_logger().info(f"mode {self.mode}, Ts={mp.sample_time} s, "
                                f"Nc={mp.control_horizon}, Np={mp.prediction_horizon}; "
-                               f"waiting for {ros_io.TOPIC_TRACK} and {ros_io.TOPIC_SPEED_PROFILE}")
+                               f"waiting for {iface.TOPIC_TRACK} and {iface.TOPIC_SPEED_PROFILE}")
+
+    # --- health ----------------------------------------------------------------------------------
+
+    def _summary(self):
+        if self.controller is None:
+            inputs = ((iface.TOPIC_TRACK, self.track), (iface.TOPIC_SPEED_PROFILE, self.profile))
+            missing = [t for t, v in inputs if v is None]
+            self.diagnostics.warn("waiting for " + " and ".join(missing))
+        times, self._solve_ms = self._solve_ms, []
+        values = {"mode": self.mode, "answered": self.gate.answers, "lockstep repeats": self.gate.repeats,
+                  "rejected measurements": self.gate.rejected}
+        if self.controller is not None:
+            values["qp fallbacks"] = self.controller.mpc.fallbacks
+            values["qp status counts"] = dict(sorted(self.controller.mpc.status_counts.items()))
+        if times:
+            values["solve time mean ms (last second)"] = f"{sum(times) / len(times):.3f}"
+            values["solve time max ms (last second)"] = f"{max(times):.3f}"
+        return f"{len(times)} steps in the last second", values
 
     # --- planning inputs -------------------------------------------------------------------------
 
     def _on_track(self, msg) -> None:
-        track = ros_io.parse_or_log(self, msg, ros_io.track_from_msg, ros_io.TOPIC_TRACK)
+        track = parse_or_log(self, msg, codecs.track_from_msg, iface.TOPIC_TRACK, self.diagnostics)
         if track is None:
             return
-        if self.track is not None and ros_io.same_arrays(track.to_samples(), self.track.to_samples()):
+        if self.track is not None and same_arrays(track.to_samples(), self.track.to_samples()):
             return
         self.track = track
         self.get_logger().info(f"track received: {track}")
         self._build()
 
     def _on_profile(self, msg) -> None:
-        profile = ros_io.parse_or_log(self, msg, ros_io.profile_from_msg, ros_io.TOPIC_SPEED_PROFILE)
+        profile = parse_or_log(self, msg, codecs.profile_from_msg, iface.TOPIC_SPEED_PROFILE,
+                               self.diagnostics)
         if profile is None:
             return
         if self.profile is not None and profile == self.profile:
@@ -110,8 +127,6 @@ class MpcControllerNode(Node):
         self._build()
 
     def _build(self) -> None:
-        from ..controller import PathTrackingController
-
         if self.track is None or self.profile is None:
             return
         if self.controller is not None:
@@ -123,11 +138,12 @@ class MpcControllerNode(Node):
 
     def _on_condition(self, msg) -> None:
         try:
-            cond = ros_io.condition_from_msg(msg, self.cparams)
+            cond = codecs.condition_from_msg(msg, self.cparams)
         except ValueError as exc:
             self.get_logger().error(f"bad condition message: {exc}", throttle_duration_sec=2.0)
+            self.diagnostics.error("rejected a bad condition message")
             return
-        if self.last_stamp is not None and cond.stamp_ns <= self.last_stamp:
+        if self.gate.is_answered(cond.stamp_ns):
             return
         self.conditions[cond.stamp_ns] = cond
         while len(self.conditions) > 1000:
@@ -135,14 +151,20 @@ class MpcControllerNode(Node):
         self._process()
 
     def _on_measurement(self, m) -> None:
-        if not ros_io.accept_measurement(self, m, self.pub_cmd.publish, "not answered"):
-            return
-        self.pending[m.stamp_ns] = m
-        self._process()
+        verdict = self.gate.admit(m)
+        if verdict == LockstepGate.NON_FINITE:
+            self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s not answered",
+                                    throttle_duration_sec=2.0)
+            self.diagnostics.error("rejected a non-finite measurement")
+        elif verdict == LockstepGate.REPEAT:
+            self.diagnostics.warn("lockstep repeat answered from the cache")
+        elif verdict == LockstepGate.NEW:
+            self.pending[m.stamp_ns] = m
+            self._process()
 
     def _outputs_ready(self) -> bool:
         n = self.min_subscribers
-        return (self.pub_cmd.get_subscription_count() >= n and self.pub_diag.get_subscription_count() >= n
+        return (self.pub_cmd.get_subscription_count() >= n and self.pub_step.get_subscription_count() >= n
                 and self.pub_pred.get_subscription_count() >= min(n, 1))
 
     def _process(self) -> None:
@@ -163,22 +185,27 @@ class MpcControllerNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"controller step failed at t={m.time:.3f} s: {exc}",
                                     throttle_duration_sec=2.0)
+            self.diagnostics.error("controller step failed")
             return
-        self.last_stamp = stamp
-        self.answered += 1
-        self.cached = ros_io.command_to_msg(stamp, cmd.steering_angle, cmd.acceleration, cmd.front_force)
-        self.pub_cmd.publish(self.cached)
-        ux = max(m.vx, self.mpc_params.min_speed)
-        self.pub_pred.publish(ros_io.predicted_path_msg(
-            self.track, cmd.station, ux, self.mpc_params.sample_time, cmd.solution.predicted_states, stamp))
-        self.pub_diag.publish(ros_io.diagnostics_msg(cmd, stamp))
-        if not cmd.solution.solved:
-            self.get_logger().warning(f"QP not solved at t={m.time:.3f} s: {cmd.solution.status}",
+        self.gate.answered(stamp, codecs.command_to_msg(stamp, cmd.steering_angle, cmd.acceleration,
+                                                        cmd.front_force))
+        mp = self.mpc_params
+        ux = max(m.vx, mp.min_speed)
+        self.pub_pred.publish(codecs.predicted_path_msg(
+            self.track, cmd.station, ux, mp.sample_time, cmd.solution.predicted_states, stamp))
+        self.pub_step.publish(codecs.mpc_step_to_msg(cmd, stamp))
+        sol = cmd.solution
+        self._solve_ms.append(1e3 * sol.solve_time)
+        if sol.solve_time > mp.sample_time:
+            self.diagnostics.warn(f"solve time over the {1e3 * mp.sample_time:g} ms budget")
+        if not sol.solved:
+            self.diagnostics.warn(f"QP {sol.status}")
+            self.get_logger().warning(f"QP not solved at t={m.time:.3f} s: {sol.status}",
                                       throttle_duration_sec=2.0)
 
 
 def main(args=None) -> int:
-    return ros_io.run_node(MpcControllerNode, args)
+    return spin(MpcControllerNode, NODE_NAME, args)
 
 
 if __name__ == "__main__":

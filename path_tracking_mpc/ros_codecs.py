@@ -1,0 +1,337 @@
+"""Message conversions of the stack (the types and labels are in :mod:`~path_tracking_mpc.ros_interface`).
+
+Every ``*_to_msg`` has its ``*_from_msg``; readers check the layout and raise ValueError naming
+what is wrong. The message packages are imported where they are used, so analysing a bag needs
+no ROS graph (and no rclpy).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+
+from .classifier import Condition, condition_indicator
+from .measurement import (
+    Measurement,
+    ns_to_stamp,
+    quaternion_from_yaw,
+    stamp_to_ns,
+    yaw_from_quaternion,
+)
+from .ros_interface import (
+    BASE_FRAME,
+    COMMAND_NAMES,
+    CONDITION_NAMES,
+    FALLBACK_CODE_OFFSET,
+    LEGACY_DIAGNOSTIC_NAME,
+    MAP_FRAME,
+    MPC_STEP_LABEL,
+    PROFILE_LABEL,
+    QP_STATUS_CODES,
+    STEERING_JOINT,
+    TIMING_LABEL,
+    TRACK_LABEL,
+    TRACKING_ERROR_CODES,
+    UNKNOWN_QP_STATUS,
+    UTILIZATION_LABEL,
+)
+
+_QP_STATUS_NAMES = {v: k for k, v in QP_STATUS_CODES.items()}
+_TRACKING_ERROR_NAMES = {v: k for k, v in TRACKING_ERROR_CODES.items()}
+
+# --- stamps ---------------------------------------------------------------------------------
+
+def to_time_msg(stamp_ns: int):
+    from builtin_interfaces.msg import Time
+
+    sec, nsec = ns_to_stamp(stamp_ns)
+    return Time(sec=sec, nanosec=nsec)
+
+
+def header_stamp_ns(msg) -> int:
+    st = msg.header.stamp
+    return stamp_to_ns(st.sec, st.nanosec)
+
+
+def _header(stamp_ns: int, frame_id: str):
+    from std_msgs.msg import Header
+
+    return Header(stamp=to_time_msg(stamp_ns), frame_id=frame_id)
+
+
+# --- measurement <-> Odometry + Imu + JointState ---------------------------------------------
+
+def clock_msg(stamp_ns: int):
+    from rosgraph_msgs.msg import Clock
+
+    return Clock(clock=to_time_msg(stamp_ns))
+
+
+def measurement_to_msgs(m: Measurement):
+    """``(Odometry, Imu, JointState)`` of a plant measurement (yaw as a quaternion)."""
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Imu, JointState
+
+    qx, qy, qz, qw = quaternion_from_yaw(m.yaw)
+    odom = Odometry()
+    odom.header = _header(m.stamp_ns, MAP_FRAME)
+    odom.child_frame_id = BASE_FRAME
+    p = odom.pose.pose
+    p.position.x, p.position.y, p.position.z = float(m.x), float(m.y), 0.0
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = qx, qy, qz, qw
+    tw = odom.twist.twist
+    tw.linear.x, tw.linear.y = float(m.vx), float(m.vy)
+    tw.angular.z = float(m.yaw_rate)
+
+    imu = Imu()
+    imu.header = _header(m.stamp_ns, BASE_FRAME)
+    imu.orientation_covariance[0] = -1.0  # orientation not provided
+    imu.angular_velocity.z = float(m.yaw_rate)
+    imu.linear_acceleration.x = float(m.ax)
+    imu.linear_acceleration.y = float(m.ay)
+
+    steer = JointState()
+    steer.header = _header(m.stamp_ns, BASE_FRAME)
+    steer.name = [STEERING_JOINT]
+    steer.position = [float(m.steering_angle)]
+    return odom, imu, steer
+
+
+def measurement_from_msgs(odom, imu, steer) -> Measurement:
+    """The :class:`Measurement` a subscriber sees (the same floats as ``as_transmitted``)."""
+    p = odom.pose.pose
+    q = p.orientation
+    tw = odom.twist.twist
+    steering = float(steer.position[0]) if len(steer.position) else float("nan")
+    return Measurement(stamp_ns=header_stamp_ns(odom), x=p.position.x, y=p.position.y,
+                       yaw=yaw_from_quaternion(q.x, q.y, q.z, q.w), vx=tw.linear.x, vy=tw.linear.y,
+                       yaw_rate=tw.angular.z, ax=imu.linear_acceleration.x, ay=imu.linear_acceleration.y,
+                       steering_angle=steering)
+
+
+# --- track and speed profile <-> Float64MultiArray ----------------------------------------
+
+def matrix_msg(columns: Mapping[str, np.ndarray], keys: Iterable[str], min_rows: int = 2):
+    """Float64MultiArray ``(n, len(keys))`` row-major; dim[0] 'samples', dim[1] the column list."""
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+
+    keys = list(keys)
+    a = np.column_stack([np.asarray(columns[k], dtype=np.float64) for k in keys])
+    n, c = a.shape
+    layout = MultiArrayLayout(dim=[MultiArrayDimension(label="samples", size=n, stride=n * c),
+                                   MultiArrayDimension(label=",".join(keys), size=c, stride=c)],
+                              data_offset=0)
+    return Float64MultiArray(layout=layout, data=a.reshape(-1).tolist())
+
+
+def matrix_from_msg(msg, label: str, min_rows: int = 2) -> dict[str, np.ndarray]:
+    """Inverse of :func:`matrix_msg`; checks the layout (ValueError naming what is wrong)."""
+    dims = list(msg.layout.dim)
+    if len(dims) != 2 or dims[0].label != "samples" or dims[1].label != label:
+        raise ValueError(f"expected a (samples, {label}) layout, got "
+                         f"{[(d.label, d.size) for d in dims]}")
+    n, c = int(dims[0].size), int(dims[1].size)
+    keys = label.split(",")
+    data = np.asarray(msg.data, dtype=np.float64)
+    off = int(msg.layout.data_offset)
+    if c != len(keys) or n < min_rows or data.size < off + n * c:
+        raise ValueError(f"layout ({n}, {c}) does not fit {data.size} values (need >= {min_rows} samples)")
+    a = data[off:off + n * c].reshape(n, c)
+    return {k: np.ascontiguousarray(a[:, i]) for i, k in enumerate(keys)}
+
+
+def track_to_msg(track):
+    return matrix_msg(track.to_samples(), TRACK_LABEL.split(","))
+
+
+def track_from_msg(msg):
+    from .track import Track
+
+    cols = matrix_from_msg(msg, TRACK_LABEL)
+    return Track.from_samples(**cols)
+
+
+def utilization_to_msg(stamp_ns: int, front: float, rear: float):
+    """One row ``stamp_ns, front, rear`` (the stamp as float64: exact below 2^53 ns, 104 days)."""
+    return matrix_msg({"stamp_ns": [float(stamp_ns)], "front": [front], "rear": [rear]},
+                      UTILIZATION_LABEL.split(","), min_rows=1)
+
+
+def utilization_from_msg(msg) -> tuple[int, float, float]:
+    cols = matrix_from_msg(msg, UTILIZATION_LABEL, min_rows=1)
+    return int(cols["stamp_ns"][0]), float(cols["front"][0]), float(cols["rear"][0])
+
+
+def timing_to_msg(summary: Mapping[str, float]):
+    """One row of the loop's deadline counts (:mod:`~path_tracking_mpc.loop_timing`)."""
+    keys = TIMING_LABEL.split(",")
+    return matrix_msg({k: [float(summary[k])] for k in keys}, keys, min_rows=1)
+
+
+def timing_from_msg(msg) -> dict[str, float]:
+    cols = matrix_from_msg(msg, TIMING_LABEL, min_rows=1)
+    return {k: (float(v[0]) if k == "max_latency_ms" else int(v[0])) for k, v in cols.items()}
+
+
+def profile_to_msg(profile):
+    return matrix_msg(profile.to_arrays(), PROFILE_LABEL.split(","))
+
+
+def profile_from_msg(msg):
+    from .speed_profile import SpeedProfile
+
+    cols = matrix_from_msg(msg, PROFILE_LABEL)
+    return SpeedProfile.from_arrays(**cols)
+
+
+def _pose(x: float, y: float, yaw: float, stamp_ns: int, frame: str):
+    from geometry_msgs.msg import PoseStamped
+
+    ps = PoseStamped()
+    ps.header = _header(stamp_ns, frame)
+    ps.pose.position.x, ps.pose.position.y = float(x), float(y)
+    _, _, qz, qw = quaternion_from_yaw(float(yaw))
+    ps.pose.orientation.z, ps.pose.orientation.w = qz, qw
+    return ps
+
+
+def path_msg(xs, ys, yaws, stamp_ns: int = 0, frame: str = MAP_FRAME):
+    from nav_msgs.msg import Path
+
+    msg = Path()
+    msg.header = _header(stamp_ns, frame)
+    msg.poses = [_pose(x, y, h, stamp_ns, frame) for x, y, h in zip(xs, ys, yaws)]
+    return msg
+
+
+def track_path_msg(track, frame: str = MAP_FRAME):
+    """The track samples as a nav_msgs/Path (for RViz)."""
+    smp = track.to_samples()
+    return path_msg(smp["x"], smp["y"], smp["heading"], 0, frame)
+
+
+def predicted_path_msg(track, station: float, ux: float, ts: float, states, stamp_ns: int):
+    """x_1..x_Np of the MPC (``states`` rows [beta, r, dpsi, e]) as map-frame poses: station
+    ``s + Ux Ts i``, offset ``e_i`` along the left normal, heading ``psi_r + dpsi_i``."""
+    states = np.asarray(states, dtype=np.float64)
+    i = np.arange(1, states.shape[0])
+    s = station + ux * ts * i
+    xy = np.asarray(track.position(s)).reshape(-1, 2)
+    h = np.asarray(track.heading(s), dtype=np.float64).reshape(-1)
+    e, dpsi = states[1:, 3], states[1:, 2]
+    xs = xy[:, 0] - e * np.sin(h)
+    ys = xy[:, 1] + e * np.cos(h)
+    return path_msg(xs, ys, h + dpsi, stamp_ns)
+
+
+# --- condition and command <-> JointState ----------------------------------------------------
+
+def condition_to_msg(c: Condition):
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    msg.header = _header(c.stamp_ns, BASE_FRAME)
+    msg.name = list(CONDITION_NAMES)
+    msg.position = [float(c.alpha), float(c.switch_flag), float(c.updated), *map(float, c.rms),
+                    *map(float, c.raw)]
+    return msg
+
+
+def condition_from_msg(msg, classifier_params=None) -> Condition:
+    """Rebuild a :class:`Condition` (memberships recomputed when ``classifier_params`` is given,
+    else NaN: they are not transmitted)."""
+    names = list(msg.name)
+    if names != list(CONDITION_NAMES) or len(msg.position) != len(CONDITION_NAMES):
+        raise ValueError(f"condition message needs names {list(CONDITION_NAMES)}, got {names}")
+    v = [float(x) for x in msg.position]
+    rms = tuple(v[3:7])
+    if classifier_params is not None:
+        mem = condition_indicator(rms, classifier_params)[1]
+    else:
+        mem = (math.nan,) * 4
+    return Condition(header_stamp_ns(msg), v[0], v[1] >= 0.5, rms, tuple(mem), tuple(v[7:11]), v[2] >= 0.5)
+
+
+def command_to_msg(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float):
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    msg.header = _header(stamp_ns, BASE_FRAME)
+    msg.name = list(COMMAND_NAMES)
+    msg.position = [float(steering_angle), float(acceleration), float(front_force)]
+    return msg
+
+
+def command_from_msg(msg) -> tuple[int, float, float, float]:
+    """``(stamp_ns, steering_angle, acceleration, front_force)``; ValueError on a bad layout."""
+    names = list(msg.name)
+    pos = [float(x) for x in msg.position]
+    if len(pos) != len(names) or any(n not in names for n in COMMAND_NAMES[:2]):
+        raise ValueError(f"command message needs names {list(COMMAND_NAMES)}, got {names}")
+    d = dict(zip(names, pos))
+    return header_stamp_ns(msg), d["steering_angle"], d["acceleration"], d.get("front_lateral_force", 0.0)
+
+
+def qp_status_code(status: str) -> int:
+    """The ``qp_status`` code of a status string (:data:`QP_STATUS_CODES`)."""
+    offset = 0
+    fallback = "fallback: "
+    if status.startswith(fallback):
+        offset, status = FALLBACK_CODE_OFFSET, status[len(fallback):]
+    return offset + QP_STATUS_CODES.get(status, UNKNOWN_QP_STATUS)
+
+
+def qp_status_name(code: int) -> str:
+    """Inverse of :func:`qp_status_code` (``"unknown"`` for a status outside the table)."""
+    code = int(code)
+    if code >= FALLBACK_CODE_OFFSET:
+        return "fallback: " + qp_status_name(code - FALLBACK_CODE_OFFSET)
+    return _QP_STATUS_NAMES.get(code, "unknown")
+
+
+def mpc_step_to_msg(cmd, stamp_ns: int):
+    """One row of :data:`MPC_STEP_LABEL` for a ControlCommand: what the MPC did at this stamp."""
+    sol = cmd.solution
+    row = {"stamp_ns": float(stamp_ns), "qp_status": float(qp_status_code(sol.status)),
+           "solve_time_ms": 1e3 * sol.solve_time, "iterations": float(sol.iterations),
+           "tracking_error": float(TRACKING_ERROR_CODES[cmd.tracking_error]), "alpha": float(cmd.alpha),
+           "front_lateral_force": float(cmd.front_force), "station": float(cmd.station),
+           "lateral_error": float(cmd.lateral_error), "heading_error": float(cmd.heading_error),
+           "speed_reference": float(cmd.speed_reference), "steering_angle": float(cmd.steering_angle),
+           "acceleration": float(cmd.acceleration)}
+    keys = MPC_STEP_LABEL.split(",")
+    return matrix_msg({k: [row[k]] for k in keys}, keys, min_rows=1)
+
+
+def mpc_step_from_msg(msg) -> dict[str, Any]:
+    """The row of :func:`mpc_step_to_msg` as a dict: ``stamp_ns`` and ``iterations`` as int,
+    ``qp_status`` and ``tracking_error`` decoded to their strings, the rest float."""
+    cols = matrix_from_msg(msg, MPC_STEP_LABEL, min_rows=1)
+    out: dict[str, Any] = {k: float(v[0]) for k, v in cols.items()}
+    out["stamp_ns"] = int(out["stamp_ns"])
+    out["iterations"] = int(out["iterations"])
+    out["qp_status"] = qp_status_name(int(out["qp_status"]))
+    out["tracking_error"] = _TRACKING_ERROR_NAMES.get(int(out["tracking_error"]), "unknown")
+    return out
+
+
+def legacy_diagnostics_values(msg) -> dict[str, Any] | None:
+    """The per-step values of an old bag's /control/diagnostics (``repr`` strings in the
+    ``mpc_controller`` status), parsed like :func:`mpc_step_from_msg` (None if absent)."""
+    for st in msg.status:
+        if st.name == LEGACY_DIAGNOSTIC_NAME:
+            raw = {kv.key: kv.value for kv in st.values}
+            out: dict[str, Any] = {"stamp_ns": header_stamp_ns(msg)}
+            for k, v in raw.items():
+                if k in ("qp_status", "tracking_error"):
+                    out[k] = v
+                else:
+                    try:
+                        out[k] = int(v) if k == "iterations" else float(v)
+                    except ValueError:
+                        out[k] = math.nan
+            return out
+    return None

@@ -1,0 +1,85 @@
+"""Running a node of the stack, and the small helpers the nodes share.
+
+:func:`spin` is every node's ``main``: ``rclpy.init``, build the node (its ``__init__`` declares
+and checks the parameters and may raise :class:`~path_tracking_mpc.config.ConfigError`), spin
+until SIGINT/SIGTERM, shut down. Exit code 0, or 2 for a configuration error, logged once as
+FATAL naming the parameter.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+from .config import ConfigError
+from .ros_params import set_process_args
+
+
+def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None = None) -> int:
+    """Run one node (see the module docstring); returns the process exit code."""
+    set_process_args(args)
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = node_class()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except ConfigError as exc:
+        rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception as exc:  # noqa: BLE001 - shutting down anyway
+                print(f"destroy_node failed: {exc!r}", file=sys.stderr)
+        rclpy.try_shutdown()
+    return 0
+
+
+class WallTimer:
+    """Monotonic stopwatch (resend periods)."""
+
+    def __init__(self):
+        self.t = time.monotonic()
+
+    def reset(self) -> None:
+        self.t = time.monotonic()
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t
+
+
+def steady_clock() -> Clock:
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def parse_or_log(node, msg, parse: Callable[[Any], Any], topic: str, diagnostics=None):
+    """``parse(msg)``, or None after logging (and reporting to ``diagnostics``) why a latched
+    planning input (track, speed profile) was refused; the node keeps what it had."""
+    try:
+        return parse(msg)
+    except ValueError as exc:
+        node.get_logger().error(f"invalid {topic}: {exc}; waiting for a valid one")
+        if diagnostics is not None:
+            diagnostics.error(f"rejected an invalid {topic}")
+        return None
+
+
+def all_finite(values: Iterable[float]) -> bool:
+    return all(math.isfinite(float(v)) for v in values)
+
+
+def same_arrays(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)

@@ -1,0 +1,63 @@
+"""The codecs of the typed per-step topic (no ROS graph needed, the message packages only)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+pytest.importorskip("std_msgs")
+
+from path_tracking_mpc import ros_io  # noqa: E402
+
+
+@pytest.mark.parametrize("status", ["solved", "solved inaccurate", "fallback: iteration limit",
+                                    "fallback: maximum iterations reached", "fallback: primal infeasible"])
+def test_qp_status_codes_round_trip(status):
+    assert ros_io.qp_status_name(ros_io.qp_status_code(status)) == status
+
+
+def test_unknown_qp_status_has_its_own_code():
+    assert ros_io.qp_status_code("daqp exit flag 7") == ros_io.UNKNOWN_QP_STATUS
+    assert ros_io.qp_status_name(ros_io.qp_status_code("fallback: daqp exit flag 7")) == "fallback: unknown"
+    codes = list(ros_io.QP_STATUS_CODES.values())
+    assert len(set(codes)) == len(codes) and max(codes) < ros_io.FALLBACK_CODE_OFFSET
+
+
+def test_every_daqp_and_osqp_status_is_in_the_table():
+    from path_tracking_mpc.qp_solvers import DAQP_EXIT_FLAGS, OSQP_SOLVED_STATUSES
+
+    for s in [*DAQP_EXIT_FLAGS.values(), *OSQP_SOLVED_STATUSES]:
+        assert s in ros_io.QP_STATUS_CODES, s
+
+
+def test_mpc_step_row_round_trips_a_command():
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.runner import run_closed_loop
+
+    res = run_closed_loop(load_scenario_params("circle").with_overrides({"scenario.duration": 0.1}),
+                          mode="beta")
+    cmd = res.commands[3]
+    row = ros_io.mpc_step_from_msg(ros_io.mpc_step_to_msg(cmd, cmd.stamp_ns))
+    assert row["stamp_ns"] == cmd.stamp_ns and row["qp_status"] == cmd.solution.status
+    assert row["tracking_error"] == "beta" and math.isnan(row["alpha"])
+    assert row["solve_time_ms"] == 1e3 * cmd.solution.solve_time
+    assert (row["station"], row["lateral_error"], row["heading_error"]) == (
+        cmd.station, cmd.lateral_error, cmd.heading_error)
+    assert (row["steering_angle"], row["acceleration"], row["front_lateral_force"]) == (
+        cmd.steering_angle, cmd.acceleration, cmd.front_force)
+    with pytest.raises(ValueError, match="layout"):
+        ros_io.mpc_step_from_msg(ros_io.utilization_to_msg(0, 0.1, 0.2))
+
+
+def test_old_per_step_diagnostics_strings_still_parse():
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    arr = DiagnosticArray()
+    arr.header.stamp.sec, arr.header.stamp.nanosec = 1, 20_000_000
+    arr.status = [DiagnosticStatus(name="mpc_controller", values=[
+        KeyValue(key="solve_time_ms", value="0.25"), KeyValue(key="qp_status", value="solved"),
+        KeyValue(key="iterations", value="3"), KeyValue(key="station", value="12.5")])]
+    v = ros_io.legacy_diagnostics_values(arr)
+    assert v == {"stamp_ns": 1_020_000_000, "solve_time_ms": 0.25, "qp_status": "solved", "iterations": 3,
+                 "station": 12.5}
