@@ -86,6 +86,17 @@ class PathTrackingController:
         limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
         return cls(p.vehicle, p.mpc, p.speed_controller, track, profile, p.classifier, limits)
 
+    def retune(self, params) -> None:
+        """Live tuning: the MPC weights (:meth:`~path_tracking_mpc.mpc.PathTrackingMPC.retune`), the
+        speed loop's gains and the classifier's limits, weights and threshold of ``params`` apply
+        from the next :meth:`step` on; the state (warm start, PID integral) is kept."""
+        p = as_params(params)
+        self.mpc.retune(p.mpc)
+        self.params = p.mpc
+        self.speed.p = p.speed_controller
+        if self.own_classifier is not None:
+            self.own_classifier.p = p.classifier
+
     def reset(self) -> None:
         self.mpc.reset()
         self.speed.reset()

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
@@ -36,6 +36,8 @@ TRACKING_ERRORS = ("original", "beta", "beta_ss")
 BETA_SS_SOURCES = ("step", "curvature_preview", "profile_preview", "measured_lateral_acceleration")
 #: prefix of the status of a step whose QP was not solved (the shifted previous plan is applied)
 FALLBACK = "fallback"
+#: the MpcParams a running controller may change (:meth:`PathTrackingMPC.retune`): the weights of (31)
+TUNABLE_FIELDS = ("weight_heading", "weight_lateral", "weight_force_rate", "weight_slack")
 
 
 @dataclass(frozen=True)
@@ -373,14 +375,8 @@ class PathTrackingMPC:
         self.layout = lay = QpLayout(self.nc, self.np_, self.ne)
         self.nz = lay.nz
         nc, fmax, dfmax = self.nc, self.force_max / self.unit, self.force_rate_max / self.unit
-        # Everything that depends on the parameters only, built once.
-        # Cost (25): the constant part of P (rate weight R of (27), quadratic slack weight).
-        p_const = np.zeros((lay.nz, lay.nz))
-        p_const[lay.forces, lay.forces] = 2.0 * params.weight_force_rate * (lay.D.T @ lay.D)
-        p_const[lay.slacks, lay.slacks] = np.eye(lay.n_slack) * params.slack_quadratic_weight
-        self._p_const = p_const
-        self._q_slack = np.asarray(params.weight_slack, dtype=float)
-        self._qdiag = np.tile([params.weight_heading, params.weight_lateral], self.np_)
+        # Everything that depends on the parameters only, built once (the weights: per retune).
+        self._set_cost(params)
         # Simple bounds: (30) on the forces, slacks >= 0.
         self._lb = np.concatenate([np.full(nc, -fmax), np.zeros(lay.n_slack)])
         self._ub = np.concatenate([np.full(nc, fmax), np.full(lay.n_slack, np.inf)])
@@ -408,6 +404,28 @@ class PathTrackingMPC:
         self.status_counts: dict[str, int] = {}
         #: set to a list to keep every step's (QuadraticProgram, QPResult), e.g. for ``ptmpc bench``
         self.qp_log: list | None = None
+
+    def _set_cost(self, params: MpcParams) -> None:
+        """Cost (25): the constant part of P (rate weight R of (27), quadratic slack weight), the
+        slack weights W and the diagonal of Q over the horizon."""
+        lay = self.layout
+        p_const = np.zeros((lay.nz, lay.nz))
+        p_const[lay.forces, lay.forces] = 2.0 * params.weight_force_rate * (lay.D.T @ lay.D)
+        p_const[lay.slacks, lay.slacks] = np.eye(lay.n_slack) * params.slack_quadratic_weight
+        self._p_const = p_const
+        self._q_slack = np.asarray(params.weight_slack, dtype=float)
+        self._qdiag = np.tile([params.weight_heading, params.weight_lateral], self.np_)
+
+    def retune(self, params: MpcParams) -> None:
+        """Take new weights Q, R, W (:data:`TUNABLE_FIELDS`) from the next :meth:`solve` on; the
+        state (warm start, last force) is kept. Every other field shapes the QP or the timing:
+        a change there raises ValueError."""
+        same = replace(params, **{f: getattr(self.p, f) for f in TUNABLE_FIELDS})
+        if same != self.p:
+            changed = [f.name for f in fields(MpcParams) if getattr(same, f.name) != getattr(self.p, f.name)]
+            raise ValueError(f"only the weights can change at run time, not {changed}")
+        self.p = params
+        self._set_cost(params)
 
     @property
     def fallbacks(self) -> int:

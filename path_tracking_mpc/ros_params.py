@@ -19,6 +19,16 @@ refuses, with one message naming the parameter(s) and exit code 2:
 * missing values (a shipped file edited down; :func:`~path_tracking_mpc.config.validate_params`
   with ``require_all``).
 
+Live tuning: the parameters of :data:`TUNABLE` (the MPC weights Q, R, W, the classifier's limits,
+weights and threshold, the speed loop's gains) are declared writable; a node owning a
+:class:`LiveTuning` takes ``ros2 param set`` for them, checks the value with the schema's range
+and the cross-checks (:func:`~path_tracking_mpc.config.validate_params`), refuses with the reason
+otherwise, logs the change and hands the new :class:`~path_tracking_mpc.config.Params` to the next
+control step. An integer for a floating-point parameter is taken as a float
+(``ros2 param set /mpc_controller mpc.weight_lateral 10``). Everything else (horizons, Ts, the
+solver, the vehicle, ...) shapes the QP, the timing or the set-up and stays read-only: rclpy
+refuses it ("Trying to set a read-only parameter"), and its descriptor says so.
+
 ``scenario.track_file`` relative paths resolve against the node parameter ``config_dir``
 (default: :func:`~path_tracking_mpc.config.default_config_dir`); absolute paths are used as-is.
 """
@@ -46,6 +56,24 @@ from .config import (
 
 OUR_PREFIXES = ("vehicle", "plant", "mpc", "classifier", "speed_controller", "speed_profile", "scenario")
 
+#: the parameters that can be set while a node runs (applied at the next control step)
+TUNABLE = frozenset({
+    "mpc.weight_heading", "mpc.weight_lateral", "mpc.weight_force_rate", "mpc.weight_slack",
+    "classifier.yaw_acceleration_limits", "classifier.lateral_jerk_limits",
+    "classifier.velocity_heading_error_limits", "classifier.velocity_heading_error_rate_limits",
+    "classifier.weights", "classifier.transient_threshold",
+    "speed_controller.kp", "speed_controller.ki", "speed_controller.kd",
+})
+READ_ONLY_NOTE = "read-only while running (shapes the QP, the timing or the set-up): set it at start"
+
+#: what each node may change while running (:class:`LiveTuning`)
+NODE_TUNABLE: dict[str, frozenset[str]] = {
+    "plant_simulator": frozenset(),
+    "path_publisher": frozenset(),
+    "condition_classifier": frozenset(n for n in TUNABLE if n.startswith("classifier.")),
+    "mpc_controller": TUNABLE,
+}
+
 #: prefixes each node declares, plus single extra names
 NODE_PREFIXES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "plant_simulator": (("vehicle", "plant", "scenario", "speed_profile"), ("mpc.sample_time",)),
@@ -62,11 +90,13 @@ def _ptype(spec: ParamSpec):
             "str": Parameter.Type.STRING, "float_list": Parameter.Type.DOUBLE_ARRAY}[spec.kind]
 
 
-def descriptor_for(spec: ParamSpec):
-    """ParameterDescriptor of a schema entry (read-only, with its range)."""
+
+
+def descriptor_for(spec: ParamSpec, tunable: bool = False):
+    """ParameterDescriptor of a schema entry (with its range; read-only unless ``tunable``)."""
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
-    d = ParameterDescriptor(description=spec.description, read_only=True)
+    d = ParameterDescriptor(description=spec.description, read_only=not tunable)
     d.type = _ptype(spec).value
     if spec.kind == "float" and spec.min is not None and spec.max is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.min), to_value=float(spec.max),
@@ -81,8 +111,73 @@ def descriptor_for(spec: ParamSpec):
             constraints.append(f"{spec.length} numbers")
         if spec.min is not None:
             constraints.append(f"each in [{spec.min:g}, {spec.max:g}]")
+    constraints.append("settable while running, applied at the next control step" if tunable
+                       else READ_ONLY_NOTE)
     d.additional_constraints = "; ".join(constraints)
     return d
+
+
+class LiveTuning:
+    """``ros2 param set`` for the :data:`TUNABLE` parameters of a node (module docstring).
+
+    ``params`` is the node's validated :class:`~path_tracking_mpc.config.Params`. An accepted
+    change is logged and kept; :meth:`take` returns the new Params once (None when nothing
+    changed), for the node to apply at its next step. ``params`` is always the latest accepted set.
+    """
+
+    def __init__(self, node, params: Params, names: Iterable[str]):
+        self.node = node
+        self.params = params
+        self.names = frozenset(n for n in names if n in TUNABLE and n in params)
+        self.changes = 0
+        self._pending: dict[str, Any] = {}
+        node.add_pre_set_parameters_callback(self._coerce)
+        node.add_on_set_parameters_callback(self._check)
+
+    def _coerce(self, parameters):
+        """An integer (or integer list) for a floating-point parameter becomes a float."""
+        from rclpy.parameter import Parameter
+
+        out = []
+        for p in parameters:
+            spec = SCHEMA.get(p.name)
+            if spec is not None and p.name in self.names:
+                if spec.kind == "float" and p.type_ == Parameter.Type.INTEGER:
+                    p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                elif spec.kind == "float_list" and p.type_ == Parameter.Type.INTEGER_ARRAY:
+                    p = Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in p.value])
+            out.append(p)
+        return out
+
+    def _check(self, parameters):
+        from rcl_interfaces.msg import SetParametersResult
+
+        ours = {p.name: _plain(p.value) for p in parameters if p.name in SCHEMA}
+        if not ours:
+            return SetParametersResult(successful=True)
+        refused = sorted(n for n in ours if n not in self.names)
+        if refused:  # read-only ones never get here (rclpy refuses them first)
+            return SetParametersResult(successful=False, reason=", ".join(refused) + f": {READ_ONLY_NOTE}")
+        try:
+            new = self.params.with_overrides(ours)
+        except ConfigError as exc:
+            reason = str(exc).replace(" (in overrides)", "")
+            self.node.get_logger().warning(f"refused live tuning: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        for name, value in ours.items():
+            self.node.get_logger().info(f"live tuning: {name} {self.params[name]!r} -> {new[name]!r} "
+                                        "(applies at the next control step)")
+        self.params = new
+        self._pending.update(ours)
+        self.changes += len(ours)
+        return SetParametersResult(successful=True)
+
+    def take(self) -> Params | None:
+        """The latest accepted Params if something changed since the last call, else None."""
+        if not self._pending:
+            return None
+        self._pending = {}
+        return self.params
 
 
 # --- the node's parameter values, built from its command line (public rclpy API only) ---------
@@ -164,10 +259,13 @@ def _plain(value: Any) -> Any:
     return list(value)  # array.array / list
 
 
-def declare_core_parameters(node, prefixes: Iterable[str], extra: Iterable[str] = ()) -> dict[str, Any]:
+def declare_core_parameters(node, prefixes: Iterable[str], extra: Iterable[str] = (),
+                            tunable: Iterable[str] = ()) -> Params:
     """Declare the schema parameters of ``prefixes`` (+ ``extra`` names) on ``node``, check them and
     return them as one :class:`~path_tracking_mpc.config.Params` (with its ``config_dir``).
-    Raises :class:`ConfigError`."""
+    The ``tunable`` names (a subset of :data:`TUNABLE`, for a :class:`LiveTuning`) are declared
+    writable, every other one read-only. Raises :class:`ConfigError`."""
+    tunable = frozenset(tunable) & TUNABLE
     prefixes = tuple(prefixes)
     extra = tuple(extra)
     source = f"ROS parameters of node '{node.get_name()}'"
@@ -187,7 +285,8 @@ def declare_core_parameters(node, prefixes: Iterable[str], extra: Iterable[str] 
             continue
         try:
             # our validated value, not rclpy's raw override (an int for a double would fail)
-            node.declare_parameter(name, values[name], descriptor_for(SCHEMA[name]), ignore_override=True)
+            node.declare_parameter(name, values[name], descriptor_for(SCHEMA[name], name in tunable),
+                                   ignore_override=True)
         except Exception as exc:
             raise ConfigError(f"parameter '{name}' ({source}): {exc}") from exc
     out = validate_params(values, source, require_all=True, prefixes=prefixes)

@@ -309,6 +309,71 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     assert ros.stop("mpc_controller") == 0
 
 
+def _set_parameters(ros, node_name: str, **values):
+    """Call /<node>/set_parameters (one request); returns the SetParametersResult list."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    cli = ros.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+    assert cli.wait_for_service(timeout_sec=20.0)
+    req = SetParameters.Request(parameters=[Parameter(k.replace("__", "."), value=v).to_parameter_msg()
+                                            for k, v in values.items()])
+    fut = cli.call_async(req)
+    assert ros.spin_until(fut.done, timeout=20.0)
+    ros.node.destroy_client(cli)
+    return fut.result().results
+
+
+def test_controller_live_tuning_applies_at_the_next_step(ros, params, params_file, scenario, measurements):
+    """``ros2 param set`` over DDS: new weights and gains change the next command exactly as the
+    in-process controller retuned the same way; invalid values and read-only names are refused."""
+    from rcl_interfaces.msg import ParameterEvent
+    from sensor_msgs.msg import JointState
+
+    from path_tracking_mpc.controller import PathTrackingController
+
+    cmds = ros.collect(JointState, ros_io.TOPIC_COMMAND)
+    events = ros.collect(ParameterEvent, "/parameter_events", rclpy.qos.qos_profile_parameter_events)
+    sensors = SensorPublisher(ros)
+    ros.start("mpc_controller", params_file, "mpc.mode:=beta")
+    publish_planning(ros, scenario)
+    sensors.wait_matched()
+    base = params.with_overrides({"mpc.mode": "beta"})
+    ref = PathTrackingController.from_params(base, scenario.track, scenario.profile)
+    sensors.publish(measurements[0])
+    assert ros.spin_until(lambda: cmds, proc="mpc_controller")
+    assert ros_io.command_from_msg(cmds[0])[1] == ref.step(received(measurements[0])).steering_angle
+    # accepted: a double, an integer for a double (coerced), a gain, the slack weights
+    results = _set_parameters(ros, "mpc_controller", mpc__weight_lateral=25.0, mpc__weight_heading=400,
+                              speed_controller__kp=2.5, mpc__weight_slack=[1.0, 2.0, 3.0, 4.0])
+    assert all(r.successful for r in results), [r.reason for r in results]
+    # refused, with the reason: out of range, a cross-check, a parameter that shapes the QP
+    refused = {name: _set_parameters(ros, "mpc_controller", **{name: v})[0] for name, v in [
+        ("mpc__weight_lateral", -1.0), ("classifier__weights", [0.0, 0.0, 0.0, 0.0]),
+        ("classifier__lateral_jerk_limits", [5.0, 1.0]), ("mpc__prediction_horizon", 5),
+        ("mpc__weight_slack", [1.0, 2.0])]}
+    assert not any(r.successful for r in refused.values()), refused
+    assert "read-only" in refused["mpc__prediction_horizon"].reason
+    assert "sum to 0" in refused["classifier__weights"].reason
+    assert "L1 < L2" in refused["classifier__lateral_jerk_limits"].reason
+    assert "4 numbers" in refused["mpc__weight_slack"].reason
+    tuned = base.with_overrides({"mpc.weight_lateral": 25.0, "mpc.weight_heading": 400.0,
+                                 "speed_controller.kp": 2.5, "mpc.weight_slack": [1.0, 2.0, 3.0, 4.0]})
+    ref.retune(tuned)
+    sensors.publish(measurements[1])
+    assert ros.spin_until(lambda: len(cmds) == 2, proc="mpc_controller")
+    e1 = ref.step(received(measurements[1]))
+    assert ros_io.command_from_msg(cmds[1])[1:] == (e1.steering_angle, e1.acceleration, e1.front_force)
+    untuned = PathTrackingController.from_params(base, scenario.track, scenario.profile)
+    untuned.step(received(measurements[0]))
+    assert untuned.step(received(measurements[1])).steering_angle != e1.steering_angle  # it did change
+    log = ros.log("mpc_controller")
+    assert "live tuning: mpc.weight_lateral 5.0 -> 25.0" in log and "live tuning applied" in log, log
+    assert ros.spin_until(lambda: any(p.name == "mpc.weight_lateral" and p.value.double_value == 25.0
+                                      for e in events for p in e.changed_parameters), timeout=10.0)
+    assert ros.stop("mpc_controller") == 0
+
+
 def test_controller_switched_waits_for_the_condition(ros, params, params_file, scenario, measurements):
     from sensor_msgs.msg import JointState
 

@@ -13,6 +13,10 @@ measurement's stamp; ``position`` holds :data:`~path_tracking_mpc.ros_interface.
 alpha, switch_flag, updated, the four RMS values and the four instantaneous variables) and
 /diagnostics at 1 Hz (WARN: waiting for the track, lockstep repeats; ERROR: rejected inputs).
 
+Live tuning: ``classifier.*_limits``, ``classifier.weights`` and ``classifier.transient_threshold``
+can be set while running (``ros2 param set /condition_classifier classifier.transient_threshold
+0.4``); they are checked like at start, logged, and apply from the next update on.
+
 :meth:`~path_tracking_mpc.classifier.ConditionClassifier.update` runs exactly once per new stamp,
 in stamp order. A repeated stamp (the plant's lockstep resend) republishes the cached condition;
 older stamps are ignored; non-finite measurements are logged (throttled) and skipped.
@@ -33,7 +37,7 @@ from ..classifier import ConditionClassifier
 from ..ros_diagnostics import NodeDiagnostics
 from ..ros_lockstep import LockstepGate, subscribe_measurements
 from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
-from ..ros_params import NODE_PREFIXES, declare_core_parameters, declare_local
+from ..ros_params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "condition_classifier"
 MAX_PENDING = 1000
@@ -43,11 +47,12 @@ class ConditionClassifierNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         prefixes, extra = NODE_PREFIXES[NODE_NAME]
-        self.params = declare_core_parameters(self, prefixes, extra)
+        self.params = declare_core_parameters(self, prefixes, extra, NODE_TUNABLE[NODE_NAME])
         self.cparams = self.params.classifier
         self.ts = float(self.params["mpc.sample_time"])
         self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
                                                  "Matched readers needed before publishing", 0, 1000))
+        self.tuning = LiveTuning(self, self.params, NODE_TUNABLE[NODE_NAME])
         self.classifier = None
         self.track_samples = None
         self.pending: dict = {}
@@ -64,7 +69,8 @@ class ConditionClassifierNode(Node):
         if self.classifier is None:
             self.diagnostics.warn(f"waiting for {iface.TOPIC_TRACK}")
         values = {"updates": self.gate.answers, "lockstep repeats": self.gate.repeats,
-                  "rejected measurements": self.gate.rejected, "pending": len(self.pending)}
+                  "rejected measurements": self.gate.rejected, "pending": len(self.pending),
+                  "live tuning changes": self.tuning.changes}
         if self.gate.cached is not None:
             values["alpha"] = repr(float(self.gate.cached.position[0]))
         return f"{self.gate.answers} updates", values
@@ -79,6 +85,8 @@ class ConditionClassifierNode(Node):
                 return
             self.get_logger().warning("a different track arrived: the classifier restarts")
         self.track_samples = samples
+        self.tuning.take()
+        self.cparams = self.tuning.params.classifier
         self.classifier = ConditionClassifier(self.cparams, self.ts, track)
         self.get_logger().info(f"track received: {track}")
         self._process()
@@ -104,6 +112,10 @@ class ConditionClassifierNode(Node):
             return
         if self.pub.get_subscription_count() < self.min_subscribers:
             return
+        tuned = self.tuning.take()
+        if tuned is not None:  # live tuning, from this update on
+            self.cparams = self.classifier.p = tuned.classifier
+            self.get_logger().info(f"live tuning applied from t={min(self.pending) / 1e9:.3f} s")
         for stamp in sorted(self.pending):
             m = self.pending.pop(stamp)
             cond = self.classifier.update(m)

@@ -25,6 +25,12 @@ and /diagnostics at 1 Hz: WARN on QP fallbacks, solve times over ``mpc.sample_ti
 lockstep repeats, ERROR on rejected inputs (non-finite measurements, bad track, profile or
 condition messages) and failed steps.
 
+Live tuning (``ros2 param set /mpc_controller mpc.weight_lateral 10.0``): the MPC weights
+``mpc.weight_*``, the speed loop's ``speed_controller.kp/ki/kd`` (and the ``classifier.*`` limits,
+weights and threshold it uses to rebuild conditions) are checked like at start
+(:class:`~path_tracking_mpc.ros_params.LiveTuning`), logged, and apply from the next answered
+stamp on; every other parameter is read-only.
+
 Each new stamp is answered once (the MPC warm start and the PID integrate exactly once per
 stamp); a repeated stamp republishes the cached command; older stamps are ignored. If several
 stamps are waiting (real-time mode, a slow solve), only the newest is answered. Non-finite
@@ -47,7 +53,7 @@ from ..controller import PathTrackingController
 from ..ros_diagnostics import NodeDiagnostics
 from ..ros_lockstep import LockstepGate, subscribe_measurements
 from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
-from ..ros_params import NODE_PREFIXES, declare_core_parameters, declare_local
+from ..ros_params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "mpc_controller"
 
@@ -56,12 +62,13 @@ class MpcControllerNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         prefixes, extra = NODE_PREFIXES[NODE_NAME]
-        self.params = declare_core_parameters(self, prefixes, extra)
+        self.params = declare_core_parameters(self, prefixes, extra, NODE_TUNABLE[NODE_NAME])
         self.mode = self.params["mpc.mode"]
         self.mpc_params = MpcParams.from_params(self.params)
         self.cparams = self.params.classifier
         self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
                                                  "Matched readers needed before answering", 0, 1000))
+        self.tuning = LiveTuning(self, self.params, NODE_TUNABLE[NODE_NAME])
         self.controller = None
         self.track = None
         self.profile = None
@@ -94,7 +101,7 @@ class MpcControllerNode(Node):
             self.diagnostics.warn("waiting for " + " and ".join(missing))
         times, self._solve_ms = self._solve_ms, []
         values = {"mode": self.mode, "answered": self.gate.answers, "lockstep repeats": self.gate.repeats,
-                  "rejected measurements": self.gate.rejected}
+                  "rejected measurements": self.gate.rejected, "live tuning changes": self.tuning.changes}
         if self.controller is not None:
             values["qp fallbacks"] = self.controller.mpc.fallbacks
             values["qp status counts"] = dict(sorted(self.controller.mpc.status_counts.items()))
@@ -131,6 +138,8 @@ class MpcControllerNode(Node):
             return
         if self.controller is not None:
             self.get_logger().warning("new track or speed profile: the controller restarts")
+        self.tuning.take()
+        self.params = self.tuning.params
         self.controller = PathTrackingController.from_params(self.params, self.track, self.profile)
         self._process()
 
@@ -180,6 +189,11 @@ class MpcControllerNode(Node):
         self.pending.clear()
         for s in [s for s in self.conditions if s <= stamp]:
             del self.conditions[s]
+        tuned = self.tuning.take()
+        if tuned is not None:  # live tuning, from this step on
+            self.params, self.cparams = tuned, tuned.classifier
+            self.controller.retune(tuned)
+            self.get_logger().info(f"live tuning applied from t={m.time:.3f} s")
         try:
             cmd = self.controller.step(m, cond)
         except ValueError as exc:
