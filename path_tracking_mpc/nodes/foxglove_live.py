@@ -4,7 +4,7 @@ Run: ``foxglove_live --ros-args -p port:=8765 [-p host:=127.0.0.1]`` (``ptmpc la
 starts it beside the other nodes). Needs the optional ``foxglove-sdk`` package (``pip install
 .[live]``); without it the node says so and exits with code 2.
 
-Every topic of :data:`~path_tracking_mpc.ros_io.TOPIC_TYPES` is subscribed raw (the CDR bytes
+Every topic of :data:`~path_tracking_mpc.ros_interface.TOPIC_TYPES` is subscribed raw (the CDR bytes
 as they travel on DDS, no deserialization) and forwarded on a Foxglove channel of the same name
 with message encoding ``cdr`` and its ``ros2msg`` schema (the ``.msg`` text with its ``MSG:``
 dependency blocks, as the bag recorder writes it), so the Foxglove app shows the path, the car's
@@ -20,9 +20,10 @@ import sys
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .. import ros_io
+from .. import ros_interface as iface
 from ..bag.schema import message_definition
 from ..config import ConfigError
+from ..ros_node import spin
 from ..ros_params import declare_local
 
 NODE_NAME = "foxglove_live"
@@ -38,8 +39,7 @@ def _message_class(type_name: str):
 class FoxgloveLive(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
-
-    def setup(self) -> None:
+        self.server = None
         try:
             import foxglove
         except ImportError as exc:
@@ -50,19 +50,19 @@ class FoxgloveLive(Node):
         self.server = foxglove.start_server(name="path_tracking_mpc", host=host, port=port)
         self.forwarded = 0
         self._channels = {}
-        for topic, type_name in ros_io.TOPIC_TYPES.items():
+        for topic, type_name in iface.TOPIC_TYPES.items():
             schema = foxglove.Schema(name=type_name, encoding="ros2msg",
                                      data=message_definition(type_name).encode())
             channel = foxglove.Channel(topic, schema=schema, message_encoding="cdr")
             self._channels[topic] = channel
-            latched = topic in (ros_io.TOPIC_PATH, ros_io.TOPIC_TRACK, ros_io.TOPIC_SPEED_PROFILE,
-                                ros_io.TOPIC_STATUS, ros_io.TOPIC_TIMING)
+            latched = topic in (iface.TOPIC_PATH, iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE,
+                                iface.TOPIC_STATUS, iface.TOPIC_TIMING)
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
                                          else DurabilityPolicy.VOLATILE))
-            if topic == ros_io.TOPIC_CLOCK:
-                qos = ros_io.clock_qos()
+            if topic == iface.TOPIC_CLOCK:
+                qos = iface.clock_qos()
             self.create_subscription(_message_class(type_name), topic, self._forwarder(channel), qos,
                                      raw=True)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self.server.port} "
@@ -75,14 +75,13 @@ class FoxgloveLive(Node):
         return forward
 
     def destroy_node(self):
-        server = getattr(self, "server", None)
-        if server is not None:
-            server.stop()
+        if self.server is not None:
+            self.server.stop()
         return super().destroy_node()
 
 
 def main(args=None) -> int:
-    return ros_io.run_node(FoxgloveLive, args)
+    return spin(FoxgloveLive, NODE_NAME, args)
 
 
 if __name__ == "__main__":
