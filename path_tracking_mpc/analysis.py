@@ -138,14 +138,38 @@ def _load_params(bag_dir, params) -> dict:
     return load_params([Path(params)])
 
 
+def scenario_from_bag(bag_dir, params):
+    """The run's scenario from the bag alone: the track and the speed profile from their latched
+    topics (/planning/track, /planning/speed_profile, bit-identical to what the nodes used), the
+    end rule and start from the stored ``scenario.*`` parameters. A bag copied to another
+    machine needs neither the track file nor the config. Bags without those topics fall back to
+    the parameters (the track file must then exist)."""
+    from .bag.reader import BagReader
+    from .config import as_params
+    from .scenario import Scenario
+
+    reader = BagReader(bag_dir)
+    topics = reader.topics()
+    p = as_params(params)
+    if ros_io.TOPIC_TRACK in topics and ros_io.TOPIC_SPEED_PROFILE in topics:
+        first = {}
+        for topic, _, _, msg in reader.messages([ros_io.TOPIC_TRACK, ros_io.TOPIC_SPEED_PROFILE]):
+            first.setdefault(topic, msg)
+            if len(first) == 2:
+                break
+        if len(first) == 2:
+            return Scenario.from_parts(p.scenario, ros_io.track_from_msg(first[ros_io.TOPIC_TRACK]),
+                                       ros_io.profile_from_msg(first[ros_io.TOPIC_SPEED_PROFILE]))
+    return Scenario.from_params(p)
+
+
 def run_metrics_from_bag(bag_dir, params=None, scenario=None) -> dict:
     """The metrics dict of one run. ``params``: the flat dict, a params.yaml path, or None (the
     parameters stored with the bag, see :func:`params_from_bag`)."""
     from .metrics import fig4_metrics, table3_metrics, trace_from_measurements
-    from .scenario import Scenario
 
     params = _load_params(bag_dir, params)
-    scenario = scenario or Scenario.from_params(params)
+    scenario = scenario or scenario_from_bag(bag_dir, params)
     ms = measurements_from_bag(bag_dir)
     if not ms:
         raise ValueError(f"{bag_dir}: no complete measurement (odometry + imu + steering) in the bag")

@@ -63,13 +63,18 @@ def find_bag(path) -> Path:
 
 
 def load_bag_run(path) -> BagRun:
-    from .analysis import measurements_from_bag, params_from_bag, run_metrics_from_bag, utilization_from_bag
+    from .analysis import (
+        measurements_from_bag,
+        params_from_bag,
+        run_metrics_from_bag,
+        scenario_from_bag,
+        utilization_from_bag,
+    )
     from .metrics import trace_from_measurements
-    from .scenario import Scenario
 
     bag = find_bag(path)
     params = params_from_bag(bag)
-    scenario = Scenario.from_params(params)
+    scenario = scenario_from_bag(bag, params)
     metrics = run_metrics_from_bag(bag, params, scenario)
     ms = measurements_from_bag(bag)
     trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag))

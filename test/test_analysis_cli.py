@@ -63,3 +63,27 @@ def test_compare_two_bags(runs, tmp_path):
     assert (tmp_path / "circle_deviation.png").is_file() and (tmp_path / "circle_fig4.png").is_file()
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert set(m["circle"]) == {"beta", "switched"}
+
+
+def test_bag_is_self_contained(tmp_path):
+    """A run on a user's own track, then the track file and the run's params.yaml moved away and
+    the bag copied elsewhere: analyze needs nothing but the bag and gives the same metrics."""
+    import shutil
+
+    track = tmp_path / "mine.csv"
+    track.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
+                     "0,40,0,0,0\n1,60,40,0,0.02\n2,80,100,0.02,0.02\n3,60,180,0.02,0\n")
+    run = tmp_path / "run"
+    res = ptmpc("launch", "--scenario", "normal", "--controller", "beta", "--track", str(track),
+                "--duration", "3", "--out", str(run), "--no-progress", "--timeout", "300")
+    assert res.returncode == 0, res.stderr[-3000:]
+    launched = json.loads((run / "metrics.json").read_text())
+    elsewhere = tmp_path / "colleague" / "bag"
+    shutil.copytree(run / "bag", elsewhere)
+    track.unlink()
+    shutil.rmtree(run)
+    res = ptmpc("analyze", str(elsewhere), "--out", str(tmp_path / "analysis"))
+    assert res.returncode in (0, 1), res.stderr  # 1: a 3 s run does not complete the lap
+    got = json.loads((tmp_path / "analysis" / "metrics.json").read_text())
+    for key in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps", "end_reason", "max_speed_error_mps"):
+        assert got[key] == launched[key], key
