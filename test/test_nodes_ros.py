@@ -280,7 +280,8 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     assert row["tracking_error"] == "beta" and row["station"] == e0.station
     assert (row["lateral_error"], row["steering_angle"]) == (e0.lateral_error, e0.steering_angle)
     assert len(preds[0].poses) == params["mpc.prediction_horizon"]
-    # NaN odometry: logged, not answered, the node keeps running; /diagnostics says ERROR why
+    # NaN odometry: logged and answered with the safe command (steering held, braking) so a lockstep
+    # loop never stalls; the controller's state is untouched; /diagnostics says ERROR why
     bad = replace(measurements[1], x=float("nan"))
     sensors.publish(bad)
 
@@ -289,13 +290,17 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
                      if st.name == "mpc_controller" and st.level == level and text in st.message), None)
 
     assert ros.spin_until(lambda: status_with(b"\x02", "non-finite"), timeout=10.0)
-    assert len(cmds) == 1 and ros.procs["mpc_controller"].poll() is None
-    assert "non-finite" in ros.log("mpc_controller")
-    sensors.publish(measurements[1])
     assert ros.spin_until(lambda: len(cmds) == 2, proc="mpc_controller")
-    e1 = ref.step(received(measurements[1]))
+    safe = ros_io.command_from_msg(cmds[1])
+    assert safe == (bad.stamp_ns, e0.steering_angle, -params["mpc.safe_stop_deceleration"], 0.0)
+    assert len(steps) == 1 and ros.procs["mpc_controller"].poll() is None  # no MPC step for it
+    assert "safe command" in ros.log("mpc_controller")
+    cmds.pop()
+    sensors.publish(measurements[2])
+    assert ros.spin_until(lambda: len(cmds) == 2, proc="mpc_controller")
+    e1 = ref.step(received(measurements[2]))
     assert ros_io.command_from_msg(cmds[1])[1:3] == (e1.steering_angle, e1.acceleration)
-    sensors.publish(measurements[1])      # repeated stamp: the cached command, no second solve
+    sensors.publish(measurements[2])      # repeated stamp: the cached command, no second solve
     assert ros.spin_until(lambda: len(cmds) == 3)
     ros.spin_for(0.3)
     assert len(steps) == 2 and list(cmds[2].position) == list(cmds[1].position)
@@ -305,7 +310,8 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     last = health[-1].status[0]
     assert last.level == b"\x00" and last.hardware_id == "path_tracking_mpc", last
     values = {kv.key: kv.value for kv in last.values}
-    assert values["answered"] == "2" and values["lockstep repeats"] == "1", values
+    assert values["answered"] == "3" and values["safe answers"] == "1", values  # m0, the safe one, m2
+    assert values["lockstep repeats"] == "1", values
     assert ros.stop("mpc_controller") == 0
 
 

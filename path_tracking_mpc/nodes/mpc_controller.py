@@ -33,8 +33,10 @@ stamp on; every other parameter is read-only.
 
 Each new stamp is answered once (the MPC warm start and the PID integrate exactly once per
 stamp); a repeated stamp republishes the cached command; older stamps are ignored. If several
-stamps are waiting (real-time mode, a slow solve), only the newest is answered. Non-finite
-measurements are logged (throttled) and not answered.
+stamps are waiting (real-time mode, a slow solve), only the newest is answered. A non-finite
+measurement is logged (throttled), flagged ERROR on /diagnostics and answered with the safe
+command (steering held at the last commanded angle, braking at ``mpc.safe_stop_deceleration``), so
+a lockstep loop never stalls on it; the controller's own state is not touched.
 """
 
 from __future__ import annotations
@@ -80,6 +82,8 @@ class MpcControllerNode(Node):
         self.pub_pred = self.create_publisher(Path, iface.TOPIC_PREDICTED_PATH, qos)
         self.pub_step = self.create_publisher(Float64MultiArray, iface.TOPIC_MPC_STEP, qos)
         self.gate = LockstepGate(self.pub_cmd.publish)
+        self.last_steering = 0.0   # rad, the last commanded angle (held by the safe command)
+        self.safe_answers = 0      # measurements answered with the safe command
         self.diagnostics = NodeDiagnostics(self, self._summary)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
@@ -101,7 +105,8 @@ class MpcControllerNode(Node):
             self.diagnostics.warn("waiting for " + " and ".join(missing))
         times, self._solve_ms = self._solve_ms, []
         values = {"mode": self.mode, "answered": self.gate.answers, "lockstep repeats": self.gate.repeats,
-                  "rejected measurements": self.gate.rejected, "live tuning changes": self.tuning.changes}
+                  "rejected measurements": self.gate.rejected, "safe answers": self.safe_answers,
+                  "live tuning changes": self.tuning.changes}
         if self.controller is not None:
             values["qp fallbacks"] = self.controller.mpc.fallbacks
             values["qp status counts"] = dict(sorted(self.controller.mpc.status_counts.items()))
@@ -162,9 +167,17 @@ class MpcControllerNode(Node):
     def _on_measurement(self, m) -> None:
         verdict = self.gate.admit(m)
         if verdict == LockstepGate.NON_FINITE:
-            self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s not answered",
+            # answered, so a lockstep loop never stalls: the steering held, braking (the safe
+            # command); the controller's state is not touched
+            self.safe_answers += 1
+            brake = -self.mpc_params.safe_stop_deceleration
+            if not self.gate.is_answered(m.stamp_ns):
+                safe = codecs.command_to_msg(m.stamp_ns, self.last_steering, brake, 0.0)
+                self.gate.answered(m.stamp_ns, safe)
+            self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s: answered with the safe "
+                                    f"command (steering held at {self.last_steering:.4f} rad, {brake} m/s^2)",
                                     throttle_duration_sec=2.0)
-            self.diagnostics.error("rejected a non-finite measurement")
+            self.diagnostics.error("non-finite measurement answered with the safe command")
         elif verdict == LockstepGate.REPEAT:
             self.diagnostics.warn("lockstep repeat answered from the cache")
         elif verdict == LockstepGate.NEW:
@@ -203,6 +216,7 @@ class MpcControllerNode(Node):
             return
         self.gate.answered(stamp, codecs.command_to_msg(stamp, cmd.steering_angle, cmd.acceleration,
                                                         cmd.front_force))
+        self.last_steering = cmd.steering_angle
         mp = self.mpc_params
         ux = max(m.vx, mp.min_speed)
         self.pub_pred.publish(codecs.predicted_path_msg(
