@@ -43,6 +43,11 @@
       steering_rate_limit: 0.8           # rad/s road-wheel angle (~46 deg/s, EPS limit)
       steering_angle_limit: 0.55         # rad road-wheel angle at full lock
       steering_dead_time: 0.0            # s, extra transport delay (0 = none)
+      # Real time (lockstep waits instead): with no valid command for this long (sim time) the
+      # plant holds the steering and brakes to a stop, and says so on /plant/status and
+      # /diagnostics, whoever started the nodes (the car-side safety a real drive-by-wire has).
+      command_timeout: 0.1               # s
+      watchdog_deceleration: 8.0         # m/s^2: 17 m/s to a standstill in about 2 s
       drive_time_constant: 0.15          # s, powertrain/brake force build-up
       max_brake_deceleration: 10.0       # m/s^2, brake system capability (tires limit first)
       wheel_radius: 0.31                 # m, 205/55 R16

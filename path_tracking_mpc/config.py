@@ -385,6 +385,9 @@ class PlantParams:
     steering_rate_limit: float = param('Steering rate limit (rad/s)', 0.001, 100.0)
     steering_angle_limit: float = param('Steering angle limit (rad)', 0.001, 1.5)
     steering_dead_time: float = param('Steering dead time (s)', 0.0, 1.0)
+    command_timeout: float = param('Real time: brake to a stop after this long without a valid command (s)',
+                                   0.001, 60.0)
+    watchdog_deceleration: float = param('Braking of the plant watchdog (m/s^2)', 0.1, 20.0)
     drive_time_constant: float = param('Drive/brake force lag (s)', 0.0, 5.0)
     max_brake_deceleration: float = param('Brake capability (m/s^2)', 0.1, 50.0)
     wheel_radius: float = param('Wheel radius (m)', 0.05, 3.0)

@@ -38,6 +38,11 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001
+        # rclpy can raise from a take/wait that races SIGINT/SIGTERM (the context is already shut
+        # down): that is the normal end of the process, not a failure of the node
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             try:

@@ -84,12 +84,17 @@ class PlantNode(Node):
         except (OSError, ValueError) as exc:
             raise ConfigError(str(exc)) from exc
         self.ts = float(params["mpc.sample_time"])
+        self.command_timeout = params.plant.command_timeout
+        self.watchdog_deceleration = params.plant.watchdog_deceleration
         self.plant.reset(**self.scenario.initial_state())
         self._monitor = self.scenario.monitor()
         self._last_msgs = None
         self._pending_stamp = None
         self._latest_cmd = (0.0, 0.0)
         self._held_cmd = (0.0, 0.0)
+        self._last_valid_cmd_ns = 0      # plant time of the last valid command (watchdog)
+        self.watchdog_active = False
+        self.watchdog_engagements = 0
         self._last_pub = WallTimer()
         self._reported_misses = 0
 
@@ -133,6 +138,7 @@ class PlantNode(Node):
         values = {"state": self.state, "lockstep": self.lockstep, "steps": self.steps,
                   "measurement publications": self.published, "resends": self.resends}
         values.update({f"timing {k}": v for k, v in summary.items()})
+        values["watchdog engagements"] = self.watchdog_engagements
         t = "" if self._pending_stamp is None else f" at t={self._pending_stamp / 1e9:.3f} s"
         return f"{self.state}{t}", values
 
@@ -237,6 +243,8 @@ class PlantNode(Node):
                                     f"({steering}, {accel}); holding the last one", throttle_duration_sec=2.0)
             self.diagnostics.error("rejected a non-finite command (held the last one)")
             steering, accel = self._held_cmd
+        else:
+            self._last_valid_cmd_ns = self.plant.stamp_ns
         self.timing.on_command(stamp, time.monotonic())
         self._latest_cmd = (steering, accel)
         if self.state != RUNNING or not self.lockstep or stamp != self._pending_stamp:
@@ -247,6 +255,22 @@ class PlantNode(Node):
     def _on_realtime_tick(self) -> None:
         if self.state != RUNNING:
             return
+        silent = (self.plant.stamp_ns - self._last_valid_cmd_ns) / 1e9
+        if silent > self.command_timeout:
+            # watchdog: no valid command for too long; hold the steering where it is and brake
+            if not self.watchdog_active:
+                self.watchdog_active = True
+                self.watchdog_engagements += 1
+                self.pub_status.publish(String(data=f"{iface.STATUS_RUNNING}:watchdog"))
+                self.get_logger().error(f"no valid command for {silent:.3f} s (sim): holding the steering "
+                                        f"and braking at {self.watchdog_deceleration} m/s^2")
+            self.diagnostics.error("watchdog: no valid command, braking to a stop")
+            self._step(self.plant.steering_angle, -self.watchdog_deceleration)
+            return
+        if self.watchdog_active:
+            self.watchdog_active = False
+            self.pub_status.publish(String(data=iface.STATUS_RUNNING))
+            self.get_logger().info("commands are back: the watchdog released the car")
         self._held_cmd = self._latest_cmd
         self._step(*self._latest_cmd)
 

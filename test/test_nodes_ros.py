@@ -553,3 +553,38 @@ class _lease:
     def __exit__(self, *exc) -> None:
         self.lease.release()
 
+
+
+def test_plant_watchdog_brakes_to_a_stop_without_commands(ros, params, tmp_path):
+    """Real time, no controller (or a dead one): after plant.command_timeout without a valid
+    command the plant holds the steering and brakes; it stands still within 3 s of sim time, with
+    |e| growing less than 1 m, and says so on /plant/status and /diagnostics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import String
+
+    from path_tracking_mpc.scenario import Scenario
+
+    odom = ros.collect(Odometry, ros_io.TOPIC_ODOMETRY)
+    status = ros.collect(String, ros_io.TOPIC_STATUS, ros_io.latched_qos())
+    health = ros.collect(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS)
+    # on a straight: no command ever came, so the held steering is the start's 0 rad
+    long = params.with_overrides({"scenario.duration": 10.0, "scenario.track_file": "tracks/straight.csv",
+                                  "scenario.initial_lateral_offset": 0.2})
+    ros.start("plant_simulator", write_params_file(long, tmp_path / "long.yaml"), "lockstep:=false",
+              "min_subscribers:=0")
+    assert ros.spin_until(lambda: any(s.data.endswith("watchdog") for s in status), proc="plant_simulator")
+    timeout = params["plant.command_timeout"]
+
+    def sim_t(msg):
+        return ros_io.header_stamp_ns(msg) / 1e9
+
+    assert ros.spin_until(lambda: odom and sim_t(odom[-1]) > timeout + 3.0, proc="plant_simulator")
+    scen = Scenario.from_params(long)
+    e = [abs(scen.track.project(m.pose.pose.position.x, m.pose.pose.position.y).lateral_error) for m in odom]
+    stopped = [m for m in odom if sim_t(m) >= timeout + 3.0]
+    assert stopped and abs(stopped[0].twist.twist.linear.x) < 0.1, stopped[0].twist.twist.linear.x
+    assert max(e) - e[0] < 1.0
+    assert ros.spin_until(lambda: any(st.name == "plant_simulator" and st.level == b"\x02" and "watchdog" in
+                                      st.message for a in health for st in a.status), timeout=10.0)
+    assert ros.stop("plant_simulator") == 0
