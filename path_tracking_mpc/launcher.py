@@ -237,7 +237,7 @@ class LaunchOptions:
     out: Path = Path("runs/launch")
     timeout: float | None = None          # wall seconds for the run (after start)
     startup_timeout: float = 120.0        # wall seconds for the graph to connect
-    stall_timeout: float = 60.0           # lockstep: wall seconds without a new control step
+    stall_timeout: float = 5.0            # lockstep: wall seconds without a new control step
     overrides: dict = field(default_factory=dict)
     domain_id: int | None = None
     progress: bool = True
@@ -369,6 +369,8 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     # the plant's deadline counts (/plant/timing): command later than its period, worst latency,
     # measurements never answered
     run["timing"] = info.get("timing")
+    if "stall_detected_after_s" in info:
+        run["stall_detected_after_s"] = info["stall_detected_after_s"]
     run["wall_s_per_sim_s"] = t_run / sim_end if sim_end else None
     from . import analysis
 
@@ -493,6 +495,8 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
                 # every process is alive but the loop stopped (e.g. a measurement nobody answers)
                 state["status"] = (f"stalled: no control step for {opts.stall_timeout:.0f} s wall at sim "
                                    f"t = {last_t:.2f} s (see the node logs)")
+                info["stall_detected_after_s"] = now - last_advance
+                print(f"ptmpc launch: {state['status']}; stopping the stack", file=sys.stderr, flush=True)
                 break
             if now > deadline:
                 state["status"] = f"timeout after {timeout:.0f} s wall"
@@ -551,7 +555,7 @@ def add_arguments(p) -> None:
     p.add_argument("--foxglove-host", default="127.0.0.1",
                    help="address the Foxglove server binds (default 127.0.0.1, like the localhost-only "
                         "discovery)")
-    p.add_argument("--stall-timeout", type=float, default=60.0,
+    p.add_argument("--stall-timeout", type=float, default=5.0,
                    help="lockstep: give up after this many wall seconds without a control step")
     p.add_argument("--params", nargs="+", metavar="FILE",
                    help="ROS parameter files applied over the shipped ones (e.g. another car)")

@@ -191,7 +191,7 @@ def test_launch_names_a_node_that_dies(tmp_path):
 def test_launch_reports_a_stalled_loop(tmp_path):
     """A node that is alive but silent (SIGSTOP) stops lockstep; the launcher says so and exits 1."""
     out = tmp_path / "run"
-    proc = subprocess.Popen(launch_cmd(out, "beta", "--duration", "60", "--stall-timeout", "5"),
+    proc = subprocess.Popen(launch_cmd(out, "beta", "--duration", "60"),  # the default: 5 s
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
     pid = None
     try:
@@ -216,6 +216,31 @@ def test_launch_reports_a_stalled_loop(tmp_path):
     assert proc.returncode == 1, stdout + stderr
     assert "stalled" in stdout + stderr
     assert waited < 60.0  # the stall timeout, not the overall run timeout, ended it
+    run = json.loads((out / "run.json").read_text())
+    assert 5.0 <= run["stall_detected_after_s"] < 5.5, run  # reported 5 s after the last step
+
+
+def test_launch_sigint_ends_the_run_with_a_finalized_bag(tmp_path):
+    """Ctrl-C (or SIGTERM) to the launcher mid-run: every node is stopped, none orphaned, and the
+    bag is finalized: a third-party reader (rosbags) opens it with its summary."""
+    from rosbags.rosbag2 import Reader
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(launch_cmd(out, "beta", "--duration", "60"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env())
+    _wait_until_running(proc, out)
+    time.sleep(2.0)
+    pids = [_find_pid(out / "params.yaml", n) for n in ("plant_simulator", "mpc_controller", "bag_recorder")]
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode != 0, stdout + stderr
+    for pid in pids:
+        assert pid is not None
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)  # gone, not orphaned
+    with Reader(out / "bag") as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts[ros_io.TOPIC_ODOMETRY] > 10 and counts[ros_io.TOPIC_COMMAND] > 10, counts
 
 
 def test_launch_refuses_an_existing_bag(tmp_path):
