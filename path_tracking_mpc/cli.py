@@ -126,6 +126,13 @@ def main(argv: list[str] | None = None) -> int:
     cmp_.add_argument("--out", required=True)
     cmp_.set_defaults(func=cmd_compare)
 
+    bag = sub.add_parser("bag", help="bag maintenance")
+    bag_sub = bag.add_subparsers(dest="bag_command", required=True)
+    rec = bag_sub.add_parser("recover", help="rebuild the summary, footer and metadata.yaml of a bag whose "
+                                             "recorder was killed (the damaged file is kept as .damaged)")
+    rec.add_argument("bag", help="bag directory")
+    rec.set_defaults(func=cmd_bag_recover)
+
     # replay parses its own arguments (see path_tracking_mpc.nodes.replay)
     sub.add_parser("replay", help="republish a bag on DDS with its QoS and /clock, as ros2 bag play")
 
@@ -164,6 +171,21 @@ def cmd_bench(args) -> int:
     from .bench import main as bench_main
 
     return bench_main(args.json, args.out, table3=not args.no_table3, stack=args.stack)
+
+
+def cmd_bag_recover(args) -> int:
+    import json
+
+    from .bag.recover import recover
+
+    try:
+        res = recover(args.bag)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(str(exc)) from exc
+    print(json.dumps(res, indent=2))
+    print(f"{args.bag}: " + (f"recovered {res['messages']} messages" if res["recovered"]
+                              else "complete, nothing to recover"))
+    return 0
 
 
 def cmd_analyze(args) -> int:

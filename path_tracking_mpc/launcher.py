@@ -357,6 +357,14 @@ def launch(opts: LaunchOptions) -> LaunchResult:
         signal.signal(signal.SIGTERM, old_term)
     run["exit_codes"] = codes
     run["status"] = status
+    # a recorder that was killed leaves an MCAP without summary: rebuild it, say so in run.json
+    try:
+        from .bag.recover import damaged_files, recover
+
+        if bag_dir.is_dir() and any(bag_dir.glob("*.mcap")) and damaged_files(bag_dir):
+            run["bag_recovered"] = recover(bag_dir)
+    except (OSError, ValueError) as exc:
+        run["bag_recovery_error"] = str(exc)
     run["wall_time_s"] = time.perf_counter() - t0
     if failed is not None:
         run["failed_node"] = failed

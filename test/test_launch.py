@@ -320,3 +320,24 @@ def test_launch_foxglove_without_the_sdk_is_a_clear_error(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "foxglove-sdk" in r.stderr, r.stdout + r.stderr
     assert not (tmp_path / "x" / "bag").exists()
+
+
+def test_launch_recovers_the_bag_of_a_killed_recorder(tmp_path):
+    """SIGKILL to the recorder mid-lap: the launcher names it, exits 1, and rebuilds the bag so a
+    third-party reader opens it (at most the recorder's open chunk is lost, counted in run.json)."""
+    from rosbags.rosbag2 import Reader
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen(launch_cmd(out, "beta", "--duration", "60"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env())
+    _wait_until_running(proc, out)
+    time.sleep(3.0)
+    pid = _find_pid(out / "params.yaml", "bag_recorder")
+    os.kill(pid, signal.SIGKILL)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 1 and "bag_recorder" in stderr, stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["failed_node"] == "bag_recorder" and run["bag_recovered"]["recovered"], run
+    with Reader(out / "bag") as reader:
+        n = sum(c.msgcount for c in reader.connections)
+    assert n == run["bag_recovered"]["messages"] > 100
