@@ -283,6 +283,10 @@ def compute_speed_profile(track: Track, combined_acceleration_limit: float,
         budget = drive_limits.acceleration_budget(v_ub, kappa * b_ub)
         budget = np.maximum(np.where(np.isfinite(budget), budget, 0.0), 0.0)
         highs.append(2.0 * np.minimum(a_acc, np.minimum(budget[:-1], budget[1:])) * ds)
+    # The car enters the track cruising: no drive or brake force built up yet, so the first
+    # interval is at constant speed and the jerk limit ramps what follows (a track that starts in a
+    # braking zone would otherwise ask for full braking from the first metre).
+    lows[0][0] = highs[0][0] = 0.0
     # jerk at interior points: |a_j - a_{j-1}| <= J ds_avg / v_ub_j
     if n > 2:
         j = np.arange(1, n - 1)

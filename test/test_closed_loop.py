@@ -80,3 +80,21 @@ def test_aggressive_lap_on_a_profile_the_car_can_drive():
     paper_profile = params.with_overrides({"speed_profile.drive_limits_enabled": False})
     old = table3_metrics(run_closed_loop(paper_profile, mode="switched").trace)
     assert old["rms_dev_m"] > 2.0 * sw["rms_dev_m"] and old["max_speed_error_mps"] > 1.5, old
+
+
+def test_a_track_that_starts_in_a_braking_zone(tmp_path):
+    """The profile starts cruising (a = 0: the car has no brake force built up) and the jerk limit
+    ramps the braking in; the car then follows its speed and the path into the first corner.
+    Before, the first metre asked for full braking and the car ran 2.5 m wide."""
+    f = tmp_path / "entry.csv"
+    f.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
+                 "0,136,0,0,0.041\n1,25,136,0.041,-0.022\n2,150,161,-0.022,0\n3,80,311,0,0\n")
+    params = load_scenario_params("aggressive", {"scenario.track_file": str(f),
+                                                 "scenario.window": [0.0, -1.0]})
+    result = run_closed_loop(params, mode="switched")
+    m = table3_metrics(result.trace)
+    from path_tracking_mpc.scenario import Scenario
+
+    profile = Scenario.from_params(params).profile
+    assert profile.acceleration[0] == 0.0 and profile.speed[0] > 25.0
+    assert m["completed"] and m["max_dev_m"] < 0.5 and m["max_speed_error_mps"] < 1.0, m
