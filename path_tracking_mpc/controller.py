@@ -111,8 +111,9 @@ class PathTrackingController:
             self.own_classifier.reset()
 
     def step(self, m: Measurement, condition: Condition | None = None) -> ControlCommand:
-        if not m.is_finite():
-            raise ValueError(f"non-finite measurement at t={m.time:.3f} s: {m}")
+        bad = m.implausible_field()
+        if bad is not None:
+            raise ValueError(f"non-finite or implausible measurement at t={m.time:.3f} s ({bad}): {m}")
         if self.mode == "switched" and condition is None:
             if self.own_classifier is None:
                 raise ValueError("switched mode needs a condition or classifier parameters")

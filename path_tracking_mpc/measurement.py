@@ -46,6 +46,20 @@ class Measurement:
         return all(math.isfinite(v) for v in (self.x, self.y, self.yaw, self.vx, self.vy,
                                                self.yaw_rate, self.ax, self.ay, self.steering_angle))
 
+    def implausible_field(self) -> str | None:
+        """The first field that is non-finite or beyond what any car measures
+        (:data:`PLAUSIBLE_LIMITS`), or None when the measurement can be used."""
+        for name, limit in PLAUSIBLE_LIMITS.items():
+            v = getattr(self, name)
+            if not (math.isfinite(v) and abs(v) <= limit):
+                return name
+        return None
+
+
+#: |field| bounds of a usable measurement (SI units): a 1e300 speed is finite but no car's
+PLAUSIBLE_LIMITS = {"x": 1e7, "y": 1e7, "yaw": 1e3, "vx": 150.0, "vy": 50.0, "yaw_rate": 10.0,
+                    "ax": 100.0, "ay": 100.0, "steering_angle": 1.6}
+
 
 def wrap_angle(a: float) -> float:
     """Wrap to [-pi, pi)."""

@@ -147,10 +147,21 @@ def track_to_msg(track):
     return matrix_msg(track.to_samples(), TRACK_LABEL.split(","))
 
 
+#: bounds of a usable track / profile message (a bad one never replaces a good one)
+MAX_TRACK_CURVATURE = 1.0          # 1/m
+MAX_PROFILE_SPEED = 150.0          # m/s
+MAX_PROFILE_ACCELERATION = 50.0    # m/s^2
+
+
 def track_from_msg(msg):
     from .track import Track
 
     cols = matrix_from_msg(msg, TRACK_LABEL)
+    k = np.abs(cols["curvature"])
+    if np.any(k > MAX_TRACK_CURVATURE):
+        i = int(np.argmax(k))
+        raise ValueError(f"track sample {i}: curvature {float(cols['curvature'][i])!r} 1/m beyond "
+                         f"{MAX_TRACK_CURVATURE} 1/m (a 1 m radius)")
     return Track.from_samples(**cols)
 
 
@@ -184,6 +195,11 @@ def profile_from_msg(msg):
     from .speed_profile import SpeedProfile
 
     cols = matrix_from_msg(msg, PROFILE_LABEL)
+    for name, limit in (("speed", MAX_PROFILE_SPEED), ("acceleration", MAX_PROFILE_ACCELERATION)):
+        a = np.abs(cols[name])
+        if np.any(a > limit):
+            i = int(np.argmax(a))
+            raise ValueError(f"speed profile point {i}: {name} {float(cols[name][i])!r} beyond {limit}")
     return SpeedProfile.from_arrays(**cols)
 
 

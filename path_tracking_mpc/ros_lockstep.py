@@ -94,7 +94,7 @@ class LockstepGate:
         return self.last_stamp is not None and stamp_ns <= self.last_stamp
 
     def admit(self, m: Measurement) -> str:
-        if not m.is_finite():
+        if m.implausible_field() is not None:  # non-finite or absurd: never acted upon
             self.rejected += 1
             return self.NON_FINITE
         if not self.is_answered(m.stamp_ns):

@@ -50,7 +50,7 @@ def test_controller_rejects_unknown_mode_and_nan():
     ctrl = PathTrackingController.from_params(params.with_overrides({"mpc.mode": "beta"}), scenario.track,
                                               scenario.profile)
     assert ctrl.mode == "beta" and params.mpc.mode == "switched"  # the original is frozen
-    with pytest.raises(ValueError, match="non-finite measurement"):
+    with pytest.raises(ValueError, match="non-finite or implausible measurement"):
         ctrl.step(Measurement(0, math.nan, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
 

@@ -61,3 +61,34 @@ def test_old_per_step_diagnostics_strings_still_parse():
     v = ros_io.legacy_diagnostics_values(arr)
     assert v == {"stamp_ns": 1_020_000_000, "solve_time_ms": 0.25, "qp_status": "solved", "iterations": 3,
                  "station": 12.5}
+
+
+def test_implausible_inputs_are_refused_by_name():
+    """A finite but absurd measurement is not used (the gate rejects it like NaN); an absurd
+    track or profile message is refused naming the sample, so it never replaces a good one."""
+    import numpy as np
+    import pytest
+
+    from path_tracking_mpc import ros_codecs as codecs
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.ros_lockstep import LockstepGate
+    from path_tracking_mpc.speed_profile import SpeedProfile
+    from path_tracking_mpc.track import Track
+
+    good = Measurement(stamp_ns=0, x=1.0, y=2.0, yaw=0.1, vx=20.0, vy=0.1, yaw_rate=0.2, ax=0.0, ay=4.0,
+                       steering_angle=0.02)
+    assert good.implausible_field() is None
+    from dataclasses import replace
+
+    for field, value in (("vx", 1e300), ("yaw_rate", -50.0), ("steering_angle", 3.0), ("x", float("inf"))):
+        assert replace(good, **{field: value}).implausible_field() == field
+        gate = LockstepGate(lambda msg: None)
+        assert gate.admit(replace(good, **{field: value}, stamp_ns=1)) == LockstepGate.NON_FINITE
+    s = np.linspace(0.0, 10.0, 11)
+    track = Track.from_samples(s=s, x=s.copy(), y=np.zeros(11), heading=np.zeros(11),
+                               curvature=np.where(s == 4.0, 5.0, 0.0))
+    with pytest.raises(ValueError, match="track sample 4: curvature 5.0"):
+        codecs.track_from_msg(codecs.track_to_msg(track))
+    prof = SpeedProfile(s, np.where(s == 7.0, 1e6, 20.0), np.zeros(11))
+    with pytest.raises(ValueError, match="speed profile point 7: speed"):
+        codecs.profile_from_msg(codecs.profile_to_msg(prof))

@@ -94,7 +94,8 @@ class ConditionClassifierNode(Node):
     def _on_measurement(self, m) -> None:
         verdict = self.gate.admit(m)
         if verdict == LockstepGate.NON_FINITE:
-            self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s skipped",
+            self.get_logger().error(f"non-finite or implausible measurement ({m.implausible_field()}) at "
+                                    f"t={m.time:.3f} s skipped",
                                     throttle_duration_sec=2.0)
             self.diagnostics.error("rejected a non-finite measurement")
             return

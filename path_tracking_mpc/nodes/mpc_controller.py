@@ -174,7 +174,8 @@ class MpcControllerNode(Node):
             if not self.gate.is_answered(m.stamp_ns):
                 safe = codecs.command_to_msg(m.stamp_ns, self.last_steering, brake, 0.0)
                 self.gate.answered(m.stamp_ns, safe)
-            self.get_logger().error(f"non-finite measurement at t={m.time:.3f} s: answered with the safe "
+            self.get_logger().error(f"non-finite or implausible measurement ({m.implausible_field()}) at "
+                                    f"t={m.time:.3f} s: answered with the safe "
                                     f"command (steering held at {self.last_steering:.4f} rad, {brake} m/s^2)",
                                     throttle_duration_sec=2.0)
             self.diagnostics.error("non-finite measurement answered with the safe command")
