@@ -8,6 +8,7 @@ FATAL naming the parameter.
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
@@ -30,6 +31,12 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
     node = None
     try:
         node = node_class()
+        # Real-time habit: the start-up objects move out of the collector's way and automatic
+        # collection stops, so no collector pause lands inside a control step; a 1 Hz timer
+        # collects between steps instead.
+        gc.freeze()
+        gc.disable()
+        node.create_timer(1.0, gc.collect, clock=steady_clock())
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()

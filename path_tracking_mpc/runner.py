@@ -11,6 +11,7 @@ Per control period k, in this order (the ROS stack does the same, message by mes
 
 from __future__ import annotations
 
+import gc
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Mapping
@@ -65,6 +66,18 @@ def run_closed_loop(params: Mapping[str, Any], mode: str | None = None, plant_mo
     controller reads its mode from the parameters only. ``qp_log``, a list, receives every
     step's (QuadraticProgram, QPResult) (``ptmpc bench``)."""
     t_wall = time.perf_counter()
+    gc_was_enabled = gc.isenabled()
+    try:
+        # No collector pause inside a 20 ms step (they made the rare >1 ms MPC steps): reference
+        # cycles are rare here and are collected once the lap is over.
+        gc.disable()
+        return _run(params, mode, plant_model, scenario, progress, qp_log, t_wall)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+
+
+def _run(params, mode, plant_model, scenario, progress, qp_log, t_wall) -> RunResult:
     params = as_params(params)
     if mode is not None:  # the run's controller: the one way in is mpc.mode
         params = params.with_overrides({"mpc.mode": mode})
