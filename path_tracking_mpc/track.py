@@ -61,36 +61,33 @@ class Projection(NamedTuple):
 # --- clothoid tables ---------------------------------------------------------------------------
 
 
-def load_clothoid_table(path: str | Path) -> np.ndarray:
-    """Read a clothoid segment table; returns an ``(n, 5)`` float64 array in :data:`TABLE_COLUMNS`
-    order. Raises :class:`ConfigError` naming the file and line for a missing column, a
-    non-numeric or non-finite value, a non-positive length, a ``start_s_m`` that does not continue
-    the previous row (tolerance :data:`CONTIGUITY_TOLERANCE`) or an empty table. Blank lines and
-    lines starting with ``#`` are skipped."""
-    path = Path(path)
+def _numeric_rows(path: Path, columns: tuple[str, ...], what: str) -> list[tuple[int, list[float]]]:
+    """``(line number, values of columns)`` of every data row of a CSV file with a header naming
+    ``columns`` (more columns allowed; blank and ``#`` lines skipped). Raises :class:`ConfigError`
+    naming the file and line for a missing column, a wrong field count, a non-numeric or a
+    non-finite value."""
     try:
         text = path.read_text()
     except OSError as exc:
-        raise ConfigError(f"cannot read clothoid table {path}: {exc.strerror}") from exc
+        raise ConfigError(f"cannot read {what} {path}: {exc.strerror}") from exc
     lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1)
              if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
-        raise ConfigError(f"{path}: empty clothoid table (no header)")
+        raise ConfigError(f"{path}: empty {what} (no header)")
     header_line, header_text = lines[0]
     header = [h.strip() for h in next(csv.reader([header_text]))]
-    missing = [c for c in TABLE_COLUMNS if c not in header]
+    missing = [c for c in columns if c not in header]
     if missing:
         raise ConfigError(f"{path} line {header_line}: missing column(s) {', '.join(missing)} "
-                          f"(expected {','.join(TABLE_COLUMNS)})")
-    col = [header.index(c) for c in TABLE_COLUMNS]
-    rows: list[list[float]] = []
-    prev_end = None
+                          f"(expected {','.join(columns)})")
+    col = [header.index(c) for c in columns]
+    rows = []
     for lineno, ln in lines[1:]:
         fields = next(csv.reader([ln]))
         if len(fields) != len(header):
             raise ConfigError(f"{path} line {lineno}: expected {len(header)} fields, got {len(fields)}")
         vals = []
-        for name, c in zip(TABLE_COLUMNS, col):
+        for name, c in zip(columns, col):
             try:
                 v = float(fields[c])
             except ValueError:
@@ -99,6 +96,20 @@ def load_clothoid_table(path: str | Path) -> np.ndarray:
             if not math.isfinite(v):
                 raise ConfigError(f"{path} line {lineno}: column '{name}' must be finite, got {v!r}")
             vals.append(v)
+        rows.append((lineno, vals))
+    return rows
+
+
+def load_clothoid_table(path: str | Path) -> np.ndarray:
+    """Read a clothoid segment table; returns an ``(n, 5)`` float64 array in :data:`TABLE_COLUMNS`
+    order. Raises :class:`ConfigError` naming the file and line for a missing column, a
+    non-numeric or non-finite value, a non-positive length, a ``start_s_m`` that does not continue
+    the previous row (tolerance :data:`CONTIGUITY_TOLERANCE`) or an empty table. Blank lines and
+    lines starting with ``#`` are skipped."""
+    path = Path(path)
+    rows: list[list[float]] = []
+    prev_end = None
+    for lineno, vals in _numeric_rows(path, TABLE_COLUMNS, "clothoid table"):
         if vals[1] <= 0.0:
             raise ConfigError(f"{path} line {lineno}: length_m must be positive, got {vals[1]!r}")
         if prev_end is not None and abs(vals[2] - prev_end) > CONTIGUITY_TOLERANCE:
@@ -148,34 +159,11 @@ def load_xy_points(path: str | Path) -> np.ndarray:
     Raises :class:`ConfigError` naming the file and line for a non-numeric or non-finite value, a
     point repeating the previous one, or fewer than 4 points."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
-    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1)
-             if ln.strip() and not ln.lstrip().startswith("#")]
-    header = [h.strip() for h in next(csv.reader([lines[0][1]]))] if lines else []
-    if not all(c in header for c in XY_COLUMNS):
-        raise ConfigError(f"{path}: expected a header with columns {','.join(XY_COLUMNS)}")
-    col = [header.index(c) for c in XY_COLUMNS]
     pts: list[tuple[float, float]] = []
-    for lineno, ln in lines[1:]:
-        fields = next(csv.reader([ln]))
-        if len(fields) != len(header):
-            raise ConfigError(f"{path} line {lineno}: expected {len(header)} fields, got {len(fields)}")
-        vals = []
-        for name, c in zip(XY_COLUMNS, col):
-            try:
-                v = float(fields[c])
-            except ValueError:
-                raise ConfigError(f"{path} line {lineno}: column '{name}' is not a number: "
-                                  f"{fields[c].strip()!r}") from None
-            if not math.isfinite(v):
-                raise ConfigError(f"{path} line {lineno}: column '{name}' must be finite, got {v!r}")
-            vals.append(v)
-        if pts and math.hypot(vals[0] - pts[-1][0], vals[1] - pts[-1][1]) < 1e-6:
-            raise ConfigError(f"{path} line {lineno}: point ({vals[0]}, {vals[1]}) repeats the previous one")
-        pts.append((vals[0], vals[1]))
+    for lineno, (x, y) in _numeric_rows(path, XY_COLUMNS, "track file"):
+        if pts and math.hypot(x - pts[-1][0], y - pts[-1][1]) < 1e-6:
+            raise ConfigError(f"{path} line {lineno}: point ({x}, {y}) repeats the previous one")
+        pts.append((x, y))
     if len(pts) < 4:
         raise ConfigError(f"{path}: a point track needs at least 4 points, got {len(pts)}")
     return np.array(pts, dtype=np.float64)
