@@ -307,14 +307,36 @@ def _typed_section(cls, params: Mapping[str, Any], prefix: str):
 
 
 def _from_section(cls, params: Mapping[str, Any], prefix: str):
+    """The dataclass ``cls`` from the ``prefix.*`` values; lists become tuples where the field is
+    a tuple (the ROS parameter files give lists)."""
     sec = section(params, prefix)
-    names = [f.name for f in fields(cls)]
-    return cls(**{n: sec[n] for n in names if n in sec})
+    out = {}
+    for f in fields(cls):
+        if f.name in sec:
+            v = sec[f.name]
+            out[f.name] = tuple(v) if str(f.type) == "tuple" and isinstance(v, list) else v
+    return cls(**out)
+
+
+class _Section:
+    """A typed section of the parameters: ``PREFIX`` names it (``vehicle``, ``mpc``, ...)."""
+
+    PREFIX = ""
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]):
+        return _typed_section(cls, params, cls.PREFIX)
+
+    @classmethod
+    def _build(cls, values: Mapping[str, Any]):
+        return _from_section(cls, values, cls.PREFIX)
 
 
 @dataclass(frozen=True)
-class VehicleParams:
+class VehicleParams(_Section):
     """Table 2 plus g; stiffness given per tire after the convention is applied."""
+
+    PREFIX = "vehicle"
 
     mass: float = param('Vehicle mass m (kg), Table 2', 1.0, BIG)
     yaw_inertia: float = param('Yaw inertia Izz (kg m^2), Table 2', 1.0, BIG)
@@ -338,14 +360,6 @@ class VehicleParams:
     rolling_resistance: float = param('Rolling resistance coefficient', 0.0, 0.5)
     cornering_stiffness_convention: str = param(
         'Whether Table 2 stiffness is per tire or per axle', choices=('per_tire', 'per_axle'))
-
-    @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "VehicleParams":
-        return _typed_section(cls, params, "vehicle")
-
-    @classmethod
-    def _build(cls, values: Mapping[str, Any]) -> "VehicleParams":
-        return _from_section(cls, values, "vehicle")
 
     @property
     def wheelbase(self) -> float:
@@ -375,7 +389,9 @@ class VehicleParams:
 
 
 @dataclass(frozen=True)
-class PlantParams:
+class PlantParams(_Section):
+    PREFIX = "plant"
+
     model: str = param('Plant model', choices=('double_track', 'bicycle'))
     integration_step: float = param('RK4 step (s)', 1e-05, 0.02)
     compiled: bool = param('Compile the RK4 with numba (else, or without numba: pure Python)')
@@ -399,17 +415,11 @@ class PlantParams:
     noise_yaw_rate_std: float = param('Yaw rate noise std (rad/s)', 0.0, 1.0)
     noise_acceleration_std: float = param('Acceleration noise std (m/s^2)', 0.0, 10.0)
 
-    @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "PlantParams":
-        return _typed_section(cls, params, "plant")
-
-    @classmethod
-    def _build(cls, values: Mapping[str, Any]) -> "PlantParams":
-        return _from_section(cls, values, "plant")
-
 
 @dataclass(frozen=True)
-class MpcParams:
+class MpcParams(_Section):
+    PREFIX = "mpc"
+
     mode: str = param('Tracking error', choices=('original', 'beta', 'beta_ss', 'switched'))
     sample_time: float = param('Ts (s), (31)', 0.001, 1.0)
     control_horizon: int = param('Nc, (31)', 1, 200)
@@ -443,18 +453,11 @@ class MpcParams:
     osqp_eps_rel: float = param('OSQP eps_rel', 1e-12, 1.0)
     osqp_max_iter: int = param('OSQP max_iter', 10, 10000000)
 
-    @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "MpcParams":
-        return _typed_section(cls, params, "mpc")
-
-    @classmethod
-    def _build(cls, params: Mapping[str, Any]) -> "MpcParams":
-        p = _from_section(cls, params, "mpc")
-        return _replace(p, weight_slack=tuple(p.weight_slack))
-
 
 @dataclass(frozen=True)
-class ClassifierParams:
+class ClassifierParams(_Section):
+    PREFIX = "classifier"
+
     buffer_time: float = param('Tb (s): alpha update period', 0.001, 60.0)
     rms_window: float = param('RMS window (s)', 0.001, 60.0)
     yaw_acceleration_limits: tuple = param('L1, L2 (rad/s^2), Table 1', 0.0, BIG, length=2)
@@ -466,19 +469,11 @@ class ClassifierParams:
     measurement_filter_time_constant: float = param(
         'Low-pass of r, a_y, dphi before differencing (s); 0: raw, as the paper', 0.0, 10.0)
 
-    @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "ClassifierParams":
-        return _typed_section(cls, params, "classifier")
-
-    @classmethod
-    def _build(cls, params: Mapping[str, Any]) -> "ClassifierParams":
-        p = _from_section(cls, params, "classifier")
-        return _replace(p, **{f.name: tuple(getattr(p, f.name)) for f in fields(cls)
-                              if isinstance(getattr(p, f.name), list)})
-
 
 @dataclass(frozen=True)
-class SpeedControllerParams:
+class SpeedControllerParams(_Section):
+    PREFIX = "speed_controller"
+
     kp: float = param('Proportional gain (1/s)', 0.0, 1000.0)
     ki: float = param('Integral gain (1/s^2)', 0.0, 1000.0)
     kd: float = param('Derivative gain (-)', 0.0, 1000.0)
@@ -490,18 +485,11 @@ class SpeedControllerParams:
     resistance_feedforward: bool = param(
         "Add the drive model's resistance / m (needs speed_profile.drive_limits_enabled)")
 
-    @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "SpeedControllerParams":
-        return _typed_section(cls, params, "speed_controller")
-
-    @classmethod
-    def _build(cls, params: Mapping[str, Any]) -> "SpeedControllerParams":
-        p = _from_section(cls, params, "speed_controller")
-        return _replace(p, acceleration_limits=tuple(p.acceleration_limits))
-
 
 @dataclass(frozen=True)
-class SpeedProfileParams:
+class SpeedProfileParams(_Section):
+    PREFIX = "speed_profile"
+
     drive_limits_enabled: bool = param(
         "Bound the profile's a_x by the powertrain and the driven wheels' friction ellipse")
     friction_utilization: float = param(
@@ -509,17 +497,11 @@ class SpeedProfileParams:
     power_utilization: float = param(
         'Share of vehicle.max_drive_power the planner and the speed loop may use', 0.05, 1.0)
 
-    @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "SpeedProfileParams":
-        return _typed_section(cls, params, "speed_profile")
-
-    @classmethod
-    def _build(cls, values: Mapping[str, Any]) -> "SpeedProfileParams":
-        return _from_section(cls, values, "speed_profile")
-
 
 @dataclass(frozen=True)
-class ScenarioParams:
+class ScenarioParams(_Section):
+    PREFIX = "scenario"
+
     name: str = param('Scenario name')
     track_file: str = param('Clothoid table (relative to the config dir or absolute)')
     window: tuple = param('s window [start, end] of the table (end < 0: to the end)', -BIG, BIG, length=2)
@@ -539,13 +521,8 @@ class ScenarioParams:
     abort_lateral_deviation: float = param('Abort beyond this |e| (m)', 0.01, 1000.0)
 
     @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "ScenarioParams":
-        return _typed_section(cls, params, "scenario")
-
-    @classmethod
-    def _build(cls, params: Mapping[str, Any]) -> "ScenarioParams":
-        p = _from_section(cls, params, "scenario")
-        return _replace(p, window=tuple(p.window), track_file=str(resolve_track_file(params)))
+    def _build(cls, values: Mapping[str, Any]) -> "ScenarioParams":
+        return _replace(_from_section(cls, values, cls.PREFIX), track_file=str(resolve_track_file(values)))
 
 
 def _replace(obj, **changes):
