@@ -3,18 +3,34 @@
 Public API::
 
     from path_tracking_mpc import load_scenario_params, Scenario, PathTrackingController, Measurement
+
+The names load on first use (PEP 562): a node that needs only part of the core does not pay for
+importing the rest (scipy's LP, the QP solvers) at start-up.
 """
 
-from .classifier import Condition, ConditionClassifier
-from .config import ConfigError, load_params, load_scenario_params
-from .controller import MODES, ControlCommand, PathTrackingController
-from .measurement import Measurement
-from .mpc import PathTrackingMPC
-from .scenario import Scenario
-from .speed_profile import SpeedProfile, compute_speed_profile
-from .track import Track
+from __future__ import annotations
 
-__all__ = ["Condition", "ConditionClassifier", "ConfigError", "ControlCommand", "MODES", "Measurement",
-           "PathTrackingController", "PathTrackingMPC", "Scenario", "SpeedProfile", "Track",
-           "compute_speed_profile", "load_params", "load_scenario_params"]
+import importlib
+
+_EXPORTS = {
+    "Condition": "classifier", "ConditionClassifier": "classifier",
+    "ConfigError": "config", "load_params": "config", "load_scenario_params": "config",
+    "MODES": "controller", "ControlCommand": "controller", "PathTrackingController": "controller",
+    "Measurement": "measurement", "PathTrackingMPC": "mpc", "Scenario": "scenario",
+    "SpeedProfile": "speed_profile", "compute_speed_profile": "speed_profile", "Track": "track",
+}
+
+__all__ = sorted(_EXPORTS)
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted([*globals(), *_EXPORTS])

@@ -407,16 +407,17 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
     """Graph wait, start, progress, end. Returns (status, failed node, run wall time, sim end)."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
     from std_msgs.msg import Float64MultiArray, String
     from std_srvs.srv import Trigger
+
+    from .ros_node import make_executor
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("ptmpc_launcher", context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
+    executor = make_executor(context=ctx)
     executor.add_node(node)
     state = {"status": "", "t": 0.0, "s": 0.0}
 

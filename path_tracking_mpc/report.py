@@ -17,7 +17,6 @@ from typing import Sequence
 import numpy as np
 
 from . import plots
-from .classifier import VARIABLES
 from .config import ClassifierParams, ConfigError
 
 
@@ -45,10 +44,8 @@ def _conditions_by_stamp(bag_dir) -> dict[int, tuple]:
     if ros_io.TOPIC_CONDITION not in reader.topics():
         return out
     for _, _, _, msg in reader.messages([ros_io.TOPIC_CONDITION]):
-        d = dict(zip(msg.name, msg.position))
-        out.setdefault(ros_io.header_stamp_ns(msg), (
-            d.get("alpha", np.nan), d.get("switch_flag", np.nan),
-            tuple(d.get(f"rms_{v}", np.nan) for v in VARIABLES)))
+        c = ros_io.condition_from_msg(msg)  # the one-row matrix, or an old bag's JointState
+        out.setdefault(c.stamp_ns, (c.alpha, float(c.switch_flag), tuple(c.rms)))
     return out
 
 

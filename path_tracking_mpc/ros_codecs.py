@@ -23,7 +23,9 @@ from .measurement import (
 )
 from .ros_interface import (
     BASE_FRAME,
+    COMMAND_LABEL,
     COMMAND_NAMES,
+    CONDITION_LABEL,
     CONDITION_NAMES,
     FALLBACK_CODE_OFFSET,
     LEGACY_DIAGNOSTIC_NAME,
@@ -41,6 +43,8 @@ from .ros_interface import (
 
 _QP_STATUS_NAMES = {v: k for k, v in QP_STATUS_CODES.items()}
 _TRACKING_ERROR_NAMES = {v: k for k, v in TRACKING_ERROR_CODES.items()}
+_CONDITION_KEYS = CONDITION_LABEL.split(",")
+_COMMAND_KEYS = COMMAND_LABEL.split(",")
 
 # --- stamps ---------------------------------------------------------------------------------
 
@@ -54,6 +58,18 @@ def to_time_msg(stamp_ns: int):
 def header_stamp_ns(msg) -> int:
     st = msg.header.stamp
     return stamp_to_ns(st.sec, st.nanosec)
+
+
+def message_stamp_ns(msg) -> int:
+    """The measurement stamp a message of the stack carries: ``header.stamp``, or the
+    ``stamp_ns`` column of a one-row Float64MultiArray (condition, command, mpc_step, ...)."""
+    if hasattr(msg, "header"):
+        return header_stamp_ns(msg)
+    dims = list(msg.layout.dim)
+    keys = dims[1].label.split(",") if len(dims) == 2 else []
+    if "stamp_ns" not in keys or len(msg.data) < len(keys):
+        raise ValueError(f"message has neither a header nor a stamp_ns column: {type(msg).__name__}")
+    return int(msg.data[int(msg.layout.data_offset) + keys.index("stamp_ns")])
 
 
 def _header(stamp_ns: int, frame_id: str):
@@ -230,8 +246,13 @@ def track_path_msg(track, frame: str = MAP_FRAME):
 
 
 def predicted_path_msg(track, station: float, ux: float, ts: float, states, stamp_ns: int):
-    """x_1..x_Np of the MPC (``states`` rows [beta, r, dpsi, e]) as map-frame poses: station
-    ``s + Ux Ts i``, offset ``e_i`` along the left normal, heading ``psi_r + dpsi_i``."""
+    """x_1..x_Np of the MPC as a nav_msgs/Path (poses of :func:`predicted_poses`)."""
+    return path_msg(*predicted_poses(track, station, ux, ts, states), stamp_ns)
+
+
+def predicted_poses(track, station: float, ux: float, ts: float, states):
+    """x_1..x_Np of the MPC (``states`` rows [beta, r, dpsi, e]) as map-frame poses (x, y, yaw):
+    station ``s + Ux Ts i``, offset ``e_i`` along the left normal, heading ``psi_r + dpsi_i``."""
     states = np.asarray(states, dtype=np.float64)
     i = np.arange(1, states.shape[0])
     s = station + ux * ts * i
@@ -240,55 +261,56 @@ def predicted_path_msg(track, station: float, ux: float, ts: float, states, stam
     e, dpsi = states[1:, 3], states[1:, 2]
     xs = xy[:, 0] - e * np.sin(h)
     ys = xy[:, 1] + e * np.cos(h)
-    return path_msg(xs, ys, h + dpsi, stamp_ns)
+    return xs, ys, h + dpsi
 
 
-# --- condition and command <-> JointState ----------------------------------------------------
+# --- condition and command <-> one-row Float64MultiArray --------------------------------------
 
 def condition_to_msg(c: Condition):
-    from sensor_msgs.msg import JointState
-
-    msg = JointState()
-    msg.header = _header(c.stamp_ns, BASE_FRAME)
-    msg.name = list(CONDITION_NAMES)
-    msg.position = [float(c.alpha), float(c.switch_flag), float(c.updated), *map(float, c.rms),
-                    *map(float, c.raw)]
-    return msg
+    """One row of :data:`CONDITION_LABEL` (the stamp as float64, exact below 2^53 ns)."""
+    values = [float(c.stamp_ns), float(c.alpha), float(c.switch_flag), float(c.updated),
+              *map(float, c.rms), *map(float, c.raw)]
+    return matrix_msg({k: [v] for k, v in zip(_CONDITION_KEYS, values)}, _CONDITION_KEYS, min_rows=1)
 
 
 def condition_from_msg(msg, classifier_params=None) -> Condition:
     """Rebuild a :class:`Condition` (memberships recomputed when ``classifier_params`` is given,
-    else NaN: they are not transmitted)."""
-    names = list(msg.name)
-    if names != list(CONDITION_NAMES) or len(msg.position) != len(CONDITION_NAMES):
-        raise ValueError(f"condition message needs names {list(CONDITION_NAMES)}, got {names}")
-    v = [float(x) for x in msg.position]
+    else NaN: they are not transmitted). Reads the JointState of older bags too."""
+    if hasattr(msg, "name"):  # sensor_msgs/JointState, bags before the typed topic
+        names = list(msg.name)
+        if names != list(CONDITION_NAMES) or len(msg.position) != len(CONDITION_NAMES):
+            raise ValueError(f"condition message needs names {list(CONDITION_NAMES)}, got {names}")
+        stamp, v = header_stamp_ns(msg), [float(x) for x in msg.position]
+    else:
+        cols = matrix_from_msg(msg, CONDITION_LABEL, min_rows=1)
+        stamp, v = int(cols["stamp_ns"][0]), [float(cols[k][0]) for k in CONDITION_NAMES]
     rms = tuple(v[3:7])
     if classifier_params is not None:
         mem = condition_indicator(rms, classifier_params)[1]
     else:
         mem = (math.nan,) * 4
-    return Condition(header_stamp_ns(msg), v[0], v[1] >= 0.5, rms, tuple(mem), tuple(v[7:11]), v[2] >= 0.5)
+    return Condition(stamp, v[0], v[1] >= 0.5, rms, tuple(mem), tuple(v[7:11]), v[2] >= 0.5)
 
 
 def command_to_msg(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float):
-    from sensor_msgs.msg import JointState
-
-    msg = JointState()
-    msg.header = _header(stamp_ns, BASE_FRAME)
-    msg.name = list(COMMAND_NAMES)
-    msg.position = [float(steering_angle), float(acceleration), float(front_force)]
-    return msg
+    """One row of :data:`COMMAND_LABEL`."""
+    values = (float(stamp_ns), float(steering_angle), float(acceleration), float(front_force))
+    return matrix_msg({k: [v] for k, v in zip(_COMMAND_KEYS, values)}, _COMMAND_KEYS, min_rows=1)
 
 
 def command_from_msg(msg) -> tuple[int, float, float, float]:
-    """``(stamp_ns, steering_angle, acceleration, front_force)``; ValueError on a bad layout."""
-    names = list(msg.name)
-    pos = [float(x) for x in msg.position]
-    if len(pos) != len(names) or any(n not in names for n in COMMAND_NAMES[:2]):
-        raise ValueError(f"command message needs names {list(COMMAND_NAMES)}, got {names}")
-    d = dict(zip(names, pos))
-    return header_stamp_ns(msg), d["steering_angle"], d["acceleration"], d.get("front_lateral_force", 0.0)
+    """``(stamp_ns, steering_angle, acceleration, front_force)``; ValueError on a bad layout.
+    Reads the JointState of older bags too."""
+    if hasattr(msg, "name"):  # sensor_msgs/JointState, bags before the typed topic
+        names = list(msg.name)
+        pos = [float(x) for x in msg.position]
+        if len(pos) != len(names) or any(n not in names for n in COMMAND_NAMES[:2]):
+            raise ValueError(f"command message needs names {list(COMMAND_NAMES)}, got {names}")
+        d = dict(zip(names, pos))
+        return header_stamp_ns(msg), d["steering_angle"], d["acceleration"], d.get("front_lateral_force", 0.0)
+    cols = matrix_from_msg(msg, COMMAND_LABEL, min_rows=1)
+    return (int(cols["stamp_ns"][0]), float(cols["steering_angle"][0]), float(cols["acceleration"][0]),
+            float(cols["front_lateral_force"][0]))
 
 
 def qp_status_code(status: str) -> int:

@@ -18,8 +18,10 @@ Topics (all absolute; rename with ``-r /old:=/new``)::
                                                                            curvature; m, rad, 1/m
   /planning/speed_profile  std_msgs/Float64MultiArray     LATCHED           (n, 3): s, speed,
                                                                            acceleration; m, m/s, m/s^2
-  /classifier/condition    sensor_msgs/JointState         DATA              CONDITION_NAMES in position
-  /control/command         sensor_msgs/JointState         DATA              steering_angle rad,
+  /classifier/condition    std_msgs/Float64MultiArray     DATA              (1, 12): CONDITION_LABEL, the
+                                                                           classifier's state at stamp_ns
+  /control/command         std_msgs/Float64MultiArray     DATA              (1, 4): COMMAND_LABEL: stamp_ns,
+                                                                           steering_angle rad (road wheel),
                                                                            acceleration m/s^2,
                                                                            front_lateral_force N
   /control/predicted_path  nav_msgs/Path                  DATA              map; m
@@ -109,8 +111,8 @@ TOPIC_TYPES: dict[str, str] = {
     TOPIC_PATH: "nav_msgs/msg/Path",
     TOPIC_TRACK: "std_msgs/msg/Float64MultiArray",
     TOPIC_SPEED_PROFILE: "std_msgs/msg/Float64MultiArray",
-    TOPIC_CONDITION: "sensor_msgs/msg/JointState",
-    TOPIC_COMMAND: "sensor_msgs/msg/JointState",
+    TOPIC_CONDITION: "std_msgs/msg/Float64MultiArray",
+    TOPIC_COMMAND: "std_msgs/msg/Float64MultiArray",
     TOPIC_PREDICTED_PATH: "nav_msgs/msg/Path",
     TOPIC_MPC_STEP: "std_msgs/msg/Float64MultiArray",
     TOPIC_DIAGNOSTICS: "diagnostic_msgs/msg/DiagnosticArray",
@@ -124,6 +126,10 @@ CONDITION_NAMES = ("alpha", "switch_flag", "updated", "rms_yaw_acceleration", "r
                    "rms_velocity_heading_error", "rms_velocity_heading_error_rate", "yaw_acceleration",
                    "lateral_jerk", "velocity_heading_error", "velocity_heading_error_rate")
 COMMAND_NAMES = ("steering_angle", "acceleration", "front_lateral_force")
+#: the one-row layouts of /classifier/condition and /control/command (bags recorded before these
+#: carried the same values as sensor_msgs/JointState ``name``/``position``: still decoded)
+CONDITION_LABEL = ",".join(("stamp_ns", *CONDITION_NAMES))
+COMMAND_LABEL = ",".join(("stamp_ns", *COMMAND_NAMES))
 TRACK_LABEL = "s,x,y,heading,curvature"
 PROFILE_LABEL = "s,speed,acceleration"
 UTILIZATION_LABEL = "stamp_ns,front,rear"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -37,9 +38,9 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
         gc.freeze()
         gc.disable()
         node.create_timer(1.0, gc.collect, clock=steady_clock())
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
-        executor.spin()
+        spin_until_shutdown(executor)
     except ConfigError as exc:
         rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
         return 2
@@ -58,6 +59,36 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
                 print(f"destroy_node failed: {exc!r}", file=sys.stderr)
         rclpy.try_shutdown()
     return 0
+
+
+#: ``PTMPC_EXECUTOR=single`` selects rclpy's SingleThreadedExecutor instead of the default
+EXECUTOR_ENV = "PTMPC_EXECUTOR"
+
+
+def make_executor(context=None):
+    """The executor every process of the stack spins: rclpy's ``EventsExecutor`` (C++ event
+    queue, present in the Jazzy wheel as ``rclpy.experimental``) unless ``PTMPC_EXECUTOR=single``
+    or rclpy lacks it, then ``SingleThreadedExecutor``.
+
+    Why: profiled on the lockstep lap, the SingleThreadedExecutor rebuilt its wait set (every
+    subscription, timer, service and QoS event handler of the node) in Python for each message,
+    which cost more CPU than the MPC. Callbacks run in the same order either way (one thread)."""
+    if os.environ.get(EXECUTOR_ENV, "events") != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def spin_until_shutdown(executor, poll_s: float = 1.0) -> None:
+    """``executor.spin()`` as bounded waits: Jazzy's ``EventsExecutor.spin()`` busy-polls a core
+    (measured ~50 % CPU on an idle node), ``spin_once(timeout)`` sleeps until an event."""
+    context = getattr(executor, "context", None)
+    while rclpy.ok(context=context) if context is not None else rclpy.ok():
+        executor.spin_once(timeout_sec=poll_s)
 
 
 class WallTimer:

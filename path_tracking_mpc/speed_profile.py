@@ -40,8 +40,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.optimize import LinearConstraint, milp
 
 from .config import ConfigError, ScenarioParams
 from .track import Track
@@ -260,6 +258,11 @@ def compute_speed_profile(track: Track, combined_acceleration_limit: float,
         b_max[0] = min(b_max[0], float(initial_speed) ** 2)
     b_ub = _upper_bound(grid, b_max, a_acc, a_dec, kappa, drive_limits)
     v_ub = np.sqrt(b_ub)
+
+    # imported here: the LP's scipy modules cost ~0.3 s of start-up to every node that only
+    # reads a profile
+    import scipy.sparse as sp
+    from scipy.optimize import LinearConstraint, milp
 
     rows: list[sp.coo_matrix] = []
     lows: list[np.ndarray] = []

@@ -19,9 +19,11 @@ Publishes /clock (rosgraph_msgs/Clock), /vehicle/odometry (nav_msgs/Odometry, ma
 /vehicle/imu (sensor_msgs/Imu), /vehicle/steering (sensor_msgs/JointState) and /plant/status
 (std_msgs/String, latched: ``running``, then ``finished:<end_reason>``) and
 /plant/tire_utilization (std_msgs/Float64MultiArray, where the plant models it); subscribes
-/control/command (sensor_msgs/JointState). /diagnostics at 1 Hz: WARN on lockstep resends, missed
-control deadlines (real time) and while waiting to start, ERROR on rejected (bad or non-finite)
-commands. The topic table and the lockstep protocol are in :mod:`path_tracking_mpc.ros_interface`.
+/control/command (std_msgs/Float64MultiArray, one row of
+:data:`~path_tracking_mpc.ros_interface.COMMAND_LABEL`). /diagnostics at 1 Hz: WARN on lockstep
+resends, missed control deadlines (real time) and while waiting to start, ERROR on rejected (bad
+or non-finite) commands. The topic table and the lockstep protocol are in
+:mod:`path_tracking_mpc.ros_interface`.
 
 The start state and the end rule come from :class:`~path_tracking_mpc.scenario.Scenario`; the end
 rule is applied to every published measurement through the same
@@ -109,7 +111,7 @@ class PlantNode(Node):
         self.timing = CommandTiming(self.ts)
         self._last_timing_pub = time.monotonic()
         self.diagnostics = NodeDiagnostics(self, self._summary)
-        self.create_subscription(JointState, iface.TOPIC_COMMAND, self._on_command, qos)
+        self.create_subscription(Float64MultiArray, iface.TOPIC_COMMAND, self._on_command, qos)
         self.create_service(Trigger, iface.SERVICE_START, self._on_start)
         clock = steady_clock()
         self._poll = self.create_timer(0.02, self._on_poll, clock=clock)

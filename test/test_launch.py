@@ -54,7 +54,7 @@ def _first_per_stamp(bag: Path, topic: str) -> dict:
 
     out: dict = {}
     for _, _, _, msg in BagReader(bag).messages([topic]):
-        out.setdefault(ros_io.header_stamp_ns(msg), msg)
+        out.setdefault(ros_io.message_stamp_ns(msg), msg)
     return out
 
 

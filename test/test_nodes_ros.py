@@ -207,12 +207,12 @@ def test_path_publisher_latched_track_rebuilds_identically(ros, scenario):
 
 def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params, params_file, scenario,
                                                                       measurements):
-    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
     from path_tracking_mpc.classifier import ConditionClassifier
     from path_tracking_mpc.config import ClassifierParams
 
-    conds = ros.collect(JointState, ros_io.TOPIC_CONDITION)
+    conds = ros.collect(Float64MultiArray, ros_io.TOPIC_CONDITION)
     sensors = SensorPublisher(ros)
     ros.start("condition_classifier", params_file)
     sensors.wait_matched()
@@ -243,8 +243,8 @@ def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params
     for e, g in zip(expected, got):
         assert (g.alpha, g.transient, g.rms, g.raw) == (e.alpha, e.transient, e.rms, e.raw)
         assert g.updated == e.updated
-    assert list(conds[-1].position) == list(conds[-2].position)
-    assert list(conds[0].name) == list(ros_io.CONDITION_NAMES)
+    assert list(conds[-1].data) == list(conds[-2].data)
+    assert conds[0].layout.dim[1].label == ros_io.CONDITION_LABEL
     assert ros.stop("condition_classifier") == 0
 
 
@@ -253,12 +253,11 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
 
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path as PathMsg
-    from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
     from path_tracking_mpc.controller import PathTrackingController
 
-    cmds = ros.collect(JointState, ros_io.TOPIC_COMMAND)
+    cmds = ros.collect(Float64MultiArray, ros_io.TOPIC_COMMAND)
     steps = ros.collect(Float64MultiArray, ros_io.TOPIC_MPC_STEP)
     preds = ros.collect(PathMsg, ros_io.TOPIC_PREDICTED_PATH)
     health = ros.collect(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS)
@@ -303,7 +302,7 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     sensors.publish(measurements[2])      # repeated stamp: the cached command, no second solve
     assert ros.spin_until(lambda: len(cmds) == 3)
     ros.spin_for(0.3)
-    assert len(steps) == 2 and list(cmds[2].position) == list(cmds[1].position)
+    assert len(steps) == 2 and list(cmds[2].data) == list(cmds[1].data)
     assert ros.spin_until(lambda: status_with(b"\x01", "lockstep repeat"), timeout=10.0)
     n = len(health)
     assert ros.spin_until(lambda: len(health) >= n + 2, timeout=10.0)  # 1 Hz with nothing going on
@@ -334,11 +333,11 @@ def test_controller_live_tuning_applies_at_the_next_step(ros, params, params_fil
     """``ros2 param set`` over DDS: new weights and gains change the next command exactly as the
     in-process controller retuned the same way; invalid values and read-only names are refused."""
     from rcl_interfaces.msg import ParameterEvent
-    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
     from path_tracking_mpc.controller import PathTrackingController
 
-    cmds = ros.collect(JointState, ros_io.TOPIC_COMMAND)
+    cmds = ros.collect(Float64MultiArray, ros_io.TOPIC_COMMAND)
     events = ros.collect(ParameterEvent, "/parameter_events", rclpy.qos.qos_profile_parameter_events)
     sensors = SensorPublisher(ros)
     ros.start("mpc_controller", params_file, "mpc.mode:=beta")
@@ -381,14 +380,14 @@ def test_controller_live_tuning_applies_at_the_next_step(ros, params, params_fil
 
 
 def test_controller_switched_waits_for_the_condition(ros, params, params_file, scenario, measurements):
-    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
     from path_tracking_mpc.classifier import ConditionClassifier
     from path_tracking_mpc.config import ClassifierParams
     from path_tracking_mpc.controller import PathTrackingController
 
-    cmds = ros.collect(JointState, ros_io.TOPIC_COMMAND)
-    cond_pub = ros.node.create_publisher(JointState, ros_io.TOPIC_CONDITION, ros_io.data_qos())
+    cmds = ros.collect(Float64MultiArray, ros_io.TOPIC_COMMAND)
+    cond_pub = ros.node.create_publisher(Float64MultiArray, ros_io.TOPIC_CONDITION, ros_io.data_qos())
     sensors = SensorPublisher(ros)
     ros.start("mpc_controller", params_file, "mpc.mode:=switched")
     publish_planning(ros, scenario)
@@ -413,6 +412,7 @@ def test_plant_publishes_initial_state_and_steps_once_per_command(ros, params, t
     from nav_msgs.msg import Odometry
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Imu, JointState
+    from std_msgs.msg import Float64MultiArray
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
@@ -427,7 +427,7 @@ def test_plant_publishes_initial_state_and_steps_once_per_command(ros, params, t
     steer = ros.collect(JointState, ros_io.TOPIC_STEERING)
     clock = ros.collect(Clock, ros_io.TOPIC_CLOCK, ros_io.clock_qos())
     status = ros.collect(String, ros_io.TOPIC_STATUS, ros_io.latched_qos())
-    cmd_pub = ros.node.create_publisher(JointState, ros_io.TOPIC_COMMAND, ros_io.data_qos())
+    cmd_pub = ros.node.create_publisher(Float64MultiArray, ros_io.TOPIC_COMMAND, ros_io.data_qos())
     client = ros.node.create_client(Trigger, ros_io.SERVICE_START)
     ros.start("plant_simulator", pfile, "autostart:=false", "resend_period:=0.7")
     assert ros.spin_until(lambda: client.service_is_ready() and cmd_pub.get_subscription_count() >= 1,

@@ -35,7 +35,7 @@ def _recorded_conditions(bag) -> dict:
 
     out: dict = {}
     for _, _, _, msg in BagReader(bag).messages([ros_io.TOPIC_CONDITION]):
-        out.setdefault(ros_io.header_stamp_ns(msg), tuple(msg.position))
+        out.setdefault(ros_io.message_stamp_ns(msg), tuple(msg.data))
     return out
 
 
@@ -58,7 +58,7 @@ def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
 
     from path_tracking_mpc.launcher import pick_domain_id
 
@@ -77,8 +77,8 @@ def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
     got: dict = {}
     try:
         node = rclpy.create_node("replay_probe", context=ctx)
-        node.create_subscription(JointState, ros_io.TOPIC_CONDITION,
-                                 lambda m: got.setdefault(ros_io.header_stamp_ns(m), tuple(m.position)),
+        node.create_subscription(Float64MultiArray, ros_io.TOPIC_CONDITION,
+                                 lambda m: got.setdefault(ros_io.message_stamp_ns(m), tuple(m.data)),
                                  ros_io.data_qos())
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)

@@ -92,3 +92,90 @@ def test_implausible_inputs_are_refused_by_name():
     prof = SpeedProfile(s, np.where(s == 7.0, 1e6, 20.0), np.zeros(11))
     with pytest.raises(ValueError, match="speed profile point 7: speed"):
         codecs.profile_from_msg(codecs.profile_to_msg(prof))
+
+
+def _track():
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.scenario import Scenario
+
+    return Scenario.from_params(load_scenario_params("circle")).track
+
+
+def _condition(stamp_ns=1_020_000_000):
+    from path_tracking_mpc.classifier import Condition
+
+    return Condition(stamp_ns, 0.625, True, (0.1, 0.2, 0.03, 0.04), (math.nan,) * 4,
+                     (1.5, -2.5, 0.01, -0.02), True)
+
+
+def test_condition_and_command_are_labelled_one_row_matrices():
+    from std_msgs.msg import Float64MultiArray
+
+    c = _condition()
+    msg = ros_io.condition_to_msg(c)
+    assert isinstance(msg, Float64MultiArray)
+    assert msg.layout.dim[1].label == ros_io.CONDITION_LABEL and msg.layout.dim[0].size == 1
+    assert list(msg.data)[:3] == [1_020_000_000.0, 0.625, 1.0]
+    back = ros_io.condition_from_msg(msg)
+    assert (back.stamp_ns, back.alpha, back.transient, back.rms, back.raw, back.updated) == (
+        c.stamp_ns, c.alpha, c.transient, c.rms, c.raw, c.updated)
+    cmd = ros_io.command_to_msg(3_000_000_020, -0.031, 1.25, -2100.5)
+    assert cmd.layout.dim[1].label == ros_io.COMMAND_LABEL
+    assert ros_io.command_from_msg(cmd) == (3_000_000_020, -0.031, 1.25, -2100.5)
+    assert ros_io.message_stamp_ns(cmd) == 3_000_000_020 and ros_io.message_stamp_ns(msg) == c.stamp_ns
+    with pytest.raises(ValueError, match="stamp_ns"):
+        ros_io.message_stamp_ns(ros_io.track_to_msg(_track()))
+    with pytest.raises(ValueError, match="layout"):
+        ros_io.command_from_msg(msg)          # a condition is not a command
+    with pytest.raises(ValueError, match="layout"):
+        ros_io.condition_from_msg(cmd)
+
+
+def test_joint_state_condition_and_command_of_old_bags_still_decode():
+    from sensor_msgs.msg import JointState
+
+    c = _condition()
+    old = JointState(name=list(ros_io.CONDITION_NAMES),
+                     position=[c.alpha, 1.0, 1.0, *c.rms, *c.raw])
+    old.header.stamp.sec, old.header.stamp.nanosec = 1, 20_000_000
+    back = ros_io.condition_from_msg(old)
+    assert (back.stamp_ns, back.alpha, back.transient, back.rms, back.raw) == (
+        c.stamp_ns, c.alpha, c.transient, c.rms, c.raw)
+    cmd = JointState(name=list(ros_io.COMMAND_NAMES), position=[0.02, -1.0, 350.0])
+    cmd.header.stamp.sec = 4
+    assert ros_io.command_from_msg(cmd) == (4_000_000_000, 0.02, -1.0, 350.0)
+    with pytest.raises(ValueError, match="names"):
+        ros_io.command_from_msg(JointState(name=["x"], position=[1.0]))
+
+
+@pytest.mark.parametrize("n,frame", [(0, "map"), (1, "map"), (50, "map"), (7, "odom"), (3, "a"),
+                                     (4, "base_link_front")])
+def test_path_encoder_bytes_are_the_path_rclpy_would_serialize(n, frame):
+    import numpy as np
+    from nav_msgs.msg import Path
+    from rclpy.serialization import deserialize_message
+
+    from path_tracking_mpc.ros_cdr import PathEncoder
+
+    rng = np.random.default_rng(n)
+    xs, ys, yaws = rng.normal(size=(3, n)) * 50.0
+    enc = PathEncoder(n, frame)
+    for stamp in (0, 1_999_999_999, 86_400_123_456_789):
+        got = deserialize_message(enc.encode(xs, ys, yaws, stamp), Path)
+        assert got == ros_io.path_msg(xs, ys, yaws, stamp, frame)
+
+
+def test_predicted_path_message_and_encoder_agree():
+    import numpy as np
+    from nav_msgs.msg import Path
+    from rclpy.serialization import deserialize_message
+
+    from path_tracking_mpc.ros_cdr import PathEncoder
+
+    track = _track()
+    states = np.zeros((51, 4))
+    states[:, 3] = np.linspace(0.0, 0.5, 51)
+    states[:, 2] = np.linspace(0.0, 0.05, 51)
+    poses = ros_io.predicted_poses(track, 10.0, 15.0, 0.02, states)
+    raw = PathEncoder(len(poses[0]), ros_io.MAP_FRAME).encode(*poses, 5)
+    assert deserialize_message(raw, Path) == ros_io.predicted_path_msg(track, 10.0, 15.0, 0.02, states, 5)

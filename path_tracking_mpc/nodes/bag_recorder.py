@@ -51,7 +51,7 @@ from typing import Any
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -62,6 +62,7 @@ from path_tracking_mpc.bag.reader import get_message_class
 from path_tracking_mpc.bag.schema import normalize_type
 from path_tracking_mpc.bag.writer import BagWriter
 from path_tracking_mpc.ros_diagnostics import NodeDiagnostics
+from path_tracking_mpc.ros_node import make_executor
 
 __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 
@@ -245,8 +246,10 @@ class BagRecorder(Node):
         fields = list(cls.get_fields_and_field_types().values())
         self._has_header[name] = bool(fields) and fields[0] == "std_msgs/Header"
 
-        def callback(data: bytes, info: Any) -> None:
-            self._on_message(name, data, info)
+        # One argument: Jazzy's EventsExecutor fails ("null argument to internal routine") on a
+        # callback that asks for the MessageInfo, so publish_time is the log time (see _on_message).
+        def callback(data: bytes) -> None:
+            self._on_message(name, data)
 
         self._subs[name] = self.create_subscription(cls, name, callback, request, raw=True)
         self.get_logger().info(
@@ -273,15 +276,13 @@ class BagRecorder(Node):
         except Exception:  # noqa: BLE001 - parameter missing: a wall-clock recorder
             return False
 
-    def _on_message(self, name: str, data: bytes, info: Any) -> None:
+    def _on_message(self, name: str, data: bytes) -> None:
         if self.writer.closed:
             return
         try:
-            log_time = self._log_time(name, data)
-            publish_time = None
-            if isinstance(info, dict):
-                publish_time = info.get("source_timestamp") or None
-            self.writer.write(name, data, log_time, publish_time)
+            # publish_time = log_time: both on the recorder's (sim) clock, so a bag's two times
+            # never mix the sim clock with the publisher's wall-clock source timestamp
+            self.writer.write(name, data, self._log_time(name, data))
         except Exception as exc:  # noqa: BLE001
             self._errors += 1
             self.diagnostics.error("failed to write a message")
@@ -310,7 +311,7 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     node: BagRecorder | None = None
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     rc = 0
     try:
         node = BagRecorder()

@@ -8,9 +8,9 @@ many matched readers (the launcher sets it so the recorder never misses the firs
 
 Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by ``header.stamp`` into
 the :class:`~path_tracking_mpc.measurement.Measurement` the in-process runner sees) and the
-latched /planning/track. Publishes /classifier/condition (sensor_msgs/JointState, stamped with the
-measurement's stamp; ``position`` holds :data:`~path_tracking_mpc.ros_interface.CONDITION_NAMES`:
-alpha, switch_flag, updated, the four RMS values and the four instantaneous variables) and
+latched /planning/track. Publishes /classifier/condition (std_msgs/Float64MultiArray, one row of
+:data:`~path_tracking_mpc.ros_interface.CONDITION_LABEL`: the measurement's stamp_ns, alpha,
+switch_flag, updated, the four RMS values and the four instantaneous variables) and
 /diagnostics at 1 Hz (WARN: waiting for the track, lockstep repeats; ERROR: rejected inputs).
 
 Live tuning: ``classifier.*_limits``, ``classifier.weights`` and ``classifier.transient_threshold``
@@ -28,7 +28,6 @@ from __future__ import annotations
 import sys
 
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from .. import ros_codecs as codecs
@@ -56,7 +55,7 @@ class ConditionClassifierNode(Node):
         self.classifier = None
         self.track_samples = None
         self.pending: dict = {}
-        self.pub = self.create_publisher(JointState, iface.TOPIC_CONDITION, iface.data_qos())
+        self.pub = self.create_publisher(Float64MultiArray, iface.TOPIC_CONDITION, iface.data_qos())
         self.gate = LockstepGate(self.pub.publish)
         self.diagnostics = NodeDiagnostics(self, self._summary)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())
@@ -72,7 +71,7 @@ class ConditionClassifierNode(Node):
                   "rejected measurements": self.gate.rejected, "pending": len(self.pending),
                   "live tuning changes": self.tuning.changes}
         if self.gate.cached is not None:
-            values["alpha"] = repr(float(self.gate.cached.position[0]))
+            values["alpha"] = repr(codecs.condition_from_msg(self.gate.cached).alpha)
         return f"{self.gate.answers} updates", values
 
     def _on_track(self, msg) -> None:

@@ -15,8 +15,9 @@ Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by stamp
 measurement is answered only once the condition with the same stamp is there). Publishes, stamped
 with the measurement's stamp:
 
-* /control/command (sensor_msgs/JointState): steering_angle (rad, road wheel), acceleration
-  (m/s^2), front_lateral_force (N, one tire);
+* /control/command (std_msgs/Float64MultiArray, one row of
+  :data:`~path_tracking_mpc.ros_interface.COMMAND_LABEL`): stamp_ns, steering_angle (rad, road
+  wheel), acceleration (m/s^2), front_lateral_force (N, one tire);
 * /control/predicted_path (nav_msgs/Path, map): the MPC's x_1..x_Np mapped along the track;
 * /control/mpc_step (std_msgs/Float64MultiArray): one row of
   :data:`~path_tracking_mpc.ros_interface.MPC_STEP_LABEL` (QP status code, solve time, ...);
@@ -45,13 +46,13 @@ import sys
 
 from nav_msgs.msg import Path
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from .. import ros_codecs as codecs
 from .. import ros_interface as iface
 from ..config import MpcParams
 from ..controller import PathTrackingController
+from ..ros_cdr import PathEncoder
 from ..ros_diagnostics import NodeDiagnostics
 from ..ros_lockstep import LockstepGate, subscribe_measurements
 from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
@@ -77,8 +78,9 @@ class MpcControllerNode(Node):
         self.pending: dict = {}
         self.conditions: dict = {}
         self._solve_ms: list[float] = []
+        self._path_encoder: PathEncoder | None = None  # serialized predicted path (ros_cdr)
         qos, latched = iface.data_qos(), iface.latched_qos()
-        self.pub_cmd = self.create_publisher(JointState, iface.TOPIC_COMMAND, qos)
+        self.pub_cmd = self.create_publisher(Float64MultiArray, iface.TOPIC_COMMAND, qos)
         self.pub_pred = self.create_publisher(Path, iface.TOPIC_PREDICTED_PATH, qos)
         self.pub_step = self.create_publisher(Float64MultiArray, iface.TOPIC_MPC_STEP, qos)
         self.gate = LockstepGate(self.pub_cmd.publish)
@@ -88,7 +90,7 @@ class MpcControllerNode(Node):
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
         if self.mode == "switched":
-            self.create_subscription(JointState, iface.TOPIC_CONDITION, self._on_condition, qos)
+            self.create_subscription(Float64MultiArray, iface.TOPIC_CONDITION, self._on_condition, qos)
         subscribe_measurements(self, self._on_measurement)
         self.create_timer(0.05, self._process, clock=steady_clock())
         mp = self.mpc_params
@@ -220,8 +222,11 @@ class MpcControllerNode(Node):
         self.last_steering = cmd.steering_angle
         mp = self.mpc_params
         ux = max(m.vx, mp.min_speed)
-        self.pub_pred.publish(codecs.predicted_path_msg(
-            self.track, cmd.station, ux, mp.sample_time, cmd.solution.predicted_states, stamp))
+        poses = codecs.predicted_poses(self.track, cmd.station, ux, mp.sample_time,
+                                       cmd.solution.predicted_states)
+        if self._path_encoder is None or self._path_encoder.n != len(poses[0]):
+            self._path_encoder = PathEncoder(len(poses[0]), iface.MAP_FRAME)
+        self.pub_pred.publish(self._path_encoder.encode(*poses, stamp))
         self.pub_step.publish(codecs.mpc_step_to_msg(cmd, stamp))
         sol = cmd.solution
         self._solve_ms.append(1e3 * sol.solve_time)
