@@ -9,6 +9,7 @@ one source of truth. Unknown names, wrong types and out-of-range values raise
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from dataclasses import dataclass, field, fields, replace
@@ -151,20 +152,37 @@ def _section_applies(section: str, node_name: str | None) -> bool:
     return key in ("**", "*") or key == node_name.lstrip("/")
 
 
-def read_param_file(path: Path | str, node_name: str | None = None) -> dict[str, Any]:
-    """Flattened ``ros__parameters`` of a ROS 2 parameter file: of every node section, or of the
-    sections that apply to ``node_name`` (``/**``, ``/*`` and the node's own) as rclpy reads it."""
-    path = Path(path)
+#: libyaml's loader where PyYAML has it (~10x faster than the pure-Python one)
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+_YAML_CACHE: dict[tuple[str, int, int], Any] = {}
+
+
+def _parsed_yaml(path: Path) -> Any:
+    """The YAML document of ``path``, parsed once per file version (path, mtime, size): a node
+    reads the same shipped files once per parameter section, ~20 times at start-up."""
     try:
+        st = path.stat()
+        key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+        if key in _YAML_CACHE:
+            return _YAML_CACHE[key]
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"cannot read parameter file {path}: {exc.strerror}") from exc
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_YAML_LOADER)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{path}{line}: invalid YAML: {exc}") from exc
+    _YAML_CACHE[key] = doc
+    return doc
+
+
+def read_param_file(path: Path | str, node_name: str | None = None) -> dict[str, Any]:
+    """Flattened ``ros__parameters`` of a ROS 2 parameter file: of every node section, or of the
+    sections that apply to ``node_name`` (``/**``, ``/*`` and the node's own) as rclpy reads it."""
+    path = Path(path)
+    doc = copy.deepcopy(_parsed_yaml(path))
     if doc is None:
         return {}
     if not isinstance(doc, Mapping):

@@ -49,6 +49,7 @@ from typing import Any
 from . import ros_io
 from .config import (
     ConfigError,
+    default_config_dir,
     load_scenario_params,
     to_param_file_text,
 )
@@ -142,8 +143,24 @@ def pick_domain_id(lo: int = DOMAIN_RANGE[0], hi: int = DOMAIN_RANGE[1]) -> Doma
     raise LaunchError(f"no free ROS domain id in {lo}..{hi}")
 
 
+#: the Fast DDS profile of the launched stack (see the file for why)
+FASTDDS_PROFILE = "dds/fastdds_launch.xml"
+FASTDDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+def fastdds_profile() -> str | None:
+    """The shipped discovery profile, unless the environment already names one."""
+    if os.environ.get(FASTDDS_PROFILE_ENV):
+        return os.environ[FASTDDS_PROFILE_ENV]
+    path = default_config_dir() / FASTDDS_PROFILE
+    return str(path) if path.is_file() else None
+
+
 def child_env(domain_id: int) -> dict[str, str]:
     env = dict(os.environ)
+    profile = fastdds_profile()
+    if profile:
+        env[FASTDDS_PROFILE_ENV] = profile
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
@@ -315,7 +332,7 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     lease = DomainLease(opts.domain_id) if opts.domain_id is not None else pick_domain_id()
     env = child_env(lease.domain_id)
     extra = {
-        "bag_recorder": [f"output_dir:={bag_dir}", _recorder_topics()],
+        "bag_recorder": [f"output_dir:={bag_dir}", _recorder_topics(), "discovery_period:=0.1"],
         "path_publisher": [],
         "condition_classifier": [f"min_subscribers:={2 if mode == 'switched' else 1}"],
         "mpc_controller": ["min_subscribers:=2"],
@@ -414,6 +431,9 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
     from .ros_node import make_executor
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    profile = fastdds_profile()
+    if profile:
+        os.environ[FASTDDS_PROFILE_ENV] = profile
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("ptmpc_launcher", context=ctx)
@@ -457,7 +477,7 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
             dead = _dead(children)
             if dead is not None:
                 return _died(dead)
-            if time.monotonic() - last_check < 0.2:
+            if time.monotonic() - last_check < 0.05:
                 continue
             last_check = time.monotonic()
             missing = _missing_connections(node, expected)

@@ -1,99 +1,209 @@
 """Serialized CDR of the fixed-layout messages the stack publishes every step.
 
-rclpy converts a Python message to C field by field: for the controller's nav_msgs/Path of 50
-poses that is ~300 nested messages, ~0.4 ms per publish, measured as the largest single cost
-of the lockstep loop. ``Publisher.publish`` also takes serialized bytes (public rclpy API), so
-the per-step Path is written straight into a CDR buffer whose layout is computed once.
+rclpy converts a Python message to C field by field on every publish (~30 us for an Odometry,
+~0.4 ms for the controller's nav_msgs/Path of 50 poses) after the message objects were built
+in Python. ``Publisher.publish`` also takes serialized bytes (public rclpy API), so the per-step
+messages are written straight into a CDR buffer whose layout is found once:
 
-The layout is XCDR1 little endian, as rmw_fastrtps writes it: a 4-byte encapsulation header,
-then each primitive aligned to its own size relative to the end of that header. A template is
-checked once against rclpy's own ``serialize_message``/``deserialize_message`` at construction,
-so a layout this module got wrong raises instead of publishing garbage.
+:class:`CdrTemplate` serializes a prototype with rclpy, finds the byte offset of every field that
+changes per message (each set to a unique sentinel value, found exactly once in the bytes), and
+then only patches those bytes. Everything else (frame ids, labels, sequence lengths) stays as
+rclpy wrote it. At construction it encodes random values and checks them against rclpy's own
+``deserialize_message``, so a template that got a layout wrong raises instead of publishing
+garbage; a prototype whose variable parts change (another frame id, another label) needs a new
+template.
 """
 
 from __future__ import annotations
+
+import copy
+import re
+from collections.abc import Sequence
 
 import numpy as np
 
 from .measurement import ns_to_stamp
 
-_ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR little endian
+_ENCAPSULATION_BYTES = 4
+_PATH_TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?")
 
 
-def _align(offset: int, size: int) -> int:
-    return (offset + size - 1) // size * size
+def _resolve(msg, path: str):
+    """(parent object, attribute, index or None) of a dotted field path like ``poses[3].pose.x``."""
+    obj = msg
+    parts = path.split(".")
+    for k, part in enumerate(parts):
+        m = _PATH_TOKEN.fullmatch(part)
+        if m is None:
+            raise ValueError(f"bad field path {path!r}")
+        name, index = m.group(1), m.group(2)
+        if k == len(parts) - 1:
+            return obj, name, None if index is None else int(index)
+        obj = getattr(obj, name)
+        if index is not None:
+            obj = obj[int(index)]
+    raise ValueError(f"bad field path {path!r}")
+
+
+def _get(msg, path: str):
+    obj, name, index = _resolve(msg, path)
+    value = getattr(obj, name)
+    return value if index is None else value[index]
+
+
+def _set(msg, path: str, value) -> None:
+    obj, name, index = _resolve(msg, path)
+    if index is None:
+        setattr(obj, name, value)
+    else:
+        getattr(obj, name)[index] = value
+
+
+def _find_once(buf: bytes, pattern: bytes, align: int, what: str) -> int:
+    hits = []
+    start = buf.find(pattern)
+    while start >= 0:
+        if (start - _ENCAPSULATION_BYTES) % align == 0:
+            hits.append(start)
+        start = buf.find(pattern, start + 1)
+    if len(hits) != 1:
+        raise RuntimeError(f"CdrTemplate: field {what} found {len(hits)} times in the serialized prototype")
+    return hits[0]
+
+
+class CdrTemplate:
+    """The serialized bytes of ``prototype`` with ``float_fields`` (float64 leaves, dotted paths
+    with ``[i]`` for array items) and ``stamp_fields`` (builtin_interfaces/Time fields) patched
+    per :meth:`encode`."""
+
+    def __init__(self, prototype, float_fields: Sequence[str], stamp_fields: Sequence[str] = ()):
+        from rclpy.serialization import serialize_message
+
+        self.msg_type = type(prototype)
+        self.float_fields = tuple(float_fields)
+        self.stamp_fields = tuple(stamp_fields)
+        probe = copy.deepcopy(prototype)
+        floats = [float.fromhex(f"0x1.{0xA5C3E1 + i:06x}8p-511") for i in range(len(self.float_fields))]
+        secs = [0x3A5C0000 + 2 * i for i in range(len(self.stamp_fields))]
+        for path, v in zip(self.float_fields, floats):
+            _set(probe, path, v)
+        for path, sec in zip(self.stamp_fields, secs):
+            stamp = _get(probe, path)
+            stamp.sec, stamp.nanosec = sec, sec + 1
+        raw = serialize_message(probe)
+        self._float_at = np.array([_find_once(raw, np.float64(v).tobytes(), 8, p)
+                                   for p, v in zip(self.float_fields, floats)], dtype=np.intp)
+        self._sec_at = np.array([_find_once(raw, np.int32(sec).tobytes() + np.uint32(sec + 1).tobytes(), 4, p)
+                                 for p, sec in zip(self.stamp_fields, secs)], dtype=np.intp)
+        self._buf = bytearray(serialize_message(prototype))
+        if len(self._buf) != len(raw):
+            raise RuntimeError("CdrTemplate: the sentinel values changed the serialized size")
+        self._bytes = np.frombuffer(self._buf, dtype=np.uint8)
+        self._float_idx = self._float_at[:, None] + np.arange(8)
+        self._stamp_idx = self._sec_at[:, None] + np.arange(8)
+        self._check()
+
+    def encode(self, values, stamp_ns: int | None = None) -> bytes:
+        """Bytes of the prototype with ``values`` (one per float field, in order) and every stamp
+        field set to ``stamp_ns`` (unchanged when None)."""
+        v = np.asarray(values, dtype="<f8")
+        if v.shape != (len(self.float_fields),):
+            raise ValueError(f"{self.msg_type.__name__}: expected {len(self.float_fields)} values, "
+                             f"got shape {v.shape}")
+        if len(v):
+            self._bytes[self._float_idx] = v.view(np.uint8).reshape(-1, 8)
+        if stamp_ns is not None and len(self._sec_at):
+            sec, nsec = ns_to_stamp(int(stamp_ns))
+            stamp = np.frombuffer(np.int32(sec).tobytes() + np.uint32(nsec).tobytes(), dtype=np.uint8)
+            self._bytes[self._stamp_idx] = stamp
+        return bytes(self._buf)
+
+    def _check(self) -> None:
+        """Random values through :meth:`encode` and rclpy's deserializer (RuntimeError if wrong)."""
+        from rclpy.serialization import deserialize_message
+
+        saved = bytes(self._buf)
+        values = np.random.default_rng(7).normal(size=len(self.float_fields)) * 1e3
+        stamp_ns = 1_234_567_891_011
+        msg = deserialize_message(self.encode(values, stamp_ns), self.msg_type)
+        self._buf[:] = saved
+        got = [float(_get(msg, p)) for p in self.float_fields]
+        stamps = [(_get(msg, p).sec, _get(msg, p).nanosec) for p in self.stamp_fields]
+        if got != values.tolist() or any(s != ns_to_stamp(stamp_ns) for s in stamps):
+            raise RuntimeError(f"CdrTemplate: {self.msg_type.__name__} layout does not round-trip")
 
 
 class PathEncoder:
-    """nav_msgs/Path bytes of ``n`` poses in ``frame_id`` (every pose stamped like the path).
-
-    :meth:`encode` fills x, y and the yaw quaternion of each pose and the stamps, returning
-    bytes for ``Publisher.publish``; z, qx and qy stay 0."""
+    """nav_msgs/Path of ``n`` poses in ``frame_id``: x, y and the yaw quaternion of each pose,
+    every pose stamped like the path (z, qx, qy stay 0)."""
 
     def __init__(self, n: int, frame_id: str):
+        from geometry_msgs.msg import PoseStamped
+        from nav_msgs.msg import Path
+
         if n < 0:
             raise ValueError(f"a path has at least 0 poses, got {n}")
         self.n = n
-        frame = frame_id.encode() + b"\x00"
-        o = 8                                    # header.stamp: int32 sec, uint32 nanosec
-        o = _align(o, 4) + 4 + len(frame)        # header.frame_id
-        o = _align(o, 4)
-        count_at = o
-        o += 4                                   # sequence length
-        stamps, poses = [], []
+        proto = Path()
+        proto.header.frame_id = frame_id
         for _ in range(n):
-            o = _align(o, 4)
-            stamps.append(o)
-            o += 8
-            o = _align(o, 4) + 4 + len(frame)
-            o = _align(o, 8)
-            poses.append(o)
-            o += 7 * 8                           # position xyz, orientation xyzw: float64
-        self._buf = bytearray(len(_ENCAPSULATION) + o)
-        self._buf[:4] = _ENCAPSULATION
-        body = memoryview(self._buf)[4:]
-        for at in [0, *stamps]:
-            body[at + 8:at + 12] = np.uint32(len(frame)).tobytes()
-            body[at + 12:at + 12 + len(frame)] = frame
-        body[count_at:count_at + 4] = np.uint32(n).tobytes()
-        self._stamp_at = np.asarray([0, *stamps], dtype=np.intp) + 4
-        self._pose_at = np.asarray(poses, dtype=np.intp) + 4
-        self._bytes = np.frombuffer(self._buf, dtype=np.uint8)
-        self._check(frame_id)
+            ps = PoseStamped()
+            ps.header.frame_id = frame_id
+            proto.poses.append(ps)
+        fields = [f"poses[{i}].pose.{f}" for i in range(n)
+                  for f in ("position.x", "position.y", "orientation.z", "orientation.w")]
+        stamps = ["header.stamp", *(f"poses[{i}].header.stamp" for i in range(n))]
+        self._template = CdrTemplate(proto, fields, stamps)
 
     def encode(self, xs, ys, yaws, stamp_ns: int) -> bytes:
-        n = self.n
-        values = np.zeros((n, 7), dtype="<f8")
-        values[:, 0] = xs
-        values[:, 1] = ys
         half = 0.5 * np.asarray(yaws, dtype=np.float64)
-        values[:, 5] = np.sin(half)
-        values[:, 6] = np.cos(half)
-        sec, nsec = ns_to_stamp(int(stamp_ns))
-        stamp = np.array([sec], dtype="<i4").tobytes() + np.array([nsec], dtype="<u4").tobytes()
-        b = self._bytes
-        st = np.frombuffer(stamp, dtype=np.uint8)
-        b[self._stamp_at[:, None] + np.arange(8)] = st
-        if n:
-            b[self._pose_at[:, None] + np.arange(56)] = values.view(np.uint8).reshape(n, 56)
-        return bytes(self._buf)
+        values = np.column_stack((xs, ys, np.sin(half), np.cos(half))).reshape(-1)
+        return self._template.encode(values, stamp_ns)
 
-    def _check(self, frame_id: str) -> None:
-        """The layout against rclpy's serialization (raises RuntimeError if they disagree)."""
-        from rclpy.serialization import deserialize_message
-        from nav_msgs.msg import Path
 
-        rng = np.random.default_rng(1)
-        xs, ys, yaws = rng.normal(size=(3, self.n)) * 100.0
-        stamp_ns = 1_234_567_891_011
-        msg = deserialize_message(self.encode(xs, ys, yaws, stamp_ns), Path)
-        sec, nsec = ns_to_stamp(stamp_ns)
-        ok = (msg.header.frame_id == frame_id and len(msg.poses) == self.n
-              and (msg.header.stamp.sec, msg.header.stamp.nanosec) == (sec, nsec))
-        for i, ps in enumerate(msg.poses):
-            p, q = ps.pose.position, ps.pose.orientation
-            ok = ok and ps.header.frame_id == frame_id and (ps.header.stamp.sec, ps.header.stamp.nanosec) == (
-                sec, nsec) and (p.x, p.y, p.z, q.x, q.y) == (xs[i], ys[i], 0.0, 0.0, 0.0) and (
-                q.z, q.w) == (np.sin(0.5 * yaws[i]), np.cos(0.5 * yaws[i]))
-        if not ok:
-            raise RuntimeError(f"PathEncoder layout for {self.n} poses in {frame_id!r} is not rclpy's")
+class RowEncoder:
+    """One-row std_msgs/Float64MultiArray of ``label`` (:func:`~path_tracking_mpc.ros_codecs.matrix_msg`
+    layout): :meth:`encode` takes the row's values in label order."""
+
+    def __init__(self, label: str):
+        from .ros_codecs import matrix_msg
+
+        keys = label.split(",")
+        self.label = label
+        proto = matrix_msg({k: [0.0] for k in keys}, keys, min_rows=1)
+        self._template = CdrTemplate(proto, [f"data[{i}]" for i in range(len(keys))])
+
+    def encode(self, values) -> bytes:
+        return self._template.encode(values)
+
+
+class MeasurementEncoder:
+    """/clock, /vehicle/odometry, /vehicle/imu and /vehicle/steering of a plant measurement, the
+    same messages as :func:`~path_tracking_mpc.ros_codecs.clock_msg` and
+    :func:`~path_tracking_mpc.ros_codecs.measurement_to_msgs`, as bytes."""
+
+    def __init__(self):
+        from .measurement import Measurement
+        from .ros_codecs import clock_msg, measurement_to_msgs
+
+        proto = Measurement(stamp_ns=0, x=0.0, y=0.0, yaw=0.0, vx=0.0, vy=0.0, yaw_rate=0.0, ax=0.0, ay=0.0,
+                            steering_angle=0.0)
+        odom, imu, steer = measurement_to_msgs(proto)
+        self._clock = CdrTemplate(clock_msg(0), [], ["clock"])
+        pose, twist = "pose.pose.", "twist.twist."
+        self._odom = CdrTemplate(odom, [pose + "position.x", pose + "position.y", pose + "orientation.z",
+                                        pose + "orientation.w", twist + "linear.x", twist + "linear.y",
+                                        twist + "angular.z"], ["header.stamp"])
+        self._imu = CdrTemplate(imu, ["angular_velocity.z", "linear_acceleration.x", "linear_acceleration.y"],
+                                ["header.stamp"])
+        self._steer = CdrTemplate(steer, ["position[0]"], ["header.stamp"])
+
+    def encode(self, m) -> tuple[bytes, bytes, bytes, bytes]:
+        from .measurement import quaternion_from_yaw
+
+        _, _, qz, qw = quaternion_from_yaw(m.yaw)
+        t = m.stamp_ns
+        return (self._clock.encode((), t),
+                self._odom.encode((m.x, m.y, qz, qw, m.vx, m.vy, m.yaw_rate), t),
+                self._imu.encode((m.yaw_rate, m.ax, m.ay), t),
+                self._steer.encode((m.steering_angle,), t))

@@ -181,10 +181,16 @@ def track_from_msg(msg):
     return Track.from_samples(**cols)
 
 
+def utilization_row(stamp_ns: int, front: float, rear: float) -> list[float]:
+    """The values of :data:`UTILIZATION_LABEL` (the stamp as float64: exact below 2^53 ns)."""
+    return [float(stamp_ns), float(front), float(rear)]
+
+
 def utilization_to_msg(stamp_ns: int, front: float, rear: float):
-    """One row ``stamp_ns, front, rear`` (the stamp as float64: exact below 2^53 ns, 104 days)."""
-    return matrix_msg({"stamp_ns": [float(stamp_ns)], "front": [front], "rear": [rear]},
-                      UTILIZATION_LABEL.split(","), min_rows=1)
+    """One row ``stamp_ns, front, rear`` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
+    keys = UTILIZATION_LABEL.split(",")
+    values = utilization_row(stamp_ns, front, rear)
+    return matrix_msg(dict(zip(keys, ([v] for v in values))), keys, min_rows=1)
 
 
 def utilization_from_msg(msg) -> tuple[int, float, float]:
@@ -266,11 +272,16 @@ def predicted_poses(track, station: float, ux: float, ts: float, states):
 
 # --- condition and command <-> one-row Float64MultiArray --------------------------------------
 
+def condition_row(c: Condition) -> list[float]:
+    """The values of :data:`CONDITION_LABEL` (the stamp as float64, exact below 2^53 ns)."""
+    return [float(c.stamp_ns), float(c.alpha), float(c.switch_flag), float(c.updated),
+            *map(float, c.rms), *map(float, c.raw)]
+
+
 def condition_to_msg(c: Condition):
-    """One row of :data:`CONDITION_LABEL` (the stamp as float64, exact below 2^53 ns)."""
-    values = [float(c.stamp_ns), float(c.alpha), float(c.switch_flag), float(c.updated),
-              *map(float, c.rms), *map(float, c.raw)]
-    return matrix_msg({k: [v] for k, v in zip(_CONDITION_KEYS, values)}, _CONDITION_KEYS, min_rows=1)
+    """One row of :data:`CONDITION_LABEL` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
+    return matrix_msg({k: [v] for k, v in zip(_CONDITION_KEYS, condition_row(c))}, _CONDITION_KEYS,
+                      min_rows=1)
 
 
 def condition_from_msg(msg, classifier_params=None) -> Condition:
@@ -292,9 +303,14 @@ def condition_from_msg(msg, classifier_params=None) -> Condition:
     return Condition(stamp, v[0], v[1] >= 0.5, rms, tuple(mem), tuple(v[7:11]), v[2] >= 0.5)
 
 
+def command_row(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float) -> list[float]:
+    """The values of :data:`COMMAND_LABEL`."""
+    return [float(stamp_ns), float(steering_angle), float(acceleration), float(front_force)]
+
+
 def command_to_msg(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float):
-    """One row of :data:`COMMAND_LABEL`."""
-    values = (float(stamp_ns), float(steering_angle), float(acceleration), float(front_force))
+    """One row of :data:`COMMAND_LABEL` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
+    values = command_row(stamp_ns, steering_angle, acceleration, front_force)
     return matrix_msg({k: [v] for k, v in zip(_COMMAND_KEYS, values)}, _COMMAND_KEYS, min_rows=1)
 
 
@@ -331,7 +347,14 @@ def qp_status_name(code: int) -> str:
 
 
 def mpc_step_to_msg(cmd, stamp_ns: int):
-    """One row of :data:`MPC_STEP_LABEL` for a ControlCommand: what the MPC did at this stamp."""
+    """One row of :data:`MPC_STEP_LABEL` for a ControlCommand: what the MPC did at this stamp
+    (``ros_cdr.RowEncoder`` writes the same as bytes)."""
+    keys = MPC_STEP_LABEL.split(",")
+    return matrix_msg({k: [v] for k, v in zip(keys, mpc_step_row(cmd, stamp_ns))}, keys, min_rows=1)
+
+
+def mpc_step_row(cmd, stamp_ns: int) -> list[float]:
+    """The values of :data:`MPC_STEP_LABEL` for a ControlCommand."""
     sol = cmd.solution
     row = {"stamp_ns": float(stamp_ns), "qp_status": float(qp_status_code(sol.status)),
            "solve_time_ms": 1e3 * sol.solve_time, "iterations": float(sol.iterations),
@@ -340,8 +363,7 @@ def mpc_step_to_msg(cmd, stamp_ns: int):
            "lateral_error": float(cmd.lateral_error), "heading_error": float(cmd.heading_error),
            "speed_reference": float(cmd.speed_reference), "steering_angle": float(cmd.steering_angle),
            "acceleration": float(cmd.acceleration)}
-    keys = MPC_STEP_LABEL.split(",")
-    return matrix_msg({k: [row[k]] for k in keys}, keys, min_rows=1)
+    return [row[k] for k in MPC_STEP_LABEL.split(",")]
 
 
 def mpc_step_from_msg(msg) -> dict[str, Any]:

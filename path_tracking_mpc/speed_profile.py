@@ -35,8 +35,12 @@ What the car can drive (not in the paper; ``speed_profile.drive_limits_enabled``
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -358,8 +362,7 @@ def speed_profile_from_scenario(track: Track, scenario: ScenarioParams, drive_li
             raise ConfigError(f"scenario '{scenario.name}': constant_speed needs "
                               f"initial_speed >= 0, got {scenario.initial_speed}")
         return constant_speed_profile(track, scenario.initial_speed, spacing)
-    return compute_speed_profile(
-        track,
+    kwargs = dict(
         combined_acceleration_limit=scenario.combined_acceleration_limit,
         longitudinal_acceleration_limit=scenario.longitudinal_acceleration_limit,
         longitudinal_deceleration_limit=scenario.longitudinal_deceleration_limit,
@@ -369,3 +372,57 @@ def speed_profile_from_scenario(track: Track, scenario: ScenarioParams, drive_li
         initial_speed=scenario.initial_speed if scenario.initial_speed >= 0.0 else None,
         drive_limits=drive_limits,
     )
+    return cached_profile(track, kwargs, lambda: compute_speed_profile(track, **kwargs))
+
+
+#: where solved profiles are kept (``PTMPC_CACHE_DIR``; ``off`` disables the cache)
+CACHE_ENV = "PTMPC_CACHE_DIR"
+_CODE_MODULES = ("speed_profile", "drive_limits", "tire", "track", "config")
+
+
+def _cache_dir() -> Path | None:
+    value = os.environ.get(CACHE_ENV)
+    if value == "off":
+        return None
+    if value:
+        return Path(value)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "path_tracking_mpc" / "speed_profiles"
+
+
+def cached_profile(track: Track, kwargs: dict, compute) -> SpeedProfile:
+    """``compute()``, or the profile it returned before for the same inputs.
+
+    Why: every process of the stack (launcher, path publisher, plant) needs the scenario's
+    profile at start-up and the LP takes ~0.5 s each. The key is a SHA-256 of everything the
+    profile depends on - the track samples bit for bit, every argument (``repr`` of floats is
+    exact, ``drive_limits`` includes the whole car) and the source of the modules that compute
+    it - so a changed input or a changed planner never reads an old profile. Files are written
+    atomically; an unreadable or unwritable cache just means solving the LP."""
+    d = _cache_dir()
+    if d is None:
+        return compute()
+    h = hashlib.sha256()
+    samples = track.to_samples()
+    for k in sorted(samples):
+        h.update(k.encode() + np.ascontiguousarray(samples[k], dtype=np.float64).tobytes())
+    h.update(repr(sorted(kwargs.items())).encode())
+    pkg = Path(__file__).resolve().parent
+    for m in _CODE_MODULES:
+        h.update((pkg / f"{m}.py").read_bytes())
+    path = d / f"{h.hexdigest()}.npz"
+    try:
+        with np.load(path) as z:
+            return SpeedProfile.from_arrays(*(np.array(z[k]) for k in PROFILE_KEYS))
+    except (OSError, KeyError, ValueError):
+        pass
+    profile = compute()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.tmp")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **dict(zip(PROFILE_KEYS, profile.to_array())))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return profile

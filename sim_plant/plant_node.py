@@ -47,6 +47,7 @@ from path_tracking_mpc import ros_codecs as codecs
 from path_tracking_mpc import ros_interface as iface
 from path_tracking_mpc.config import ConfigError
 from path_tracking_mpc.loop_timing import CommandTiming
+from path_tracking_mpc.ros_cdr import MeasurementEncoder, RowEncoder
 from path_tracking_mpc.measurement import as_transmitted
 from path_tracking_mpc.ros_diagnostics import NodeDiagnostics
 from path_tracking_mpc.ros_node import WallTimer, all_finite, spin, steady_clock
@@ -107,6 +108,10 @@ class PlantNode(Node):
         self.pub_steer = self.create_publisher(JointState, iface.TOPIC_STEERING, qos)
         self.pub_status = self.create_publisher(String, iface.TOPIC_STATUS, latched)
         self.pub_utilization = self.create_publisher(Float64MultiArray, iface.TOPIC_TIRE_UTILIZATION, qos)
+        # per-step messages as serialized bytes (ros_cdr: the same messages, without rclpy's
+        # per-field conversion on every publish)
+        self._encode_measurement = MeasurementEncoder()
+        self._encode_utilization = RowEncoder(iface.UTILIZATION_LABEL)
         self.pub_timing = self.create_publisher(Float64MultiArray, iface.TOPIC_TIMING, latched)
         self.timing = CommandTiming(self.ts)
         self._last_timing_pub = time.monotonic()
@@ -199,13 +204,14 @@ class PlantNode(Node):
 
     def _measure_and_publish(self) -> None:
         raw = self.plant.measure()
-        msgs = (codecs.clock_msg(raw.stamp_ns), *codecs.measurement_to_msgs(raw))
+        msgs = self._encode_measurement.encode(raw)  # serialized clock, odometry, imu, steering
         self._last_msgs = msgs
         self._pending_stamp = raw.stamp_ns
         self._publish(*msgs)
         use = self.plant.tire_utilization()
         if use is not None:  # plant truth for the metrics, once per stamp (not resent)
-            self.pub_utilization.publish(codecs.utilization_to_msg(raw.stamp_ns, *use))
+            row = codecs.utilization_row(raw.stamp_ns, *use)
+            self.pub_utilization.publish(self._encode_utilization.encode(row))
         m = as_transmitted(raw)  # what every subscriber rebuilds, as runner.py sees it
         proj, reason = self._monitor.check(m.stamp_ns, m.x, m.y)
         if reason is not None:

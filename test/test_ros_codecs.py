@@ -179,3 +179,58 @@ def test_predicted_path_message_and_encoder_agree():
     poses = ros_io.predicted_poses(track, 10.0, 15.0, 0.02, states)
     raw = PathEncoder(len(poses[0]), ros_io.MAP_FRAME).encode(*poses, 5)
     assert deserialize_message(raw, Path) == ros_io.predicted_path_msg(track, 10.0, 15.0, 0.02, states, 5)
+
+
+def test_measurement_encoder_bytes_are_the_messages_rclpy_would_serialize():
+    import numpy as np
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import Imu, JointState
+
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.ros_cdr import MeasurementEncoder
+
+    enc = MeasurementEncoder()
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        m = Measurement(int(rng.integers(0, 10**13)), *(rng.normal(size=9) * 30.0))
+        clock, odom, imu, steer = enc.encode(m)
+        want_odom, want_imu, want_steer = ros_io.measurement_to_msgs(m)
+        assert deserialize_message(clock, Clock) == ros_io.clock_msg(m.stamp_ns)
+        assert deserialize_message(odom, Odometry) == want_odom
+        assert deserialize_message(imu, Imu) == want_imu
+        assert deserialize_message(steer, JointState) == want_steer
+        # and the subscriber side rebuilds the same Measurement as from the message objects
+        got = ros_io.measurement_from_msgs(deserialize_message(odom, Odometry), deserialize_message(imu, Imu),
+                                           deserialize_message(steer, JointState))
+        assert got == ros_io.measurement_from_msgs(want_odom, want_imu, want_steer)
+
+
+@pytest.mark.parametrize("label", ["COMMAND_LABEL", "CONDITION_LABEL", "MPC_STEP_LABEL", "UTILIZATION_LABEL"])
+def test_row_encoder_bytes_are_the_matrix_rclpy_would_serialize(label):
+    import numpy as np
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    from path_tracking_mpc.ros_cdr import RowEncoder
+
+    text = getattr(ros_io, label)
+    keys = text.split(",")
+    enc = RowEncoder(text)
+    values = np.random.default_rng(len(keys)).normal(size=len(keys))
+    want = ros_io.matrix_msg({k: [v] for k, v in zip(keys, values)}, keys, min_rows=1)
+    assert deserialize_message(enc.encode(values), Float64MultiArray) == want
+    with pytest.raises(ValueError, match="expected"):
+        enc.encode(values[:-1])
+
+
+def test_cdr_template_refuses_a_field_it_cannot_place():
+    from std_msgs.msg import Float64MultiArray
+
+    from path_tracking_mpc.ros_cdr import CdrTemplate
+
+    with pytest.raises((RuntimeError, IndexError, AttributeError, ValueError)):
+        CdrTemplate(Float64MultiArray(data=[0.0]), ["data[3]"])   # no such element
+    with pytest.raises(ValueError, match="bad field path"):
+        CdrTemplate(Float64MultiArray(data=[0.0]), ["data[0"])

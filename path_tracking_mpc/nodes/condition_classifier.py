@@ -33,6 +33,7 @@ from std_msgs.msg import Float64MultiArray
 from .. import ros_codecs as codecs
 from .. import ros_interface as iface
 from ..classifier import ConditionClassifier
+from ..ros_cdr import RowEncoder
 from ..ros_diagnostics import NodeDiagnostics
 from ..ros_lockstep import LockstepGate, subscribe_measurements
 from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
@@ -57,6 +58,8 @@ class ConditionClassifierNode(Node):
         self.pending: dict = {}
         self.pub = self.create_publisher(Float64MultiArray, iface.TOPIC_CONDITION, iface.data_qos())
         self.gate = LockstepGate(self.pub.publish)
+        self._encode_condition = RowEncoder(iface.CONDITION_LABEL)  # serialized (ros_cdr)
+        self.last_condition = None
         self.diagnostics = NodeDiagnostics(self, self._summary)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())
         subscribe_measurements(self, self._on_measurement)
@@ -70,8 +73,8 @@ class ConditionClassifierNode(Node):
         values = {"updates": self.gate.answers, "lockstep repeats": self.gate.repeats,
                   "rejected measurements": self.gate.rejected, "pending": len(self.pending),
                   "live tuning changes": self.tuning.changes}
-        if self.gate.cached is not None:
-            values["alpha"] = repr(codecs.condition_from_msg(self.gate.cached).alpha)
+        if self.last_condition is not None:
+            values["alpha"] = repr(self.last_condition.alpha)
         return f"{self.gate.answers} updates", values
 
     def _on_track(self, msg) -> None:
@@ -119,7 +122,8 @@ class ConditionClassifierNode(Node):
         for stamp in sorted(self.pending):
             m = self.pending.pop(stamp)
             cond = self.classifier.update(m)
-            self.gate.answered(stamp, codecs.condition_to_msg(cond))
+            self.last_condition = cond
+            self.gate.answered(stamp, self._encode_condition.encode(codecs.condition_row(cond)))
 
 
 def main(args=None) -> int:

@@ -52,7 +52,7 @@ from .. import ros_codecs as codecs
 from .. import ros_interface as iface
 from ..config import MpcParams
 from ..controller import PathTrackingController
-from ..ros_cdr import PathEncoder
+from ..ros_cdr import PathEncoder, RowEncoder
 from ..ros_diagnostics import NodeDiagnostics
 from ..ros_lockstep import LockstepGate, subscribe_measurements
 from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
@@ -78,12 +78,16 @@ class MpcControllerNode(Node):
         self.pending: dict = {}
         self.conditions: dict = {}
         self._solve_ms: list[float] = []
-        self._path_encoder: PathEncoder | None = None  # serialized predicted path (ros_cdr)
         qos, latched = iface.data_qos(), iface.latched_qos()
         self.pub_cmd = self.create_publisher(Float64MultiArray, iface.TOPIC_COMMAND, qos)
         self.pub_pred = self.create_publisher(Path, iface.TOPIC_PREDICTED_PATH, qos)
         self.pub_step = self.create_publisher(Float64MultiArray, iface.TOPIC_MPC_STEP, qos)
         self.gate = LockstepGate(self.pub_cmd.publish)
+        # per-step messages as serialized bytes (ros_cdr: the same messages, without rclpy's
+        # per-field conversion on every publish); x_1..x_Np is Np poses
+        self._encode_command = RowEncoder(iface.COMMAND_LABEL)
+        self._encode_step = RowEncoder(iface.MPC_STEP_LABEL)
+        self._encode_path = PathEncoder(self.mpc_params.prediction_horizon, iface.MAP_FRAME)
         self.last_steering = 0.0   # rad, the last commanded angle (held by the safe command)
         self.safe_answers = 0      # measurements answered with the safe command
         self.diagnostics = NodeDiagnostics(self, self._summary)
@@ -174,7 +178,8 @@ class MpcControllerNode(Node):
             self.safe_answers += 1
             brake = -self.mpc_params.safe_stop_deceleration
             if not self.gate.is_answered(m.stamp_ns):
-                safe = codecs.command_to_msg(m.stamp_ns, self.last_steering, brake, 0.0)
+                safe = self._encode_command.encode(
+                    codecs.command_row(m.stamp_ns, self.last_steering, brake, 0.0))
                 self.gate.answered(m.stamp_ns, safe)
             self.get_logger().error(f"non-finite or implausible measurement ({m.implausible_field()}) at "
                                     f"t={m.time:.3f} s: answered with the safe "
@@ -217,17 +222,17 @@ class MpcControllerNode(Node):
                                     throttle_duration_sec=2.0)
             self.diagnostics.error("controller step failed")
             return
-        self.gate.answered(stamp, codecs.command_to_msg(stamp, cmd.steering_angle, cmd.acceleration,
-                                                        cmd.front_force))
+        self.gate.answered(stamp, self._encode_command.encode(codecs.command_row(
+            stamp, cmd.steering_angle, cmd.acceleration, cmd.front_force)))
         self.last_steering = cmd.steering_angle
         mp = self.mpc_params
         ux = max(m.vx, mp.min_speed)
         poses = codecs.predicted_poses(self.track, cmd.station, ux, mp.sample_time,
                                        cmd.solution.predicted_states)
-        if self._path_encoder is None or self._path_encoder.n != len(poses[0]):
-            self._path_encoder = PathEncoder(len(poses[0]), iface.MAP_FRAME)
-        self.pub_pred.publish(self._path_encoder.encode(*poses, stamp))
-        self.pub_step.publish(codecs.mpc_step_to_msg(cmd, stamp))
+        if self._encode_path.n != len(poses[0]):
+            self._encode_path = PathEncoder(len(poses[0]), iface.MAP_FRAME)
+        self.pub_pred.publish(self._encode_path.encode(*poses, stamp))
+        self.pub_step.publish(self._encode_step.encode(codecs.mpc_step_row(cmd, stamp)))
         sol = cmd.solution
         self._solve_ms.append(1e3 * sol.solve_time)
         if sol.solve_time > mp.sample_time:
