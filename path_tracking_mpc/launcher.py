@@ -20,7 +20,7 @@ launcher. For ``ptmpc launch --scenario S --controller C [--plant P] [--track F 
    controller to the sensor and planning topics, the plant to the command, /plant/start ready)
    and calls ``/plant/start``; the nodes' ``min_subscribers`` make sure no publisher sends
    before the recorder (and the other readers) matched;
-5. shows progress (time or station, from /control/mpc_step) until /plant/status says
+5. shows progress (time or station, from the plant's 1 Hz /plant/timing) until /plant/status says
    ``finished:<reason>`` or ``--timeout`` wall seconds pass; stops every process (SIGINT, then
    SIGTERM and SIGKILL after a grace period);
 6. writes ``DIR/metrics.json`` computed FROM THE BAG (:mod:`path_tracking_mpc.analysis`) in the
@@ -444,26 +444,17 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
     def on_status(msg):
         state["status"] = msg.data
 
-    def on_timing(msg):
+    def on_timing(msg):  # 1 Hz: progress and deadline counts (no per-step topic for the launcher)
         try:
-            info["timing"] = ros_io.timing_from_msg(msg)
-        except ValueError:
-            pass
-
-    def on_step(msg):
-        try:
-            values = ros_io.mpc_step_from_msg(msg)
+            timing = ros_io.timing_from_msg(msg)
         except ValueError:
             return
-        state["t"] = values["stamp_ns"] / 1e9
-        state["s"] = values["station"]
-
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+        state["t"], state["s"] = timing.pop("sim_time"), timing.pop("station")
+        info["timing"] = timing
 
     sub_status = node.create_subscription(String, ros_io.TOPIC_STATUS, on_status, ros_io.latched_qos())
-    node.create_subscription(Float64MultiArray, ros_io.TOPIC_TIMING, on_timing, ros_io.latched_qos())
-    sub_step = node.create_subscription(Float64MultiArray, ros_io.TOPIC_MPC_STEP, on_step,
-                                        QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    sub_timing = node.create_subscription(Float64MultiArray, ros_io.TOPIC_TIMING, on_timing,
+                                          ros_io.latched_qos())
     client = node.create_client(Trigger, ros_io.SERVICE_START)
     expected = _expected_subscriptions(mode)
     progress = None
@@ -483,8 +474,8 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
             missing = _missing_connections(node, expected)
             if sub_status.get_publisher_count() < 1:
                 missing.append(f"ptmpc_launcher <- {ros_io.TOPIC_STATUS}")
-            if sub_step.get_publisher_count() < 1:
-                missing.append(f"ptmpc_launcher <- {ros_io.TOPIC_MPC_STEP}")
+            if sub_timing.get_publisher_count() < 1:
+                missing.append(f"ptmpc_launcher <- {ros_io.TOPIC_TIMING}")
             if not client.service_is_ready():
                 missing.append(f"service {ros_io.SERVICE_START}")
             if not missing:

@@ -206,7 +206,8 @@ def timing_to_msg(summary: Mapping[str, float]):
 
 def timing_from_msg(msg) -> dict[str, float]:
     cols = matrix_from_msg(msg, TIMING_LABEL, min_rows=1)
-    return {k: (float(v[0]) if k == "max_latency_ms" else int(v[0])) for k, v in cols.items()}
+    floats = ("max_latency_ms", "sim_time", "station")
+    return {k: (float(v[0]) if k in floats else int(v[0])) for k, v in cols.items()}
 
 
 def profile_to_msg(profile):

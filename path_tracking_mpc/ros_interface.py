@@ -30,9 +30,11 @@ Topics (all absolute; rename with ``-r /old:=/new``)::
   /diagnostics             diagnostic_msgs/DiagnosticArray diagnostics      1 Hz health of every node
   /parameter_events        rcl_interfaces/ParameterEvent  (rclpy's)         live tuning (recorded)
   /plant/status            std_msgs/String                LATCHED           running | finished:<reason>
-  /plant/timing            std_msgs/Float64MultiArray     LATCHED           (1, 5): published, answered,
+  /plant/timing            std_msgs/Float64MultiArray     LATCHED           (1, 7): published, answered,
                                                                            deadline_misses, max_latency_ms,
-                                                                           dropped (1 Hz and at the end)
+                                                                           dropped, sim_time s, station m
+                                                                           (1 Hz and at the end: the
+                                                                           launcher's progress)
   /plant/tire_utilization  std_msgs/Float64MultiArray     DATA              (1, 3): stamp_ns, front, rear;
                                                                            |F| / (mu Fz) of each axle's
                                                                            most used wheel (plant truth)
@@ -133,7 +135,7 @@ COMMAND_LABEL = ",".join(("stamp_ns", *COMMAND_NAMES))
 TRACK_LABEL = "s,x,y,heading,curvature"
 PROFILE_LABEL = "s,speed,acceleration"
 UTILIZATION_LABEL = "stamp_ns,front,rear"
-TIMING_LABEL = "published,answered,deadline_misses,max_latency_ms,dropped"
+TIMING_LABEL = "published,answered,deadline_misses,max_latency_ms,dropped,sim_time,station"
 MPC_STEP_LABEL = ("stamp_ns,qp_status,solve_time_ms,iterations,tracking_error,alpha,front_lateral_force,"
                   "station,lateral_error,heading_error,speed_reference,steering_angle,acceleration")
 #: the status name of the legacy per-step DiagnosticArray (old bags)

@@ -91,6 +91,7 @@ class PlantNode(Node):
         self.watchdog_deceleration = params.plant.watchdog_deceleration
         self.plant.reset(**self.scenario.initial_state())
         self._monitor = self.scenario.monitor()
+        self._station = 0.0  # m, of the last measurement (/plant/timing)
         self._last_msgs = None
         self._pending_stamp = None
         self._latest_cmd = (0.0, 0.0)
@@ -169,7 +170,7 @@ class PlantNode(Node):
     def _on_poll(self) -> None:
         if self.state == RUNNING and time.monotonic() - self._last_timing_pub >= 1.0:
             self._last_timing_pub = time.monotonic()
-            self.pub_timing.publish(codecs.timing_to_msg(self.timing.summary()))
+            self._publish_timing()
         if self.state == WAITING and self.autostart and self.pub_odom.get_subscription_count() >= \
                 self.min_subscribers:
             self.state = STARTING
@@ -202,6 +203,11 @@ class PlantNode(Node):
         self.published += 1
         self._last_pub.reset()
 
+    def _publish_timing(self) -> None:
+        """/plant/timing: the deadline counts and where the run is (sim time, station)."""
+        row = {**self.timing.summary(), "sim_time": self._pending_stamp / 1e9, "station": self._station}
+        self.pub_timing.publish(codecs.timing_to_msg(row))
+
     def _measure_and_publish(self) -> None:
         raw = self.plant.measure()
         msgs = self._encode_measurement.encode(raw)  # serialized clock, odometry, imu, steering
@@ -214,6 +220,7 @@ class PlantNode(Node):
             self.pub_utilization.publish(self._encode_utilization.encode(row))
         m = as_transmitted(raw)  # what every subscriber rebuilds, as runner.py sees it
         proj, reason = self._monitor.check(m.stamp_ns, m.x, m.y)
+        self._station = proj.s
         if reason is not None:
             self._finish(reason, m.time, proj.s)
 
@@ -222,7 +229,7 @@ class PlantNode(Node):
         if self._rt_timer is not None:
             self._rt_timer.cancel()
         self.timing.finish(self._pending_stamp)
-        self.pub_timing.publish(codecs.timing_to_msg(self.timing.summary()))
+        self._publish_timing()
         self.pub_status.publish(String(data=f"{iface.STATUS_FINISHED}:{reason}"))
         self.get_logger().info(f"finished: {reason} at t={t:.3f} s, s={s:.2f} m after {self.steps} steps "
                                f"({self.published} measurement publications, {self.resends} resends)")

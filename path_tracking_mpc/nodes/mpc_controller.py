@@ -4,7 +4,7 @@ Run: ``mpc_controller --ros-args --params-file params.yaml -p use_sim_time:=true
 mode with ``-p mpc.mode:=beta``). Parameters: every ``vehicle.*``, ``mpc.*``,
 ``speed_controller.*`` and ``classifier.*`` entry of the schema (see
 :mod:`path_tracking_mpc.ros_params`); node-local ``min_subscribers`` (int, 0): do not answer
-before /control/command and /control/mpc_step have that many matched readers and
+before /control/command has that many matched readers and /control/mpc_step and
 /control/predicted_path at least one (the launcher uses it so the recorder never misses a reply).
 
 Both loops live here: :class:`~path_tracking_mpc.controller.PathTrackingController` runs the MPC
@@ -194,7 +194,8 @@ class MpcControllerNode(Node):
 
     def _outputs_ready(self) -> bool:
         n = self.min_subscribers
-        return (self.pub_cmd.get_subscription_count() >= n and self.pub_step.get_subscription_count() >= n
+        return (self.pub_cmd.get_subscription_count() >= n
+                and self.pub_step.get_subscription_count() >= min(n, 1)
                 and self.pub_pred.get_subscription_count() >= min(n, 1))
 
     def _process(self) -> None:
