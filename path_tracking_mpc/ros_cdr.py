@@ -207,3 +207,103 @@ class MeasurementEncoder:
                 self._odom.encode((m.x, m.y, qz, qw, m.vx, m.vy, m.yaw_rate), t),
                 self._imu.encode((m.yaw_rate, m.ax, m.ay), t),
                 self._steer.encode((m.steering_angle,), t))
+
+
+# --- reading: the fields a node needs, straight from the bytes of a raw subscription ----------
+
+class CdrReader:
+    """Sequential XCDR1 little-endian reader (primitives aligned to their size after the
+    4-byte encapsulation header). Raises ValueError on a truncated or malformed buffer."""
+
+    def __init__(self, data: bytes):
+        if len(data) < _ENCAPSULATION_BYTES or data[1] != 1:
+            raise ValueError("not a little-endian CDR buffer")
+        self.data = data
+        self.pos = _ENCAPSULATION_BYTES
+
+    def _take(self, size: int, align: int) -> int:
+        at = _ENCAPSULATION_BYTES + (self.pos - _ENCAPSULATION_BYTES + align - 1) // align * align
+        end = at + size
+        if end > len(self.data):
+            raise ValueError(f"CDR buffer ends at {len(self.data)} bytes, needs {end}")
+        self.pos = end
+        return at
+
+    def u32(self) -> int:
+        return int.from_bytes(self.data[(at := self._take(4, 4)):at + 4], "little")
+
+    def i32(self) -> int:
+        return int.from_bytes(self.data[(at := self._take(4, 4)):at + 4], "little", signed=True)
+
+    def f64s(self, n: int) -> np.ndarray:
+        at = self._take(8 * n, 8) if n else self.pos
+        return np.frombuffer(self.data, dtype="<f8", count=n, offset=at)
+
+    def string(self) -> str:
+        n = self.u32()
+        if n == 0:
+            return ""
+        at = self._take(n, 1)
+        if self.data[at + n - 1] != 0:
+            raise ValueError("CDR string without its terminating NUL")
+        return self.data[at:at + n - 1].decode("utf-8", errors="replace")
+
+    def stamp_ns(self) -> int:
+        sec, nsec = self.i32(), self.u32()
+        return sec * 1_000_000_000 + nsec
+
+    def header(self) -> tuple[int, str]:
+        return self.stamp_ns(), self.string()
+
+    def f64_sequence(self) -> np.ndarray:
+        n = self.u32()
+        if n > len(self.data):
+            raise ValueError(f"sequence of {n} doubles in a {len(self.data)}-byte buffer")
+        return self.f64s(n)
+
+
+def read_odometry(data: bytes) -> tuple[int, str, str, np.ndarray, np.ndarray]:
+    """nav_msgs/Odometry: (stamp_ns, frame_id, child_frame_id, pose [x y z qx qy qz qw],
+    twist [vx vy vz wx wy wz])."""
+    r = CdrReader(data)
+    stamp, frame = r.header()
+    child = r.string()
+    pose = r.f64s(7)
+    r.f64s(36)
+    twist = r.f64s(6)
+    r.f64s(36)
+    return stamp, frame, child, pose, twist
+
+
+def read_imu(data: bytes) -> tuple[int, str, np.ndarray, np.ndarray]:
+    """sensor_msgs/Imu: (stamp_ns, frame_id, angular_velocity, linear_acceleration)."""
+    r = CdrReader(data)
+    stamp, frame = r.header()
+    r.f64s(4 + 9)
+    angular = r.f64s(3)
+    r.f64s(9)
+    linear = r.f64s(3)
+    r.f64s(9)
+    return stamp, frame, angular, linear
+
+
+def read_joint_state(data: bytes) -> tuple[int, str, list[str], np.ndarray]:
+    """sensor_msgs/JointState: (stamp_ns, frame_id, names, positions)."""
+    r = CdrReader(data)
+    stamp, frame = r.header()
+    n = r.u32()
+    if n > len(data):
+        raise ValueError(f"{n} joint names in a {len(data)}-byte buffer")
+    names = [r.string() for _ in range(n)]
+    return stamp, frame, names, r.f64_sequence()
+
+
+def read_matrix(data: bytes) -> tuple[list[tuple[str, int, int]], int, np.ndarray]:
+    """std_msgs/Float64MultiArray: ([(label, size, stride), ...], data_offset, data)."""
+    r = CdrReader(data)
+    n = r.u32()
+    if n > len(data):
+        raise ValueError(f"{n} dimensions in a {len(data)}-byte buffer")
+    dims = [(r.string(), r.u32(), r.u32()) for _ in range(n)]
+    offset = r.u32()
+    return dims, offset, r.f64_sequence()

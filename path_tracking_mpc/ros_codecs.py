@@ -144,15 +144,24 @@ def matrix_msg(columns: Mapping[str, np.ndarray], keys: Iterable[str], min_rows:
 
 
 def matrix_from_msg(msg, label: str, min_rows: int = 2) -> dict[str, np.ndarray]:
-    """Inverse of :func:`matrix_msg`; checks the layout (ValueError naming what is wrong)."""
-    dims = list(msg.layout.dim)
-    if len(dims) != 2 or dims[0].label != "samples" or dims[1].label != label:
+    """Inverse of :func:`matrix_msg`; checks the layout (ValueError naming what is wrong).
+    ``msg`` is a Float64MultiArray or its serialized bytes (a raw subscription)."""
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        from .ros_cdr import read_matrix
+
+        dims, off, data = read_matrix(bytes(msg))
+    else:
+        dims = [(d.label, d.size, d.stride) for d in msg.layout.dim]
+        off, data = msg.layout.data_offset, np.asarray(msg.data, dtype=np.float64)
+    return _matrix_columns(dims, int(off), data, label, min_rows)
+
+
+def _matrix_columns(dims, off: int, data: np.ndarray, label: str, min_rows: int) -> dict[str, np.ndarray]:
+    if len(dims) != 2 or dims[0][0] != "samples" or dims[1][0] != label:
         raise ValueError(f"expected a (samples, {label}) layout, got "
-                         f"{[(d.label, d.size) for d in dims]}")
-    n, c = int(dims[0].size), int(dims[1].size)
+                         f"{[(d[0], d[1]) for d in dims]}")
+    n, c = int(dims[0][1]), int(dims[1][1])
     keys = label.split(",")
-    data = np.asarray(msg.data, dtype=np.float64)
-    off = int(msg.layout.data_offset)
     if c != len(keys) or n < min_rows or data.size < off + n * c:
         raise ValueError(f"layout ({n}, {c}) does not fit {data.size} values (need >= {min_rows} samples)")
     a = data[off:off + n * c].reshape(n, c)

@@ -1,6 +1,7 @@
 """The lockstep side of a node: pairing the sensor messages by stamp and answering each stamp once.
 
-:class:`MeasurementAssembler` pairs odometry, imu and steering by ``header.stamp``;
+:class:`MeasurementAssembler` pairs odometry, imu and steering by ``header.stamp``, read
+from the raw bytes (frame ids checked);
 :func:`subscribe_measurements` subscribes the three topics and calls back with complete
 measurements; :class:`LockstepGate` is the gate each answering node (classifier, controller)
 owns in front of its state: a new, finite stamp goes through, a repeat is answered from the
@@ -16,16 +17,25 @@ from typing import Any
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu, JointState
 
-from .measurement import Measurement
-from .ros_codecs import header_stamp_ns, measurement_from_msgs
-from .ros_interface import TOPIC_IMU, TOPIC_ODOMETRY, TOPIC_STEERING, data_qos
+from .measurement import Measurement, yaw_from_quaternion
+from .ros_cdr import read_imu, read_joint_state, read_odometry
+from .ros_interface import (
+    BASE_FRAME,
+    MAP_FRAME,
+    STEERING_JOINT,
+    TOPIC_IMU,
+    TOPIC_ODOMETRY,
+    TOPIC_STEERING,
+    data_qos,
+)
 
 
 class MeasurementAssembler:
-    """Pairs odometry, imu and steering messages by ``header.stamp``.
+    """Pairs odometry, imu and steering by stamp.
 
-    :meth:`add` returns the complete :class:`Measurement` when the third part of a stamp arrives
-    (a repeated stamp completes again: callers decide what a repeat means). At most ``capacity``
+    :meth:`add` takes one part (the fields :mod:`~path_tracking_mpc.ros_cdr` read from its bytes)
+    and returns the complete :class:`Measurement` when the third part of a stamp arrives (a
+    repeated stamp completes again: callers decide what a repeat means). At most ``capacity``
     incomplete stamps are kept (the oldest are dropped)."""
 
     PARTS = ("odometry", "imu", "steering")
@@ -34,13 +44,12 @@ class MeasurementAssembler:
         self.capacity = capacity
         self._parts: dict[int, dict[str, Any]] = {}
 
-    def add(self, part: str, msg) -> Measurement | None:
-        stamp = header_stamp_ns(msg)
+    def add(self, part: str, stamp: int, fields) -> Measurement | None:
         entry = self._parts.setdefault(stamp, {})
-        entry[part] = msg
+        entry[part] = fields
         if len(entry) == len(self.PARTS):
             del self._parts[stamp]
-            return measurement_from_msgs(entry["odometry"], entry["imu"], entry["steering"])
+            return measurement_from_parts(stamp, entry["odometry"], entry["imu"], entry["steering"])
         while len(self._parts) > self.capacity:
             del self._parts[min(self._parts)]
         return None
@@ -49,22 +58,69 @@ class MeasurementAssembler:
         return len(self._parts)
 
 
-def subscribe_measurements(node, on_measurement: Callable[[Measurement], None]) -> MeasurementAssembler:
-    """Subscribe odometry, imu and steering (DATA QoS) and call ``on_measurement`` with each
-    complete :class:`Measurement` (a repeated stamp is delivered again)."""
+def _odometry_part(data: bytes):
+    stamp, frame, child, pose, twist = read_odometry(data)
+    if frame != MAP_FRAME or child != BASE_FRAME:
+        raise ValueError(f"frame_id {frame!r} -> child_frame_id {child!r}, expected {MAP_FRAME!r} -> "
+                         f"{BASE_FRAME!r}")
+    return stamp, (pose, twist)
+
+
+def _imu_part(data: bytes):
+    stamp, frame, _, linear = read_imu(data)
+    if frame != BASE_FRAME:
+        raise ValueError(f"frame_id {frame!r}, expected {BASE_FRAME!r}")
+    return stamp, linear
+
+
+def _steering_part(data: bytes):
+    stamp, _, names, positions = read_joint_state(data)
+    if STEERING_JOINT not in names or len(positions) != len(names):
+        raise ValueError(f"needs joint {STEERING_JOINT!r} with a position, got names {names} and "
+                         f"{len(positions)} positions")
+    return stamp, float(positions[names.index(STEERING_JOINT)])
+
+
+def measurement_from_parts(stamp: int, odometry, imu, steering: float) -> Measurement:
+    """The :class:`Measurement` of the three parts: the same floats as
+    :func:`~path_tracking_mpc.ros_codecs.measurement_from_msgs` of the deserialized messages."""
+    (pose, twist), linear = odometry, imu
+    qx, qy, qz, qw = (float(v) for v in pose[3:7])
+    return Measurement(stamp_ns=stamp, x=float(pose[0]), y=float(pose[1]),
+                       yaw=yaw_from_quaternion(qx, qy, qz, qw), vx=float(twist[0]), vy=float(twist[1]),
+                       yaw_rate=float(twist[5]), ax=float(linear[0]), ay=float(linear[1]),
+                       steering_angle=steering)
+
+
+def subscribe_measurements(node, on_measurement: Callable[[Measurement], None],
+                           on_rejected: Callable[[str, str], None] | None = None) -> MeasurementAssembler:
+    """Subscribe odometry, imu and steering (DATA QoS, raw bytes read by
+    :mod:`~path_tracking_mpc.ros_cdr`, ~6 us instead of ~40 us of rclpy's message objects) and
+    call ``on_measurement`` with each complete :class:`Measurement` (a repeated stamp is
+    delivered again). A malformed message or one in the wrong frame (odometry ``map`` ->
+    ``base_link``, imu ``base_link``, a ``front_steering_angle`` joint) is dropped and reported
+    as ``on_rejected(topic, reason)``; the node acts on nothing from it."""
     assembler = MeasurementAssembler()
 
-    def make(part: str):
-        def callback(msg) -> None:
-            m = assembler.add(part, msg)
+    def make(part: str, topic: str, read):
+        def callback(data: bytes) -> None:
+            try:
+                stamp, fields = read(data)
+            except ValueError as exc:
+                if on_rejected is not None:
+                    on_rejected(topic, str(exc))
+                return
+            m = assembler.add(part, stamp, fields)
             if m is not None:
                 on_measurement(m)
         return callback
 
     qos = data_qos()
-    node.create_subscription(Odometry, TOPIC_ODOMETRY, make("odometry"), qos)
-    node.create_subscription(Imu, TOPIC_IMU, make("imu"), qos)
-    node.create_subscription(JointState, TOPIC_STEERING, make("steering"), qos)
+    node.create_subscription(Odometry, TOPIC_ODOMETRY, make("odometry", TOPIC_ODOMETRY, _odometry_part), qos,
+                             raw=True)
+    node.create_subscription(Imu, TOPIC_IMU, make("imu", TOPIC_IMU, _imu_part), qos, raw=True)
+    node.create_subscription(JointState, TOPIC_STEERING, make("steering", TOPIC_STEERING, _steering_part),
+                             qos, raw=True)
     return assembler
 
 

@@ -117,7 +117,7 @@ class PlantNode(Node):
         self.timing = CommandTiming(self.ts)
         self._last_timing_pub = time.monotonic()
         self.diagnostics = NodeDiagnostics(self, self._summary)
-        self.create_subscription(Float64MultiArray, iface.TOPIC_COMMAND, self._on_command, qos)
+        self.create_subscription(Float64MultiArray, iface.TOPIC_COMMAND, self._on_command, qos, raw=True)
         self.create_service(Trigger, iface.SERVICE_START, self._on_start)
         clock = steady_clock()
         self._poll = self.create_timer(0.02, self._on_poll, clock=clock)

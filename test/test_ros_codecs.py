@@ -234,3 +234,75 @@ def test_cdr_template_refuses_a_field_it_cannot_place():
         CdrTemplate(Float64MultiArray(data=[0.0]), ["data[3]"])   # no such element
     with pytest.raises(ValueError, match="bad field path"):
         CdrTemplate(Float64MultiArray(data=[0.0]), ["data[0"])
+
+
+def test_cdr_readers_read_what_rclpy_wrote_for_any_frame_ids():
+    import numpy as np
+    from rclpy.serialization import serialize_message
+
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.ros_cdr import read_imu, read_joint_state, read_matrix, read_odometry
+
+    rng = np.random.default_rng(11)
+    for frame, child in (("map", "base_link"), ("", "x"), ("odom_with_a_long_name", "")):
+        m = Measurement(int(rng.integers(0, 10**13)), *(rng.normal(size=9) * 10.0))
+        odom, imu, steer = ros_io.measurement_to_msgs(m)
+        odom.header.frame_id, odom.child_frame_id, imu.header.frame_id = frame, child, child
+        odom.pose.covariance[7] = 3.5   # covariances are skipped, not read as data
+        stamp, f, c, pose, twist = read_odometry(serialize_message(odom))
+        p, q, t = odom.pose.pose.position, odom.pose.pose.orientation, odom.twist.twist
+        assert (stamp, f, c) == (m.stamp_ns, frame, child)
+        assert pose.tolist() == [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+        assert twist.tolist() == [t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z]
+        stamp, f, angular, linear = read_imu(serialize_message(imu))
+        assert (stamp, f, linear.tolist()) == (m.stamp_ns, child, [m.ax, m.ay, 0.0])
+        assert angular.tolist() == [0.0, 0.0, m.yaw_rate]
+        steer.name, steer.position = ["other", "front_steering_angle"], [9.0, m.steering_angle]
+        assert read_joint_state(serialize_message(steer))[2:][0] == ["other", "front_steering_angle"]
+    dims, off, data = read_matrix(serialize_message(ros_io.command_to_msg(7, 0.1, -2.0, 30.0)))
+    assert dims[1][0] == ros_io.COMMAND_LABEL and off == 0 and data.tolist() == [7.0, 0.1, -2.0, 30.0]
+    with pytest.raises(ValueError, match="ends at"):
+        read_odometry(serialize_message(odom)[:100])
+
+
+def test_measurement_parts_are_the_measurement_of_the_messages_and_frames_are_checked():
+    import numpy as np
+    from rclpy.serialization import serialize_message
+
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.ros_lockstep import (
+        _imu_part,
+        _odometry_part,
+        _steering_part,
+        measurement_from_parts,
+    )
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        m = Measurement(int(rng.integers(0, 10**13)), *(rng.normal(size=9) * 20.0))
+        odom, imu, steer = ros_io.measurement_to_msgs(m)
+        s, o = _odometry_part(serialize_message(odom))
+        _, i = _imu_part(serialize_message(imu))
+        _, st = _steering_part(serialize_message(steer))
+        assert measurement_from_parts(s, o, i, st) == ros_io.measurement_from_msgs(odom, imu, steer)
+    odom.header.frame_id = "odom"
+    with pytest.raises(ValueError, match="frame_id 'odom'"):
+        _odometry_part(serialize_message(odom))
+    imu.header.frame_id = "imu_link"
+    with pytest.raises(ValueError, match="imu_link"):
+        _imu_part(serialize_message(imu))
+    steer.name = ["rear_steering_angle"]
+    with pytest.raises(ValueError, match="front_steering_angle"):
+        _steering_part(serialize_message(steer))
+
+
+def test_condition_and_command_decode_from_raw_bytes():
+    from rclpy.serialization import serialize_message
+
+    c = _condition()
+    back = ros_io.condition_from_msg(serialize_message(ros_io.condition_to_msg(c)))
+    assert (back.stamp_ns, back.alpha, back.rms, back.raw) == (c.stamp_ns, c.alpha, c.rms, c.raw)
+    raw = serialize_message(ros_io.command_to_msg(3, 0.5, 1.5, -4.0))
+    assert ros_io.command_from_msg(raw) == (3, 0.5, 1.5, -4.0)
+    with pytest.raises(ValueError, match="layout"):
+        ros_io.condition_from_msg(raw)

@@ -62,7 +62,7 @@ class ConditionClassifierNode(Node):
         self.last_condition = None
         self.diagnostics = NodeDiagnostics(self, self._summary)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())
-        subscribe_measurements(self, self._on_measurement)
+        subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
         self.create_timer(0.05, self._process, clock=steady_clock())
         self.get_logger().info(f"Ts={self.ts} s, Tb={self.cparams.buffer_time} s; waiting for "
                                f"{iface.TOPIC_TRACK}")
@@ -92,6 +92,10 @@ class ConditionClassifierNode(Node):
         self.classifier = ConditionClassifier(self.cparams, self.ts, track)
         self.get_logger().info(f"track received: {track}")
         self._process()
+
+    def _on_rejected_sensor(self, topic: str, reason: str) -> None:
+        self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
+        self.diagnostics.error(f"rejected a {topic} message (malformed or wrong frame)")
 
     def _on_measurement(self, m) -> None:
         verdict = self.gate.admit(m)

@@ -94,8 +94,9 @@ class MpcControllerNode(Node):
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
         if self.mode == "switched":
-            self.create_subscription(Float64MultiArray, iface.TOPIC_CONDITION, self._on_condition, qos)
-        subscribe_measurements(self, self._on_measurement)
+            self.create_subscription(Float64MultiArray, iface.TOPIC_CONDITION, self._on_condition, qos,
+                                     raw=True)  # bytes read by ros_cdr
+        subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
         self.create_timer(0.05, self._process, clock=steady_clock())
         mp = self.mpc_params
         self.get_logger().info(f"mode {self.mode}, Ts={mp.sample_time} s, "
@@ -169,6 +170,10 @@ class MpcControllerNode(Node):
         while len(self.conditions) > 1000:
             del self.conditions[min(self.conditions)]
         self._process()
+
+    def _on_rejected_sensor(self, topic: str, reason: str) -> None:
+        self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
+        self.diagnostics.error(f"rejected a {topic} message (malformed or wrong frame)")
 
     def _on_measurement(self, m) -> None:
         verdict = self.gate.admit(m)
