@@ -22,3 +22,62 @@ def vehicle(params):
     from path_tracking_mpc.config import VehicleParams
 
     return VehicleParams.from_params(params)
+
+
+# --- launched runs shared by the whole session ------------------------------------------------------
+#
+# ``ptmpc launch`` starts every node in its own process on DDS (~5-10 s each on a loaded 2-core box).
+# Tests that only *read* a normal run (its metrics.json, run.json, logs and bag) share one launch per
+# scenario/controller/options here instead of launching their own. Tests that need a special run
+# (a killed or stopped node, a signal to the launcher, Foxglove, their own track) still launch their
+# own. Nothing may write into a shared run's directory.
+
+class LaunchedRun:
+    """A finished ``ptmpc launch``: its output directory, wall time and output."""
+
+    def __init__(self, out: Path, wall: float, stdout: str, stderr: str):
+        self.out, self.wall, self.stdout, self.stderr = out, wall, stdout, stderr
+
+
+def launch_run(out: Path, *args: str) -> LaunchedRun:
+    """``ptmpc launch ARGS --out OUT`` in a subprocess (LOCALHOST discovery); it must exit 0."""
+    import subprocess
+    import time
+
+    cmd = [sys.executable, "-m", "path_tracking_mpc.cli", "launch", *args, "--out", str(out),
+           "--no-progress", "--timeout", "300"]
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    wall = time.perf_counter() - t0
+    assert r.returncode == 0, f"{' '.join(cmd)} exited {r.returncode}:\n{r.stdout[-3000:]}{r.stderr[-3000:]}"
+    return LaunchedRun(out, wall, r.stdout, r.stderr)
+
+
+@pytest.fixture(scope="session")
+def circle_beta_run(tmp_path_factory) -> LaunchedRun:
+    """The Fig. 4 circle cut to 2 s, beta controller, lockstep (test_launch, test_analysis_cli)."""
+    pytest.importorskip("rclpy")
+    return launch_run(tmp_path_factory.mktemp("circle_beta") / "run",
+                      "--scenario", "circle", "--controller", "beta", "--duration", "2")
+
+
+@pytest.fixture(scope="session")
+def aggressive_switched_run(tmp_path_factory) -> LaunchedRun:
+    """150 m of the aggressive road (stations 2750-2900, it switches), switched controller,
+    lockstep (test_launch, test_replay_classifier)."""
+    pytest.importorskip("rclpy")
+    return launch_run(tmp_path_factory.mktemp("aggressive_switched") / "run",
+                      "--scenario", "aggressive", "--controller", "switched", "--window", "2750", "2900")
+
+
+@pytest.fixture(scope="session")
+def fig4_bicycle(tmp_path_factory):
+    """``ptmpc experiment fig4 --plant bicycle`` once: (output dir, completed process); test_cli."""
+    import subprocess
+
+    out = tmp_path_factory.mktemp("fig4_bicycle")
+    res = subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", "experiment", "fig4",
+                          "--out", str(out), "--plant", "bicycle"], capture_output=True, text=True,
+                         timeout=600)
+    return out, res

@@ -21,22 +21,20 @@ def ptmpc(*args):
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
+def runs(circle_beta_run, tmp_path_factory):
+    """lockstep: the session's shared circle/beta 2 s run (test/conftest.py); realtime: its own."""
     root = tmp_path_factory.mktemp("runs")
-    lock = ptmpc("launch", "--scenario", "circle", "--controller", "beta", "--duration", "2", "--out",
-                 str(root / "lockstep"), "--no-progress", "--timeout", "300")
-    assert lock.returncode == 0, lock.stderr[-3000:]
     rt = ptmpc("launch", "--scenario", "circle", "--controller", "switched", "--duration", "3", "--realtime",
                "--out", str(root / "realtime"), "--no-progress", "--timeout", "300")
     assert rt.returncode == 0, rt.stderr[-3000:]
-    return root
+    return {"lockstep": circle_beta_run.out, "realtime": root / "realtime"}
 
 
 def test_analyze_lockstep_bag_reproduces_launch_metrics(runs, tmp_path):
-    res = ptmpc("analyze", str(runs / "lockstep" / "bag"), "--out", str(tmp_path))
+    res = ptmpc("analyze", str(runs["lockstep"] / "bag"), "--out", str(tmp_path))
     assert res.returncode == 0, res.stderr
     got = json.loads((tmp_path / "metrics.json").read_text())
-    launched = json.loads((runs / "lockstep" / "metrics.json").read_text())
+    launched = json.loads((runs["lockstep"] / "metrics.json").read_text())
     for key in ("overshoot_m", "steady_state_error_m", "yaw_rate_overshoot_radps", "completed"):
         assert got[key] == launched[key]
     for name in ("circle_beta_fig4.png", "circle_beta_track.png", "circle_beta_deviation.png",
@@ -45,7 +43,7 @@ def test_analyze_lockstep_bag_reproduces_launch_metrics(runs, tmp_path):
 
 
 def test_analyze_realtime_bag(runs, tmp_path):
-    res = ptmpc("analyze", str(runs / "realtime"), "--out", str(tmp_path))  # a run dir works too
+    res = ptmpc("analyze", str(runs["realtime"]), "--out", str(tmp_path))  # a run dir works too
     assert res.returncode == 0, res.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["completed"] is True
@@ -55,7 +53,7 @@ def test_analyze_realtime_bag(runs, tmp_path):
 
 
 def test_compare_two_bags(runs, tmp_path):
-    res = ptmpc("compare", str(runs / "lockstep" / "bag"), str(runs / "realtime" / "bag"),
+    res = ptmpc("compare", str(runs["lockstep"] / "bag"), str(runs["realtime"] / "bag"),
                 "--out", str(tmp_path))
     assert res.returncode == 0, res.stderr
     table = (tmp_path / "table3.md").read_text()

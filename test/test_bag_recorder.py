@@ -44,16 +44,42 @@ def _wait(pred, timeout: float, period: float = 0.05) -> bool:
     return pred()
 
 
+def _recorded_count(health: list) -> int | None:
+    """The recorder's latest "messages" count from its /diagnostics (1 Hz), or None before any."""
+    for arr in reversed(health):
+        for st in arr.status:
+            if st.name == "bag_recorder":
+                values = {kv.key: kv.value for kv in st.values}
+                if "messages" in values:
+                    return int(values["messages"])
+    return None
+
+
 def _run_recording(tmp_path: Path, domain: int, sig: int, monkeypatch) -> tuple[Path, str]:
-    """Latched String published *before* the recorder starts, then N Odometry + N diagnostics."""
+    """Latched String published *before* the recorder starts, then N Odometry + N diagnostics.
+
+    No fixed sleeps: the rest are published once the recorder's readers have acknowledged the first
+    messages (so they have matched us; reliable), the last ones must be acknowledged too, and the
+    signal goes out once the recorder's own /diagnostics count shows all 2 N + 1 messages written
+    (each wait fails after a generous timeout, saying what it got to).
+    """
+    from rclpy.duration import Duration
+    from rclpy.executors import SingleThreadedExecutor
+
+    from path_tracking_mpc.ros_diagnostics import diagnostics_qos
+
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain)
     node = rclpy.create_node("recorder_test_pub", context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
     out = tmp_path / f"bag_{domain}"
     proc = None
     try:
+        health: list = []
+        node.create_subscription(DiagnosticArray, "/diagnostics", health.append, diagnostics_qos())
         latched = node.create_publisher(
             String, "/test/latched",
             QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
@@ -74,7 +100,6 @@ def _run_recording(tmp_path: Path, domain: int, sig: int, monkeypatch) -> tuple[
         assert _wait(lambda: all(p.get_subscription_count() > 0 for p in pubs) or
                      proc.poll() is not None, 60.0), "recorder never subscribed"
         assert proc.poll() is None, proc.communicate()[0]
-        time.sleep(0.5)  # let the reader side finish matching too
         for i in range(N):
             o = Odometry()
             o.header.frame_id = "odom"
@@ -85,8 +110,19 @@ def _run_recording(tmp_path: Path, domain: int, sig: int, monkeypatch) -> tuple[
             d.status.append(DiagnosticStatus(name=f"s{i}", level=DiagnosticStatus.OK,
                                              message="ok"))
             diag.publish(d)
-            time.sleep(0.01)
-        time.sleep(3.0)  # generous: a loaded 2-core box
+            if i == 0 or i == N - 1:
+                # the first: the reader side has matched too (the rest cannot be published into a
+                # reader that drops them); the last: all delivered, none overwritten
+                for pub in (odom, diag):
+                    assert pub.wait_for_all_acked(Duration(seconds=60.0)), f"message {i} never acknowledged"
+
+        def written() -> bool:
+            executor.spin_once(timeout_sec=0.1)
+            return _recorded_count(health) == 2 * N + 1 or proc.poll() is not None
+
+        done = _wait(written, 90.0, period=0.0)
+        assert proc.poll() is None, proc.communicate()[0]
+        assert done, f"recorder wrote {_recorded_count(health)} of {2 * N + 1} messages in 90 s"
         proc.send_signal(sig)
         log, _ = proc.communicate(timeout=60)
         assert proc.returncode == 0, log
@@ -95,13 +131,20 @@ def _run_recording(tmp_path: Path, domain: int, sig: int, monkeypatch) -> tuple[
         if proc is not None and proc.poll() is None:
             proc.kill()
             proc.communicate()
+        executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=context)
 
 
-@pytest.mark.parametrize("sig, domain", [(signal.SIGINT, 131), (signal.SIGTERM, 132)])
-def test_recorder_records_exactly_n(tmp_path, sig, domain, monkeypatch):
-    out, log = _run_recording(tmp_path, domain, sig, monkeypatch)
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_recorder_records_exactly_n(tmp_path, sig, monkeypatch):
+    from path_tracking_mpc.launcher import pick_domain_id
+
+    lease = pick_domain_id()  # never a fixed id: parallel suites must not cross-talk
+    try:
+        out, log = _run_recording(tmp_path, lease.domain_id, sig, monkeypatch)
+    finally:
+        lease.release()
     reader = BagReader(out)
     assert not reader.recovered, "bag was not closed cleanly"
     topics = reader.topics()

@@ -14,16 +14,16 @@ def ptmpc(*args, **kw):
                           text=True, **kw)
 
 
-def test_fig4_writes_metrics_and_figure(tmp_path):
-    res = ptmpc("experiment", "fig4", "--out", str(tmp_path), "--plant", "bicycle")
+def test_fig4_writes_metrics_and_figure(fig4_bicycle):
+    out, res = fig4_bicycle  # one `experiment fig4 --plant bicycle` per session (test/conftest.py)
     assert res.returncode == 0, res.stderr
-    m = json.loads((tmp_path / "metrics.json").read_text())
+    m = json.loads((out / "metrics.json").read_text())
     assert set(m) == set(MODES)
     for mode in MODES:
         keys = {"overshoot_m", "steady_state_error_m", "yaw_rate_overshoot_radps", "completed"}
         assert keys <= set(m[mode])
         assert m[mode]["completed"] is True
-    assert (tmp_path / "fig4.png").stat().st_size > 10_000
+    assert (out / "fig4.png").stat().st_size > 10_000
     assert "| original |" in res.stdout
 
 
@@ -73,15 +73,15 @@ def test_bad_config_names_the_key(tmp_path, monkeypatch):
     assert "mpc.weight_lateral" in res.stderr
 
 
-def test_params_overlay_changes_the_run_and_rejects_unknown_keys(tmp_path):
-    base = ptmpc("experiment", "fig4", "--out", str(tmp_path / "a"), "--plant", "bicycle")
+def test_params_overlay_changes_the_run_and_rejects_unknown_keys(tmp_path, fig4_bicycle):
+    base_out, base = fig4_bicycle  # the shared run without an overlay
     assert base.returncode == 0, base.stderr
     f = tmp_path / "car.yaml"
     f.write_text("/**:\n  ros__parameters:\n    vehicle:\n      mass: 1600.0\n      yaw_inertia: 2400.0\n")
     other = ptmpc("experiment", "fig4", "--out", str(tmp_path / "b"), "--plant", "bicycle",
                   "--params", str(f))
     assert other.returncode == 0, other.stderr
-    a = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    a = json.loads((base_out / "metrics.json").read_text())
     b = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert a["beta"]["steady_state_error_m"] != b["beta"]["steady_state_error_m"]
     f.write_text("/**:\n  ros__parameters:\n    vehicle:\n      masss: 1600.0\n")

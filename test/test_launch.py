@@ -35,11 +35,14 @@ def launch_cmd(out: Path, mode: str, *extra: str, scenario: str = "circle") -> l
             "--controller", mode, "--out", str(out), "--no-progress", "--timeout", "300", *extra]
 
 
-#: (scenario, controller, launch arguments, in-process overrides): the Fig. 4 circle cut to 2 s,
-#: and 60 m of the paper's road (ends by station, Table 3 metrics)
+#: (scenario, controller, shared launched-run fixture (test/conftest.py), in-process overrides): the
+#: Fig. 4 circle cut to 2 s, and 150 m of the aggressive road through a switch of the switched
+#: controller (ends by station, Table 3 metrics). The runs are launched once per session and also
+#: read by test_analysis_cli and test_replay_classifier.
 CASES = {
-    "circle-beta": ("circle", "beta", ["--duration", "2"], dict(overrides={"scenario.duration": DURATION})),
-    "road-switched": ("normal", "switched", ["--window", "1990", "2050"], dict(window=(1990.0, 2050.0))),
+    "circle-beta": ("circle", "beta", "circle_beta_run", dict(overrides={"scenario.duration": DURATION})),
+    "aggressive-switched": ("aggressive", "switched", "aggressive_switched_run",
+                            dict(window=(2750.0, 2900.0))),
 }
 
 
@@ -72,17 +75,13 @@ def _diffs(expected: dict, got: dict) -> dict:
 
 
 @pytest.mark.parametrize("case", list(CASES))
-def test_launch_matches_in_process_run(case, tmp_path):
+def test_launch_matches_in_process_run(case, request):
     from path_tracking_mpc.bag.reader import BagReader
     from path_tracking_mpc.runner import run_closed_loop
 
-    scenario, mode, args, resolve = CASES[case]
-    out = tmp_path / "run"
-    t0 = time.perf_counter()
-    r = subprocess.run(launch_cmd(out, mode, *args, scenario=scenario), capture_output=True, text=True,
-                       env=_env(), timeout=600)
-    wall = time.perf_counter() - t0
-    assert r.returncode == 0, r.stdout + r.stderr
+    scenario, mode, fixture, resolve = CASES[case]
+    launched = request.getfixturevalue(fixture)  # exit code 0 asserted there
+    out, wall = launched.out, launched.wall
     got = json.loads((out / "metrics.json").read_text())
     assert analysis.run_metrics_from_bag(out / "bag") == got  # the bag alone (params in its metadata)
     run = json.loads((out / "run.json").read_text())
@@ -188,6 +187,7 @@ def test_launch_names_a_node_that_dies(tmp_path):
     assert all(code is not None for code in run["exit_codes"].values())
 
 
+@pytest.mark.slow  # the 5 s stall timeout after a real start: ~30 s on a loaded 2-core box
 def test_launch_reports_a_stalled_loop(tmp_path):
     """A node that is alive but silent (SIGSTOP) stops lockstep; the launcher says so and exits 1."""
     out = tmp_path / "run"

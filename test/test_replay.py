@@ -88,9 +88,18 @@ class _Harness:
             self.executor.spin_once(timeout_sec=0.05)
 
     def wait_for(self, n, timeout=30.0):
+        """Wait until n messages arrived; fail saying how many did."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and len(self.received) < n:
             time.sleep(0.05)
+        assert len(self.received) >= n, f"{len(self.received)} of {n} messages in {timeout} s"
+
+    def wait_for_clock(self, stamp_ns, timeout=30.0):
+        """Wait until /clock reached stamp_ns; fail with what came."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and stamp_ns not in self.clock:
+            time.sleep(0.05)
+        assert stamp_ns in self.clock, f"/clock never reached {stamp_ns}: {self.clock}"
 
     def close(self):
         self.running = False
@@ -133,9 +142,16 @@ def test_replay_same_bytes_in_order_with_clock(tmp_path, monkeypatch):
         assert 0.8 * 9 * DT / 1e9 / 2.0 <= span <= 9 * DT / 1e9 / 2.0 + 0.5, span
         assert elapsed >= 0.9 * (10 * DT / 1e9) / 2.0
         assert durability.get("d") == DurabilityPolicy.TRANSIENT_LOCAL
-        assert h.clock, "no /clock received"
-        assert all(T0 <= c <= T0 + 10 * DT for c in h.clock), h.clock
-        assert h.clock == sorted(h.clock)
+        # /clock: the bag time right before every message (each of the 11 log times exactly once),
+        # plus at most one generated tick in each 10 ms gap (shorter than the 25 ms clock period),
+        # never outside the bag's span, never backwards or repeated
+        h.wait_for_clock(T0 + 10 * DT)
+        clock = list(h.clock)
+        log_times = [T0 + i * DT for i in range(11)]
+        assert set(log_times) <= set(clock), clock
+        assert len(log_times) <= len(clock) <= 2 * len(log_times) - 1, clock
+        assert all(T0 <= c <= T0 + 10 * DT for c in clock), clock
+        assert all(a < b for a, b in zip(clock, clock[1:])), clock
     finally:
         h.close()
 

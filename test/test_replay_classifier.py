@@ -1,9 +1,10 @@
 """Issue 4: replaying a recorded run into a fresh condition_classifier gives the recorded alpha.
 
-A short switched run on the aggressive road (it switches) is launched on the DDS stack; its bag's
-sensor and planning topics are then republished by ``ptmpc replay`` (with /clock from the log
-times) into a new ``condition_classifier`` process in another domain. Every recorded stamp must
-come back with bit-identical alpha, switch flag and RMS values.
+A short switched run on the aggressive road (it switches) is launched on the DDS stack (once per
+session, shared with test_launch: test/conftest.py); its bag's sensor and planning topics are then
+republished by ``ptmpc replay`` (with /clock from the log times) into a new ``condition_classifier``
+process in another domain. Every recorded stamp must come back with bit-identical alpha, switch
+flag and RMS values.
 """
 
 from __future__ import annotations
@@ -39,14 +40,9 @@ def _recorded_conditions(bag) -> dict:
     return out
 
 
-def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
-    run = tmp_path / "run"
-    launch = subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", "launch",
-                             "--scenario", "aggressive",
-                             "--controller", "switched", "--window", "2750", "2900", "--out", str(run),
-                             "--no-progress", "--timeout", "300"], capture_output=True, text=True,
-                            env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"))
-    assert launch.returncode == 0, launch.stderr[-3000:]
+def test_replay_into_fresh_classifier_reproduces_alpha(aggressive_switched_run, monkeypatch):
+    # the session's shared launch (test/conftest.py): aggressive road 2750-2900 m, switched, exit 0
+    run = aggressive_switched_run.out
     from path_tracking_mpc.bag.reader import read_metadata
 
     meta = read_metadata(run / "bag")
@@ -70,10 +66,10 @@ def test_replay_into_fresh_classifier_reproduces_alpha(tmp_path):
          # hold answers until this test's reader is matched, so none is published into the void
          "-p", "min_subscribers:=1"],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    os.environ["ROS_DOMAIN_ID"] = str(lease.domain_id)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(lease.domain_id))  # not left behind for later tests
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     ctx = rclpy.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, domain_id=lease.domain_id)
     got: dict = {}
     try:
         node = rclpy.create_node("replay_probe", context=ctx)
