@@ -79,6 +79,7 @@ class PathTrackingController:
                                if classifier_params is not None else None)
         self._horizon_steps = np.arange(mpc_params.prediction_horizon + 1) * mpc_params.sample_time
         self._frenet = FrenetTracker(track)
+        self._frame_cache = None  # (measurement, projection and previews) of _frame
         self.consecutive_fallbacks = 0  # unsolved QPs in a row
         self.safe_stops = 0             # safe commands sent after max_consecutive_fallbacks
         self._ff_preview = speed_params.feedforward_preview_time
@@ -96,6 +97,7 @@ class PathTrackingController:
         speed loop's gains and the classifier's limits, weights and threshold of ``params`` apply
         from the next :meth:`step` on; the state (warm start, PID integral) is kept."""
         p = as_params(params)
+        self._frame_cache = None
         self.mpc.retune(p.mpc)
         self.params = p.mpc
         self.speed.p = p.speed_controller
@@ -103,6 +105,7 @@ class PathTrackingController:
             self.own_classifier.p = p.classifier
 
     def reset(self) -> None:
+        self._frame_cache = None
         self.mpc.reset()
         self.speed.reset()
         self._frenet.reset()
@@ -119,14 +122,7 @@ class PathTrackingController:
                 raise ValueError("switched mode needs a condition or classifier parameters")
             condition = self.own_classifier.update(m)
         tracking_error = tracking_error_for(self.mode, condition)
-        proj = self._frenet.project(m.x, m.y)
-        dpsi = self._frenet.heading_error(m.yaw, proj)
-        ux = max(m.vx, self.params.min_speed)
-        # Curvature previewed at the stations the car reaches at constant Ux (section II-A).
-        stations = proj.s + ux * self._horizon_steps
-        kappa = self.track.curvature(stations)
-        v_ref = float(self.profile.speed_at(proj.s))
-        a_ref = float(self.profile.acceleration_at(proj.s + max(m.vx, 0.0) * self._ff_preview))
+        proj, dpsi, ux, stations, kappa, v_ref, a_ref = self._frame(m)
         alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
         if m.vx < self.params.low_speed_threshold:
             return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
@@ -144,6 +140,33 @@ class PathTrackingController:
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         return ControlCommand(m.stamp_ns, sol.steering_angle, accel, sol.front_force, tracking_error,
                               proj.s, proj.lateral_error, dpsi, v_ref, alpha, sol)
+
+    def prepare(self, m: Measurement) -> None:
+        """The part of :meth:`step` that does not need the condition: the projection, the
+        previews and :meth:`~path_tracking_mpc.mpc.PathTrackingMPC.prepare`. A node calls it when
+        the measurement arrives, while the classifier is still working; ``step(m, condition)``
+        then reuses it. Without it step computes the same floats itself."""
+        if m.implausible_field() is not None:
+            return
+        proj, dpsi, ux, _, kappa, _, _ = self._frame(m)
+        if m.vx >= self.params.low_speed_threshold:
+            self.mpc.prepare(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa)
+
+    def _frame(self, m: Measurement):
+        """Projection, heading error, Ux and the previews of ``m`` (computed once per measurement)."""
+        if self._frame_cache is not None and self._frame_cache[0] == m:
+            return self._frame_cache[1]
+        proj = self._frenet.project(m.x, m.y)
+        dpsi = self._frenet.heading_error(m.yaw, proj)
+        ux = max(m.vx, self.params.min_speed)
+        # Curvature previewed at the stations the car reaches at constant Ux (section II-A).
+        stations = proj.s + ux * self._horizon_steps
+        kappa = self.track.curvature(stations)
+        v_ref = float(self.profile.speed_at(proj.s))
+        a_ref = float(self.profile.acceleration_at(proj.s + max(m.vx, 0.0) * self._ff_preview))
+        out = (proj, dpsi, ux, stations, kappa, v_ref, a_ref)
+        self._frame_cache = (m, out)
+        return out
 
     def _low_speed(self, m: Measurement, proj, dpsi: float, kappa: float, tracking_error: str, v_ref: float,
                    a_ref: float, alpha: float) -> ControlCommand:

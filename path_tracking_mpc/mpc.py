@@ -402,6 +402,7 @@ class PathTrackingMPC:
         self._prev_force = 0.0      # F_yf applied at the last step (N)
         self._prev_plan = None      # last z (optimal or fallback), for warm start and fallback
         self.status_counts: dict[str, int] = {}
+        self._prepared = None       # (inputs, result) of the last prepare()
         #: set to a list to keep every step's (QuadraticProgram, QPResult), e.g. for ``ptmpc bench``
         self.qp_log: list | None = None
 
@@ -425,6 +426,7 @@ class PathTrackingMPC:
             changed = [f.name for f in fields(MpcParams) if getattr(same, f.name) != getattr(self.p, f.name)]
             raise ValueError(f"only the weights can change at run time, not {changed}")
         self.p = params
+        self._prepared = None
         self._set_cost(params)
 
     @property
@@ -433,6 +435,7 @@ class PathTrackingMPC:
         return sum(n for s, n in self.status_counts.items() if s.startswith(FALLBACK))
 
     def reset(self, front_force: float = 0.0) -> None:
+        self._prepared = None
         self._prev_force = float(front_force)
         self._force_history = [float(front_force)] * self.delay_steps
         self._prev_plan = None
@@ -491,30 +494,27 @@ class PathTrackingMPC:
         z[0] = np.clip(z[0], f_prev - dfmax, f_prev + dfmax)
         return z
 
-    def solve(self, sideslip: float, yaw_rate: float, heading_error: float, lateral_error: float,
-              speed: float, curvature_preview, tracking_error: str, speed_preview=None,
-              lateral_acceleration: float | None = None) -> MpcSolution:
-        """One receding-horizon step; ``curvature_preview`` holds kappa at steps 0..Np.
+    def prepare(self, sideslip: float, yaw_rate: float, heading_error: float, lateral_error: float,
+                speed: float, curvature_preview):
+        """The part of :meth:`solve` that does not depend on the tracking error: the affine rear
+        tire (7)-(9) at the measured state, the model (1)-(5), its ZOH discretization, the input
+        delay, the condensed prediction and the envelope (20)-(23). Returns ``(ux, kappa, x0,
+        lin, pred, H, G)``.
 
-        ``speed_preview`` (U_xd at steps 0..Np) and ``lateral_acceleration`` (measured a_y) are
-        read only by the ``profile_preview`` and ``measured_lateral_acceleration`` readings of
-        beta_ss (``mpc.beta_ss_source``)."""
-        t0 = time.perf_counter()
+        Kept for the next call with the same inputs and force history, so a node can compute it
+        while the condition (which picks y1, y2 or y3) is still on its way; :meth:`solve` then
+        takes it as is. The floats are the same either way."""
         v, p = self.v, self.p
-        nc, npred, unit = self.nc, self.np_, self.unit
-        ux = max(float(speed), p.min_speed)
+        npred, unit = self.np_, self.unit
         kappa = np.asarray(curvature_preview, dtype=float)
+        key = (float(sideslip), float(yaw_rate), float(heading_error), float(lateral_error), float(speed),
+               kappa.tobytes(), tuple(self._force_history))
+        if self._prepared is not None and self._prepared[0] == key:
+            return self._prepared[1]
+        ux = max(float(speed), p.min_speed)
         if kappa.shape[0] < npred + 1:
             kappa = np.concatenate([kappa, np.full(npred + 1 - kappa.shape[0], kappa[-1])])
-        ux_prev = None
-        if tracking_error == "beta_ss" and p.beta_ss_source == "profile_preview":
-            if speed_preview is None:
-                raise ValueError("beta_ss_source 'profile_preview' needs speed_preview")
-            ux_prev = np.maximum(np.asarray(speed_preview, dtype=float), p.min_speed)
-            if ux_prev.shape[0] < npred + 1:
-                ux_prev = np.concatenate([ux_prev, np.full(npred + 1 - ux_prev.shape[0], ux_prev[-1])])
         x0 = np.array([sideslip, yaw_rate, heading_error, lateral_error], dtype=float)
-
         lin = rear_tire_linearization(v, ux, float(kappa[0]), sideslip, yaw_rate,
                                       p.linearization_slip_epsilon)
         A, B, Bk, d = continuous_model(v, ux, lin)
@@ -526,10 +526,34 @@ class PathTrackingMPC:
             for j, f in enumerate(self._force_history):
                 x0 = Ad @ x0 + bd * (f / unit) + bkd * kappa[j] + dd
             kappa = np.concatenate([kappa[self.delay_steps:], np.full(self.delay_steps, kappa[-1])])
-            if ux_prev is not None:
-                ux_prev = np.concatenate([ux_prev[self.delay_steps:], np.full(self.delay_steps, ux_prev[-1])])
+        pred = condense(Ad, bd, bkd, dd, x0, kappa, self.nc, npred, self.layout)
+        H, G = stability_envelope(v, ux, self._alpha_sat)
+        out = (ux, kappa, x0, lin, pred, H, G)
+        self._prepared = (key, out)
+        return out
 
-        pred = condense(Ad, bd, bkd, dd, x0, kappa, nc, npred, self.layout)
+    def solve(self, sideslip: float, yaw_rate: float, heading_error: float, lateral_error: float,
+              speed: float, curvature_preview, tracking_error: str, speed_preview=None,
+              lateral_acceleration: float | None = None) -> MpcSolution:
+        """One receding-horizon step; ``curvature_preview`` holds kappa at steps 0..Np.
+
+        ``speed_preview`` (U_xd at steps 0..Np) and ``lateral_acceleration`` (measured a_y) are
+        read only by the ``profile_preview`` and ``measured_lateral_acceleration`` readings of
+        beta_ss (``mpc.beta_ss_source``)."""
+        t0 = time.perf_counter()
+        v, p = self.v, self.p
+        nc, npred, unit = self.nc, self.np_, self.unit
+        ux, kappa, x0, lin, pred, H, G = self.prepare(sideslip, yaw_rate, heading_error, lateral_error, speed,
+                                                      curvature_preview)
+        ux_prev = None
+        if tracking_error == "beta_ss" and p.beta_ss_source == "profile_preview":
+            if speed_preview is None:
+                raise ValueError("beta_ss_source 'profile_preview' needs speed_preview")
+            ux_prev = np.maximum(np.asarray(speed_preview, dtype=float), p.min_speed)
+            if ux_prev.shape[0] < npred + 1:
+                ux_prev = np.concatenate([ux_prev, np.full(npred + 1 - ux_prev.shape[0], ux_prev[-1])])
+            if self.delay_steps:
+                ux_prev = np.concatenate([ux_prev[self.delay_steps:], np.full(self.delay_steps, ux_prev[-1])])
         C = self._outputs.get(tracking_error)
         if C is None:
             C = output_matrix(tracking_error)  # raises, naming the known ones
@@ -551,7 +575,6 @@ class PathTrackingMPC:
             else:  # validated by the schema
                 raise ValueError(f"unknown beta_ss_source {src!r}; expected one of {BETA_SS_SOURCES}")
         f_prev = self._prev_force / unit
-        H, G = stability_envelope(v, ux, self._alpha_sat)
         qp = self.build_qp(pred, C, y_offset, H, G, f_prev)
         warm = None
         if self._prev_plan is not None and self._solver.uses_warm_start:  # the shifted previous plan

@@ -19,6 +19,7 @@ from typing import Any
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from .measurement import ns_to_stamp
 from .ros_interface import TOPIC_DIAGNOSTICS
 from .ros_node import steady_clock
 
@@ -40,9 +41,11 @@ Summary = Callable[[], tuple[str, Mapping[str, Any]]]
 class NodeDiagnostics:
     """The 1 Hz health of one node (see the module docstring)."""
 
-    def __init__(self, node, summary: Summary, period: float = PERIOD):
+    def __init__(self, node, summary: Summary, period: float = PERIOD,
+                 stamp_ns: Callable[[], int] | None = None):
         self.node = node
         self.summary = summary
+        self.stamp_ns = stamp_ns  # the header stamp (default: the node's ROS clock)
         self.name = node.get_name()
         self._window: dict[str, list[int]] = {}   # reason -> [level, count] since the last report
         self.totals: dict[str, int] = {}
@@ -76,6 +79,9 @@ class NodeDiagnostics:
 
     def publish(self) -> None:
         arr = DiagnosticArray()
-        arr.header.stamp = self.node.get_clock().now().to_msg()
+        if self.stamp_ns is None:
+            arr.header.stamp = self.node.get_clock().now().to_msg()
+        else:
+            arr.header.stamp.sec, arr.header.stamp.nanosec = ns_to_stamp(int(self.stamp_ns()))
         arr.status = [self.status()]
         self.pub.publish(arr)

@@ -68,7 +68,6 @@ class MpcControllerNode(Node):
         self.params = declare_core_parameters(self, prefixes, extra, NODE_TUNABLE[NODE_NAME])
         self.mode = self.params["mpc.mode"]
         self.mpc_params = MpcParams.from_params(self.params)
-        self.cparams = self.params.classifier
         self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
                                                  "Matched readers needed before answering", 0, 1000))
         self.tuning = LiveTuning(self, self.params, NODE_TUNABLE[NODE_NAME])
@@ -159,7 +158,7 @@ class MpcControllerNode(Node):
 
     def _on_condition(self, msg) -> None:
         try:
-            cond = codecs.condition_from_msg(msg, self.cparams)
+            cond = codecs.condition_from_msg(msg)  # alpha and the flag; memberships are unused here
         except ValueError as exc:
             self.get_logger().error(f"bad condition message: {exc}", throttle_duration_sec=2.0)
             self.diagnostics.error("rejected a bad condition message")
@@ -195,6 +194,13 @@ class MpcControllerNode(Node):
             self.diagnostics.warn("lockstep repeat answered from the cache")
         elif verdict == LockstepGate.NEW:
             self.pending[m.stamp_ns] = m
+            if self.controller is not None and self.mode == "switched" and m.stamp_ns not in self.conditions:
+                # the condition-free part of the step, while the classifier works on the same
+                # measurement (the step reuses it: same floats, less time on the loop's path)
+                try:
+                    self.controller.prepare(m)
+                except ValueError:
+                    pass  # the step itself reports it
             self._process()
 
     def _outputs_ready(self) -> bool:
@@ -218,7 +224,7 @@ class MpcControllerNode(Node):
             del self.conditions[s]
         tuned = self.tuning.take()
         if tuned is not None:  # live tuning, from this step on
-            self.params, self.cparams = tuned, tuned.classifier
+            self.params = tuned
             self.controller.retune(tuned)
             self.get_logger().info(f"live tuning applied from t={m.time:.3f} s")
         try:
