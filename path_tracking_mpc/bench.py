@@ -169,9 +169,23 @@ def run_bench(scenario: str = "aggressive", out_dir: str | Path | None = None, t
                          "decision_variables": mp.control_horizon + 4,
                          "constraint_rows": mp.control_horizon + 4 * min(mp.envelope_horizon,
                                                                          mp.prediction_horizon)}}
+    from .speed_profile import CACHE_ENV
+
+    saved = os.environ.get(CACHE_ENV)
+    os.environ[CACHE_ENV] = "off"   # the build itself: track, LP speed profile (no cache)
+    try:
+        t0 = time.perf_counter()
+        scen = Scenario.from_params(params)
+        out["scenario_build_s"] = time.perf_counter() - t0
+    finally:
+        if saved is None:
+            os.environ.pop(CACHE_ENV, None)
+        else:
+            os.environ[CACHE_ENV] = saved
+    Scenario.from_params(params)    # fills the cache (if it was empty)
     t0 = time.perf_counter()
-    scen = Scenario.from_params(params)
-    out["scenario_build_s"] = time.perf_counter() - t0
+    Scenario.from_params(params)
+    out["scenario_build_cached_s"] = time.perf_counter() - t0
     out.update(_micro(params, scen))
 
     qp_log: list = []
@@ -262,7 +276,8 @@ def format_bench(b: dict) -> str:
         ("plant_realtime_factor (1 ms RK4)", _fmt(b["plant_realtime_factor"]), ""),
         ("projection_us", _fmt(b["projection_us"]), ""),
         ("classifier_us", _fmt(b["classifier_us"]), ""),
-        ("scenario_build_s", _fmt(b["scenario_build_s"]), ""),
+        ("scenario_build_s (LP solved)", _fmt(b["scenario_build_s"]), ""),
+        ("scenario_build_cached_s (profile cache)", _fmt(b.get("scenario_build_cached_s")), ""),
         ("peak_rss_mb", _fmt(b["peak_rss_mb"]), ""),
     ]
     w0, w1 = max(len(r[0]) for r in rows), max(len(r[1]) for r in rows)
