@@ -13,8 +13,8 @@ launcher. For ``ptmpc launch --scenario S --controller C [--plant P] [--track F 
    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` for the children, so parallel runs never talk to
    each other (``--domain-id`` forces one);
 3. starts each node exactly as ``ros2 run`` would - ``python -m <module> --ros-args --params-file
-   DIR/params.yaml -p use_sim_time:=true -r __node:=<name>`` (``false`` for the plant, the
-   source of /clock) - plus the ``bag_recorder``
+   DIR/params.yaml -p use_sim_time:=true -r __node:=<name>`` (``false`` for
+   :data:`OWN_TIME_NODES`) - plus the ``bag_recorder``
    (DIR/bag, every topic of :data:`~path_tracking_mpc.ros_io.TOPIC_TYPES`); stdout and stderr of
    each go to ``DIR/logs/<node>.log``;
 4. waits until the graph is connected (the recorder subscribed to every topic, classifier and
@@ -172,15 +172,19 @@ def child_env(domain_id: int) -> dict[str, str]:
     return env
 
 
-#: the node that publishes /clock: it runs on its own (sim) state, not on a subscription to its
-#: own /clock, which would wake it once more every step (measured: ~0.1 ms of CPU per step)
-CLOCK_SOURCE_NODE = "plant_simulator"
+#: nodes started with use_sim_time false: the plant publishes /clock (it would wake for its own
+#: clock every step); the classifier and the controller never read the ROS clock - they stamp
+#: every output with the measurement's stamp, use steady timers, and stamp /diagnostics with
+#: the last measurement's sim time - so a /clock subscription would only add a wake-up per step
+#: on the loop's path (measured: ~0.1 ms of CPU per step and node). rcutils stamps log lines
+#: with the wall clock either way. ``-p use_sim_time:=true`` on them changes no result.
+OWN_TIME_NODES = ("plant_simulator", "condition_classifier", "mpc_controller")
 
 
 def node_command(module: str, name: str, params_file, extra: list[str] = ()) -> list[str]:
     """``python -m module --ros-args --params-file F -p use_sim_time:=true -r __node:=name ...``
     (``params_file``: a path, a list of paths - later files win - or None); use_sim_time is
-    false for :data:`CLOCK_SOURCE_NODE`."""
+    false for :data:`OWN_TIME_NODES`."""
     cmd = [sys.executable, "-m", module, "--ros-args"]
     if params_file is None:
         files = []
@@ -190,7 +194,7 @@ def node_command(module: str, name: str, params_file, extra: list[str] = ()) -> 
         files = [params_file]
     for f in files:
         cmd += ["--params-file", str(f)]
-    sim_time = "false" if name == CLOCK_SOURCE_NODE else "true"
+    sim_time = "false" if name in OWN_TIME_NODES else "true"
     cmd += ["-p", f"use_sim_time:={sim_time}", "-r", f"__node:={name}"]
     for item in extra:
         cmd += ["-p", item]

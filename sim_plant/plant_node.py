@@ -117,7 +117,7 @@ class PlantNode(Node):
         self.timing = CommandTiming(self.ts)
         self._last_timing_pub = time.monotonic()
         # stamped with the sim time of the last measurement: the plant is the clock and does not
-        # subscribe to its own /clock (the launcher starts it with use_sim_time false)
+        # subscribe to its own /clock (launcher.OWN_TIME_NODES)
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.plant.stamp_ns)
         self.create_subscription(Float64MultiArray, iface.TOPIC_COMMAND, self._on_command, qos, raw=True)
         self.create_service(Trigger, iface.SERVICE_START, self._on_start)

@@ -60,7 +60,7 @@ class ConditionClassifierNode(Node):
         self.gate = LockstepGate(self.pub.publish)
         self._encode_condition = RowEncoder(iface.CONDITION_LABEL)  # serialized (ros_cdr)
         self.last_condition = None
-        self.diagnostics = NodeDiagnostics(self, self._summary)
+        self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())
         subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
         self.create_timer(0.05, self._process, clock=steady_clock())

@@ -89,7 +89,7 @@ class MpcControllerNode(Node):
         self._encode_path = PathEncoder(self.mpc_params.prediction_horizon, iface.MAP_FRAME)
         self.last_steering = 0.0   # rad, the last commanded angle (held by the safe command)
         self.safe_answers = 0      # measurements answered with the safe command
-        self.diagnostics = NodeDiagnostics(self, self._summary)
+        self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
         if self.mode == "switched":
