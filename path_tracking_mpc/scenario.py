@@ -11,7 +11,9 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Mapping
 
-from .config import ScenarioParams, as_params
+import numpy as np
+
+from .config import ConfigError, ScenarioParams, as_params
 from .drive_limits import DriveLimits
 from .measurement import NS_PER_S
 from .speed_profile import speed_profile_from_scenario
@@ -19,6 +21,23 @@ from .track import FrenetTracker, Projection, Track
 
 # An open-track run that takes longer than this many times the profile's lap time has stalled.
 STALL_FACTOR = 3.0
+
+
+def check_turnable(track: Track, wheelbase: float, steering_angle_limit: float, source: str = "") -> None:
+    """ConfigError at load time for a curvature the car cannot turn at any speed: the kinematic
+    limit |kappa| <= tan(delta_max) / L (full lock ``plant.steering_angle_limit``, wheelbase
+    ``vehicle.wheelbase``; at speed the real limit is lower, so this only refuses the impossible).
+    Without it such a track ran every lap to a deviation stop."""
+    samples = track.to_samples()
+    k = np.abs(samples["curvature"])
+    limit = math.tan(steering_angle_limit) / wheelbase
+    if k.size and float(k.max()) > limit:
+        i = int(np.argmax(k))
+        raise ConfigError(f"{source or 'track'}: curvature {float(samples['curvature'][i]):.4g} 1/m at s = "
+                          f"{float(samples['s'][i]):.1f} m (radius {1.0 / float(k[i]):.2f} m) is beyond what "
+                          f"the car can turn: tan(steering_angle_limit {steering_angle_limit} rad) "
+                          f"/ wheelbase "
+                          f"{wheelbase:.3f} m = {limit:.4g} 1/m (radius {1.0 / limit:.2f} m)")
 
 
 @dataclass(frozen=True)
@@ -33,6 +52,7 @@ class Scenario:
         sc = p.scenario
         track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
                                 smoothing=sc.point_track_smoothing)
+        check_turnable(track, p.vehicle.wheelbase, p.plant.steering_angle_limit, sc.track_file)
         limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
         return cls(sc, track, speed_profile_from_scenario(track, sc, limits))
 

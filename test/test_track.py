@@ -403,3 +403,23 @@ def test_xy_point_track_refuses_a_kink_naming_the_point(tmp_path):
     f = _write_points(tmp_path / "kink.csv", pts)
     with pytest.raises(ConfigError, match=r"near point (20|21|22) \(20\.000, [01]\.000\)"):
         Track.from_file(f, smoothing=0.0)
+
+
+def test_a_curvature_the_car_cannot_turn_is_refused_at_load_time(tmp_path):
+    from path_tracking_mpc.config import ConfigError, load_scenario_params
+    from path_tracking_mpc.scenario import Scenario
+
+    f = tmp_path / "hairpin.csv"
+    f.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
+                 "0,100,0,0,0\n1,20,100,0,5.0\n2,20,120,5.0,0\n3,100,140,0,0\n")
+    params = load_scenario_params("normal", {"scenario.track_file": str(f), "scenario.window": [0.0, -1.0]})
+    limit = math.tan(params["plant.steering_angle_limit"]) / params.vehicle.wheelbase
+    with pytest.raises(ConfigError, match=r"curvature 5 1/m at s = 120\.0 m .* beyond what the car can turn"):
+        Scenario.from_params(params)
+    # just inside the kinematic limit loads; a longer wheelbase makes the same track impossible
+    f.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
+                 f"0,100,0,0,0\n1,20,100,0,{0.99 * limit}\n2,20,120,{0.99 * limit},0\n3,100,140,0,0\n")
+    Scenario.from_params(params)
+    with pytest.raises(ConfigError, match="wheelbase"):
+        longer = params["vehicle.cg_to_rear_axle"] + 0.1 * params.vehicle.wheelbase
+        Scenario.from_params(params.with_overrides({"vehicle.cg_to_rear_axle": longer}))
