@@ -306,3 +306,39 @@ def test_condition_and_command_decode_from_raw_bytes():
     assert ros_io.command_from_msg(raw) == (3, 0.5, 1.5, -4.0)
     with pytest.raises(ValueError, match="layout"):
         ros_io.condition_from_msg(raw)
+
+
+def test_cdr_readers_refuse_garbage_with_value_error_only():
+    """Raw subscriptions parse bytes from the network: truncated, bit-flipped or random input
+    raises ValueError (the node drops and reports it), never anything else."""
+    import numpy as np
+    from rclpy.serialization import serialize_message
+
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.ros_cdr import read_imu, read_joint_state, read_matrix, read_odometry
+
+    m = Measurement(5, 1.0, 2.0, 0.3, 20.0, 0.5, 0.1, -1.0, 2.0, 0.02)
+    odom, imu, steer = ros_io.measurement_to_msgs(m)
+    cases = [(read_odometry, serialize_message(odom)), (read_imu, serialize_message(imu)),
+             (read_joint_state, serialize_message(steer)),
+             (read_matrix, serialize_message(ros_io.command_to_msg(5, 0.1, 0.2, 0.3)))]
+    rng = np.random.default_rng(0)
+    for read, good in cases:
+        for cut in range(0, len(good) - 1, 7):
+            try:
+                read(good[:cut])
+            except ValueError:
+                pass
+        for _ in range(300):
+            bad = bytearray(good)
+            for i in rng.integers(0, len(bad), size=4):
+                bad[i] = int(rng.integers(0, 256))
+            try:
+                read(bytes(bad))
+            except ValueError:
+                pass
+        for n in (0, 3, 64):
+            try:
+                read(b"\x00\x01\x00\x00" + rng.bytes(n))
+            except ValueError:
+                pass
