@@ -52,7 +52,9 @@ class Scenario:
         sc = p.scenario
         track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
                                 smoothing=sc.point_track_smoothing)
-        check_turnable(track, p.vehicle.wheelbase, p.plant.steering_angle_limit, sc.track_file)
+        if "plant.steering_angle_limit" in p:  # the plant, the launcher, in-process runs (the
+            # path publisher declares no plant.* and leaves the check to them)
+            check_turnable(track, p.vehicle.wheelbase, p["plant.steering_angle_limit"], sc.track_file)
         limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
         return cls(sc, track, speed_profile_from_scenario(track, sc, limits))
 
