@@ -84,6 +84,40 @@ def topic_counts(bag_dir) -> dict[str, int]:
     return {name: info.count for name, info in sorted(BagReader(bag_dir).topics().items())}
 
 
+#: the per-step topics of a lockstep run: one message (at least) per measurement stamp
+PER_STEP_TOPICS = (ros_io.TOPIC_ODOMETRY, ros_io.TOPIC_IMU, ros_io.TOPIC_STEERING,
+                   ros_io.TOPIC_TIRE_UTILIZATION)
+ANSWER_TOPICS = (ros_io.TOPIC_COMMAND, ros_io.TOPIC_MPC_STEP, ros_io.TOPIC_PREDICTED_PATH)
+
+
+def missing_stamps(bag_dir, sample_time: float, mode: str,
+                   last_stamp_ns: int | None = None) -> dict[str, int]:
+    """Per per-step topic, how many stamps of the run's measurement grid (0 .. the last
+    measurement: ``last_stamp_ns``, e.g. the plant's final /plant/timing, else the last recorded
+    odometry) the bag lacks: 0 everywhere on a run that recorded everything. Commands and the
+    classifier's condition answer every measurement but the last one."""
+    from .bag.reader import BagReader
+
+    reader = BagReader(bag_dir)
+    stamps: dict[str, set[int]] = {}
+    topics = [*PER_STEP_TOPICS, *ANSWER_TOPICS, *((ros_io.TOPIC_CONDITION,) if mode == "switched" else ())]
+    present = reader.topics()
+    for topic, _, _, msg in reader.messages([t for t in topics if t in present]):
+        stamps.setdefault(topic, set()).add(ros_io.message_stamp_ns(msg))
+    odom = stamps.get(ros_io.TOPIC_ODOMETRY, set())
+    if not odom and last_stamp_ns is None:
+        return {t: -1 for t in topics}
+    ts_ns = round(sample_time * 1e9)
+    n = round((max(odom) if last_stamp_ns is None else last_stamp_ns) / ts_ns) + 1
+    out = {}
+    for t in topics:
+        if t == ros_io.TOPIC_TIRE_UTILIZATION and t not in stamps:
+            continue  # a plant that does not model it (bicycle) publishes none
+        want = n if t in PER_STEP_TOPICS else n - 1
+        out[t] = want - len({s for s in stamps.get(t, set()) if s % ts_ns == 0 and s // ts_ns < want})
+    return out
+
+
 def measurements_from_bag(bag_dir) -> list[Measurement]:
     """One Measurement per stamp that has odometry, imu and steering, in stamp order."""
     odom = _by_stamp(bag_dir, ros_io.TOPIC_ODOMETRY)

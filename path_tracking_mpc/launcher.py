@@ -416,6 +416,14 @@ def launch(opts: LaunchOptions) -> LaunchResult:
         analysis.store_params_in_bag(bag_dir, params_file.read_text())
         metrics = analysis.run_metrics_from_bag(bag_dir, params, scenario)
         run["topic_counts"] = analysis.topic_counts(bag_dir)
+        if not opts.realtime:  # lockstep: every stamp of every per-step topic is in the bag
+            last = round(sim_end * 1e9) if sim_end else None  # the plant's final /plant/timing
+            lost = {t: n for t, n in analysis.missing_stamps(bag_dir, params["mpc.sample_time"], mode,
+                                                             last).items() if n}
+            run["messages_lost"] = lost
+            if lost:
+                print(f"ptmpc launch: WARNING: the bag lacks samples of a lockstep run: {lost}",
+                      file=sys.stderr, flush=True)
         (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     except (OSError, ValueError) as exc:
         run["analysis_error"] = str(exc)

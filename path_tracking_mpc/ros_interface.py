@@ -40,7 +40,9 @@ Topics (all absolute; rename with ``-r /old:=/new``)::
                                                                            most used wheel (plant truth)
   /plant/start (service)   std_srvs/Trigger                                 starts the plant
 
-``DATA`` is RELIABLE + VOLATILE + KEEP_LAST(100) (a lockstep run must never drop a sample),
+``DATA`` is RELIABLE + VOLATILE + KEEP_LAST(:data:`DATA_DEPTH`) (a lockstep run must never drop
+a sample: a reader that falls behind - the recorder, briefly starved of CPU - loses what its
+shared-memory port discards unless the writer still holds it for the repair),
 ``LATCHED`` is RELIABLE + TRANSIENT_LOCAL + KEEP_LAST(1), /clock uses the profile rclpy's
 TimeSource subscribes with (best effort, depth 1); /diagnostics is reliable, volatile, depth 10
 (as diagnostic_updater). Every message that answers a measurement carries that measurement's
@@ -163,12 +165,17 @@ STATUS_FINISHED = "finished"
 
 # --- QoS ------------------------------------------------------------------------------------
 
+#: history of the DATA topics: 2 s of a 10x lockstep loop. Measured: with 100 (0.2 s at 10x) a
+#: recorder that stalled for a moment lost blocks of 26-110 consecutive samples on a demo lap.
+DATA_DEPTH = 1000
+
+
 def data_qos():
     """Measurements, conditions, commands, predictions, diagnostics: never drop in lockstep."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=DATA_DEPTH,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
 def latched_qos():

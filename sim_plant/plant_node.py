@@ -37,6 +37,7 @@ import sys
 import time
 
 from nav_msgs.msg import Odometry
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
@@ -231,6 +232,9 @@ class PlantNode(Node):
         if self._rt_timer is not None:
             self._rt_timer.cancel()
         self.timing.finish(self._pending_stamp)
+        # every reader (the recorder) has the run's last samples before anybody hears "finished"
+        for pub in (self.pub_odom, self.pub_imu, self.pub_steer, self.pub_utilization):
+            pub.wait_for_all_acked(Duration(seconds=1.0))
         self._publish_timing()
         self.pub_status.publish(String(data=f"{iface.STATUS_FINISHED}:{reason}"))
         self.get_logger().info(f"finished: {reason} at t={t:.3f} s, s={s:.2f} m after {self.steps} steps "

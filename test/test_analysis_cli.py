@@ -85,3 +85,31 @@ def test_bag_is_self_contained(tmp_path):
     got = json.loads((tmp_path / "analysis" / "metrics.json").read_text())
     for key in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps", "end_reason", "max_speed_error_mps"):
         assert got[key] == launched[key], key
+
+
+def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):
+    """A copy of a complete lockstep bag without some samples: missing_stamps names them."""
+    from path_tracking_mpc import analysis, ros_io
+    from path_tracking_mpc.bag.reader import BagReader
+    from path_tracking_mpc.bag.writer import BagWriter
+
+    src = circle_beta_run.out / "bag"
+    assert set(analysis.missing_stamps(src, 0.02, "beta").values()) == {0}
+    reader = BagReader(src)
+    dropped = {ros_io.TOPIC_COMMAND: {3 * 20_000_000, 7 * 20_000_000}, ros_io.TOPIC_IMU: {0}}
+    with BagWriter(tmp_path / "holes") as w:
+        for name, info in reader.topics().items():
+            w.add_topic(name, info.type, info.qos)
+        for raw in reader.raw_messages(None):
+            if raw.topic in dropped:
+                from rclpy.serialization import deserialize_message
+
+                from path_tracking_mpc.bag.reader import get_message_class
+
+                msg = deserialize_message(raw.data, get_message_class(raw.msg_type))
+                if ros_io.message_stamp_ns(msg) in dropped[raw.topic]:
+                    continue
+            w.write(raw.topic, raw.data, raw.log_time_ns)
+    missing = analysis.missing_stamps(tmp_path / "holes", 0.02, "beta")
+    assert missing[ros_io.TOPIC_COMMAND] == 2 and missing[ros_io.TOPIC_IMU] == 1
+    assert all(n == 0 for t, n in missing.items() if t not in dropped), missing

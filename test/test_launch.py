@@ -93,6 +93,10 @@ def test_launch_matches_in_process_run(case, request):
     assert timing["answered"] >= timing["published"] - 1 and timing["dropped"] == 0, timing
     assert timing["published"] >= round(run["sim_time_s"] / 0.02), timing
     assert 0.0 < timing["max_latency_ms"] < 60e3 and 0.0 < run["startup_s"] < run["wall_time_s"]
+    # every stamp of every per-step topic is in the bag (the launcher's own check, and ours)
+    assert run["messages_lost"] == {}, run["messages_lost"]
+    missing = analysis.missing_stamps(out / "bag", 0.02, mode)
+    assert set(missing.values()) == {0} and ros_io.TOPIC_COMMAND in missing, missing
 
     params = resolve_params(scenario, mode, **resolve)
     ref = run_closed_loop(params)

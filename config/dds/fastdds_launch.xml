@@ -7,6 +7,12 @@
   apart) was only matched at that participant's next periodic announcement, 3 s later; measured,
   0.6-3.6 s of start-up in 6 of 16 trials. 40 initial announcements (4 s at 100 ms) cover the
   whole start-up of the stack; after that the default 3 s period applies again.
+  Writers heartbeat every 50 ms instead of every 3 s. Why: a reader that falls behind (the
+  recorder, briefly starved of CPU on 2 cores) has samples discarded at its full shared-memory
+  port; a reliable writer repairs them only after its next heartbeat, and at 10x real time its
+  history (ros_interface.DATA_DEPTH samples) covered 2 s, less than 3 s: measured, blocks of
+  26-300 samples per topic were missing from demo bags, and the last ~0.4 s of a run when the
+  writers exited before repairing. The heartbeat costs a few small messages per second.
   Nothing else differs from rmw_fastrtps_cpp's defaults (transports, localhost-only discovery).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -25,4 +31,12 @@
       </builtin>
     </rtps>
   </participant>
+  <data_writer profile_name="ptmpc_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>50000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
