@@ -58,26 +58,35 @@ class MeasurementAssembler:
         return len(self._parts)
 
 
+class RejectedPart(ValueError):
+    """A readable sensor message that must not be used (wrong frame, no steering joint): it
+    carries its ``stamp_ns`` so the node can answer that stamp safely."""
+
+    def __init__(self, reason: str, stamp_ns: int):
+        super().__init__(reason)
+        self.stamp_ns = stamp_ns
+
+
 def _odometry_part(data: bytes):
     stamp, frame, child, pose, twist = read_odometry(data)
     if frame != MAP_FRAME or child != BASE_FRAME:
-        raise ValueError(f"frame_id {frame!r} -> child_frame_id {child!r}, expected {MAP_FRAME!r} -> "
-                         f"{BASE_FRAME!r}")
+        raise RejectedPart(f"frame_id {frame!r} -> child_frame_id {child!r}, expected {MAP_FRAME!r} -> "
+                           f"{BASE_FRAME!r}", stamp)
     return stamp, (pose, twist)
 
 
 def _imu_part(data: bytes):
     stamp, frame, _, linear = read_imu(data)
     if frame != BASE_FRAME:
-        raise ValueError(f"frame_id {frame!r}, expected {BASE_FRAME!r}")
+        raise RejectedPart(f"frame_id {frame!r}, expected {BASE_FRAME!r}", stamp)
     return stamp, linear
 
 
 def _steering_part(data: bytes):
     stamp, _, names, positions = read_joint_state(data)
     if STEERING_JOINT not in names or len(positions) != len(names):
-        raise ValueError(f"needs joint {STEERING_JOINT!r} with a position, got names {names} and "
-                         f"{len(positions)} positions")
+        raise RejectedPart(f"needs joint {STEERING_JOINT!r} with a position, got names {names} and "
+                           f"{len(positions)} positions", stamp)
     return stamp, float(positions[names.index(STEERING_JOINT)])
 
 
@@ -93,13 +102,15 @@ def measurement_from_parts(stamp: int, odometry, imu, steering: float) -> Measur
 
 
 def subscribe_measurements(node, on_measurement: Callable[[Measurement], None],
-                           on_rejected: Callable[[str, str], None] | None = None) -> MeasurementAssembler:
+                           on_rejected: Callable[[str, str, int | None], None] | None = None
+                           ) -> MeasurementAssembler:
     """Subscribe odometry, imu and steering (DATA QoS, raw bytes read by
     :mod:`~path_tracking_mpc.ros_cdr`, ~6 us instead of ~40 us of rclpy's message objects) and
     call ``on_measurement`` with each complete :class:`Measurement` (a repeated stamp is
     delivered again). A malformed message or one in the wrong frame (odometry ``map`` ->
     ``base_link``, imu ``base_link``, a ``front_steering_angle`` joint) is dropped and reported
-    as ``on_rejected(topic, reason)``; the node acts on nothing from it."""
+    as ``on_rejected(topic, reason, stamp_ns)`` (``stamp_ns`` None when the bytes were not
+    even readable); the node acts on nothing from it."""
     assembler = MeasurementAssembler()
 
     def make(part: str, topic: str, read):
@@ -108,7 +119,7 @@ def subscribe_measurements(node, on_measurement: Callable[[Measurement], None],
                 stamp, fields = read(data)
             except ValueError as exc:
                 if on_rejected is not None:
-                    on_rejected(topic, str(exc))
+                    on_rejected(topic, str(exc), getattr(exc, "stamp_ns", None))
                 return
             m = assembler.add(part, stamp, fields)
             if m is not None:

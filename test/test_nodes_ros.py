@@ -304,12 +304,25 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     ros.spin_for(0.3)
     assert len(steps) == 2 and list(cmds[2].data) == list(cmds[1].data)
     assert ros.spin_until(lambda: status_with(b"\x01", "lockstep repeat"), timeout=10.0)
+    # odometry in the wrong frame: never used, but its stamp gets the safe command (no stall)
+    odom, imu, steer = ros_io.measurement_to_msgs(measurements[3])
+    odom.header.frame_id = "odom"
+    for pub, msg in zip(sensors.pubs, (odom, imu, steer)):
+        pub.publish(msg)
+    assert ros.spin_until(lambda: len(cmds) == 4, proc="mpc_controller")
+    assert ros_io.command_from_msg(cmds[3]) == (measurements[3].stamp_ns, e1.steering_angle,
+                                                -params["mpc.safe_stop_deceleration"], 0.0)
+    assert ros.spin_until(lambda: status_with(b"\x02", "wrong frame"), timeout=10.0)
+    assert "frame_id 'odom'" in ros.log("mpc_controller")
+    ros.spin_for(0.3)
+    assert len(steps) == 2  # no MPC step for it
     n = len(health)
     assert ros.spin_until(lambda: len(health) >= n + 2, timeout=10.0)  # 1 Hz with nothing going on
     last = health[-1].status[0]
     assert last.level == b"\x00" and last.hardware_id == "path_tracking_mpc", last
     values = {kv.key: kv.value for kv in last.values}
-    assert values["answered"] == "3" and values["safe answers"] == "1", values  # m0, the safe one, m2
+    # m0, the NaN one, m2, the wrong-frame one
+    assert values["answered"] == "4" and values["safe answers"] == "2", values
     assert values["lockstep repeats"] == "1", values
     assert ros.stop("mpc_controller") == 0
 

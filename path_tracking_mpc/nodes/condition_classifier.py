@@ -93,7 +93,7 @@ class ConditionClassifierNode(Node):
         self.get_logger().info(f"track received: {track}")
         self._process()
 
-    def _on_rejected_sensor(self, topic: str, reason: str) -> None:
+    def _on_rejected_sensor(self, topic: str, reason: str, stamp_ns: int | None) -> None:
         self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
         self.diagnostics.error(f"rejected a {topic} message (malformed or wrong frame)")
 

@@ -170,21 +170,32 @@ class MpcControllerNode(Node):
             del self.conditions[min(self.conditions)]
         self._process()
 
-    def _on_rejected_sensor(self, topic: str, reason: str) -> None:
+    def _on_rejected_sensor(self, topic: str, reason: str, stamp_ns: int | None) -> None:
         self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
         self.diagnostics.error(f"rejected a {topic} message (malformed or wrong frame)")
+        if stamp_ns is not None and not self.gate.is_answered(stamp_ns):
+            # a measurement in the wrong frame is never acted upon, but its stamp is answered
+            # with the safe command, so a lockstep loop does not stall on it
+            self._answer_safe(stamp_ns)
+
+    def _answer_safe(self, stamp_ns: int) -> None:
+        """Steering held, braking at ``mpc.safe_stop_deceleration``; no state is touched."""
+        self.safe_answers += 1
+        brake = -self.mpc_params.safe_stop_deceleration
+        self.gate.answered(stamp_ns, self._encode_command.encode(
+            codecs.command_row(stamp_ns, self.last_steering, brake, 0.0)))
+        self.pending.pop(stamp_ns, None)
 
     def _on_measurement(self, m) -> None:
         verdict = self.gate.admit(m)
         if verdict == LockstepGate.NON_FINITE:
             # answered, so a lockstep loop never stalls: the steering held, braking (the safe
             # command); the controller's state is not touched
-            self.safe_answers += 1
             brake = -self.mpc_params.safe_stop_deceleration
             if not self.gate.is_answered(m.stamp_ns):
-                safe = self._encode_command.encode(
-                    codecs.command_row(m.stamp_ns, self.last_steering, brake, 0.0))
-                self.gate.answered(m.stamp_ns, safe)
+                self._answer_safe(m.stamp_ns)
+            else:
+                self.safe_answers += 1
             self.get_logger().error(f"non-finite or implausible measurement ({m.implausible_field()}) at "
                                     f"t={m.time:.3f} s: answered with the safe "
                                     f"command (steering held at {self.last_steering:.4f} rad, {brake} m/s^2)",
