@@ -97,13 +97,14 @@ def missing_stamps(bag_dir, sample_time: float, mode: str,
     odometry) the bag lacks: 0 everywhere on a run that recorded everything. Commands and the
     classifier's condition answer every measurement but the last one."""
     from .bag.reader import BagReader
+    from .ros_cdr import read_stamp_ns
 
     reader = BagReader(bag_dir)
     stamps: dict[str, set[int]] = {}
     topics = [*PER_STEP_TOPICS, *ANSWER_TOPICS, *((ros_io.TOPIC_CONDITION,) if mode == "switched" else ())]
     present = reader.topics()
-    for topic, _, _, msg in reader.messages([t for t in topics if t in present]):
-        stamps.setdefault(topic, set()).add(ros_io.message_stamp_ns(msg))
+    for raw in reader.raw_messages([t for t in topics if t in present]):
+        stamps.setdefault(raw.topic, set()).add(read_stamp_ns(raw.data, raw.msg_type))
     odom = stamps.get(ros_io.TOPIC_ODOMETRY, set())
     if not odom and last_stamp_ns is None:
         return {t: -1 for t in topics}

@@ -166,12 +166,11 @@ class RowEncoder:
     layout): :meth:`encode` takes the row's values in label order."""
 
     def __init__(self, label: str):
-        from .ros_codecs import matrix_msg
+        from .ros_codecs import row_msg
 
-        keys = label.split(",")
+        n = len(label.split(","))
         self.label = label
-        proto = matrix_msg({k: [0.0] for k in keys}, keys, min_rows=1)
-        self._template = CdrTemplate(proto, [f"data[{i}]" for i in range(len(keys))])
+        self._template = CdrTemplate(row_msg(label, [0.0] * n), [f"data[{i}]" for i in range(n)])
 
     def encode(self, values) -> bytes:
         return self._template.encode(values)
@@ -260,6 +259,19 @@ class CdrReader:
         if n > len(self.data):
             raise ValueError(f"sequence of {n} doubles in a {len(self.data)}-byte buffer")
         return self.f64s(n)
+
+
+def read_stamp_ns(data: bytes, msg_type: str) -> int:
+    """The measurement stamp of a serialized message of the stack, without building the message
+    (a bag holds ~10 per control step): the ``stamp_ns`` column of a one-row
+    std_msgs/Float64MultiArray, else the ``header.stamp`` a stamped type starts with."""
+    if msg_type.endswith("Float64MultiArray"):
+        dims, offset, values = read_matrix(data)
+        keys = dims[1][0].split(",") if len(dims) == 2 else []
+        if "stamp_ns" not in keys or offset + keys.index("stamp_ns") >= len(values):
+            raise ValueError(f"{msg_type} without a stamp_ns column")
+        return int(values[offset + keys.index("stamp_ns")])
+    return CdrReader(data).stamp_ns()
 
 
 def read_odometry(data: bytes) -> tuple[int, str, str, np.ndarray, np.ndarray]:

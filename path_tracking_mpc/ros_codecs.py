@@ -43,8 +43,6 @@ from .ros_interface import (
 
 _QP_STATUS_NAMES = {v: k for k, v in QP_STATUS_CODES.items()}
 _TRACKING_ERROR_NAMES = {v: k for k, v in TRACKING_ERROR_CODES.items()}
-_CONDITION_KEYS = CONDITION_LABEL.split(",")
-_COMMAND_KEYS = COMMAND_LABEL.split(",")
 
 # --- stamps ---------------------------------------------------------------------------------
 
@@ -118,14 +116,23 @@ def measurement_to_msgs(m: Measurement):
 
 def measurement_from_msgs(odom, imu, steer) -> Measurement:
     """The :class:`Measurement` a subscriber sees (the same floats as ``as_transmitted``)."""
-    p = odom.pose.pose
-    q = p.orientation
-    tw = odom.twist.twist
+    p, q = odom.pose.pose.position, odom.pose.pose.orientation
+    tw, a = odom.twist.twist, imu.linear_acceleration
     steering = float(steer.position[0]) if len(steer.position) else float("nan")
-    return Measurement(stamp_ns=header_stamp_ns(odom), x=p.position.x, y=p.position.y,
-                       yaw=yaw_from_quaternion(q.x, q.y, q.z, q.w), vx=tw.linear.x, vy=tw.linear.y,
-                       yaw_rate=tw.angular.z, ax=imu.linear_acceleration.x, ay=imu.linear_acceleration.y,
-                       steering_angle=steering)
+    return measurement_from_fields(header_stamp_ns(odom), (p.x, p.y, p.z, q.x, q.y, q.z, q.w),
+                                   (tw.linear.x, tw.linear.y, tw.linear.z, tw.angular.x, tw.angular.y,
+                                    tw.angular.z), (a.x, a.y, a.z), steering)
+
+
+def measurement_from_fields(stamp_ns: int, pose, twist, linear_acceleration, steering: float) -> Measurement:
+    """The :class:`Measurement` of odometry ``pose`` (x y z qx qy qz qw) and ``twist`` (vx vy vz
+    wx wy wz), imu ``linear_acceleration`` and the steering angle: one mapping for the message
+    objects and for the raw bytes :mod:`~path_tracking_mpc.ros_cdr` reads."""
+    qx, qy, qz, qw = (float(v) for v in pose[3:7])
+    return Measurement(stamp_ns=stamp_ns, x=float(pose[0]), y=float(pose[1]),
+                       yaw=yaw_from_quaternion(qx, qy, qz, qw), vx=float(twist[0]), vy=float(twist[1]),
+                       yaw_rate=float(twist[5]), ax=float(linear_acceleration[0]),
+                       ay=float(linear_acceleration[1]), steering_angle=float(steering))
 
 
 # --- track and speed profile <-> Float64MultiArray ----------------------------------------
@@ -141,6 +148,12 @@ def matrix_msg(columns: Mapping[str, np.ndarray], keys: Iterable[str], min_rows:
                                    MultiArrayDimension(label=",".join(keys), size=c, stride=c)],
                               data_offset=0)
     return Float64MultiArray(layout=layout, data=a.reshape(-1).tolist())
+
+
+def row_msg(label: str, values: Iterable[float]):
+    """One-row :func:`matrix_msg` of ``label`` (``values`` in label order): the per-step topics."""
+    keys = label.split(",")
+    return matrix_msg({k: [float(v)] for k, v in zip(keys, values, strict=True)}, keys, min_rows=1)
 
 
 def matrix_from_msg(msg, label: str, min_rows: int = 2) -> dict[str, np.ndarray]:
@@ -197,9 +210,7 @@ def utilization_row(stamp_ns: int, front: float, rear: float) -> list[float]:
 
 def utilization_to_msg(stamp_ns: int, front: float, rear: float):
     """One row ``stamp_ns, front, rear`` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
-    keys = UTILIZATION_LABEL.split(",")
-    values = utilization_row(stamp_ns, front, rear)
-    return matrix_msg(dict(zip(keys, ([v] for v in values))), keys, min_rows=1)
+    return row_msg(UTILIZATION_LABEL, utilization_row(stamp_ns, front, rear))
 
 
 def utilization_from_msg(msg) -> tuple[int, float, float]:
@@ -209,8 +220,7 @@ def utilization_from_msg(msg) -> tuple[int, float, float]:
 
 def timing_to_msg(summary: Mapping[str, float]):
     """One row of the loop's deadline counts (:mod:`~path_tracking_mpc.loop_timing`)."""
-    keys = TIMING_LABEL.split(",")
-    return matrix_msg({k: [float(summary[k])] for k in keys}, keys, min_rows=1)
+    return row_msg(TIMING_LABEL, (summary[k] for k in TIMING_LABEL.split(",")))
 
 
 def timing_from_msg(msg) -> dict[str, float]:
@@ -290,8 +300,7 @@ def condition_row(c: Condition) -> list[float]:
 
 def condition_to_msg(c: Condition):
     """One row of :data:`CONDITION_LABEL` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
-    return matrix_msg({k: [v] for k, v in zip(_CONDITION_KEYS, condition_row(c))}, _CONDITION_KEYS,
-                      min_rows=1)
+    return row_msg(CONDITION_LABEL, condition_row(c))
 
 
 def condition_from_msg(msg, classifier_params=None) -> Condition:
@@ -320,8 +329,7 @@ def command_row(stamp_ns: int, steering_angle: float, acceleration: float, front
 
 def command_to_msg(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float):
     """One row of :data:`COMMAND_LABEL` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
-    values = command_row(stamp_ns, steering_angle, acceleration, front_force)
-    return matrix_msg({k: [v] for k, v in zip(_COMMAND_KEYS, values)}, _COMMAND_KEYS, min_rows=1)
+    return row_msg(COMMAND_LABEL, command_row(stamp_ns, steering_angle, acceleration, front_force))
 
 
 def command_from_msg(msg) -> tuple[int, float, float, float]:
@@ -359,8 +367,7 @@ def qp_status_name(code: int) -> str:
 def mpc_step_to_msg(cmd, stamp_ns: int):
     """One row of :data:`MPC_STEP_LABEL` for a ControlCommand: what the MPC did at this stamp
     (``ros_cdr.RowEncoder`` writes the same as bytes)."""
-    keys = MPC_STEP_LABEL.split(",")
-    return matrix_msg({k: [v] for k, v in zip(keys, mpc_step_row(cmd, stamp_ns))}, keys, min_rows=1)
+    return row_msg(MPC_STEP_LABEL, mpc_step_row(cmd, stamp_ns))
 
 
 def mpc_step_row(cmd, stamp_ns: int) -> list[float]:

@@ -17,8 +17,9 @@ from typing import Any
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu, JointState
 
-from .measurement import Measurement, yaw_from_quaternion
+from .measurement import Measurement
 from .ros_cdr import read_imu, read_joint_state, read_odometry
+from .ros_codecs import measurement_from_fields
 from .ros_interface import (
     BASE_FRAME,
     MAP_FRAME,
@@ -94,11 +95,7 @@ def measurement_from_parts(stamp: int, odometry, imu, steering: float) -> Measur
     """The :class:`Measurement` of the three parts: the same floats as
     :func:`~path_tracking_mpc.ros_codecs.measurement_from_msgs` of the deserialized messages."""
     (pose, twist), linear = odometry, imu
-    qx, qy, qz, qw = (float(v) for v in pose[3:7])
-    return Measurement(stamp_ns=stamp, x=float(pose[0]), y=float(pose[1]),
-                       yaw=yaw_from_quaternion(qx, qy, qz, qw), vx=float(twist[0]), vy=float(twist[1]),
-                       yaw_rate=float(twist[5]), ax=float(linear[0]), ay=float(linear[1]),
-                       steering_angle=steering)
+    return measurement_from_fields(stamp, pose, twist, linear, steering)
 
 
 def subscribe_measurements(node, on_measurement: Callable[[Measurement], None],
