@@ -8,6 +8,7 @@ FATAL naming the parameter.
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import math
 import os
@@ -29,6 +30,11 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
     """Run one node (see the module docstring); returns the process exit code."""
     set_process_args(args)
     rclpy.init(args=args)
+    # A shutdown that hangs (seen about once in 50-100 launches, in no reproducible place) is
+    # bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to the log
+    # and the process exits with code 1, before the launcher's SIGKILL, so the cause can be read.
+    rclpy.get_default_context().on_shutdown(
+        lambda: faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True))
     node = None
     try:
         node = node_class()
@@ -60,6 +66,9 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
         rclpy.try_shutdown()
     return 0
 
+
+#: seconds from the shutdown request to a forced exit with tracebacks (launcher grace: 10 s)
+SHUTDOWN_TIMEOUT = 6.0
 
 #: ``PTMPC_EXECUTOR=single`` selects rclpy's SingleThreadedExecutor instead of the default
 EXECUTOR_ENV = "PTMPC_EXECUTOR"
