@@ -96,7 +96,9 @@ def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):
     src = circle_beta_run.out / "bag"
     assert set(analysis.missing_stamps(src, 0.02, "beta").values()) == {0}
     reader = BagReader(src)
-    dropped = {ros_io.TOPIC_COMMAND: {3 * 20_000_000, 7 * 20_000_000}, ros_io.TOPIC_IMU: {0}}
+    last = max(ros_io.message_stamp_ns(m) for _, _, _, m in reader.messages([ros_io.TOPIC_ODOMETRY]))
+    # the imu of the last measurement too: per-step topics cover it, answers do not
+    dropped = {ros_io.TOPIC_COMMAND: {3 * 20_000_000, 7 * 20_000_000}, ros_io.TOPIC_IMU: {0, last}}
     with BagWriter(tmp_path / "holes") as w:
         for name, info in reader.topics().items():
             w.add_topic(name, info.type, info.qos)
@@ -111,5 +113,5 @@ def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):
                     continue
             w.write(raw.topic, raw.data, raw.log_time_ns)
     missing = analysis.missing_stamps(tmp_path / "holes", 0.02, "beta")
-    assert missing[ros_io.TOPIC_COMMAND] == 2 and missing[ros_io.TOPIC_IMU] == 1
+    assert missing[ros_io.TOPIC_COMMAND] == 2 and missing[ros_io.TOPIC_IMU] == 2
     assert all(n == 0 for t, n in missing.items() if t not in dropped), missing

@@ -29,8 +29,9 @@ def test_prepare_then_step_is_step(input_delay):
         return out
 
     ahead.mpc.prepare = counting
-    for m, cond in zip(ref.measurements, ref.conditions):
-        ahead.prepare(m)
+    for k, (m, cond) in enumerate(zip(ref.measurements, ref.conditions)):
+        if k % 3:  # and every third step without it: the step must not reuse another measurement's
+            ahead.prepare(m)
         a, b = ahead.step(m, cond), plain.step(m, cond)
         assert (a.steering_angle, a.acceleration, a.front_force, a.station) == (
             b.steering_angle, b.acceleration, b.front_force, b.station)
