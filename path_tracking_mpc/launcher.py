@@ -68,6 +68,15 @@ NODES = (
 )
 
 
+#: nodes that only observe the loop run at this nice value, so that on a loaded machine the
+#: plant -> classifier -> controller chain gets a core first. Why: on 2 cores the recorder (~10
+#: messages per control step, ~0.5 ms CPU) competed with the chain for the same cores; measured
+#: on the lockstep aggressive lap, 2.58 -> 2.05 ms wall per step (median). Its readers keep
+#: DATA_DEPTH samples and the writers' heartbeat repairs anything it misses, so it loses nothing
+#: by running behind for a moment (messages_lost stays {}).
+OBSERVER_NICENESS = {"bag_recorder": 10, "foxglove_live": 10}
+
+
 class LaunchError(RuntimeError):
     """The run could not be carried out (a node died, the graph never connected)."""
 
@@ -209,6 +218,7 @@ class Child:
     cmd: list[str]
     log_path: Path
     proc: subprocess.Popen | None = None
+    niceness: int = 0
     _log: Any = None
 
     def start(self, env: Mapping[str, str], cwd: Path) -> None:
@@ -216,6 +226,11 @@ class Child:
         self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=dict(env), cwd=str(cwd),
                                      start_new_session=True)
+        if self.niceness:
+            try:  # lowering one's own child's priority needs no privilege
+                os.setpriority(os.PRIO_PROCESS, self.proc.pid, self.niceness)
+            except OSError:
+                pass  # the run works the same, only with less headroom
 
     def poll(self) -> int | None:
         return None if self.proc is None else self.proc.poll()
@@ -361,7 +376,8 @@ def launch(opts: LaunchOptions) -> LaunchResult:
         nodes.append(("foxglove_live", "path_tracking_mpc.nodes.foxglove_live"))
         extra["foxglove_live"] = [f"port:={opts.foxglove_port}", f"host:={opts.foxglove_host}"]
     children = [Child(name, node_command(module, name, params_file, extra[name]),
-                      out / "logs" / f"{name}.log") for name, module in nodes]
+                      out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0))
+                for name, module in nodes]
     run: dict[str, Any] = {"scenario": opts.scenario, "controller": mode, "plant": params["plant.model"],
                            "lockstep": not opts.realtime, "domain_id": lease.domain_id,
                            "params_file": str(params_file), "bag": str(bag_dir),

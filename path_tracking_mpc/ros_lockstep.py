@@ -11,7 +11,8 @@ cache without touching any state, an older stamp is dropped (protocol in
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from nav_msgs.msg import Odometry
@@ -29,6 +30,26 @@ from .ros_interface import (
     TOPIC_STEERING,
     data_qos,
 )
+
+
+class MatchedReaders:
+    """Whether each publisher has its number of matched readers (a node does not answer before
+    the recorder listens). Once met, the answer is kept for ``recheck_s`` s of wall time: the
+    counts change only when a node joins or leaves, and asking rmw for them on every control
+    step cost ~1.5 % of the controller's CPU (py-spy)."""
+
+    def __init__(self, requirements: Sequence[tuple[Any, int]], recheck_s: float = 1.0):
+        self.requirements = list(requirements)
+        self.recheck_s = recheck_s
+        self._met_at: float | None = None
+
+    def ready(self) -> bool:
+        now = time.monotonic()
+        if self._met_at is not None and now - self._met_at < self.recheck_s:
+            return True
+        met = all(pub.get_subscription_count() >= n for pub, n in self.requirements)
+        self._met_at = now if met else None
+        return met
 
 
 class MeasurementAssembler:

@@ -199,10 +199,12 @@ class PlantNode(Node):
 
     def _publish(self, clock, odom, imu, steer) -> None:
         self.timing.on_published(self._pending_stamp, time.monotonic())
-        self.pub_clock.publish(clock)
         self.pub_odom.publish(odom)
         self.pub_imu.publish(imu)
         self.pub_steer.publish(steer)
+        # /clock after the sensors: no node of the control loop reads it (launcher.OWN_TIME_NODES),
+        # so it stays off the loop's path (~0.1 ms of the ~2 ms lockstep step)
+        self.pub_clock.publish(clock)
         self.published += 1
         self._last_pub.reset()
 

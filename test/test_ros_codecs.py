@@ -342,3 +342,29 @@ def test_cdr_readers_refuse_garbage_with_value_error_only():
                 read(b"\x00\x01\x00\x00" + rng.bytes(n))
             except ValueError:
                 pass
+
+
+def test_matched_readers_waits_for_every_count_and_rechecks_after_its_period():
+    from path_tracking_mpc.ros_lockstep import MatchedReaders
+
+    class Pub:
+        def __init__(self, n):
+            self.n, self.asked = n, 0
+
+        def get_subscription_count(self):
+            self.asked += 1
+            return self.n
+
+    cmd, step = Pub(1), Pub(0)
+    readers = MatchedReaders([(cmd, 2), (step, 1)], recheck_s=0.05)
+    assert not readers.ready()
+    cmd.n = 2
+    assert not readers.ready()          # the second count is still short
+    step.n = 1
+    assert readers.ready()
+    asked = cmd.asked
+    assert readers.ready() and cmd.asked == asked   # kept within the period, rmw not asked
+    cmd.n = 0                                        # a reader left
+    import time
+    time.sleep(0.06)
+    assert not readers.ready()

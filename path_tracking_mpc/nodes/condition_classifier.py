@@ -35,7 +35,7 @@ from .. import ros_interface as iface
 from ..classifier import ConditionClassifier
 from ..ros_cdr import RowEncoder
 from ..ros_diagnostics import NodeDiagnostics
-from ..ros_lockstep import LockstepGate, subscribe_measurements
+from ..ros_lockstep import LockstepGate, MatchedReaders, subscribe_measurements
 from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
 from ..ros_params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
@@ -58,6 +58,7 @@ class ConditionClassifierNode(Node):
         self.pending: dict = {}
         self.pub = self.create_publisher(Float64MultiArray, iface.TOPIC_CONDITION, iface.data_qos())
         self.gate = LockstepGate(self.pub.publish)
+        self.outputs = MatchedReaders([(self.pub, self.min_subscribers)])
         self._encode_condition = RowEncoder(iface.CONDITION_LABEL)  # serialized (ros_cdr)
         self.last_condition = None
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
@@ -117,7 +118,7 @@ class ConditionClassifierNode(Node):
     def _process(self) -> None:
         if not self.pending or self.classifier is None:
             return
-        if self.pub.get_subscription_count() < self.min_subscribers:
+        if not self.outputs.ready():
             return
         tuned = self.tuning.take()
         if tuned is not None:  # live tuning, from this update on

@@ -54,7 +54,7 @@ from ..config import MpcParams
 from ..controller import PathTrackingController
 from ..ros_cdr import PathEncoder, RowEncoder
 from ..ros_diagnostics import NodeDiagnostics
-from ..ros_lockstep import LockstepGate, subscribe_measurements
+from ..ros_lockstep import LockstepGate, MatchedReaders, subscribe_measurements
 from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
 from ..ros_params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
@@ -82,6 +82,9 @@ class MpcControllerNode(Node):
         self.pub_pred = self.create_publisher(Path, iface.TOPIC_PREDICTED_PATH, qos)
         self.pub_step = self.create_publisher(Float64MultiArray, iface.TOPIC_MPC_STEP, qos)
         self.gate = LockstepGate(self.pub_cmd.publish)
+        n = self.min_subscribers
+        self.outputs = MatchedReaders([(self.pub_cmd, n), (self.pub_step, min(n, 1)),
+                                       (self.pub_pred, min(n, 1))])
         # per-step messages as serialized bytes (ros_cdr: the same messages, without rclpy's
         # per-field conversion on every publish); x_1..x_Np is Np poses
         self._encode_command = RowEncoder(iface.COMMAND_LABEL)
@@ -214,14 +217,8 @@ class MpcControllerNode(Node):
                     pass  # the step itself reports it
             self._process()
 
-    def _outputs_ready(self) -> bool:
-        n = self.min_subscribers
-        return (self.pub_cmd.get_subscription_count() >= n
-                and self.pub_step.get_subscription_count() >= min(n, 1)
-                and self.pub_pred.get_subscription_count() >= min(n, 1))
-
     def _process(self) -> None:
-        if not self.pending or self.controller is None or not self._outputs_ready():
+        if not self.pending or self.controller is None or not self.outputs.ready():
             return
         stamp = max(self.pending)
         cond = None
