@@ -411,6 +411,8 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     except (OSError, ValueError) as exc:
         run["bag_recovery_error"] = str(exc)
     run["wall_time_s"] = time.perf_counter() - t0
+    if "safe_stop" in info:
+        run["safe_stop"] = info["safe_stop"]
     if failed is not None:
         run["failed_node"] = failed
         (out / "run.json").write_text(json.dumps(run, indent=2))
@@ -542,6 +544,8 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
             executor.spin_once(timeout_sec=0.05)
             dead = _dead(children)
             if dead is not None:
+                if opts.realtime:
+                    _let_the_watchdog_stop_the_car(executor, children, dead, state, info)
                 return _died(dead)
             progress.update(state["t"] if unit == "s" else state["s"])
             now = time.monotonic()
@@ -572,6 +576,34 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+#: wall seconds the launcher leaves the plant's watchdog to stop the car after a node died
+SAFE_STOP_WAIT_S = 15.0
+
+
+def _let_the_watchdog_stop_the_car(executor, children, dead: Child, state: dict, info: dict) -> None:
+    """Real time, a node other than the plant died: the car is still moving. Before the stack
+    is taken down, the plant's watchdog (no valid command for plant.command_timeout) brakes it to a
+    standstill; wait for /plant/status to say so (bounded by SAFE_STOP_WAIT_S), so the bag records
+    the stop. Nothing to wait for when the plant itself died, or the recorder (nothing would be
+    recorded; the controller still steers)."""
+    plant = next((c for c in children if c.name == "plant_simulator"), None)
+    if plant is None or dead is plant or plant.poll() is not None or dead.name == "bag_recorder":
+        return
+    print(f"ptmpc launch: node '{dead.name}' died (exit code {dead.poll()}); waiting for the plant's "
+          "watchdog to stop the car", file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < SAFE_STOP_WAIT_S and plant.poll() is None:
+        executor.spin_once(timeout_sec=0.05)
+        if state["status"] in (ros_io.STATUS_WATCHDOG_STOPPED,) or \
+                state["status"].startswith(ros_io.STATUS_FINISHED):
+            break
+    info["safe_stop"] = {"plant_status": state["status"], "waited_s": round(time.monotonic() - t0, 3)}
+    # let the recorder take the stop's last samples
+    settle = time.monotonic() + 0.5
+    while time.monotonic() < settle:
+        executor.spin_once(timeout_sec=0.05)
 
 
 def _died(child: Child):

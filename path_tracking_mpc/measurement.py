@@ -61,6 +61,18 @@ PLAUSIBLE_LIMITS = {"x": 1e7, "y": 1e7, "yaw": 1e3, "vx": 150.0, "vy": 50.0, "ya
                     "ax": 100.0, "ay": 100.0, "steering_angle": 1.6}
 
 
+#: |field| bounds of a usable command (rad road-wheel angle, m/s^2): what the plant accepts
+PLAUSIBLE_COMMAND_LIMITS = {"steering_angle": 1.6, "acceleration": 100.0}
+
+
+def implausible_command_field(steering_angle: float, acceleration: float) -> str | None:
+    """The first command field that is non-finite or beyond :data:`PLAUSIBLE_COMMAND_LIMITS`."""
+    for name, v in (("steering_angle", steering_angle), ("acceleration", acceleration)):
+        if not (math.isfinite(v) and abs(v) <= PLAUSIBLE_COMMAND_LIMITS[name]):
+            return name
+    return None
+
+
 def wrap_angle(a: float) -> float:
     """Wrap to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi

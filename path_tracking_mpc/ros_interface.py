@@ -161,6 +161,11 @@ TRACKING_ERROR_CODES = {"original": 0, "beta": 1, "beta_ss": 2}
 
 STATUS_RUNNING = "running"
 STATUS_FINISHED = "finished"
+#: /plant/status while the watchdog brakes (no valid command), then once the car stands still
+STATUS_WATCHDOG = "running:watchdog"
+STATUS_WATCHDOG_STOPPED = "running:watchdog_stopped"
+#: below this speed (m/s) a car braked by the watchdog counts as standing still
+STANDSTILL_SPEED = 0.1
 
 
 # --- QoS ------------------------------------------------------------------------------------

@@ -58,7 +58,7 @@ class MeasurementAssembler:
     :meth:`add` takes one part (the fields :mod:`~path_tracking_mpc.ros_cdr` read from its bytes)
     and returns the complete :class:`Measurement` when the third part of a stamp arrives (a
     repeated stamp completes again: callers decide what a repeat means). At most ``capacity``
-    incomplete stamps are kept (the oldest are dropped)."""
+    incomplete stamps are kept (the longest-waiting are dropped)."""
 
     PARTS = ("odometry", "imu", "steering")
 
@@ -73,7 +73,9 @@ class MeasurementAssembler:
             del self._parts[stamp]
             return measurement_from_parts(stamp, entry["odometry"], entry["imu"], entry["steering"])
         while len(self._parts) > self.capacity:
-            del self._parts[min(self._parts)]
+            # the longest-waiting first (insertion order), not the smallest stamp: a flood of
+            # far-future junk must not push out the real measurement that is being completed
+            del self._parts[next(iter(self._parts))]
         return None
 
     def __len__(self) -> int:
@@ -159,42 +161,76 @@ class LockstepGate:
     :meth:`admit` says what to do with a measurement: :data:`NEW` (a new, finite stamp: compute
     the answer, then :meth:`answered`), :data:`REPEAT` (the last answered stamp again, a plant
     resend: the cached answer has been republished through ``publish``), :data:`STALE` (older
-    than the last answer: dropped) or :data:`NON_FINITE` (rejected). The counters feed the
-    node's /diagnostics.
+    than the last answer: dropped), :data:`FUTURE` (more than ``max_stamp_jump_ns`` after the
+    last answer: dropped) or :data:`NON_FINITE` (rejected). The counters feed the node's
+    /diagnostics.
+
+    Rejected input never moves the gate: its safe answer goes out through
+    :meth:`answer_rejected`, so a bad message with a far-future stamp cannot make every real
+    stamp after it look stale (a lockstep loop would stall on it). A jump is accepted again once
+    ``resync_count`` measurements in a row jumped and kept in step among themselves (each within
+    ``max_stamp_jump_ns`` of the previous one): a plant that really moved on, e.g. after this
+    node stalled for a while in real time; one injected message cannot do that.
     """
 
-    NEW, REPEAT, STALE, NON_FINITE = "new", "repeat", "stale", "non-finite"
+    NEW, REPEAT, STALE, FUTURE, NON_FINITE = "new", "repeat", "stale", "future", "non-finite"
 
-    def __init__(self, publish: Callable[[Any], None]):
+    def __init__(self, publish: Callable[[Any], None], max_stamp_jump_ns: int = 1_000_000_000,
+                 resync_count: int = 5):
         self.publish = publish
+        self.max_stamp_jump_ns = int(max_stamp_jump_ns)
+        self.resync_count = int(resync_count)
         self.last_stamp: int | None = None
         self.cached: Any = None
         self.answers = 0
         self.repeats = 0
         self.stale = 0
+        self.future = 0
         self.rejected = 0
+        self._jumps: list[int] = []   # consecutive stamps that jumped (resync)
 
     def is_answered(self, stamp_ns: int) -> bool:
         """True for a stamp at or before the last answered one."""
         return self.last_stamp is not None and stamp_ns <= self.last_stamp
 
+    def is_next(self, stamp_ns: int) -> bool:
+        """True for a stamp the plant could be waiting on: not answered yet, and not more than
+        ``max_stamp_jump_ns`` after the last answer. Only such stamps get a safe answer."""
+        return not self.is_answered(stamp_ns) and (
+            self.last_stamp is None or stamp_ns - self.last_stamp <= self.max_stamp_jump_ns)
+
     def admit(self, m: Measurement) -> str:
-        if m.implausible_field() is not None:  # non-finite or absurd: never acted upon
+        stamp = m.stamp_ns
+        if self.is_answered(stamp):
+            if stamp == self.last_stamp:
+                self.repeats += 1
+                if self.cached is not None:
+                    self.publish(self.cached)
+                return self.REPEAT
+            self.stale += 1
+            return self.STALE
+        plausible = m.implausible_field() is None
+        if not self.is_next(stamp):
+            if not (plausible and self._jumps and 0 < stamp - self._jumps[-1] <= self.max_stamp_jump_ns):
+                self._jumps.clear()
+            if plausible:
+                self._jumps.append(stamp)
+            if len(self._jumps) < self.resync_count:
+                self.future += 1
+                return self.FUTURE
+        self._jumps.clear()
+        if not plausible:  # non-finite or absurd: never acted upon
             self.rejected += 1
             return self.NON_FINITE
-        if not self.is_answered(m.stamp_ns):
-            return self.NEW
-        if m.stamp_ns == self.last_stamp:
-            self.repeats += 1
-            if self.cached is not None:
-                self.publish(self.cached)
-            return self.REPEAT
-        self.stale += 1
-        return self.STALE
+        return self.NEW
 
     def answered(self, stamp_ns: int, msg: Any) -> None:
         """Record (and publish) the answer to ``stamp_ns``."""
         self.last_stamp = stamp_ns
         self.cached = msg
         self.answers += 1
+        self.publish(msg)
+
+    def answer_rejected(self, msg: Any) -> None:
+        """Publish the answer to rejected input (the safe command) without moving the gate."""
         self.publish(msg)

@@ -17,7 +17,9 @@ Run: ``plant_simulator --ros-args --params-file params.yaml -p use_sim_time:=tru
 
 Publishes /clock (rosgraph_msgs/Clock), /vehicle/odometry (nav_msgs/Odometry, map -> base_link),
 /vehicle/imu (sensor_msgs/Imu), /vehicle/steering (sensor_msgs/JointState) and /plant/status
-(std_msgs/String, latched: ``running``, then ``finished:<end_reason>``) and
+(std_msgs/String, latched: ``running``, then ``finished:<end_reason>``; in real time
+``running:watchdog`` while the watchdog brakes, ``running:watchdog_stopped`` once the car stands
+still, ``running`` again if valid commands come back before) and
 /plant/tire_utilization (std_msgs/Float64MultiArray, where the plant models it); subscribes
 /control/command (std_msgs/Float64MultiArray, one row of
 :data:`~path_tracking_mpc.ros_interface.COMMAND_LABEL`). /diagnostics at 1 Hz: WARN on lockstep
@@ -49,9 +51,9 @@ from path_tracking_mpc import ros_interface as iface
 from path_tracking_mpc.config import ConfigError
 from path_tracking_mpc.loop_timing import CommandTiming
 from path_tracking_mpc.ros_cdr import MeasurementEncoder, RowEncoder
-from path_tracking_mpc.measurement import as_transmitted
+from path_tracking_mpc.measurement import as_transmitted, implausible_command_field
 from path_tracking_mpc.ros_diagnostics import NodeDiagnostics
-from path_tracking_mpc.ros_node import WallTimer, all_finite, spin, steady_clock
+from path_tracking_mpc.ros_node import WallTimer, spin, steady_clock
 from path_tracking_mpc.ros_params import (
     NODE_PREFIXES,
     declare_core_parameters,
@@ -96,10 +98,14 @@ class PlantNode(Node):
         self._last_msgs = None
         self._pending_stamp = None
         self._latest_cmd = (0.0, 0.0)
+        self._last_cmd_stamp = -1        # newest command stamp taken
+        self.rejected_commands = 0
         self._held_cmd = (0.0, 0.0)
         self._last_valid_cmd_ns = 0      # plant time of the last valid command (watchdog)
         self.watchdog_active = False
+        self.watchdog_stopped = False    # the car stands still under the watchdog
         self.watchdog_engagements = 0
+        self._speed = 0.0                # m/s, of the last measurement
         self._last_pub = WallTimer()
         self._reported_misses = 0
 
@@ -150,6 +156,7 @@ class PlantNode(Node):
                   "measurement publications": self.published, "resends": self.resends}
         values.update({f"timing {k}": v for k, v in summary.items()})
         values["watchdog engagements"] = self.watchdog_engagements
+        values["rejected commands"] = self.rejected_commands
         t = "" if self._pending_stamp is None else f" at t={self._pending_stamp / 1e9:.3f} s"
         return f"{self.state}{t}", values
 
@@ -226,6 +233,7 @@ class PlantNode(Node):
         m = as_transmitted(raw)  # what every subscriber rebuilds, as runner.py sees it
         proj, reason = self._monitor.check(m.stamp_ns, m.x, m.y)
         self._station = proj.s
+        self._speed = m.vx
         if reason is not None:
             self._finish(reason, m.time, proj.s)
 
@@ -260,11 +268,25 @@ class PlantNode(Node):
         except ValueError as exc:
             self.get_logger().error(f"bad command message: {exc}", throttle_duration_sec=2.0)
             self.diagnostics.error("rejected a bad command message")
+            self.rejected_commands += 1
             return
-        if not all_finite((steering, accel)):
-            self.get_logger().error(f"non-finite command at t={stamp / 1e9:.3f} s "
-                                    f"({steering}, {accel}); holding the last one", throttle_duration_sec=2.0)
-            self.diagnostics.error("rejected a non-finite command (held the last one)")
+        if self._pending_stamp is None or stamp > self._pending_stamp:
+            # it answers no measurement this plant has published: junk, or another plant's loop
+            self.get_logger().error(f"rejected a command for t={stamp / 1e9:.3f} s: no such measurement "
+                                    "was published yet", throttle_duration_sec=2.0)
+            self.diagnostics.error("rejected a command for a measurement not published")
+            self.rejected_commands += 1
+            return
+        if stamp < self._last_cmd_stamp:
+            return  # older than a command already taken (a late repeat)
+        self._last_cmd_stamp = stamp
+        bad = implausible_command_field(steering, accel)
+        if bad is not None:
+            self.get_logger().error(f"non-finite or implausible command at t={stamp / 1e9:.3f} s "
+                                    f"({bad}: {steering}, {accel}); holding the last one",
+                                    throttle_duration_sec=2.0)
+            self.diagnostics.error("rejected a non-finite or implausible command (held the last one)")
+            self.rejected_commands += 1
             steering, accel = self._held_cmd
         else:
             self._last_valid_cmd_ns = self.plant.stamp_ns
@@ -284,14 +306,21 @@ class PlantNode(Node):
             if not self.watchdog_active:
                 self.watchdog_active = True
                 self.watchdog_engagements += 1
-                self.pub_status.publish(String(data=f"{iface.STATUS_RUNNING}:watchdog"))
+                self.pub_status.publish(String(data=iface.STATUS_WATCHDOG))
                 self.get_logger().error(f"no valid command for {silent:.3f} s (sim): holding the steering "
                                         f"and braking at {self.watchdog_deceleration} m/s^2")
             self.diagnostics.error("watchdog: no valid command, braking to a stop")
             self._step(self.plant.steering_angle, -self.watchdog_deceleration)
+            if not self.watchdog_stopped and abs(self._speed) < iface.STANDSTILL_SPEED:
+                self.watchdog_stopped = True
+                self.pub_status.publish(String(data=iface.STATUS_WATCHDOG_STOPPED))
+                t = self.plant.stamp_ns / 1e9
+                self.get_logger().error(
+                    f"the watchdog stopped the car at t={t:.3f} s, s={self._station:.2f} m")
             return
         if self.watchdog_active:
             self.watchdog_active = False
+            self.watchdog_stopped = False
             self.pub_status.publish(String(data=iface.STATUS_RUNNING))
             self.get_logger().info("commands are back: the watchdog released the car")
         self._held_cmd = self._latest_cmd

@@ -321,9 +321,15 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     last = health[-1].status[0]
     assert last.level == b"\x00" and last.hardware_id == "path_tracking_mpc", last
     values = {kv.key: kv.value for kv in last.values}
-    # m0, the NaN one, m2, the wrong-frame one
-    assert values["answered"] == "4" and values["safe answers"] == "2", values
+    # MPC answers m0 and m2; safe answers the NaN one and the wrong-frame one
+    assert values["answered"] == "2" and values["safe answers"] == "2", values
     assert values["lockstep repeats"] == "1", values
+    # rejected input never moved the gate: the good copy of m3's stamp still gets its MPC step
+    cmds.clear()
+    sensors.publish(measurements[3])
+    assert ros.spin_until(lambda: len(steps) == 3 and cmds, proc="mpc_controller")
+    e3 = ref.step(received(measurements[3]))
+    assert ros_io.command_from_msg(cmds[-1])[1:3] == (e3.steering_angle, e3.acceleration)
     assert ros.stop("mpc_controller") == 0
 
 
@@ -598,6 +604,8 @@ def test_plant_watchdog_brakes_to_a_stop_without_commands(ros, params, tmp_path)
     stopped = [m for m in odom if sim_t(m) >= timeout + 3.0]
     assert stopped and abs(stopped[0].twist.twist.linear.x) < 0.1, stopped[0].twist.twist.linear.x
     assert max(e) - e[0] < 1.0
+    # the standstill is announced (the launcher waits for it before it takes a stack down)
+    assert ros.spin_until(lambda: status and status[-1].data == ros_io.STATUS_WATCHDOG_STOPPED, timeout=5.0)
     assert ros.spin_until(lambda: any(st.name == "plant_simulator" and st.level == b"\x02" and "watchdog" in
                                       st.message for a in health for st in a.status), timeout=10.0)
     assert ros.stop("plant_simulator") == 0

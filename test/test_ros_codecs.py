@@ -368,3 +368,41 @@ def test_matched_readers_waits_for_every_count_and_rechecks_after_its_period():
     import time
     time.sleep(0.06)
     assert not readers.ready()
+
+
+def test_gate_rejected_input_never_moves_it_and_far_future_stamps_are_dropped():
+    """A NaN or far-future measurement cannot make the plant's next stamps look stale (the loop
+    would stall); a plant that really jumped ahead is followed after resync_count steps."""
+    from dataclasses import replace
+
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.ros_lockstep import LockstepGate
+
+    sent = []
+    gate = LockstepGate(sent.append, max_stamp_jump_ns=1_000_000_000, resync_count=3)
+    ts = 20_000_000
+    m = Measurement(stamp_ns=0, x=1.0, y=2.0, yaw=0.1, vx=20.0, vy=0.1, yaw_rate=0.2, ax=0.0, ay=4.0,
+                    steering_angle=0.02)
+    assert gate.admit(m) == gate.NEW
+    gate.answered(0, "cmd0")
+    nan_far = replace(m, stamp_ns=10**18 + 1, vx=float("nan"))
+    assert gate.admit(nan_far) == gate.FUTURE and not gate.is_next(nan_far.stamp_ns)
+    nan_next = replace(m, stamp_ns=ts, vx=float("nan"))
+    assert gate.admit(nan_next) == gate.NON_FINITE and gate.is_next(ts)
+    gate.answer_rejected("safe")
+    assert gate.last_stamp == 0 and sent == ["cmd0", "safe"]
+    far = replace(m, stamp_ns=10**18)
+    assert gate.admit(far) == gate.FUTURE                  # one plausible far-future message
+    assert gate.admit(replace(m, stamp_ns=ts)) == gate.NEW  # the plant's next stamp still goes
+    gate.answered(ts, "cmd1")
+    assert gate.admit(replace(m, stamp_ns=0)) == gate.STALE
+    assert gate.admit(replace(m, stamp_ns=ts)) == gate.REPEAT and sent[-1] == "cmd1"
+    # the plant moved on by 5 s (this node stalled): followed after 3 consistent measurements
+    jumped = [ts + 5 * 10**9 + k * ts for k in range(3)]
+    assert [gate.admit(replace(m, stamp_ns=s)) for s in jumped] == [gate.FUTURE, gate.FUTURE, gate.NEW]
+    # inconsistent far-future stamps (an injector) never resync
+    gate2 = LockstepGate(sent.append, resync_count=3)
+    gate2.answered(0, "c")
+    wild = [10**17, 10**18, 3 * 10**17, 10**16]
+    assert all(gate2.admit(replace(m, stamp_ns=s)) == gate2.FUTURE for s in wild)
+    assert gate2.future == 4

@@ -72,7 +72,8 @@ class ConditionClassifierNode(Node):
         if self.classifier is None:
             self.diagnostics.warn(f"waiting for {iface.TOPIC_TRACK}")
         values = {"updates": self.gate.answers, "lockstep repeats": self.gate.repeats,
-                  "rejected measurements": self.gate.rejected, "pending": len(self.pending),
+                  "rejected measurements": self.gate.rejected,
+                  "future-stamped measurements": self.gate.future, "pending": len(self.pending),
                   "live tuning changes": self.tuning.changes}
         if self.last_condition is not None:
             values["alpha"] = repr(self.last_condition.alpha)
@@ -108,6 +109,11 @@ class ConditionClassifierNode(Node):
             return
         if verdict == LockstepGate.REPEAT:
             self.diagnostics.warn("lockstep repeat answered from the cache")
+        if verdict == LockstepGate.FUTURE:
+            self.get_logger().error(f"dropped a measurement stamped t={m.time:.3f} s, more than "
+                                    f"{self.gate.max_stamp_jump_ns / 1e9:g} s after the last answered one",
+                                    throttle_duration_sec=2.0)
+            self.diagnostics.error("dropped a measurement with a far-future stamp")
         if verdict != LockstepGate.NEW:
             return
         self.pending[m.stamp_ns] = m

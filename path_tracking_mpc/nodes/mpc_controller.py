@@ -114,7 +114,8 @@ class MpcControllerNode(Node):
             self.diagnostics.warn("waiting for " + " and ".join(missing))
         times, self._solve_ms = self._solve_ms, []
         values = {"mode": self.mode, "answered": self.gate.answers, "lockstep repeats": self.gate.repeats,
-                  "rejected measurements": self.gate.rejected, "safe answers": self.safe_answers,
+                  "rejected measurements": self.gate.rejected,
+                  "future-stamped measurements": self.gate.future, "safe answers": self.safe_answers,
                   "live tuning changes": self.tuning.changes}
         if self.controller is not None:
             values["qp fallbacks"] = self.controller.mpc.fallbacks
@@ -166,17 +167,23 @@ class MpcControllerNode(Node):
             self.get_logger().error(f"bad condition message: {exc}", throttle_duration_sec=2.0)
             self.diagnostics.error("rejected a bad condition message")
             return
-        if self.gate.is_answered(cond.stamp_ns):
-            return
+        if not self.gate.is_next(cond.stamp_ns):
+            return  # answered already, or stamped too far ahead to be the plant's next
         self.conditions[cond.stamp_ns] = cond
         while len(self.conditions) > 1000:
-            del self.conditions[min(self.conditions)]
+            del self.conditions[next(iter(self.conditions))]  # the longest-waiting
         self._process()
+
+    def _log_future(self, m) -> None:
+        self.get_logger().error(f"dropped a measurement stamped t={m.time:.3f} s, more than "
+                                f"{self.gate.max_stamp_jump_ns / 1e9:g} s after the last answered one",
+                                throttle_duration_sec=2.0)
+        self.diagnostics.error("dropped a measurement with a far-future stamp")
 
     def _on_rejected_sensor(self, topic: str, reason: str, stamp_ns: int | None) -> None:
         self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
         self.diagnostics.error(f"rejected a {topic} message (malformed or wrong frame)")
-        if stamp_ns is not None and not self.gate.is_answered(stamp_ns):
+        if stamp_ns is not None and self.gate.is_next(stamp_ns):
             # a measurement in the wrong frame is never acted upon, but its stamp is answered
             # with the safe command, so a lockstep loop does not stall on it
             self._answer_safe(stamp_ns)
@@ -185,7 +192,7 @@ class MpcControllerNode(Node):
         """Steering held, braking at ``mpc.safe_stop_deceleration``; no state is touched."""
         self.safe_answers += 1
         brake = -self.mpc_params.safe_stop_deceleration
-        self.gate.answered(stamp_ns, self._encode_command.encode(
+        self.gate.answer_rejected(self._encode_command.encode(
             codecs.command_row(stamp_ns, self.last_steering, brake, 0.0)))
         self.pending.pop(stamp_ns, None)
 
@@ -195,10 +202,7 @@ class MpcControllerNode(Node):
             # answered, so a lockstep loop never stalls: the steering held, braking (the safe
             # command); the controller's state is not touched
             brake = -self.mpc_params.safe_stop_deceleration
-            if not self.gate.is_answered(m.stamp_ns):
-                self._answer_safe(m.stamp_ns)
-            else:
-                self.safe_answers += 1
+            self._answer_safe(m.stamp_ns)
             self.get_logger().error(f"non-finite or implausible measurement ({m.implausible_field()}) at "
                                     f"t={m.time:.3f} s: answered with the safe "
                                     f"command (steering held at {self.last_steering:.4f} rad, {brake} m/s^2)",
@@ -206,6 +210,8 @@ class MpcControllerNode(Node):
             self.diagnostics.error("non-finite measurement answered with the safe command")
         elif verdict == LockstepGate.REPEAT:
             self.diagnostics.warn("lockstep repeat answered from the cache")
+        elif verdict == LockstepGate.FUTURE:
+            self._log_future(m)
         elif verdict == LockstepGate.NEW:
             self.pending[m.stamp_ns] = m
             if self.controller is not None and self.mode == "switched" and m.stamp_ns not in self.conditions:
