@@ -47,6 +47,7 @@ setup(
             "mpc_controller = path_tracking_mpc.nodes.mpc_controller:main",
             "bag_recorder = path_tracking_mpc.nodes.bag_recorder:main",
             "foxglove_live = path_tracking_mpc.nodes.foxglove_live:main",
+            "link_relay = path_tracking_mpc.nodes.link_relay:main",
         ],
     },
 )

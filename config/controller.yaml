@@ -39,10 +39,17 @@
       low_speed_threshold: 1.0       # m/s
       low_speed_lateral_gain: 1.0    # 1/s, k of that law
       # Not in the paper: after this many unsolved QPs in a row (each applies the shifted previous
-      # plan, counted as "fallback: <reason>") the controller sends the safe command: steering
-      # held at the measured angle, braking at safe_stop_deceleration (law "safe_stop").
+      # plan, counted as "fallback: <reason>") the controller sends the safe command: braking at
+      # safe_stop_deceleration, steered by the low-speed kinematic law (no QP needed), latched down
+      # to a standstill until a QP solves again (law "safe_stop"). A bad measurement is answered
+      # with steering held at the last command and the same braking. 8.4 m/s^2 = 0.9 mu g of the
+      # shipped car: an emergency stop that leaves the tires some lateral grip. Measured on the
+      # normal lap with every QP failing from t = 10 s (22.5 m/s), at rest after / |e| growth:
+      # 8.0 -> 3.2 s / 0.08 m, 8.4 -> 2.98 s / 0.08 m, 9.0 -> the car slid, 6.5 s / 1.7 m. The
+      # stop takes v / a plus ~0.3 s (brake lag 0.15 s, brakes fade below 1 m/s): from above
+      # ~22 m/s no deceleration within the tires' grip stops the car inside 3 s.
       max_consecutive_fallbacks: 5
-      safe_stop_deceleration: 4.0    # m/s^2
+      safe_stop_deceleration: 8.4    # m/s^2
       # QP backend (path_tracking_mpc/qp_solvers.py). daqp = dense dual active set, the exact
       # optimum of the 19-variable QP in ~0.04 ms (`ptmpc bench`); osqp = ADMM, the design card's
       # solver (~0.5 ms, ~130 iterations). Both stop at an iteration bound, never on wall time.

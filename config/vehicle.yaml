@@ -47,7 +47,10 @@
       # plant holds the steering and brakes to a stop, and says so on /plant/status and
       # /diagnostics, whoever started the nodes (the car-side safety a real drive-by-wire has).
       command_timeout: 0.1               # s
-      watchdog_deceleration: 8.0         # m/s^2: 17 m/s to a standstill in about 2 s
+      # m/s^2: 20 m/s to a standstill in about 2.9 s. Not harder: the watchdog holds the steering
+      # (the car knows no path), and measured at 9 m/s^2 in a curve of the normal lap the rear
+      # slid and |e| grew 1.5 m; at 8 m/s^2 it grew 0.4 m.
+      watchdog_deceleration: 8.0
       drive_time_constant: 0.15          # s, powertrain/brake force build-up
       max_brake_deceleration: 10.0       # m/s^2, brake system capability (tires limit first)
       wheel_radius: 0.31                 # m, 205/55 R16

@@ -14,6 +14,7 @@ answer the measurement that ends the run).
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from collections.abc import Mapping
 from pathlib import Path
@@ -104,7 +105,10 @@ def missing_stamps(bag_dir, sample_time: float, mode: str,
     topics = [*PER_STEP_TOPICS, *ANSWER_TOPICS, *((ros_io.TOPIC_CONDITION,) if mode == "switched" else ())]
     present = reader.topics()
     for raw in reader.raw_messages([t for t in topics if t in present]):
-        stamps.setdefault(raw.topic, set()).add(read_stamp_ns(raw.data, raw.msg_type))
+        try:
+            stamps.setdefault(raw.topic, set()).add(read_stamp_ns(raw.data, raw.msg_type))
+        except ValueError:
+            continue  # not one of the run's messages (junk a fault test injected)
     odom = stamps.get(ros_io.TOPIC_ODOMETRY, set())
     if not odom and last_stamp_ns is None:
         return {t: -1 for t in topics}
@@ -119,13 +123,42 @@ def missing_stamps(bag_dir, sample_time: float, mode: str,
     return out
 
 
-def measurements_from_bag(bag_dir) -> list[Measurement]:
-    """One Measurement per stamp that has odometry, imu and steering, in stamp order."""
-    odom = _by_stamp(bag_dir, ros_io.TOPIC_ODOMETRY)
-    imu = _by_stamp(bag_dir, ros_io.TOPIC_IMU)
-    steer = _by_stamp(bag_dir, ros_io.TOPIC_STEERING)
-    stamps = sorted(set(odom) & set(imu) & set(steer))
-    return [ros_io.measurement_from_msgs(odom[s], imu[s], steer[s]) for s in stamps]
+def measurements_from_bag(bag_dir, sample_time: float | None = None) -> list[Measurement]:
+    """One Measurement per stamp that has odometry, imu and steering, in stamp order, read and
+    checked as the nodes read them (:func:`~path_tracking_mpc.ros_lockstep.read_measurement_part`):
+    a message that is malformed, in the wrong frame or implausible is skipped, and so is a stamp
+    off the plant's ``sample_time`` grid when given. So junk injected on the sensor topics
+    (``ptmpc faults``) never enters the metrics; the first usable part per stamp counts."""
+    from .bag.reader import BagReader
+    from .ros_lockstep import MEASUREMENT_PARTS, measurement_from_parts, read_measurement_part
+
+    reader = BagReader(bag_dir)
+    present = reader.topics()
+    topics = [t for t in MEASUREMENT_PARTS if t in present]
+    ts_ns = round(sample_time * 1e9) if sample_time else None
+    parts: dict[int, dict[str, Any]] = {}
+    if len(topics) == len(MEASUREMENT_PARTS):
+        for raw in reader.raw_messages(topics):
+            try:
+                part, stamp, fields = read_measurement_part(raw.topic, raw.data)
+            except ValueError:
+                continue
+            if ts_ns and stamp % ts_ns:
+                continue
+            entry = parts.setdefault(stamp, {})
+            if part in entry:
+                continue
+            if part == "steering" and not math.isfinite(fields):
+                continue
+            entry[part] = fields
+    out = []
+    for stamp in sorted(parts):
+        e = parts[stamp]
+        if len(e) == 3:
+            m = measurement_from_parts(stamp, e["odometry"], e["imu"], e["steering"])
+            if m.implausible_field() is None:
+                out.append(m)
+    return out
 
 
 def utilization_from_bag(bag_dir) -> dict[int, tuple[float, float]]:
@@ -187,14 +220,22 @@ def scenario_from_bag(bag_dir, params):
     topics = reader.topics()
     p = as_params(params)
     if ros_io.TOPIC_TRACK in topics and ros_io.TOPIC_SPEED_PROFILE in topics:
+        # the first valid message of each (what the nodes kept: an invalid one never replaces it)
+        parse = {ros_io.TOPIC_TRACK: ros_io.track_from_msg,
+                 ros_io.TOPIC_SPEED_PROFILE: ros_io.profile_from_msg}
         first = {}
         for topic, _, _, msg in reader.messages([ros_io.TOPIC_TRACK, ros_io.TOPIC_SPEED_PROFILE]):
-            first.setdefault(topic, msg)
+            if topic in first:
+                continue
+            try:
+                first[topic] = parse[topic](msg)
+            except ValueError:
+                continue
             if len(first) == 2:
                 break
         if len(first) == 2:
-            return Scenario.from_parts(p.scenario, ros_io.track_from_msg(first[ros_io.TOPIC_TRACK]),
-                                       ros_io.profile_from_msg(first[ros_io.TOPIC_SPEED_PROFILE]))
+            return Scenario.from_parts(p.scenario, first[ros_io.TOPIC_TRACK],
+                                       first[ros_io.TOPIC_SPEED_PROFILE])
     return Scenario.from_params(p)
 
 
@@ -205,7 +246,7 @@ def run_metrics_from_bag(bag_dir, params=None, scenario=None) -> dict:
 
     params = _load_params(bag_dir, params)
     scenario = scenario or scenario_from_bag(bag_dir, params)
-    ms = measurements_from_bag(bag_dir)
+    ms = measurements_from_bag(bag_dir, params["mpc.sample_time"])
     if not ms:
         raise ValueError(f"{bag_dir}: no complete measurement (odometry + imu + steering) in the bag")
     trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag_dir))

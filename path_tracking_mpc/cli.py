@@ -145,6 +145,17 @@ def main(argv: list[str] | None = None) -> int:
                             "realtime deadline misses and latency)")
     bench.set_defaults(func=cmd_bench)
 
+    faults = sub.add_parser("faults", help="the fault matrix against the real stack: DIR/faults.json and "
+                                           "faults.md (junk input, killed nodes, drop/delay, QP failure, "
+                                           "recorder SIGKILL, launcher SIGINT)")
+    faults.add_argument("--out", required=True)
+    faults.add_argument("--cases", default=None,
+                        help="comma-separated subset of the cases (default: all; see faults.CASES)")
+    faults.add_argument("--scenario", default="normal")
+    faults.add_argument("--duration", type=float, default=None,
+                        help="scenario.duration of the lockstep runs (default: the whole lap)")
+    faults.set_defaults(func=cmd_faults)
+
     args = parser.parse_args(argv)
     try:
         return args.func(args)
@@ -165,6 +176,29 @@ def cmd_demo(args) -> int:
     from .demo import run_demo
 
     return run_demo(out, parallel=args.workers)
+
+
+def cmd_faults(args) -> int:
+    from .faults import CASES, format_table, run_faults
+
+    cases = [c.strip() for c in args.cases.split(",")] if args.cases else list(CASES)
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        raise ConfigError(f"unknown fault case(s) {unknown}; known: {', '.join(CASES)}")
+    t0 = time.perf_counter()
+    bar = _progress_bar(len(cases), "faults")
+
+    def progress(case):
+        bar.set_postfix_str(case)
+        bar.update(1)
+
+    try:
+        rows = run_faults(Path(args.out), cases, args.scenario, args.duration, progress)
+    finally:
+        bar.close()
+    print(format_table(rows))
+    print(f"wrote {args.out}/faults.json and faults.md in {time.perf_counter() - t0:.0f} s")
+    return 0 if all(r.passed for r in rows) else 1
 
 
 def cmd_bench(args) -> int:

@@ -157,6 +157,10 @@ _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 _YAML_CACHE: dict[tuple[str, int, int], Any] = {}
 
 
+#: a parameter file larger than this is refused before it is parsed (the shipped ones are ~5 kB)
+MAX_PARAM_FILE_BYTES = 4 * 1024 * 1024
+
+
 def _parsed_yaml(path: Path) -> Any:
     """The YAML document of ``path``, parsed once per file version (path, mtime, size): a node
     reads the same shipped files once per parameter section, ~20 times at start-up."""
@@ -165,9 +169,15 @@ def _parsed_yaml(path: Path) -> Any:
         key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
         if key in _YAML_CACHE:
             return _YAML_CACHE[key]
+        if st.st_size > MAX_PARAM_FILE_BYTES:
+            raise ConfigError(f"parameter file {path}: {st.st_size} bytes, more than the "
+                              f"{MAX_PARAM_FILE_BYTES} a parameter file may have")
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"cannot read parameter file {path}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"parameter file {path}: not a text file ({exc.reason} at byte "
+                          f"{exc.start})") from exc
     try:
         doc = yaml.load(text, Loader=_YAML_LOADER)
     except yaml.YAMLError as exc:

@@ -82,6 +82,7 @@ class PathTrackingController:
         self._frame_cache = None  # (measurement, projection and previews) of _frame
         self.consecutive_fallbacks = 0  # unsolved QPs in a row
         self.safe_stops = 0             # safe commands sent after max_consecutive_fallbacks
+        self.safe_stop_latched = False  # braking to a stop until a QP solves again
         self._ff_preview = speed_params.feedforward_preview_time
 
     @classmethod
@@ -110,6 +111,7 @@ class PathTrackingController:
         self.speed.reset()
         self._frenet.reset()
         self.consecutive_fallbacks = 0
+        self.safe_stop_latched = False
         if self.own_classifier is not None:
             self.own_classifier.reset()
 
@@ -124,19 +126,31 @@ class PathTrackingController:
         tracking_error = tracking_error_for(self.mode, condition)
         proj, dpsi, ux, stations, kappa, v_ref, a_ref = self._frame(m)
         alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
-        if m.vx < self.params.low_speed_threshold:
+        low_speed = m.vx < self.params.low_speed_threshold
+        if low_speed and not self.safe_stop_latched:
             return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
         speed_preview = (self.profile.speed_at(stations) if tracking_error == "beta_ss"
                          and self.params.beta_ss_source == "profile_preview" else None)
         sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error,
                              speed_preview=speed_preview, lateral_acceleration=m.ay)
         self.consecutive_fallbacks = 0 if sol.solved else self.consecutive_fallbacks + 1
-        if self.consecutive_fallbacks >= self.params.max_consecutive_fallbacks:
-            # the QP failed N times in a row: hold the steering where it is and brake
+        if sol.solved:
+            self.safe_stop_latched = False   # the QP works again: the MPC steers again
+        elif self.consecutive_fallbacks >= self.params.max_consecutive_fallbacks:
+            self.safe_stop_latched = True
+        if self.safe_stop_latched:
+            # the QP failed N times in a row: brake at safe_stop_deceleration down to a standstill
+            # (latched: the low-speed law does not drive off again while the QP fails), steered by
+            # the kinematic law of _low_speed, which needs no QP: the measurement and the path are
+            # fine, only the optimizer is not. Measured on the normal lap (QP failing from t = 10 s
+            # at 22 m/s): the steering held instead let |e| grow 1.6 m before the car stood still.
             self.safe_stops += 1
-            return ControlCommand(m.stamp_ns, m.steering_angle, -self.params.safe_stop_deceleration,
+            steer = self._kinematic_steering(m, proj.lateral_error, dpsi, float(kappa[0]))
+            return ControlCommand(m.stamp_ns, steer, -self.params.safe_stop_deceleration,
                                   sol.front_force, tracking_error, proj.s, proj.lateral_error, dpsi, v_ref,
                                   alpha, sol, law="safe_stop")
+        if low_speed:  # recovered while nearly standing: the low-speed law again
+            return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         return ControlCommand(m.stamp_ns, sol.steering_angle, accel, sol.front_force, tracking_error,
                               proj.s, proj.lateral_error, dpsi, v_ref, alpha, sol)
@@ -168,15 +182,20 @@ class PathTrackingController:
         self._frame_cache = (m, out)
         return out
 
+    def _kinematic_steering(self, m: Measurement, lateral_error: float, dpsi: float, kappa: float) -> float:
+        """delta = atan(L kappa) - dpsi - atan(k e / (v + 1 m/s)): path curvature feedforward,
+        heading and Stanley lateral feedback, defined at any speed (no model, no QP)."""
+        v = max(m.vx, 0.0)
+        return (math.atan(self.vehicle.wheelbase * kappa) - dpsi
+                - math.atan(self.params.low_speed_lateral_gain * lateral_error / (v + 1.0)))
+
     def _low_speed(self, m: Measurement, proj, dpsi: float, kappa: float, tracking_error: str, v_ref: float,
                    a_ref: float, alpha: float) -> ControlCommand:
         """Near standstill (16) divides by Ux ~ 0: a kinematic law steers instead,
         delta = atan(L kappa) - dpsi - atan(k e / (v + 1 m/s)) (path curvature feedforward, heading
         and Stanley lateral feedback; well defined at v = 0). The speed loop runs as usual."""
-        v = max(m.vx, 0.0)
         e = proj.lateral_error
-        delta = (math.atan(self.vehicle.wheelbase * kappa) - dpsi
-                 - math.atan(self.params.low_speed_lateral_gain * e / (v + 1.0)))
+        delta = self._kinematic_steering(m, e, dpsi, kappa)
         npred = self.params.prediction_horizon
         x0 = np.array([m.sideslip if m.vx > 0.1 else 0.0, m.yaw_rate, dpsi, e])
         sol = MpcSolution(front_force=0.0, steering_angle=delta, tracking_error=tracking_error,

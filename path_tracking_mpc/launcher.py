@@ -190,7 +190,8 @@ def child_env(domain_id: int) -> dict[str, str]:
 OWN_TIME_NODES = ("plant_simulator", "condition_classifier", "mpc_controller")
 
 
-def node_command(module: str, name: str, params_file, extra: list[str] = ()) -> list[str]:
+def node_command(module: str, name: str, params_file, extra: list[str] = (),
+                 remaps: list[str] = ()) -> list[str]:
     """``python -m module --ros-args --params-file F -p use_sim_time:=true -r __node:=name ...``
     (``params_file``: a path, a list of paths - later files win - or None); use_sim_time is
     false for :data:`OWN_TIME_NODES`."""
@@ -207,6 +208,8 @@ def node_command(module: str, name: str, params_file, extra: list[str] = ()) -> 
     cmd += ["-p", f"use_sim_time:={sim_time}", "-r", f"__node:={name}"]
     for item in extra:
         cmd += ["-p", item]
+    for item in remaps:
+        cmd += ["-r", item]
     return cmd
 
 
@@ -248,8 +251,25 @@ class Child:
             self._log = None
 
 
+#: stopped last, after every node that publishes what it records has exited
+LAST_TO_STOP = ("bag_recorder",)
+
+
 def stop_children(children: list[Child], grace: float = GRACE_SECONDS) -> dict[str, int | None]:
-    """SIGINT everyone, then SIGTERM, then SIGKILL; returns the exit codes."""
+    """Stop every node: first all but the recorder, then the recorder, so it records everything
+    the others published (measured: stopped all at once, a SIGINT mid-run left the last
+    measurement's imu, steering and utilization out of the bag). Each group gets SIGINT, then
+    SIGTERM, then SIGKILL; returns the exit codes."""
+    first = [c for c in children if c.name not in LAST_TO_STOP]
+    last = [c for c in children if c.name in LAST_TO_STOP]
+    for group in (first, last):
+        _stop_group(group, grace)
+    for c in children:
+        c.close_log()
+    return {c.name: c.poll() for c in children}
+
+
+def _stop_group(children: list[Child], grace: float) -> None:
     alive = [c for c in children if c.poll() is None]
     for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
         for c in alive:
@@ -263,9 +283,6 @@ def stop_children(children: list[Child], grace: float = GRACE_SECONDS) -> dict[s
             time.sleep(0.05)
         if not alive:
             break
-    for c in children:
-        c.close_log()
-    return {c.name: c.poll() for c in children}
 
 
 # --- the run -------------------------------------------------------------------------------------
@@ -287,6 +304,14 @@ class LaunchOptions:
     progress: bool = True
     foxglove_port: int | None = None        # serve the run live over Foxglove WebSocket (foxglove_live)
     foxglove_host: str = "127.0.0.1"
+    link_drop: float = 0.0                # fault test: drop this share of the loop's messages
+    link_delay: float = 0.0               # fault test: hold each of them this many wall seconds
+    link_seed: int = 0
+    node_params: dict = field(default_factory=dict)   # node name -> ["name:=value", ...] (-p)
+
+    @property
+    def link(self) -> bool:
+        return self.link_drop > 0.0 or self.link_delay > 0.0
 
 
 @dataclass
@@ -303,17 +328,35 @@ def _recorder_topics() -> str:
     return f"topics:=[{items}]"
 
 
-def _expected_subscriptions(mode: str) -> dict[str, list[str]]:
+#: the loop's hops a ``--link-drop/--link-delay`` run sends through ``link_relay``: what each
+#: consumer reads of another node of the loop
+LINKED_INPUTS = {
+    "condition_classifier": (ros_io.TOPIC_ODOMETRY, ros_io.TOPIC_IMU, ros_io.TOPIC_STEERING),
+    "mpc_controller": (ros_io.TOPIC_ODOMETRY, ros_io.TOPIC_IMU, ros_io.TOPIC_STEERING,
+                       ros_io.TOPIC_CONDITION),
+    "plant_simulator": (ros_io.TOPIC_COMMAND,),
+}
+LINK_PREFIX = "/link"
+
+
+def _expected_subscriptions(mode: str, link: bool = False) -> dict[str, list[str]]:
     sensors = [ros_io.TOPIC_ODOMETRY, ros_io.TOPIC_IMU, ros_io.TOPIC_STEERING]
     ctrl = sensors + [ros_io.TOPIC_TRACK, ros_io.TOPIC_SPEED_PROFILE]
     if mode == "switched":
         ctrl.append(ros_io.TOPIC_CONDITION)
-    return {
+    expected = {
         "bag_recorder": list(ros_io.TOPIC_TYPES),
         "condition_classifier": sensors + [ros_io.TOPIC_TRACK],
         "mpc_controller": ctrl,
         "plant_simulator": [ros_io.TOPIC_COMMAND],
     }
+    if link:
+        linked = sorted({t for name, topics in LINKED_INPUTS.items() for t in topics
+                         if t in expected[name]})
+        for name, topics in LINKED_INPUTS.items():
+            expected[name] = [LINK_PREFIX + t if t in topics else t for t in expected[name]]
+        expected["link_relay"] = linked
+    return expected
 
 
 class _Progress:
@@ -367,6 +410,19 @@ def launch(opts: LaunchOptions) -> LaunchResult:
                             f"lockstep:={'false' if opts.realtime else 'true'}"],
     }
     nodes = list(NODES)
+    remaps: dict[str, list[str]] = {}
+    if opts.link:
+        # the loop's hops through a lossy, slow relay; the recorder keeps what was published
+        linked = _expected_subscriptions(mode, link=True)["link_relay"]
+        nodes.insert(1, ("link_relay", "path_tracking_mpc.nodes.link_relay"))
+        specs = [f"{t}:{ros_io.TOPIC_TYPES[t]}" for t in linked]
+        extra["link_relay"] = [f"topics:={specs}", f"prefix:={LINK_PREFIX}", f"drop:={float(opts.link_drop)}",
+                               f"delay:={float(opts.link_delay)}", f"seed:={int(opts.link_seed)}"]
+        for name, topics in LINKED_INPUTS.items():
+            remaps[name] = [f"{t}:={LINK_PREFIX}{t}" for t in topics if t in linked]
+        # the plant's sensor readers: the recorder and the relay
+        extra["plant_simulator"] = [a if not a.startswith("min_subscribers") else "min_subscribers:=2"
+                                    for a in extra["plant_simulator"]]
     if opts.foxglove_port is not None:
         try:
             import foxglove  # noqa: F401 - only to fail early with a clear message
@@ -375,7 +431,11 @@ def launch(opts: LaunchOptions) -> LaunchResult:
                               "(pip install foxglove-sdk, or the package's extra [live])") from exc
         nodes.append(("foxglove_live", "path_tracking_mpc.nodes.foxglove_live"))
         extra["foxglove_live"] = [f"port:={opts.foxglove_port}", f"host:={opts.foxglove_host}"]
-    children = [Child(name, node_command(module, name, params_file, extra[name]),
+    for name, items in opts.node_params.items():
+        if name not in extra:
+            raise ConfigError(f"--node-param: no node '{name}' in this run; nodes: {', '.join(extra)}")
+        extra[name] = extra[name] + list(items)
+    children = [Child(name, node_command(module, name, params_file, extra[name], remaps.get(name, ())),
                       out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0))
                 for name, module in nodes]
     run: dict[str, Any] = {"scenario": opts.scenario, "controller": mode, "plant": params["plant.model"],
@@ -391,11 +451,18 @@ def launch(opts: LaunchOptions) -> LaunchResult:
         raise KeyboardInterrupt
 
     old_term = signal.signal(signal.SIGTERM, on_sigterm)
+    interrupted = False
     try:
         for c in children:
             c.start(env, out)
         status, failed, t_run, sim_end = _supervise(children, lease.domain_id, mode, timeout, opts, sim_total,
                                                            scenario.params.duration > 0, info)
+    except KeyboardInterrupt:
+        # SIGINT/SIGTERM to the launcher: every node is stopped as at the end of a run (the
+        # recorder closes its bag), run.json says so, the exit code is 130
+        interrupted = True
+        status = "interrupted (SIGINT/SIGTERM to the launcher)"
+        print(f"ptmpc launch: {status}; stopping the stack", file=sys.stderr, flush=True)
     finally:
         codes = stop_children(children)
         lease.release()
@@ -413,6 +480,11 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     run["wall_time_s"] = time.perf_counter() - t0
     if "safe_stop" in info:
         run["safe_stop"] = info["safe_stop"]
+    if info.get("timing") is not None:
+        run["timing"] = info["timing"]  # the plant's last 1 Hz /plant/timing
+    if interrupted:
+        (out / "run.json").write_text(json.dumps(run, indent=2))
+        return LaunchResult(130, status, None, run)
     if failed is not None:
         run["failed_node"] = failed
         (out / "run.json").write_text(json.dumps(run, indent=2))
@@ -494,7 +566,7 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
     sub_timing = node.create_subscription(Float64MultiArray, ros_io.TOPIC_TIMING, on_timing,
                                           ros_io.latched_qos())
     client = node.create_client(Trigger, ros_io.SERVICE_START)
-    expected = _expected_subscriptions(mode)
+    expected = _expected_subscriptions(mode, opts.link)
     progress = None
     try:
         # --- 1. graph connected ------------------------------------------------------------------
@@ -647,6 +719,25 @@ def add_arguments(p) -> None:
                    help="lockstep: give up after this many wall seconds without a control step")
     p.add_argument("--params", nargs="+", metavar="FILE",
                    help="ROS parameter files applied over the shipped ones (e.g. another car)")
+    p.add_argument("--link-drop", type=float, default=0.0, metavar="P",
+                   help="fault test: the loop's hops (sensors, condition, command) go through link_relay, "
+                        "which drops each message with probability P")
+    p.add_argument("--link-delay", type=float, default=0.0, metavar="S",
+                   help="fault test: link_relay holds each message of the loop's hops S wall seconds")
+    p.add_argument("--link-seed", type=int, default=0, help="seed of link_relay's drops")
+    p.add_argument("--node-param", action="append", default=[], metavar="NODE:NAME:=VALUE",
+                   help="a node-local parameter for one node (-p NAME:=VALUE on its command line), e.g. "
+                        "plant_simulator:fault_nan_measurement_at:=5.0; repeatable")
+
+
+def _node_params(items: list[str]) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for item in items:
+        node, sep, rest = item.partition(":")
+        if not sep or ":=" not in rest or not node:
+            raise ConfigError(f"--node-param {item!r}: expected NODE:NAME:=VALUE")
+        out.setdefault(node, []).append(rest)
+    return out
 
 
 def run_cli(args) -> int:
@@ -665,7 +756,11 @@ def run_cli(args) -> int:
                          out=Path(args.out), timeout=args.timeout, overrides=overrides,
                          domain_id=args.domain_id, progress=not args.no_progress,
                          stall_timeout=args.stall_timeout, foxglove_port=args.foxglove,
-                         foxglove_host=args.foxglove_host)
+                         foxglove_host=args.foxglove_host, link_drop=args.link_drop,
+                         link_delay=args.link_delay, link_seed=args.link_seed,
+                         node_params=_node_params(args.node_param))
+    if not (0.0 <= opts.link_drop < 1.0 and 0.0 <= opts.link_delay <= 10.0):
+        raise ConfigError("--link-drop must be in [0, 1) and --link-delay in [0, 10] s")
     try:
         res = launch(opts)
     except LaunchError as exc:
@@ -678,6 +773,9 @@ def run_cli(args) -> int:
         print(f"ptmpc launch: error: {res.status}; last lines of {log}:\n{tail}", file=sys.stderr)
         return 1
     run = res.run
+    if res.exit_code == 130:
+        print(f"ptmpc launch: {res.status}; bag {out}/bag, run.json {out}/run.json", file=sys.stderr)
+        return 130
     print(f"status: {res.status} (domain {run['domain_id']}, {run['run_wall_time_s']:.1f} s wall for "
           f"{run['sim_time_s']:.2f} s simulated"
           + (f", {run['wall_s_per_sim_s']:.2f} wall s per sim s)" if run.get('wall_s_per_sim_s') else ")"))

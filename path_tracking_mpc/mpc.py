@@ -442,6 +442,16 @@ class PathTrackingMPC:
         self.status_counts = {}
         self._solver.reset()
 
+    def fail_every_qp(self, on: bool = True) -> None:
+        """Fault injection: from now on every QP fails (:class:`~.qp_solvers.FailingSolver`), or
+        the backend works again."""
+        from .qp_solvers import FailingSolver
+
+        if on and not isinstance(self._solver, FailingSolver):
+            self._solver = FailingSolver(self._solver)
+        elif not on and isinstance(self._solver, FailingSolver):
+            self._solver = self._solver.inner
+
     def reset_plan(self) -> None:
         """Forget the previous force and plan (another law steered this step): the next QP's
         (27)-(28) start from zero force, with no warm start; the status counts are kept."""

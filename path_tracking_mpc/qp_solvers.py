@@ -206,6 +206,26 @@ def make_qp_solver(name: str, params, p_pattern: np.ndarray, a_pattern: np.ndarr
     raise ValueError(f"unknown QP solver {name!r}; expected one of {QP_SOLVERS}")
 
 
+#: status of a QP a :class:`FailingSolver` refused
+FORCED_FAILURE = "forced failure"
+
+
+class FailingSolver:
+    """Fault injection (``ptmpc faults``): wraps a backend and fails every QP, so the MPC's
+    fallback (shifted last plan) and the controller's safe stop can be tested on the real path."""
+
+    def __init__(self, inner: QPSolver):
+        self.inner = inner
+        self.name = f"failing({inner.name})"
+        self.uses_warm_start = inner.uses_warm_start
+
+    def solve(self, qp: QuadraticProgram, warm_start: np.ndarray | None = None) -> QPResult:
+        return QPResult(None, FORCED_FAILURE, False, 0, 0.0)
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
 def solve_dense_reference(qp: QuadraticProgram, max_iter: int = 10_000) -> QPResult:
     """DAQP's one-shot ``daqp.solve`` on ``qp`` (no workspace reuse): the reference and the floor."""
     import daqp

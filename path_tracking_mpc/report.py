@@ -9,6 +9,8 @@ functions the in-process experiments use.
 
 from __future__ import annotations
 
+import math
+
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,8 +46,12 @@ def _conditions_by_stamp(bag_dir) -> dict[int, tuple]:
     if ros_io.TOPIC_CONDITION not in reader.topics():
         return out
     for _, _, _, msg in reader.messages([ros_io.TOPIC_CONDITION]):
-        c = ros_io.condition_from_msg(msg)  # the one-row matrix, or an old bag's JointState
-        out.setdefault(c.stamp_ns, (c.alpha, float(c.switch_flag), tuple(c.rms)))
+        try:
+            c = ros_io.condition_from_msg(msg)  # the one-row matrix, or an old bag's JointState
+        except ValueError:
+            continue  # junk a fault test injected: the controller refused it too
+        if math.isfinite(c.alpha):
+            out.setdefault(c.stamp_ns, (c.alpha, float(c.switch_flag), tuple(c.rms)))
     return out
 
 

@@ -189,6 +189,7 @@ def track_to_msg(track):
 MAX_TRACK_CURVATURE = 1.0          # 1/m
 MAX_PROFILE_SPEED = 150.0          # m/s
 MAX_PROFILE_ACCELERATION = 50.0    # m/s^2
+MAX_TRACK_LENGTH = 1e7             # m: the station of a profile point
 
 
 def track_from_msg(msg):
@@ -200,7 +201,11 @@ def track_from_msg(msg):
         i = int(np.argmax(k))
         raise ValueError(f"track sample {i}: curvature {float(cols['curvature'][i])!r} 1/m beyond "
                          f"{MAX_TRACK_CURVATURE} 1/m (a 1 m radius)")
-    return Track.from_samples(**cols)
+    track = Track.from_samples(**cols)
+    why = track.consistency_error()
+    if why is not None:
+        raise ValueError(why)
+    return track
 
 
 def utilization_row(stamp_ns: int, front: float, rear: float) -> list[float]:
@@ -237,7 +242,8 @@ def profile_from_msg(msg):
     from .speed_profile import SpeedProfile
 
     cols = matrix_from_msg(msg, PROFILE_LABEL)
-    for name, limit in (("speed", MAX_PROFILE_SPEED), ("acceleration", MAX_PROFILE_ACCELERATION)):
+    for name, limit in (("s", MAX_TRACK_LENGTH), ("speed", MAX_PROFILE_SPEED),
+                        ("acceleration", MAX_PROFILE_ACCELERATION)):
         a = np.abs(cols[name])
         if np.any(a > limit):
             i = int(np.argmax(a))

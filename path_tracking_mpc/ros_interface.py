@@ -153,6 +153,7 @@ QP_STATUS_CODES: dict[str, int] = {
     "dual infeasible inaccurate": 13, "unbounded": 14, "nonconvex": 15, "problem non convex": 16,
     "cycling": 20, "iteration limit": 21, "maximum iterations reached": 22, "run time limit reached": 23,
     "initial active set overdetermined": 24, "interrupted": 30, "interrupted by user": 31, "unsolved": 32,
+    "forced failure": 33,
 }
 FALLBACK_CODE_OFFSET = 100
 UNKNOWN_QP_STATUS = 99

@@ -114,6 +114,19 @@ def _steering_part(data: bytes):
     return stamp, float(positions[names.index(STEERING_JOINT)])
 
 
+#: topic -> (part name, reader of its raw bytes): what a node takes from each sensor topic
+MEASUREMENT_PARTS = {TOPIC_ODOMETRY: ("odometry", _odometry_part), TOPIC_IMU: ("imu", _imu_part),
+                     TOPIC_STEERING: ("steering", _steering_part)}
+
+
+def read_measurement_part(topic: str, data: bytes):
+    """``(part, stamp_ns, fields)`` of one serialized sensor message, read and checked as the
+    nodes do (raises ValueError, :class:`RejectedPart` for a wrong frame or joint)."""
+    part, read = MEASUREMENT_PARTS[topic]
+    stamp, fields = read(data)
+    return part, stamp, fields
+
+
 def measurement_from_parts(stamp: int, odometry, imu, steering: float) -> Measurement:
     """The :class:`Measurement` of the three parts: the same floats as
     :func:`~path_tracking_mpc.ros_codecs.measurement_from_msgs` of the deserialized messages."""

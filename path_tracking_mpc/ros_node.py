@@ -12,7 +12,9 @@ import faulthandler
 import gc
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
@@ -21,20 +23,31 @@ import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
 
 from .config import ConfigError
 from .ros_params import set_process_args
 
 
 def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None = None) -> int:
-    """Run one node (see the module docstring); returns the process exit code."""
+    """Run one node (see the module docstring); returns the process exit code.
+
+    SIGINT and SIGTERM are ours (rclpy's handlers are off, like the recorder's): they only ask
+    the loop to stop, so the callback that runs finishes first. Why: rclpy's handler shut the
+    context down mid-callback, and a plant stopped that way had published a measurement's
+    odometry but not its imu and steering (seen in the ``launcher_sigint`` fault case)."""
     set_process_args(args)
-    rclpy.init(args=args)
-    # A shutdown that hangs (seen about once in 50-100 launches, in no reproducible place) is
-    # bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to the log
-    # and the process exits with code 1, before the launcher's SIGKILL, so the cause can be read.
-    rclpy.get_default_context().on_shutdown(
-        lambda: faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True))
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def on_signal(signum, frame) -> None:
+        stop.set()
+        # A shutdown that hangs (seen about once in 50-100 launches, in no reproducible place)
+        # is bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to
+        # the log and the process exits with code 1, before the launcher's SIGKILL.
+        faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True)
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     try:
         node = node_class()
@@ -46,16 +59,16 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
         node.create_timer(1.0, gc.collect, clock=steady_clock())
         executor = make_executor()
         executor.add_node(node)
-        spin_until_shutdown(executor)
+        spin_until_shutdown(executor, stop=stop)
     except ConfigError as exc:
         rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:  # noqa: BLE001
-        # rclpy can raise from a take/wait that races SIGINT/SIGTERM (the context is already shut
+        # rclpy can raise from a take/wait that races the shutdown (the context is already
         # down): that is the normal end of the process, not a failure of the node
-        if rclpy.ok():
+        if rclpy.ok() and not stop.is_set():
             raise
     finally:
         if node is not None:
@@ -63,7 +76,12 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
                 node.destroy_node()
             except Exception as exc:  # noqa: BLE001 - shutting down anyway
                 print(f"destroy_node failed: {exc!r}", file=sys.stderr)
-        rclpy.try_shutdown()
+        try:
+            rclpy.try_shutdown()
+        except RuntimeError:
+            pass  # "rcl_shutdown already called": the end we wanted, not a failure
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     return 0
 
 
@@ -92,11 +110,13 @@ def make_executor(context=None):
     return SingleThreadedExecutor(context=context)
 
 
-def spin_until_shutdown(executor, poll_s: float = 1.0) -> None:
-    """``executor.spin()`` as bounded waits: Jazzy's ``EventsExecutor.spin()`` busy-polls a core
-    (measured ~50 % CPU on an idle node), ``spin_once(timeout)`` sleeps until an event."""
+def spin_until_shutdown(executor, poll_s: float = 0.1, stop: threading.Event | None = None) -> None:
+    """``executor.spin()`` as bounded waits, until ``stop`` is set or the context shuts down:
+    Jazzy's ``EventsExecutor.spin()`` busy-polls a core (measured ~50 % CPU on an idle node),
+    ``spin_once(timeout)`` sleeps until an event (``poll_s`` bounds the reaction to ``stop``)."""
     context = getattr(executor, "context", None)
-    while rclpy.ok(context=context) if context is not None else rclpy.ok():
+    while (stop is None or not stop.is_set()) and (
+            rclpy.ok(context=context) if context is not None else rclpy.ok()):
         executor.spin_once(timeout_sec=poll_s)
 
 

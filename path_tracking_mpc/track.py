@@ -61,15 +61,26 @@ class Projection(NamedTuple):
 # --- clothoid tables ---------------------------------------------------------------------------
 
 
+#: a track file larger than this is refused before it is read (a 5 km clothoid table is ~10 kB,
+#: an x-y CSV at 0.1 m spacing ~2 MB)
+MAX_TRACK_FILE_BYTES = 64 * 1024 * 1024
+
+
 def _numeric_rows(path: Path, columns: tuple[str, ...], what: str) -> list[tuple[int, list[float]]]:
     """``(line number, values of columns)`` of every data row of a CSV file with a header naming
     ``columns`` (more columns allowed; blank and ``#`` lines skipped). Raises :class:`ConfigError`
     naming the file and line for a missing column, a wrong field count, a non-numeric or a
     non-finite value."""
     try:
+        size = path.stat().st_size
+        if size > MAX_TRACK_FILE_BYTES:
+            raise ConfigError(f"{path}: {size} bytes, more than the {MAX_TRACK_FILE_BYTES} "
+                              f"a {what} may have")
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"cannot read {what} {path}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from exc
     lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1)
              if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
@@ -142,6 +153,8 @@ def track_file_format(path: str | Path) -> str:
                     return "points" if all(c in cols for c in XY_COLUMNS) else "clothoid"
     except OSError as exc:
         raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from exc
     return "clothoid"
 
 
@@ -278,6 +291,45 @@ class Track:
 
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError("Track is immutable")
+
+    def consistency_error(self, position_tol: float = 1e-6, heading_tol: float = 1e-9) -> str | None:
+        """None when the samples describe one curve, else why not, naming the first bad sample:
+        the heading must be the integral of the (piecewise linear) curvature, and each sample
+        must lie where the previous one's clothoid piece ends (the same 5-point Gauss-Legendre
+        integration as :meth:`position`). Any track built from a table or a CSV passes by
+        construction; a received one (a /planning/track message) is checked, so samples that are
+        finite but inconsistent, e.g. one point moved 1e300 m away, never replace a good track."""
+        s, x, y, h, k, c = self._s, self._x, self._y, self._h, self._k, self._c
+        ds = np.diff(s)
+        dh = h[1:] - (h[:-1] + ds * (k[:-1] + c * ds))
+        tol_h = heading_tol + 1e-12 * np.abs(h[1:])
+        bad = np.flatnonzero(~(np.abs(dh) <= tol_h))
+        if bad.size:
+            i = int(bad[0]) + 1
+            return (f"track sample {i}: heading {float(h[i])!r} is not the integral of the curvature "
+                    f"({float(dh[i - 1]):+.3g} rad off)")
+        ex = np.zeros_like(ds)
+        ey = np.zeros_like(ds)
+        for m in np.unique(self._m).tolist():
+            sel = np.flatnonzero(self._m == m)
+            h0, k0, cc, step = h[sel], k[sel], c[sel], ds[sel] / m
+            sx = np.zeros(sel.size)
+            sy = np.zeros(sel.size)
+            for p in range(m):
+                for xi, w in _GL:
+                    t = step * (p + xi)
+                    psi = h0 + t * (k0 + cc * t)
+                    sx += w * np.cos(psi)
+                    sy += w * np.sin(psi)
+            ex[sel] = x[sel] + step * sx - x[sel + 1]
+            ey[sel] = y[sel] + step * sy - y[sel + 1]
+        tol_p = position_tol + 1e-12 * (np.abs(x[1:]) + np.abs(y[1:]))
+        bad = np.flatnonzero(~(np.hypot(ex, ey) <= tol_p))
+        if bad.size:
+            i = int(bad[0]) + 1
+            return (f"track sample {i}: position ({float(x[i])!r}, {float(y[i])!r}) is not where the "
+                    f"curve from sample {i - 1} ends ({float(np.hypot(ex[i - 1], ey[i - 1])):.3g} m off)")
+        return None
 
     # --- construction / transport ---------------------------------------------------------
 

@@ -35,8 +35,10 @@ After the end rule fires the node stops stepping and keeps spinning until it is 
 
 from __future__ import annotations
 
+import math
 import sys
 import time
+from dataclasses import replace
 
 from nav_msgs.msg import Odometry
 from rclpy.duration import Duration
@@ -84,6 +86,11 @@ class PlantNode(Node):
         self.resend_period = float(declare_local(self, "resend_period", 1.0,
                                                  "Republish measurement k after this wall time (s)",
                                                  0.01, 3600.0))
+        # fault injection (``ptmpc faults``): the measurement at this sim time goes out with a NaN
+        # speed, once (the car itself is untouched); negative: never
+        self.fault_nan_at = float(declare_local(self, "fault_nan_measurement_at", -1.0,
+                                                "Fault test: publish a NaN measurement at this sim time (s)",
+                                                -1.0, 1e6))
         try:
             self.scenario = Scenario.from_params(params)
             self.plant = make_plant_for(params)
@@ -107,6 +114,7 @@ class PlantNode(Node):
         self.watchdog_engagements = 0
         self._speed = 0.0                # m/s, of the last measurement
         self._last_pub = WallTimer()
+        self._fault_done = False
         self._reported_misses = 0
 
         qos, latched = iface.data_qos(), iface.latched_qos()
@@ -222,6 +230,11 @@ class PlantNode(Node):
 
     def _measure_and_publish(self) -> None:
         raw = self.plant.measure()
+        if 0.0 <= self.fault_nan_at <= raw.stamp_ns / 1e9 and self.steps and not self._fault_done:
+            self._fault_done = True
+            self.get_logger().warning(f"fault injection: the measurement at t={raw.stamp_ns / 1e9:.3f} s "
+                                      "goes out with a NaN speed")
+            raw = replace(raw, vx=float("nan"))
         msgs = self._encode_measurement.encode(raw)  # serialized clock, odometry, imu, steering
         self._last_msgs = msgs
         self._pending_stamp = raw.stamp_ns
@@ -233,7 +246,7 @@ class PlantNode(Node):
         m = as_transmitted(raw)  # what every subscriber rebuilds, as runner.py sees it
         proj, reason = self._monitor.check(m.stamp_ns, m.x, m.y)
         self._station = proj.s
-        self._speed = m.vx
+        self._speed = math.hypot(m.vx, m.vy)  # not just vx: a sliding car still moves
         if reason is not None:
             self._finish(reason, m.time, proj.s)
 

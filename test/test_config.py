@@ -77,3 +77,31 @@ def test_moved_parameters_named_or_migrated(tmp_path):
         load_params([f])
     q = load_params([f], migrate=True)
     assert q.vehicle.cg_height == p["vehicle.cg_height"] and q.vehicle.brake_front_share == 0.75
+
+
+def test_huge_or_binary_parameter_and_track_files_are_refused_before_parsing(tmp_path):
+    """Malformed or huge input gets a clear error naming the file (the loaders never try to
+    parse 100 MB, and binary bytes are not a UnicodeDecodeError traceback)."""
+    import pytest
+
+    from path_tracking_mpc import config, track
+    from path_tracking_mpc.config import ConfigError, load_params
+
+    big = tmp_path / "big.yaml"
+    with open(big, "wb") as f:
+        f.truncate(config.MAX_PARAM_FILE_BYTES + 1)
+    with pytest.raises(ConfigError, match="big.yaml.*bytes, more than"):
+        load_params([big])
+    binary = tmp_path / "bin.yaml"
+    binary.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ConfigError, match="bin.yaml: not a text file"):
+        load_params([binary])
+    huge_track = tmp_path / "huge.csv"
+    with open(huge_track, "wb") as f:
+        f.truncate(track.MAX_TRACK_FILE_BYTES + 1)
+    with pytest.raises(ConfigError, match="huge.csv.*bytes, more than"):
+        track.load_track_file(huge_track)
+    bin_track = tmp_path / "bin.csv"
+    bin_track.write_bytes(b"start_s_m\xff\xfe")
+    with pytest.raises(ConfigError, match="bin.csv: not a text file"):
+        track.load_track_file(bin_track)

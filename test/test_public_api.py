@@ -1,5 +1,6 @@
 """The README's API snippet drives a plant of one's own; the core never imports rclpy."""
 
+import math
 import subprocess
 import sys
 
@@ -118,5 +119,19 @@ def test_safe_command_after_consecutive_qp_failures(params, monkeypatch):
         laws.append(cmd.law)
         assert not cmd.solution.solved and cmd.solution.status.startswith("fallback")
     assert laws == ["mpc"] * (n - 1) + ["safe_stop"] * 2
-    assert cmd.steering_angle == 0.012 and cmd.acceleration == -params.mpc.safe_stop_deceleration
+    # braking, steered by the kinematic law (no QP): on this straight, heading 0, e = 0.3 m at
+    # 5 m/s: delta = atan(L 0) - 0 - atan(k 0.3 / (5 + 1))
+    k = params.mpc.low_speed_lateral_gain
+    assert cmd.steering_angle == pytest.approx(-math.atan(k * 0.3 / 6.0), abs=1e-12)
+    assert cmd.acceleration == -params.mpc.safe_stop_deceleration
     assert ctrl.safe_stops == 2 and ctrl.mpc.fallbacks == n + 1
+    assert ctrl.safe_stop_latched
+    # latched down to a standstill: below the low-speed threshold it still brakes (the low-speed
+    # law would drive off again), until a QP solves again
+    slow = Measurement(stamp_ns=(n + 2) * 20_000_000, x=11.0, y=0.3, yaw=0.0, vx=0.5, vy=0.0, yaw_rate=0.0,
+                       ax=0.0, ay=0.0, steering_angle=0.0)
+    assert ctrl.step(slow).law == "safe_stop"
+    monkeypatch.setattr(solver, "solve", real)
+    again = ctrl.step(Measurement(stamp_ns=(n + 3) * 20_000_000, x=11.01, y=0.3, yaw=0.0, vx=0.5, vy=0.0,
+                                  yaw_rate=0.0, ax=0.0, ay=0.0, steering_angle=0.0))
+    assert again.law == "low_speed" and not ctrl.safe_stop_latched

@@ -34,9 +34,10 @@ stamp on; every other parameter is read-only.
 
 Each new stamp is answered once (the MPC warm start and the PID integrate exactly once per
 stamp); a repeated stamp republishes the cached command; older stamps are ignored. If several
-stamps are waiting (real-time mode, a slow solve), only the newest is answered. A non-finite
-measurement is logged (throttled), flagged ERROR on /diagnostics and answered with the safe
-command (steering held at the last commanded angle, braking at ``mpc.safe_stop_deceleration``), so
+stamps are waiting (real-time mode, a slow solve), only the newest is answered (in ``switched``
+mode the newest whose condition has come: a slow link delays conditions by several periods). A
+non-finite measurement is logged (throttled), flagged ERROR on /diagnostics and answered with the
+safe command (steering held at the last commanded angle, braking at ``mpc.safe_stop_deceleration``), so
 a lockstep loop never stalls on it; the controller's own state is not touched.
 """
 
@@ -71,6 +72,10 @@ class MpcControllerNode(Node):
         self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
                                                  "Matched readers needed before answering", 0, 1000))
         self.tuning = LiveTuning(self, self.params, NODE_TUNABLE[NODE_NAME])
+        # fault injection (``ptmpc faults``): every QP from this sim time on fails; negative: never
+        self.fault_qp_fail_from = float(declare_local(self, "fault_qp_fail_from", -1.0,
+                                                      "Fault test: fail every QP from this sim time (s)",
+                                                      -1.0, 1e6))
         self.controller = None
         self.track = None
         self.profile = None
@@ -92,6 +97,7 @@ class MpcControllerNode(Node):
         self._encode_path = PathEncoder(self.mpc_params.prediction_horizon, iface.MAP_FRAME)
         self.last_steering = 0.0   # rad, the last commanded angle (held by the safe command)
         self.safe_answers = 0      # measurements answered with the safe command
+        self._qp_fault_on = False
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
@@ -119,6 +125,7 @@ class MpcControllerNode(Node):
                   "live tuning changes": self.tuning.changes}
         if self.controller is not None:
             values["qp fallbacks"] = self.controller.mpc.fallbacks
+            values["safe stops (QP)"] = self.controller.safe_stops
             values["qp status counts"] = dict(sorted(self.controller.mpc.status_counts.items()))
         if times:
             values["solve time mean ms (last second)"] = f"{sum(times) / len(times):.3f}"
@@ -156,6 +163,7 @@ class MpcControllerNode(Node):
         self.tuning.take()
         self.params = self.tuning.params
         self.controller = PathTrackingController.from_params(self.params, self.track, self.profile)
+        self._qp_fault_on = False
         self._process()
 
     # --- measurements ----------------------------------------------------------------------------
@@ -214,6 +222,8 @@ class MpcControllerNode(Node):
             self._log_future(m)
         elif verdict == LockstepGate.NEW:
             self.pending[m.stamp_ns] = m
+            while len(self.pending) > 1000:  # no condition comes (a dead classifier): bounded
+                del self.pending[next(iter(self.pending))]
             if self.controller is not None and self.mode == "switched" and m.stamp_ns not in self.conditions:
                 # the condition-free part of the step, while the classifier works on the same
                 # measurement (the step reuses it: same floats, less time on the loop's path)
@@ -226,14 +236,20 @@ class MpcControllerNode(Node):
     def _process(self) -> None:
         if not self.pending or self.controller is None or not self.outputs.ready():
             return
-        stamp = max(self.pending)
         cond = None
         if self.mode == "switched":
-            cond = self.conditions.get(stamp)
-            if cond is None:
+            # the newest measurement whose condition is here: when conditions lag more than a
+            # period behind (a slow link), waiting for the newest one's would starve the loop
+            ready = [s for s in self.pending if s in self.conditions]
+            if not ready:
                 return
+            stamp = max(ready)
+            cond = self.conditions[stamp]
+        else:
+            stamp = max(self.pending)
         m = self.pending[stamp]
-        self.pending.clear()
+        for s in [s for s in self.pending if s <= stamp]:
+            del self.pending[s]   # older ones are skipped; newer ones wait for their conditions
         for s in [s for s in self.conditions if s <= stamp]:
             del self.conditions[s]
         tuned = self.tuning.take()
@@ -241,6 +257,10 @@ class MpcControllerNode(Node):
             self.params = tuned
             self.controller.retune(tuned)
             self.get_logger().info(f"live tuning applied from t={m.time:.3f} s")
+        if 0.0 <= self.fault_qp_fail_from <= m.time and not self._qp_fault_on:
+            self._qp_fault_on = True
+            self.controller.mpc.fail_every_qp()
+            self.get_logger().warning(f"fault injection: every QP fails from t={m.time:.3f} s on")
         try:
             cmd = self.controller.step(m, cond)
         except ValueError as exc:

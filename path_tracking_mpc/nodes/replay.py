@@ -137,8 +137,14 @@ def replay(
             if not loop or (max_loops is not None and passes >= max_loops):
                 break
     finally:
+        from rclpy.duration import Duration
+
         for pub in publishers.values():
             try:
+                # the last messages reach every reader before the writer goes (a reliable writer
+                # that is destroyed first takes its unacknowledged samples with it: seen as the
+                # bag's last 4 conditions missing from a replay into a classifier)
+                pub.wait_for_all_acked(Duration(seconds=2.0))
                 node.destroy_publisher(pub)
             except Exception:  # noqa: BLE001, S110 - context may already be shut down
                 pass
