@@ -340,6 +340,14 @@ class PlantNode(Node):
         self._step(*self._latest_cmd)
 
 
+    def destroy_node(self):
+        # the run's own count, for whoever reads the log after a crash elsewhere (``ptmpc faults``
+        # counts a killed recorder's lost open chunk with it)
+        self.get_logger().info(f"stopped: {self.steps} steps, {self.published} measurement "
+                               f"publications, last stamp t={(self._pending_stamp or 0) / 1e9:.3f} s")
+        return super().destroy_node()
+
+
 def main(args=None) -> int:
     return spin(PlantNode, NODE_NAME, args)
 
