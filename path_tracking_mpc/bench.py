@@ -292,6 +292,15 @@ def format_bench(b: dict) -> str:
     return "\n".join(lines)
 
 
+def host_steal_ms() -> float | None:
+    """Steal time of all CPUs so far (ms, /proc/stat), None where the kernel does not say."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return float(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressive") -> dict:
     """The DDS stack: one aggressive switched lap in lockstep and one in real time, through
     ``ptmpc launch``; figures from their run.json and metrics.json."""
@@ -308,9 +317,14 @@ def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressi
             import shutil
 
             shutil.rmtree(d)
+        steal0 = host_steal_ms()
         r = launch(LaunchOptions(scenario=scenario, controller="switched", realtime=realtime, out=d,
                                  progress=False))
         runs[name] = r
+        if realtime and steal0 is not None:
+            # CPU time the hypervisor gave to other guests while the lap ran: a deadline missed
+            # then may be the machine's, not the stack's
+            out["realtime_host_steal_ms"] = host_steal_ms() - steal0
     lock, rt = runs["lockstep"].run, runs["realtime"].run
     out["fullstack_lap_rtf"] = (lock["sim_time_s"] / lock["run_wall_time_s"]
                                 if lock.get("run_wall_time_s") else None)
@@ -335,6 +349,7 @@ def format_stack(b: dict) -> str:
             ("realtime_deadline_misses", _fmt(b["realtime_deadline_misses"])),
             ("realtime_max_latency_ms", _fmt(b["realtime_max_latency_ms"])),
             ("realtime_dropped", _fmt(b["realtime_dropped"])),
+            ("realtime_host_steal_ms", _fmt(b.get("realtime_host_steal_ms"))),
             ("realtime_metrics_rel_diff", _fmt(b["realtime_metrics_rel_diff"])),
             ("lockstep_max_latency_ms", _fmt(b["lockstep_max_latency_ms"]))]
     tg = check_targets(b)

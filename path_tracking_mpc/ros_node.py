@@ -85,6 +85,16 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
     return 0
 
 
+def freeze_heap() -> None:
+    """Collect once, then move every live object into the collector's permanent generation.
+    A node calls it when it has built its working state (the controller from its track and
+    profile): the 1 Hz full collection then scans only what came after. Measured: that
+    collection took 5.5 ms in a controller holding the aggressive lap's track, longer than the
+    ~4 ms a real-time command takes, every second; after this, 0.004 ms."""
+    gc.collect()
+    gc.freeze()
+
+
 #: seconds from the shutdown request to a forced exit with tracebacks (launcher grace: 10 s)
 SHUTDOWN_TIMEOUT = 6.0
 

@@ -36,7 +36,7 @@ from ..classifier import ConditionClassifier
 from ..ros_cdr import RowEncoder
 from ..ros_diagnostics import NodeDiagnostics
 from ..ros_lockstep import LockstepGate, MatchedReaders, subscribe_measurements
-from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
+from ..ros_node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
 from ..ros_params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "condition_classifier"
@@ -92,6 +92,7 @@ class ConditionClassifierNode(Node):
         self.tuning.take()
         self.cparams = self.tuning.params.classifier
         self.classifier = ConditionClassifier(self.cparams, self.ts, track)
+        freeze_heap()  # the working state out of the 1 Hz collection's way
         self.get_logger().info(f"track received: {track}")
         self._process()
 

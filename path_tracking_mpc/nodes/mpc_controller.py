@@ -56,7 +56,7 @@ from ..controller import PathTrackingController
 from ..ros_cdr import PathEncoder, RowEncoder
 from ..ros_diagnostics import NodeDiagnostics
 from ..ros_lockstep import LockstepGate, MatchedReaders, subscribe_measurements
-from ..ros_node import parse_or_log, same_arrays, spin, steady_clock
+from ..ros_node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
 from ..ros_params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "mpc_controller"
@@ -164,6 +164,7 @@ class MpcControllerNode(Node):
         self.params = self.tuning.params
         self.controller = PathTrackingController.from_params(self.params, self.track, self.profile)
         self._qp_fault_on = False
+        freeze_heap()  # the working state out of the 1 Hz collection's way
         self._process()
 
     # --- measurements ----------------------------------------------------------------------------
