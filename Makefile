@@ -16,7 +16,7 @@ $(STAMP): setup.py setup.cfg package.xml requirements-ros.txt requirements-dev.t
 	@touch $(STAMP)
 
 demo: venv
-	$(VENV)/bin/ptmpc demo
+	$(VENV)/bin/ptmpc demo $(DEMO_ARGS)   # e.g. make demo DEMO_ARGS=--baselines
 
 test: venv
 	$(PY) -m pytest -q test

@@ -50,6 +50,19 @@
       # ~22 m/s no deceleration within the tires' grip stops the car inside 3 s.
       max_consecutive_fallbacks: 5
       safe_stop_deceleration: 8.4    # m/s^2
+      # Baselines, not in the paper (mpc.mode kapania | pure_pursuit | stanley; baselines.py):
+      # the same speed loop, no QP. Gains from their sources, not tuned for this car:
+      # Kapania & Gerdes (2015), VSD 53(12), on an Audi TTS: k_p 0.053 rad/m, x_la 14.2 m.
+      kapania_gain: 0.053            # rad/m
+      kapania_lookahead: 14.2        # m
+      # Pure pursuit (Coulter 1992) with the speed-scaled lookahead of Snider (2009,
+      # CMU-RI-TR-09-08): Ld = k Ux, at least Ld_min. Snider tunes k per vehicle; 1 s and 5 m are
+      # our choice, not tuned on the laps.
+      pure_pursuit_lookahead_time: 1.0   # s
+      pure_pursuit_min_lookahead: 5.0    # m
+      # Stanley, Hoffmann et al. (2007), ACC: k = 2.5 1/s; the softening k_soft 1 m/s is ours.
+      stanley_gain: 2.5              # 1/s
+      stanley_softening: 1.0         # m/s
       # QP backend (path_tracking_mpc/qp_solvers.py). daqp = dense dual active set, the exact
       # optimum of the 19-variable QP in ~0.04 ms (`ptmpc bench`); osqp = ADMM, the design card's
       # solver (~0.5 ms, ~130 iterations). Both stop at an iteration bound, never on wall time.

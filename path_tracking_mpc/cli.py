@@ -53,7 +53,7 @@ def cmd_experiment(args) -> int:
     overrides = _file_overrides(args)
     overrides.update(experiments.track_overrides(args.track, tuple(args.window) if args.window else None))
     out = Path(args.out)
-    n = {"fig4": 4, "table3": 8, "y3": 23}[args.name]
+    n = {"fig4": 4, "table3": 14 if getattr(args, "baselines", False) else 8, "y3": 23}[args.name]
     bar = _progress_bar(n, f"{args.name}")
 
     def progress(r):
@@ -72,7 +72,8 @@ def cmd_experiment(args) -> int:
             ok = all(r["completed"] for rows in metrics.values() for modes in rows.values()
                      for r in modes.values())
         else:
-            metrics = experiments.run_table3(out, args.plant, overrides, args.workers, progress)
+            metrics = experiments.run_table3(out, args.plant, overrides, args.workers, progress,
+                                             baselines=getattr(args, "baselines", False))
             table = experiments.format_table3(metrics) + "\n" + experiments.format_classifier_summary(metrics)
             ok = all(m["completed"] for sc in metrics.values() for m in sc.values())
     finally:
@@ -99,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
     ex.add_argument("--plant", choices=["bicycle", "double_track"])
     ex.add_argument("--workers", type=int, default=2)
+    ex.add_argument("--baselines", action="store_true",
+                    help="table3: also the baseline steering laws kapania, pure_pursuit, stanley")
     ex.add_argument("--params", nargs="+", metavar="FILE",
                     help="ROS parameter files applied over the shipped ones (e.g. another car)")
     ex.set_defaults(func=cmd_experiment)
@@ -107,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--out", default=None, help="default runs/<timestamp>")
     demo.add_argument("--workers", type=int, default=2, help="runs at a time")
     demo.add_argument("--in-process", action="store_true", help="the in-process experiment instead")
+    demo.add_argument("--baselines", action="store_true",
+                      help="also the baseline steering laws kapania, pure_pursuit, stanley (14 runs)")
     demo.set_defaults(func=cmd_demo)
 
     la = sub.add_parser("launch", help="one scenario on the ROS 2 stack (one process per node), scored "
@@ -171,11 +176,13 @@ def cmd_demo(args) -> int:
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
     if args.in_process:
         ns = argparse.Namespace(name="table3", out=str(out), track=None, window=None, plant=None,
-                                workers=args.workers)
+                                workers=args.workers, baselines=args.baselines)
         return cmd_experiment(ns)
+    from .baselines import BASELINES
+    from .controller import MODES
     from .demo import run_demo
 
-    return run_demo(out, parallel=args.workers)
+    return run_demo(out, parallel=args.workers, modes=MODES + (BASELINES if args.baselines else ()))
 
 
 def cmd_faults(args) -> int:

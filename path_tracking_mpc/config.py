@@ -448,7 +448,9 @@ class PlantParams(_Section):
 class MpcParams(_Section):
     PREFIX = "mpc"
 
-    mode: str = param('Tracking error', choices=('original', 'beta', 'beta_ss', 'switched'))
+    mode: str = param('Tracking error of the MPC, or a baseline steering law',
+                      choices=('original', 'beta', 'beta_ss', 'switched',
+                               'kapania', 'pure_pursuit', 'stanley'))
     sample_time: float = param('Ts (s), (31)', 0.001, 1.0)
     control_horizon: int = param('Nc, (31)', 1, 200)
     prediction_horizon: int = param('Np, (31)', 1, 500)
@@ -473,6 +475,12 @@ class MpcParams(_Section):
     low_speed_lateral_gain: float = param('k of the low-speed law atan(k e / (v + 1)) (1/s)', 0.0, 100.0)
     max_consecutive_fallbacks: int = param('Unsolved QPs in a row before the safe command', 1, 10**6)
     safe_stop_deceleration: float = param('Braking of the safe command (m/s^2)', 0.1, 20.0)
+    kapania_gain: float = param('Baseline kapania: k_p (rad/m)', 0.0, 10.0)
+    kapania_lookahead: float = param('Baseline kapania: x_la (m)', 0.0, 100.0)
+    pure_pursuit_lookahead_time: float = param('Baseline pure_pursuit: Ld = k Ux, k (s)', 0.0, 10.0)
+    pure_pursuit_min_lookahead: float = param('Baseline pure_pursuit: smallest Ld (m)', 0.1, 200.0)
+    stanley_gain: float = param('Baseline stanley: k (1/s)', 0.0, 100.0)
+    stanley_softening: float = param('Baseline stanley: k_soft (m/s)', 0.0, 100.0)
     qp_solver: str = param('QP backend (see qp_solvers.QP_SOLVERS)', choices=('daqp', 'osqp'))
     daqp_max_iter: int = param('DAQP iter_limit (active-set changes)', 1, 10**6)
     daqp_primal_tol: float = param('DAQP primal_tol', 1e-15, 1.0)

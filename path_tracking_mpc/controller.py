@@ -16,6 +16,7 @@ import numpy as np
 
 from .classifier import Condition, ConditionClassifier
 from .config import ClassifierParams, MpcParams, SpeedControllerParams, VehicleParams, as_params
+from .baselines import BASELINES, kapania_steering, pure_pursuit_steering, stanley_steering
 from .drive_limits import DriveLimits
 from .measurement import Measurement
 from .track import FrenetTracker
@@ -23,6 +24,8 @@ from .mpc import MpcSolution, PathTrackingMPC
 from .speed_controller import SpeedController
 
 MODES = ("original", "beta", "beta_ss", "switched")
+#: every value of ``mpc.mode``: the paper's four MPCs and the baselines (:mod:`.baselines`)
+CONTROLLERS = MODES + BASELINES
 LOW_SPEED = "low_speed"  # status and law of the steps the low-speed law answers
 
 
@@ -48,8 +51,8 @@ def tracking_error_for(mode: str, condition: Condition | None) -> str:
         if condition is None:
             raise ValueError("switched mode needs the classifier's condition")
         return "beta_ss" if condition.transient else "beta"
-    if mode not in MODES:
-        raise ValueError(f"unknown controller mode {mode!r}; expected one of {MODES}")
+    if mode not in CONTROLLERS:
+        raise ValueError(f"unknown controller mode {mode!r}; expected one of {CONTROLLERS}")
     return mode
 
 
@@ -61,8 +64,8 @@ class PathTrackingController:
                  classifier_params: ClassifierParams | None = None, drive_limits: DriveLimits | None = None):
         # the mode has one way in: mpc.mode of the parameters
         self.mode = mpc_params.mode
-        if self.mode not in MODES:
-            raise ValueError(f"unknown controller mode {self.mode!r}; expected one of {MODES}")
+        if self.mode not in CONTROLLERS:
+            raise ValueError(f"unknown controller mode {self.mode!r}; expected one of {CONTROLLERS}")
         self.vehicle = vehicle
         self.params = mpc_params
         self.track = track
@@ -79,6 +82,7 @@ class PathTrackingController:
                                if classifier_params is not None else None)
         self._horizon_steps = np.arange(mpc_params.prediction_horizon + 1) * mpc_params.sample_time
         self._frenet = FrenetTracker(track)
+        self._frenet_front = FrenetTracker(track)  # stanley: the front axle's foot point
         self._frame_cache = None  # (measurement, projection and previews) of _frame
         self.consecutive_fallbacks = 0  # unsolved QPs in a row
         self.safe_stops = 0             # safe commands sent after max_consecutive_fallbacks
@@ -110,6 +114,7 @@ class PathTrackingController:
         self.mpc.reset()
         self.speed.reset()
         self._frenet.reset()
+        self._frenet_front.reset()
         self.consecutive_fallbacks = 0
         self.safe_stop_latched = False
         if self.own_classifier is not None:
@@ -126,6 +131,8 @@ class PathTrackingController:
         tracking_error = tracking_error_for(self.mode, condition)
         proj, dpsi, ux, stations, kappa, v_ref, a_ref = self._frame(m)
         alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
+        if self.mode in BASELINES:
+            return self._baseline(m, proj, dpsi, ux, float(kappa[0]), v_ref, a_ref)
         low_speed = m.vx < self.params.low_speed_threshold
         if low_speed and not self.safe_stop_latched:
             return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
@@ -181,6 +188,27 @@ class PathTrackingController:
         out = (proj, dpsi, ux, stations, kappa, v_ref, a_ref)
         self._frame_cache = (m, out)
         return out
+
+    def _baseline(self, m: Measurement, proj, dpsi: float, ux: float, kappa: float, v_ref: float,
+                  a_ref: float) -> ControlCommand:
+        """A baseline steering law (:mod:`.baselines`) and the same speed loop; no QP."""
+        v, p = self.vehicle, self.params
+        if self.mode == "kapania":
+            delta = kapania_steering(v, p, ux, kappa, proj.lateral_error, dpsi)
+        elif self.mode == "pure_pursuit":
+            delta = pure_pursuit_steering(v, p, m, self.track, proj.s)
+        else:
+            delta = stanley_steering(v, p, m, self._frenet_front)
+        npred = p.prediction_horizon
+        x0 = np.array([m.sideslip if m.vx > 0.1 else 0.0, m.yaw_rate, dpsi, proj.lateral_error])
+        sol = MpcSolution(front_force=0.0, steering_angle=delta, tracking_error=self.mode, status=self.mode,
+                          solved=True, solve_time=0.0, iterations=0,
+                          predicted_states=np.tile(x0, (npred + 1, 1)), predicted_forces=np.zeros(npred),
+                          slack=np.zeros(4))
+        self.mpc.status_counts[self.mode] = self.mpc.status_counts.get(self.mode, 0) + 1
+        accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
+        return ControlCommand(m.stamp_ns, delta, accel, 0.0, self.mode, proj.s, proj.lateral_error, dpsi,
+                              v_ref, float("nan"), sol, law=self.mode)
 
     def _kinematic_steering(self, m: Measurement, lateral_error: float, dpsi: float, kappa: float) -> float:
         """delta = atan(L kappa) - dpsi - atan(k e / (v + 1 m/s)): path curvature feedforward,

@@ -18,6 +18,7 @@ import numpy as np
 
 from . import plots
 from .config import ClassifierParams, load_scenario_params
+from .baselines import BASELINES
 from .controller import MODES
 from .metrics import RunTrace
 
@@ -116,27 +117,30 @@ def run_fig4(out: Path, plant: str | None = None, overrides: Mapping | None = No
 
 
 def run_table3(out: Path, plant: str | None = None, overrides: Mapping | None = None, workers: int = 2,
-               progress=None) -> dict:
+               progress=None, baselines: bool = False) -> dict:
+    """Both laps with the paper's four controllers (and with ``baselines`` the three baseline
+    steering laws of :mod:`.baselines`, the same speed loop): metrics.json, table3.md, figures."""
     from .metrics import table3_metrics
     from .scenario import Scenario
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(sc, mode, dict(overrides or {}), plant) for sc in TABLE3_SCENARIOS for mode in MODES]
+    modes = MODES + (BASELINES if baselines else ())
+    jobs = [(sc, mode, dict(overrides or {}), plant) for sc in TABLE3_SCENARIOS for mode in modes]
     results = run_jobs(jobs, workers, progress)
     metrics: dict = {sc: {} for sc in TABLE3_SCENARIOS}
     by = {(r.scenario, r.mode): r for r in results}
     for sc in TABLE3_SCENARIOS:
         params = load_scenario_params(sc, overrides)
         scen = Scenario.from_params(params)
-        runs = {m: by[(sc, m)] for m in MODES}
-        for m in MODES:
+        runs = {m: by[(sc, m)] for m in modes}
+        for m in modes:
             metrics[sc][m] = table3_metrics(runs[m].trace, runs[m].qp_status_counts)
             metrics[sc][m]["solve_time_mean_ms"] = 1e3 * runs[m].solve_time_mean
             metrics[sc][m]["solve_time_max_ms"] = 1e3 * runs[m].solve_time_max
         metrics[sc]["switched"]["classifier"] = classifier_summary(runs["switched"].switched,
                                                                    ClassifierParams.from_params(params))
-        write_scenario_figures(out, sc, scen, {m: runs[m].trace for m in MODES}, runs["switched"].switched,
+        write_scenario_figures(out, sc, scen, {m: runs[m].trace for m in modes}, runs["switched"].switched,
                                ClassifierParams.from_params(params))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     (out / "table3.md").write_text(format_table3(metrics) + "\n" + format_classifier_summary(metrics))
@@ -262,15 +266,16 @@ def format_table3(metrics: Mapping) -> str:
     for sc in TABLE3_SCENARIOS:
         if sc not in metrics:
             continue
-        for m in MODES:
+        for m in MODES + BASELINES:
             if m not in metrics[sc]:
                 continue
             r = metrics[sc][m]
-            pm = PAPER_TABLE3[sc][m]
+            pm = PAPER_TABLE3[sc].get(m)  # None for a baseline: not in the paper
+            paper = " | ".join(f"{x:.2f}" for x in pm) if pm else "n/a | n/a | n/a"
             nan = float("nan")
             lines.append(f"| {sc} | {m} | {r['max_dev_m']:.3f} | {r['rms_dev_m']:.3f} | "
                          f"{r['std_yaw_rate_radps']:.3f} | {'yes' if r['completed'] else 'NO'} | "
-                         f"{pm[0]:.2f} | {pm[1]:.2f} | {pm[2]:.2f} | "
+                         f"{paper} | "
                          f"{r.get('max_speed_error_mps', nan):.3f} | "
                          f"{r.get('max_front_utilization', nan):.3f} / "
                          f"{r.get('max_rear_utilization', nan):.3f} |")

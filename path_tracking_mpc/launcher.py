@@ -696,10 +696,11 @@ def _missing_connections(node, expected: Mapping[str, list[str]]) -> list[str]:
 # --- CLI ---------------------------------------------------------------------------------------
 
 def add_arguments(p) -> None:
-    from .controller import MODES
+    from .controller import CONTROLLERS
 
     p.add_argument("--scenario", default="circle", help="circle | normal | aggressive (config/scenarios)")
-    p.add_argument("--controller", choices=list(MODES), help="mpc.mode (default: the params file's)")
+    p.add_argument("--controller", choices=list(CONTROLLERS),
+                   help="mpc.mode: an MPC or a baseline (default: the params file's)")
     p.add_argument("--plant", choices=["bicycle", "double_track"])
     p.add_argument("--track", help="clothoid table CSV (default: the scenario's)")
     p.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))

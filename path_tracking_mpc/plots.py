@@ -17,7 +17,8 @@ import numpy as np  # noqa: E402
 
 from .classifier import VARIABLES  # noqa: E402
 
-COLORS = {"original": "tab:gray", "beta": "tab:blue", "beta_ss": "tab:green", "switched": "tab:red"}
+COLORS = {"original": "tab:gray", "beta": "tab:blue", "beta_ss": "tab:green", "switched": "tab:red",
+          "kapania": "tab:purple", "pure_pursuit": "tab:orange", "stanley": "tab:brown"}
 LABELS = {"original": "original (y1)", "beta": "with beta (y2)", "beta_ss": "with beta_ss (y3)",
           "switched": "switched"}
 UNITS = ("rad/s^2", "m/s^3", "rad", "rad/s")
