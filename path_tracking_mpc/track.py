@@ -292,13 +292,16 @@ class Track:
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError("Track is immutable")
 
-    def consistency_error(self, position_tol: float = 1e-6, heading_tol: float = 1e-9) -> str | None:
+    def consistency_error(self, position_tol: float = 1e-2, heading_tol: float = 1e-3) -> str | None:
         """None when the samples describe one curve, else why not, naming the first bad sample:
         the heading must be the integral of the (piecewise linear) curvature, and each sample
         must lie where the previous one's clothoid piece ends (the same 5-point Gauss-Legendre
         integration as :meth:`position`). Any track built from a table or a CSV passes by
         construction; a received one (a /planning/track message) is checked, so samples that are
-        finite but inconsistent, e.g. one point moved 1e300 m away, never replace a good track."""
+        finite but inconsistent, e.g. one point moved 1e300 m away, never replace a good track.
+        The tolerances (per sample: 1 cm, 1 mrad) are loose on purpose: a track from an x-y CSV
+        (:meth:`from_points`) keeps the smoothing spline's own samples, which differ from the
+        clothoid pieces by up to 2.5e-5 rad at the spline's knots (measured on noisy lines)."""
         s, x, y, h, k, c = self._s, self._x, self._y, self._h, self._k, self._c
         ds = np.diff(s)
         dh = h[1:] - (h[:-1] + ds * (k[:-1] + c * ds))

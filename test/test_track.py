@@ -423,3 +423,32 @@ def test_a_curvature_the_car_cannot_turn_is_refused_at_load_time(tmp_path):
     with pytest.raises(ConfigError, match="wheelbase"):
         longer = params["vehicle.cg_to_rear_axle"] + 0.1 * params.vehicle.wheelbase
         Scenario.from_params(params.with_overrides({"vehicle.cg_to_rear_axle": longer}))
+
+
+def test_a_point_track_survives_the_planning_topic_and_junk_does_not(tmp_path):
+    """/planning/track refuses samples that are not one curve (Track.consistency_error), but a
+    track from a noisy x-y CSV (spline samples, not clothoid pieces) goes through unchanged."""
+    import numpy as np
+    import pytest
+
+    from path_tracking_mpc import ros_codecs as codecs
+    from path_tracking_mpc.track import Track
+
+    rng = np.random.default_rng(3)
+    s = np.arange(0.0, 1500.0, 0.1)
+    k = 0.02 * np.sin(s / 60.0) + 0.01 * np.sin(s / 17.0)
+    h = np.cumsum(k) * 0.1
+    x, y = np.cumsum(np.cos(h)) * 0.1, np.cumsum(np.sin(h)) * 0.1
+    idx = np.arange(0, len(s), 30)
+    f = tmp_path / "noisy.csv"
+    f.write_text("x_m,y_m\n" + "\n".join(f"{a},{b}" for a, b in
+                                         zip(x[idx] + rng.normal(0, 0.02, idx.size),
+                                             y[idx] + rng.normal(0, 0.02, idx.size))))
+    track = Track.from_file(f)
+    back = codecs.track_from_msg(codecs.track_to_msg(track))
+    assert all(np.array_equal(a, b) for a, b in zip(back.to_samples().values(), track.to_samples().values()))
+    d = track.to_samples()
+    d["y"] = d["y"].copy()
+    d["y"][200] += 0.5  # one point moved half a metre
+    with pytest.raises(ValueError, match="track sample 200: position"):
+        codecs.track_from_msg(codecs.track_to_msg(Track.from_samples(**d)))
