@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("name", choices=["fig4", "table3", "y3"],
                     help="fig4, table3, or y3 (every reading of beta_ss in (13), see the README)")
     ex.add_argument("--out", required=True)
-    ex.add_argument("--track", help="clothoid table CSV (default: the scenario's)")
+    ex.add_argument("--track", help="clothoid table, x-y CSV, GPX or KML (default: the scenario's)")
     ex.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
     ex.add_argument("--plant", choices=["bicycle", "double_track"])
     ex.add_argument("--workers", type=int, default=2)

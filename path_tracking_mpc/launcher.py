@@ -702,7 +702,7 @@ def add_arguments(p) -> None:
     p.add_argument("--controller", choices=list(CONTROLLERS),
                    help="mpc.mode: an MPC or a baseline (default: the params file's)")
     p.add_argument("--plant", choices=["bicycle", "double_track"])
-    p.add_argument("--track", help="clothoid table CSV (default: the scenario's)")
+    p.add_argument("--track", help="clothoid table, x-y CSV, GPX or KML (default: the scenario's)")
     p.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
     p.add_argument("--realtime", action="store_true", help="real-time plant instead of lockstep")
     p.add_argument("--out", required=True, help="run directory (params.yaml, logs/, bag/, metrics.json)")

@@ -143,8 +143,18 @@ MAX_POINT_TRACK_CURVATURE = 0.5
 MAX_POINT_TRACK_CURVATURE_RATE = 0.05
 
 
+#: file name suffixes of geographic centre lines (:func:`load_geo_points`)
+GEO_SUFFIXES = (".gpx", ".kml")
+#: WGS84 ellipsoid: semi-major axis (m) and flattening
+WGS84_A = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+
+
 def track_file_format(path: str | Path) -> str:
-    """``'points'`` for an x-y CSV (header with ``x_m,y_m``), else ``'clothoid'``."""
+    """``'geo'`` for a GPX or KML centre line (by suffix), ``'points'`` for an x-y CSV (header
+    with ``x_m,y_m``), else ``'clothoid'``."""
+    if Path(path).suffix.lower() in GEO_SUFFIXES:
+        return "geo"
     try:
         with open(path) as f:
             for ln in f:
@@ -159,12 +169,92 @@ def track_file_format(path: str | Path) -> str:
 
 
 def load_track_file(path: str | Path) -> None:
-    """Check a track file of either format (clothoid table or x-y points), naming the line of the
-    first problem (:class:`ConfigError`)."""
-    if track_file_format(path) == "points":
+    """Check a track file of any format (clothoid table, x-y points, GPX/KML), naming the line or
+    point of the first problem (:class:`ConfigError`)."""
+    fmt = track_file_format(path)
+    if fmt == "points":
         load_xy_points(path)
+    elif fmt == "geo":
+        load_geo_points(path)
     else:
         load_clothoid_table(path)
+
+
+def geodetic_to_enu(lat_deg, lon_deg, lat0_deg: float, lon0_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """East and north (m) of WGS84 points in the local tangent plane at (lat0, lon0), height 0:
+    geodetic -> ECEF -> ENU, exact (no flat-earth approximation; pyproj gives the same within
+    rounding). Heights are ignored: a road's centre line is drawn in the plane."""
+    e2 = WGS84_F * (2.0 - WGS84_F)
+
+    def ecef(lat, lon):
+        lat, lon = np.radians(lat), np.radians(lon)
+        n = WGS84_A / np.sqrt(1.0 - e2 * np.sin(lat) ** 2)
+        return n * np.cos(lat) * np.cos(lon), n * np.cos(lat) * np.sin(lon), n * (1.0 - e2) * np.sin(lat)
+
+    x, y, z = ecef(np.asarray(lat_deg, dtype=float), np.asarray(lon_deg, dtype=float))
+    x0, y0, z0 = ecef(np.array(lat0_deg, dtype=float), np.array(lon0_deg, dtype=float))
+    la, lo = math.radians(lat0_deg), math.radians(lon0_deg)
+    dx, dy, dz = x - x0, y - y0, z - z0
+    east = -math.sin(lo) * dx + math.cos(lo) * dy
+    north = -math.sin(la) * math.cos(lo) * dx - math.sin(la) * math.sin(lo) * dy + math.cos(la) * dz
+    return east, north
+
+
+def load_geo_points(path: str | Path) -> np.ndarray:
+    """A GPX (``trkpt`` or ``rtept`` lat/lon) or KML (``LineString`` ``coordinates`` lon,lat[,alt])
+    centre line as ``(n, 2)`` local east/north metres about its first point
+    (:func:`geodetic_to_enu`). Consecutive repeats (< 1 mm apart, common in GPS logs) are
+    dropped. Raises :class:`ConfigError` naming the point for a missing, non-numeric or
+    out-of-range coordinate, and for fewer than 4 points."""
+    import xml.etree.ElementTree as ET
+
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_TRACK_FILE_BYTES:
+            raise ConfigError(f"{path}: {size} bytes, more than the {MAX_TRACK_FILE_BYTES} "
+                              "a track file may have")
+        root = ET.parse(path).getroot()
+    except OSError as exc:
+        raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
+    except ET.ParseError as exc:
+        raise ConfigError(f"{path}: not valid XML ({exc})") from exc
+
+    def local(tag: str) -> str:
+        return tag.rsplit("}", 1)[-1]
+
+    raw: list[tuple[str, str]] = []  # (lat, lon) text
+    if path.suffix.lower() == ".gpx":
+        pts = [e for e in root.iter() if local(e.tag) == "trkpt"] or \
+              [e for e in root.iter() if local(e.tag) == "rtept"]
+        raw = [(e.get("lat", ""), e.get("lon", "")) for e in pts]
+    else:
+        lines = [e for e in root.iter() if local(e.tag) == "LineString"]
+        if lines:
+            coords = next((c for c in lines[0].iter() if local(c.tag) == "coordinates"), None)
+            for item in (coords.text or "").split() if coords is not None else []:
+                parts = item.split(",")
+                raw.append((parts[1] if len(parts) > 1 else "", parts[0]))
+    lat, lon = [], []
+    for i, (a, b) in enumerate(raw, start=1):
+        try:
+            la, lo = float(a), float(b)
+        except ValueError:
+            raise ConfigError(f"{path}: point {i}: lat/lon {a!r}, {b!r} are not numbers") from None
+        if not (math.isfinite(la) and math.isfinite(lo) and -90.0 <= la <= 90.0 and -180.0 <= lo <= 180.0):
+            raise ConfigError(f"{path}: point {i}: lat/lon ({la}, {lo}) out of range")
+        lat.append(la)
+        lon.append(lo)
+    if len(lat) < 4:
+        raise ConfigError(f"{path}: a {path.suffix[1:].upper()} centre line needs at least 4 points "
+                          f"(trkpt/rtept or a LineString), got {len(lat)}")
+    east, north = geodetic_to_enu(lat, lon, lat[0], lon[0])
+    pts = np.column_stack([east, north])
+    keep = np.concatenate(([True], np.hypot(*np.diff(pts, axis=0).T) >= 1e-3))
+    pts = pts[keep]
+    if len(pts) < 4:
+        raise ConfigError(f"{path}: fewer than 4 distinct points")
+    return pts
 
 
 def load_xy_points(path: str | Path) -> np.ndarray:
@@ -393,7 +483,8 @@ class Track:
     @classmethod
     def from_points(cls, path: str | Path, window: tuple[float, float] = (0.0, -1.0),
                     sample_spacing: float = 0.5, smoothing: float = 0.05) -> Track:
-        """An x-y centre line (:func:`load_xy_points`) as a track: a cubic smoothing spline
+        """An x-y centre line (:func:`load_xy_points`, or a GPX/KML one, :func:`load_geo_points`)
+        as a track: a cubic smoothing spline
         through the points (``smoothing`` = the points' RMS noise in m; 0 interpolates), resampled
         every ``sample_spacing`` m of arc length, with heading and curvature from the spline's
         derivatives. Refused, naming the nearest input point, where the curvature exceeds
@@ -402,7 +493,7 @@ class Track:
         cuts (s0, s1) of the path's own arc length (s1 < 0: its end)."""
         from scipy.interpolate import splev, splprep
 
-        pts = load_xy_points(path)
+        pts = load_geo_points(path) if track_file_format(path) == "geo" else load_xy_points(path)
         if not (sample_spacing > 0.0 and math.isfinite(sample_spacing)):
             raise ConfigError(f"{path}: sample_spacing must be positive, got {sample_spacing!r}")
         chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
@@ -448,8 +539,9 @@ class Track:
     @classmethod
     def from_file(cls, path: str | Path, window: tuple[float, float] = (0.0, -1.0),
                   sample_spacing: float = 0.5, smoothing: float = 0.05) -> Track:
-        """A clothoid table or an x-y point CSV, by its header (:func:`track_file_format`)."""
-        if track_file_format(path) == "points":
+        """A clothoid table, an x-y point CSV (by its header) or a GPX/KML centre line (by its
+        suffix; :func:`track_file_format`); points go through :meth:`from_points`."""
+        if track_file_format(path) in ("points", "geo"):
             return cls.from_points(path, window, sample_spacing, smoothing)
         return cls.from_clothoid_table(path, window=window, sample_spacing=sample_spacing)
 
