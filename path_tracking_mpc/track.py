@@ -491,9 +491,24 @@ class Track:
         :data:`MAX_POINT_TRACK_CURVATURE` or changes faster than
         :data:`MAX_POINT_TRACK_CURVATURE_RATE` (a curvature the MPC cannot follow). ``window``
         cuts (s0, s1) of the path's own arc length (s1 < 0: its end)."""
+        pts = load_geo_points(path) if track_file_format(path) == "geo" else load_xy_points(path)
+        return cls.from_point_array(pts, str(path), window, sample_spacing, smoothing)
+
+    @classmethod
+    def from_point_array(cls, pts: np.ndarray, source: str, window: tuple[float, float] = (0.0, -1.0),
+                         sample_spacing: float = 0.5, smoothing: float = 0.05) -> Track:
+        """:meth:`from_points` of ``(n, 2)`` points already read (``source`` names them in errors:
+        a file, or a nav_msgs/Path message relayed at run time)."""
         from scipy.interpolate import splev, splprep
 
-        pts = load_geo_points(path) if track_file_format(path) == "geo" else load_xy_points(path)
+        path = source
+        pts = np.asarray(pts, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 4 or not np.all(np.isfinite(pts)):
+            raise ConfigError(f"{source}: a point track needs at least 4 finite (x, y) points")
+        steps = np.hypot(*np.diff(pts, axis=0).T)
+        if np.any(steps < 1e-6):
+            i = int(np.argmax(steps < 1e-6)) + 1
+            raise ConfigError(f"{source}: point {i + 1} repeats the previous one")
         if not (sample_spacing > 0.0 and math.isfinite(sample_spacing)):
             raise ConfigError(f"{path}: sample_spacing must be positive, got {sample_spacing!r}")
         chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))

@@ -179,6 +179,57 @@ def publish_planning(h: Harness, scenario, profile: bool = True):
 
 # --- (1) nodes driven by a test node ---------------------------------------------------------------
 
+def test_path_publisher_relays_a_path_received_at_run_time(ros):
+    """input_topic: a nav_msgs/Path from another planner replaces the latched profile and track
+    (built like an x-y CSV); a bad one is refused with the reason and the last good one stays."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+    from std_msgs.msg import Float64MultiArray
+
+    from path_tracking_mpc.config import default_param_files
+    from path_tracking_mpc.track import Track
+
+    tracks = ros.collect(Float64MultiArray, ros_io.TOPIC_TRACK, ros_io.latched_qos())
+    profiles = ros.collect(Float64MultiArray, ros_io.TOPIC_SPEED_PROFILE, ros_io.latched_qos())
+    health = ros.collect(DiagnosticArray, ros_io.TOPIC_DIAGNOSTICS)
+    pub = ros.node.create_publisher(PathMsg, "/planner/path", ros_io.data_qos())
+    ros.start("path_publisher", default_param_files("circle"), "input_topic:=/planner/path")
+    assert ros.spin_until(lambda: tracks and profiles and pub.get_subscription_count() > 0,
+                          proc="path_publisher")
+    t = np.linspace(0.0, 1.5, 60)
+    xs, ys = 100.0 * np.sin(t), 100.0 * (1.0 - np.cos(t))
+
+    def path(points, frame="map"):
+        msg = PathMsg()
+        msg.header.frame_id = frame
+        for x, y in points:
+            ps = PoseStamped()
+            ps.pose.position.x, ps.pose.position.y = float(x), float(y)
+            msg.poses.append(ps)
+        return msg
+
+    pub.publish(path(zip(xs, ys)))
+    assert ros.spin_until(lambda: len(tracks) >= 2 and len(profiles) >= 2, proc="path_publisher")
+    track = ros_io.track_from_msg(tracks[-1])
+    ref = Track.from_point_array(np.column_stack([xs, ys]), "ref")
+    assert track.length == pytest.approx(ref.length, abs=1e-9)
+    assert track.length == pytest.approx(150.0, rel=2e-3)  # the smoothing spline of an arc
+    profile = ros_io.profile_from_msg(profiles[-1])
+    assert profile.s[-1] == pytest.approx(track.length)
+    n = len(tracks)
+    pub.publish(path([(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)]))          # too few points
+    ros.spin_for(2.2)                                                  # past the log throttle
+    pub.publish(path(zip(xs, ys), frame="odom"))                       # wrong frame
+    assert ros.spin_until(lambda: any(st.name == "path_publisher" and st.level == b"\x02" for a in health
+                                      for st in a.status), timeout=10.0)
+    ros.spin_for(0.5)
+    assert len(tracks) == n  # the last good path stays
+    log = ros.log("path_publisher")
+    assert "at least 4" in log and "frame_id 'odom'" in log
+    assert ros.stop("path_publisher") == 0
+
+
 def test_path_publisher_latched_track_rebuilds_identically(ros, scenario):
     from nav_msgs.msg import Path as PathMsg
     from std_msgs.msg import Float64MultiArray

@@ -158,6 +158,13 @@ class MpcControllerNode(Node):
     def _build(self) -> None:
         if self.track is None or self.profile is None:
             return
+        end = float(self.profile.s[-1])
+        if abs(end - self.track.length) > 1e-3 + 1e-9 * self.track.length:
+            # a new path is on its way (path_publisher relays the profile, then the track): the
+            # controller keeps steering on the pair it has until both match
+            self.get_logger().info(f"the speed profile ends at {end:.3f} m, the track at "
+                                   f"{self.track.length:.3f} m: waiting for the matching one")
+            return
         if self.controller is not None:
             self.get_logger().warning("new track or speed profile: the controller restarts")
         self.tuning.take()
