@@ -159,8 +159,10 @@ class LaunchedRun:
 
 # --- reading a run's bag ---------------------------------------------------------------------
 
-def _grid_messages(bag: Path, topics: list[str], ts_ns: int) -> dict[str, dict[int, bytes]]:
-    """topic -> stamp -> the first message's bytes, for stamps on the plant's grid."""
+def _grid_messages(bag: Path, topics: list[str], ts_ns: int,
+                   keep: Callable[[str, bytes], bool] | None = None) -> dict[str, dict[int, bytes]]:
+    """topic -> stamp -> the first message's bytes (the first one ``keep`` accepts), for stamps
+    on the plant's grid."""
     from .bag.reader import BagReader
     from .ros_cdr import read_stamp_ns
 
@@ -172,8 +174,9 @@ def _grid_messages(bag: Path, topics: list[str], ts_ns: int) -> dict[str, dict[i
             stamp = read_stamp_ns(raw.data, raw.msg_type)
         except ValueError:
             continue
-        if stamp >= 0 and stamp % ts_ns == 0:
-            out[raw.topic].setdefault(stamp, raw.data)
+        if stamp >= 0 and stamp % ts_ns == 0 and stamp not in out[raw.topic] and (
+                keep is None or keep(raw.topic, raw.data)):
+            out[raw.topic][stamp] = raw.data
     return out
 
 
@@ -196,23 +199,11 @@ def _usable(topic: str, data: bytes) -> bool:
     return True
 
 
-def loop_trace(bag: Path, ts_ns: int) -> dict[str, dict[int, bytes]]:
+def loop_trace(bag: Path, ts_ns: int) -> dict[str, dict[int, tuple]]:
     """What the loop did, per stamp: the odometry, the condition and the command (their values)."""
     topics = [iface.TOPIC_ODOMETRY, iface.TOPIC_CONDITION, iface.TOPIC_COMMAND]
-    from .bag.reader import BagReader
-    from .ros_cdr import read_stamp_ns
-
-    reader = BagReader(bag)
-    present = reader.topics()
-    out: dict[str, dict[int, bytes]] = {t: {} for t in topics}
-    for raw in reader.raw_messages([t for t in topics if t in present]):
-        try:
-            stamp = read_stamp_ns(raw.data, raw.msg_type)
-        except ValueError:
-            continue
-        if stamp >= 0 and stamp % ts_ns == 0 and stamp not in out[raw.topic] and _usable(raw.topic, raw.data):
-            out[raw.topic][stamp] = _values(raw.topic, raw.data)
-    return out
+    grid = _grid_messages(bag, topics, ts_ns, keep=_usable)
+    return {t: {stamp: _values(t, data) for stamp, data in by.items()} for t, by in grid.items()}
 
 
 def _values(topic: str, data: bytes) -> tuple:
