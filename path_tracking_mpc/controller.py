@@ -3,8 +3,10 @@
 :class:`PathTrackingController` projects the measured pose on the path (s, e, dpsi), previews
 the curvature over the horizon, picks the tracking error of its mode (``switched`` asks the
 classifier's :class:`~path_tracking_mpc.classifier.Condition`), solves the MPC and maps F_yf to
-steering through (6); the PID speed loop tracks the speed profile. The ``mpc_controller`` node
-and the in-process runner both call :meth:`PathTrackingController.step`.
+steering through (6); the PID speed loop tracks the speed profile. With a baseline ``mpc.mode``
+(:mod:`~path_tracking_mpc.baselines`) a steering law replaces the MPC and the speed loop is the
+same. The ``mpc_controller`` node and the in-process runner both call
+:meth:`PathTrackingController.step`.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ class ControlCommand:
     speed_reference: float     # m/s
     alpha: float               # condition indicator used (nan when not switched)
     solution: MpcSolution
-    law: str = "mpc"           # mpc | low_speed (kinematic law near standstill) | safe_stop
+    law: str = "mpc"           # mpc | low_speed | safe_stop | kapania | pure_pursuit | stanley
 
 
 def tracking_error_for(mode: str, condition: Condition | None) -> str:
