@@ -326,6 +326,10 @@ class JunkInjector:
         if self._thread is not None:
             self._thread.join(timeout=10.0)
 
+    def _far_future_stamp(self) -> int:
+        """Odd ns, near the end of builtin_interfaces/Time (year 2038)."""
+        return (2**31 - 2) * 10**9 + 2 * self.rng.randrange(0, 10**8) + 1
+
     def _stamp(self) -> int:
         """Odd ns: backwards (near 0), within the last second's reach, or centuries ahead."""
         kind = self.rng.randrange(3)
@@ -333,7 +337,7 @@ class JunkInjector:
             return 2 * self.rng.randrange(0, 10**6) + 1
         if kind == 1:
             return 2 * self.rng.randrange(0, 60 * 10**9 // 2) + 1
-        return (2**31 - 2) * 10**9 + 2 * self.rng.randrange(0, 10**8) + 1
+        return self._far_future_stamp()
 
     def _run(self) -> None:
         try:
@@ -346,6 +350,8 @@ class JunkInjector:
         from rclpy.context import Context
         from rclpy.signals import SignalHandlerOptions
 
+        from .bag.reader import get_message_class
+
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         ctx = Context()
         rclpy.init(context=ctx, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
@@ -354,7 +360,7 @@ class JunkInjector:
             makers = _junk_makers(self.track)
             pubs = {}
             for topic in self.topics:
-                cls = _message_class(iface.TOPIC_TYPES[topic])
+                cls = get_message_class(iface.TOPIC_TYPES[topic])
                 qos = iface.latched_qos() if topic in (iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE) \
                     else iface.data_qos()
                 pubs[topic] = node.create_publisher(cls, topic, qos)
@@ -364,8 +370,7 @@ class JunkInjector:
                 if topic in sensors and len(sensors) == 3 and self.rng.random() < 0.2:
                     # a whole measurement at one stamp: plausible but centuries ahead, or NaN
                     plausible = self.rng.random() < 0.5
-                    far = (2**31 - 2) * 10**9 + 2 * self.rng.randrange(10**8) + 1
-                    stamp = far if plausible else self._stamp()
+                    stamp = self._far_future_stamp() if plausible else self._stamp()
                     for t, msg in zip(sensors, _measurement_msgs(stamp, plausible, self.rng)):
                         pubs[t].publish(msg)
                         self.sent += 1
@@ -376,11 +381,6 @@ class JunkInjector:
         finally:
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
-
-
-def _message_class(type_name: str):
-    pkg, kind, name = type_name.split("/")
-    return getattr(__import__(f"{pkg}.{kind}", fromlist=[name]), name)
 
 
 _ODD_VALUES = (float("nan"), float("inf"), -float("inf"), 1e300, -1e300)
@@ -554,6 +554,15 @@ class FaultMatrix:
 
         return 300.0 + 3.0 * Scenario.from_params(self.params).time_limit()
 
+    def _mpc_overlay(self, case: str, values: dict) -> Path:
+        """A ``--params`` file setting ``mpc.*`` ``values`` for one case."""
+        from .config import to_param_file_text
+
+        path = self.out / f"{case}.params.yaml"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(to_param_file_text({f"mpc.{k}": v for k, v in values.items()}))
+        return path
+
     def _finish(self, run: LaunchedRun) -> tuple[int | None, list[int], dict]:
         rc = run.wait(self._timeout())
         return rc, run.orphans(), run.run_json()
@@ -705,10 +714,7 @@ class FaultMatrix:
         # plant, plus up to one period): the MPC's delay compensation is told so, as a user would
         # for such a network. Measured with the shipped 0.04 s: the switched controller left the
         # road at t = 17 s (max |e| 8.2 m); with 0.18 s it completes the lap.
-        overlay = self.out / "link_delay_50ms.params.yaml"
-        overlay.parent.mkdir(parents=True, exist_ok=True)
-        overlay.write_text("/**:\n  ros__parameters:\n    mpc:\n"
-                           f"      input_delay: {LINK_DELAY_INPUT_DELAY}\n")
+        overlay = self._mpc_overlay(case, {"input_delay": LINK_DELAY_INPUT_DELAY})
         return self._link(case, "--link-delay", "0.05", "--params", str(overlay))
 
     def _qp_forced_to_fail(self, case: str) -> FaultRow:

@@ -244,6 +244,13 @@ class LockstepGate:
         self.answers += 1
         self.publish(msg)
 
+    def report_future(self, node, diagnostics, m: Measurement) -> None:
+        """Log (throttled) and count a measurement :meth:`admit` called :data:`FUTURE`."""
+        node.get_logger().error(f"dropped a measurement stamped t={m.time:.3f} s, more than "
+                                f"{self.max_stamp_jump_ns / 1e9:g} s after the last answered one",
+                                throttle_duration_sec=2.0)
+        diagnostics.error("dropped a measurement with a far-future stamp")
+
     def answer_rejected(self, msg: Any) -> None:
         """Publish the answer to rejected input (the safe command) without moving the gate."""
         self.publish(msg)

@@ -54,7 +54,7 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
         # Real-time habit: the start-up objects move out of the collector's way and automatic
         # collection stops, so no collector pause lands inside a control step; a 1 Hz timer
         # collects between steps instead.
-        gc.freeze()
+        freeze_heap()
         gc.disable()
         node.create_timer(1.0, gc.collect, clock=steady_clock())
         executor = make_executor()

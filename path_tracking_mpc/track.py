@@ -66,16 +66,20 @@ class Projection(NamedTuple):
 MAX_TRACK_FILE_BYTES = 64 * 1024 * 1024
 
 
+def _check_size(path: Path, what: str) -> None:
+    """Refuse a file over :data:`MAX_TRACK_FILE_BYTES` before reading it (OSError passes up)."""
+    size = path.stat().st_size
+    if size > MAX_TRACK_FILE_BYTES:
+        raise ConfigError(f"{path}: {size} bytes, more than the {MAX_TRACK_FILE_BYTES} a {what} may have")
+
+
 def _numeric_rows(path: Path, columns: tuple[str, ...], what: str) -> list[tuple[int, list[float]]]:
     """``(line number, values of columns)`` of every data row of a CSV file with a header naming
     ``columns`` (more columns allowed; blank and ``#`` lines skipped). Raises :class:`ConfigError`
     naming the file and line for a missing column, a wrong field count, a non-numeric or a
     non-finite value."""
     try:
-        size = path.stat().st_size
-        if size > MAX_TRACK_FILE_BYTES:
-            raise ConfigError(f"{path}: {size} bytes, more than the {MAX_TRACK_FILE_BYTES} "
-                              f"a {what} may have")
+        _check_size(path, what)
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f"cannot read {what} {path}: {exc.strerror}") from exc
@@ -210,10 +214,7 @@ def load_geo_points(path: str | Path) -> np.ndarray:
 
     path = Path(path)
     try:
-        size = path.stat().st_size
-        if size > MAX_TRACK_FILE_BYTES:
-            raise ConfigError(f"{path}: {size} bytes, more than the {MAX_TRACK_FILE_BYTES} "
-                              "a track file may have")
+        _check_size(path, "track file")
         root = ET.parse(path).getroot()
     except OSError as exc:
         raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
@@ -401,21 +402,8 @@ class Track:
             i = int(bad[0]) + 1
             return (f"track sample {i}: heading {float(h[i])!r} is not the integral of the curvature "
                     f"({float(dh[i - 1]):+.3g} rad off)")
-        ex = np.zeros_like(ds)
-        ey = np.zeros_like(ds)
-        for m in np.unique(self._m).tolist():
-            sel = np.flatnonzero(self._m == m)
-            h0, k0, cc, step = h[sel], k[sel], c[sel], ds[sel] / m
-            sx = np.zeros(sel.size)
-            sy = np.zeros(sel.size)
-            for p in range(m):
-                for xi, w in _GL:
-                    t = step * (p + xi)
-                    psi = h0 + t * (k0 + cc * t)
-                    sx += w * np.cos(psi)
-                    sy += w * np.sin(psi)
-            ex[sel] = x[sel] + step * sx - x[sel + 1]
-            ey[sel] = y[sel] + step * sy - y[sel + 1]
+        end_x, end_y = self._along_pieces(np.arange(len(ds)), ds)
+        ex, ey = end_x - x[1:], end_y - y[1:]
         tol_p = position_tol + 1e-12 * (np.abs(x[1:]) + np.abs(y[1:]))
         bad = np.flatnonzero(~(np.hypot(ex, ey) <= tol_p))
         if bad.size:
@@ -661,28 +649,32 @@ class Track:
             y[ext] = self._y[je] + chord * np.sin(mid)
         inside = ~ext
         if np.any(inside):
-            ji, ui = j[inside], u[inside]
-            mi = self._m[ji]
-            xi_out = np.empty_like(ui)
-            yi_out = np.empty_like(ui)
-            for m in np.unique(mi).tolist():
-                sel = mi == m
-                jj, uu = ji[sel], ui[sel]
-                h0, k0, c = self._h[jj], self._k[jj], self._c[jj]
-                step = uu / m
-                sx = np.zeros_like(uu)
-                sy = np.zeros_like(uu)
-                for p in range(m):
-                    for xi, w in _GL:
-                        t = step * (p + xi)
-                        psi = h0 + t * (k0 + c * t)
-                        sx += w * np.cos(psi)
-                        sy += w * np.sin(psi)
-                xi_out[sel] = self._x[jj] + step * sx
-                yi_out[sel] = self._y[jj] + step * sy
-            x[inside] = xi_out
-            y[inside] = yi_out
+            x[inside], y[inside] = self._along_pieces(j[inside], u[inside])
         return np.stack((x, y), axis=-1).reshape(shape + (2,))
+
+    def _along_pieces(self, j: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) at offset ``u`` along the clothoid piece of each sample ``j`` (5-point
+        Gauss-Legendre over the piece's ``_m`` sub-steps): :meth:`position` between samples, and
+        :meth:`consistency_error` at the end of every piece."""
+        mi = self._m[j]
+        x_out = np.empty_like(u)
+        y_out = np.empty_like(u)
+        for m in np.unique(mi).tolist():
+            sel = mi == m
+            jj, uu = j[sel], u[sel]
+            h0, k0, c = self._h[jj], self._k[jj], self._c[jj]
+            step = uu / m
+            sx = np.zeros_like(uu)
+            sy = np.zeros_like(uu)
+            for p in range(m):
+                for xi, w in _GL:
+                    t = step * (p + xi)
+                    psi = h0 + t * (k0 + c * t)
+                    sx += w * np.cos(psi)
+                    sy += w * np.sin(psi)
+            x_out[sel] = self._x[jj] + step * sx
+            y_out[sel] = self._y[jj] + step * sy
+        return x_out, y_out
 
     def heading_error(self, yaw: Any, s: Any) -> Any:
         """dpsi = wrap(psi - psi_r(s)) of (10), in [-pi, pi)."""

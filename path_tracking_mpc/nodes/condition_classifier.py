@@ -111,10 +111,7 @@ class ConditionClassifierNode(Node):
         if verdict == LockstepGate.REPEAT:
             self.diagnostics.warn("lockstep repeat answered from the cache")
         if verdict == LockstepGate.FUTURE:
-            self.get_logger().error(f"dropped a measurement stamped t={m.time:.3f} s, more than "
-                                    f"{self.gate.max_stamp_jump_ns / 1e9:g} s after the last answered one",
-                                    throttle_duration_sec=2.0)
-            self.diagnostics.error("dropped a measurement with a far-future stamp")
+            self.gate.report_future(self, self.diagnostics, m)
         if verdict != LockstepGate.NEW:
             return
         self.pending[m.stamp_ns] = m

@@ -21,19 +21,13 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from .. import ros_interface as iface
+from ..bag.reader import get_message_class
 from ..bag.schema import message_definition
 from ..config import ConfigError
 from ..ros_node import spin
 from ..ros_params import declare_local
 
 NODE_NAME = "foxglove_live"
-
-
-def _message_class(type_name: str):
-    import importlib
-
-    pkg, _, name = type_name.partition("/msg/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
 
 
 class FoxgloveLive(Node):
@@ -63,7 +57,7 @@ class FoxgloveLive(Node):
                                          else DurabilityPolicy.VOLATILE))
             if topic == iface.TOPIC_CLOCK:
                 qos = iface.clock_qos()
-            self.create_subscription(_message_class(type_name), topic, self._forwarder(channel), qos,
+            self.create_subscription(get_message_class(type_name), topic, self._forwarder(channel), qos,
                                      raw=True)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self.server.port} "
                                f"({len(self._channels)} topics; subprotocol foxglove.sdk.v1)")

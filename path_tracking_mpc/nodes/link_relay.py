@@ -28,18 +28,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from .. import ros_interface as iface
+from ..bag.reader import get_message_class
 from ..config import ConfigError
 from ..ros_diagnostics import NodeDiagnostics
 from ..ros_node import spin, steady_clock
 from ..ros_params import declare_local
 
 NODE_NAME = "link_relay"
-
-
-def _message_class(type_name: str):
-    pkg, kind, name = type_name.split("/")
-    module = __import__(f"{pkg}.{kind}", fromlist=[name])
-    return getattr(module, name)
 
 
 class LinkRelayNode(Node):
@@ -60,7 +55,7 @@ class LinkRelayNode(Node):
         for spec in topics:
             name, _, type_name = spec.partition(":")
             try:
-                cls = _message_class(type_name)
+                cls = get_message_class(type_name)
             except (ValueError, ImportError, AttributeError) as exc:
                 raise ConfigError(f"link_relay: bad topic spec {spec!r}: {exc}") from exc
             pub = self.create_publisher(cls, self.prefix + name, qos)

@@ -190,12 +190,6 @@ class MpcControllerNode(Node):
             del self.conditions[next(iter(self.conditions))]  # the longest-waiting
         self._process()
 
-    def _log_future(self, m) -> None:
-        self.get_logger().error(f"dropped a measurement stamped t={m.time:.3f} s, more than "
-                                f"{self.gate.max_stamp_jump_ns / 1e9:g} s after the last answered one",
-                                throttle_duration_sec=2.0)
-        self.diagnostics.error("dropped a measurement with a far-future stamp")
-
     def _on_rejected_sensor(self, topic: str, reason: str, stamp_ns: int | None) -> None:
         self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
         self.diagnostics.error(f"rejected a {topic} message (malformed or wrong frame)")
@@ -227,7 +221,7 @@ class MpcControllerNode(Node):
         elif verdict == LockstepGate.REPEAT:
             self.diagnostics.warn("lockstep repeat answered from the cache")
         elif verdict == LockstepGate.FUTURE:
-            self._log_future(m)
+            self.gate.report_future(self, self.diagnostics, m)
         elif verdict == LockstepGate.NEW:
             self.pending[m.stamp_ns] = m
             while len(self.pending) > 1000:  # no condition comes (a dead classifier): bounded
