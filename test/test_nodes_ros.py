@@ -625,6 +625,29 @@ class _lease:
 
 
 
+def test_plant_refuses_commands_for_measurements_it_has_not_published(ros, params, tmp_path):
+    """Real time: a well-formed command stamped ahead of the plant's newest measurement answers
+    nothing this plant published (junk, or another loop's); it is refused and never applied, so
+    the car on the straight keeps going straight and the watchdog brakes it."""
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import Float64MultiArray
+
+    odom = ros.collect(Odometry, ros_io.TOPIC_ODOMETRY)
+    pub = ros.node.create_publisher(Float64MultiArray, ros_io.TOPIC_COMMAND, ros_io.data_qos())
+    straight = params.with_overrides({"scenario.duration": 10.0,
+                                      "scenario.track_file": "tracks/straight.csv"})
+    ros.start("plant_simulator", write_params_file(straight, tmp_path / "s.yaml"), "lockstep:=false",
+              "min_subscribers:=0")
+    assert ros.spin_until(lambda: len(odom) > 5 and pub.get_subscription_count() > 0, proc="plant_simulator")
+    for k in range(40):  # 0.3 rad of steering for stamps 1000 s ahead
+        pub.publish(ros_io.row_msg(ros_io.COMMAND_LABEL, [1e12 + k * 2e7, 0.3, 0.0, 0.0]))
+        ros.spin_for(0.02)
+    assert ros.spin_until(lambda: len(odom) > 100, proc="plant_simulator")
+    assert max(abs(m.twist.twist.angular.z) for m in odom) < 1e-6  # never steered
+    assert "no such measurement was published yet" in ros.log("plant_simulator")
+    assert ros.stop("plant_simulator") == 0
+
+
 def test_plant_watchdog_brakes_to_a_stop_without_commands(ros, params, tmp_path):
     """Real time, no controller (or a dead one): after plant.command_timeout without a valid
     command the plant holds the steering and brakes; it stands still within 3 s of sim time, with
