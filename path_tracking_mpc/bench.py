@@ -301,6 +301,35 @@ def host_steal_ms() -> float | None:
         return None
 
 
+def start_host_probe():
+    """:mod:`~path_tracking_mpc.host_probe` beside the real-time lap, one SCHED_FIFO priority
+    above the loop chain where the OS allows it (else at SCHED_OTHER, and it says so): then no
+    process of ours can hold it off, and a stall it sees is the kernel's or the host's."""
+    import subprocess
+    import sys
+
+    from .launcher import DEFAULT_RT_PRIORITY, set_fifo
+
+    proc = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.host_probe"], stdout=subprocess.PIPE,
+                            stdin=subprocess.DEVNULL, text=True)
+    proc.scheduling = set_fifo(proc.pid, DEFAULT_RT_PRIORITY + 1)
+    return proc
+
+
+def stop_host_probe(proc) -> dict | None:
+    import json as _json
+
+    proc.terminate()
+    try:
+        text, _ = proc.communicate(timeout=10)
+        res = _json.loads(text.strip().splitlines()[-1])
+    except Exception as exc:  # noqa: BLE001 - the probe only explains the figures, never fails them
+        proc.kill()
+        return {"error": str(exc)}
+    res["scheduling"] = proc.scheduling
+    return res
+
+
 def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressive") -> dict:
     """The DDS stack: one aggressive switched lap in lockstep and one in real time, through
     ``ptmpc launch``; figures from their run.json and metrics.json."""
@@ -318,13 +347,20 @@ def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressi
 
             shutil.rmtree(d)
         steal0 = host_steal_ms()
-        r = launch(LaunchOptions(scenario=scenario, controller="switched", realtime=realtime, out=d,
-                                 progress=False))
+        probe = start_host_probe() if realtime else None
+        try:
+            r = launch(LaunchOptions(scenario=scenario, controller="switched", realtime=realtime, out=d,
+                                     progress=False))
+        finally:
+            stalls = stop_host_probe(probe) if probe is not None else None
         runs[name] = r
         if realtime and steal0 is not None:
             # CPU time the hypervisor gave to other guests while the lap ran: a deadline missed
             # then may be the machine's, not the stack's
             out["realtime_host_steal_ms"] = host_steal_ms() - steal0
+        if stalls is not None:
+            out["realtime_host_max_stall_ms"] = stalls.get("max_stall_ms")
+            out["realtime_host_probe"] = stalls
     lock, rt = runs["lockstep"].run, runs["realtime"].run
     out["fullstack_lap_rtf"] = (lock["sim_time_s"] / lock["run_wall_time_s"]
                                 if lock.get("run_wall_time_s") else None)
@@ -334,6 +370,9 @@ def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressi
     out["realtime_deadline_misses"] = timing.get("deadline_misses")
     out["realtime_max_latency_ms"] = timing.get("max_latency_ms")
     out["realtime_dropped"] = timing.get("dropped")
+    out["realtime_max_publish_lateness_ms"] = timing.get("max_publish_lateness_ms")
+    out["realtime_misses_after_late_publish"] = timing.get("misses_after_late_publish")
+    out["realtime_scheduling"] = rt.get("scheduling")
     out["lockstep_max_latency_ms"] = (lock.get("timing") or {}).get("max_latency_ms")
     m_l, m_r = runs["lockstep"].metrics or {}, runs["realtime"].metrics or {}
     diffs = [abs(m_r[k] - m_l[k]) / abs(m_l[k]) for k in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps")
@@ -349,7 +388,10 @@ def format_stack(b: dict) -> str:
             ("realtime_deadline_misses", _fmt(b["realtime_deadline_misses"])),
             ("realtime_max_latency_ms", _fmt(b["realtime_max_latency_ms"])),
             ("realtime_dropped", _fmt(b["realtime_dropped"])),
+            ("realtime_max_publish_lateness_ms", _fmt(b.get("realtime_max_publish_lateness_ms"))),
+            ("realtime_misses_after_late_publish", _fmt(b.get("realtime_misses_after_late_publish"))),
             ("realtime_host_steal_ms", _fmt(b.get("realtime_host_steal_ms"))),
+            ("realtime_host_max_stall_ms", _fmt(b.get("realtime_host_max_stall_ms"))),
             ("realtime_metrics_rel_diff", _fmt(b["realtime_metrics_rel_diff"])),
             ("lockstep_max_latency_ms", _fmt(b["lockstep_max_latency_ms"]))]
     tg = check_targets(b)

@@ -76,6 +76,16 @@ NODES = (
 #: by running behind for a moment (messages_lost stays {}).
 OBSERVER_NICENESS = {"bag_recorder": 10, "foxglove_live": 10}
 
+#: the control loop's chain.  With ``--realtime`` these run under SCHED_FIFO at
+#: ``LaunchOptions.rt_priority`` (where the OS allows it), like a ROS 2 real-time executor
+#: under ``chrt``.  Why: a 0.3 ms step misses its 20 ms period only when a process of the chain
+#: is not running; at SCHED_OTHER any busy process on the 2 cores (a compiler, a test run, the
+#: recorder flushing) can hold it off for tens of ms.  Threads created later (rclpy, Fast DDS)
+#: inherit the policy.  The kernel's RT throttling (sched_rt_runtime_us) keeps a runaway node
+#: from locking the machine.
+LOOP_CHAIN = ("plant_simulator", "condition_classifier", "mpc_controller")
+DEFAULT_RT_PRIORITY = 20
+
 
 class LaunchError(RuntimeError):
     """The run could not be carried out (a node died, the graph never connected)."""
@@ -215,6 +225,22 @@ def node_command(module: str, name: str, params_file, extra: list[str] = (),
 
 # --- processes -----------------------------------------------------------------------------------
 
+def set_fifo(pid: int, priority: int) -> str:
+    """Put every thread of process ``pid`` under SCHED_FIFO ``priority`` (threads it starts later
+    inherit it); what was applied, or why not (no CAP_SYS_NICE, no RT budget in the container,
+    not Linux): the run then goes on at SCHED_OTHER."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        return f"SCHED_OTHER (SCHED_FIFO {priority} refused: {exc})"
+    return f"SCHED_FIFO {priority}"
+
+
 @dataclass
 class Child:
     name: str
@@ -222,6 +248,8 @@ class Child:
     log_path: Path
     proc: subprocess.Popen | None = None
     niceness: int = 0
+    rt_priority: int = 0          # > 0: SCHED_FIFO at this priority, if the OS allows it
+    scheduling: str = "SCHED_OTHER"   # what was applied (run.json "scheduling")
     _log: Any = None
 
     def start(self, env: Mapping[str, str], cwd: Path) -> None:
@@ -234,6 +262,14 @@ class Child:
                 os.setpriority(os.PRIO_PROCESS, self.proc.pid, self.niceness)
             except OSError:
                 pass  # the run works the same, only with less headroom
+            else:
+                self.scheduling = f"SCHED_OTHER nice {self.niceness}"
+
+    def enter_realtime(self) -> None:
+        """SCHED_FIFO once the node is built and connected: its start-up (imports, the solved
+        profile, discovery: ~1 s of CPU) stays at SCHED_OTHER, out of the other nodes' way."""
+        if self.rt_priority > 0 and self.proc is not None and self.proc.poll() is None:
+            self.scheduling = set_fifo(self.proc.pid, self.rt_priority)
 
     def poll(self) -> int | None:
         return None if self.proc is None else self.proc.poll()
@@ -308,6 +344,7 @@ class LaunchOptions:
     link_delay: float = 0.0               # fault test: hold each of them this many wall seconds
     link_seed: int = 0
     node_params: dict = field(default_factory=dict)   # node name -> ["name:=value", ...] (-p)
+    rt_priority: int = DEFAULT_RT_PRIORITY  # --realtime: SCHED_FIFO priority of LOOP_CHAIN; 0 = off
 
     @property
     def link(self) -> bool:
@@ -436,8 +473,11 @@ def launch(opts: LaunchOptions) -> LaunchResult:
             raise ConfigError(f"--node-param: no node '{name}' in this run; nodes: {', '.join(extra)}")
         extra[name] = extra[name] + list(items)
     children = [Child(name, node_command(module, name, params_file, extra[name], remaps.get(name, ())),
-                      out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0))
+                      out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0),
+                      rt_priority=opts.rt_priority if opts.realtime and name in LOOP_CHAIN else 0)
                 for name, module in nodes]
+    if not 0 <= opts.rt_priority <= 99:
+        raise ConfigError(f"--rt-priority {opts.rt_priority}: SCHED_FIFO priorities are 1-99 (0 = off)")
     run: dict[str, Any] = {"scenario": opts.scenario, "controller": mode, "plant": params["plant.model"],
                            "lockstep": not opts.realtime, "domain_id": lease.domain_id,
                            "params_file": str(params_file), "bag": str(bag_dir),
@@ -469,6 +509,7 @@ def launch(opts: LaunchOptions) -> LaunchResult:
         signal.signal(signal.SIGTERM, old_term)
     run["exit_codes"] = codes
     run["status"] = status
+    run["scheduling"] = info.get("scheduling", {c.name: c.scheduling for c in children})
     # a recorder that was killed leaves an MCAP without summary: rebuild it, say so in run.json
     try:
         from .bag.recover import damaged_files, recover
@@ -594,6 +635,13 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
                 raise LaunchError("the ROS graph did not connect within "
                                   f"{opts.startup_timeout:.0f} s; missing: " + "; ".join(missing))
         # --- 2. start -----------------------------------------------------------------------------
+        for c in children:
+            c.enter_realtime()
+        info["scheduling"] = {c.name: c.scheduling for c in children}
+        refused = [c for c in children if c.rt_priority and not c.scheduling.startswith("SCHED_FIFO")]
+        if refused:
+            print(f"ptmpc launch: note: {', '.join(c.name for c in refused)} run at "
+                  f"{refused[0].scheduling}", file=sys.stderr, flush=True)
         future = client.call_async(Trigger.Request())
         deadline = time.monotonic() + 30.0
         while not future.done():
@@ -729,6 +777,10 @@ def add_arguments(p) -> None:
     p.add_argument("--node-param", action="append", default=[], metavar="NODE:NAME:=VALUE",
                    help="a node-local parameter for one node (-p NAME:=VALUE on its command line), e.g. "
                         "plant_simulator:fault_nan_measurement_at:=5.0; repeatable")
+    p.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="PRIO",
+                   help="--realtime: run the plant, classifier and controller under SCHED_FIFO PRIO "
+                        f"(1-99, where the OS allows it; 0 = off; default {DEFAULT_RT_PRIORITY}); "
+                        "run.json 'scheduling' says what was applied")
 
 
 def _node_params(items: list[str]) -> dict[str, list[str]]:
@@ -759,7 +811,7 @@ def run_cli(args) -> int:
                          stall_timeout=args.stall_timeout, foxglove_port=args.foxglove,
                          foxglove_host=args.foxglove_host, link_drop=args.link_drop,
                          link_delay=args.link_delay, link_seed=args.link_seed,
-                         node_params=_node_params(args.node_param))
+                         node_params=_node_params(args.node_param), rt_priority=args.rt_priority)
     if not (0.0 <= opts.link_drop < 1.0 and 0.0 <= opts.link_delay <= 10.0):
         raise ConfigError("--link-drop must be in [0, 1) and --link-delay in [0, 10] s")
     try:

@@ -35,6 +35,7 @@ from .ros_interface import (
     QP_STATUS_CODES,
     STEERING_JOINT,
     TIMING_LABEL,
+    TIMING_LABEL_V1,
     TRACK_LABEL,
     TRACKING_ERROR_CODES,
     UNKNOWN_QP_STATUS,
@@ -229,8 +230,11 @@ def timing_to_msg(summary: Mapping[str, float]):
 
 
 def timing_from_msg(msg) -> dict[str, float]:
-    cols = matrix_from_msg(msg, TIMING_LABEL, min_rows=1)
-    floats = ("max_latency_ms", "sim_time", "station")
+    try:
+        cols = matrix_from_msg(msg, TIMING_LABEL, min_rows=1)
+    except ValueError:
+        cols = matrix_from_msg(msg, TIMING_LABEL_V1, min_rows=1)  # a bag of an older version
+    floats = ("max_latency_ms", "max_publish_lateness_ms", "sim_time", "station")
     return {k: (float(v[0]) if k in floats else int(v[0])) for k, v in cols.items()}
 
 

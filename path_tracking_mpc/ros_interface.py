@@ -137,7 +137,10 @@ COMMAND_LABEL = ",".join(("stamp_ns", *COMMAND_NAMES))
 TRACK_LABEL = "s,x,y,heading,curvature"
 PROFILE_LABEL = "s,speed,acceleration"
 UTILIZATION_LABEL = "stamp_ns,front,rear"
-TIMING_LABEL = "published,answered,deadline_misses,max_latency_ms,dropped,sim_time,station"
+TIMING_LABEL = ("published,answered,deadline_misses,max_latency_ms,dropped,"
+                "max_publish_lateness_ms,misses_after_late_publish,sim_time,station")
+#: the layout before max_publish_lateness_ms / misses_after_late_publish (old bags still decode)
+TIMING_LABEL_V1 = "published,answered,deadline_misses,max_latency_ms,dropped,sim_time,station"
 MPC_STEP_LABEL = ("stamp_ns,qp_status,solve_time_ms,iterations,tracking_error,alpha,front_lateral_force,"
                   "station,lateral_error,heading_error,speed_reference,steering_angle,acceleration")
 #: the status name of the legacy per-step DiagnosticArray (old bags)

@@ -139,6 +139,7 @@ class PlantNode(Node):
         clock = steady_clock()
         self._poll = self.create_timer(0.02, self._on_poll, clock=clock)
         self._rt_timer = None
+        self._t_begin: float | None = None
         if not self.lockstep:
             self._rt_timer = self.create_timer(self.ts, self._on_realtime_tick, clock=clock, autostart=False)
         sc = self.scenario.params
@@ -209,11 +210,14 @@ class PlantNode(Node):
         self._measure_and_publish()
         if self._rt_timer is not None and self.state == RUNNING:
             self._rt_timer.reset()
+            self._t_begin = time.monotonic()  # real time: tick k is due at _t_begin + k Ts
 
     # --- loop ----------------------------------------------------------------------------------
 
     def _publish(self, clock, odom, imu, steer) -> None:
-        self.timing.on_published(self._pending_stamp, time.monotonic())
+        now = time.monotonic()
+        scheduled = None if self.lockstep or self._t_begin is None else self._t_begin + self.steps * self.ts
+        self.timing.on_published(self._pending_stamp, now, scheduled)
         self.pub_odom.publish(odom)
         self.pub_imu.publish(imu)
         self.pub_steer.publish(steer)

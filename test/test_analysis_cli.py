@@ -50,6 +50,11 @@ def test_analyze_realtime_bag(runs, tmp_path):
     # Real time at 50 Hz on the circle: the offset is still being taken out, no divergence.
     assert m["steady_state_error_m"] < 0.5
     assert sum(m["qp_status_counts"].values()) > 100
+    # the loop chain ran under SCHED_FIFO (or run.json says why not), the observers did not
+    sched = json.loads((runs["realtime"] / "run.json").read_text())["scheduling"]
+    for name in ("plant_simulator", "condition_classifier", "mpc_controller"):
+        assert sched[name] == "SCHED_FIFO 20" or "refused" in sched[name], sched
+    assert sched["bag_recorder"].startswith("SCHED_OTHER")
 
 
 def test_compare_two_bags(runs, tmp_path):

@@ -406,3 +406,19 @@ def test_gate_rejected_input_never_moves_it_and_far_future_stamps_are_dropped():
     wild = [10**17, 10**18, 3 * 10**17, 10**16]
     assert all(gate2.admit(replace(m, stamp_ns=s)) == gate2.FUTURE for s in wild)
     assert gate2.future == 4
+
+
+def test_timing_row_round_trip_and_the_older_layout():
+    """/plant/timing: today's nine columns round-trip; a bag of the seven-column layout (before
+    max_publish_lateness_ms / misses_after_late_publish) still decodes."""
+    from path_tracking_mpc import ros_codecs as rc
+    from path_tracking_mpc.ros_interface import TIMING_LABEL_V1
+
+    row = {"published": 100, "answered": 99, "deadline_misses": 2, "max_latency_ms": 21.5, "dropped": 0,
+           "max_publish_lateness_ms": 14.25, "misses_after_late_publish": 1, "sim_time": 2.0, "station": 30.5}
+    assert rc.timing_from_msg(rc.timing_to_msg(row)) == row
+    old = {k: row[k] for k in TIMING_LABEL_V1.split(",")}
+    got = rc.timing_from_msg(rc.row_msg(TIMING_LABEL_V1, [old[k] for k in TIMING_LABEL_V1.split(",")]))
+    assert got == old
+    with pytest.raises(ValueError, match="layout"):
+        rc.timing_from_msg(rc.row_msg("published,answered", [1, 2]))
