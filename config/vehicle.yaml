@@ -61,3 +61,11 @@
       noise_velocity_std: 0.0            # m/s
       noise_yaw_rate_std: 0.0            # rad/s
       noise_acceleration_std: 0.0        # m/s^2
+      # The car as it truly is, against vehicle.* above (which the controller and the planner
+      # are told): each scales the vehicle value in the plant only. 1 = the car is as described.
+      # Robustness sweeps (ptmpc sweep) and identification tests (ptmpc identify) change them.
+      mass_scale: 1.0
+      yaw_inertia_scale: 1.0
+      front_stiffness_scale: 1.0
+      rear_stiffness_scale: 1.0
+      friction_scale: 1.0

@@ -442,6 +442,26 @@ class PlantParams(_Section):
     noise_velocity_std: float = param('Velocity noise std (m/s)', 0.0, 10.0)
     noise_yaw_rate_std: float = param('Yaw rate noise std (rad/s)', 0.0, 1.0)
     noise_acceleration_std: float = param('Acceleration noise std (m/s^2)', 0.0, 10.0)
+    # The plant's car as it really is, against the vehicle.* the controller is told (robustness
+    # sweeps, identification tests): each multiplies the vehicle value in the plant only.
+    mass_scale: float = param("Plant's true mass / vehicle.mass", 0.1, 10.0)
+    yaw_inertia_scale: float = param("Plant's true yaw inertia / vehicle.yaw_inertia", 0.1, 10.0)
+    front_stiffness_scale: float = param("Plant's true front cornering stiffness / vehicle's", 0.1, 10.0)
+    rear_stiffness_scale: float = param("Plant's true rear cornering stiffness / vehicle's", 0.1, 10.0)
+    friction_scale: float = param("Plant's true friction / vehicle.friction_coefficient", 0.1, 10.0)
+
+    def true_vehicle(self, vehicle):
+        """The car the plant simulates: ``vehicle`` with this section's truth scales applied."""
+        if (self.mass_scale, self.yaw_inertia_scale, self.front_stiffness_scale, self.rear_stiffness_scale,
+                self.friction_scale) == (1.0, 1.0, 1.0, 1.0, 1.0):
+            return vehicle
+        from dataclasses import replace
+
+        v = vehicle
+        return replace(v, mass=v.mass * self.mass_scale, yaw_inertia=v.yaw_inertia * self.yaw_inertia_scale,
+                       front_cornering_stiffness=v.front_cornering_stiffness * self.front_stiffness_scale,
+                       rear_cornering_stiffness=v.rear_cornering_stiffness * self.rear_stiffness_scale,
+                       friction_coefficient=v.friction_coefficient * self.friction_scale)
 
 
 @dataclass(frozen=True)

@@ -17,12 +17,14 @@ PLANTS = {cls.model_name: cls for cls in (DoubleTrackPlant, BicyclePlant)}
 
 
 def make_plant(vehicle: VehicleParams, plant: PlantParams) -> Plant:
-    """The plant of ``plant.model`` ("double_track" | "bicycle")."""
+    """The plant of ``plant.model`` ("double_track" | "bicycle"), simulating the car as it truly
+    is: ``vehicle`` scaled by the ``plant.*_scale`` truth parameters (1 = the car the controller
+    is told about)."""
     try:
         cls = PLANTS[plant.model]
     except KeyError:
         raise ValueError(f"unknown plant model '{plant.model}' (known: {', '.join(PLANTS)})") from None
-    return cls(vehicle, plant)
+    return cls(plant.true_vehicle(vehicle), plant)
 
 
 __all__ = ["PLANTS", "BicyclePlant", "DoubleTrackPlant", "Plant", "make_plant"]

@@ -306,3 +306,23 @@ def test_brake_force_follows_wheel_loads_within_an_axle(params):
     assert front == pytest.approx(v.brake_front_share, rel=1e-9)
     # The car stays stable: a small steer under hard braking does not spin it.
     assert abs(plant.measure().sideslip) < 0.05
+
+
+@pytest.mark.parametrize("model", ["double_track", "bicycle"])
+def test_truth_scales_change_the_plant_not_the_description(params, model):
+    """plant.*_scale: the plant simulates the car as it truly is. Softer front tires (0.7) make the
+    same steady steer give less yaw rate; the vehicle description itself is untouched."""
+    v, p = params
+    p = replace(p, model=model)
+    base = make_plant(v, p)
+    soft = make_plant(v, replace(p, front_stiffness_scale=0.7, mass_scale=1.2, friction_scale=0.8))
+    assert soft.vehicle.front_cornering_stiffness == pytest.approx(0.7 * v.front_cornering_stiffness)
+    assert soft.vehicle.mass == pytest.approx(1.2 * v.mass)
+    assert soft.vehicle.friction_coefficient == pytest.approx(0.8 * v.friction_coefficient)
+    assert soft.vehicle.rear_cornering_stiffness == v.rear_cornering_stiffness
+    assert base.vehicle == v
+    r = []
+    for plant in (base, soft):
+        plant.reset(0.0, 0.0, 0.0, 15.0)
+        r.append(hold_speed_run(plant, 15.0, 0.02, 4.0).yaw_rate)
+    assert r[1] < 0.97 * r[0]
