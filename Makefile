@@ -12,7 +12,7 @@ $(STAMP): setup.py setup.cfg package.xml requirements-ros.txt requirements-dev.t
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -r requirements-ros.txt -r requirements-dev.txt
-	$(PY) -m pip install --quiet -e ".[fast,live]"  # extras: "fast" numba compiles the plant, "live" foxglove-sdk
+	$(PY) -m pip install --quiet -e ".[fast,live,sweep]"  # extras: "fast" numba compiles the plant, "live" foxglove-sdk, "sweep" dask distributed
 	@touch $(STAMP)
 
 demo: venv

@@ -30,8 +30,10 @@ setup(
     install_requires=["setuptools", "numpy", "scipy", "osqp", "daqp", "pyyaml", "matplotlib", "mcap"],
     # "fast": numba compiles the plants' RK4 loops (plant.compiled); without it they run in pure
     # Python (same results, ~15x slower) after a warning. "bench": benchmark-only packages
-    # (`pip install .[bench]`); ptmpc bench runs without them.
-    extras_require={"fast": ["numba"], "bench": ["cvxpy"], "live": ["foxglove-sdk"]},
+    # (`pip install .[bench]`); ptmpc bench runs without them. "sweep": Dask distributed for
+    # `ptmpc sweep --scheduler ADDRESS` and its tqdm progress bar (the local pool needs neither).
+    extras_require={"fast": ["numba"], "bench": ["cvxpy"], "live": ["foxglove-sdk"],
+                    "sweep": ["dask[distributed]", "tqdm"]},
     zip_safe=True,
     maintainer="path_tracking_mpc developers",
     maintainer_email="dev@path-tracking-mpc.invalid",

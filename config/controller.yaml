@@ -63,6 +63,25 @@
       # Stanley, Hoffmann et al. (2007), ACC: k = 2.5 1/s; the softening k_soft 1 m/s is ours.
       stanley_gain: 2.5              # 1/s
       stanley_softening: 1.0         # m/s
+      # mpc.mode excitation (path_tracking_mpc/excitation.py; `ptmpc excite`): not a path tracker
+      # but the manoeuvre that records a bag for `ptmpc identify`. At each speed in turn the car
+      # settles, then drives one "1-2-1" steering event per lateral acceleration below: +A for T,
+      # -A for 2T, +A for T (heading and lateral offset return to ~0 by themselves), then rests.
+      # A = a_y (L + K U^2) / U^2, the steady steer for that a_y at the segment's speed (K the
+      # understeer gradient of vehicle.*), at most excitation_max_steering. The steps of 2A are
+      # what ask the steering for more than its rate: at 8 m/s, 3 m/s^2 gives A = 0.12 rad, a
+      # 0.24 rad step. A gentle path-keeping feedback (-k_psi dpsi - atan(k e / (v + 1))) is added
+      # throughout; gentle so that the scripted steps dominate the command. The speeds are held by
+      # the same PID speed loop, ramping between them at the acceleration below.
+      excitation_speeds: [8.0, 14.0, 20.0]             # m/s
+      excitation_speed_change_acceleration: 1.5        # m/s^2
+      excitation_settle_time: 5.0                      # s at each speed before its events (incl. the ramp)
+      excitation_lateral_accelerations: [1.5, 3.0, 4.5]  # m/s^2: below half of mu g, the tires' linear range
+      excitation_max_steering: 0.15                    # rad road wheel
+      excitation_hold_time: 0.5                        # s, T of +A (T), -A (2T), +A (T)
+      excitation_rest_time: 2.0                        # s after each event
+      excitation_heading_gain: 0.3                     # -
+      excitation_lateral_gain: 0.2                     # 1/s
       # QP backend (path_tracking_mpc/qp_solvers.py). daqp = dense dual active set, the exact
       # optimum of the 19-variable QP in ~0.04 ms (`ptmpc bench`); osqp = ADMM, the design card's
       # solver (~0.5 ms, ~130 iterations). Both stop at an iteration bound, never on wall time.
@@ -109,3 +128,30 @@
       drive_limits_enabled: true
       friction_utilization: 0.9      # share of mu Fz at a driven wheel the planner may budget
       power_utilization: 0.9         # share of vehicle.max_drive_power the planner may budget
+    identify:
+      # `ptmpc identify` (path_tracking_mpc/identify.py), read by no node: the car's steering
+      # actuator and tires from a recorded run. README: "Identify a car".
+      min_speed: 5.0                 # m/s; slower samples are left out of the tire fit (slip angles ill-defined)
+      # When the run shows no bend of the tire curve (mu not determined), the stiffness is fitted
+      # with mu of vehicle.* on the samples with |a_y| <= this share of mu g only.
+      linear_region_share: 0.5
+      # m/s^2: tire fit only where the car held its speed. Braking and driving in corners shift
+      # load and use friction for F_x, which the single-track model has not. Measured on the
+      # variant's laps: front stiffness -11 % (aggressive) and -4 % (normal) from all samples,
+      # -6 % and +1 % with this.
+      max_longitudinal_acceleration: 0.5
+      max_dead_time: 0.3             # s, actuator search range of the dead time ...
+      max_time_constant: 0.5         # s, ... of the first-order lag ...
+      rate_limit_bounds: [0.05, 5.0] # rad/s, ... and of the rate limit (log-spaced)
+      grid_points: 12                # per axis of the first actuator grid (12^3 actuators simulated at once)
+      refine_iterations: 8           # zoomed grids around the best point (each halves the spacing)
+      min_rate_limited_time: 0.3     # s at the rate limit in the fitted actuator before the rate counts as identified
+      # An estimate enters identified.yaml only if its uncertainty (the larger of the standard
+      # error, inflated for correlated residuals, and half the split-half difference) is at most
+      # this share of its value; otherwise identify.md says it is not identifiable, and why.
+      max_relative_uncertainty: 0.1
+      friction_min_utilization: 0.9  # mu only where an axle used this share of its fitted mu Fz
+      split_block_time: 2.0          # s, the split-half check: even vs odd blocks of this length
+      # s, tire fit: one zero-phase first-order low-pass of vx, vy, r, a_y and delta before dr/dt,
+      # for noisy sensors (noise in dr/dt biases I_zz low); 0 = the raw signals (the simulator)
+      signal_filter_time_constant: 0.0

@@ -51,18 +51,43 @@ def params_from_bag(bag_dir) -> dict:
     import tempfile
 
     from .bag.reader import read_metadata
-    from .config import ConfigError, load_params
+    from .config import ConfigError
 
     text = ((read_metadata(bag_dir) or {}).get("custom_data") or {}).get(PARAMS_KEY)
     if text is None:
         beside = Path(bag_dir).parent / "params.yaml"
         if not beside.is_file():
             raise ConfigError(f"{bag_dir}: no parameters in the bag metadata and no {beside}")
-        return load_params([beside], migrate=True)
+        return _stored_params(beside, bag_dir)
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / "params.yaml"
         f.write_text(text)
-        return load_params([f], migrate=True)  # a bag of an older version: moved names renamed
+        return _stored_params(f, bag_dir)
+
+
+def _stored_params(path: Path, bag_dir) -> dict:
+    """A run's stored parameters, validated. A bag of an older version: moved names renamed and
+    added parameters given the value its run had (config.MOVED, config.ADDED); a parameter that
+    came later still, e.g. a baseline's gain in a bag that ran an MPC mode, is taken from the
+    shipped vehicle.yaml / controller.yaml, and stderr names it."""
+    import sys
+
+    from .config import ADDED, ConfigError, SCHEMA, default_config_dir, load_params, read_param_file
+
+    try:
+        return load_params([path], migrate=True)
+    except ConfigError as exc:
+        if "missing parameter" not in str(exc):
+            raise
+    d = default_config_dir()
+    shipped = [d / "vehicle.yaml", d / "controller.yaml"]
+    stored = set(read_param_file(path)) | set(ADDED)
+    filled = sorted(k for f in shipped for k in read_param_file(f) if k in SCHEMA and k not in stored)
+    out = load_params(shipped + [path], migrate=True)
+    if filled:
+        print(f"ptmpc: note: {bag_dir}: parameters newer than the bag taken from the shipped config: "
+              f"{', '.join(filled)}", file=sys.stderr)
+    return out
 
 
 def _by_stamp(bag_dir, topic: str) -> dict[int, Any]:

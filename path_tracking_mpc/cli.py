@@ -51,7 +51,8 @@ def cmd_experiment(args) -> int:
 
     _check_track(args)
     overrides = _file_overrides(args)
-    overrides.update(experiments.track_overrides(args.track, tuple(args.window) if args.window else None))
+    overrides.update(experiments.track_overrides(args.track, tuple(args.window) if args.window else None,
+                                                 getattr(args, "laps", None)))
     out = Path(args.out)
     n = {"fig4": 4, "table3": 14 if getattr(args, "baselines", False) else 8, "y3": 23}[args.name]
     bar = _progress_bar(n, f"{args.name}")
@@ -98,6 +99,8 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--out", required=True)
     ex.add_argument("--track", help="clothoid table, x-y CSV, GPX or KML (default: the scenario's)")
     ex.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
+    ex.add_argument("--laps", type=int, default=None, metavar="N",
+                    help="the track is a closed circuit: drive it whole, N times (scenario.closed)")
     ex.add_argument("--plant", choices=["bicycle", "double_track"])
     ex.add_argument("--workers", type=int, default=2)
     ex.add_argument("--baselines", action="store_true",
@@ -126,9 +129,13 @@ def main(argv: list[str] | None = None) -> int:
     an.add_argument("--out", required=True)
     an.set_defaults(func=cmd_analyze)
 
-    cmp_ = sub.add_parser("compare", help="Table 3 of several bags beside the paper's, overlay plots")
-    cmp_.add_argument("bags", nargs="+")
+    cmp_ = sub.add_parser("compare", help="any set of runs side by side: metrics (with the paper's Table 3 "
+                                          "where a run drove the paper's road), the parameters in which "
+                                          "they differ, overlay plots")
+    cmp_.add_argument("bags", nargs="+", help="bag directories (or launcher run directories holding bag/)")
     cmp_.add_argument("--out", required=True)
+    cmp_.add_argument("--labels", default=None,
+                      help="comma-separated run labels, one per bag (default: each run's directory name)")
     cmp_.set_defaults(func=cmd_compare)
 
     bag = sub.add_parser("bag", help="bag maintenance")
@@ -161,6 +168,36 @@ def main(argv: list[str] | None = None) -> int:
                         help="scenario.duration of the lockstep runs (default: the whole lap)")
     faults.set_defaults(func=cmd_faults)
 
+    sw = sub.add_parser("sweep", help="robustness sweep: where each controller fails over friction, mass, "
+                                      "steering dead time/lag/rate, noise, a_c and speed scale "
+                                      "(DIR/sweep.csv, resumable; sweep.md, heatmaps; --scheduler: Dask)")
+    from .sweep import add_arguments as _sweep_arguments
+
+    _sweep_arguments(sw)
+    sw.set_defaults(func=cmd_sweep)
+
+    cal = sub.add_parser("calibrate", help="the paper's Fig. 7 procedure: beta and beta_ss on seeded random "
+                                           "paths at several a_y, classifier L1/L2 derived "
+                                           "(DIR/classifier.yaml, calibrate.md, fig7.png, calibrate.json)")
+    from .calibrate import add_arguments as _calibrate_arguments
+
+    _calibrate_arguments(cal)
+    cal.set_defaults(func=cmd_calibrate)
+
+    exc = sub.add_parser("excite", help="the excitation manoeuvre for ptmpc identify on the ROS 2 stack "
+                                        "(steering events at a few speeds on a straight): DIR/bag")
+    from .excitation import add_arguments as _excite_arguments
+
+    _excite_arguments(exc)
+    exc.set_defaults(func=cmd_excite)
+
+    ident = sub.add_parser("identify", help="the car's steering actuator and tires from its bags: "
+                                            "DIR/identified.yaml (a --params overlay), identify.md")
+    from .identify import add_arguments as _identify_arguments
+
+    _identify_arguments(ident)
+    ident.set_defaults(func=cmd_identify)
+
     args = parser.parse_args(argv)
     try:
         return args.func(args)
@@ -183,6 +220,63 @@ def cmd_demo(args) -> int:
     from .demo import run_demo
 
     return run_demo(out, parallel=args.workers, modes=MODES + (BASELINES if args.baselines else ()))
+
+
+def cmd_calibrate(args) -> int:
+    from .calibrate import calibrate, format_limits, format_table3_rows, options_from_args, run_count
+    from .config import load_scenario_params
+
+    opts = options_from_args(args)
+    opts.check()
+    overrides = _file_overrides(args)
+    bar = _progress_bar(run_count(opts, load_scenario_params(opts.scenario, overrides)), "calibrate")
+
+    def progress(r):
+        bar.update(1)
+        bar.set_postfix_str(f"{r.mode} {r.trace.end_reason} in {r.wall_time:.0f}s")
+
+    t0 = time.perf_counter()
+    try:
+        summary = calibrate(Path(args.out), opts, overrides, args.plant, args.workers, progress)
+    finally:
+        bar.close()
+    print(format_limits(summary))
+    if "table3" in summary:
+        print(format_table3_rows(summary["table3"]))
+    print(f"wrote {args.out}/classifier.yaml, calibrate.md, calibrate.json, points.csv, fig7.png "
+          f"in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    """Exit 0 when every run ran (a controller's failure is a result), 1 when some raised or were lost."""
+    from .sweep import MD_NAME, run_sweep, sweep_from_args
+
+    sweep = sweep_from_args(args)
+    bar = None
+
+    def plan(todo, skipped):
+        nonlocal bar
+        if skipped:
+            print(f"{args.out}: {skipped} of {todo + skipped} runs already in sweep.csv, {todo} to run",
+                  file=sys.stderr)
+        bar = _progress_bar(todo, "sweep")
+
+    def progress(row):
+        bar.update(1)
+        bar.set_postfix_str(f"{row['controller']} {row['failure']}")
+
+    t0 = time.perf_counter()
+    try:
+        res = run_sweep(sweep, Path(args.out), args.workers, args.scheduler, progress,
+                        retry_errors=args.retry_errors, on_plan=plan)
+    finally:
+        if bar is not None:
+            bar.close()
+    print((Path(args.out) / MD_NAME).read_text())
+    print(f"{res.executed} runs in {time.perf_counter() - t0:.0f} s ({res.skipped} already done); wrote "
+          f"{args.out}/sweep.csv, {MD_NAME}" + "".join(f", {p.name}" for p in res.figures))
+    return 1 if res.errors else 0
 
 
 def cmd_faults(args) -> int:
@@ -243,13 +337,26 @@ def cmd_analyze(args) -> int:
 def cmd_compare(args) -> int:
     from .report import compare
 
-    print(compare(args.bags, args.out))
-    print(f"wrote {args.out}/table3.md, metrics.json and overlay figures")
+    labels = [x.strip() for x in args.labels.split(",")] if args.labels else None
+    print(compare(args.bags, args.out, labels))
+    print(f"wrote {args.out}/table3.md, metrics.json, differences.json and overlay figures")
     return 0
 
 
 def cmd_launch(args) -> int:
     from .launcher import run_cli
+
+    return run_cli(args)
+
+
+def cmd_excite(args) -> int:
+    from .excitation import run_cli
+
+    return run_cli(args)
+
+
+def cmd_identify(args) -> int:
+    from .identify import run_cli
 
     return run_cli(args)
 

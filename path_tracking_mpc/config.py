@@ -215,6 +215,19 @@ MOVED = {f"plant.{k}": f"vehicle.{k}" for k in (
     "max_drive_power", "drive_front_share", "brake_front_share", "drag_area", "air_density",
     "rolling_resistance")}
 
+#: parameters added after bags were recorded, with the value every run before them had (the
+#: behaviour they now make explicit): a bag's stored parameters lacking one get it, so old bags
+#: stay readable. This is no default for a run: the YAML still has to set every parameter.
+ADDED = {
+    # 2026-12-15: the plant's car as it truly is; before, the plant was the described car
+    "plant.mass_scale": 1.0, "plant.yaw_inertia_scale": 1.0, "plant.front_stiffness_scale": 1.0,
+    "plant.rear_stiffness_scale": 1.0, "plant.friction_scale": 1.0,
+    # 2026-12-15: the speed demand scaled (ptmpc sweep); before, the profile as planned
+    "scenario.speed_scale": 1.0,
+    # 2026-12-15: closed circuits; before, every path was driven once, open
+    "scenario.closed": False, "scenario.laps": 1,
+}
+
 
 def validate_params(raw: Mapping[str, Any], source: str = "", require_all: bool = True,
                     prefixes: Iterable[str] | None = None) -> dict[str, Any]:
@@ -259,10 +272,11 @@ def _check_cross(p: Mapping[str, Any]) -> None:
 def load_params(files: Iterable[Path | str], overrides: Mapping[str, Any] | None = None,
                 require_all: bool = True, migrate: bool = False) -> Params:
     """Merge parameter files (later wins), apply overrides, validate: one :class:`Params`, whose
-    ``config_dir`` is the first file's directory. ``migrate`` renames parameters that moved
-    (:data:`MOVED`, e.g. in the stored parameters of an older bag) instead of refusing them."""
+    ``config_dir`` is the first file's directory. ``migrate`` (the stored parameters of an older
+    bag) renames parameters that moved (:data:`MOVED`) instead of refusing them, and gives the
+    parameters added since (:data:`ADDED`) the value the run had."""
     files = [Path(f) for f in files]
-    merged: dict[str, Any] = {}
+    merged: dict[str, Any] = dict(ADDED) if migrate else {}
     for f in files:
         raw = read_param_file(f)
         if migrate:
@@ -470,7 +484,7 @@ class MpcParams(_Section):
 
     mode: str = param('Tracking error of the MPC, or a baseline steering law',
                       choices=('original', 'beta', 'beta_ss', 'switched',
-                               'kapania', 'pure_pursuit', 'stanley'))
+                               'kapania', 'pure_pursuit', 'stanley', 'excitation'))
     sample_time: float = param('Ts (s), (31)', 0.001, 1.0)
     control_horizon: int = param('Nc, (31)', 1, 200)
     prediction_horizon: int = param('Np, (31)', 1, 500)
@@ -501,6 +515,20 @@ class MpcParams(_Section):
     pure_pursuit_min_lookahead: float = param('Baseline pure_pursuit: smallest Ld (m)', 0.1, 200.0)
     stanley_gain: float = param('Baseline stanley: k (1/s)', 0.0, 100.0)
     stanley_softening: float = param('Baseline stanley: k_soft (m/s)', 0.0, 100.0)
+    # mpc.mode excitation (path_tracking_mpc/excitation.py): the scripted manoeuvre of ptmpc excite
+    excitation_speeds: tuple = param('Excitation: the constant speeds, one segment each (m/s)', 1.0, 100.0)
+    excitation_speed_change_acceleration: float = param(
+        'Excitation: acceleration of the ramp to the next speed (m/s^2)', 0.1, 10.0)
+    excitation_settle_time: float = param('Excitation: seconds at each speed before its steering events (s)',
+                                          0.0, 600.0)
+    excitation_lateral_accelerations: tuple = param(
+        'Excitation: one 1-2-1 steering event per value, sized for this steady a_y (m/s^2)', 0.0, 30.0)
+    excitation_max_steering: float = param('Excitation: largest scripted road-wheel angle (rad)', 0.0, 1.0)
+    excitation_hold_time: float = param('Excitation: T of the +A (T), -A (2T), +A (T) event (s)', 0.02, 60.0)
+    excitation_rest_time: float = param('Excitation: zero scripted steering after each event (s)', 0.0, 600.0)
+    excitation_heading_gain: float = param('Excitation: path keeping, k_psi of -k_psi dpsi (-)', 0.0, 10.0)
+    excitation_lateral_gain: float = param('Excitation: path keeping, k of atan(k e / (v + 1)) (1/s)',
+                                           0.0, 100.0)
     qp_solver: str = param('QP backend (see qp_solvers.QP_SOLVERS)', choices=('daqp', 'osqp'))
     daqp_max_iter: int = param('DAQP iter_limit (active-set changes)', 1, 10**6)
     daqp_primal_tol: float = param('DAQP primal_tol', 1e-15, 1.0)
@@ -569,6 +597,10 @@ class ScenarioParams(_Section):
     longitudinal_deceleration_limit: float = param('Brake decel limit (m/s^2)', 0.01, 30.0)
     jerk_limit: float = param('Longitudinal jerk limit (m/s^3)', 0.01, 1000.0)
     max_speed: float = param('v_max (m/s)', 0.5, 150.0)
+    speed_scale: float = param('Multiplies the planned U_xd(s) (a_x by its square) and an explicit '
+                               'initial_speed', 0.1, 3.0)
+    closed: bool = param('The track is a closed circuit (its end meets its start), driven laps times')
+    laps: int = param('Laps of a closed circuit (1 for an open path)', 1, 100)
     initial_speed: float = param('Initial speed (m/s), < 0: profile', -1.0, 150.0)
     constant_speed: bool = param('Hold initial_speed instead of the profile')
     initial_lateral_offset: float = param('e0 (m)', -20.0, 20.0)
@@ -581,6 +613,32 @@ class ScenarioParams(_Section):
         return _replace(_from_section(cls, values, cls.PREFIX), track_file=str(resolve_track_file(values)))
 
 
+@dataclass(frozen=True)
+class IdentifyParams(_Section):
+    """``ptmpc identify`` (path_tracking_mpc/identify.py): read by no node, only by the offline fit."""
+
+    PREFIX = "identify"
+
+    min_speed: float = param('Samples slower than this are left out of the tire fit (m/s)', 0.1, 100.0)
+    linear_region_share: float = param('Stiffness fit without a bend: |a_y| <= this share of mu g', 0.05, 1.0)
+    max_longitudinal_acceleration: float = param('Tire fit: samples with |a_x| <= this (m/s^2)', 0.0, 100.0)
+    max_dead_time: float = param('Actuator fit: largest dead time searched (s)', 0.0, 2.0)
+    max_time_constant: float = param('Actuator fit: largest lag searched (s)', 0.001, 5.0)
+    rate_limit_bounds: tuple = param('Actuator fit: rate limits searched, [min, max] (rad/s)', 0.001, 100.0,
+                                     length=2)
+    grid_points: int = param('Actuator fit: points per axis of the first grid', 3, 100)
+    refine_iterations: int = param('Actuator fit: zoomed grids after the first', 0, 50)
+    min_rate_limited_time: float = param(
+        'The rate limit counts as identified when the fitted actuator was at it this long (s)', 0.0, 600.0)
+    max_relative_uncertainty: float = param(
+        'A figure is written to the overlay only when its uncertainty / value is at most this', 0.0, 10.0)
+    friction_min_utilization: float = param(
+        'Friction counts as identified when an axle used this share of its fitted mu Fz', 0.1, 1.0)
+    split_block_time: float = param('Split-half check: interleaved blocks of this length (s)', 0.02, 600.0)
+    signal_filter_time_constant: float = param(
+        'Tire fit: zero-phase low-pass of vx, vy, r, a_y, delta alike, before dr/dt (s); 0: raw', 0.0, 10.0)
+
+
 def _replace(obj, **changes):
     return replace(obj, **changes)
 
@@ -589,7 +647,7 @@ def _replace(obj, **changes):
 SECTIONS: dict[str, type] = {
     "vehicle": VehicleParams, "plant": PlantParams, "mpc": MpcParams, "classifier": ClassifierParams,
     "speed_controller": SpeedControllerParams, "speed_profile": SpeedProfileParams,
-    "scenario": ScenarioParams,
+    "scenario": ScenarioParams, "identify": IdentifyParams,
 }
 
 
@@ -668,6 +726,7 @@ class Params(Mapping):
     speed_controller = property(lambda self: self._section("speed_controller"), doc="SpeedControllerParams")
     speed_profile = property(lambda self: self._section("speed_profile"), doc="SpeedProfileParams")
     scenario = property(lambda self: self._section("scenario"), doc="ScenarioParams")
+    identify = property(lambda self: self._section("identify"), doc="IdentifyParams (ptmpc identify)")
 
 
 def as_params(params: Mapping[str, Any]) -> Params:

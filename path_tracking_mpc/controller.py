@@ -26,8 +26,11 @@ from .mpc import MpcSolution, PathTrackingMPC
 from .speed_controller import SpeedController
 
 MODES = ("original", "beta", "beta_ss", "switched")
-#: every value of ``mpc.mode``: the paper's four MPCs and the baselines (:mod:`.baselines`)
-CONTROLLERS = MODES + BASELINES
+#: ``mpc.mode`` of the identification manoeuvre (:mod:`.excitation`, ``ptmpc excite``)
+EXCITATION = "excitation"
+#: every value of ``mpc.mode``: the paper's four MPCs, the baselines (:mod:`.baselines`) and the
+#: excitation manoeuvre
+CONTROLLERS = MODES + BASELINES + (EXCITATION,)
 LOW_SPEED = "low_speed"  # status and law of the steps the low-speed law answers
 
 
@@ -44,7 +47,7 @@ class ControlCommand:
     speed_reference: float     # m/s
     alpha: float               # condition indicator used (nan when not switched)
     solution: MpcSolution
-    law: str = "mpc"           # mpc | low_speed | safe_stop | kapania | pure_pursuit | stanley
+    law: str = "mpc"           # mpc | low_speed | safe_stop | kapania | pure_pursuit | stanley | excitation
 
 
 def tracking_error_for(mode: str, condition: Condition | None) -> str:
@@ -90,6 +93,12 @@ class PathTrackingController:
         self.safe_stops = 0             # safe commands sent after max_consecutive_fallbacks
         self.safe_stop_latched = False  # braking to a stop until a QP solves again
         self._ff_preview = speed_params.feedforward_preview_time
+        self.excitation = None       # mpc.mode excitation: the script, its clock from the first step
+        self._excitation_t0 = None
+        if self.mode == EXCITATION:
+            from .excitation import ExcitationScript
+
+            self.excitation = ExcitationScript(vehicle, mpc_params)
 
     @classmethod
     def from_params(cls, params, track, profile) -> "PathTrackingController":
@@ -119,6 +128,7 @@ class PathTrackingController:
         self._frenet_front.reset()
         self.consecutive_fallbacks = 0
         self.safe_stop_latched = False
+        self._excitation_t0 = None
         if self.own_classifier is not None:
             self.own_classifier.reset()
 
@@ -135,6 +145,8 @@ class PathTrackingController:
         alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
         if self.mode in BASELINES:
             return self._baseline(m, proj, dpsi, ux, float(kappa[0]), v_ref, a_ref)
+        if self.mode == EXCITATION:
+            return self._excite(m, proj, dpsi, float(kappa[0]))
         low_speed = m.vx < self.params.low_speed_threshold
         if low_speed and not self.safe_stop_latched:
             return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
@@ -211,6 +223,29 @@ class PathTrackingController:
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         return ControlCommand(m.stamp_ns, delta, accel, 0.0, self.mode, proj.s, proj.lateral_error, dpsi,
                               v_ref, float("nan"), sol, law=self.mode)
+
+    def _excite(self, m: Measurement, proj, dpsi: float, kappa: float) -> ControlCommand:
+        """The excitation manoeuvre (:mod:`.excitation`): scripted steering + gentle path keeping,
+        the script's speed through the same speed loop; no QP. Its clock starts at this first step."""
+        from .excitation import path_keeping_steering
+
+        if self._excitation_t0 is None:
+            self._excitation_t0 = m.time
+        t = m.time - self._excitation_t0
+        script = self.excitation
+        delta = script.steering(t) + path_keeping_steering(self.vehicle, self.params, m.vx, kappa,
+                                                           proj.lateral_error, dpsi)
+        v_ref, a_ref = script.speed(t)
+        npred = self.params.prediction_horizon
+        x0 = np.array([m.sideslip if m.vx > 0.1 else 0.0, m.yaw_rate, dpsi, proj.lateral_error])
+        sol = MpcSolution(front_force=0.0, steering_angle=delta, tracking_error=EXCITATION, status=EXCITATION,
+                          solved=True, solve_time=0.0, iterations=0,
+                          predicted_states=np.tile(x0, (npred + 1, 1)), predicted_forces=np.zeros(npred),
+                          slack=np.zeros(4))
+        self.mpc.status_counts[EXCITATION] = self.mpc.status_counts.get(EXCITATION, 0) + 1
+        accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
+        return ControlCommand(m.stamp_ns, delta, accel, 0.0, EXCITATION, proj.s, proj.lateral_error, dpsi,
+                              v_ref, float("nan"), sol, law=EXCITATION)
 
     def _kinematic_steering(self, m: Measurement, lateral_error: float, dpsi: float, kappa: float) -> float:
         """delta = atan(L kappa) - dpsi - atan(k e / (v + 1 m/s)): path curvature feedforward,

@@ -12,7 +12,7 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -30,6 +30,53 @@ PAPER_TABLE3 = {
                    "beta_ss": (0.49, 0.13, 0.13), "switched": (0.49, 0.11, 0.13)},
 }
 TABLE3_SCENARIOS = ("normal", "aggressive")
+
+#: a run is on the paper's road when its path has the shipped window's length and curvature
+#: (anywhere in the plane: the road, not its placement), within these tolerances
+PAPER_ROAD_LENGTH_TOL_M = 0.5
+PAPER_ROAD_CURVATURE_TOL = 1e-3   # 1/m, at every 1 m station
+
+
+def _paper_road_curvature():
+    """(length, curvature at 1 m stations) of the paper's 1.5 km road: the shipped ``normal``
+    scenario's track and window (config/scenarios/normal.yaml)."""
+    global _PAPER_ROAD
+    if _PAPER_ROAD is None:
+        from .track import Track
+
+        sc = load_scenario_params("normal").scenario
+        track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
+                                smoothing=sc.point_track_smoothing)
+        _PAPER_ROAD = (track.length, np.asarray(track.curvature(np.arange(0.0, track.length, 1.0))))
+    return _PAPER_ROAD
+
+
+_PAPER_ROAD = None
+
+
+def on_paper_road(track) -> bool:
+    """Whether ``track`` is the paper's road (the shipped window of the racing line), whatever
+    its file, window or placement: same length and curvature along it."""
+    length, kappa = _paper_road_curvature()
+    if abs(track.length - length) > PAPER_ROAD_LENGTH_TOL_M:
+        return False
+    st = np.arange(0.0, min(track.length, length), 1.0)
+    return bool(np.max(np.abs(np.asarray(track.curvature(st)) - kappa[:st.size])) <= PAPER_ROAD_CURVATURE_TOL)
+
+
+def paper_figures(scenario_name: str, mode: str, scenario_params, track):
+    """The paper's Table 3 figures (max, RMS, std yaw rate) for a run, or None: only for one of
+    its two laps driven on its road (:func:`on_paper_road`) at the shipped scenario's a_c, with
+    one of its four controllers."""
+    if scenario_name not in PAPER_TABLE3 or mode not in PAPER_TABLE3[scenario_name]:
+        return None
+    if not on_paper_road(track):
+        return None
+    shipped = load_scenario_params(scenario_name).scenario.combined_acceleration_limit
+    if abs(scenario_params.combined_acceleration_limit - shipped) > 1e-9:
+        return None
+    return PAPER_TABLE3[scenario_name][mode]
+
 
 
 @dataclass
@@ -54,6 +101,7 @@ def summarize(result) -> RunSummary:
         "alpha": np.array([c.alpha for c in result.conditions]),
         "switch_flag": np.array([c.switch_flag for c in result.conditions]),
         "rms": np.array([c.rms for c in result.conditions]).reshape(-1, 4),
+        "updated": np.array([c.updated for c in result.conditions], dtype=bool),  # alpha recomputed
         "tracking_error": [c.tracking_error for c in result.commands],
     }
     times = np.array(result.solve_times) if result.solve_times else np.zeros(1)
@@ -91,8 +139,14 @@ def run_jobs(jobs: list[tuple], workers: int = 2, progress: Callable[[RunSummary
     return out
 
 
-def track_overrides(track: str | None, window: tuple[float, float] | None) -> dict:
+def track_overrides(track: str | None, window: tuple[float, float] | None, laps: int | None = None) -> dict:
+    """``--track FILE [--window S0 S1] [--laps N]`` as parameters: a track without a window is
+    driven whole; ``laps`` makes it a closed circuit driven N times (scenario.closed/laps)."""
     o: dict[str, Any] = {}
+    if laps is not None:
+        o["scenario.closed"] = True
+        o["scenario.laps"] = int(laps)
+        o["scenario.window"] = [0.0, -1.0]
     if track is not None:
         o["scenario.track_file"] = str(Path(track).resolve())
         if window is None:
@@ -138,6 +192,8 @@ def run_table3(out: Path, plant: str | None = None, overrides: Mapping | None = 
             metrics[sc][m] = table3_metrics(runs[m].trace, runs[m].qp_status_counts)
             metrics[sc][m]["solve_time_mean_ms"] = 1e3 * runs[m].solve_time_mean
             metrics[sc][m]["solve_time_max_ms"] = 1e3 * runs[m].solve_time_max
+            # the paper's columns belong beside this row only on its road at its a_c
+            metrics[sc][m]["paper_road"] = paper_figures(sc, "beta", scen.params, scen.track) is not None
         metrics[sc]["switched"]["classifier"] = classifier_summary(runs["switched"].switched,
                                                                    ClassifierParams.from_params(params))
         write_scenario_figures(out, sc, scen, {m: runs[m].trace for m in modes}, runs["switched"].switched,
@@ -270,7 +326,8 @@ def format_table3(metrics: Mapping) -> str:
             if m not in metrics[sc]:
                 continue
             r = metrics[sc][m]
-            pm = PAPER_TABLE3[sc].get(m)  # None for a baseline: not in the paper
+            # None for a baseline (not in the paper) and for a run off the paper's road or a_c
+            pm = PAPER_TABLE3[sc].get(m) if r.get("paper_road", True) else None
             paper = " | ".join(f"{x:.2f}" for x in pm) if pm else "n/a | n/a | n/a"
             nan = float("nan")
             lines.append(f"| {sc} | {m} | {r['max_dev_m']:.3f} | {r['rms_dev_m']:.3f} | "
@@ -282,11 +339,12 @@ def format_table3(metrics: Mapping) -> str:
     return "\n".join(lines) + "\n"
 
 
-def format_fig4(metrics: Mapping) -> str:
-    lines = ["| controller | overshoot (m) | peak past the path (m) | steady-state error (m) "
-             "| yaw-rate overshoot (rad/s) | completed |",
+def format_fig4(metrics: Mapping, labels: Sequence[str] | None = None) -> str:
+    """Fig. 4's figures per controller (``metrics`` keyed by mode), or per run (``labels``)."""
+    lines = [f"| {'run' if labels is not None else 'controller'} | overshoot (m) | peak past the path (m) "
+             "| steady-state error (m) | yaw-rate overshoot (rad/s) | completed |",
              "|---|---|---|---|---|---|"]
-    for m in MODES:
+    for m in (labels if labels is not None else MODES):
         if m not in metrics:
             continue
         r = metrics[m]

@@ -95,11 +95,11 @@ class LaunchError(RuntimeError):
 
 def resolve_params(scenario: str, controller: str | None = None, plant: str | None = None,
                    track: str | None = None, window: tuple[float, float] | None = None,
-                   overrides: Mapping[str, Any] | None = None):
+                   overrides: Mapping[str, Any] | None = None, laps: int | None = None):
     """The merged, validated parameters of one run (a Params: track file absolute)."""
     from .experiments import track_overrides
 
-    o: dict[str, Any] = dict(track_overrides(track, window))
+    o: dict[str, Any] = dict(track_overrides(track, window, laps))
     if controller is not None:
         o["mpc.mode"] = controller
     if plant is not None:
@@ -330,6 +330,7 @@ class LaunchOptions:
     plant: str | None = None
     track: str | None = None
     window: tuple[float, float] | None = None
+    laps: int | None = None               # a closed circuit driven this many times (scenario.closed)
     realtime: bool = False
     out: Path = Path("runs/launch")
     timeout: float | None = None          # wall seconds for the run (after start)
@@ -428,7 +429,7 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     if bag_dir.exists() and any(bag_dir.iterdir()):
         raise ConfigError(f"{bag_dir} already holds a bag; use a new --out directory")
     params = resolve_params(opts.scenario, opts.controller, opts.plant, opts.track, opts.window,
-                            opts.overrides)
+                            opts.overrides, opts.laps)
     scenario = Scenario.from_params(params)
     params_file = write_params_file(params, out / "params.yaml")
     (out / "logs").mkdir(parents=True, exist_ok=True)
@@ -752,6 +753,8 @@ def add_arguments(p) -> None:
     p.add_argument("--plant", choices=["bicycle", "double_track"])
     p.add_argument("--track", help="clothoid table, x-y CSV, GPX or KML (default: the scenario's)")
     p.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
+    p.add_argument("--laps", type=int, default=None, metavar="N",
+                   help="the track is a closed circuit: drive it whole, N times (scenario.closed)")
     p.add_argument("--realtime", action="store_true", help="real-time plant instead of lockstep")
     p.add_argument("--out", required=True, help="run directory (params.yaml, logs/, bag/, metrics.json)")
     p.add_argument("--timeout", type=float, help="wall seconds for the run (default 120 + 20 x time limit)")
@@ -805,7 +808,8 @@ def run_cli(args) -> int:
         load_track_file(args.track)
     opts = LaunchOptions(scenario=args.scenario, controller=args.controller, plant=args.plant,
                          track=args.track,
-                         window=tuple(args.window) if args.window else None, realtime=args.realtime,
+                         window=tuple(args.window) if args.window else None, laps=args.laps,
+                         realtime=args.realtime,
                          out=Path(args.out), timeout=args.timeout, overrides=overrides,
                          domain_id=args.domain_id, progress=not args.no_progress,
                          stall_timeout=args.stall_timeout, foxglove_port=args.foxglove,

@@ -14,11 +14,12 @@ import math
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from . import plots
+from .experiments import on_paper_road
 from .config import ClassifierParams, ConfigError
 
 
@@ -121,46 +122,189 @@ def analyze(path, out) -> dict:
     return run.metrics
 
 
-def compare(paths: Sequence, out) -> str:
-    """Table 3 of several bags beside the paper's (Markdown) and overlay plots per scenario."""
-    from .experiments import classifier_summary, format_classifier_summary, format_fig4, format_table3
+# --- compare ----------------------------------------------------------------------------------
 
+def run_label(bag_dir: Path) -> str:
+    """A run's default label: its launcher run directory (``RUN/bag`` -> ``RUN``), else the bag's."""
+    bag_dir = Path(bag_dir).resolve()
+    return bag_dir.parent.name if bag_dir.name == "bag" and bag_dir.parent.name else bag_dir.name
+
+
+def unique_labels(labels: Sequence[str]) -> list[str]:
+    """``a, a, b`` -> ``a, a (2), b``: every run keeps a label of its own."""
+    seen: dict[str, int] = {}
+    out = []
+    for lab in labels:
+        seen[lab] = seen.get(lab, 0) + 1
+        out.append(lab if seen[lab] == 1 else f"{lab} ({seen[lab]})")
+    return out
+
+
+def road_description(run: BagRun) -> str:
+    sc = run.scenario.params
+    w = sc.window
+    end = "end" if w[1] < 0 else f"{w[1]:g}"
+    return f"{Path(str(sc.track_file)).name} [{w[0]:g}, {end}] m, {run.scenario.track.length:.0f} m"
+
+
+#: parameters that say where a run was written or which process ran it, not how it ran
+NOT_A_DIFFERENCE = ("scenario.track_file",)
+
+
+def differing_params(runs: Sequence[BagRun]) -> dict[str, list]:
+    """Every parameter whose value is not the same in all ``runs`` (missing: None), sorted by name.
+    The track file is compared by its name (a path differs from machine to machine)."""
+    keys = sorted(set().union(*(r.params.keys() for r in runs)))
+    out: dict[str, list] = {}
+    for k in keys:
+        vals = [r.params.get(k) for r in runs]
+        if k in NOT_A_DIFFERENCE:
+            vals = [None if v is None else Path(str(v)).name for v in vals]
+        norm = [json.dumps(v, sort_keys=True, default=str) for v in vals]
+        if len(set(norm)) > 1:
+            out[k] = vals
+    return out
+
+
+def _fmt_value(v) -> str:
+    if v is None:
+        return "(absent)"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_fmt_value(x) for x in v) + "]"
+    return str(v)
+
+
+def format_runs_table(runs: Sequence[BagRun], labels: Sequence[str]) -> str:
+    """One row per run. The paper's Table 3 columns only where the run drove the paper's road in
+    one of its two laps (same road and a_c as the shipped normal/aggressive scenario) with one of
+    its four controllers; elsewhere n/a, and the road column says which track and window."""
+    lines = ["| run | scenario | controller | road | max dev (m) | RMS dev (m) | std yaw rate (rad/s) "
+             "| completed | paper max | paper RMS | paper std yr |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    nan = float("nan")
+    for lab, r in zip(labels, runs):
+        m = r.metrics
+        paper = paper_row(r)
+        pcols = " | ".join(f"{x:.2f}" for x in paper) if paper else "n/a | n/a | n/a"
+        road = "paper's road" if on_paper_road(r.scenario.track) else road_description(r)
+        lines.append(f"| {lab} | {r.scenario_name} | {r.mode} | {road} | {m.get('max_dev_m', nan):.3f} | "
+                     f"{m.get('rms_dev_m', nan):.3f} | {m.get('std_yaw_rate_radps', nan):.3f} | "
+                     f"{'yes' if m.get('completed') else 'NO'} | {pcols} |")
+    return "\n".join(lines) + "\n"
+
+
+def paper_row(run: BagRun):
+    """The paper's Table 3 figures for this run, or None (:func:`.experiments.paper_figures`)."""
+    from .experiments import paper_figures
+
+    return paper_figures(run.scenario_name, run.mode, run.scenario.params, run.scenario.track)
+
+
+def format_classifier_runs(rows: Sequence[tuple[str, dict]]) -> str:
+    """Markdown: per switched run, each variable's peak RMS against L1/L2, peak alpha, transient share."""
+    lines = ["| run | variable | peak RMS | L1 | L2 | share of steps above L1 | weight |",
+             "|---|---|---|---|---|---|---|"]
+    for lab, c in rows:
+        for name, v in c["variables"].items():
+            lines.append(f"| {lab} | {name} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
+                         f"{v['share_above_L1']:.3f} | {v['weight']:.1f} |")
+        lines.append(f"| {lab} | **alpha** | {c['max_alpha']:.3f} (s = {c['station_of_max_alpha_m']:.0f} m) "
+                     f"| | {c['threshold']:.2f} | {c['transient_share']:.3f} (transient) | |")
+    return "\n".join(lines) + "\n"
+
+
+def run_facts(bag_dir: Path) -> dict:
+    """How the launcher ran a bag's run (its ``run.json`` beside the bag): lockstep or real time,
+    and the plant model; {} for a bag without one."""
+    f = Path(bag_dir).resolve().parent / "run.json"
+    try:
+        run = json.loads(f.read_text())
+    except (OSError, ValueError):
+        return {}
+    out = {}
+    if "lockstep" in run:
+        out["run.json: lockstep"] = bool(run["lockstep"])
+    return out
+
+
+def format_differences(diff: Mapping[str, list], labels: Sequence[str]) -> str:
+    if not diff:
+        return "All runs have the same parameters.\n"
+    lines = ["| parameter | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    for k, vals in diff.items():
+        lines.append(f"| `{k}` | " + " | ".join(_fmt_value(v) for v in vals) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _slug(text: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "run"
+
+
+def compare(paths: Sequence, out, labels: Sequence[str] | None = None) -> str:
+    """Any set of runs side by side (``ptmpc compare``): each labelled by its run directory (or
+    ``labels``); one row per run with the paper's Table 3 columns only where the run drove the
+    paper's road; the parameters in which the runs differ, from each bag's stored parameters;
+    overlay figures per road (the circle: Fig. 4)."""
+    from .experiments import classifier_summary, format_fig4
+
+    if not paths:
+        raise ConfigError("compare: no bag given")
+    if labels is not None and len(labels) != len(paths):
+        raise ConfigError(f"--labels: {len(labels)} labels for {len(paths)} runs")
     runs = [load_bag_run(p) for p in paths]
+    names = unique_labels(list(labels) if labels is not None else [run_label(r.bag_dir) for r in runs])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    by_scenario: dict[str, dict[str, BagRun]] = {}
     for r in runs:
-        if r.mode in by_scenario.setdefault(r.scenario_name, {}):
-            raise ConfigError(f"two bags of {r.scenario_name}/{r.mode}: {r.bag_dir} and "
-                              f"{by_scenario[r.scenario_name][r.mode].bag_dir}")
-        by_scenario[r.scenario_name][r.mode] = r
-    parts = []
-    laps = {sc: {m: r.metrics for m, r in d.items()} for sc, d in by_scenario.items() if sc != "circle"}
-    for sc, d in by_scenario.items():
-        sw = d.get("switched")
-        if sc != "circle" and sw is not None and sw.series["alpha"].size:
-            sw.metrics["classifier"] = classifier_summary(sw.series, ClassifierParams.from_params(sw.params))
-    if laps:
-        parts.append(format_table3(laps))
-        parts.append(format_classifier_summary(laps))
-    if "circle" in by_scenario:
-        circle = {m: r.metrics for m, r in by_scenario["circle"].items()}
-        parts.append(format_fig4(circle))
-        plots.fig4({m: r.trace for m, r in by_scenario["circle"].items()}, out / "circle_fig4.png")
-    for sc, d in by_scenario.items():
-        traces = {m: r.trace for m, r in d.items()}
-        first = next(iter(d.values()))
-        sw = d.get("switched")
-        series = sw.series if sw is not None and sw.series["alpha"].size else None
-        plots.track_figure(first.scenario.track, first.scenario.profile, traces, out / f"{sc}_track.png",
-                           f"{sc}: path, curvature and speed (Fig. 10-11)")
-        plots.deviation_figure(traces, series, out / f"{sc}_deviation.png",
-                               f"{sc}: lateral deviation, alpha and switch flag (Fig. 12)")
+        if r.mode == "switched" and r.scenario_name != "circle" and r.series["alpha"].size:
+            r.metrics["classifier"] = classifier_summary(r.series, ClassifierParams.from_params(r.params))
+    diff = differing_params(runs)
+    facts = [run_facts(r.bag_dir) for r in runs]
+    for key in sorted(set().union(*facts)):
+        vals = [f.get(key) for f in facts]
+        if len({json.dumps(v) for v in vals}) > 1:
+            diff[key] = vals
+    parts = ["## Runs\n", format_runs_table(runs, names), "\n## Parameters that differ\n",
+             format_differences(diff, names)]
+    # each switched run's classifier: its variables' peak RMS against L1/L2 (Table 1), alpha
+    classified = [(lab, r.metrics["classifier"]) for lab, r in zip(names, runs) if "classifier" in r.metrics]
+    if classified:
+        parts += ["\n## Classifier (switched runs)\n", format_classifier_runs(classified)]
+    circle = [(lab, r) for lab, r in zip(names, runs) if r.scenario_name == "circle"]
+    if circle:
+        parts += ["\n## Fig. 4 (circle runs)\n", format_fig4({lab: r.metrics for lab, r in circle},
+                                                            labels=[lab for lab, _ in circle])]
+        plots.fig4({lab: r.trace for lab, r in circle}, out / "circle_fig4.png")
+    # overlays: one set of figures per road (runs on the same path are drawn together)
+    groups: dict[str, list[tuple[str, BagRun]]] = {}
+    for lab, r in zip(names, runs):
+        # a lap of the paper's road is named by its scenario (normal_track.png, ...), any other
+        # road by its scenario, track file and length
+        key = r.scenario_name if r.scenario_name == "circle" or on_paper_road(r.scenario.track) else _slug(
+            f"{r.scenario_name}_{Path(str(r.scenario.params.track_file)).stem}_{r.scenario.track.length:.0f}m")
+        groups.setdefault(key, []).append((lab, r))
+    for key, members in groups.items():
+        traces = {lab: r.trace for lab, r in members}
+        first = members[0][1]
+        sw = next((r for _, r in members if r.mode == "switched" and r.series["alpha"].size), None)
+        series = sw.series if sw is not None else None
+        plots.track_figure(first.scenario.track, first.scenario.profile, traces, out / f"{key}_track.png",
+                           f"{key}: path, curvature and speed (Fig. 10-11)")
+        plots.deviation_figure(traces, series, out / f"{key}_deviation.png",
+                               f"{key}: lateral deviation, alpha and switch flag (Fig. 12)")
         if series is not None:
-            plots.classifier_figure(series, _limits(sw.params), out / f"{sc}_classifier.png",
-                                    f"{sc}: classification variables, RMS (Fig. 13)")
+            plots.classifier_figure(series, _limits(sw.params), out / f"{key}_classifier.png",
+                                    f"{key}: classification variables, RMS (Fig. 13)")
     table = "\n".join(parts)
     (out / "table3.md").write_text(table)
     (out / "metrics.json").write_text(json.dumps(
-        {sc: {m: r.metrics for m, r in d.items()} for sc, d in by_scenario.items()}, indent=2))
+        {lab: {"bag": str(r.bag_dir), "scenario": r.scenario_name, "controller": r.mode,
+               "paper_road": on_paper_road(r.scenario.track), "paper": paper_row(r), **r.metrics}
+         for lab, r in zip(names, runs)}, indent=2, default=str))
+    (out / "differences.json").write_text(json.dumps(
+        {"labels": names, "parameters": diff}, indent=2, default=str))
     return table

@@ -156,13 +156,14 @@ QP_STATUS_CODES: dict[str, int] = {
     "dual infeasible inaccurate": 13, "unbounded": 14, "nonconvex": 15, "problem non convex": 16,
     "cycling": 20, "iteration limit": 21, "maximum iterations reached": 22, "run time limit reached": 23,
     "initial active set overdetermined": 24, "interrupted": 30, "interrupted by user": 31, "unsolved": 32,
-    "forced failure": 33, "kapania": 40, "pure_pursuit": 41, "stanley": 42,
+    "forced failure": 33, "kapania": 40, "pure_pursuit": 41, "stanley": 42, "excitation": 43,
 }
 FALLBACK_CODE_OFFSET = 100
 UNKNOWN_QP_STATUS = 99
 #: ``tracking_error`` column: the output of (31) used at the step
 TRACKING_ERROR_CODES = {"original": 0, "beta": 1, "beta_ss": 2,
-                        "kapania": 10, "pure_pursuit": 11, "stanley": 12}  # baselines: no tracking error
+                        "kapania": 10, "pure_pursuit": 11, "stanley": 12,  # baselines: no tracking error
+                        "excitation": 13}  # ptmpc excite's manoeuvre
 
 STATUS_RUNNING = "running"
 STATUS_FINISHED = "finished"

@@ -50,11 +50,21 @@ class Scenario:
     def from_params(cls, params: Mapping[str, Any]) -> "Scenario":
         p = as_params(params)
         sc = p.scenario
+        if sc.closed and tuple(sc.window) != (0.0, -1.0):
+            raise ConfigError(f"scenario.closed: a circuit is driven whole, from its start; "
+                              f"scenario.window {list(sc.window)} must be [0, -1]")
+        if not sc.closed and sc.laps != 1:
+            raise ConfigError(f"scenario.laps {sc.laps}: more than one lap needs scenario.closed: true")
         track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
                                 smoothing=sc.point_track_smoothing)
+        if sc.closed:
+            track = track.circuit(sc.laps, sc.track_file)
         if "plant.steering_angle_limit" in p:  # the plant, the launcher, in-process runs (the
             # path publisher declares no plant.* and leaves the check to them)
             check_turnable(track, p.vehicle.wheelbase, p["plant.steering_angle_limit"], sc.track_file)
+        # after the curvature check (a too-tight hairpin is refused for that, more to the point);
+        # point tracks were checked as they were built, naming the nearest input point
+        track.check_no_doubling_back(sc.track_file)
         limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
         return cls(sc, track, speed_profile_from_scenario(track, sc, limits))
 
@@ -65,7 +75,10 @@ class Scenario:
     @property
     def initial_speed(self) -> float:
         sc = self.params
-        return sc.initial_speed if sc.initial_speed >= 0.0 else float(self.profile.speed_at(0.0))
+        # an explicit initial speed is scaled with the profile (scenario.speed_scale)
+        if sc.initial_speed >= 0.0:
+            return sc.initial_speed * sc.speed_scale
+        return float(self.profile.speed_at(0.0))
 
     def initial_state(self) -> dict:
         """Plant start: on the path at s = 0, offset by e0 and dpsi0, cornering at r = Ux kappa."""

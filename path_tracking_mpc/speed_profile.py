@@ -355,13 +355,18 @@ def constant_speed_profile(track: Track, speed: float, spacing: float | None = N
 def speed_profile_from_scenario(track: Track, scenario: ScenarioParams, drive_limits=None) -> SpeedProfile:
     """The scenario's profile on its grid ``track_sample_spacing``: constant ``initial_speed``
     when ``constant_speed`` is true, else :func:`compute_speed_profile` with the scenario limits
-    (its start capped at ``initial_speed`` when that is >= 0) and the car's ``drive_limits``."""
+    (its start capped at ``initial_speed`` when that is >= 0) and the car's ``drive_limits``.
+
+    Not in the paper: ``speed_scale`` (robustness sweeps) multiplies the result's speed by k and
+    its acceleration a_x = v dv/ds by k^2, after planning: k > 1 asks for more than a_c, the jerk
+    limit and the car's drive budget allow, which is the point of the sweep's axis."""
     spacing = scenario.track_sample_spacing
+    k = scenario.speed_scale
     if scenario.constant_speed:
         if scenario.initial_speed < 0.0:
             raise ConfigError(f"scenario '{scenario.name}': constant_speed needs "
                               f"initial_speed >= 0, got {scenario.initial_speed}")
-        return constant_speed_profile(track, scenario.initial_speed, spacing)
+        return constant_speed_profile(track, scenario.initial_speed * k, spacing)
     kwargs = dict(
         combined_acceleration_limit=scenario.combined_acceleration_limit,
         longitudinal_acceleration_limit=scenario.longitudinal_acceleration_limit,
@@ -372,7 +377,10 @@ def speed_profile_from_scenario(track: Track, scenario: ScenarioParams, drive_li
         initial_speed=scenario.initial_speed if scenario.initial_speed >= 0.0 else None,
         drive_limits=drive_limits,
     )
-    return cached_profile(track, kwargs, lambda: compute_speed_profile(track, **kwargs))
+    planned = cached_profile(track, kwargs, lambda: compute_speed_profile(track, **kwargs))
+    if k == 1.0:
+        return planned
+    return SpeedProfile(planned.s, planned.speed * k, planned.acceleration * (k * k))
 
 
 #: where solved profiles are kept (``PTMPC_CACHE_DIR``; ``off`` disables the cache)

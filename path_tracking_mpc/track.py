@@ -341,6 +341,53 @@ def _integrate(ks: np.ndarray, kk: np.ndarray, spacing: float, psi0: float,
 
 # --- track -------------------------------------------------------------------------------------
 
+def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i < j) of points closer than ``r``: a grid of r-cells, each point against its
+    own cell and four neighbours (numpy only: scipy.spatial's import alone costs ~0.5 s of a
+    node's start-up)."""
+    n = len(x)
+    cx = np.floor(x / r).astype(np.int64)
+    cy = np.floor(y / r).astype(np.int64)
+    span = int(cy.max() - cy.min()) + 3
+    cy = cy - cy.min() + 1
+    key = cx * span + cy
+    order = np.argsort(key, kind="stable")
+    skey = key[order]
+    out_i, out_j = [], []
+    for dx, dy in ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1)):
+        nkey = (cx + dx) * span + (cy + dy)
+        lo = np.searchsorted(skey, nkey, "left")
+        hi = np.searchsorted(skey, nkey, "right")
+        counts = hi - lo
+        total = int(counts.sum())
+        if total == 0:
+            continue
+        ii = np.repeat(np.arange(n), counts)
+        jj = order[np.repeat(lo, counts) + np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)]
+        keep = (ii != jj) & (np.hypot(x[ii] - x[jj], y[ii] - y[jj]) < r)
+        if dx == 0 and dy == 0:
+            keep &= ii < jj
+        out_i.append(np.minimum(ii[keep], jj[keep]))
+        out_j.append(np.maximum(ii[keep], jj[keep]))
+    if not out_i:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    return np.concatenate(out_i), np.concatenate(out_j)
+
+
+#: a closed circuit (Track.circuit) ends within these of its start
+CIRCUIT_GAP_M = 1.0
+CIRCUIT_HEADING_RAD = 0.02
+CIRCUIT_CURVATURE_JUMP = 0.01     # 1/m
+MAX_CIRCUIT_LAPS = 100
+
+#: a path that comes back within this of itself running the other way (|heading difference| >
+#: 180 - OVERLAP_ANGLE_DEG) is refused: a trace that doubles back, an out-and-back route on one
+#: centre line. Which leg a position belongs to is then ambiguous, and a projection that picks
+#: the other leg sees a heading error of pi. Crossings (an X), repeated laps running the same
+#: way (the Fig. 4 circle) and a start that meets the end stay allowed.
+MIN_SELF_SEPARATION_M = 2.0
+OVERLAP_ANGLE_DEG = 30.0
+
 
 def _sinc(a: float) -> float:
     return 1.0 - a * a / 6.0 if abs(a) < _SINC_SMALL else math.sin(a) / a
@@ -537,7 +584,9 @@ class Track:
             raise ConfigError(f"{path}: curvature changes by {rate[i]:.3f} 1/m per m {nearest_point(i)} "
                               f"(limit {MAX_POINT_TRACK_CURVATURE_RATE}): a spike the MPC cannot follow; "
                               "smooth the line or raise the smoothing")
-        return cls(s - s[0], np.asarray(x), np.asarray(y), heading, curvature)
+        track = cls(s - s[0], np.asarray(x), np.asarray(y), heading, curvature)
+        track.check_no_doubling_back(str(path), nearest_point)
+        return track
 
     @classmethod
     def from_file(cls, path: str | Path, window: tuple[float, float] = (0.0, -1.0),
@@ -547,6 +596,79 @@ class Track:
         if track_file_format(path) in ("points", "geo"):
             return cls.from_points(path, window, sample_spacing, smoothing)
         return cls.from_clothoid_table(path, window=window, sample_spacing=sample_spacing)
+
+    def doubling_back(self, min_separation: float = MIN_SELF_SEPARATION_M) -> tuple[int, int, float] | None:
+        """(i, j, distance) of the first samples where the path runs back over itself (see
+        :data:`MIN_SELF_SEPARATION_M`), None if it never does."""
+        s, x, y, h = self._s, self._x, self._y, self._h
+        i, j = _close_pairs(x, y, min_separation)
+        if not len(i):
+            return None
+        length = float(s[-1])
+        # neighbours along the path are near each other by construction; so are the start and end
+        # of a closed path
+        far = (s[j] - s[i] > 4.0 * min_separation) & ~((s[i] < 10.0) & (s[j] > length - 10.0))
+        dh = np.abs(np.angle(np.exp(1j * (h[j] - h[i]))))
+        back = far & (dh > math.pi - math.radians(OVERLAP_ANGLE_DEG))
+        if not np.any(back):
+            return None
+        k = np.flatnonzero(back)
+        first = k[np.lexsort((s[j[k]], s[i[k]]))[0]]
+        a, b = int(i[first]), int(j[first])
+        return a, b, float(math.hypot(x[a] - x[b], y[a] - y[b]))
+
+    def check_no_doubling_back(self, source: str, point_name=None) -> None:
+        """ConfigError naming both places where the path runs back over itself."""
+        found = self.doubling_back()
+        if found is None:
+            return
+        a, b, d = found
+
+        def where(k: int) -> str:
+            return point_name(k) if point_name else (f"s = {self._sl[k]:.1f} m "
+                                                     f"({self._xl[k]:.2f}, {self._yl[k]:.2f})")
+        raise ConfigError(f"{source}: the path runs back over itself: {where(b)} is {d:.2f} m from "
+                          f"{where(a)}, going the other way (closer than {MIN_SELF_SEPARATION_M} m "
+                          "against its own direction: which leg the car is on would be ambiguous)")
+
+    def circuit(self, laps: int = 1, source: str = "") -> Track:
+        """This path as a closed circuit driven ``laps`` times from its start (``scenario.closed``).
+
+        The path must end where it starts: within :data:`CIRCUIT_GAP_M` of its first point, its
+        heading a whole number of turns (not zero) from the first within
+        :data:`CIRCUIT_HEADING_RAD`, its curvature within :data:`CIRCUIT_CURVATURE_JUMP` (else a
+        ConfigError says by how much it misses). The small closing gap is spread linearly over the
+        lap (the full Thunderhill table closes to 0.16 m and 1e-4 rad over 4543 m: 4e-5 m per m),
+        and the laps are laid end to end into one path whose station counts on across laps. So
+        the projection (hinted by the previous station), the previews, the speed profile and the
+        end rule work on a circuit unchanged, and a lap boundary is not a discontinuity."""
+        if not 1 <= int(laps) <= MAX_CIRCUIT_LAPS:
+            raise ConfigError(f"{source}: laps {laps}: a circuit is driven 1 to {MAX_CIRCUIT_LAPS} times")
+        s, x, y, h, k = self._s, self._x, self._y, self._h, self._k
+        length = float(s[-1])
+        gap = math.hypot(float(x[-1] - x[0]), float(y[-1] - y[0]))
+        turn = float(h[-1] - h[0])
+        turns = round(turn / (2.0 * math.pi))
+        heading_gap = turn - 2.0 * math.pi * turns
+        kappa_jump = abs(float(k[-1] - k[0]))
+        if turns == 0 or gap > CIRCUIT_GAP_M or abs(heading_gap) > CIRCUIT_HEADING_RAD \
+                or kappa_jump > CIRCUIT_CURVATURE_JUMP:
+            raise ConfigError(
+                f"{source}: not a closed circuit: its end is {gap:.2f} m from its start (limit "
+                f"{CIRCUIT_GAP_M} m), its heading turns {turn:.4f} rad ({heading_gap:+.4f} rad from "
+                f"{turns} whole turns, limit {CIRCUIT_HEADING_RAD}; 0 turns is no circuit), its "
+                f"curvature jumps {kappa_jump:.4f} 1/m at the joint (limit {CIRCUIT_CURVATURE_JUMP}); "
+                "a point CSV of a circuit must repeat its first point at the end")
+        f = s / length
+        xc = x - f * float(x[-1] - x[0])
+        yc = y - f * float(y[-1] - y[0])
+        hc = h - f * heading_gap
+        kc = k  # a curvature step at the joint stays (within the limit): spread, it would bend the lap
+        full = 2.0 * math.pi * turns
+        parts = [(s, xc, yc, hc, kc)]
+        for lap in range(1, int(laps)):
+            parts.append((s[1:] + lap * length, xc[1:], yc[1:], hc[1:] + lap * full, kc[1:]))
+        return Track(*(np.concatenate([pt[i] for pt in parts]) for i in range(5)))
 
     # --- properties -------------------------------------------------------------------------
 

@@ -349,6 +349,13 @@ class PlantNode(Node):
         # counts a killed recorder's lost open chunk with it)
         self.get_logger().info(f"stopped: {self.steps} steps, {self.published} measurement "
                                f"publications, last stamp t={(self._pending_stamp or 0) / 1e9:.3f} s")
+        # stopped mid-run (real time: the plant publishes until SIGTERM): the recorder gets every
+        # topic of the last measurement before the writers go, never its odometry without its imu
+        for pub in (self.pub_odom, self.pub_imu, self.pub_steer, self.pub_utilization):
+            try:
+                pub.wait_for_all_acked(Duration(seconds=0.5))
+            except Exception:  # noqa: BLE001 - the context may already be down: nothing to wait for
+                break
         return super().destroy_node()
 
 

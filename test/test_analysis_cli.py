@@ -65,7 +65,28 @@ def test_compare_two_bags(runs, tmp_path):
     assert "| beta |" in table and "| switched |" in table
     assert (tmp_path / "circle_deviation.png").is_file() and (tmp_path / "circle_fig4.png").is_file()
     m = json.loads((tmp_path / "metrics.json").read_text())
-    assert set(m["circle"]) == {"beta", "switched"}
+    # labelled by run directory; the circle is not the paper's road: no paper columns
+    lock, rt = runs["lockstep"].name, runs["realtime"].name
+    assert set(m) == {lock, rt}
+    assert m[lock]["controller"] == "beta" and m[rt]["controller"] == "switched"
+    assert m[lock]["paper"] is None and m[lock]["paper_road"] is False
+    diff = json.loads((tmp_path / "differences.json").read_text())["parameters"]
+    assert diff["mpc.mode"] == ["beta", "switched"]
+    assert diff["run.json: lockstep"] == [True, False]
+    assert "scenario.duration" in diff  # the lockstep run is the shared 2 s one, real time 3 s
+
+
+def test_compare_any_runs_same_scenario_and_controller(runs, tmp_path):
+    """Two runs of one scenario and controller (two tunings, or a repeat) are compared, not refused:
+    labels from --labels, and a table saying the parameters are the same."""
+    bag = str(runs["lockstep"] / "bag")
+    res = ptmpc("compare", bag, bag, "--labels", "first,second", "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    table = (tmp_path / "table3.md").read_text()
+    assert "| first | circle | beta |" in table and "| second | circle | beta |" in table
+    assert "All runs have the same parameters." in table
+    res = ptmpc("compare", bag, bag, "--labels", "only_one", "--out", str(tmp_path / "x"))
+    assert res.returncode == 2 and "2 runs" in res.stderr
 
 
 def test_bag_is_self_contained(tmp_path):
@@ -90,6 +111,13 @@ def test_bag_is_self_contained(tmp_path):
     got = json.loads((tmp_path / "analysis" / "metrics.json").read_text())
     for key in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps", "end_reason", "max_speed_error_mps"):
         assert got[key] == launched[key], key
+    # compare: a "normal" run on another road is not set beside the paper's Table 3
+    res = ptmpc("compare", str(elsewhere), "--out", str(tmp_path / "cmp"))
+    assert res.returncode == 0, res.stderr
+    table = (tmp_path / "cmp" / "table3.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| colleague |"))
+    assert "mine.csv [0, end] m, 240 m" in row and row.endswith("| n/a | n/a | n/a |"), row
+    assert "paper's road" not in table
 
 
 def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):

@@ -12,6 +12,10 @@
       longitudinal_deceleration_limit: 6.0
       jerk_limit: 5.0
       max_speed: 17.320508075688775   # sqrt(a_y / kappa)
+      speed_scale: 1.0                # multiplies the planned speed U_xd(s) (a_x by its square) and an explicit
+                                      # initial_speed: 1 = as planned; ptmpc sweep --speed-scale varies it
+      closed: false                   # true: the track is a closed circuit (end meets start), driven `laps` times
+      laps: 1                         # laps of a closed circuit (--laps N sets both)
       initial_speed: 17.320508075688775
       constant_speed: true
       initial_lateral_offset: 0.5

@@ -12,6 +12,10 @@
       longitudinal_deceleration_limit: 5.0  # m/s^2, brake side (paper: peak -a_c)
       jerk_limit: 5.0                 # m/s^3, longitudinal
       max_speed: 30.0                 # m/s
+      speed_scale: 1.0                # multiplies the planned speed U_xd(s) (a_x by its square) and an explicit
+                                      # initial_speed: 1 = as planned; ptmpc sweep --speed-scale varies it
+      closed: false                   # true: the track is a closed circuit (end meets start), driven `laps` times
+      laps: 1                         # laps of a closed circuit (--laps N sets both)
       initial_speed: -1.0             # m/s; < 0 starts at the profile's speed
       constant_speed: false           # true holds initial_speed (Fig. 4)
       initial_lateral_offset: 0.0     # m
