@@ -79,6 +79,10 @@ UNITS = {"yaw_acceleration": "rad/s^2", "lateral_jerk": "m/s^3", "velocity_headi
 CONTROLLERS = ("beta", "beta_ss")   # y2, y3
 
 
+#: draws of one random path before calibrate gives up (see calibrate(), step 1)
+MAX_PATH_ATTEMPTS = 20
+
+
 def limit_key(variable: str) -> str:
     return f"classifier.{variable}_limits"
 
@@ -173,6 +177,28 @@ def generate_path_table(seed: int | Sequence[int], length: float, kappa_range: t
     lengths = np.array([r[0] for r in rows])
     starts = np.concatenate(([0.0], np.cumsum(lengths)[:-1]))
     return np.array([(i, r[0], s, r[1], r[2]) for i, (r, s) in enumerate(zip(rows, starts))], dtype=float)
+
+
+def draw_roads(opts: "CalibrateOptions", out_dir: Path, sample_spacing: float) -> list[tuple[Path, Track]]:
+    """``opts.paths`` seeded random paths as clothoid tables in ``out_dir``, each a usable road.
+    A random path that runs back over itself (``Track.doubling_back``: about 1 in 7 of them) is
+    no road: it is drawn again from the next sub-seed ``[seed, i, attempt]``, so any seed gives
+    ``opts.paths`` roads (the first draw keeps ``[seed, i]``)."""
+    roads = []
+    for i in range(opts.paths):
+        for attempt in range(MAX_PATH_ATTEMPTS):
+            table = generate_path_table([opts.seed, i] + ([attempt] if attempt else []), opts.path_length,
+                                        opts.kappa_range, opts.rate_range, opts.arc_range,
+                                        opts.straight_range, opts.straight_probability, opts.lead_length)
+            f = write_clothoid_table(Path(out_dir) / f"path_{i:02d}.csv", table)
+            track = Track.from_clothoid_table(f, sample_spacing=sample_spacing)
+            if track.doubling_back() is None:
+                break
+        else:
+            raise ConfigError(f"path {i}: {MAX_PATH_ATTEMPTS} random paths in a row ran back over "
+                              "themselves; widen --kappa-range or shorten --path-length")
+        roads.append((f, track))
+    return roads
 
 
 def write_clothoid_table(path: Path, table: np.ndarray) -> Path:
@@ -352,12 +378,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
 
     # 1. paths
     path_files = []
-    for i in range(opts.paths):
-        table = generate_path_table([opts.seed, i], opts.path_length, opts.kappa_range, opts.rate_range,
-                                    opts.arc_range, opts.straight_range, opts.straight_probability,
-                                    opts.lead_length)
-        f = write_clothoid_table(out / "paths" / f"path_{i:02d}.csv", table)
-        track = Track.from_clothoid_table(f, sample_spacing=params.scenario.track_sample_spacing)
+    for f, track in draw_roads(opts, out / "paths", params.scenario.track_sample_spacing):
         check_turnable(track, params.vehicle.wheelbase, params["plant.steering_angle_limit"], str(f))
         path_files.append((f, track))
 

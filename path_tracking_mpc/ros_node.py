@@ -49,6 +49,7 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
+    executor = None
     try:
         node = node_class()
         # Real-time habit: the start-up objects move out of the collector's way and automatic
@@ -71,6 +72,18 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
         if rclpy.ok() and not stop.is_set():
             raise
     finally:
+        # The executor lets go of the node's entities before the node destroys them. Why: with
+        # the EventsExecutor freed only when spin() returned (after destroy_node), its destructor
+        # re-entered a QoS event handler the node had marked for destruction and hung there
+        # (a plant's faulthandler traceback: main -> event_handler.__exit__, ~1 in 50-100 runs).
+        if executor is not None:
+            try:
+                if node is not None:
+                    executor.remove_node(node)
+                executor.shutdown(timeout_sec=1.0)
+            except Exception as exc:  # noqa: BLE001 - shutting down anyway
+                print(f"executor shutdown failed: {exc!r}", file=sys.stderr)
+            executor = None
         if node is not None:
             try:
                 node.destroy_node()

@@ -349,14 +349,25 @@ class PlantNode(Node):
         # counts a killed recorder's lost open chunk with it)
         self.get_logger().info(f"stopped: {self.steps} steps, {self.published} measurement "
                                f"publications, last stamp t={(self._pending_stamp or 0) / 1e9:.3f} s")
-        # stopped mid-run (real time: the plant publishes until SIGTERM): the recorder gets every
-        # topic of the last measurement before the writers go, never its odometry without its imu
-        for pub in (self.pub_odom, self.pub_imu, self.pub_steer, self.pub_utilization):
-            try:
-                pub.wait_for_all_acked(Duration(seconds=0.5))
-            except Exception:  # noqa: BLE001 - the context may already be down: nothing to wait for
-                break
+        # stopped mid-run (real time: the plant publishes until SIGTERM; a finished run waited in
+        # _finish): the recorder gets every topic of the last measurement before the writers go,
+        # never its odometry without its imu. Bounded as a whole: readers already stopped (the
+        # controller's) never ack, and the shutdown must stay well inside SHUTDOWN_TIMEOUT.
+        if self.state != FINISHED and self._pending_stamp is not None:
+            deadline = time.monotonic() + MIDRUN_ACK_WAIT_S
+            for pub in (self.pub_odom, self.pub_imu, self.pub_steer, self.pub_utilization):
+                left = deadline - time.monotonic()
+                if left <= 0.0:
+                    break
+                try:
+                    pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+                except Exception:  # noqa: BLE001 - the context may already be down: nothing to wait for
+                    break
         return super().destroy_node()
+
+
+#: wall seconds a plant stopped mid-run waits, in all, for its last samples to be acked
+MIDRUN_ACK_WAIT_S = 0.5
 
 
 def main(args=None) -> int:

@@ -115,6 +115,28 @@ def test_path_generator_is_seeded_and_within_bounds(tmp_path):
     assert np.max(np.abs(tr.to_samples()["curvature"])) <= 0.05 + 1e-9
 
 
+def test_roads_never_run_back_over_themselves(tmp_path):
+    """Seed 4's first draws of paths 1 and 4 run back over themselves (Track.doubling_back): they
+    are drawn again, reproducibly; seed 1's (the README's run) are all first draws."""
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    cal.add_arguments(ap)
+    opts = cal.options_from_args(ap.parse_args(["--out", str(tmp_path), "--seed", "4", "--paths", "5"]))
+    first = [Track.from_clothoid_table(cal.write_clothoid_table(
+        tmp_path / f"first_{i}.csv", cal.generate_path_table(
+            [4, i], opts.path_length, opts.kappa_range, opts.rate_range, opts.arc_range, opts.straight_range,
+            opts.straight_probability, opts.lead_length))).doubling_back() for i in range(5)]
+    assert first[1] is not None and first[4] is not None
+    roads = cal.draw_roads(opts, tmp_path / "a", 0.5)
+    assert len(roads) == 5 and all(t.doubling_back() is None for _, t in roads)
+    again = cal.draw_roads(opts, tmp_path / "b", 0.5)
+    assert all(np.array_equal(load_clothoid_table(fa), load_clothoid_table(fb))
+               for (fa, _), (fb, _) in zip(roads, again))
+    # a road that was fine at the first draw is that draw
+    assert np.array_equal(load_clothoid_table(roads[0][0]), load_clothoid_table(tmp_path / "first_0.csv"))
+
+
 def test_levels_above_the_grip_run_at_the_grip():
     lv = cal.run_levels([5.0, 8.0, 9.0, 10.0], 8.46)
     assert [x["run"] for x in lv] == [5.0, 8.0, 8.45, 8.45]
