@@ -22,6 +22,9 @@
       # loop bound the longitudinal demand with these (path_tracking_mpc/drive_limits.py); the
       # double_track plant is built from the same values. Values of a 1230 kg FWD compact car.
       cg_height: 0.50                    # m, compact sedan
+      # Full lock, road-wheel angle: the car's, so the planner and the path publisher refuse a curvature
+      # it cannot turn (tan(delta_max) / L) and the plant's actuator stops there.
+      steering_angle_limit: 0.55         # rad
       track_width_front: 1.48            # m
       track_width_rear: 1.46             # m
       roll_stiffness_front_share: 0.55   # -, front anti-roll bias of a mildly understeering car
@@ -41,7 +44,6 @@
       stiffness_load_peak: 2.0           # Fz/Fz_static where cornering stiffness peaks (degressive, Magic-Formula shape)
       steering_time_constant: 0.04       # s, first-order lag of an EPS position loop
       steering_rate_limit: 0.8           # rad/s road-wheel angle (~46 deg/s, EPS limit)
-      steering_angle_limit: 0.55         # rad road-wheel angle at full lock
       steering_dead_time: 0.0            # s, extra transport delay (0 = none)
       # Real time (lockstep waits instead): with no valid command for this long (sim time) the
       # plant holds the steering and brakes to a stop, and says so on /plant/status and

@@ -379,7 +379,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
     # 1. paths
     path_files = []
     for f, track in draw_roads(opts, out / "paths", params.scenario.track_sample_spacing):
-        check_turnable(track, params.vehicle.wheelbase, params["plant.steering_angle_limit"], str(f))
+        check_turnable(track, params.vehicle.wheelbase, params.vehicle.steering_angle_limit, str(f))
         path_files.append((f, track))
 
     # 2. runs

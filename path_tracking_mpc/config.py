@@ -213,7 +213,7 @@ def read_param_file(path: Path | str, node_name: str | None = None) -> dict[str,
 MOVED = {f"plant.{k}": f"vehicle.{k}" for k in (
     "cg_height", "track_width_front", "track_width_rear", "roll_stiffness_front_share",
     "max_drive_power", "drive_front_share", "brake_front_share", "drag_area", "air_density",
-    "rolling_resistance")}
+    "rolling_resistance", "steering_angle_limit")}
 
 #: parameters added after bags were recorded, with the value every run before them had (the
 #: behaviour they now make explicit): a bag's stored parameters lacking one get it, so old bags
@@ -380,6 +380,7 @@ class VehicleParams(_Section):
 
     PREFIX = "vehicle"
 
+    steering_angle_limit: float = param('Road-wheel angle at full lock (rad), data sheet', 0.001, 1.5)
     mass: float = param('Vehicle mass m (kg), Table 2', 1.0, BIG)
     yaw_inertia: float = param('Yaw inertia Izz (kg m^2), Table 2', 1.0, BIG)
     cg_to_front_axle: float = param('a: CG to front axle (m), Table 2', 0.05, 10.0)
@@ -441,7 +442,6 @@ class PlantParams(_Section):
     stiffness_load_peak: float = param('Fz/Fz_static where cornering stiffness peaks', 1.0, 10.0)
     steering_time_constant: float = param('Steering actuator lag (s)', 0.0, 2.0)
     steering_rate_limit: float = param('Steering rate limit (rad/s)', 0.001, 100.0)
-    steering_angle_limit: float = param('Steering angle limit (rad)', 0.001, 1.5)
     steering_dead_time: float = param('Steering dead time (s)', 0.0, 1.0)
     command_timeout: float = param('Real time: brake to a stop after this long without a valid command (s)',
                                    0.001, 60.0)

@@ -25,7 +25,7 @@ STALL_FACTOR = 3.0
 
 def check_turnable(track: Track, wheelbase: float, steering_angle_limit: float, source: str = "") -> None:
     """ConfigError at load time for a curvature the car cannot turn at any speed: the kinematic
-    limit |kappa| <= tan(delta_max) / L (full lock ``plant.steering_angle_limit``, wheelbase
+    limit |kappa| <= tan(delta_max) / L (full lock ``vehicle.steering_angle_limit``, wheelbase
     ``vehicle.wheelbase``; at speed the real limit is lower, so this only refuses the impossible).
     Without it such a track ran every lap to a deviation stop."""
     samples = track.to_samples()
@@ -59,9 +59,7 @@ class Scenario:
                                 smoothing=sc.point_track_smoothing)
         if sc.closed:
             track = track.circuit(sc.laps, sc.track_file)
-        if "plant.steering_angle_limit" in p:  # the plant, the launcher, in-process runs (the
-            # path publisher declares no plant.* and leaves the check to them)
-            check_turnable(track, p.vehicle.wheelbase, p["plant.steering_angle_limit"], sc.track_file)
+        check_turnable(track, p.vehicle.wheelbase, p.vehicle.steering_angle_limit, sc.track_file)
         # after the curvature check (a too-tight hairpin is refused for that, more to the point);
         # point tracks were checked as they were built, naming the nearest input point
         track.check_no_doubling_back(sc.track_file)

@@ -170,7 +170,7 @@ class Plant(ABC):
         return True
 
     def _clamp_steer(self, delta: float) -> float:
-        lim = self.params.steering_angle_limit
+        lim = self.vehicle.steering_angle_limit
         return min(lim, max(-lim, delta))
 
     def _setup(self) -> None:

@@ -16,7 +16,7 @@ Equations of the paper used, without their small-angle and constant-speed assump
   body frame (an IMU at the CG reads ``ax = a_cmd``): no drag, no powertrain lag, and the
   longitudinal component of the front tire force is taken as compensated by the drive force.
 * Steering: ideal, the road-wheel angle equals the command clamped to
-  ``plant.steering_angle_limit`` (no lag, rate limit or dead time).
+  ``vehicle.steering_angle_limit`` (no lag, rate limit or dead time).
 * Pose: ``dX/dt = vx cos psi - vy sin psi``, ``dY/dt = vx sin psi + vy cos psi``, ``dpsi/dt = r``.
 
 Integration: classical RK4 with ``plant.integration_step`` (see :mod:`sim_plant.base`).

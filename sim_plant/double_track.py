@@ -62,7 +62,7 @@ x forward, y left). Modelling choices, each with its reason:
 * Resistances: aero drag ``0.5 rho CdA vx |vx|`` along -x (body frame, no aero side force) and
   rolling resistance ``Crr m g`` opposing vx, faded linearly below 1 m/s (no sign chatter at
   rest).
-* Steering actuator: command clamped to ``steering_angle_limit``, delayed by
+* Steering actuator: command clamped to ``vehicle.steering_angle_limit``, delayed by
   ``steering_dead_time`` through a FIFO at integration-step granularity (round(T_d / h) steps),
   then a first-order lag ``steering_time_constant`` whose rate is clipped to
   ``steering_rate_limit``. With a zero time constant the angle moves toward the target at most

@@ -145,7 +145,7 @@ def test_measurement_fields(params):
     assert m.steering_angle == 0.03 and m.ax == -1.5
     # ideal steering is clamped to the angle limit
     plant.step(1.0, 0.0, DT)
-    assert plant.measure().steering_angle == p.steering_angle_limit
+    assert plant.measure().steering_angle == v.steering_angle_limit
 
 
 def test_rk4_fourth_order(params):

@@ -170,7 +170,7 @@ def test_steering_rate_limit_and_lag(params):
     assert plant.measure().steering_angle == pytest.approx(0.01 * (1 - math.exp(-0.04 / tau)), rel=1e-6)
     # the command is clamped to the angle limit
     plant.step(2.0, 0.0, 2.0)
-    assert plant.measure().steering_angle == pytest.approx(p.steering_angle_limit, abs=1e-9)
+    assert plant.measure().steering_angle == pytest.approx(v.steering_angle_limit, abs=1e-9)
 
 
 def test_steering_without_lag_is_a_pure_rate_limiter(params):

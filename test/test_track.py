@@ -413,7 +413,7 @@ def test_a_curvature_the_car_cannot_turn_is_refused_at_load_time(tmp_path):
     f.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
                  "0,100,0,0,0\n1,20,100,0,5.0\n2,20,120,5.0,0\n3,100,140,0,0\n")
     params = load_scenario_params("normal", {"scenario.track_file": str(f), "scenario.window": [0.0, -1.0]})
-    limit = math.tan(params["plant.steering_angle_limit"]) / params.vehicle.wheelbase
+    limit = math.tan(params.vehicle.steering_angle_limit) / params.vehicle.wheelbase
     with pytest.raises(ConfigError, match=r"curvature 5 1/m at s = 120\.0 m .* beyond what the car can turn"):
         Scenario.from_params(params)
     # just inside the kinematic limit loads; a longer wheelbase makes the same track impossible
