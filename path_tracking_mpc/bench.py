@@ -301,33 +301,54 @@ def host_steal_ms() -> float | None:
         return None
 
 
-def start_host_probe():
-    """:mod:`~path_tracking_mpc.host_probe` beside the real-time lap, one SCHED_FIFO priority
-    above the loop chain where the OS allows it (else at SCHED_OTHER, and it says so): then no
-    process of ours can hold it off, and a stall it sees is the kernel's or the host's."""
+def start_host_probe() -> list:
+    """:mod:`~path_tracking_mpc.host_probe` beside the real-time lap: one probe pinned to each CPU
+    (the host may stop one virtual CPU and not the other, and a probe sees only its own), one
+    SCHED_FIFO priority above the loop chain where the OS allows it (else at SCHED_OTHER, and
+    it says so): then no process of ours can hold it off, and a stall it sees is the kernel's or
+    the host's."""
     import subprocess
     import sys
 
     from .launcher import DEFAULT_RT_PRIORITY, set_fifo
 
-    proc = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.host_probe"], stdout=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL, text=True)
-    proc.scheduling = set_fifo(proc.pid, DEFAULT_RT_PRIORITY + 1)
-    return proc
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux: one probe, unpinned
+        cpus = [None]
+    procs = []
+    for cpu in cpus:
+        proc = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.host_probe"],
+                                stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+        if cpu is not None:
+            os.sched_setaffinity(proc.pid, {cpu})
+        proc.cpu = cpu
+        proc.scheduling = set_fifo(proc.pid, DEFAULT_RT_PRIORITY + 1)
+        procs.append(proc)
+    return procs
 
 
-def stop_host_probe(proc) -> dict | None:
+def stop_host_probe(procs: list) -> dict:
+    """{"cpu N": the probe's JSON, ..., "max_stall_ms": the worst of them}."""
     import json as _json
 
-    proc.terminate()
-    try:
-        text, _ = proc.communicate(timeout=10)
-        res = _json.loads(text.strip().splitlines()[-1])
-    except Exception as exc:  # noqa: BLE001 - the probe only explains the figures, never fails them
-        proc.kill()
-        return {"error": str(exc)}
-    res["scheduling"] = proc.scheduling
-    return res
+    out: dict = {}
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        key = f"cpu {proc.cpu}"
+        try:
+            text, _ = proc.communicate(timeout=10)
+            res = _json.loads(text.strip().splitlines()[-1])
+        except Exception as exc:  # noqa: BLE001 - the probe only explains the figures, never fails them
+            proc.kill()
+            out[key] = {"error": str(exc)}
+            continue
+        res["scheduling"] = proc.scheduling
+        out[key] = res
+    stalls = [r["max_stall_ms"] for r in out.values() if "max_stall_ms" in r]
+    out["max_stall_ms"] = max(stalls) if stalls else None
+    return out
 
 
 def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressive") -> dict:
@@ -359,7 +380,7 @@ def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressi
             # then may be the machine's, not the stack's
             out["realtime_host_steal_ms"] = host_steal_ms() - steal0
         if stalls is not None:
-            out["realtime_host_max_stall_ms"] = stalls.get("max_stall_ms")
+            out["realtime_host_max_stall_ms"] = stalls.pop("max_stall_ms")
             out["realtime_host_probe"] = stalls
     lock, rt = runs["lockstep"].run, runs["realtime"].run
     out["fullstack_lap_rtf"] = (lock["sim_time_s"] / lock["run_wall_time_s"]

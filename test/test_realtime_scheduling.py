@@ -88,3 +88,28 @@ def test_host_probe_cli_prints_json():
 
     r = json.loads(out.stdout)
     assert r["samples"] > 50 and 0.19 < r["seconds"] < 2.0
+
+
+@pytest.mark.skipif(not LINUX, reason="CPU affinity")
+def test_bench_probes_every_cpu_and_reports_the_worst():
+    """bench --stack's probes: one per CPU, pinned there; one of them stopped 80 ms (as the host
+    stopping that virtual CPU would) makes the worst stall, the others stay small."""
+    import signal
+
+    from path_tracking_mpc.bench import start_host_probe, stop_host_probe
+
+    procs = start_host_probe()
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        assert [p.cpu for p in procs] == cpus
+        assert all(os.sched_getaffinity(p.pid) == {p.cpu} for p in procs)
+        time.sleep(1.0)
+        procs[-1].send_signal(signal.SIGSTOP)
+        time.sleep(0.08)
+        procs[-1].send_signal(signal.SIGCONT)
+        time.sleep(0.2)
+    finally:
+        res = stop_host_probe(procs)
+    assert set(res) == {f"cpu {c}" for c in cpus} | {"max_stall_ms"}
+    assert 70.0 < res["max_stall_ms"] == res[f"cpu {cpus[-1]}"]["max_stall_ms"]
+    assert all(res[f"cpu {c}"]["samples"] > 50 for c in cpus)
