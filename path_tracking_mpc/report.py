@@ -181,8 +181,9 @@ def format_runs_table(runs: Sequence[BagRun], labels: Sequence[str]) -> str:
     one of its two laps (same road and a_c as the shipped normal/aggressive scenario) with one of
     its four controllers; elsewhere n/a, and the road column says which track and window."""
     lines = ["| run | scenario | controller | road | max dev (m) | RMS dev (m) | std yaw rate (rad/s) "
-             "| completed | paper max | paper RMS | paper std yr |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| completed | paper max | paper RMS | paper std yr | max speed err (m/s) "
+             "| max front / rear tire use |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     nan = float("nan")
     for lab, r in zip(labels, runs):
         m = r.metrics
@@ -191,7 +192,9 @@ def format_runs_table(runs: Sequence[BagRun], labels: Sequence[str]) -> str:
         road = "paper's road" if on_paper_road(r.scenario.track) else road_description(r)
         lines.append(f"| {lab} | {r.scenario_name} | {r.mode} | {road} | {m.get('max_dev_m', nan):.3f} | "
                      f"{m.get('rms_dev_m', nan):.3f} | {m.get('std_yaw_rate_radps', nan):.3f} | "
-                     f"{'yes' if m.get('completed') else 'NO'} | {pcols} |")
+                     f"{'yes' if m.get('completed') else 'NO'} | {pcols} | "
+                     f"{m.get('max_speed_error_mps', nan):.3f} | {m.get('max_front_utilization', nan):.3f} / "
+                     f"{m.get('max_rear_utilization', nan):.3f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -268,15 +271,15 @@ def compare(paths: Sequence, out, labels: Sequence[str] | None = None) -> str:
         vals = [f.get(key) for f in facts]
         if len({json.dumps(v) for v in vals}) > 1:
             diff[key] = vals
-    parts = ["## Runs\n", format_runs_table(runs, names), "\n## Parameters that differ\n",
+    parts = ["**Runs**\n", format_runs_table(runs, names), "\n**Parameters that differ**\n",
              format_differences(diff, names)]
     # each switched run's classifier: its variables' peak RMS against L1/L2 (Table 1), alpha
     classified = [(lab, r.metrics["classifier"]) for lab, r in zip(names, runs) if "classifier" in r.metrics]
     if classified:
-        parts += ["\n## Classifier (switched runs)\n", format_classifier_runs(classified)]
+        parts += ["\n**Classifier (switched runs)**\n", format_classifier_runs(classified)]
     circle = [(lab, r) for lab, r in zip(names, runs) if r.scenario_name == "circle"]
     if circle:
-        parts += ["\n## Fig. 4 (circle runs)\n", format_fig4({lab: r.metrics for lab, r in circle},
+        parts += ["\n**Fig. 4 (circle runs)**\n", format_fig4({lab: r.metrics for lab, r in circle},
                                                             labels=[lab for lab, _ in circle])]
         plots.fig4({lab: r.trace for lab, r in circle}, out / "circle_fig4.png")
     # overlays: one set of figures per road (runs on the same path are drawn together)

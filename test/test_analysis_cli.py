@@ -116,7 +116,7 @@ def test_bag_is_self_contained(tmp_path):
     assert res.returncode == 0, res.stderr
     table = (tmp_path / "cmp" / "table3.md").read_text()
     row = next(line for line in table.splitlines() if line.startswith("| colleague |"))
-    assert "mine.csv [0, end] m, 240 m" in row and row.endswith("| n/a | n/a | n/a |"), row
+    assert "mine.csv [0, end] m, 240 m" in row and "| n/a | n/a | n/a |" in row, row
     assert "paper's road" not in table
 
 
