@@ -216,6 +216,7 @@ def test_cli_rejects_bad_options(tmp_path, capsys):
     assert "beyond what the car can turn" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # runs closed-loop laps (~11 s): not in make test-fast
 def test_cli_tiny_run_writes_everything(tmp_path, capsys):
     from path_tracking_mpc.cli import main
 
