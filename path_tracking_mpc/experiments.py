@@ -6,6 +6,7 @@ process pool (2 workers on the 2-core target machine).
 
 from __future__ import annotations
 
+import functools
 import json
 import multiprocessing
 import os
@@ -37,21 +38,16 @@ PAPER_ROAD_LENGTH_TOL_M = 0.5
 PAPER_ROAD_CURVATURE_TOL = 1e-3   # 1/m, at every 1 m station
 
 
+@functools.lru_cache(maxsize=1)
 def _paper_road_curvature():
     """(length, curvature at 1 m stations) of the paper's 1.5 km road: the shipped ``normal``
     scenario's track and window (config/scenarios/normal.yaml)."""
-    global _PAPER_ROAD
-    if _PAPER_ROAD is None:
-        from .track import Track
+    from .track import Track
 
-        sc = load_scenario_params("normal").scenario
-        track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
-                                smoothing=sc.point_track_smoothing)
-        _PAPER_ROAD = (track.length, np.asarray(track.curvature(np.arange(0.0, track.length, 1.0))))
-    return _PAPER_ROAD
-
-
-_PAPER_ROAD = None
+    sc = load_scenario_params("normal").scenario
+    track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
+                            smoothing=sc.point_track_smoothing)
+    return track.length, np.asarray(track.curvature(np.arange(0.0, track.length, 1.0)))
 
 
 def on_paper_road(track) -> bool:
@@ -228,16 +224,20 @@ def classifier_summary(switched: Mapping, cp: ClassifierParams) -> dict:
 
 def format_classifier_summary(metrics: Mapping) -> str:
     """Markdown: per lap, each variable's peak RMS against L1/L2, peak alpha, transient share."""
-    lines = ["| lap | variable | peak RMS | L1 | L2 | share of steps above L1 | weight |",
+    rows = [(sc, metrics[sc]["switched"]["classifier"]) for sc in TABLE3_SCENARIOS
+            if metrics.get(sc, {}).get("switched", {}).get("classifier")]
+    return format_classifier_rows(rows, "lap")
+
+
+def format_classifier_rows(rows: Sequence[tuple[str, Mapping]], first_column: str) -> str:
+    """Markdown of :func:`classifier_summary` results, one block of rows per (label, summary)."""
+    lines = [f"| {first_column} | variable | peak RMS | L1 | L2 | share of steps above L1 | weight |",
              "|---|---|---|---|---|---|---|"]
-    for sc in TABLE3_SCENARIOS:
-        c = metrics.get(sc, {}).get("switched", {}).get("classifier")
-        if not c:
-            continue
+    for lab, c in rows:
         for name, v in c["variables"].items():
-            lines.append(f"| {sc} | {name} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
+            lines.append(f"| {lab} | {name} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
                          f"{v['share_above_L1']:.3f} | {v['weight']:.1f} |")
-        lines.append(f"| {sc} | **alpha** | {c['max_alpha']:.3f} "
+        lines.append(f"| {lab} | **alpha** | {c['max_alpha']:.3f} "
                      f"(s = {c['station_of_max_alpha_m']:.0f} m) | | "
                      f"{c['threshold']:.2f} | {c['transient_share']:.3f} (transient) | |")
     return "\n".join(lines) + "\n"

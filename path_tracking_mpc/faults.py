@@ -752,17 +752,15 @@ class FaultMatrix:
         bag = run.out / "bag"
         opens, how = bag_opens(bag)
         lost, last = lost_in_range(bag, self.ts_ns, cut_at_first_end=True) if opens else (None, -1)
-        import re
-
-        stopped = re.findall(r"stopped: \d+ steps, (\d+) measurement publications",
-                             run.log("plant_simulator"))
-        published = int(stopped[-1]) if stopped else (info.get("timing") or {}).get("published")
+        # the plant's count from its last /plant/timing (a typed field, never its log)
+        published = (info.get("timing") or {}).get("published")
         chunk = "; the plant's count of published measurements is not known" if published is None else ""
         if published is not None and last >= 0:
             kept = last // self.ts_ns + 1
             chunk = (f"; open chunk: the bag is complete up to t={last / 1e9:.2f} s ({kept} measurements); "
-                     f"the plant published {int(published)}, so {max(0, int(published) - kept)} "
-                     "measurements went with the open chunk or came after the kill")
+                     f"the plant had published at least {int(published)} by its last /plant/timing (1 Hz), "
+                     f"so at least {max(0, int(published) - kept)} measurements went with the open chunk "
+                     "or came after the kill")
         survived = killed and rc == 1 and info.get("failed_node") == "bag_recorder" and \
             self._clean_exit(info, except_node="bag_recorder") and not orphans
         recovered = info.get("bag_recovered") or {}

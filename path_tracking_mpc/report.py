@@ -13,6 +13,7 @@ import math
 
 import json
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -36,6 +37,11 @@ class BagRun:
     @property
     def scenario_name(self) -> str:
         return self.scenario.params.name
+
+    @cached_property
+    def paper_road(self) -> bool:
+        """Whether the run drove the paper's road (:func:`.experiments.on_paper_road`)."""
+        return on_paper_road(self.scenario.track)
 
 
 def _conditions_by_stamp(bag_dir) -> dict[int, tuple]:
@@ -189,7 +195,7 @@ def format_runs_table(runs: Sequence[BagRun], labels: Sequence[str]) -> str:
         m = r.metrics
         paper = paper_row(r)
         pcols = " | ".join(f"{x:.2f}" for x in paper) if paper else "n/a | n/a | n/a"
-        road = "paper's road" if on_paper_road(r.scenario.track) else road_description(r)
+        road = "paper's road" if r.paper_road else road_description(r)
         lines.append(f"| {lab} | {r.scenario_name} | {r.mode} | {road} | {m.get('max_dev_m', nan):.3f} | "
                      f"{m.get('rms_dev_m', nan):.3f} | {m.get('std_yaw_rate_radps', nan):.3f} | "
                      f"{'yes' if m.get('completed') else 'NO'} | {pcols} | "
@@ -203,19 +209,6 @@ def paper_row(run: BagRun):
     from .experiments import paper_figures
 
     return paper_figures(run.scenario_name, run.mode, run.scenario.params, run.scenario.track)
-
-
-def format_classifier_runs(rows: Sequence[tuple[str, dict]]) -> str:
-    """Markdown: per switched run, each variable's peak RMS against L1/L2, peak alpha, transient share."""
-    lines = ["| run | variable | peak RMS | L1 | L2 | share of steps above L1 | weight |",
-             "|---|---|---|---|---|---|---|"]
-    for lab, c in rows:
-        for name, v in c["variables"].items():
-            lines.append(f"| {lab} | {name} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
-                         f"{v['share_above_L1']:.3f} | {v['weight']:.1f} |")
-        lines.append(f"| {lab} | **alpha** | {c['max_alpha']:.3f} (s = {c['station_of_max_alpha_m']:.0f} m) "
-                     f"| | {c['threshold']:.2f} | {c['transient_share']:.3f} (transient) | |")
-    return "\n".join(lines) + "\n"
 
 
 def run_facts(bag_dir: Path) -> dict:
@@ -252,7 +245,7 @@ def compare(paths: Sequence, out, labels: Sequence[str] | None = None) -> str:
     ``labels``); one row per run with the paper's Table 3 columns only where the run drove the
     paper's road; the parameters in which the runs differ, from each bag's stored parameters;
     overlay figures per road (the circle: Fig. 4)."""
-    from .experiments import classifier_summary, format_fig4
+    from .experiments import classifier_summary, format_classifier_rows, format_fig4
 
     if not paths:
         raise ConfigError("compare: no bag given")
@@ -276,7 +269,7 @@ def compare(paths: Sequence, out, labels: Sequence[str] | None = None) -> str:
     # each switched run's classifier: its variables' peak RMS against L1/L2 (Table 1), alpha
     classified = [(lab, r.metrics["classifier"]) for lab, r in zip(names, runs) if "classifier" in r.metrics]
     if classified:
-        parts += ["\n**Classifier (switched runs)**\n", format_classifier_runs(classified)]
+        parts += ["\n**Classifier (switched runs)**\n", format_classifier_rows(classified, "run")]
     circle = [(lab, r) for lab, r in zip(names, runs) if r.scenario_name == "circle"]
     if circle:
         parts += ["\n**Fig. 4 (circle runs)**\n", format_fig4({lab: r.metrics for lab, r in circle},
@@ -287,7 +280,7 @@ def compare(paths: Sequence, out, labels: Sequence[str] | None = None) -> str:
     for lab, r in zip(names, runs):
         # a lap of the paper's road is named by its scenario (normal_track.png, ...), any other
         # road by its scenario, track file and length
-        key = r.scenario_name if r.scenario_name == "circle" or on_paper_road(r.scenario.track) else _slug(
+        key = r.scenario_name if r.scenario_name == "circle" or r.paper_road else _slug(
             f"{r.scenario_name}_{Path(str(r.scenario.params.track_file)).stem}_{r.scenario.track.length:.0f}m")
         groups.setdefault(key, []).append((lab, r))
     for key, members in groups.items():
@@ -306,7 +299,7 @@ def compare(paths: Sequence, out, labels: Sequence[str] | None = None) -> str:
     (out / "table3.md").write_text(table)
     (out / "metrics.json").write_text(json.dumps(
         {lab: {"bag": str(r.bag_dir), "scenario": r.scenario_name, "controller": r.mode,
-               "paper_road": on_paper_road(r.scenario.track), "paper": paper_row(r), **r.metrics}
+               "paper_road": r.paper_road, "paper": paper_row(r), **r.metrics}
          for lab, r in zip(names, runs)}, indent=2, default=str))
     (out / "differences.json").write_text(json.dumps(
         {"labels": names, "parameters": diff}, indent=2, default=str))

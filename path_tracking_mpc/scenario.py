@@ -17,7 +17,7 @@ from .config import ConfigError, ScenarioParams, as_params
 from .drive_limits import DriveLimits
 from .measurement import NS_PER_S
 from .speed_profile import speed_profile_from_scenario
-from .track import FrenetTracker, Projection, Track
+from .track import FrenetTracker, Projection, Track, track_file_format
 
 # An open-track run that takes longer than this many times the profile's lap time has stalled.
 STALL_FACTOR = 3.0
@@ -62,7 +62,8 @@ class Scenario:
         check_turnable(track, p.vehicle.wheelbase, p.vehicle.steering_angle_limit, sc.track_file)
         # after the curvature check (a too-tight hairpin is refused for that, more to the point);
         # point tracks were checked as they were built, naming the nearest input point
-        track.check_no_doubling_back(sc.track_file)
+        if track_file_format(sc.track_file) == "clothoid":
+            track.check_no_doubling_back(sc.track_file)
         limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
         return cls(sc, track, speed_profile_from_scenario(track, sc, limits))
 

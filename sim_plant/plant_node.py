@@ -345,8 +345,7 @@ class PlantNode(Node):
 
 
     def destroy_node(self):
-        # the run's own count, for whoever reads the log after a crash elsewhere (``ptmpc faults``
-        # counts a killed recorder's lost open chunk with it)
+        # the run's own count, for a person reading the log after a crash elsewhere
         self.get_logger().info(f"stopped: {self.steps} steps, {self.published} measurement "
                                f"publications, last stamp t={(self._pending_stamp or 0) / 1e9:.3f} s")
         # stopped mid-run (real time: the plant publishes until SIGTERM; a finished run waited in
