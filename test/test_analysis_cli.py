@@ -148,3 +148,28 @@ def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):
     missing = analysis.missing_stamps(tmp_path / "holes", 0.02, "beta")
     assert missing[ros_io.TOPIC_COMMAND] == 2 and missing[ros_io.TOPIC_IMU] == 2
     assert all(n == 0 for t, n in missing.items() if t not in dropped), missing
+
+
+def test_a_bag_older_than_some_parameters_still_loads(circle_beta_run, tmp_path, capsys):
+    """A bag whose stored parameters predate some: those of config.ADDED get the value its run had
+    (no note), any other comes from the shipped config, and stderr names it."""
+    import shutil
+
+    from path_tracking_mpc.analysis import PARAMS_KEY, params_from_bag, store_params_in_bag
+    from path_tracking_mpc.bag.reader import read_metadata
+    from path_tracking_mpc.config import load_scenario_params
+
+    bag = tmp_path / "old" / "bag"
+    shutil.copytree(circle_beta_run.out / "bag", bag)
+    text = read_metadata(bag)["custom_data"][PARAMS_KEY]
+    old = "\n".join(ln for ln in text.splitlines()
+                    if not ln.strip().startswith(("kapania_gain:", "mass_scale:", "friction_scale:")))
+    assert old != text
+    store_params_in_bag(bag, old + "\n")
+    capsys.readouterr()
+    p = params_from_bag(bag)
+    shipped = load_scenario_params("circle")
+    assert p["mpc.kapania_gain"] == shipped["mpc.kapania_gain"]
+    assert p["plant.mass_scale"] == 1.0 and p["plant.friction_scale"] == 1.0
+    note = capsys.readouterr().err
+    assert "mpc.kapania_gain" in note and "mass_scale" not in note and "friction_scale" not in note

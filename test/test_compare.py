@@ -43,3 +43,20 @@ def test_labels_and_differences():
     assert differing_params(runs) == {"mpc.weight_lateral": [5.0, 10.0]}
     runs[1].params["plant.noise_enabled"] = True
     assert differing_params(runs)["plant.noise_enabled"] == [None, True]
+
+
+def test_a_part_of_the_paper_road_is_not_the_paper_road():
+    sc = load_scenario_params("normal").scenario
+    assert not on_paper_road(_track("normal", (sc.window[0], sc.window[0] + 1000.0)))  # its first 1000 m
+
+
+def test_close_pairs_is_the_brute_force_answer():
+    from path_tracking_mpc.track import _close_pairs
+
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(-20, 20, 600), rng.uniform(-20, 20, 600)
+    i, j = _close_pairs(x, y, 2.0)
+    got = sorted(zip(i.tolist(), j.tolist()))
+    d = np.hypot(x[:, None] - x[None], y[:, None] - y[None])
+    want = sorted((a, b) for a in range(600) for b in range(a + 1, 600) if d[a, b] < 2.0)
+    assert got == want and len(got) > 100
