@@ -50,6 +50,7 @@ setup(
             "bag_recorder = path_tracking_mpc.nodes.bag_recorder:main",
             "foxglove_live = path_tracking_mpc.nodes.foxglove_live:main",
             "link_relay = path_tracking_mpc.nodes.link_relay:main",
+            "loop_container = path_tracking_mpc.nodes.loop_container:main",
         ],
     },
 )

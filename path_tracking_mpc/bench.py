@@ -40,6 +40,9 @@ TARGETS = {  # figure: (bound, "<=" or ">=")
     # --stack (issue 9): the DDS stack, one process per node
     "fullstack_lap_rtf": (10.0, ">="), "startup_s": (3.0, "<="), "realtime_deadline_misses": (0, "<="),
     "realtime_metrics_rel_diff": (0.01, "<="),
+    # the same targets for the loop's nodes composed in one process (ptmpc launch --compose)
+    "composed_lap_rtf": (10.0, ">="), "composed_startup_s": (3.0, "<="),
+    "composed_realtime_deadline_misses": (0, "<="), "composed_realtime_metrics_rel_diff": (0.01, "<="),
 }
 
 
@@ -351,9 +354,17 @@ def stop_host_probe(procs: list) -> dict:
     return out
 
 
+#: bench --stack's laps: (name, real time, composed); composed = ``ptmpc launch --compose``
+STACK_RUNS = (("lockstep", False, False), ("realtime", True, False),
+              ("composed_lockstep", False, True), ("composed_realtime", True, True))
+
+
 def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressive") -> dict:
     """The DDS stack: one aggressive switched lap in lockstep and one in real time, through
-    ``ptmpc launch``; figures from their run.json and metrics.json."""
+    ``ptmpc launch``, with one process per node and again with the loop's three nodes composed
+    in one process (``--compose``); figures from their run.json and metrics.json, those of the
+    composed laps prefixed ``composed_``."""
+    import shutil
     import tempfile
 
     from .launcher import LaunchOptions, launch
@@ -361,69 +372,87 @@ def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressi
     base = Path(out_dir) / "stack" if out_dir else Path(tempfile.mkdtemp(prefix="ptmpc_bench_stack_"))
     out: dict = {}
     runs = {}
-    for name, realtime in (("lockstep", False), ("realtime", True)):
+    for name, realtime, composed in STACK_RUNS:
+        prefix = "composed_" if composed else ""
         d = base / name
         if d.exists():
-            import shutil
-
             shutil.rmtree(d)
         steal0 = host_steal_ms()
         probe = start_host_probe() if realtime else None
         try:
             r = launch(LaunchOptions(scenario=scenario, controller="switched", realtime=realtime, out=d,
-                                     progress=False))
+                                     progress=False, compose=composed))
         finally:
             stalls = stop_host_probe(probe) if probe is not None else None
         runs[name] = r
         if realtime and steal0 is not None:
             # CPU time the hypervisor gave to other guests while the lap ran: a deadline missed
             # then may be the machine's, not the stack's
-            out["realtime_host_steal_ms"] = host_steal_ms() - steal0
+            out[f"{prefix}realtime_host_steal_ms"] = host_steal_ms() - steal0
         if stalls is not None:
-            out["realtime_host_max_stall_ms"] = stalls.pop("max_stall_ms")
-            out["realtime_host_probe"] = stalls
-    lock, rt = runs["lockstep"].run, runs["realtime"].run
-    out["fullstack_lap_rtf"] = (lock["sim_time_s"] / lock["run_wall_time_s"]
-                                if lock.get("run_wall_time_s") else None)
-    out["fullstack_wall_s_per_sim_s"] = lock.get("wall_s_per_sim_s")
-    out["startup_s"] = lock.get("startup_s")
-    timing = rt.get("timing") or {}
-    out["realtime_deadline_misses"] = timing.get("deadline_misses")
-    out["realtime_max_latency_ms"] = timing.get("max_latency_ms")
-    out["realtime_dropped"] = timing.get("dropped")
-    out["realtime_max_publish_lateness_ms"] = timing.get("max_publish_lateness_ms")
-    out["realtime_misses_after_late_publish"] = timing.get("misses_after_late_publish")
-    out["realtime_scheduling"] = rt.get("scheduling")
-    out["lockstep_max_latency_ms"] = (lock.get("timing") or {}).get("max_latency_ms")
-    m_l, m_r = runs["lockstep"].metrics or {}, runs["realtime"].metrics or {}
-    diffs = [abs(m_r[k] - m_l[k]) / abs(m_l[k]) for k in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps")
-             if k in m_l and k in m_r and m_l[k]]
-    out["realtime_metrics_rel_diff"] = max(diffs) if diffs else None
+            out[f"{prefix}realtime_host_max_stall_ms"] = stalls.pop("max_stall_ms")
+            out[f"{prefix}realtime_host_probe"] = stalls
+    for prefix, lock_name, rt_name in (("", "lockstep", "realtime"),
+                                       ("composed_", "composed_lockstep", "composed_realtime")):
+        out.update(_stack_figures(runs[lock_name], runs[rt_name], prefix))
     out["stack_runs"] = {k: {"exit_code": v.exit_code, "status": v.status, "dir": str(base / k)}
                          for k, v in runs.items()}
     return out
 
 
+def _stack_figures(lockstep, realtime, prefix: str) -> dict:
+    """The figures of one lockstep and one real-time launch (LaunchResults), keys ``prefix...``;
+    the lockstep rate of the one-process-per-node stack is ``fullstack_lap_rtf``."""
+    lock, rt = lockstep.run, realtime.run
+    out: dict = {}
+    out[stack_key("fullstack_lap_rtf", prefix)] = (
+        lock["sim_time_s"] / lock["run_wall_time_s"] if lock.get("run_wall_time_s") else None)
+    out[f"{prefix}fullstack_wall_s_per_sim_s"] = lock.get("wall_s_per_sim_s")
+    out[f"{prefix}startup_s"] = lock.get("startup_s")
+    timing = rt.get("timing") or {}
+    out[f"{prefix}realtime_deadline_misses"] = timing.get("deadline_misses")
+    out[f"{prefix}realtime_max_latency_ms"] = timing.get("max_latency_ms")
+    out[f"{prefix}realtime_dropped"] = timing.get("dropped")
+    out[f"{prefix}realtime_max_publish_lateness_ms"] = timing.get("max_publish_lateness_ms")
+    out[f"{prefix}realtime_misses_after_late_publish"] = timing.get("misses_after_late_publish")
+    out[f"{prefix}realtime_scheduling"] = rt.get("scheduling")
+    out[f"{prefix}lockstep_max_latency_ms"] = (lock.get("timing") or {}).get("max_latency_ms")
+    m_l, m_r = lockstep.metrics or {}, realtime.metrics or {}
+    diffs = [abs(m_r[k] - m_l[k]) / abs(m_l[k]) for k in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps")
+             if k in m_l and k in m_r and m_l[k]]
+    out[f"{prefix}realtime_metrics_rel_diff"] = max(diffs) if diffs else None
+    return out
+
+
+STACK_ROWS = ("fullstack_lap_rtf", "startup_s", "realtime_deadline_misses", "realtime_max_latency_ms",
+              "realtime_dropped", "realtime_max_publish_lateness_ms", "realtime_misses_after_late_publish",
+              "realtime_host_steal_ms", "realtime_host_max_stall_ms", "realtime_metrics_rel_diff",
+              "lockstep_max_latency_ms")
+
+
+def stack_key(figure: str, prefix: str) -> str:
+    """The bench.json key of a stack figure for the laps ``prefix`` names ("" or "composed_")."""
+    return "composed_lap_rtf" if prefix and figure == "fullstack_lap_rtf" else prefix + figure
+
+
 def format_stack(b: dict) -> str:
-    rows = [("fullstack_lap_rtf", _fmt(b["fullstack_lap_rtf"])), ("startup_s", _fmt(b["startup_s"])),
-            ("realtime_deadline_misses", _fmt(b["realtime_deadline_misses"])),
-            ("realtime_max_latency_ms", _fmt(b["realtime_max_latency_ms"])),
-            ("realtime_dropped", _fmt(b["realtime_dropped"])),
-            ("realtime_max_publish_lateness_ms", _fmt(b.get("realtime_max_publish_lateness_ms"))),
-            ("realtime_misses_after_late_publish", _fmt(b.get("realtime_misses_after_late_publish"))),
-            ("realtime_host_steal_ms", _fmt(b.get("realtime_host_steal_ms"))),
-            ("realtime_host_max_stall_ms", _fmt(b.get("realtime_host_max_stall_ms"))),
-            ("realtime_metrics_rel_diff", _fmt(b["realtime_metrics_rel_diff"])),
-            ("lockstep_max_latency_ms", _fmt(b["lockstep_max_latency_ms"]))]
     tg = check_targets(b)
-    w0 = max(len(r[0]) for r in rows)
-    lines = ["DDS stack (ptmpc launch, aggressive switched lap):"]
-    for k, v in rows:
-        mark = ""
-        if k in TARGETS and tg.get(k) is not None:
-            bound, op = TARGETS[k]
-            mark = f"{op} {bound:g} {'ok' if tg[k] else 'MISSED'}"
-        lines.append(f"{k:<{w0}}  {v:>10}  {mark}".rstrip())
+    lines = []
+    for title, prefix in (("DDS stack (ptmpc launch, aggressive switched lap), one process per node:", ""),
+                          ("The same, the loop's three nodes composed in one process (--compose):",
+                           "composed_")):
+        keys = [stack_key(k, prefix) for k in STACK_ROWS]
+        keys = [k for k in keys if k in b]
+        if not keys:
+            continue
+        w0 = max(len(k) for k in keys)
+        lines.append(title)
+        for k in keys:
+            mark = ""
+            if k in TARGETS and tg.get(k) is not None:
+                bound, op = TARGETS[k]
+                mark = f"{op} {bound:g} {'ok' if tg[k] else 'MISSED'}"
+            lines.append(f"{k:<{w0}}  {_fmt(b.get(k)):>10}  {mark}".rstrip())
     return "\n".join(lines)
 
 

@@ -1,4 +1,5 @@
-"""``ptmpc launch``: run one scenario on the DDS stack, one OS process per node, and score it.
+"""``ptmpc launch``: run one scenario on the DDS stack, one OS process per node (``--compose``:
+the loop's three nodes in one, :mod:`path_tracking_mpc.nodes.loop_container`), and score it.
 
 There is no ``ros2 launch`` here (no ``launch`` package on PyPI wheels), so this module is the
 launcher. For ``ptmpc launch --scenario S --controller C [--plant P] [--track F --window S0 S1]
@@ -200,11 +201,7 @@ def child_env(domain_id: int) -> dict[str, str]:
 OWN_TIME_NODES = ("plant_simulator", "condition_classifier", "mpc_controller")
 
 
-def node_command(module: str, name: str, params_file, extra: list[str] = (),
-                 remaps: list[str] = ()) -> list[str]:
-    """``python -m module --ros-args --params-file F -p use_sim_time:=true -r __node:=name ...``
-    (``params_file``: a path, a list of paths - later files win - or None); use_sim_time is
-    false for :data:`OWN_TIME_NODES`."""
+def _params_file_args(module: str, params_file) -> list[str]:
     cmd = [sys.executable, "-m", module, "--ros-args"]
     if params_file is None:
         files = []
@@ -214,12 +211,36 @@ def node_command(module: str, name: str, params_file, extra: list[str] = (),
         files = [params_file]
     for f in files:
         cmd += ["--params-file", str(f)]
+    return cmd
+
+
+def node_command(module: str, name: str, params_file, extra: list[str] = (),
+                 remaps: list[str] = ()) -> list[str]:
+    """``python -m module --ros-args --params-file F -p use_sim_time:=true -r __node:=name ...``
+    (``params_file``: a path, a list of paths - later files win - or None); use_sim_time is
+    false for :data:`OWN_TIME_NODES`."""
+    cmd = _params_file_args(module, params_file)
     sim_time = "false" if name in OWN_TIME_NODES else "true"
     cmd += ["-p", f"use_sim_time:={sim_time}", "-r", f"__node:={name}"]
     for item in extra:
         cmd += ["-p", item]
     for item in remaps:
         cmd += ["-r", item]
+    return cmd
+
+
+#: ``--compose``: the loop chain's nodes in one process (:mod:`path_tracking_mpc.nodes.loop_container`)
+CONTAINER = ("loop_container", "path_tracking_mpc.nodes.loop_container")
+
+
+def container_command(params_file, extra: Mapping[str, list[str]]) -> list[str]:
+    """The ``loop_container`` command: the same parameter file, each node's own ``-p`` items as
+    ``-p NODE:NAME:=VALUE`` (no ``__node`` remap: it would rename all three), use_sim_time false
+    (all of :data:`LOOP_CHAIN` are :data:`OWN_TIME_NODES`)."""
+    cmd = _params_file_args(CONTAINER[1], params_file) + ["-p", "use_sim_time:=false"]
+    for name in LOOP_CHAIN:
+        for item in extra.get(name, ()):
+            cmd += ["-p", f"{name}:{item}"]
     return cmd
 
 
@@ -346,6 +367,7 @@ class LaunchOptions:
     link_seed: int = 0
     node_params: dict = field(default_factory=dict)   # node name -> ["name:=value", ...] (-p)
     rt_priority: int = DEFAULT_RT_PRIORITY  # --realtime: SCHED_FIFO priority of LOOP_CHAIN; 0 = off
+    compose: bool = False                 # LOOP_CHAIN in one process (loop_container), not three
 
     @property
     def link(self) -> bool:
@@ -476,11 +498,19 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     children = [Child(name, node_command(module, name, params_file, extra[name], remaps.get(name, ())),
                       out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0),
                       rt_priority=opts.rt_priority if opts.realtime and name in LOOP_CHAIN else 0)
-                for name, module in nodes]
+                for name, module in nodes if not (opts.compose and name in LOOP_CHAIN)]
+    if opts.compose:
+        if opts.link:
+            raise ConfigError("--compose cannot go with --link-drop/--link-delay: the relay sits "
+                              "between the loop's processes")
+        name = CONTAINER[0]
+        children.append(Child(name, container_command(params_file, extra), out / "logs" / f"{name}.log",
+                              rt_priority=opts.rt_priority if opts.realtime else 0))
     if not 0 <= opts.rt_priority <= 99:
         raise ConfigError(f"--rt-priority {opts.rt_priority}: SCHED_FIFO priorities are 1-99 (0 = off)")
     run: dict[str, Any] = {"scenario": opts.scenario, "controller": mode, "plant": params["plant.model"],
-                           "lockstep": not opts.realtime, "domain_id": lease.domain_id,
+                           "lockstep": not opts.realtime, "composed": opts.compose,
+                           "domain_id": lease.domain_id,
                            "params_file": str(params_file), "bag": str(bag_dir),
                            "commands": {c.name: c.cmd for c in children}}
     status = "not started"
@@ -784,6 +814,9 @@ def add_arguments(p) -> None:
                    help="--realtime: run the plant, classifier and controller under SCHED_FIFO PRIO "
                         f"(1-99, where the OS allows it; 0 = off; default {DEFAULT_RT_PRIORITY}); "
                         "run.json 'scheduling' says what was applied")
+    p.add_argument("--compose", action="store_true",
+                   help="run the plant, classifier and controller as three nodes composed in one "
+                        "process (loop_container, like a component container) instead of one process each")
 
 
 def _node_params(items: list[str]) -> dict[str, list[str]]:
@@ -815,7 +848,8 @@ def run_cli(args) -> int:
                          stall_timeout=args.stall_timeout, foxglove_port=args.foxglove,
                          foxglove_host=args.foxglove_host, link_drop=args.link_drop,
                          link_delay=args.link_delay, link_seed=args.link_seed,
-                         node_params=_node_params(args.node_param), rt_priority=args.rt_priority)
+                         node_params=_node_params(args.node_param), rt_priority=args.rt_priority,
+                         compose=args.compose)
     if not (0.0 <= opts.link_drop < 1.0 and 0.0 <= opts.link_delay <= 10.0):
         raise ConfigError("--link-drop must be in [0, 1) and --link-delay in [0, 10] s")
     try:

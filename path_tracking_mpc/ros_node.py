@@ -16,7 +16,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -29,8 +29,11 @@ from .config import ConfigError
 from .ros_params import set_process_args
 
 
-def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None = None) -> int:
-    """Run one node (see the module docstring); returns the process exit code.
+def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name: str,
+         args: list[str] | None = None) -> int:
+    """Run one node, or several composed in this process (a sequence of classes, built in that
+    order and spun by one executor: :mod:`~path_tracking_mpc.nodes.loop_container`), see the
+    module docstring; returns the process exit code.
 
     SIGINT and SIGTERM are ours (rclpy's handlers are off, like the recorder's): they only ask
     the loop to stop, so the callback that runs finishes first. Why: rclpy's handler shut the
@@ -48,18 +51,21 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
         faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True)
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = None
+    classes = list(node_class) if isinstance(node_class, Sequence) else [node_class]
+    nodes: list = []
     executor = None
     try:
-        node = node_class()
+        for cls in classes:
+            nodes.append(cls())
         # Real-time habit: the start-up objects move out of the collector's way and automatic
         # collection stops, so no collector pause lands inside a control step; a 1 Hz timer
         # collects between steps instead.
         freeze_heap()
         gc.disable()
-        node.create_timer(1.0, gc.collect, clock=steady_clock())
+        nodes[0].create_timer(1.0, gc.collect, clock=steady_clock())
         executor = make_executor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         spin_until_shutdown(executor, stop=stop)
     except ConfigError as exc:
         rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
@@ -78,13 +84,13 @@ def spin(node_class: Callable[[], Any], node_name: str, args: list[str] | None =
         # (a plant's faulthandler traceback: main -> event_handler.__exit__, ~1 in 50-100 runs).
         if executor is not None:
             try:
-                if node is not None:
+                for node in nodes:
                     executor.remove_node(node)
                 executor.shutdown(timeout_sec=1.0)
             except Exception as exc:  # noqa: BLE001 - shutting down anyway
                 print(f"executor shutdown failed: {exc!r}", file=sys.stderr)
             executor = None
-        if node is not None:
+        for node in nodes:
             try:
                 node.destroy_node()
             except Exception as exc:  # noqa: BLE001 - shutting down anyway

@@ -72,6 +72,15 @@ def aggressive_switched_run(tmp_path_factory) -> LaunchedRun:
 
 
 @pytest.fixture(scope="session")
+def aggressive_switched_composed_run(tmp_path_factory) -> LaunchedRun:
+    """The same 150 m with the loop's three nodes composed in one process (``--compose``)."""
+    pytest.importorskip("rclpy")
+    return launch_run(tmp_path_factory.mktemp("aggressive_switched_composed") / "run",
+                      "--scenario", "aggressive", "--controller", "switched", "--window", "2750", "2900",
+                      "--compose")
+
+
+@pytest.fixture(scope="session")
 def fig4_bicycle(tmp_path_factory):
     """``ptmpc experiment fig4 --plant bicycle`` once: (output dir, completed process); test_cli."""
     import subprocess

@@ -14,7 +14,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 EXECUTABLES = ("plant_simulator", "path_publisher", "condition_classifier", "mpc_controller", "bag_recorder",
-               "ptmpc")
+               "loop_container", "ptmpc")
 IGNORE = shutil.ignore_patterns(".venv", ".git", "__pycache__", "*.egg-info", ".pytest_cache", ".ruff_cache",
                                 "runs", "build", "install", "log", "*.mcap")
 

@@ -43,6 +43,9 @@ CASES = {
     "circle-beta": ("circle", "beta", "circle_beta_run", dict(overrides={"scenario.duration": DURATION})),
     "aggressive-switched": ("aggressive", "switched", "aggressive_switched_run",
                             dict(window=(2750.0, 2900.0))),
+    # the loop's three nodes in one process (loop_container): the same data flow, bit for bit
+    "aggressive-switched-composed": ("aggressive", "switched", "aggressive_switched_composed_run",
+                                     dict(window=(2750.0, 2900.0))),
 }
 
 
@@ -112,7 +115,12 @@ def test_launch_matches_in_process_run(case, request):
     ms = analysis.measurements_from_bag(bag)
     assert ms == ref.measurements
     counts = analysis.topic_counts(bag)
-    plant_log = (out / "logs" / "plant_simulator.log").read_text()
+    composed = case.endswith("-composed")
+    assert run["composed"] is composed
+    # composed: one process (loop_container) holds the three nodes, and its log their lines
+    assert ("loop_container" in run["exit_codes"]) is composed
+    assert ("plant_simulator" in run["exit_codes"]) is not composed, run["exit_codes"]
+    plant_log = (out / "logs" / ("loop_container.log" if composed else "plant_simulator.log")).read_text()
     found = re.search(r"\((\d+) measurement publications, (\d+) resends\)", plant_log)
     pubs, resends = map(int, found.groups())
     assert pubs == len(ref.measurements) + resends
@@ -139,7 +147,8 @@ def test_launch_matches_in_process_run(case, request):
         assert (steps[s]["qp_status"], steps[s]["station"]) == (k.solution.status, k.station)
     statuses = [msg.data for _, _, _, msg in BagReader(bag).messages([ros_io.TOPIC_STATUS])]
     assert "finished:completed" in statuses  # (log times: "running" came before /clock ran)
-    assert (out / "params.yaml").is_file() and (out / "logs" / "mpc_controller.log").is_file()
+    assert (out / "params.yaml").is_file()
+    assert (out / "logs" / ("loop_container.log" if composed else "mpc_controller.log")).is_file()
 
 
 def _find_pid(params_file: Path, node: str, timeout: float = 120.0) -> int | None:

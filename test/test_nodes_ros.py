@@ -615,6 +615,40 @@ def test_node_without_arguments_starts_with_the_shipped_config(ros, name, tmp_pa
             proc.kill()
 
 
+def test_loop_container_without_arguments_composes_the_three_nodes(ros, tmp_path):
+    """``ros2 run path_tracking_mpc loop_container``: the plant, the classifier and the controller
+    in one process, each under its own name in the graph, with the shipped parameters; a
+    ``-p NODE:NAME:=V`` reaches that node; a bad value of any of them exits 2 naming it."""
+    from rcl_interfaces.srv import GetParameters
+
+    module = "path_tracking_mpc.nodes.loop_container"
+    names = {"plant_simulator", "condition_classifier", "mpc_controller"}
+    log = tmp_path / "loop_container.log"
+    with open(log, "w") as f:
+        proc = subprocess.Popen([sys.executable, "-m", module, "--ros-args", "-p",
+                                 "mpc_controller:mpc.weight_lateral:=7"],
+                                stdout=f, stderr=subprocess.STDOUT, env=child_env(ros.domain_id))
+    try:
+        assert ros.spin_until(lambda: names <= set(ros.node.get_node_names()) or proc.poll() is not None,
+                              timeout=60.0)
+        assert proc.poll() is None, log.read_text()
+        cli = ros.node.create_client(GetParameters, "/mpc_controller/get_parameters")
+        assert cli.wait_for_service(timeout_sec=20.0)
+        fut = cli.call_async(GetParameters.Request(names=["mpc.weight_lateral", "mpc.weight_heading"]))
+        assert ros.spin_until(fut.done, timeout=20.0)
+        assert [v.double_value for v in fut.result().values] == [7.0, 1000.0]
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    assert proc.returncode == 0, log.read_text()
+    r = subprocess.run([sys.executable, "-m", module, "--ros-args", "-p", "classifier.buffer_time:=-1.0"],
+                       env=child_env(ros.domain_id), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "classifier.buffer_time" in r.stdout + r.stderr, r.stdout + r.stderr
+
+
 class _lease:
     def __enter__(self) -> int:
         self.lease = pick_domain_id()
