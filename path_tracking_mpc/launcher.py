@@ -446,6 +446,9 @@ def launch(opts: LaunchOptions) -> LaunchResult:
     """Run one scenario on the ROS stack (see the module docstring)."""
     from .scenario import Scenario
 
+    if opts.compose and opts.link:
+        raise ConfigError("--compose cannot go with --link-drop/--link-delay: the relay sits "
+                          "between the loop's processes")
     out = Path(opts.out).resolve()
     bag_dir = out / "bag"
     if bag_dir.exists() and any(bag_dir.iterdir()):
@@ -500,9 +503,6 @@ def launch(opts: LaunchOptions) -> LaunchResult:
                       rt_priority=opts.rt_priority if opts.realtime and name in LOOP_CHAIN else 0)
                 for name, module in nodes if not (opts.compose and name in LOOP_CHAIN)]
     if opts.compose:
-        if opts.link:
-            raise ConfigError("--compose cannot go with --link-drop/--link-delay: the relay sits "
-                              "between the loop's processes")
         name = CONTAINER[0]
         children.append(Child(name, container_command(params_file, extra), out / "logs" / f"{name}.log",
                               rt_priority=opts.rt_priority if opts.realtime else 0))

@@ -200,6 +200,48 @@ def test_launch_names_a_node_that_dies(tmp_path):
     assert all(code is not None for code in run["exit_codes"].values())
 
 
+def test_launch_names_a_composed_loop_that_dies(tmp_path):
+    """--compose: the three nodes are one process; killed, the launcher names it (loop_container),
+    stops the rest and exits 1. With the fault relay (between processes) it is refused."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(launch_cmd(out, "switched", "--duration", "60", "--compose"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+    try:
+        log = out / "logs" / "loop_container.log"
+        deadline = time.monotonic() + 180.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            if log.is_file() and "running" in log.read_text():
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, proc.communicate()
+        pid = next(int(d.name) for d in Path("/proc").iterdir() if d.name.isdigit()
+                   and b"path_tracking_mpc.nodes.loop_container" in _cmdline(d)
+                   and str(out / "params.yaml").encode() in _cmdline(d))
+        os.kill(pid, signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(60)
+    assert proc.returncode == 1, stdout + stderr
+    assert "loop_container" in stderr and "died" in stderr, stdout + stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["failed_node"] == "loop_container" and run["composed"] is True
+    assert set(run["exit_codes"]) == {"bag_recorder", "path_publisher", "loop_container"}
+    assert all(code is not None for code in run["exit_codes"].values())
+    r = subprocess.run(launch_cmd(tmp_path / "linked", "beta", "--compose", "--link-drop", "0.1"),
+                       capture_output=True, text=True, env=_env(), timeout=120)
+    assert r.returncode == 2 and "--compose" in r.stderr, r.stdout + r.stderr
+    assert not (tmp_path / "linked").exists()  # refused before anything was written
+
+
+def _cmdline(d: Path) -> bytes:
+    try:
+        return (d / "cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
 @pytest.mark.slow  # the 5 s stall timeout after a real start: ~30 s on a loaded 2-core box
 def test_launch_reports_a_stalled_loop(tmp_path):
     """A node that is alive but silent (SIGSTOP) stops lockstep; the launcher says so and exits 1."""
