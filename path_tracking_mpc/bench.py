@@ -19,7 +19,6 @@ Table 3 <= 30 s. The figures are printed, never asserted in tests (they depend o
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import resource
@@ -29,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ClassifierParams, MpcParams, PlantParams, VehicleParams, load_scenario_params
+from .json_out import dumps as strict_json
 from .measurement import Measurement
 
 CVXPY_EVERY = 10
@@ -464,7 +464,7 @@ def main(json_out: str | None = None, out_dir: str | None = None, table3: bool =
         b.update(run_stack_bench(out_dir))
         b["targets"] = check_targets(b)
         print(format_stack(b))
-    text = json.dumps(b, indent=2)
+    text = strict_json(b, indent=2)
     if out_dir:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         (Path(out_dir) / "bench.json").write_text(text)

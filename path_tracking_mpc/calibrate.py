@@ -58,7 +58,6 @@ three controllers do not read ``classifier.*``: their rows are one run each).
 from __future__ import annotations
 
 import csv
-import json
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -67,6 +66,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from . import json_out
 from .classifier import VARIABLES, ConditionClassifier
 from .config import ConfigError, load_scenario_params, to_param_file_text
 from .track import TABLE_COLUMNS, Track
@@ -468,7 +468,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
         summary["table3"] = table3_rows(dict(zip(keys_t3, results[len(jobs):])),
                                         dict(zip(keys_cal, results_cal)))
     summary["wall_time_s"] = time.perf_counter() - t0
-    (out / "calibrate.json").write_text(json.dumps(summary, indent=2))
+    (out / "calibrate.json").write_text(json_out.dumps(summary, indent=2))
     (out / "calibrate.md").write_text(format_report(summary))
     return summary
 

@@ -71,7 +71,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from . import tire
+from . import json_out, tire
 from .config import ConfigError, IdentifyParams, VehicleParams, as_params, to_param_file_text, validate_params
 
 #: refinement grids have this many points per axis (around the best point, half the spacing each)
@@ -892,8 +892,6 @@ def format_table(ident: Identification) -> str:
 def write_outputs(ident: Identification, out, sources: Sequence[str] = ()) -> dict[str, Path]:
     """``identified.yaml`` (the overlay), ``identify.md`` (table + fit figures), ``identify.json``,
     and, for runs of the simulator, ``identified_same_plant.yaml`` (:func:`same_plant_overlay`)."""
-    import json
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ov = overlay(ident)
@@ -913,7 +911,7 @@ def write_outputs(ident: Identification, out, sources: Sequence[str] = ()) -> di
             "# told the identified vehicle.*. After the variant's own file: --params VARIANT.yaml THIS\n"
             + to_param_file_text(same_plant_overlay(ident.params, ov)))
     figs = plot_fits(ident, out)
-    (out / "identify.json").write_text(json.dumps(ident.as_dict(), indent=2))
+    (out / "identify.json").write_text(json_out.dumps(ident.as_dict(), indent=2))
     act, t = ident.actuator, ident.tires
     md = ["# ptmpc identify", "", "Runs: " + (", ".join(f"`{s}`" for s in sources) or "-"), "",
           format_table(ident), "",

@@ -394,3 +394,37 @@ def test_cli_excite_then_identify_on_the_stack(variant_identification, tmp_path)
     assert "simulator's truth" in md and "friction_coefficient" in md
     for png in ("identify_actuator.png", "identify_tires.png", "identify_equations.png"):
         assert (out / png).stat().st_size > 10_000, png
+
+
+def test_identify_json_is_strict_json_when_a_figure_could_not_be_computed(tmp_path):
+    """A figure the run does not excite is NaN in the estimates; identify.json carries it as null,
+    so strict readers (jq, JSON.parse) open the file."""
+    import json
+    import math
+
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.identify import write_outputs
+    from path_tracking_mpc.json_out import finite_or_none
+
+    from dataclasses import replace
+
+    from path_tracking_mpc.identify import Estimate
+
+    ident = _fake_identification(load_scenario_params("aggressive"))
+    nan = float("nan")
+    ident = replace(ident, tires=replace(ident.tires, yaw_inertia=Estimate("yaw_inertia", nan, "kg m^2", nan,
+                                                                           False, "not excited")))
+    write_outputs(ident, tmp_path, ["fake"])
+    text = (tmp_path / "identify.json").read_text()
+
+    def refuse(token):
+        raise ValueError(f"non-standard JSON token {token}")
+
+    data = json.loads(text, parse_constant=refuse)
+    assert data["estimates"]["yaw_inertia"]["value"] is None
+    assert data["estimates"]["front_cornering_stiffness"]["value"] == 30000.0
+    import numpy as np
+
+    assert finite_or_none({"a": (1.0, np.float64("inf"), [np.float32("nan")]), "b": np.int64(3)}) == \
+        {"a": [1.0, None, [None]], "b": np.int64(3)}
+    assert not math.isnan(finite_or_none(np.float64(2.5)))
