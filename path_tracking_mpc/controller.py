@@ -12,7 +12,7 @@ same. The ``mpc_controller`` node and the in-process runner both call
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -91,6 +91,7 @@ class PathTrackingController:
         self._frame_cache = None  # (measurement, projection and previews) of _frame
         self.consecutive_fallbacks = 0  # unsolved QPs in a row
         self.safe_stops = 0             # safe commands sent after max_consecutive_fallbacks
+        self.steering_limited = 0       # commands clamped to vehicle.steering_angle_limit
         self.safe_stop_latched = False  # braking to a stop until a QP solves again
         self._ff_preview = speed_params.feedforward_preview_time
         self.excitation = None       # mpc.mode excitation: the script, its clock from the first step
@@ -133,6 +134,21 @@ class PathTrackingController:
             self.own_classifier.reset()
 
     def step(self, m: Measurement, condition: Condition | None = None) -> ControlCommand:
+        """The command for ``m``; its steering angle within +-``vehicle.steering_angle_limit``.
+
+        Why the clamp: (6) maps the planned F_yf to an angle with no regard to the actuator,
+        and a law outside the MPC (low speed, safe stop, a baseline) can ask for more than full
+        lock; the car's actuator stops there anyway (the plant clamps the same way, so what is
+        applied is unchanged), and the command on /control/command now says what the car can
+        do. ``steering_limited`` counts the steps that needed it."""
+        cmd = self._command(m, condition)
+        lim = self.vehicle.steering_angle_limit
+        if abs(cmd.steering_angle) > lim:
+            self.steering_limited += 1
+            cmd = replace(cmd, steering_angle=math.copysign(lim, cmd.steering_angle))
+        return cmd
+
+    def _command(self, m: Measurement, condition: Condition | None) -> ControlCommand:
         bad = m.implausible_field()
         if bad is not None:
             raise ValueError(f"non-finite or implausible measurement at t={m.time:.3f} s ({bad}): {m}")

@@ -98,3 +98,23 @@ def test_a_track_that_starts_in_a_braking_zone(tmp_path):
     profile = Scenario.from_params(params).profile
     assert profile.acceleration[0] == 0.0 and profile.speed[0] > 25.0
     assert m["completed"] and m["max_dev_m"] < 0.5 and m["max_speed_error_mps"] < 1.0, m
+
+
+def test_steering_commands_stay_within_the_actuator_limit(monkeypatch):
+    """A car with little steering lock (0.07 rad, just above what the track needs at rest (0.067);
+    the aggressive corners ask for 0.08): every command
+    stays within +-vehicle.steering_angle_limit, the binding ones sit on it, and the car drives
+    exactly as when only the plant clamped (the plant's actuator stops at the same angle)."""
+    from path_tracking_mpc.controller import PathTrackingController
+
+    limit = 0.07
+    params = load_scenario_params("aggressive", {"scenario.window": [2750.0, 3000.0],
+                                                 "vehicle.steering_angle_limit": limit})
+    clamped = run_closed_loop(params, mode="switched")
+    angles = np.array([c.steering_angle for c in clamped.commands])
+    assert np.max(np.abs(angles)) <= limit
+    assert np.sum(np.abs(angles) == limit) > 10
+    monkeypatch.setattr(PathTrackingController, "step", PathTrackingController._command)
+    unclamped = run_closed_loop(params, mode="switched")
+    assert np.max(np.abs([c.steering_angle for c in unclamped.commands])) > limit
+    assert clamped.measurements == unclamped.measurements

@@ -79,14 +79,18 @@ def test_low_speed_law_at_standstill(params):
 
     ctrl = _controller_on_a_straight(params)
     k = params.mpc.low_speed_lateral_gain
+    lock = params.vehicle.steering_angle_limit
     for v in (0.0, 0.5):
         m = Measurement(stamp_ns=int(v * 1e9), x=10.0, y=0.8, yaw=0.05, vx=v, vy=0.0, yaw_rate=0.0, ax=0.0,
                         ay=0.0, steering_angle=0.0)
         cmd = ctrl.step(m)
         assert cmd.law == "low_speed" and cmd.solution.status == "low_speed"
-        assert cmd.steering_angle == pytest.approx(-0.05 - math.atan(k * 0.8 / (v + 1.0)), rel=1e-12)
+        law = -0.05 - math.atan(k * 0.8 / (v + 1.0))
+        # at standstill the law asks for 0.72 rad, beyond full lock: the command stops at the lock
+        assert cmd.steering_angle == pytest.approx(max(-lock, law), rel=1e-12)
         assert cmd.acceleration > 0.0  # the speed loop pulls away toward 5 m/s
     assert ctrl.mpc.status_counts["low_speed"] == 2
+    assert ctrl.steering_limited == 1 and -0.05 - math.atan(k * 0.8) < -lock
     fast = ctrl.step(Measurement(stamp_ns=2 * 10**9, x=10.0, y=0.8, yaw=0.05, vx=5.0, vy=0.0, yaw_rate=0.0,
                                  ax=0.0, ay=0.0, steering_angle=0.0))
     assert fast.law == "mpc" and fast.solution.status == "solved"

@@ -126,6 +126,7 @@ class MpcControllerNode(Node):
         if self.controller is not None:
             values["qp fallbacks"] = self.controller.mpc.fallbacks
             values["safe stops (QP)"] = self.controller.safe_stops
+            values["steering at the limit"] = self.controller.steering_limited
             values["qp status counts"] = dict(sorted(self.controller.mpc.status_counts.items()))
         if times:
             values["solve time mean ms (last second)"] = f"{sum(times) / len(times):.3f}"
@@ -263,6 +264,7 @@ class MpcControllerNode(Node):
             self._qp_fault_on = True
             self.controller.mpc.fail_every_qp()
             self.get_logger().warning(f"fault injection: every QP fails from t={m.time:.3f} s on")
+        limited = self.controller.steering_limited
         try:
             cmd = self.controller.step(m, cond)
         except ValueError as exc:
@@ -281,6 +283,8 @@ class MpcControllerNode(Node):
             self._encode_path = PathEncoder(len(poses[0]), iface.MAP_FRAME)
         self.pub_pred.publish(self._encode_path.encode(*poses, stamp))
         self.pub_step.publish(self._encode_step.encode(codecs.mpc_step_row(cmd, stamp)))
+        if self.controller.steering_limited > limited:
+            self.diagnostics.warn("steering command at vehicle.steering_angle_limit")
         sol = cmd.solution
         self._solve_ms.append(1e3 * sol.solve_time)
         if sol.solve_time > mp.sample_time:
