@@ -224,11 +224,13 @@ class Sweep:
     def specs(self) -> list[dict]:
         """One plain dict per (point, controller): everything a worker needs, nothing else."""
         out = []
+        basis = run_basis(self.scenario, self.overrides)
         for point in self.points():
             for c in self.controllers:
                 spec = {"scenario": self.scenario, "controller": c, "duration": self.duration,
                         "inputs": dict(point), "overrides": dict(self.overrides),
-                        "noise_base": dict(self.config.noise_base), "failure": dict(self.config.failure)}
+                        "noise_base": dict(self.config.noise_base), "failure": dict(self.config.failure),
+                        "basis": basis}
                 spec["key"] = row_key(spec)
                 out.append(spec)
         return out
@@ -239,11 +241,39 @@ def _canonical(obj: Any) -> str:
 
 
 def row_key(spec: Mapping[str, Any]) -> str:
-    """A hash of everything that defines a run (not the code version: a changed controller needs
-    a new DIR)."""
+    """A hash of everything that defines a run: the sweep's own inputs and its ``basis``
+    (:func:`run_basis`: the code, the resolved parameters and the track), so a rerun after an
+    edit of the controller, the plant or a shipped parameter file runs the rows again instead of
+    mixing old results with new ones."""
     body = {k: spec[k] for k in ("scenario", "controller", "duration", "inputs", "overrides", "noise_base",
-                                 "failure")}
+                                 "failure", "basis")}
     return hashlib.sha256(_canonical(body).encode()).hexdigest()[:16]
+
+
+def source_digest() -> str:
+    """SHA-256 (16 hex digits) of the source of the ROS-free core and the plants, every module
+    a run can reach."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for d in (root, root.parent / "sim_plant"):
+        for f in sorted(d.glob("*.py")):
+            h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def run_basis(scenario: str, overrides: Mapping[str, Any]) -> dict[str, str]:
+    """What a row's result depends on beyond the sweep's own inputs: ``code`` (:func:`source_digest`),
+    ``params`` (a digest of the scenario's resolved parameters: the shipped files as they are now,
+    with the sweep's overrides) and ``track`` (a digest of the track file's bytes)."""
+    from .config import load_scenario_params, resolve_track_file
+
+    params = load_scenario_params(scenario, dict(overrides))
+    track = resolve_track_file(params)
+    # the track by its bytes, not its path: the same sweep in another checkout reuses its rows
+    values = {k: (track.name if k == "scenario.track_file" else params[k]) for k in params}
+    return {"code": source_digest(),
+            "params": hashlib.sha256(_canonical(values).encode()).hexdigest()[:16],
+            "track": hashlib.sha256(track.read_bytes()).hexdigest()[:16] if track.is_file() else "none"}
 
 
 def overlay_id(overrides: Mapping[str, Any]) -> str:

@@ -242,3 +242,32 @@ def test_cli_writes_sweep_csv_md_and_a_heatmap(tmp_path, capsys):
     assert main(args) == 0 and "0 runs in" in capsys.readouterr().out
     assert main(["sweep", "--out", str(out), "--friction", "a,b"]) == 2
     assert main(["sweep", "--out", str(out), "--controllers", "nope"]) == 2
+
+
+def test_row_keys_follow_the_code_the_shipped_parameters_and_the_track(tmp_path, monkeypatch):
+    """A finished row is reused only for the same code, the same resolved parameters and the
+    same track bytes: after an edit of any of them the rerun computes the row again."""
+    import shutil
+
+    from path_tracking_mpc.config import default_config_dir
+
+    s = _sweep({"friction": (0.8,)}, controllers=("beta",), duration=2.0)
+    key = s.specs()[0]["key"]
+    assert s.specs()[0]["key"] == key  # deterministic
+    monkeypatch.setattr(sw, "source_digest", lambda: "another version")
+    assert s.specs()[0]["key"] != key
+    monkeypatch.undo()
+    shipped = default_config_dir()
+    cfg = tmp_path / "config"
+    shutil.copytree(shipped, cfg)
+    monkeypatch.setenv("PTMPC_CONFIG_DIR", str(cfg))
+    assert s.specs()[0]["key"] == key  # the same files elsewhere: the same rows
+    vehicle = cfg / "vehicle.yaml"
+    vehicle.write_text(vehicle.read_text().replace("mass:", "mass: 1301.0 #", 1))
+    edited = s.specs()[0]
+    assert edited["key"] != key and edited["basis"]["track"] == sw.run_basis("aggressive", {})["track"]
+    shutil.copy(shipped / "vehicle.yaml", vehicle)
+    assert s.specs()[0]["key"] == key
+    track = next((cfg / "tracks").glob("thunderhill*.csv"))
+    track.write_text(track.read_text() + "\n")
+    assert s.specs()[0]["key"] != key
