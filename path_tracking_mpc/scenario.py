@@ -56,7 +56,7 @@ class Scenario:
         if not sc.closed and sc.laps != 1:
             raise ConfigError(f"scenario.laps {sc.laps}: more than one lap needs scenario.closed: true")
         track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
-                                smoothing=sc.point_track_smoothing)
+                                smoothing=sc.point_track_smoothing, closed=sc.closed)
         if sc.closed:
             track = track.circuit(sc.laps, sc.track_file)
         check_turnable(track, p.vehicle.wheelbase, p.vehicle.steering_angle_limit, sc.track_file)

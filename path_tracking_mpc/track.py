@@ -374,6 +374,10 @@ def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> tuple[np.ndarray, np
     return np.concatenate(out_i), np.concatenate(out_j)
 
 
+#: a point track of a circuit (``closed``) may end this many median point spacings from its start:
+#: the missing closing segment, no longer than its neighbours would be (3: a GPS log's uneven gaps)
+CLOSING_SEGMENT_FACTOR = 3.0
+
 #: a closed circuit (Track.circuit) ends within these of its start
 CIRCUIT_GAP_M = 1.0
 CIRCUIT_HEADING_RAD = 0.02
@@ -517,7 +521,7 @@ class Track:
 
     @classmethod
     def from_points(cls, path: str | Path, window: tuple[float, float] = (0.0, -1.0),
-                    sample_spacing: float = 0.5, smoothing: float = 0.05) -> Track:
+                    sample_spacing: float = 0.5, smoothing: float = 0.05, closed: bool = False) -> Track:
         """An x-y centre line (:func:`load_xy_points`, or a GPX/KML one, :func:`load_geo_points`)
         as a track: a cubic smoothing spline
         through the points (``smoothing`` = the points' RMS noise in m; 0 interpolates), resampled
@@ -525,15 +529,27 @@ class Track:
         derivatives. Refused, naming the nearest input point, where the curvature exceeds
         :data:`MAX_POINT_TRACK_CURVATURE` or changes faster than
         :data:`MAX_POINT_TRACK_CURVATURE_RATE` (a curvature the MPC cannot follow). ``window``
-        cuts (s0, s1) of the path's own arc length (s1 < 0: its end)."""
+        cuts (s0, s1) of the path's own arc length (s1 < 0: its end). ``closed``: the points go
+        round a circuit (:meth:`from_point_array`)."""
         pts = load_geo_points(path) if track_file_format(path) == "geo" else load_xy_points(path)
-        return cls.from_point_array(pts, str(path), window, sample_spacing, smoothing)
+        return cls.from_point_array(pts, str(path), window, sample_spacing, smoothing, closed)
 
     @classmethod
     def from_point_array(cls, pts: np.ndarray, source: str, window: tuple[float, float] = (0.0, -1.0),
-                         sample_spacing: float = 0.5, smoothing: float = 0.05) -> Track:
+                         sample_spacing: float = 0.5, smoothing: float = 0.05, closed: bool = False) -> Track:
         """:meth:`from_points` of ``(n, 2)`` points already read (``source`` names them in errors:
-        a file, or a nav_msgs/Path message relayed at run time)."""
+        a file, or a nav_msgs/Path message relayed at run time).
+
+        ``closed`` (``scenario.closed``): the points go round a circuit, and the spline is periodic
+        (splprep ``per=1``), so position, heading and curvature meet at the joint as they do
+        everywhere else, and :meth:`circuit` finds no gap. Why: a spline open at both ends has
+        free end slopes; on noisy points of a 96 m x 60 m oval, the first point repeated, the
+        headings at the joint missed by up to 0.03 rad (5 cm noise) and 0.2 rad (50 cm), beyond
+        :data:`CIRCUIT_HEADING_RAD`. The
+        last point may repeat the first (closer than half the median spacing: taken as the
+        joint) or not (the joint is then the segment from the last point back to the first); a
+        closing segment longer than :data:`CLOSING_SEGMENT_FACTOR` median spacings (and than
+        :data:`CIRCUIT_GAP_M`) means the points do not go round, refused naming the gap."""
         from scipy.interpolate import splev, splprep
 
         path = source
@@ -546,9 +562,21 @@ class Track:
             raise ConfigError(f"{source}: point {i + 1} repeats the previous one")
         if not (sample_spacing > 0.0 and math.isfinite(sample_spacing)):
             raise ConfigError(f"{path}: sample_spacing must be positive, got {sample_spacing!r}")
+        if closed:
+            gap = math.hypot(*(pts[-1] - pts[0]))
+            spacing = float(np.median(steps))
+            if gap < 0.5 * spacing:
+                pts = np.vstack([pts[:-1], pts[:1]])  # the last point is the first again: the joint
+            elif gap <= max(CIRCUIT_GAP_M, CLOSING_SEGMENT_FACTOR * spacing):
+                pts = np.vstack([pts, pts[:1]])
+            else:
+                raise ConfigError(f"{source}: not a closed circuit: its last point is {gap:.2f} m from its "
+                                  f"first, more than {CLOSING_SEGMENT_FACTOR:g} times the median point "
+                                  f"spacing ({spacing:.2f} m): the points do not go round")
         chord = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
         n = len(pts)
-        tck, _ = splprep([pts[:, 0], pts[:, 1]], u=chord, k=3, s=n * float(smoothing) ** 2)
+        tck, _ = splprep([pts[:, 0], pts[:, 1]], u=chord, k=3, s=n * float(smoothing) ** 2,
+                         per=1 if closed else 0)
         u_fine = np.linspace(0.0, chord[-1], max(4000, 40 * n))
         dx, dy = splev(u_fine, tck, der=1)
         speed = np.hypot(dx, dy)
@@ -590,11 +618,12 @@ class Track:
 
     @classmethod
     def from_file(cls, path: str | Path, window: tuple[float, float] = (0.0, -1.0),
-                  sample_spacing: float = 0.5, smoothing: float = 0.05) -> Track:
+                  sample_spacing: float = 0.5, smoothing: float = 0.05, closed: bool = False) -> Track:
         """A clothoid table, an x-y point CSV (by its header) or a GPX/KML centre line (by its
-        suffix; :func:`track_file_format`); points go through :meth:`from_points`."""
+        suffix; :func:`track_file_format`); points go through :meth:`from_points` (``closed``: a
+        periodic fit); a table's own closing gap is :meth:`circuit`'s to spread."""
         if track_file_format(path) in ("points", "geo"):
-            return cls.from_points(path, window, sample_spacing, smoothing)
+            return cls.from_points(path, window, sample_spacing, smoothing, closed)
         return cls.from_clothoid_table(path, window=window, sample_spacing=sample_spacing)
 
     def doubling_back(self, min_separation: float = MIN_SELF_SEPARATION_M) -> tuple[int, int, float] | None:
@@ -658,7 +687,7 @@ class Track:
                 f"{CIRCUIT_GAP_M} m), its heading turns {turn:.4f} rad ({heading_gap:+.4f} rad from "
                 f"{turns} whole turns, limit {CIRCUIT_HEADING_RAD}; 0 turns is no circuit), its "
                 f"curvature jumps {kappa_jump:.4f} 1/m at the joint (limit {CIRCUIT_CURVATURE_JUMP}); "
-                "a point CSV of a circuit must repeat its first point at the end")
+                "a point track read with scenario.closed is fitted periodic and closes by itself")
         f = s / length
         xc = x - f * float(x[-1] - x[0])
         yc = y - f * float(y[-1] - y[0])

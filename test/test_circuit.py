@@ -127,3 +127,41 @@ def test_a_path_that_runs_back_over_itself_is_refused_in_every_format(tmp_path):
     x_rows = [(100.0, 0.0, 0.0), (1.5 * math.pi * 30.0, 1 / 30.0, 1 / 30.0), (100.0, 0.0, 0.0)]
     assert Track.from_file(_table(tmp_path, x_rows, "x.csv")).doubling_back() is None
     assert Track.from_file(ROOT / "config" / "tracks" / "circle_kappa_0p02.csv").doubling_back() is None
+
+
+def _oval_points(n=200, noise=0.2, seed=0):
+    """A 96 m x 60 m oval of n noisy points (a GPS loop), anticlockwise, the first not repeated."""
+    th = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    rng = np.random.default_rng(seed)
+    return np.c_[96.0 * np.cos(th), 60.0 * np.sin(th)] + rng.normal(0.0, noise, (n, 2))
+
+
+def test_a_point_circuit_is_fitted_periodic_with_or_without_its_first_point_repeated(tmp_path):
+    """scenario.closed on a point CSV: a periodic spline, so position, heading and curvature meet at
+    the joint exactly, whether the file repeats its first point or not; the open fit of the same
+    points leaves a joint the circuit check refuses."""
+    pts = _oval_points()
+    csv = tmp_path / "oval.csv"
+    csv.write_text("x_m,y_m\n" + "\n".join(f"{float(x)!r},{float(y)!r}" for x, y in pts) + "\n")
+    sc = Scenario.from_params(load_scenario_params("normal", {
+        "scenario.track_file": str(csv), "scenario.window": [0.0, -1.0],
+        "scenario.closed": True, "scenario.laps": 2, "scenario.point_track_smoothing": 0.2}))
+    one = Track.from_point_array(pts, "oval", smoothing=0.2, closed=True)
+    d = one.to_samples()
+    assert math.hypot(d["x"][-1] - d["x"][0], d["y"][-1] - d["y"][0]) < 1e-9
+    assert d["heading"][-1] - d["heading"][0] == pytest.approx(2.0 * math.pi, abs=1e-9)
+    assert d["curvature"][-1] == pytest.approx(d["curvature"][0], abs=1e-9)
+    assert sc.track.length == pytest.approx(2.0 * one.length)
+    assert 2.0 * math.pi * 60.0 < one.length < 2.0 * math.pi * 96.0  # round the oval, once
+    repeated = Track.from_point_array(np.vstack([pts, pts[:1]]), "oval", smoothing=0.2,
+                                      closed=True).to_samples()
+    assert all(np.array_equal(repeated[k], d[k]) for k in d)
+    # the open fit of the same points, the first repeated: its free end slopes miss at the joint
+    with pytest.raises(ConfigError, match=r"not a closed circuit.*[+-]0\.0[2-9]\d* rad from 1 whole turns"):
+        Track.from_point_array(np.vstack([pts, pts[:1]]), "oval", smoothing=0.2).circuit(1, "oval")
+
+
+def test_points_that_do_not_go_round_are_refused_as_a_circuit():
+    half = _oval_points()[:100]
+    with pytest.raises(ConfigError, match=r"last point is 19\d\.\d\d m from its first.*do not go round"):
+        Track.from_point_array(half, "half", closed=True)
