@@ -186,12 +186,9 @@ def test_launch_names_a_node_that_dies(tmp_path):
         _wait_until_running(proc, out)
         pid = _find_pid(out / "params.yaml", "condition_classifier")
         assert pid is not None
-        os.kill(pid, signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=180)
+        stdout, stderr = _kill_and_wait(proc, pid)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(60)
+        _interrupt(proc)
     assert proc.returncode != 0
     assert "condition_classifier" in stderr and "died" in stderr, stdout + stderr
     run = json.loads((out / "run.json").read_text())
@@ -217,12 +214,9 @@ def test_launch_names_a_composed_loop_that_dies(tmp_path):
         pid = next(int(d.name) for d in Path("/proc").iterdir() if d.name.isdigit()
                    and b"path_tracking_mpc.nodes.loop_container" in _cmdline(d)
                    and str(out / "params.yaml").encode() in _cmdline(d))
-        os.kill(pid, signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=180)
+        stdout, stderr = _kill_and_wait(proc, pid)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            proc.wait(60)
+        _interrupt(proc)
     assert proc.returncode == 1, stdout + stderr
     assert "loop_container" in stderr and "died" in stderr, stdout + stderr
     run = json.loads((out / "run.json").read_text())
@@ -233,6 +227,19 @@ def test_launch_names_a_composed_loop_that_dies(tmp_path):
                        capture_output=True, text=True, env=_env(), timeout=120)
     assert r.returncode == 2 and "--compose" in r.stderr, r.stdout + r.stderr
     assert not (tmp_path / "linked").exists()  # refused before anything was written
+
+
+def _kill_and_wait(proc, pid: int) -> tuple[str, str]:
+    """SIGKILL one node of the launched stack; the launcher's output once it has ended."""
+    os.kill(pid, signal.SIGKILL)
+    return proc.communicate(timeout=180)
+
+
+def _interrupt(proc) -> None:
+    """Ctrl-C to a launcher still running (a failed test), so no stack outlives the test."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(60)
 
 
 def _cmdline(d: Path) -> bytes:

@@ -599,28 +599,35 @@ def test_node_without_arguments_starts_with_the_shipped_config(ros, name, tmp_pa
         assert proc.poll() is None, log.read_text()
         assert name in ros.node.get_node_names()
         if name == "mpc_controller":
-            from rcl_interfaces.srv import GetParameters
-
-            cli = ros.node.create_client(GetParameters, f"/{name}/get_parameters")
-            assert cli.wait_for_service(timeout_sec=20.0)
-            fut = cli.call_async(GetParameters.Request(names=["mpc.weight_lateral", "mpc.weight_heading"]))
-            assert ros.spin_until(fut.done, timeout=20.0)
-            values = [v.double_value for v in fut.result().values]
-            assert values == [7.0, 1000.0]  # -p override (an integer, coerced) and the shipped value
+            # -p override (an integer, coerced) and the shipped value
+            assert _double_params(ros, name, ["mpc.weight_lateral", "mpc.weight_heading"]) == [7.0, 1000.0]
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        _terminate(proc)
+
+
+def _double_params(ros, node: str, names: list[str]) -> list[float]:
+    """The values of ``names`` on ``node``, through its get_parameters service."""
+    from rcl_interfaces.srv import GetParameters
+
+    cli = ros.node.create_client(GetParameters, f"/{node}/get_parameters")
+    assert cli.wait_for_service(timeout_sec=20.0)
+    fut = cli.call_async(GetParameters.Request(names=names))
+    assert ros.spin_until(fut.done, timeout=20.0)
+    return [v.double_value for v in fut.result().values]
+
+
+def _terminate(proc) -> None:
+    proc.terminate()
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
 
 
 def test_loop_container_without_arguments_composes_the_three_nodes(ros, tmp_path):
     """``ros2 run path_tracking_mpc loop_container``: the plant, the classifier and the controller
     in one process, each under its own name in the graph, with the shipped parameters; a
     ``-p NODE:NAME:=V`` reaches that node; a bad value of any of them exits 2 naming it."""
-    from rcl_interfaces.srv import GetParameters
-
     module = "path_tracking_mpc.nodes.loop_container"
     names = {"plant_simulator", "condition_classifier", "mpc_controller"}
     log = tmp_path / "loop_container.log"
@@ -632,17 +639,10 @@ def test_loop_container_without_arguments_composes_the_three_nodes(ros, tmp_path
         assert ros.spin_until(lambda: names <= set(ros.node.get_node_names()) or proc.poll() is not None,
                               timeout=60.0)
         assert proc.poll() is None, log.read_text()
-        cli = ros.node.create_client(GetParameters, "/mpc_controller/get_parameters")
-        assert cli.wait_for_service(timeout_sec=20.0)
-        fut = cli.call_async(GetParameters.Request(names=["mpc.weight_lateral", "mpc.weight_heading"]))
-        assert ros.spin_until(fut.done, timeout=20.0)
-        assert [v.double_value for v in fut.result().values] == [7.0, 1000.0]
+        names = ["mpc.weight_lateral", "mpc.weight_heading"]
+        assert _double_params(ros, "mpc_controller", names) == [7.0, 1000.0]
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        _terminate(proc)
     assert proc.returncode == 0, log.read_text()
     r = subprocess.run([sys.executable, "-m", module, "--ros-args", "-p", "classifier.buffer_time:=-1.0"],
                        env=child_env(ros.domain_id), capture_output=True, text=True, timeout=120)
