@@ -85,8 +85,8 @@ def _numeric_rows(path: Path, columns: tuple[str, ...], what: str) -> list[tuple
         raise ConfigError(f"cannot read {what} {path}: {exc.strerror}") from exc
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from exc
-    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1)
-             if ln.strip() and not ln.lstrip().startswith("#")]
+    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1) if ln.strip()]
+    lines = _with_commented_header(lines, columns)
     if not lines:
         raise ConfigError(f"{path}: empty {what} (no header)")
     header_line, header_text = lines[0]
@@ -113,6 +113,22 @@ def _numeric_rows(path: Path, columns: tuple[str, ...], what: str) -> list[tuple
             vals.append(v)
         rows.append((lineno, vals))
     return rows
+
+
+def _with_commented_header(lines: list[tuple[int, str]], columns: tuple[str, ...]) -> list[tuple[int, str]]:
+    """The non-comment lines of a CSV, its header first. A comment line before the first data line
+    that names every one of ``columns`` is the header with its ``#`` taken off: the TUM
+    racetrack-database writes ``# x_m,y_m,w_tr_right_m,w_tr_left_m`` (TUMFTM/racetrack-database),
+    and so do tools that follow it. Other ``#`` lines are comments, skipped."""
+    out: list[tuple[int, str]] = []
+    for n, ln in lines:
+        if not ln.lstrip().startswith("#"):
+            out.append((n, ln))
+        elif not out:
+            named = [c.strip() for c in ln.lstrip().lstrip("#").split(",")]
+            if all(c in named for c in columns):
+                out.append((n, ln.lstrip().lstrip("#")))
+    return out
 
 
 def load_clothoid_table(path: str | Path) -> np.ndarray:
@@ -156,15 +172,20 @@ WGS84_F = 1.0 / 298.257223563
 
 def track_file_format(path: str | Path) -> str:
     """``'geo'`` for a GPX or KML centre line (by suffix), ``'points'`` for an x-y CSV (header
-    with ``x_m,y_m``), else ``'clothoid'``."""
+    with ``x_m,y_m``, also as a ``#`` comment before the data, as the TUM racetrack-database
+    writes it), else ``'clothoid'``."""
     if Path(path).suffix.lower() in GEO_SUFFIXES:
         return "geo"
     try:
         with open(path) as f:
             for ln in f:
-                if ln.strip() and not ln.lstrip().startswith("#"):
-                    cols = [c.strip() for c in ln.split(",")]
-                    return "points" if all(c in cols for c in XY_COLUMNS) else "clothoid"
+                if not ln.strip():
+                    continue
+                cols = [c.strip() for c in ln.lstrip().lstrip("#").split(",")]
+                if all(c in cols for c in XY_COLUMNS):
+                    return "points"   # a header, also a commented one (TUM racetrack-database)
+                if not ln.lstrip().startswith("#"):
+                    return "clothoid"
     except OSError as exc:
         raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
     except UnicodeDecodeError as exc:

@@ -165,3 +165,28 @@ def test_points_that_do_not_go_round_are_refused_as_a_circuit():
     half = _oval_points()[:100]
     with pytest.raises(ConfigError, match=r"last point is 19\d\.\d\d m from its first.*do not go round"):
         Track.from_point_array(half, "half", closed=True)
+
+
+def test_a_tum_racetrack_database_file_drives_as_a_circuit(tmp_path):
+    """The TUM racetrack-database format (TUMFTM/racetrack-database: a ``#``-commented header
+    ``x_m,y_m,w_tr_right_m,w_tr_left_m``, a closed centre line whose first point is not repeated)
+    loads as a point track, the same as with a plain header, and drives as a circuit."""
+    from path_tracking_mpc.track import track_file_format
+
+    pts = _oval_points(n=120, noise=0.02)
+    rows = "\n".join(f"{float(x):.6f},{float(y):.6f},5.500,5.400" for x, y in pts)
+    tum = tmp_path / "Oval.csv"
+    tum.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + rows + "\n")
+    plain = tmp_path / "plain.csv"
+    plain.write_text("# a comment first\nx_m,y_m,w_tr_right_m,w_tr_left_m\n" + rows + "\n")
+    assert track_file_format(tum) == track_file_format(plain) == "points"
+    a, b = (Track.from_file(f, closed=True).to_samples() for f in (tum, plain))
+    assert all(np.array_equal(a[k], b[k]) for k in a)
+    sc = Scenario.from_params(load_scenario_params("normal", {
+        "scenario.track_file": str(tum), "scenario.window": [0.0, -1.0],
+        "scenario.closed": True, "scenario.laps": 3}))
+    assert sc.track.length == pytest.approx(3.0 * float(a["s"][-1]))
+    # a comment that does not name the columns is no header
+    bad = tmp_path / "bad.csv"
+    bad.write_text("# x and y of the centre line\n" + rows + "\n")
+    assert track_file_format(bad) == "clothoid"
