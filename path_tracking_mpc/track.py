@@ -685,8 +685,9 @@ class Track:
         """This path as a closed circuit driven ``laps`` times from its start (``scenario.closed``).
 
         The path must end where it starts: within :data:`CIRCUIT_GAP_M` of its first point, its
-        heading a whole number of turns (not zero) from the first within
-        :data:`CIRCUIT_HEADING_RAD`, its curvature within :data:`CIRCUIT_CURVATURE_JUMP` (else a
+        heading a whole number of turns from the first within :data:`CIRCUIT_HEADING_RAD` (zero
+        turns too: a figure of eight, as Suzuka with its crossover, turns as much left as right),
+        its curvature within :data:`CIRCUIT_CURVATURE_JUMP` (else a
         ConfigError says by how much it misses). The small closing gap is spread linearly over the
         lap (the full Thunderhill table closes to 0.16 m and 1e-4 rad over 4543 m: 4e-5 m per m),
         and the laps are laid end to end into one path whose station counts on across laps. So
@@ -701,12 +702,12 @@ class Track:
         turns = round(turn / (2.0 * math.pi))
         heading_gap = turn - 2.0 * math.pi * turns
         kappa_jump = abs(float(k[-1] - k[0]))
-        if turns == 0 or gap > CIRCUIT_GAP_M or abs(heading_gap) > CIRCUIT_HEADING_RAD \
+        if gap > CIRCUIT_GAP_M or abs(heading_gap) > CIRCUIT_HEADING_RAD \
                 or kappa_jump > CIRCUIT_CURVATURE_JUMP:
             raise ConfigError(
                 f"{source}: not a closed circuit: its end is {gap:.2f} m from its start (limit "
                 f"{CIRCUIT_GAP_M} m), its heading turns {turn:.4f} rad ({heading_gap:+.4f} rad from "
-                f"{turns} whole turns, limit {CIRCUIT_HEADING_RAD}; 0 turns is no circuit), its "
+                f"{turns} whole turns, limit {CIRCUIT_HEADING_RAD}), its "
                 f"curvature jumps {kappa_jump:.4f} 1/m at the joint (limit {CIRCUIT_CURVATURE_JUMP}); "
                 "a point track read with scenario.closed is fitted periodic and closes by itself")
         f = s / length

@@ -190,3 +190,27 @@ def test_a_tum_racetrack_database_file_drives_as_a_circuit(tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("# x and y of the centre line\n" + rows + "\n")
     assert track_file_format(bad) == "clothoid"
+
+
+def test_a_figure_of_eight_is_a_circuit_and_the_car_stays_on_its_leg_at_the_crossover(tmp_path):
+    """A circuit may turn as much left as right (zero whole turns: Suzuka's crossover). A figure of
+    eight of 828 m builds as one, and at the crossover the projection stays on the leg the car
+    is on: the station only grows and the car stays on the line."""
+    from path_tracking_mpc.runner import run_closed_loop
+
+    t = np.linspace(0.0, 2.0 * math.pi, 240, endpoint=False)
+    pts = np.c_[150.0 * np.sin(t), 120.0 * np.sin(t) * np.cos(t)]
+    eight = Track.from_point_array(pts, "eight", closed=True)
+    d = eight.to_samples()
+    assert d["heading"][-1] - d["heading"][0] == pytest.approx(0.0, abs=1e-9)
+    assert eight.circuit(2, "eight").length == pytest.approx(2.0 * eight.length)
+    csv = tmp_path / "eight.csv"
+    csv.write_text("x_m,y_m\n" + "\n".join(f"{float(x)!r},{float(y)!r}" for x, y in pts) + "\n")
+    params = load_scenario_params("aggressive", {"scenario.track_file": str(csv),
+                                                 "scenario.window": [0.0, -1.0],
+                                                 "scenario.closed": True, "scenario.laps": 1})
+    r = run_closed_loop(params, mode="switched")
+    m = r.table3_metrics()
+    assert m["completed"] and m["max_dev_m"] < 0.5, m
+    assert np.all(np.diff(r.trace.station) > 0.0)  # never jumped onto the other leg
+    assert r.trace.station[-1] >= eight.length - 1.0
