@@ -213,7 +213,8 @@ def paper_row(run: BagRun):
 
 def run_facts(bag_dir: Path) -> dict:
     """How the launcher ran a bag's run (its ``run.json`` beside the bag): lockstep or real time,
-    and the plant model; {} for a bag without one."""
+    one process per node or composed (``--compose``; runs from before it had one process per
+    node); {} for a bag without one."""
     f = Path(bag_dir).resolve().parent / "run.json"
     try:
         run = json.loads(f.read_text())
@@ -222,6 +223,7 @@ def run_facts(bag_dir: Path) -> dict:
     out = {}
     if "lockstep" in run:
         out["run.json: lockstep"] = bool(run["lockstep"])
+        out["run.json: composed"] = bool(run.get("composed", False))
     return out
 
 

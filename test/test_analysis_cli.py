@@ -76,6 +76,21 @@ def test_compare_two_bags(runs, tmp_path):
     assert "scenario.duration" in diff  # the lockstep run is the shared 2 s one, real time 3 s
 
 
+def test_compare_one_process_per_node_against_the_composed_loop(aggressive_switched_run,
+                                                               aggressive_switched_composed_run, tmp_path):
+    """The same lap launched both ways: compare names the one difference (run.json: composed), and
+    the figures are the same."""
+    per_node, composed = aggressive_switched_run.out, aggressive_switched_composed_run.out
+    res = ptmpc("compare", str(per_node / "bag"), str(composed / "bag"), "--labels", "per_node,composed",
+                "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    diff = json.loads((tmp_path / "differences.json").read_text())["parameters"]
+    assert diff == {"run.json: composed": [False, True]}, diff
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    for k in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps"):
+        assert m["per_node"][k] == m["composed"][k]
+
+
 def test_compare_any_runs_same_scenario_and_controller(runs, tmp_path):
     """Two runs of one scenario and controller (two tunings, or a repeat) are compared, not refused:
     labels from --labels, and a table saying the parameters are the same."""
