@@ -90,8 +90,10 @@ def _stored_params(path: Path, bag_dir) -> dict:
     return out
 
 
-def _by_stamp(bag_dir, topic: str) -> dict[int, Any]:
-    """First message of each header stamp on ``topic``."""
+def first_per_stamp(bag_dir, topic: str, decode) -> dict[int, Any]:
+    """stamp -> the value ``decode`` gives for the first message of each stamp on ``topic`` ({}
+    when the bag lacks the topic). ``decode(msg)`` returns ``(stamp_ns, value)``, or None to skip a
+    message (one that does not decode: it does not count as its stamp's first)."""
     from .bag.reader import BagReader
 
     out: dict[int, Any] = {}
@@ -99,8 +101,15 @@ def _by_stamp(bag_dir, topic: str) -> dict[int, Any]:
     if topic not in reader.topics():
         return out
     for _, _, _, msg in reader.messages([topic]):
-        out.setdefault(ros_io.header_stamp_ns(msg), msg)
+        item = decode(msg)
+        if item is not None:
+            out.setdefault(item[0], item[1])
     return out
+
+
+def _by_stamp(bag_dir, topic: str) -> dict[int, Any]:
+    """First message of each header stamp on ``topic``."""
+    return first_per_stamp(bag_dir, topic, lambda msg: (ros_io.header_stamp_ns(msg), msg))
 
 
 def topic_counts(bag_dir) -> dict[str, int]:
@@ -188,16 +197,11 @@ def measurements_from_bag(bag_dir, sample_time: float | None = None) -> list[Mea
 
 def utilization_from_bag(bag_dir) -> dict[int, tuple[float, float]]:
     """stamp -> (front, rear) tire utilization from /plant/tire_utilization (empty if absent)."""
-    from .bag.reader import BagReader
-
-    reader = BagReader(bag_dir)
-    out: dict[int, tuple[float, float]] = {}
-    if ros_io.TOPIC_TIRE_UTILIZATION not in reader.topics():
-        return out
-    for _, _, _, msg in reader.messages([ros_io.TOPIC_TIRE_UTILIZATION]):
+    def decode(msg):
         stamp, front, rear = ros_io.utilization_from_msg(msg)
-        out.setdefault(stamp, (front, rear))
-    return out
+        return stamp, (front, rear)
+
+    return first_per_stamp(bag_dir, ros_io.TOPIC_TIRE_UTILIZATION, decode)
 
 
 def mpc_steps_from_bag(bag_dir) -> dict[int, dict[str, Any]]:
@@ -210,9 +214,11 @@ def mpc_steps_from_bag(bag_dir) -> dict[int, dict[str, Any]]:
     topics = reader.topics()
     out: dict[int, dict[str, Any]] = {}
     if ros_io.TOPIC_MPC_STEP in topics:
-        for _, _, _, msg in reader.messages([ros_io.TOPIC_MPC_STEP]):
+        def decode(msg):
             row = ros_io.mpc_step_from_msg(msg)
-            out.setdefault(row["stamp_ns"], row)
+            return row["stamp_ns"], row
+
+        out = first_per_stamp(bag_dir, ros_io.TOPIC_MPC_STEP, decode)
     elif ros_io.LEGACY_TOPIC_CONTROL_DIAGNOSTICS in topics:
         for stamp, msg in _by_stamp(bag_dir, ros_io.LEGACY_TOPIC_CONTROL_DIAGNOSTICS).items():
             values = ros_io.legacy_diagnostics_values(msg)

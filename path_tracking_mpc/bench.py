@@ -354,9 +354,9 @@ def stop_host_probe(procs: list) -> dict:
     return out
 
 
-#: bench --stack's laps: (name, real time, composed); composed = ``ptmpc launch --compose``
-STACK_RUNS = (("lockstep", False, False), ("realtime", True, False),
-              ("composed_lockstep", False, True), ("composed_realtime", True, True))
+#: bench --stack's two shapes of the stack: (key prefix, ``ptmpc launch --compose``); each runs a
+#: lockstep and a real-time lap, ``<prefix>lockstep`` and ``<prefix>realtime``
+STACK_SHAPES = (("", False), ("composed_", True))
 
 
 def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressive") -> dict:
@@ -372,8 +372,8 @@ def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressi
     base = Path(out_dir) / "stack" if out_dir else Path(tempfile.mkdtemp(prefix="ptmpc_bench_stack_"))
     out: dict = {}
     runs = {}
-    for name, realtime, composed in STACK_RUNS:
-        prefix = "composed_" if composed else ""
+    for (prefix, composed), realtime in ((shape, rt) for shape in STACK_SHAPES for rt in (False, True)):
+        name = prefix + ("realtime" if realtime else "lockstep")
         d = base / name
         if d.exists():
             shutil.rmtree(d)
@@ -392,9 +392,8 @@ def run_stack_bench(out_dir: str | Path | None = None, scenario: str = "aggressi
         if stalls is not None:
             out[f"{prefix}realtime_host_max_stall_ms"] = stalls.pop("max_stall_ms")
             out[f"{prefix}realtime_host_probe"] = stalls
-    for prefix, lock_name, rt_name in (("", "lockstep", "realtime"),
-                                       ("composed_", "composed_lockstep", "composed_realtime")):
-        out.update(_stack_figures(runs[lock_name], runs[rt_name], prefix))
+    for prefix, _ in STACK_SHAPES:
+        out.update(_stack_figures(runs[prefix + "lockstep"], runs[prefix + "realtime"], prefix))
     out["stack_runs"] = {k: {"exit_code": v.exit_code, "status": v.status, "dir": str(base / k)}
                          for k, v in runs.items()}
     return out
@@ -438,9 +437,10 @@ def stack_key(figure: str, prefix: str) -> str:
 def format_stack(b: dict) -> str:
     tg = check_targets(b)
     lines = []
-    for title, prefix in (("DDS stack (ptmpc launch, aggressive switched lap), one process per node:", ""),
-                          ("The same, the loop's three nodes composed in one process (--compose):",
-                           "composed_")):
+    titles = {"": "DDS stack (ptmpc launch, aggressive switched lap), one process per node:",
+              "composed_": "The same, the loop's three nodes composed in one process (--compose):"}
+    for prefix, _ in STACK_SHAPES:
+        title = titles[prefix]
         keys = [stack_key(k, prefix) for k in STACK_ROWS]
         keys = [k for k in keys if k in b]
         if not keys:

@@ -162,20 +162,16 @@ def commands_from_bag(bag_dir) -> dict[int, float]:
     """stamp -> commanded road-wheel angle, from /control/command (the first message per stamp;
     rows that do not decode are skipped)."""
     from . import ros_io
-    from .bag.reader import BagReader
+    from .analysis import first_per_stamp
 
-    reader = BagReader(bag_dir)
-    out: dict[int, float] = {}
-    if ros_io.TOPIC_COMMAND not in reader.topics():
-        return out
-    for _, _, _, msg in reader.messages([ros_io.TOPIC_COMMAND]):
+    def decode(msg):
         try:
             stamp, steer, _, _ = ros_io.command_from_msg(msg)
         except ValueError:
-            continue
-        if math.isfinite(steer):
-            out.setdefault(stamp, steer)
-    return out
+            return None
+        return (stamp, steer) if math.isfinite(steer) else None
+
+    return first_per_stamp(bag_dir, ros_io.TOPIC_COMMAND, decode)
 
 
 def record_from_bag(bag_dir, params=None) -> Record:

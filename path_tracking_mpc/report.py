@@ -46,20 +46,16 @@ class BagRun:
 
 def _conditions_by_stamp(bag_dir) -> dict[int, tuple]:
     from . import ros_io
-    from .bag.reader import BagReader
+    from .analysis import first_per_stamp
 
-    reader = BagReader(bag_dir)
-    out: dict[int, tuple] = {}
-    if ros_io.TOPIC_CONDITION not in reader.topics():
-        return out
-    for _, _, _, msg in reader.messages([ros_io.TOPIC_CONDITION]):
+    def decode(msg):
         try:
             c = ros_io.condition_from_msg(msg)  # the one-row matrix, or an old bag's JointState
         except ValueError:
-            continue  # junk a fault test injected: the controller refused it too
-        if math.isfinite(c.alpha):
-            out.setdefault(c.stamp_ns, (c.alpha, float(c.switch_flag), tuple(c.rms)))
-    return out
+            return None  # junk a fault test injected: the controller refused it too
+        return (c.stamp_ns, (c.alpha, float(c.switch_flag), tuple(c.rms))) if math.isfinite(c.alpha) else None
+
+    return first_per_stamp(bag_dir, ros_io.TOPIC_CONDITION, decode)
 
 
 def find_bag(path) -> Path:

@@ -124,11 +124,15 @@ def _with_commented_header(lines: list[tuple[int, str]], columns: tuple[str, ...
     for n, ln in lines:
         if not ln.lstrip().startswith("#"):
             out.append((n, ln))
-        elif not out:
-            named = [c.strip() for c in ln.lstrip().lstrip("#").split(",")]
-            if all(c in named for c in columns):
-                out.append((n, ln.lstrip().lstrip("#")))
+        elif not out and _names_columns(ln, columns):
+            out.append((n, ln.lstrip().lstrip("#")))
     return out
+
+
+def _names_columns(line: str, columns: tuple[str, ...]) -> bool:
+    """Whether a CSV line, with any leading ``#`` taken off, names every one of ``columns``."""
+    cells = [c.strip() for c in line.lstrip().lstrip("#").split(",")]
+    return all(c in cells for c in columns)
 
 
 def load_clothoid_table(path: str | Path) -> np.ndarray:
@@ -181,8 +185,7 @@ def track_file_format(path: str | Path) -> str:
             for ln in f:
                 if not ln.strip():
                     continue
-                cols = [c.strip() for c in ln.lstrip().lstrip("#").split(",")]
-                if all(c in cols for c in XY_COLUMNS):
+                if _names_columns(ln, XY_COLUMNS):
                     return "points"   # a header, also a commented one (TUM racetrack-database)
                 if not ln.lstrip().startswith("#"):
                     return "clothoid"
