@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test test-fast lint bench mutate experiments clean
+.PHONY: venv demo test test-fast lint bench docs mutate experiments clean
 
 venv: $(STAMP)
 
@@ -30,6 +30,10 @@ lint: venv
 
 bench: venv
 	$(VENV)/bin/ptmpc bench
+
+# docs/ros_interface.md and docs/parameters.md from the code (test/lint/test_generated_docs.py checks them)
+docs: venv
+	$(PY) tools/generate_docs.py
 
 # Mutation testing of mpc.py, tire.py and classifier.py (setup.cfg [mutmut]); survivors are listed.
 mutate: venv

@@ -43,7 +43,7 @@ setup(
     entry_points={
         "console_scripts": [
             "ptmpc = path_tracking_mpc.cli:main",
-            "plant_simulator = sim_plant.plant_node:main",
+            "plant_simulator = path_tracking_mpc.nodes.plant_simulator:main",
             "path_publisher = path_tracking_mpc.nodes.path_publisher:main",
             "condition_classifier = path_tracking_mpc.nodes.condition_classifier:main",
             "mpc_controller = path_tracking_mpc.nodes.mpc_controller:main",

@@ -31,6 +31,9 @@ from .measurement import Measurement, wrap_angle
 from .track import FrenetTracker
 
 VARIABLES = ("yaw_acceleration", "lateral_jerk", "velocity_heading_error", "velocity_heading_error_rate")
+#: the unit of each variable (and of its RMS and Table 1 limits), in :data:`VARIABLES` order
+VARIABLE_UNITS = {"yaw_acceleration": "rad/s^2", "lateral_jerk": "m/s^3", "velocity_heading_error": "rad",
+                  "velocity_heading_error_rate": "rad/s"}
 
 
 def trapezoid_membership(value: float, lower: float, upper: float) -> float:

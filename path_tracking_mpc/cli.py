@@ -1,6 +1,10 @@
 """``ptmpc``: experiments, the ROS launcher, bag analysis and replay.
 
 Exit codes: 0 success, 1 a run failed or a node died, 2 bad input (config, track, arguments).
+
+Each command imports its module when it runs, not at the top: measured, ``import
+path_tracking_mpc.cli`` takes 0.25 s and 16 MB, importing every command's module 1.7 s and 117 MB
+(matplotlib, scipy, dask), which ``ptmpc --help`` and every ``ptmpc launch`` would pay.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ def _progress_bar(total: int, desc: str):
 def _check_track(args) -> None:
     """Fail early, naming the file and line, on a bad --track."""
     if getattr(args, "track", None):
-        from .track import load_track_file
+        from .track_files import load_track_file
 
         load_track_file(args.track)
 
@@ -47,12 +51,14 @@ def _file_overrides(args) -> dict:
 
 
 def cmd_experiment(args) -> int:
-    from . import experiments
+    from .analysis import paper
+    from .scenario import track_overrides
+    from .studies import experiments
 
     _check_track(args)
     overrides = _file_overrides(args)
-    overrides.update(experiments.track_overrides(args.track, tuple(args.window) if args.window else None,
-                                                 getattr(args, "laps", None)))
+    overrides.update(track_overrides(args.track, tuple(args.window) if args.window else None,
+                                     getattr(args, "laps", None)))
     out = Path(args.out)
     n = {"fig4": 4, "table3": 14 if getattr(args, "baselines", False) else 8, "y3": 23}[args.name]
     bar = _progress_bar(n, f"{args.name}")
@@ -65,7 +71,7 @@ def cmd_experiment(args) -> int:
     try:
         if args.name == "fig4":
             metrics = experiments.run_fig4(out, args.plant, overrides, args.workers, progress)
-            table = experiments.format_fig4(metrics)
+            table = paper.format_fig4(metrics)
             ok = all(m["completed"] for m in metrics.values())
         elif args.name == "y3":
             metrics = experiments.run_y3_readings(out, args.plant, overrides, args.workers, progress)
@@ -75,7 +81,7 @@ def cmd_experiment(args) -> int:
         else:
             metrics = experiments.run_table3(out, args.plant, overrides, args.workers, progress,
                                              baselines=getattr(args, "baselines", False))
-            table = experiments.format_table3(metrics) + "\n" + experiments.format_classifier_summary(metrics)
+            table = paper.format_table3(metrics) + "\n" + paper.format_classifier_summary(metrics)
             ok = all(m["completed"] for sc in metrics.values() for m in sc.values())
     finally:
         bar.close()
@@ -119,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
 
     la = sub.add_parser("launch", help="one scenario on the ROS 2 stack (one process per node), scored "
                                        "from its bag")
-    from .launcher import add_arguments as _launch_arguments
+    from .stack.launcher import add_arguments as _launch_arguments
 
     _launch_arguments(la)
     la.set_defaults(func=cmd_launch)
@@ -171,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     sw = sub.add_parser("sweep", help="robustness sweep: where each controller fails over friction, mass, "
                                       "steering dead time/lag/rate, noise, a_c and speed scale "
                                       "(DIR/sweep.csv, resumable; sweep.md, heatmaps; --scheduler: Dask)")
-    from .sweep import add_arguments as _sweep_arguments
+    from .studies.sweep import add_arguments as _sweep_arguments
 
     _sweep_arguments(sw)
     sw.set_defaults(func=cmd_sweep)
@@ -179,21 +185,21 @@ def main(argv: list[str] | None = None) -> int:
     cal = sub.add_parser("calibrate", help="the paper's Fig. 7 procedure: beta and beta_ss on seeded random "
                                            "paths at several a_y, classifier L1/L2 derived "
                                            "(DIR/classifier.yaml, calibrate.md, fig7.png, calibrate.json)")
-    from .calibrate import add_arguments as _calibrate_arguments
+    from .studies.calibrate import add_arguments as _calibrate_arguments
 
     _calibrate_arguments(cal)
     cal.set_defaults(func=cmd_calibrate)
 
     exc = sub.add_parser("excite", help="the excitation manoeuvre for ptmpc identify on the ROS 2 stack "
                                         "(steering events at a few speeds on a straight): DIR/bag")
-    from .excitation import add_arguments as _excite_arguments
+    from .studies.excite import add_arguments as _excite_arguments
 
     _excite_arguments(exc)
     exc.set_defaults(func=cmd_excite)
 
     ident = sub.add_parser("identify", help="the car's steering actuator and tires from its bags: "
                                             "DIR/identified.yaml (a --params overlay), identify.md")
-    from .identify import add_arguments as _identify_arguments
+    from .studies.identify import add_arguments as _identify_arguments
 
     _identify_arguments(ident)
     ident.set_defaults(func=cmd_identify)
@@ -217,14 +223,15 @@ def cmd_demo(args) -> int:
         return cmd_experiment(ns)
     from .baselines import BASELINES
     from .controller import MODES
-    from .demo import run_demo
+    from .studies.demo import run_demo
 
     return run_demo(out, parallel=args.workers, modes=MODES + (BASELINES if args.baselines else ()))
 
 
 def cmd_calibrate(args) -> int:
-    from .calibrate import calibrate, format_limits, format_table3_rows, options_from_args, run_count
     from .config import load_scenario_params
+    from .studies.calibrate import calibrate, options_from_args, run_count
+    from .studies.calibrate_report import format_limits, format_table3_rows
 
     opts = options_from_args(args)
     opts.check()
@@ -250,7 +257,7 @@ def cmd_calibrate(args) -> int:
 
 def cmd_sweep(args) -> int:
     """Exit 0 when every run ran (a controller's failure is a result), 1 when some raised or were lost."""
-    from .sweep import MD_NAME, run_sweep, sweep_from_args
+    from .studies.sweep import MD_NAME, run_sweep, sweep_from_args
 
     sweep = sweep_from_args(args)
     bar = None
@@ -280,7 +287,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_faults(args) -> int:
-    from .faults import CASES, format_table, run_faults
+    from .studies.faults import CASES, format_table, run_faults
 
     cases = [c.strip() for c in args.cases.split(",")] if args.cases else list(CASES)
     unknown = [c for c in cases if c not in CASES]
@@ -303,7 +310,7 @@ def cmd_faults(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import main as bench_main
+    from .studies.bench import main as bench_main
 
     return bench_main(args.json, args.out, table3=not args.no_table3, stack=args.stack)
 
@@ -326,7 +333,7 @@ def cmd_bag_recover(args) -> int:
 def cmd_analyze(args) -> int:
     import json
 
-    from .report import analyze
+    from .analysis.report import analyze
 
     metrics = analyze(args.bag, args.out)
     print(json.dumps(metrics, indent=2))
@@ -335,7 +342,7 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .report import compare
+    from .analysis.report import compare
 
     labels = [x.strip() for x in args.labels.split(",")] if args.labels else None
     print(compare(args.bags, args.out, labels))
@@ -344,19 +351,19 @@ def cmd_compare(args) -> int:
 
 
 def cmd_launch(args) -> int:
-    from .launcher import run_cli
+    from .studies.stack_run import run_cli
 
     return run_cli(args)
 
 
 def cmd_excite(args) -> int:
-    from .excitation import run_cli
+    from .studies.excite import run_cli
 
     return run_cli(args)
 
 
 def cmd_identify(args) -> int:
-    from .identify import run_cli
+    from .studies.identify import run_cli
 
     return run_cli(args)
 

@@ -108,6 +108,7 @@ def default_config_dir() -> Path:
     if (source / "vehicle.yaml").is_file():
         return source
     try:  # installed with colcon: share/path_tracking_mpc/config
+        # a ROS install's package index, where there is one
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory(PACKAGE_NAME)) / "config"
@@ -469,7 +470,6 @@ class PlantParams(_Section):
         if (self.mass_scale, self.yaw_inertia_scale, self.front_stiffness_scale, self.rear_stiffness_scale,
                 self.friction_scale) == (1.0, 1.0, 1.0, 1.0, 1.0):
             return vehicle
-        from dataclasses import replace
 
         v = vehicle
         return replace(v, mass=v.mass * self.mass_scale, yaw_inertia=v.yaw_inertia * self.yaw_inertia_scale,
@@ -615,7 +615,8 @@ class ScenarioParams(_Section):
 
 @dataclass(frozen=True)
 class IdentifyParams(_Section):
-    """``ptmpc identify`` (path_tracking_mpc/identify.py): read by no node, only by the offline fit."""
+    """``ptmpc identify`` (path_tracking_mpc/studies/identify.py): read by no node, only by the
+    offline fit."""
 
     PREFIX = "identify"
 

@@ -16,14 +16,15 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .classifier import Condition, ConditionClassifier
-from .config import ClassifierParams, MpcParams, SpeedControllerParams, VehicleParams, as_params
 from .baselines import BASELINES, kapania_steering, pure_pursuit_steering, stanley_steering
+from .classifier import Condition, ConditionClassifier
+from .config import ClassifierParams, MpcParams, Params, SpeedControllerParams, VehicleParams, as_params
 from .drive_limits import DriveLimits
+from .excitation import ExcitationScript, path_keeping_steering
 from .measurement import Measurement
-from .track import FrenetTracker
 from .mpc import MpcSolution, PathTrackingMPC
 from .speed_controller import SpeedController
+from .track import FrenetTracker
 
 MODES = ("original", "beta", "beta_ss", "switched")
 #: ``mpc.mode`` of the identification manoeuvre (:mod:`.excitation`, ``ptmpc excite``)
@@ -97,8 +98,6 @@ class PathTrackingController:
         self.excitation = None       # mpc.mode excitation: the script, its clock from the first step
         self._excitation_t0 = None
         if self.mode == EXCITATION:
-            from .excitation import ExcitationScript
-
             self.excitation = ExcitationScript(vehicle, mpc_params)
 
     @classmethod
@@ -109,11 +108,10 @@ class PathTrackingController:
         limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
         return cls(p.vehicle, p.mpc, p.speed_controller, track, profile, p.classifier, limits)
 
-    def retune(self, params) -> None:
+    def retune(self, p: Params) -> None:
         """Live tuning: the MPC weights (:meth:`~path_tracking_mpc.mpc.PathTrackingMPC.retune`), the
         speed loop's gains and the classifier's limits, weights and threshold of ``params`` apply
         from the next :meth:`step` on; the state (warm start, PID integral) is kept."""
-        p = as_params(params)
         self._frame_cache = None
         self.mpc.retune(p.mpc)
         self.params = p.mpc
@@ -219,6 +217,19 @@ class PathTrackingController:
         self._frame_cache = (m, out)
         return out
 
+    def _steered_without_qp(self, m: Measurement, delta: float, dpsi: float, lateral_error: float,
+                            tracking_error: str, status: str) -> MpcSolution:
+        """The MpcSolution of a step that a law other than the QP steered (a baseline, the
+        excitation script, the low-speed law): no force, the state x = [beta, r, dpsi, e] held over
+        the horizon as its prediction, zero slack; counted under ``status``."""
+        npred = self.params.prediction_horizon
+        x0 = np.array([m.sideslip if m.vx > 0.1 else 0.0, m.yaw_rate, dpsi, lateral_error])
+        self.mpc.status_counts[status] = self.mpc.status_counts.get(status, 0) + 1
+        return MpcSolution(front_force=0.0, steering_angle=delta, tracking_error=tracking_error,
+                           status=status, solved=True, solve_time=0.0, iterations=0,
+                           predicted_states=np.tile(x0, (npred + 1, 1)), predicted_forces=np.zeros(npred),
+                           slack=np.zeros(4))
+
     def _baseline(self, m: Measurement, proj, dpsi: float, ux: float, kappa: float, v_ref: float,
                   a_ref: float) -> ControlCommand:
         """A baseline steering law (:mod:`.baselines`) and the same speed loop; no QP."""
@@ -229,13 +240,7 @@ class PathTrackingController:
             delta = pure_pursuit_steering(v, p, m, self.track, proj.s)
         else:
             delta = stanley_steering(v, p, m, self._frenet_front)
-        npred = p.prediction_horizon
-        x0 = np.array([m.sideslip if m.vx > 0.1 else 0.0, m.yaw_rate, dpsi, proj.lateral_error])
-        sol = MpcSolution(front_force=0.0, steering_angle=delta, tracking_error=self.mode, status=self.mode,
-                          solved=True, solve_time=0.0, iterations=0,
-                          predicted_states=np.tile(x0, (npred + 1, 1)), predicted_forces=np.zeros(npred),
-                          slack=np.zeros(4))
-        self.mpc.status_counts[self.mode] = self.mpc.status_counts.get(self.mode, 0) + 1
+        sol = self._steered_without_qp(m, delta, dpsi, proj.lateral_error, self.mode, self.mode)
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         return ControlCommand(m.stamp_ns, delta, accel, 0.0, self.mode, proj.s, proj.lateral_error, dpsi,
                               v_ref, float("nan"), sol, law=self.mode)
@@ -243,8 +248,6 @@ class PathTrackingController:
     def _excite(self, m: Measurement, proj, dpsi: float, kappa: float) -> ControlCommand:
         """The excitation manoeuvre (:mod:`.excitation`): scripted steering + gentle path keeping,
         the script's speed through the same speed loop; no QP. Its clock starts at this first step."""
-        from .excitation import path_keeping_steering
-
         if self._excitation_t0 is None:
             self._excitation_t0 = m.time
         t = m.time - self._excitation_t0
@@ -252,13 +255,7 @@ class PathTrackingController:
         delta = script.steering(t) + path_keeping_steering(self.vehicle, self.params, m.vx, kappa,
                                                            proj.lateral_error, dpsi)
         v_ref, a_ref = script.speed(t)
-        npred = self.params.prediction_horizon
-        x0 = np.array([m.sideslip if m.vx > 0.1 else 0.0, m.yaw_rate, dpsi, proj.lateral_error])
-        sol = MpcSolution(front_force=0.0, steering_angle=delta, tracking_error=EXCITATION, status=EXCITATION,
-                          solved=True, solve_time=0.0, iterations=0,
-                          predicted_states=np.tile(x0, (npred + 1, 1)), predicted_forces=np.zeros(npred),
-                          slack=np.zeros(4))
-        self.mpc.status_counts[EXCITATION] = self.mpc.status_counts.get(EXCITATION, 0) + 1
+        sol = self._steered_without_qp(m, delta, dpsi, proj.lateral_error, EXCITATION, EXCITATION)
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         return ControlCommand(m.stamp_ns, delta, accel, 0.0, EXCITATION, proj.s, proj.lateral_error, dpsi,
                               v_ref, float("nan"), sol, law=EXCITATION)
@@ -277,13 +274,7 @@ class PathTrackingController:
         and Stanley lateral feedback; well defined at v = 0). The speed loop runs as usual."""
         e = proj.lateral_error
         delta = self._kinematic_steering(m, e, dpsi, kappa)
-        npred = self.params.prediction_horizon
-        x0 = np.array([m.sideslip if m.vx > 0.1 else 0.0, m.yaw_rate, dpsi, e])
-        sol = MpcSolution(front_force=0.0, steering_angle=delta, tracking_error=tracking_error,
-                          status=LOW_SPEED, solved=True, solve_time=0.0, iterations=0,
-                          predicted_states=np.tile(x0, (npred + 1, 1)), predicted_forces=np.zeros(npred),
-                          slack=np.zeros(4))
-        self.mpc.status_counts[LOW_SPEED] = self.mpc.status_counts.get(LOW_SPEED, 0) + 1
+        sol = self._steered_without_qp(m, delta, dpsi, e, tracking_error, LOW_SPEED)
         self.mpc.reset_plan()
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         return ControlCommand(m.stamp_ns, delta, accel, 0.0, tracking_error, proj.s, e, dpsi, v_ref, alpha,

@@ -54,7 +54,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import tire
-from .config import VehicleParams, as_params
+from .config import Params, VehicleParams
 
 _FIXED_POINT_ITERATIONS = 12  # a_x <-> load transfer; a contraction (|slope| ~ 0.2) on any car
 _BISECTION_ITERATIONS = 50
@@ -69,8 +69,7 @@ class DriveLimits:
     power_utilization: float = 1.0
 
     @classmethod
-    def from_params(cls, params) -> "DriveLimits":
-        p = as_params(params)
+    def from_params(cls, p: Params) -> "DriveLimits":
         return cls(p.vehicle, p.speed_profile.friction_utilization, p.speed_profile.power_utilization)
 
     def resistance(self, speed, lateral_acceleration=0.0):

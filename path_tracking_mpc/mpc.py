@@ -25,7 +25,7 @@ import numpy as np
 
 from . import tire
 from .config import MpcParams, VehicleParams
-from .qp_solvers import QPResult, QuadraticProgram, make_qp_solver
+from .qp_solvers import FailingSolver, QPResult, QuadraticProgram, make_qp_solver
 
 TRACKING_ERRORS = ("original", "beta", "beta_ss")
 #: readings of beta_ss in (13) for y3's offset d3 of (17) (``mpc.beta_ss_source``):
@@ -445,8 +445,6 @@ class PathTrackingMPC:
     def fail_every_qp(self, on: bool = True) -> None:
         """Fault injection: from now on every QP fails (:class:`~.qp_solvers.FailingSolver`), or
         the backend works again."""
-        from .qp_solvers import FailingSolver
-
         if on and not isinstance(self._solver, FailingSolver):
             self._solver = FailingSolver(self._solver)
         elif not on and isinstance(self._solver, FailingSolver):

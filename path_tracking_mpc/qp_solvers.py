@@ -98,7 +98,7 @@ class DaqpSolver:
     uses_warm_start = False
 
     def __init__(self, max_iter: int, primal_tol: float, dual_tol: float):
-        import daqp
+        import daqp  # on use: osqp takes ~0.5 s to import, daqp ~0.15 s; a node loads only the solver it runs
 
         self._daqp = daqp
         self.settings = {"iter_limit": int(max_iter), "primal_tol": float(primal_tol),
@@ -151,7 +151,7 @@ class OsqpSolver:
 
     def __init__(self, p_pattern: np.ndarray, a_pattern: np.ndarray, eps_abs: float, eps_rel: float,
                  max_iter: int):
-        import osqp
+        import osqp  # on use: osqp takes ~0.5 s to import, daqp ~0.15 s; a node loads only the solver it runs
 
         self._osqp = osqp
         major = int(str(getattr(osqp, "__version__", "1")).split(".")[0] or 1)
@@ -228,7 +228,7 @@ class FailingSolver:
 
 def solve_dense_reference(qp: QuadraticProgram, max_iter: int = 10_000) -> QPResult:
     """DAQP's one-shot ``daqp.solve`` on ``qp`` (no workspace reuse): the reference and the floor."""
-    import daqp
+    import daqp  # on use: osqp takes ~0.5 s to import, daqp ~0.15 s; a node loads only the solver it runs
 
     t0 = time.perf_counter()
     x, _, flag, info = daqp.solve(qp.P, qp.q, qp.A, np.concatenate([qp.ub, qp.up]),

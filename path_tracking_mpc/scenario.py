@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -17,7 +18,8 @@ from .config import ConfigError, ScenarioParams, as_params
 from .drive_limits import DriveLimits
 from .measurement import NS_PER_S
 from .speed_profile import speed_profile_from_scenario
-from .track import FrenetTracker, Projection, Track, track_file_format
+from .track import FrenetTracker, Projection, Track
+from .track_files import track_file_format
 
 # An open-track run that takes longer than this many times the profile's lap time has stalled.
 STALL_FACTOR = 3.0
@@ -132,3 +134,20 @@ class RunMonitor:
         """The foot point of (x, y) and None while running, or the reason the run ends here."""
         proj = self.tracker.project(x, y)
         return proj, self.scenario.end_reason(stamp_ns, proj.s, proj.lateral_error)
+
+
+def track_overrides(track: str | None, window: tuple[float, float] | None, laps: int | None = None) -> dict:
+    """``--track FILE [--window S0 S1] [--laps N]`` as parameters: a track without a window is
+    driven whole; ``laps`` makes it a closed circuit driven N times (scenario.closed/laps)."""
+    o: dict[str, Any] = {}
+    if laps is not None:
+        o["scenario.closed"] = True
+        o["scenario.laps"] = int(laps)
+        o["scenario.window"] = [0.0, -1.0]
+    if track is not None:
+        o["scenario.track_file"] = str(Path(track).resolve())
+        if window is None:
+            o["scenario.window"] = [0.0, -1.0]
+    if window is not None:
+        o["scenario.window"] = [float(window[0]), float(window[1])]
+    return o

@@ -265,7 +265,10 @@ def compute_speed_profile(track: Track, combined_acceleration_limit: float,
 
     # imported here: the LP's scipy modules cost ~0.3 s of start-up to every node that only
     # reads a profile
+    # scipy on use: its import takes ~0.8 s, which a node that never calls this should not pay
     import scipy.sparse as sp
+
+    # scipy on use: its import takes ~0.8 s, which a node that never calls this should not pay
     from scipy.optimize import LinearConstraint, milp
 
     rows: list[sp.coo_matrix] = []

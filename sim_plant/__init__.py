@@ -7,7 +7,9 @@ RK4), ``measure`` (a :class:`~path_tracking_mpc.measurement.Measurement`), ``tru
 
 from __future__ import annotations
 
-from path_tracking_mpc.config import PlantParams, VehicleParams
+from dataclasses import replace
+
+from path_tracking_mpc.config import Params, PlantParams, VehicleParams
 
 from .base import Plant
 from .bicycle import BicyclePlant
@@ -27,4 +29,10 @@ def make_plant(vehicle: VehicleParams, plant: PlantParams) -> Plant:
     return cls(plant.true_vehicle(vehicle), plant)
 
 
-__all__ = ["PLANTS", "BicyclePlant", "DoubleTrackPlant", "Plant", "make_plant"]
+def make_plant_for(p: Params, plant_model: str | None = None) -> Plant:
+    """The plant of a run's parameters (``plant.model``, or ``plant_model`` in its place)."""
+    plant_params = p.plant if plant_model is None else replace(p.plant, model=plant_model)
+    return make_plant(p.vehicle, plant_params)
+
+
+__all__ = ["PLANTS", "BicyclePlant", "DoubleTrackPlant", "Plant", "make_plant", "make_plant_for"]

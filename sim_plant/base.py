@@ -159,7 +159,7 @@ class Plant(ABC):
         """``plant.compiled``, unless numba is missing: then warn and use the pure-Python loop."""
         if not self.params.compiled:
             return False
-        from . import _kernels
+        from . import _kernels  # optional numba (extra "fast"): without it the plain-Python RK4 runs
 
         if not _kernels.AVAILABLE:
             warnings.warn(f"plant.compiled is true but numba is not importable ({_kernels.IMPORT_ERROR}): "

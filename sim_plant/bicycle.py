@@ -45,7 +45,7 @@ class BicyclePlant(Plant):
             cf=v.front_tire_stiffness, cr=v.rear_tire_stiffness, mu=v.friction_coefficient,
             fzf=v.front_tire_load, fzr=v.rear_tire_load)
         if self.compiled:
-            from . import _kernels
+            from . import _kernels  # optional numba (extra "fast"): without it the plain-Python RK4 runs
 
             self._k = np.array([1.0 / v.mass, 1.0 / v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle,
                                 v.front_tire_stiffness, v.rear_tire_stiffness, v.friction_coefficient,

@@ -299,7 +299,7 @@ class DoubleTrackPlant(Plant):
         self._ayf = 0.0
         self._fifo = deque()
         if self.compiled:
-            from . import _kernels
+            from . import _kernels  # optional numba (extra "fast"): without it the plain-Python RK4 runs
 
             self._k = np.array(list(model_constants(self.vehicle, p).values()), dtype=float)
             self._kderiv = _kernels.dt_deriv_full

@@ -9,6 +9,19 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+#: markers every test of a folder carries (``make test-fast`` runs ``-m "not ros and not slow"``):
+#: the folders by what they test - core/ (the ROS-free core), sim/ (plants), bag/ (MCAP bags,
+#: CDR bytes from rclpy), ros/ (nodes over DDS, the launcher, colcon), studies/ (experiments and
+#: studies; their full laps are marked slow test by test), lint/ (lint and import contracts)
+FOLDER_MARKERS = {"bag": ("ros",), "ros": ("ros",)}
+
+
+@pytest.hookimpl(tryfirst=True)  # before -m deselects by marker
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        for name in FOLDER_MARKERS.get(Path(str(item.fspath)).parent.name, ()):
+            item.add_marker(name)
+
 
 @pytest.fixture(scope="session")
 def params():

@@ -4,7 +4,9 @@
 
 Runs ``ptmpc experiment fig4`` and, unless ``--demo RUN_DIR`` names a finished ``make demo`` run
 (whose bag-based report is then used), ``ptmpc experiment table3``; copies the Markdown tables and
-figures into ``docs/`` and rewrites the text between the results markers of README.md.
+figures into ``docs/`` and rewrites the text between the results markers of README.md (Fig. 4 and
+Table 3) and of docs/results.md (Table 3 with variants, other roads and plants, every reading of
+beta_ss, the figures).
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"  # README.md: Fig. 4 and Table 3
+MORE_BEGIN, MORE_END = "<!-- results-more:begin -->", "<!-- results-more:end -->"  # docs/results.md
 
 
 def main() -> int:
@@ -36,7 +39,7 @@ def main() -> int:
         t3 = out / "table3"
         subprocess.run(ptmpc + ["experiment", "table3", "--out", str(t3)], check=False)
         source = "`ptmpc experiment fig4` and `ptmpc experiment table3` (in-process)"
-    from path_tracking_mpc.experiments import format_fig4
+    from path_tracking_mpc.analysis.paper import format_fig4
 
     fig4 = format_fig4(json.loads((out / "fig4" / "metrics.json").read_text()))
     table3 = (t3 / "table3.md").read_text()
@@ -75,6 +78,13 @@ def main() -> int:
         "**Table 3 (ours beside the paper's):**",
         "",
         table3,
+        END,
+    ])
+    more = "\n".join([
+        MORE_BEGIN,
+        "Produced by `tools/update_readme_results.py` together with the README's results block,",
+        "on the default `double_track` plant unless a table names another; not typed by hand.",
+        "",
         *variants,
         "**The full shipped racing line (4.5 km, `ptmpc experiment table3 --window 0 -1`)**, the same",
         "scenarios on the whole Thunderhill line (the paper's columns do not apply to it):",
@@ -85,22 +95,24 @@ def main() -> int:
         "",
         bicycle,
         "**Every reading of beta_ss in (13)** (`ptmpc experiment y3`; `mpc.beta_ss_source`, see",
-        "\"Reading beta_ss of (13)\" below; Fig. 4 columns for the beta_ss controller, static error = "
-        "steady-state error):",
+        "[Reading beta_ss of (13)](paper_notes.md#reading-beta_ss-of-13-for-y3); Fig. 4 columns for "
+        "the beta_ss controller, static error = steady-state error):",
         "",
         y3,
-        "![Fig. 4](docs/figures/fig4.png)",
+        "![Fig. 4](figures/fig4.png)",
         "",
-        "![aggressive lap, Fig. 12](docs/figures/aggressive_deviation.png)",
+        "![aggressive lap, Fig. 12](figures/aggressive_deviation.png)",
         "",
-        "![aggressive lap, Fig. 13](docs/figures/aggressive_classifier.png)",
-        END,
+        "![aggressive lap, Fig. 13](figures/aggressive_classifier.png)",
+        MORE_END,
     ])
-    readme = ROOT / "README.md"
-    text = readme.read_text()
-    i, j = text.index(BEGIN), text.index(END) + len(END)
-    readme.write_text(text[:i] + block + text[j:])
+    for page, begin, end, text_block in [(ROOT / "README.md", BEGIN, END, block),
+                                         (ROOT / "docs" / "results.md", MORE_BEGIN, MORE_END, more)]:
+        text = page.read_text()
+        i, j = text.index(begin), text.index(end) + len(end)
+        page.write_text(text[:i] + text_block + text[j:])
     print(block)
+    print(more)
     return 0
 
 

@@ -31,6 +31,8 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
+import yaml
+
 from .yamlfmt import dump_yaml
 
 __all__ = [
@@ -161,7 +163,6 @@ def parse_qos_list(value: Any) -> list[dict[str, Any]]:
     if value is None or value == "":
         return []
     if isinstance(value, str):
-        import yaml
 
         value = yaml.safe_load(value)
         if not value:
@@ -178,14 +179,14 @@ def qos_to_profile(profiles: Iterable[Mapping[str, Any]], default_depth: int = 1
     durability, keep_last history (recorded depth if positive, else ``default_depth``), finite
     non-zero deadline/lifespan/lease copied.  No profiles -> rclpy's default (reliable, volatile).
     """
-    from rclpy.duration import Duration
+    from rclpy.duration import Duration  # ROS on use: bags and their analysis load this module without rclpy
     from rclpy.qos import (
         DurabilityPolicy,
         HistoryPolicy,
         LivelinessPolicy,
         QoSProfile,
         ReliabilityPolicy,
-    )
+    )  # ROS on use: bags and their analysis load this module without rclpy
 
     profiles = [normalize_qos(p) for p in profiles]
     if not profiles:

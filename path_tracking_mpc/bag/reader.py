@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
+import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
@@ -60,7 +61,6 @@ class TopicInfo:
 
 def read_metadata(bag_dir: str | os.PathLike) -> dict | None:
     """The ``rosbag2_bagfile_information`` mapping of ``metadata.yaml``, or None if absent."""
-    import yaml
 
     path = Path(bag_dir) / "metadata.yaml"
     if not path.is_file():
@@ -162,6 +162,7 @@ class _File:
 def get_message_class(msg_type: str) -> type:
     """Python class for ``pkg/msg/Type`` (rosidl_runtime_py if present, else import)."""
     try:
+        # ROS on use: bags and their analysis load this module without rclpy
         from rosidl_runtime_py.utilities import get_message
 
         return get_message(msg_type)
@@ -244,6 +245,7 @@ class BagReader:
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, Any]]:
         """``(topic, msg_type, log_time_ns, message)`` with rclpy message objects."""
+        # ROS on use: bags and their analysis load this module without rclpy
         from rclpy.serialization import deserialize_message
 
         for raw in self.raw_messages(topics):

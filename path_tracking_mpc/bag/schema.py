@@ -81,6 +81,7 @@ def normalize_type(msg_type: str) -> tuple[str, str, str]:
 def _share_dirs(pkg: str) -> list[Path]:
     dirs: list[Path] = []
     try:
+        # a ROS install's package index, where there is one
         from ament_index_python.packages import get_package_share_directory
 
         dirs.append(Path(get_package_share_directory(pkg)))

@@ -217,6 +217,7 @@ class BagWriter:
             payload = bytes(data)
             msg_type = None
         else:
+            # ROS on use: bags and their analysis load this module without rclpy
             from rclpy.serialization import serialize_message
 
             msg_type = _ros_type_of(data)

@@ -58,11 +58,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
-from path_tracking_mpc.bag.reader import get_message_class
-from path_tracking_mpc.bag.schema import normalize_type
-from path_tracking_mpc.bag.writer import BagWriter
-from path_tracking_mpc.ros_diagnostics import NodeDiagnostics
-from path_tracking_mpc.ros_node import make_executor
+from ..bag.reader import get_message_class
+from ..bag.schema import normalize_type
+from ..bag.writer import BagWriter
+from ..ros.diagnostics import NodeDiagnostics
+from ..ros.node import make_executor
 
 __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 

@@ -2,14 +2,14 @@
 
 Run: ``condition_classifier --ros-args --params-file params.yaml -p use_sim_time:=true``.
 Parameters: every ``classifier.*`` and ``mpc.*`` entry of the schema (``mpc.sample_time`` is
-the finite-difference step), see :mod:`path_tracking_mpc.ros_params`; node-local
+the finite-difference step), see :mod:`path_tracking_mpc.ros.params`; node-local
 ``min_subscribers`` (int, 0): do not publish a condition before /classifier/condition has that
 many matched readers (the launcher sets it so the recorder never misses the first one).
 
 Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by ``header.stamp`` into
 the :class:`~path_tracking_mpc.measurement.Measurement` the in-process runner sees) and the
 latched /planning/track. Publishes /classifier/condition (std_msgs/Float64MultiArray, one row of
-:data:`~path_tracking_mpc.ros_interface.CONDITION_LABEL`: the measurement's stamp_ns, alpha,
+:data:`~path_tracking_mpc.ros.interface.CONDITION_LABEL`: the measurement's stamp_ns, alpha,
 switch_flag, updated, the four RMS values and the four instantaneous variables) and
 /diagnostics at 1 Hz (WARN: waiting for the track, lockstep repeats; ERROR: rejected inputs).
 
@@ -30,14 +30,14 @@ import sys
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from .. import ros_codecs as codecs
-from .. import ros_interface as iface
 from ..classifier import ConditionClassifier
-from ..ros_cdr import RowEncoder
-from ..ros_diagnostics import NodeDiagnostics
-from ..ros_lockstep import LockstepGate, MatchedReaders, subscribe_measurements
-from ..ros_node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
-from ..ros_params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
+from ..ros import codecs
+from ..ros import interface as iface
+from ..ros.codecs import RowEncoder
+from ..ros.diagnostics import NodeDiagnostics
+from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
+from ..ros.node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
+from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "condition_classifier"
 MAX_PENDING = 1000

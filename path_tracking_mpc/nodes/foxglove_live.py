@@ -4,7 +4,7 @@ Run: ``foxglove_live --ros-args -p port:=8765 [-p host:=127.0.0.1]`` (``ptmpc la
 starts it beside the other nodes). Needs the optional ``foxglove-sdk`` package (``pip install
 .[live]``); without it the node says so and exits with code 2.
 
-Every topic of :data:`~path_tracking_mpc.ros_interface.TOPIC_TYPES` is subscribed raw (the CDR bytes
+Every topic of :data:`~path_tracking_mpc.ros.interface.TOPIC_TYPES` is subscribed raw (the CDR bytes
 as they travel on DDS, no deserialization) and forwarded on a Foxglove channel of the same name
 with message encoding ``cdr`` and its ``ros2msg`` schema (the ``.msg`` text with its ``MSG:``
 dependency blocks, as the bag recorder writes it), so the Foxglove app shows the path, the car's
@@ -20,12 +20,12 @@ import sys
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from .. import ros_interface as iface
 from ..bag.reader import get_message_class
 from ..bag.schema import message_definition
 from ..config import ConfigError
-from ..ros_node import spin
-from ..ros_params import declare_local
+from ..ros import interface as iface
+from ..ros.node import spin
+from ..ros.params import declare_local
 
 NODE_NAME = "foxglove_live"
 
@@ -35,7 +35,7 @@ class FoxgloveLive(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.server = None
         try:
-            import foxglove
+            import foxglove  # optional (extra "live")
         except ImportError as exc:
             raise ConfigError("the live view needs the optional package foxglove-sdk "
                               "(pip install foxglove-sdk, or the package's extra [live])") from exc
@@ -49,8 +49,7 @@ class FoxgloveLive(Node):
                                      data=message_definition(type_name).encode())
             channel = foxglove.Channel(topic, schema=schema, message_encoding="cdr")
             self._channels[topic] = channel
-            latched = topic in (iface.TOPIC_PATH, iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE,
-                                iface.TOPIC_STATUS, iface.TOPIC_TIMING)
+            latched = topic in iface.LATCHED_TOPICS
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched

@@ -2,7 +2,7 @@
 
 Run: ``link_relay --ros-args -p topics:="['/vehicle/odometry:nav_msgs/msg/Odometry']" -p drop:=0.1
 -p delay:=0.05``. Each listed topic is subscribed (raw CDR bytes, the data QoS of
-:mod:`path_tracking_mpc.ros_interface`) and republished on ``prefix + topic`` (``/link/...``),
+:mod:`path_tracking_mpc.ros.interface`) and republished on ``prefix + topic`` (``/link/...``),
 every message dropped with probability ``drop`` (seeded by ``seed``) and the rest held back by
 ``delay`` s of wall time, in order. The launcher remaps the consumers of those topics onto the
 ``/link`` copies, so the plant -> classifier -> controller -> plant hops go through it while
@@ -27,12 +27,12 @@ import time
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from .. import ros_interface as iface
 from ..bag.reader import get_message_class
 from ..config import ConfigError
-from ..ros_diagnostics import NodeDiagnostics
-from ..ros_node import spin, steady_clock
-from ..ros_params import declare_local
+from ..ros import interface as iface
+from ..ros.diagnostics import NodeDiagnostics
+from ..ros.node import spin, steady_clock
+from ..ros.params import declare_local
 
 NODE_NAME = "link_relay"
 

@@ -25,11 +25,10 @@ from __future__ import annotations
 
 import sys
 
-from sim_plant.plant_node import PlantNode
-
-from ..ros_node import spin
+from ..ros.node import spin
 from .condition_classifier import ConditionClassifierNode
 from .mpc_controller import MpcControllerNode
+from .plant_simulator import PlantNode
 
 NODE_NAME = "loop_container"
 

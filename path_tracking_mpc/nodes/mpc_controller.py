@@ -3,7 +3,7 @@
 Run: ``mpc_controller --ros-args --params-file params.yaml -p use_sim_time:=true`` (override the
 mode with ``-p mpc.mode:=beta``). Parameters: every ``vehicle.*``, ``mpc.*``,
 ``speed_controller.*`` and ``classifier.*`` entry of the schema (see
-:mod:`path_tracking_mpc.ros_params`); node-local ``min_subscribers`` (int, 0): do not answer
+:mod:`path_tracking_mpc.ros.params`); node-local ``min_subscribers`` (int, 0): do not answer
 before /control/command has that many matched readers and /control/mpc_step and
 /control/predicted_path at least one (the launcher uses it so the recorder never misses a reply).
 
@@ -16,11 +16,11 @@ measurement is answered only once the condition with the same stamp is there). P
 with the measurement's stamp:
 
 * /control/command (std_msgs/Float64MultiArray, one row of
-  :data:`~path_tracking_mpc.ros_interface.COMMAND_LABEL`): stamp_ns, steering_angle (rad, road
+  :data:`~path_tracking_mpc.ros.interface.COMMAND_LABEL`): stamp_ns, steering_angle (rad, road
   wheel), acceleration (m/s^2), front_lateral_force (N, one tire);
 * /control/predicted_path (nav_msgs/Path, map): the MPC's x_1..x_Np mapped along the track;
 * /control/mpc_step (std_msgs/Float64MultiArray): one row of
-  :data:`~path_tracking_mpc.ros_interface.MPC_STEP_LABEL` (QP status code, solve time, ...);
+  :data:`~path_tracking_mpc.ros.interface.MPC_STEP_LABEL` (QP status code, solve time, ...);
 
 and /diagnostics at 1 Hz: WARN on QP fallbacks, solve times over ``mpc.sample_time`` and
 lockstep repeats, ERROR on rejected inputs (non-finite measurements, bad track, profile or
@@ -29,7 +29,7 @@ condition messages) and failed steps.
 Live tuning (``ros2 param set /mpc_controller mpc.weight_lateral 10.0``): the MPC weights
 ``mpc.weight_*``, the speed loop's ``speed_controller.kp/ki/kd`` (and the ``classifier.*`` limits,
 weights and threshold it uses to rebuild conditions) are checked like at start
-(:class:`~path_tracking_mpc.ros_params.LiveTuning`), logged, and apply from the next answered
+(:class:`~path_tracking_mpc.ros.params.LiveTuning`), logged, and apply from the next answered
 stamp on; every other parameter is read-only.
 
 Each new stamp is answered once (the MPC warm start and the PID integrate exactly once per
@@ -49,15 +49,15 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from .. import ros_codecs as codecs
-from .. import ros_interface as iface
 from ..config import MpcParams
 from ..controller import PathTrackingController
-from ..ros_cdr import PathEncoder, RowEncoder
-from ..ros_diagnostics import NodeDiagnostics
-from ..ros_lockstep import LockstepGate, MatchedReaders, subscribe_measurements
-from ..ros_node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
-from ..ros_params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
+from ..ros import codecs
+from ..ros import interface as iface
+from ..ros.codecs import PathEncoder, RowEncoder
+from ..ros.diagnostics import NodeDiagnostics
+from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
+from ..ros.node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
+from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "mpc_controller"
 

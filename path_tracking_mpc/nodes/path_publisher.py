@@ -2,7 +2,7 @@
 
 Run: ``path_publisher --ros-args --params-file params.yaml`` (or ``python -m
 path_tracking_mpc.nodes.path_publisher ...``). Parameters: every ``scenario.*`` entry of the
-schema (see :mod:`path_tracking_mpc.ros_params`) and ``config_dir`` (where relative
+schema (see :mod:`path_tracking_mpc.ros.params`) and ``config_dir`` (where relative
 ``scenario.track_file`` paths resolve).
 
 Publishes (RELIABLE + TRANSIENT_LOCAL, depth 1, so late subscribers get them):
@@ -10,9 +10,9 @@ Publishes (RELIABLE + TRANSIENT_LOCAL, depth 1, so late subscribers get them):
 * ``/planning/path`` (nav_msgs/Path, frame ``map``): the track samples, for RViz;
 * ``/planning/track`` (std_msgs/Float64MultiArray): ``Track.to_samples()`` as an ``(n, 5)``
   row-major matrix, dim[0] ``samples``, dim[1] ``s,x,y,heading,curvature`` (m, m, m, rad, 1/m);
-  :func:`path_tracking_mpc.ros_codecs.track_from_msg` rebuilds a bit-identical Track;
+  :func:`path_tracking_mpc.ros.codecs.track_from_msg` rebuilds a bit-identical Track;
 * ``/planning/speed_profile`` (std_msgs/Float64MultiArray): ``(n, 3)``, dim[1]
-  ``s,speed,acceleration`` (m, m/s, m/s^2); :func:`path_tracking_mpc.ros_codecs.profile_from_msg`;
+  ``s,speed,acceleration`` (m, m/s, m/s^2); :func:`path_tracking_mpc.ros.codecs.profile_from_msg`;
 
 and /diagnostics at 1 Hz (OK, naming the scenario and the sizes).
 
@@ -38,13 +38,13 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from .. import ros_codecs as codecs
-from .. import ros_interface as iface
 from ..config import ConfigError
-from ..ros_diagnostics import NodeDiagnostics
-from ..ros_node import spin
 from ..drive_limits import DriveLimits
-from ..ros_params import NODE_PREFIXES, declare_core_parameters, declare_local
+from ..ros import codecs
+from ..ros import interface as iface
+from ..ros.diagnostics import NodeDiagnostics
+from ..ros.node import spin
+from ..ros.params import NODE_PREFIXES, declare_core_parameters, declare_local
 from ..scenario import Scenario
 from ..speed_profile import speed_profile_from_scenario
 from ..track import Track

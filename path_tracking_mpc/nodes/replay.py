@@ -30,8 +30,15 @@ import time
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from path_tracking_mpc.bag.qos import qos_to_profile
-from path_tracking_mpc.bag.reader import BagReader
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
+from rosgraph_msgs.msg import Clock
+
+from ..bag.qos import qos_to_profile
+from ..bag.reader import BagReader
 
 __all__ = ["main", "replay"]
 
@@ -63,9 +70,6 @@ def replay(
     ``node``: an rclpy node to create publishers on (else a temporary ``bag_replay`` node; rclpy
     is initialised and shut down here if it was not already).  ``max_loops`` bounds ``loop``.
     """
-    import rclpy
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from rosgraph_msgs.msg import Clock
 
     if not rate > 0:
         raise ValueError("rate must be > 0")
@@ -137,7 +141,6 @@ def replay(
             if not loop or (max_loops is not None and passes >= max_loops):
                 break
     finally:
-        from rclpy.duration import Duration
 
         for pub in publishers.values():
             try:
@@ -170,9 +173,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-    from rclpy.utilities import remove_ros_args
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = _parser().parse_args(remove_ros_args(["replay", *argv])[1:])

@@ -1,0 +1,317 @@
+"""Metrics of a ROS run computed from its bag, in the schema of the in-process experiments.
+
+:func:`measurements_from_bag` rebuilds one :class:`~path_tracking_mpc.measurement.Measurement`
+per stamp from /vehicle/odometry + /vehicle/imu + /vehicle/steering (the first message of each
+stamp: lockstep resends repeat a stamp with identical content). :func:`run_metrics_from_bag`
+cuts them with the scenario's end rule (:func:`~path_tracking_mpc.metrics.trace_from_measurements`)
+and computes :func:`~path_tracking_mpc.metrics.fig4_metrics` for the ``circle`` scenario, else
+:func:`~path_tracking_mpc.metrics.table3_metrics` plus the solve times. The QP status counts and
+solve times come from /control/mpc_step (:func:`mpc_steps_from_bag`; bags recorded before it
+existed carry the same values as strings on /control/diagnostics, which is read instead),
+counting one status per answered stamp before the end step (the in-process runner does not
+answer the measurement that ends the run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import tempfile
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..bag.reader import BagReader, read_metadata
+from ..bag.writer import write_metadata_yaml
+from ..config import ADDED, SCHEMA, ConfigError, as_params, default_config_dir, load_params, read_param_file
+from ..measurement import Measurement
+from ..metrics import fig4_metrics, table3_metrics, trace_from_measurements
+from ..ros import codecs
+from ..ros import interface as iface
+from ..ros.cdr import read_stamp_ns
+from ..ros.lockstep import MEASUREMENT_PARTS, measurement_from_parts, read_measurement_part
+from ..scenario import Scenario
+
+FIG4_SCENARIOS = ("circle",)
+#: metadata.yaml custom_data key holding the run's merged parameter file
+PARAMS_KEY = "path_tracking_mpc/params.yaml"
+
+
+def store_params_in_bag(bag_dir, params_text: str) -> bool:
+    """Put the run's parameter file into the bag's ``metadata.yaml`` ``custom_data`` (after the
+    recorder closed it). Returns False when the bag has no metadata.yaml."""
+    info = read_metadata(bag_dir)
+    if info is None:
+        return False
+    custom = dict(info.get("custom_data") or {})
+    custom[PARAMS_KEY] = params_text
+    info["custom_data"] = custom
+    write_metadata_yaml(bag_dir, info)
+    return True
+
+
+def params_from_bag(bag_dir) -> dict:
+    """The parameters of a run: ``custom_data`` of the bag, else ``params.yaml`` beside it."""
+
+
+    text = ((read_metadata(bag_dir) or {}).get("custom_data") or {}).get(PARAMS_KEY)
+    if text is None:
+        beside = Path(bag_dir).parent / "params.yaml"
+        if not beside.is_file():
+            raise ConfigError(f"{bag_dir}: no parameters in the bag metadata and no {beside}")
+        return _stored_params(beside, bag_dir)
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "params.yaml"
+        f.write_text(text)
+        return _stored_params(f, bag_dir)
+
+
+def _stored_params(path: Path, bag_dir) -> dict:
+    """A run's stored parameters, validated. A bag of an older version: moved names renamed and
+    added parameters given the value its run had (config.MOVED, config.ADDED); a parameter that
+    came later still, e.g. a baseline's gain in a bag that ran an MPC mode, is taken from the
+    shipped vehicle.yaml / controller.yaml, and stderr names it."""
+
+
+    try:
+        return load_params([path], migrate=True)
+    except ConfigError as exc:
+        if "missing parameter" not in str(exc):
+            raise
+    d = default_config_dir()
+    shipped = [d / "vehicle.yaml", d / "controller.yaml"]
+    stored = set(read_param_file(path)) | set(ADDED)
+    filled = sorted(k for f in shipped for k in read_param_file(f) if k in SCHEMA and k not in stored)
+    out = load_params(shipped + [path], migrate=True)
+    if filled:
+        print(f"ptmpc: note: {bag_dir}: parameters newer than the bag taken from the shipped config: "
+              f"{', '.join(filled)}", file=sys.stderr)
+    return out
+
+
+def first_per_stamp(bag_dir, topic: str, decode) -> dict[int, Any]:
+    """stamp -> the value ``decode`` gives for the first message of each stamp on ``topic`` ({}
+    when the bag lacks the topic). ``decode(msg)`` returns ``(stamp_ns, value)``, or None to skip a
+    message (one that does not decode: it does not count as its stamp's first)."""
+    out: dict[int, Any] = {}
+    reader = BagReader(bag_dir)
+    if topic not in reader.topics():
+        return out
+    for _, _, _, msg in reader.messages([topic]):
+        item = decode(msg)
+        if item is not None:
+            out.setdefault(item[0], item[1])
+    return out
+
+
+def _by_stamp(bag_dir, topic: str) -> dict[int, Any]:
+    """First message of each header stamp on ``topic``."""
+    return first_per_stamp(bag_dir, topic, lambda msg: (codecs.header_stamp_ns(msg), msg))
+
+
+def topic_counts(bag_dir) -> dict[str, int]:
+    """Messages per topic in the bag (from the MCAP summary)."""
+    return {name: info.count for name, info in sorted(BagReader(bag_dir).topics().items())}
+
+
+#: the per-step topics of a lockstep run: one message (at least) per measurement stamp
+PER_STEP_TOPICS = (iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING,
+                   iface.TOPIC_TIRE_UTILIZATION)
+ANSWER_TOPICS = (iface.TOPIC_COMMAND, iface.TOPIC_MPC_STEP, iface.TOPIC_PREDICTED_PATH)
+
+
+def missing_stamps(bag_dir, sample_time: float, mode: str,
+                   last_stamp_ns: int | None = None) -> dict[str, int]:
+    """Per per-step topic, how many stamps of the run's measurement grid (0 .. the last
+    measurement: ``last_stamp_ns``, e.g. the plant's final /plant/timing, else the last recorded
+    odometry) the bag lacks: 0 everywhere on a run that recorded everything. Commands and the
+    classifier's condition answer every measurement but the last one."""
+    reader = BagReader(bag_dir)
+    stamps: dict[str, set[int]] = {}
+    topics = [*PER_STEP_TOPICS, *ANSWER_TOPICS, *((iface.TOPIC_CONDITION,) if mode == "switched" else ())]
+    present = reader.topics()
+    for raw in reader.raw_messages([t for t in topics if t in present]):
+        try:
+            stamps.setdefault(raw.topic, set()).add(read_stamp_ns(raw.data, raw.msg_type))
+        except ValueError:
+            continue  # not one of the run's messages (junk a fault test injected)
+    odom = stamps.get(iface.TOPIC_ODOMETRY, set())
+    if not odom and last_stamp_ns is None:
+        return {t: -1 for t in topics}
+    ts_ns = round(sample_time * 1e9)
+    n = round((max(odom) if last_stamp_ns is None else last_stamp_ns) / ts_ns) + 1
+    out = {}
+    for t in topics:
+        if t == iface.TOPIC_TIRE_UTILIZATION and t not in stamps:
+            continue  # a plant that does not model it (bicycle) publishes none
+        want = n if t in PER_STEP_TOPICS else n - 1
+        out[t] = want - len({s for s in stamps.get(t, set()) if s % ts_ns == 0 and s // ts_ns < want})
+    return out
+
+
+def measurements_from_bag(bag_dir, sample_time: float | None = None) -> list[Measurement]:
+    """One Measurement per stamp that has odometry, imu and steering, in stamp order, read and
+    checked as the nodes read them (:func:`~path_tracking_mpc.ros.lockstep.read_measurement_part`):
+    a message that is malformed, in the wrong frame or implausible is skipped, and so is a stamp
+    off the plant's ``sample_time`` grid when given. So junk injected on the sensor topics
+    (``ptmpc faults``) never enters the metrics; the first usable part per stamp counts."""
+    reader = BagReader(bag_dir)
+    present = reader.topics()
+    topics = [t for t in MEASUREMENT_PARTS if t in present]
+    ts_ns = round(sample_time * 1e9) if sample_time else None
+    parts: dict[int, dict[str, Any]] = {}
+    if len(topics) == len(MEASUREMENT_PARTS):
+        for raw in reader.raw_messages(topics):
+            try:
+                part, stamp, fields = read_measurement_part(raw.topic, raw.data)
+            except ValueError:
+                continue
+            if ts_ns and stamp % ts_ns:
+                continue
+            entry = parts.setdefault(stamp, {})
+            if part in entry:
+                continue
+            if part == "steering" and not math.isfinite(fields):
+                continue
+            entry[part] = fields
+    out = []
+    for stamp in sorted(parts):
+        e = parts[stamp]
+        if len(e) == 3:
+            m = measurement_from_parts(stamp, e["odometry"], e["imu"], e["steering"])
+            if m.implausible_field() is None:
+                out.append(m)
+    return out
+
+
+def utilization_from_bag(bag_dir) -> dict[int, tuple[float, float]]:
+    """stamp -> (front, rear) tire utilization from /plant/tire_utilization (empty if absent)."""
+    def decode(msg):
+        stamp, front, rear = codecs.utilization_from_msg(msg)
+        return stamp, (front, rear)
+
+    return first_per_stamp(bag_dir, iface.TOPIC_TIRE_UTILIZATION, decode)
+
+
+def mpc_steps_from_bag(bag_dir) -> dict[int, dict[str, Any]]:
+    """stamp -> the /control/mpc_step row (:func:`~path_tracking_mpc.ros.codecs.mpc_step_from_msg`:
+    ``qp_status`` and ``tracking_error`` as strings), first row per stamp. An old bag without the
+    topic: the same values parsed from its /control/diagnostics strings."""
+    reader = BagReader(bag_dir)
+    topics = reader.topics()
+    out: dict[int, dict[str, Any]] = {}
+    if iface.TOPIC_MPC_STEP in topics:
+        def decode(msg):
+            row = codecs.mpc_step_from_msg(msg)
+            return row["stamp_ns"], row
+
+        out = first_per_stamp(bag_dir, iface.TOPIC_MPC_STEP, decode)
+    elif iface.LEGACY_TOPIC_CONTROL_DIAGNOSTICS in topics:
+        for stamp, msg in _by_stamp(bag_dir, iface.LEGACY_TOPIC_CONTROL_DIAGNOSTICS).items():
+            values = codecs.legacy_diagnostics_values(msg)
+            if values is not None:
+                out[stamp] = values
+    return out
+
+
+def _load_params(bag_dir, params) -> dict:
+    if params is None:
+        return params_from_bag(bag_dir)
+    if isinstance(params, Mapping):
+        return dict(params)
+    return load_params([Path(params)])
+
+
+def scenario_from_bag(bag_dir, params):
+    """The run's scenario from the bag alone: the track and the speed profile from their latched
+    topics (/planning/track, /planning/speed_profile, bit-identical to what the nodes used), the
+    end rule and start from the stored ``scenario.*`` parameters. A bag copied to another
+    machine needs neither the track file nor the config. Bags without those topics fall back to
+    the parameters (the track file must then exist)."""
+    reader = BagReader(bag_dir)
+    topics = reader.topics()
+    p = as_params(params)
+    if iface.TOPIC_TRACK in topics and iface.TOPIC_SPEED_PROFILE in topics:
+        # the first valid message of each (what the nodes kept: an invalid one never replaces it)
+        parse = {iface.TOPIC_TRACK: codecs.track_from_msg,
+                 iface.TOPIC_SPEED_PROFILE: codecs.profile_from_msg}
+        first = {}
+        for topic, _, _, msg in reader.messages([iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE]):
+            if topic in first:
+                continue
+            try:
+                first[topic] = parse[topic](msg)
+            except ValueError:
+                continue
+            if len(first) == 2:
+                break
+        if len(first) == 2:
+            return Scenario.from_parts(p.scenario, first[iface.TOPIC_TRACK],
+                                       first[iface.TOPIC_SPEED_PROFILE])
+    return Scenario.from_params(p)
+
+
+def run_metrics_from_bag(bag_dir, params=None, scenario=None) -> dict:
+    """The metrics dict of one run. ``params``: the flat dict, a params.yaml path, or None (the
+    parameters stored with the bag, see :func:`params_from_bag`)."""
+    params = _load_params(bag_dir, params)
+    scenario = scenario or scenario_from_bag(bag_dir, params)
+    ms = measurements_from_bag(bag_dir, params["mpc.sample_time"])
+    if not ms:
+        raise ValueError(f"{bag_dir}: no complete measurement (odometry + imu + steering) in the bag")
+    trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag_dir))
+    n = len(trace.time)
+    answered = [m.stamp_ns for m in ms[:n - 1 if trace.end_reason != "incomplete" else n]]
+    diags = mpc_steps_from_bag(bag_dir)
+    counts = Counter(diags[s]["qp_status"] for s in answered if s in diags)
+    missing = sum(1 for s in answered if s not in diags)
+    if missing:
+        counts["missing_diagnostics"] = missing
+    if scenario.params.name in FIG4_SCENARIOS:
+        return fig4_metrics(trace, qp_status_counts=dict(counts))
+    out = table3_metrics(trace, dict(counts))
+    times = np.array([diags[s]["solve_time_ms"] for s in answered if s in diags], dtype=float)
+    out["solve_time_mean_ms"] = float(times.mean()) if times.size else float("nan")
+    out["solve_time_max_ms"] = float(times.max()) if times.size else float("nan")
+    return out
+
+
+def in_process_metrics(result) -> dict:
+    """The same dict for an in-process :class:`~path_tracking_mpc.studies.runner.RunResult`."""
+    if result.scenario in FIG4_SCENARIOS:
+        return result.fig4_metrics()
+    out = result.table3_metrics()
+    times = np.array(result.solve_times) * 1e3 if result.solve_times else np.full(1, np.nan)
+    out["solve_time_mean_ms"] = float(times.mean())
+    out["solve_time_max_ms"] = float(times.max())
+    return out
+
+
+def score_launched_run(out: Path, bag_dir: Path, params_file: Path, params: Mapping[str, Any], scenario,
+                       run: dict, *, lockstep: bool, sim_end: float | None) -> dict | None:
+    """The metrics of a finished ``ptmpc launch`` run, from its bag (the launcher's
+    :data:`~path_tracking_mpc.stack.launcher.Scorer`): stores the parameter file in the bag,
+    writes ``out/metrics.json``, and adds the topic counts and, in lockstep (where every stamp of
+    every per-step topic must be in the bag), the lost samples to ``run``. A bag that cannot be
+    read gives None and ``run["analysis_error"]``."""
+    try:
+        store_params_in_bag(bag_dir, Path(params_file).read_text())
+        metrics = run_metrics_from_bag(bag_dir, params, scenario)
+        run["topic_counts"] = topic_counts(bag_dir)
+        if lockstep:
+            last = round(sim_end * 1e9) if sim_end else None  # the plant's final /plant/timing
+            lost = {t: n for t, n in missing_stamps(bag_dir, params["mpc.sample_time"], params["mpc.mode"],
+                                                    last).items() if n}
+            run["messages_lost"] = lost
+            if lost:
+                print(f"ptmpc launch: WARNING: the bag lacks samples of a lockstep run: {lost}",
+                      file=sys.stderr, flush=True)
+        (Path(out) / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    except (OSError, ValueError) as exc:
+        run["analysis_error"] = str(exc)
+        return None
+    return metrics

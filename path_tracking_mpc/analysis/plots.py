@@ -1,0 +1,113 @@
+"""Figures in the style of the paper's Fig. 4 and Fig. 10-13 (matplotlib, Agg backend).
+
+Inputs are plain arrays (a :class:`~path_tracking_mpc.metrics.RunTrace` plus the classifier
+series), so the same functions draw in-process results and bag replays.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ..classifier import VARIABLE_UNITS, VARIABLES  # noqa: E402
+
+COLORS = {"original": "tab:gray", "beta": "tab:blue", "beta_ss": "tab:green", "switched": "tab:red",
+          "kapania": "tab:purple", "pure_pursuit": "tab:orange", "stanley": "tab:brown"}
+LABELS = {"original": "original (y1)", "beta": "with beta (y2)", "beta_ss": "with beta_ss (y3)",
+          "switched": "switched"}
+
+
+def fig4(runs: Mapping[str, object], path: Path) -> Path:
+    """Lateral deviation and yaw rate against time for each controller (Fig. 4)."""
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for mode, tr in runs.items():
+        ax[0].plot(tr.time, tr.lateral_error, color=COLORS.get(mode), label=LABELS.get(mode, mode))
+        ax[1].plot(tr.time, tr.yaw_rate, color=COLORS.get(mode))
+    ax[0].axhline(0.0, color="k", lw=0.5)
+    ax[0].set_ylabel("lateral deviation e (m)")
+    ax[1].set_ylabel("yaw rate r (rad/s)")
+    ax[1].set_xlabel("time (s)")
+    ax[0].legend()
+    ax[0].set_title("Constant curvature 0.02 1/m, a_y = 6 m/s^2, e0 = 0.5 m")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def track_figure(track, profile, runs: Mapping[str, object], path: Path, title: str = "") -> Path:
+    """Fig. 10/11: the path from above with driven trajectories, curvature and speed against s."""
+    fig = plt.figure(figsize=(11, 7))
+    gs = fig.add_gridspec(2, 2)
+    a0 = fig.add_subplot(gs[:, 0])
+    smp = track.to_samples()
+    a0.plot(smp["x"], smp["y"], "k--", lw=1, label="path")
+    for mode, tr in runs.items():
+        a0.plot(tr.x, tr.y, color=COLORS.get(mode), lw=0.8, label=LABELS.get(mode, mode))
+    a0.set_aspect("equal")
+    a0.set_xlabel("x (m)")
+    a0.set_ylabel("y (m)")
+    a0.legend(fontsize=7)
+    a1 = fig.add_subplot(gs[0, 1])
+    a1.plot(smp["s"], smp["curvature"], "k")
+    a1.set_ylabel("curvature (1/m)")
+    a2 = fig.add_subplot(gs[1, 1], sharex=a1)
+    s = np.asarray(profile.s)
+    a2.plot(s, profile.speed, "k--", label="profile")
+    for mode, tr in runs.items():
+        a2.plot(tr.station, tr.speed, color=COLORS.get(mode), lw=0.8)
+    a2.set_ylabel("speed (m/s)")
+    a2.set_xlabel("s (m)")
+    a2.legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def deviation_figure(runs: Mapping[str, object], switched: Mapping[str, np.ndarray] | None, path: Path,
+                     title: str = "") -> Path:
+    """Fig. 12: deviation against s for each controller, alpha and the switch flag."""
+    fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    for mode, tr in runs.items():
+        ax[0].plot(tr.station, tr.lateral_error, color=COLORS.get(mode), lw=0.9, label=LABELS.get(mode, mode))
+    ax[0].set_ylabel("lateral deviation e (m)")
+    ax[0].legend(fontsize=8)
+    if switched is not None:
+        ax[1].plot(switched["station"], switched["alpha"], color="tab:purple", label="alpha")
+        ax[1].step(switched["station"], switched["switch_flag"], color="tab:orange", where="post",
+                   label="switch flag")
+        ax[1].axhline(0.5, color="k", lw=0.5, ls=":")
+        ax[1].legend(fontsize=8)
+    ax[1].set_ylabel("alpha / flag")
+    ax[1].set_xlabel("s (m)")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def classifier_figure(switched: Mapping[str, np.ndarray], limits, path: Path, title: str = "") -> Path:
+    """Fig. 13: the four classification variables (RMS) with their L1/L2 lines."""
+    fig, ax = plt.subplots(4, 1, figsize=(10, 8), sharex=True)
+    for i, name in enumerate(VARIABLES):
+        ax[i].plot(switched["station"], switched["rms"][:, i], color="tab:blue")
+        lo, hi = limits[i]
+        ax[i].axhline(lo, color="tab:green", ls="--", lw=0.8, label="L1")
+        ax[i].axhline(hi, color="tab:red", ls="--", lw=0.8, label="L2")
+        ax[i].set_ylabel(f"{name}\n({VARIABLE_UNITS[name]})", fontsize=7)
+    ax[0].legend(fontsize=7)
+    ax[-1].set_xlabel("s (m)")
+    ax[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,187 @@
+"""Running a node of the stack, and the small helpers the nodes share.
+
+:func:`spin` is every node's ``main``: ``rclpy.init``, build the node (its ``__init__`` declares
+and checks the parameters and may raise :class:`~path_tracking_mpc.config.ConfigError`), spin
+until SIGINT/SIGTERM, shut down. Exit code 0, or 2 for a configuration error, logged once as
+FATAL naming the parameter.
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import gc
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from ..config import ConfigError
+from .params import set_process_args
+
+
+def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name: str,
+         args: list[str] | None = None) -> int:
+    """Run one node, or several composed in this process (a sequence of classes, built in that
+    order and spun by one executor: :mod:`~path_tracking_mpc.nodes.loop_container`), see the
+    module docstring; returns the process exit code.
+
+    SIGINT and SIGTERM are ours (rclpy's handlers are off, like the recorder's): they only ask
+    the loop to stop, so the callback that runs finishes first. Why: rclpy's handler shut the
+    context down mid-callback, and a plant stopped that way had published a measurement's
+    odometry but not its imu and steering (seen in the ``launcher_sigint`` fault case)."""
+    set_process_args(args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+
+    def on_signal(signum, frame) -> None:
+        stop.set()
+        # A shutdown that hangs (seen about once in 50-100 launches, in no reproducible place)
+        # is bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to
+        # the log and the process exits with code 1, before the launcher's SIGKILL.
+        faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True)
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    classes = list(node_class) if isinstance(node_class, Sequence) else [node_class]
+    nodes: list = []
+    executor = None
+    try:
+        for cls in classes:
+            nodes.append(cls())
+        # Real-time habit: the start-up objects move out of the collector's way and automatic
+        # collection stops, so no collector pause lands inside a control step; a 1 Hz timer
+        # collects between steps instead.
+        freeze_heap()
+        gc.disable()
+        nodes[0].create_timer(1.0, gc.collect, clock=steady_clock())
+        executor = make_executor()
+        for node in nodes:
+            executor.add_node(node)
+        spin_until_shutdown(executor, stop=stop)
+    except ConfigError as exc:
+        rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:  # noqa: BLE001
+        # rclpy can raise from a take/wait that races the shutdown (the context is already
+        # down): that is the normal end of the process, not a failure of the node
+        if rclpy.ok() and not stop.is_set():
+            raise
+    finally:
+        # The executor lets go of the node's entities before the node destroys them. Why: with
+        # the EventsExecutor freed only when spin() returned (after destroy_node), its destructor
+        # re-entered a QoS event handler the node had marked for destruction and hung there
+        # (a plant's faulthandler traceback: main -> event_handler.__exit__, ~1 in 50-100 runs).
+        if executor is not None:
+            try:
+                for node in nodes:
+                    executor.remove_node(node)
+                executor.shutdown(timeout_sec=1.0)
+            except Exception as exc:  # noqa: BLE001 - shutting down anyway
+                print(f"executor shutdown failed: {exc!r}", file=sys.stderr)
+            executor = None
+        for node in nodes:
+            try:
+                node.destroy_node()
+            except Exception as exc:  # noqa: BLE001 - shutting down anyway
+                print(f"destroy_node failed: {exc!r}", file=sys.stderr)
+        try:
+            rclpy.try_shutdown()
+        except RuntimeError:
+            pass  # "rcl_shutdown already called": the end we wanted, not a failure
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def freeze_heap() -> None:
+    """Collect once, then move every live object into the collector's permanent generation.
+    A node calls it when it has built its working state (the controller from its track and
+    profile): the 1 Hz full collection then scans only what came after. Measured: that
+    collection took 5.5 ms in a controller holding the aggressive lap's track, longer than the
+    ~4 ms a real-time command takes, every second; after this, 0.004 ms."""
+    gc.collect()
+    gc.freeze()
+
+
+#: seconds from the shutdown request to a forced exit with tracebacks (launcher grace: 10 s)
+SHUTDOWN_TIMEOUT = 6.0
+
+#: ``PTMPC_EXECUTOR=single`` selects rclpy's SingleThreadedExecutor instead of the default
+EXECUTOR_ENV = "PTMPC_EXECUTOR"
+
+
+def make_executor(context=None):
+    """The executor every process of the stack spins: rclpy's ``EventsExecutor`` (C++ event
+    queue, present in the Jazzy wheel as ``rclpy.experimental``) unless ``PTMPC_EXECUTOR=single``
+    or rclpy lacks it, then ``SingleThreadedExecutor``.
+
+    Why: profiled on the lockstep lap, the SingleThreadedExecutor rebuilt its wait set (every
+    subscription, timer, service and QoS event handler of the node) in Python for each message,
+    which cost more CPU than the MPC. Callbacks run in the same order either way (one thread)."""
+    if os.environ.get(EXECUTOR_ENV, "events") != "single":
+        try:
+            # ROS on use: bags and their analysis load this module without rclpy
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def spin_until_shutdown(executor, poll_s: float = 0.1, stop: threading.Event | None = None) -> None:
+    """``executor.spin()`` as bounded waits, until ``stop`` is set or the context shuts down:
+    Jazzy's ``EventsExecutor.spin()`` busy-polls a core (measured ~50 % CPU on an idle node),
+    ``spin_once(timeout)`` sleeps until an event (``poll_s`` bounds the reaction to ``stop``)."""
+    context = getattr(executor, "context", None)
+    while (stop is None or not stop.is_set()) and (
+            rclpy.ok(context=context) if context is not None else rclpy.ok()):
+        executor.spin_once(timeout_sec=poll_s)
+
+
+class WallTimer:
+    """Monotonic stopwatch (resend periods)."""
+
+    def __init__(self):
+        self.t = time.monotonic()
+
+    def reset(self) -> None:
+        self.t = time.monotonic()
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t
+
+
+def steady_clock() -> Clock:
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def parse_or_log(node, msg, parse: Callable[[Any], Any], topic: str, diagnostics=None):
+    """``parse(msg)``, or None after logging (and reporting to ``diagnostics``) why a latched
+    planning input (track, speed profile) was refused; the node keeps what it had."""
+    try:
+        return parse(msg)
+    except ValueError as exc:
+        node.get_logger().error(f"invalid {topic}: {exc}; waiting for a valid one")
+        if diagnostics is not None:
+            diagnostics.error(f"rejected an invalid {topic}")
+        return None
+
+
+def all_finite(values: Iterable[float]) -> bool:
+    return all(math.isfinite(float(v)) for v in values)
+
+
+def same_arrays(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)

@@ -1,0 +1,579 @@
+"""``ptmpc calibrate``: the paper's Fig. 7 procedure for Table 1's L1/L2, automated.
+
+The paper (IV-A) runs the controller with beta (y2) and the one with beta_ss (y3) over a path
+with a wide range of curvature at a_y = 5, 6, 7, 8, 9 m/s^2, divides [0, max] of each
+classification variable's RMS into 10 equal segments, compares the two controllers' lateral
+deviation "at the same position of the desired path" and counts, per segment, where each one
+tracks better (Fig. 7). It reads L1 and L2 off that figure by hand: "when the RMS value for yaw
+acceleration is lower than dv1, the majority points (more than 70%) are conducted by controller
+with beta, indicating a steady-state condition; beyond 4 dv1 the majority points are conducted by
+controller with beta_ss ... The limits ... for other variables can be obtained using the same
+criterion."
+
+Here, step by step (every tunable is a ``ptmpc calibrate`` argument, defaults in its help):
+
+1. **Paths** (:func:`generate_path_table`): ``--paths`` seeded random clothoid tables (seed
+   ``[--seed, path index]``), written to ``DIR/paths/``: a straight lead-in, then corners whose
+   curvature magnitude is log-uniform in ``--kappa-range`` (random sign, so S-bends and compound
+   corners occur), reached by a clothoid of curvature rate uniform in ``--rate-range``, held for an
+   arc length uniform in ``--arc-range``, and with probability ``--straight-probability`` left to a
+   straight of ``--straight-range``; a straight lead-out. The largest curvature must be one the car
+   can turn (:func:`~path_tracking_mpc.scenario.check_turnable` of the loaded car).
+2. **Runs**: for each a_y level (``--ay``) and path, ``beta`` and ``beta_ss`` on the same path with
+   the same speed profile: the ``--scenario`` file with ``combined_acceleration_limit`` = a_y
+   and ``longitudinal_deceleration_limit`` = a_y (the paper: peak deceleration = a_c). A level above
+   what the car can hold at any speed (:func:`grip_limit`) runs at that limit instead (levels that
+   coincide then run once); the profile itself keeps every corner within the car's grip
+   (:mod:`~path_tracking_mpc.drive_limits`), so the realized peak a_y is reported per level.
+3. **Points** (:func:`window_points`): one point per ``--window-updates`` classifier updates of the
+   **beta run**. The RMS values are the classifier's own (``Condition.rms`` at its updates, over
+   ``classifier.rms_window``; a group of updates takes the root mean square of theirs): it is the y2
+   run the classifier watches when it has to call a transient, since the switched controller runs
+   y2 whenever it is steady. The tracking of each controller in the point is the RMS of its lateral
+   deviation e over the stations the point's RMS windows cover (beta: its own samples; beta_ss:
+   its e interpolated at those stations, "at the same position of the desired path"). The better
+   controller is the one with the lower RMS e; a difference below ``--tie-tolerance`` is a tie,
+   counted but left out of the win rates. Points where either run had already ended are dropped.
+4. **Segments** (:func:`segment_win_rates`): [0, upper] of each variable over all points in
+   ``--segments`` equal segments (the paper: 10, upper = the max); per segment the share of decided
+   points y3 wins. upper is the ``--range-quantile`` quantile (0.99), the points above it count in
+   the last segment: on random paths driven to the grip limit a few windows reach 5-10x the typical
+   RMS, and 10 segments of [0, max] left about 90 % of the points in the first one (the shipped
+   car, 15 000 points).
+5. **Criterion** (:func:`derive_limits`, the paper's own reading of Fig. 7, stated): L1 is the upper
+   edge of the lowest run of segments where y2 wins at least ``--steady-share`` (70 %) of the
+   points; L2 is the lower edge of the segment from which on y3 wins more than
+   ``--transient-share`` (50 %) in every segment up to the top. Segments with fewer than
+   ``--min-points`` decided points are skipped. Where L2 would equal L1 (no intermediate segment)
+   L2 is the upper edge of that first y3 segment. A variable without both (y3 never holds the
+   majority at the top, or y2 does not win the lowest segment) shows no usable trend: its limits
+   stay the shipped ones, and the report says so.
+
+Outputs: ``DIR/classifier.yaml`` (a ``--params`` overlay of ``classifier.*_limits``),
+``DIR/calibrate.md``, ``DIR/calibrate.json``, ``DIR/points.csv`` and ``DIR/fig7.png`` (Fig. 7 redrawn),
+plus Table 3's switched controller rerun with the derived limits beside the shipped ones (the other
+three controllers do not read ``classifier.*``: their rows are one run each).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from .. import json_out
+from ..analysis.paper import PAPER_TABLE3, TABLE3_SCENARIOS
+from ..classifier import VARIABLES, ConditionClassifier
+from ..config import ConfigError, load_scenario_params
+from ..controller import MODES
+from ..drive_limits import DriveLimits
+from ..metrics import table3_metrics
+from ..scenario import check_turnable
+from ..track import Track
+from ..track_files import TABLE_COLUMNS
+from .calibrate_report import format_report, plot_fig7, write_overlay, write_points_csv
+from .experiments import run_jobs
+
+#: Table 1 of the paper (L1, L2), for comparison only (the shipped values are config/controller.yaml)
+PAPER_TABLE1 = {"yaw_acceleration": (0.25, 1.0), "lateral_jerk": (3.33, 10.0),
+                "velocity_heading_error": (0.013, 0.04), "velocity_heading_error_rate": (0.03, 0.08)}
+CONTROLLERS = ("beta", "beta_ss")   # y2, y3
+
+
+#: draws of one random path before calibrate gives up (see calibrate(), step 1)
+MAX_PATH_ATTEMPTS = 20
+
+
+def limit_key(variable: str) -> str:
+    return f"classifier.{variable}_limits"
+
+
+@dataclass(frozen=True)
+class CalibrateOptions:
+    """Everything ``ptmpc calibrate`` varies (the defaults are the CLI's, see :func:`add_arguments`)."""
+
+    paths: int
+    path_length: float
+    kappa_range: tuple[float, float]
+    rate_range: tuple[float, float]
+    arc_range: tuple[float, float]
+    straight_range: tuple[float, float]
+    straight_probability: float
+    lead_length: float
+    ay_levels: tuple[float, ...]
+    scenario: str
+    segments: int
+    range_quantile: float
+    min_points: int
+    steady_share: float
+    transient_share: float
+    tie_tolerance: float
+    window_updates: int
+    seed: int
+    table3: bool
+
+    def check(self) -> None:
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ConfigError(f"calibrate: {msg}")
+
+        need(self.paths >= 1, f"--paths must be >= 1, got {self.paths}")
+        need(self.path_length > 0, f"--path-length must be positive, got {self.path_length}")
+        for name, (lo, hi) in (("kappa-range", self.kappa_range), ("rate-range", self.rate_range),
+                               ("arc-range", self.arc_range), ("straight-range", self.straight_range)):
+            need(0 < lo <= hi and math.isfinite(hi), f"--{name} needs 0 < LO <= HI, got {lo} {hi}")
+        need(0.0 <= self.straight_probability <= 1.0, "--straight-probability must be in [0, 1]")
+        need(self.lead_length > 0, "--lead-length must be positive")
+        need(len(self.ay_levels) >= 1 and all(a > 0 for a in self.ay_levels), "--ay needs positive levels")
+        need(self.segments >= 2, f"--segments must be >= 2, got {self.segments}")
+        need(0.5 <= self.range_quantile <= 1.0,
+             f"--range-quantile must be in [0.5, 1], got {self.range_quantile}")
+        need(self.min_points >= 1, "--min-points must be >= 1")
+        need(0.5 <= self.steady_share < 1.0, "--steady-share must be in [0.5, 1)")
+        need(0.0 < self.transient_share < 1.0, "--transient-share must be in (0, 1)")
+        need(1.0 - self.steady_share < self.transient_share,
+             "--transient-share must exceed 1 - --steady-share (a segment cannot be both)")
+        need(self.tie_tolerance >= 0.0, "--tie-tolerance must be >= 0")
+        need(self.window_updates >= 1, "--window-updates must be >= 1")
+
+
+# --- 1. paths ------------------------------------------------------------------------------------
+
+
+def generate_path_table(seed: int | Sequence[int], length: float, kappa_range: tuple[float, float],
+                        rate_range: tuple[float, float], arc_range: tuple[float, float],
+                        straight_range: tuple[float, float], straight_probability: float,
+                        lead_length: float) -> np.ndarray:
+    """A random clothoid table (``(n, 5)``, :data:`~path_tracking_mpc.track_files.TABLE_COLUMNS`), the
+    same for the same arguments; curvature continuous (every transition is a clothoid), corner
+    curvature magnitudes log-uniform in ``kappa_range``, transition rates |dkappa/ds| at most
+    ``rate_range[1]``. About ``length`` m long (the corner that crosses it is finished, then a
+    lead-out of ``lead_length``)."""
+    rng = np.random.default_rng(seed)
+    k_lo, k_hi = (float(v) for v in kappa_range)
+    rows: list[tuple[float, float, float]] = []
+
+    def add(seg_len: float, k0: float, k1: float) -> None:
+        rows.append((float(seg_len), float(k0), float(k1)))
+
+    def transition(k0: float, k1: float) -> None:
+        rate = rng.uniform(*rate_range)
+        add(max(abs(k1 - k0) / rate, 1.0), k0, k1)
+
+    add(lead_length, 0.0, 0.0)
+    k = 0.0
+    while sum(r[0] for r in rows) < length:
+        magnitude = float(np.exp(rng.uniform(math.log(k_lo), math.log(k_hi))))
+        target = magnitude if rng.random() < 0.5 else -magnitude
+        transition(k, target)
+        k = target
+        add(rng.uniform(*arc_range), k, k)
+        if rng.random() < straight_probability:
+            transition(k, 0.0)
+            k = 0.0
+            add(rng.uniform(*straight_range), 0.0, 0.0)
+    if k != 0.0:
+        transition(k, 0.0)
+    add(lead_length, 0.0, 0.0)
+    lengths = np.array([r[0] for r in rows])
+    starts = np.concatenate(([0.0], np.cumsum(lengths)[:-1]))
+    return np.array([(i, r[0], s, r[1], r[2]) for i, (r, s) in enumerate(zip(rows, starts))], dtype=float)
+
+
+def draw_roads(opts: "CalibrateOptions", out_dir: Path, sample_spacing: float) -> list[tuple[Path, Track]]:
+    """``opts.paths`` seeded random paths as clothoid tables in ``out_dir``, each a usable road.
+    A random path that runs back over itself (``Track.doubling_back``: about 1 in 7 of them) is
+    no road: it is drawn again from the next sub-seed ``[seed, i, attempt]``, so any seed gives
+    ``opts.paths`` roads (the first draw keeps ``[seed, i]``)."""
+    roads = []
+    for i in range(opts.paths):
+        for attempt in range(MAX_PATH_ATTEMPTS):
+            table = generate_path_table([opts.seed, i] + ([attempt] if attempt else []), opts.path_length,
+                                        opts.kappa_range, opts.rate_range, opts.arc_range,
+                                        opts.straight_range, opts.straight_probability, opts.lead_length)
+            f = write_clothoid_table(Path(out_dir) / f"path_{i:02d}.csv", table)
+            track = Track.from_clothoid_table(f, sample_spacing=sample_spacing)
+            if track.doubling_back() is None:
+                break
+        else:
+            raise ConfigError(f"path {i}: {MAX_PATH_ATTEMPTS} random paths in a row ran back over "
+                              "themselves; widen --kappa-range or shorten --path-length")
+        roads.append((f, track))
+    return roads
+
+
+def write_clothoid_table(path: Path, table: np.ndarray) -> Path:
+    """The table as the shipped CSV format (``segment,length_m,start_s_m,kappa_start_per_m,...``)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(TABLE_COLUMNS)
+        for row in table:
+            w.writerow([int(row[0])] + [repr(float(v)) for v in row[1:]])
+    return path
+
+
+# --- 2. runs -------------------------------------------------------------------------------------
+
+
+def grip_limit(params) -> float:
+    """The largest a_y (m/s^2) the car holds at any speed up to the scenario's max_speed: the
+    drive model's :meth:`~path_tracking_mpc.drive_limits.DriveLimits.max_lateral_acceleration_holding_speed`
+    at full capability when the profile uses it, else mu g."""
+    v = params.vehicle
+    if not params.speed_profile.drive_limits_enabled:
+        return v.friction_coefficient * v.gravity
+    speeds = np.linspace(2.0, max(params.scenario.max_speed, 2.0), 60)
+    full = DriveLimits.from_params(params).full_capability
+    return float(np.max(full.max_lateral_acceleration_holding_speed(speeds)))
+
+
+def run_levels(asked: Sequence[float], limit: float) -> list[dict]:
+    """Each asked a_y level and the one it runs at: itself, or the car's limit (floored to 0.05
+    m/s^2) above it; a level that then coincides with an earlier one is not run again."""
+    out, seen = [], set()
+    cap = math.floor(limit / 0.05) * 0.05
+    for a in asked:
+        run = float(a) if a <= cap else round(cap, 2)
+        out.append({"asked": float(a), "run": run, "capped": run != float(a), "duplicate": run in seen})
+        seen.add(run)
+    return out
+
+
+def level_overrides(a_y: float) -> dict:
+    """The scenario at lateral acceleration a_y: a_c of (34) and the peak deceleration = a_y."""
+    return {"scenario.combined_acceleration_limit": float(a_y),
+            "scenario.longitudinal_deceleration_limit": float(a_y)}
+
+
+# --- 3. points -----------------------------------------------------------------------------------
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict[str, np.ndarray]:
+    """Points of one (beta, beta_ss) pair of runs
+    (:class:`~path_tracking_mpc.studies.experiments.RunSummary`):
+    ``rms`` (n, 4), the classifier's RMS of the beta run, ``e_beta`` and ``e_beta_ss`` (n,), each
+    controller's RMS lateral deviation over the same stations, and ``station`` (n,), the end of
+    each point. See the module docstring (step 3)."""
+    sw = beta.switched
+    rms = np.asarray(sw["rms"], dtype=float).reshape(-1, 4)
+    updates = np.flatnonzero(np.asarray(sw["updated"], dtype=bool))
+    updates = updates[updates >= window_steps - 1]           # a full RMS window behind it
+    st_b = np.asarray(beta.trace.station, dtype=float)
+    e_b = np.asarray(beta.trace.lateral_error, dtype=float)
+    st_s = np.maximum.accumulate(np.asarray(beta_ss.trace.station, dtype=float))
+    e_s = np.asarray(beta_ss.trace.lateral_error, dtype=float)
+    out: dict[str, list] = {"rms": [], "e_beta": [], "e_beta_ss": [], "station": []}
+    for g in range(0, len(updates) - window_updates + 1, window_updates):
+        group = updates[g:g + window_updates]
+        rows = np.unique(np.concatenate([np.arange(u - window_steps + 1, u + 1) for u in group]))
+        s = st_b[rows]
+        if s.max() > st_s[-1]:       # beta_ss ended (or stopped) before this point
+            break
+        out["rms"].append(np.sqrt(np.mean(rms[group] ** 2, axis=0)))
+        out["e_beta"].append(_rms(e_b[rows]))
+        out["e_beta_ss"].append(_rms(np.interp(s, st_s, e_s)))
+        out["station"].append(float(s.max()))
+    return {"rms": np.array(out["rms"], dtype=float).reshape(-1, 4),
+            "e_beta": np.array(out["e_beta"], dtype=float),
+            "e_beta_ss": np.array(out["e_beta_ss"], dtype=float),
+            "station": np.array(out["station"], dtype=float)}
+
+
+# --- 4. segments and 5. the criterion ---------------------------------------------------------------
+
+
+def segment_win_rates(values: np.ndarray, e_beta: np.ndarray, e_beta_ss: np.ndarray, segments: int,
+                      tie_tolerance: float, range_quantile: float = 1.0) -> dict:
+    """Per segment of [0, upper], upper the ``range_quantile`` quantile of ``values`` (1: the max,
+    as the paper; values above it count in the last segment): the points y2 (beta) and y3
+    (beta_ss) track better in (lower RMS e by more than ``tie_tolerance``), the ties, and y3's win
+    rate among decided points (None where none is decided)."""
+    values = np.asarray(values, dtype=float)
+    diff = np.asarray(e_beta, dtype=float) - np.asarray(e_beta_ss, dtype=float)   # > 0: y3 better
+    upper = float(np.quantile(values, range_quantile)) if values.size else 0.0
+    edges = np.linspace(0.0, upper if upper > 0.0 else 1.0, segments + 1)
+    idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, segments - 1)
+    y3 = np.bincount(idx[diff > tie_tolerance], minlength=segments)
+    y2 = np.bincount(idx[diff < -tie_tolerance], minlength=segments)
+    ties = np.bincount(idx[np.abs(diff) <= tie_tolerance], minlength=segments)
+    decided = y2 + y3
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = np.where(decided > 0, y3 / np.maximum(decided, 1), np.nan)
+    return {"edges": edges.tolist(), "max": float(values.max()) if values.size else 0.0,
+            "y2_wins": y2.tolist(), "y3_wins": y3.tolist(), "ties": ties.tolist(),
+            "y3_win_rate": [None if not np.isfinite(r) else float(r) for r in rate]}
+
+
+def derive_limits(edges: Sequence[float], y3_win_rate: Sequence[float | None], decided: Sequence[int],
+                  min_points: int, steady_share: float, transient_share: float) -> dict:
+    """The paper's reading of Fig. 7 (module docstring, step 5) on one variable's segments:
+    ``{"status", "L1", "L2", "steady_segments", "transient_from", "reason"}``; status is
+    ``calibrated`` or ``no trend`` (then L1 = L2 = None and ``reason`` says why)."""
+    edges = [float(e) for e in edges]
+    n = len(edges) - 1
+    rate = [float("nan") if r is None else float(r) for r in y3_win_rate]
+    used = [j for j in range(n) if decided[j] >= min_points and math.isfinite(rate[j])]
+    out: dict[str, Any] = {"status": "no trend", "L1": None, "L2": None, "steady_segments": 0,
+                           "transient_from": None, "reason": ""}
+    if not used:
+        out["reason"] = f"no segment has {min_points} decided points"
+        return out
+    steady_last = None
+    for j in used:
+        if rate[j] <= 1.0 - steady_share:
+            steady_last = j
+        else:
+            break
+    if steady_last is None:
+        out["reason"] = (f"y2 wins only {100 * (1 - rate[used[0]]):.0f} % of the lowest segment "
+                         f"(needs {100 * steady_share:.0f} %): no steady segment")
+        return out
+    first_transient = None
+    for j in reversed(used):
+        if j <= steady_last or rate[j] <= transient_share:
+            break
+        first_transient = j
+    if first_transient is None:
+        top = used[-1]
+        out["reason"] = (f"y3 wins {100 * rate[top]:.0f} % of the top segment with data "
+                         f"(needs more than {100 * transient_share:.0f} %): no transient segment")
+        return out
+    l1 = edges[steady_last + 1]
+    l2 = edges[first_transient]
+    if l2 <= l1:
+        l2 = edges[first_transient + 1]
+    out.update(status="calibrated", L1=l1, L2=l2, steady_segments=used.index(steady_last) + 1,
+               transient_from=first_transient, reason="")
+    return out
+
+
+# --- the whole procedure ---------------------------------------------------------------------------
+
+
+def _job_overrides(base: Mapping, track_file: Path, a_y: float) -> dict:
+    return {**base, "scenario.track_file": str(track_file.resolve()), "scenario.window": [0.0, -1.0],
+            **level_overrides(a_y)}
+
+
+def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = None, plant: str | None = None,
+              workers: int = 2, progress: Callable | None = None) -> dict:
+    """Run the procedure (module docstring) and write every output file into ``out``; returns the
+    content of ``calibrate.json``."""
+    t0 = time.perf_counter()
+    opts.check()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = dict(overrides or {})
+    params = load_scenario_params(opts.scenario, base)
+    cp = params.classifier
+    shipped = {v: tuple(float(x) for x in params[limit_key(v)]) for v in VARIABLES}
+
+    # 1. paths
+    path_files = []
+    for f, track in draw_roads(opts, out / "paths", params.scenario.track_sample_spacing):
+        check_turnable(track, params.vehicle.wheelbase, params.vehicle.steering_angle_limit, str(f))
+        path_files.append((f, track))
+
+    # 2. runs
+    limit = grip_limit(params)
+    levels = run_levels(opts.ay_levels, limit)
+    run_ay = sorted({lv["run"] for lv in levels})
+    jobs, keys = [], []
+    for a_y in run_ay:
+        for i, (f, _) in enumerate(path_files):
+            for mode in CONTROLLERS:
+                jobs.append((opts.scenario, mode, _job_overrides(base, f, a_y), plant))
+                keys.append((a_y, i, mode))
+    if opts.table3:
+        jobs_t3, keys_t3 = _table3_jobs(base, plant, None)
+    else:
+        jobs_t3, keys_t3 = [], []
+    # one pool for all: the Table 3 runs with the shipped limits go with the calibration runs
+    results = run_jobs(jobs + jobs_t3, workers, progress)
+    runs = dict(zip(keys, results[:len(jobs)]))
+
+    # 3. points
+    window_steps = ConditionClassifier(cp, params.mpc.sample_time, path_files[0][1]).window_steps
+    cols: dict[str, list] = {"a_y": [], "path": [], "station": [], "rms": [], "e_beta": [], "e_beta_ss": []}
+    run_rows = []
+    peak_ay: dict[float, float] = {}
+    for a_y in run_ay:
+        for i, (_, track) in enumerate(path_files):
+            rb, rs = runs[(a_y, i, "beta")], runs[(a_y, i, "beta_ss")]
+            pts = window_points(rb, rs, window_steps, opts.window_updates)
+            n = len(pts["e_beta"])
+            cols["a_y"] += [a_y] * n
+            cols["path"] += [i] * n
+            for k in ("station", "e_beta", "e_beta_ss"):
+                cols[k] += pts[k].tolist()
+            cols["rms"] += pts["rms"].tolist()
+            tr = rb.trace
+            prof_ay = float(np.max(np.abs(np.asarray(track.curvature(tr.station))) * tr.speed_reference ** 2))
+            peak_ay[a_y] = max(peak_ay.get(a_y, 0.0), prof_ay)
+            for mode, r in (("beta", rb), ("beta_ss", rs)):
+                run_rows.append({"a_y": a_y, "path": i, "mode": mode, "end_reason": r.trace.end_reason,
+                                 "rms_dev_m": _rms(r.trace.lateral_error),
+                                 "max_dev_m": float(np.max(np.abs(r.trace.lateral_error))),
+                                 "length_m": float(track.length), "points": n})
+    rms = np.array(cols["rms"], dtype=float).reshape(-1, 4)
+    e_b = np.array(cols["e_beta"], dtype=float)
+    e_s = np.array(cols["e_beta_ss"], dtype=float)
+    if rms.shape[0] == 0:
+        raise ConfigError("calibrate: no points (every run ended before its first classifier window)")
+
+    # 4./5. segments and limits
+    variables = {}
+    for j, v in enumerate(VARIABLES):
+        seg = segment_win_rates(rms[:, j], e_b, e_s, opts.segments, opts.tie_tolerance, opts.range_quantile)
+        decided = [a + b for a, b in zip(seg["y2_wins"], seg["y3_wins"])]
+        lim = derive_limits(seg["edges"], seg["y3_win_rate"], decided, opts.min_points, opts.steady_share,
+                            opts.transient_share)
+        used = (lim["L1"], lim["L2"]) if lim["status"] == "calibrated" else shipped[v]
+        variables[v] = {"segments": seg, **lim, "shipped": list(shipped[v]), "paper": list(PAPER_TABLE1[v]),
+                        "limits": [float(used[0]), float(used[1])], "max_rms": float(rms[:, j].max())}
+    overlay = {limit_key(v): variables[v]["limits"] for v in VARIABLES}
+    write_overlay(out / "classifier.yaml", overlay, variables)
+
+    decided_all = np.abs(e_b - e_s) > opts.tie_tolerance
+    summary = {
+        "options": asdict(opts), "plant": plant or params["plant.model"],
+        "car": {"mass": params.vehicle.mass, "friction_coefficient": params.vehicle.friction_coefficient,
+                "wheelbase": params.vehicle.wheelbase},
+        "params_files_overrides": sorted(base),
+        "classifier": {"rms_window_s": cp.rms_window, "buffer_time_s": cp.buffer_time,
+                       "window_steps": window_steps},
+        "grip_limit_mps2": limit,
+        "levels": [{**lv, "profile_peak_ay_mps2": peak_ay.get(lv["run"])} for lv in levels],
+        "runs": run_rows,
+        "points": int(rms.shape[0]), "decided_points": int(decided_all.sum()),
+        "y3_win_share": float(np.mean(e_s[decided_all] < e_b[decided_all])) if decided_all.any() else None,
+        "y3_win_share_by_level": _share_by_level(np.array(cols["a_y"]), e_b, e_s, decided_all),
+        "variables": variables, "overlay": overlay,
+    }
+    write_points_csv(out / "points.csv", cols)
+    plot_fig7(out / "fig7.png", variables, opts)
+
+    # Table 3: the switched controller with the derived limits beside the shipped ones
+    if opts.table3:
+        jobs_cal, keys_cal = _table3_jobs(base, plant, overlay)
+        results_cal = run_jobs(jobs_cal, workers, progress)
+        summary["table3"] = table3_rows(dict(zip(keys_t3, results[len(jobs):])),
+                                        dict(zip(keys_cal, results_cal)))
+    summary["wall_time_s"] = time.perf_counter() - t0
+    (out / "calibrate.json").write_text(json_out.dumps(summary, indent=2))
+    (out / "calibrate.md").write_text(format_report(summary))
+    return summary
+
+
+def _share_by_level(a_y: np.ndarray, e_b: np.ndarray, e_s: np.ndarray, decided: np.ndarray) -> dict:
+    """a_y -> share of the decided points y3 (beta_ss) tracks better in."""
+    out = {}
+    for a in np.unique(a_y):
+        m = (a_y == a) & decided
+        out[f"{a:g}"] = float(np.mean(e_s[m] < e_b[m])) if m.any() else None
+    return out
+
+
+def _table3_jobs(base: Mapping, plant: str | None, overlay: Mapping | None):
+    """Table 3's runs: every controller with the shipped limits (``overlay`` None), or only the
+    switched one with the ``overlay`` (the others do not read ``classifier.*``)."""
+    modes = MODES if overlay is None else ("switched",)
+    o = dict(base) if overlay is None else {**base, **overlay}
+    keys = [(sc, m) for sc in TABLE3_SCENARIOS for m in modes]
+    return [(sc, m, o, plant) for sc, m in keys], keys
+
+
+def table3_rows(shipped: Mapping, calibrated: Mapping) -> list[dict]:
+    """Rows of the Table 3 comparison: each controller with the shipped limits, then the switched
+    one with the calibrated limits, with the paper's figures beside."""
+    rows = []
+    for sc in TABLE3_SCENARIOS:
+        for m, limits, r in [(m, "shipped", shipped[(sc, m)]) for m in MODES] + [
+                ("switched", "calibrated", calibrated[(sc, "switched")])]:
+            met = table3_metrics(r.trace, r.qp_status_counts)
+            flags = np.asarray(r.switched["switch_flag"], dtype=float)
+            alpha = np.asarray(r.switched["alpha"], dtype=float)
+            rows.append({"scenario": sc, "controller": m, "limits": limits if m == "switched" else "-",
+                         "max_dev_m": met["max_dev_m"], "rms_dev_m": met["rms_dev_m"],
+                         "std_yaw_rate_radps": met["std_yaw_rate_radps"], "completed": met["completed"],
+                         "transient_share": float(flags.mean()) if m == "switched" and flags.size else None,
+                         "max_alpha": float(alpha.max()) if m == "switched" and alpha.size else None,
+                         "paper": list(PAPER_TABLE3[sc][m])})
+    return rows
+
+
+# --- outputs ---------------------------------------------------------------------------------------
+
+
+# --- CLI ---------------------------------------------------------------------------------------------
+
+
+def add_arguments(p) -> None:
+    """``ptmpc calibrate`` arguments; every default is stated in the help."""
+    d = "(default %(default)s)"
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--params", nargs="+", metavar="FILE",
+                   help="ROS parameter files applied over the shipped ones (another car, other tuning)")
+    p.add_argument("--plant", choices=["bicycle", "double_track"], help="plant model (default: plant.model)")
+    p.add_argument("--workers", type=int, default=2, help=f"runs at a time {d}")
+    p.add_argument("--seed", type=int, default=1, help=f"seed of the random paths {d}")
+    p.add_argument("--paths", type=int, default=8, help=f"number of random paths {d}")
+    p.add_argument("--path-length", type=float, default=2000.0, help=f"length of each path (m) {d}")
+    p.add_argument("--kappa-range", type=float, nargs=2, default=[0.003, 0.05], metavar=("LO", "HI"),
+                   help=f"corner curvature magnitudes, log-uniform (1/m) {d}")
+    p.add_argument("--rate-range", type=float, nargs=2, default=[0.0003, 0.006], metavar=("LO", "HI"),
+                   help=f"clothoid curvature rates |dkappa/ds|, uniform (1/m^2) {d}")
+    p.add_argument("--arc-range", type=float, nargs=2, default=[10.0, 120.0], metavar=("LO", "HI"),
+                   help=f"constant-curvature arc lengths (m) {d}")
+    p.add_argument("--straight-range", type=float, nargs=2, default=[20.0, 150.0], metavar=("LO", "HI"),
+                   help=f"straight lengths between corners (m) {d}")
+    p.add_argument("--straight-probability", type=float, default=0.4,
+                   help=f"chance of a straight after a corner (else the next corner follows) {d}")
+    p.add_argument("--lead-length", type=float, default=60.0, help=f"straight lead-in and lead-out (m) {d}")
+    p.add_argument("--ay", type=float, nargs="+", default=[5.0, 6.0, 7.0, 8.0, 9.0], metavar="A",
+                   help=f"lateral acceleration levels (m/s^2), a_c of the profile {d}")
+    p.add_argument("--scenario", default="aggressive",
+                   help=f"scenario file for the profile's other limits (jerk, drive, max speed) {d}")
+    p.add_argument("--segments", type=int, default=10, help=f"equal segments of [0, max RMS] (paper: 10) {d}")
+    p.add_argument("--range-quantile", type=float, default=0.99,
+                   help="the segments span [0, this quantile of the variable's RMS]; points above count in "
+                        f"the last segment (paper: 1 = [0, max]) {d}")
+    p.add_argument("--min-points", type=int, default=20,
+                   help=f"segments with fewer decided points are skipped by the criterion {d}")
+    p.add_argument("--steady-share", type=float, default=0.7,
+                   help=f"L1: y2 wins at least this share of the lowest segments (paper: 70 %%) {d}")
+    p.add_argument("--transient-share", type=float, default=0.5,
+                   help=f"L2: y3 wins more than this share from there to the top (paper: majority) {d}")
+    p.add_argument("--tie-tolerance", type=float, default=0.001,
+                   help=f"RMS e difference (m) below which a point is a tie {d}")
+    p.add_argument("--window-updates", type=int, default=1,
+                   help=f"classifier updates per point (1: one update, classifier.buffer_time) {d}")
+    p.add_argument("--no-table3", action="store_true", help="skip the Table 3 rerun")
+
+
+def options_from_args(args) -> CalibrateOptions:
+    return CalibrateOptions(
+        paths=args.paths, path_length=args.path_length, kappa_range=tuple(args.kappa_range),
+        rate_range=tuple(args.rate_range), arc_range=tuple(args.arc_range),
+        straight_range=tuple(args.straight_range), straight_probability=args.straight_probability,
+        lead_length=args.lead_length, ay_levels=tuple(args.ay), scenario=args.scenario,
+        segments=args.segments, range_quantile=args.range_quantile, min_points=args.min_points,
+        steady_share=args.steady_share,
+        transient_share=args.transient_share, tie_tolerance=args.tie_tolerance,
+        window_updates=args.window_updates, seed=args.seed, table3=not args.no_table3)
+
+
+def run_count(opts: CalibrateOptions, params) -> int:
+    """Runs the procedure will make (for a progress bar)."""
+    levels = {lv["run"] for lv in run_levels(opts.ay_levels, grip_limit(params))}
+    return 2 * opts.paths * len(levels) + (10 if opts.table3 else 0)

@@ -1,0 +1,152 @@
+"""What the fault matrix reads from a faulted run's bag: the loop's messages on the stamp grid,
+the stamps lost around the fault, whether the car stopped safely, whether the bag opens.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+from ..analysis.from_bag import PER_STEP_TOPICS, measurements_from_bag, scenario_from_bag
+from ..bag.reader import BagReader
+from ..measurement import implausible_command_field
+from ..ros import codecs
+from ..ros import interface as iface
+from ..ros.cdr import read_matrix, read_odometry, read_stamp_ns
+from ..ros.lockstep import MEASUREMENT_PARTS, read_measurement_part
+from ..track import FrenetTracker
+
+
+def _grid_messages(bag: Path, topics: list[str], ts_ns: int,
+                   keep: Callable[[str, bytes], bool] | None = None) -> dict[str, dict[int, bytes]]:
+    """topic -> stamp -> the first message's bytes (the first one ``keep`` accepts), for stamps
+    on the plant's grid."""
+    reader = BagReader(bag)
+    present = reader.topics()
+    out: dict[str, dict[int, bytes]] = {t: {} for t in topics}
+    for raw in reader.raw_messages([t for t in topics if t in present]):
+        try:
+            stamp = read_stamp_ns(raw.data, raw.msg_type)
+        except ValueError:
+            continue
+        if stamp >= 0 and stamp % ts_ns == 0 and stamp not in out[raw.topic] and (
+                keep is None or keep(raw.topic, raw.data)):
+            out[raw.topic][stamp] = raw.data
+    return out
+
+
+def _usable(topic: str, data: bytes) -> bool:
+    """The message as the nodes would take it (junk injected on a grid stamp never counts)."""
+    try:
+        if topic in MEASUREMENT_PARTS:
+            read_measurement_part(topic, data)
+        elif topic == iface.TOPIC_COMMAND:
+            _, steering, accel, _ = codecs.command_from_msg(data)
+            return implausible_command_field(steering, accel) is None
+        elif topic == iface.TOPIC_CONDITION:
+            codecs.condition_from_msg(data)
+    except ValueError:
+        return False
+    return True
+
+
+def loop_trace(bag: Path, ts_ns: int) -> dict[str, dict[int, tuple]]:
+    """What the loop did, per stamp: the odometry, the condition and the command (their values)."""
+    topics = [iface.TOPIC_ODOMETRY, iface.TOPIC_CONDITION, iface.TOPIC_COMMAND]
+    grid = _grid_messages(bag, topics, ts_ns, keep=_usable)
+    return {t: {stamp: _values(t, data) for stamp, data in by.items()} for t, by in grid.items()}
+
+
+def _values(topic: str, data: bytes) -> tuple:
+    """The message's numbers (CDR padding bytes differ from process to process: not compared)."""
+    if topic == iface.TOPIC_ODOMETRY:
+        stamp, frame, child, pose, twist = read_odometry(data)
+        return (stamp, frame, child, *pose.tolist(), *twist.tolist())
+    dims, offset, values = read_matrix(data)
+    return (tuple((d[0], d[1]) for d in dims), *list(values[offset:]))
+
+
+def lost_in_range(bag: Path, ts_ns: int, commands: bool = False,
+                  cut_at_first_end: bool = False) -> tuple[int, int]:
+    """(samples missing from the bag between stamp 0 and the last recorded odometry, that stamp):
+    of the plant's per-step topics, and with ``commands`` (lockstep: every measurement but the
+    last is answered, by the MPC or with the safe command) of /control/command too. With
+    ``cut_at_first_end`` the range ends where the first topic ends (a killed recorder's open
+    chunk cut the last measurement's messages apart: that tail belongs to the lost chunk)."""
+    topics = [*PER_STEP_TOPICS, *((iface.TOPIC_COMMAND,) if commands else ())]
+    grid = _grid_messages(bag, topics, ts_ns)
+    odom = grid[iface.TOPIC_ODOMETRY]
+    if not odom:
+        return -1, -1
+    last = max(odom)
+    if cut_at_first_end:
+        last = min(max(v) for t, v in grid.items() if v and t != iface.TOPIC_COMMAND)
+    n = last // ts_ns + 1
+    missing = 0
+    for topic, stamps in grid.items():
+        if topic == iface.TOPIC_TIRE_UTILIZATION and not stamps:
+            continue
+        want = n - 1 if topic == iface.TOPIC_COMMAND else n
+        missing += want - len([s for s in stamps if s < want * ts_ns])
+    return missing, last
+
+
+def safe_stop_check(bag: Path, params, t_fault_ns: int) -> dict:
+    """From the bag: speed at the fault, when the car stood still after it and how much |e| grew."""
+    ms = [m for m in measurements_from_bag(bag, params["mpc.sample_time"]) if m.stamp_ns >= t_fault_ns]
+    if not ms:
+        return {"ok": False, "why": "no measurement after the fault"}
+    scen = scenario_from_bag(bag, params)
+    tracker = FrenetTracker(scen.track)
+    e0 = abs(tracker.project(ms[0].x, ms[0].y).lateral_error)
+    emax = e0
+    stop = None
+    for m in ms:
+        emax = max(emax, abs(tracker.project(m.x, m.y).lateral_error))
+        if math.hypot(m.vx, m.vy) < iface.STANDSTILL_SPEED:  # not just vx: a spinning car slides
+            stop = m
+            break
+    out = {"speed_at_fault_mps": round(ms[0].vx, 3), "lateral_error_growth_m": round(emax - e0, 4)}
+    if stop is None:
+        out.update(ok=False, why=f"still moving at the last sample ({ms[-1].vx:.2f} m/s)")
+        return out
+    out["stood_still_after_s"] = round((stop.stamp_ns - t_fault_ns) / 1e9, 3)
+    out["ok"] = out["stood_still_after_s"] <= STOP_WITHIN_S and emax - e0 < MAX_E_GROWTH_M
+    return out
+
+
+def bag_opens(bag: Path) -> tuple[bool, str]:
+    """True when third-party readers open the bag: mcap's indexed reader (summary present) and
+    rosbags (if installed)."""
+
+    files = sorted(bag.glob("*.mcap"))
+    if not files:
+        return False, "no .mcap file"
+    try:
+        with open(files[0], "rb") as f:
+            summary = make_reader(f).get_summary()
+        if summary is None:
+            return False, "mcap: no summary"
+    except Exception as exc:  # noqa: BLE001 - any reader failure is the finding
+        return False, f"mcap: {exc}"
+    try:
+        from rosbags.rosbag2 import Reader  # an independent reader (test dependency), where installed
+    except ImportError:
+        return True, "mcap indexed reader ok (rosbags not installed)"
+    try:
+        with Reader(bag) as r:
+            n = r.message_count
+    except Exception as exc:  # noqa: BLE001
+        return False, f"rosbags: {exc}"
+    return True, f"mcap and rosbags open it ({n} messages)"
+
+
+#: a safe stop: the car stands still within this many seconds of sim time after the fault ...
+STOP_WITHIN_S = 3.0
+
+
+#: ... and its lateral error grows less than this meanwhile (m)
+MAX_E_GROWTH_M = 1.0

@@ -1,0 +1,199 @@
+"""Junk input for the fault matrix: a node that publishes malformed, non-finite, out-of-range and
+wrongly stamped messages on one node's input topics, next to the real publishers.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from ..bag.reader import get_message_class
+from ..measurement import Measurement
+from ..ros import codecs
+from ..ros import interface as iface
+from ..ros.codecs import measurement_to_msgs
+from ..speed_profile import SpeedProfile
+
+
+class JunkInjector:
+    """Publishes malformed, non-finite, absurd, backwards- and far-future-stamped messages on the
+    given topics of a run's domain, from a thread, until stopped. Stamps are never on the plant's
+    grid (odd nanoseconds), so what the junk may do to the loop is exactly nothing; the one
+    plausible junk measurement (all three parts, consistent) is stamped far in the future."""
+
+    def __init__(self, domain_id: int, topics: list[str], track, rate_hz: float = 300.0, seed: int = 1):
+        self.domain_id = domain_id
+        self.topics = topics
+        self.track = track
+        self.period = 1.0 / rate_hz
+        self.rng = random.Random(seed)
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: str | None = None
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+
+    def _far_future_stamp(self) -> int:
+        """Odd ns, near the end of builtin_interfaces/Time (year 2038)."""
+        return (2**31 - 2) * 10**9 + 2 * self.rng.randrange(0, 10**8) + 1
+
+    def _stamp(self) -> int:
+        """Odd ns: backwards (near 0), within the last second's reach, or centuries ahead."""
+        kind = self.rng.randrange(3)
+        if kind == 0:
+            return 2 * self.rng.randrange(0, 10**6) + 1
+        if kind == 1:
+            return 2 * self.rng.randrange(0, 60 * 10**9 // 2) + 1
+        return self._far_future_stamp()
+
+    def _run(self) -> None:
+        try:
+            self._publish_loop()
+        except Exception as exc:  # noqa: BLE001 - reported in the row
+            self.error = repr(exc)
+
+    def _publish_loop(self) -> None:
+
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node("ptmpc_fault_injector", context=ctx)
+        try:
+            makers = _junk_makers(self.track)
+            pubs = {}
+            for topic in self.topics:
+                cls = get_message_class(iface.TOPIC_TYPES[topic])
+                qos = iface.latched_qos() if topic in iface.LATCHED_TOPICS else iface.data_qos()
+                pubs[topic] = node.create_publisher(cls, topic, qos)
+            sensors = [t for t in (iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING) if t in pubs]
+            while not self._stop.is_set():
+                topic = self.rng.choice(self.topics)
+                if topic in sensors and len(sensors) == 3 and self.rng.random() < 0.2:
+                    # a whole measurement at one stamp: plausible but centuries ahead, or NaN
+                    plausible = self.rng.random() < 0.5
+                    stamp = self._far_future_stamp() if plausible else self._stamp()
+                    for t, msg in zip(sensors, _measurement_msgs(stamp, plausible, self.rng)):
+                        pubs[t].publish(msg)
+                        self.sent += 1
+                else:
+                    pubs[topic].publish(makers[topic](self._stamp(), self.rng))
+                    self.sent += 1
+                time.sleep(self.period)
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+
+
+_ODD_VALUES = (float("nan"), float("inf"), -float("inf"), 1e300, -1e300)
+
+
+def _set_stamp(header, stamp_ns: int) -> None:
+    header.stamp.sec = int(min(stamp_ns // 10**9, 2**31 - 1))
+    header.stamp.nanosec = int(stamp_ns % 10**9)
+
+
+def _measurement_msgs(stamp_ns: int, plausible: bool, rng: random.Random):
+    m = Measurement(stamp_ns=0, x=rng.uniform(-100, 100), y=rng.uniform(-100, 100), yaw=0.3, vx=20.0, vy=0.1,
+                    yaw_rate=0.1, ax=0.0, ay=2.0, steering_angle=0.01)
+    if not plausible:
+        field = rng.choice(["x", "vx", "yaw_rate", "ay", "steering_angle"])
+        m = Measurement(**{**m.__dict__, field: rng.choice(_ODD_VALUES)})
+    msgs = measurement_to_msgs(m)
+    for msg in msgs:
+        _set_stamp(msg.header, stamp_ns)
+    return msgs
+
+
+def _junk_makers(track) -> dict[str, Callable[[int, random.Random], Any]]:
+    """topic -> f(stamp, rng) -> one junk message of the topic's type."""
+
+
+    def sensor(topic):
+        def make(stamp, rng):
+            msgs = _measurement_msgs(stamp, False, rng)
+            msg = msgs[(iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING).index(topic)]
+            kind = rng.randrange(4)
+            if kind == 1:
+                msg.header.frame_id = rng.choice(["", "odom", "x" * 300])
+            elif kind == 2 and topic == iface.TOPIC_STEERING:
+                msg.name, msg.position = [], []           # empty sequences
+            elif kind == 3 and topic == iface.TOPIC_STEERING:
+                msg.name, msg.position = ["front_steering_angle"], [0.1, 0.2]
+            return msg
+        return make
+
+    def row(label: str, width: int):
+        def make(stamp, rng):
+            kind = rng.randrange(5)
+            values = [float(stamp)] + [rng.choice(_ODD_VALUES + (0.5,)) for _ in range(width - 1)]
+            if kind == 0:
+                return Float64MultiArray()                  # empty
+            if kind == 1:
+                return codecs.row_msg("stamp_ns,wrong,columns", values[:3])
+            if kind == 2:
+                msg = codecs.row_msg(label, values)
+                msg.data = msg.data[:2]                      # shorter than its layout
+                return msg
+            if kind == 3:
+                msg = codecs.row_msg(label, values)
+                msg.layout.dim.append(MultiArrayDimension(label="extra", size=7, stride=7))
+                return msg
+            return codecs.row_msg(label, values)            # NaN / inf / 1e300 values
+        return make
+
+    good_track = codecs.track_to_msg(track)
+    n_cols = good_track.layout.dim[1].size
+
+    def planning(good):
+        def make(stamp, rng):
+            msg = Float64MultiArray(layout=good.layout, data=list(good.data))
+            kind = rng.randrange(5)
+            if kind == 0:
+                msg.data = []                               # empty
+            elif kind == 1:
+                msg.data = msg.data[:n_cols]                # one point
+            elif kind == 2:
+                i = rng.randrange(len(msg.data))
+                msg.data[i] = rng.choice(_ODD_VALUES)       # NaN, inf, absurd
+            elif kind == 3:
+                msg.data[n_cols:2 * n_cols] = msg.data[:n_cols]  # a duplicate point
+            else:
+                msg.data = msg.data[:-3]                    # ragged
+            return msg
+        return make
+
+    return {
+        iface.TOPIC_ODOMETRY: sensor(iface.TOPIC_ODOMETRY),
+        iface.TOPIC_IMU: sensor(iface.TOPIC_IMU),
+        iface.TOPIC_STEERING: sensor(iface.TOPIC_STEERING),
+        iface.TOPIC_CONDITION: row(iface.CONDITION_LABEL, len(iface.CONDITION_LABEL.split(","))),
+        iface.TOPIC_COMMAND: row(iface.COMMAND_LABEL, len(iface.COMMAND_LABEL.split(","))),
+        iface.TOPIC_TRACK: planning(good_track),
+        iface.TOPIC_SPEED_PROFILE: planning(codecs.profile_to_msg(_profile_of(track))),
+    }
+
+
+def _profile_of(track):
+
+
+    s = np.linspace(0.0, track.length, 50)
+    return SpeedProfile(s, np.full(50, 15.0), np.zeros(50))

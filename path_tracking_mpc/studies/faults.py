@@ -1,0 +1,496 @@
+"""``ptmpc faults --out DIR``: the fault matrix, run against the real stack from outside.
+
+Every case starts ``ptmpc launch`` as a user would (a subprocess, its own ROS domain), does its
+harm from outside (junk published on DDS by this process, ``SIGKILL`` to a node found in
+``/proc``, ``SIGINT`` to the launcher, the launcher's ``--link-drop``/``--link-delay`` relay, a
+node-local fault parameter) and judges the result from what the run left: the exit codes and
+run.json, the node logs, the bag (opened by ``rosbags`` and mcap's indexed reader) and the
+processes still alive. ``DIR/faults.json`` holds one row per case:
+
+``case``, ``node`` (the node the fault hits), ``survived`` (every node that was not killed kept
+running to the end and exited cleanly, and no process of the run is left: 0 orphans),
+``logged`` (the fault is named in a log line), ``safe_stop`` (where it applies, else null: the car
+was brought to rest within :data:`~.fault_checks.STOP_WITHIN_S` s of sim time after the fault,
+with |e| growing less than :data:`~.fault_checks.MAX_E_GROWTH_M` m; or, for a single bad
+measurement, the controller answered it with the safe command), ``messages_lost`` (samples of
+the plant's per-step topics missing from the bag inside the recorded range; a killed
+recorder's open chunk is counted apart, in ``detail``), ``lap_completed`` (where it applies) and ``detail``.
+
+The cases (:data:`CASES`): junk into each node, then the check that it still commands correctly
+(lockstep is deterministic, so every real-stamp command, condition and odometry must equal the
+clean reference run's bit for bit); a NaN measurement in lockstep; the controller killed in
+lockstep and in real time; the classifier killed (real time); 10 % message drop and 50 ms delay
+on every hop of the loop (real time, the normal lap must still complete); the QP forced to
+fail; the recorder SIGKILLed (the launcher recovers the bag); SIGINT to the launcher.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from ..analysis.from_bag import mpc_steps_from_bag
+from ..config import to_param_file_text
+from ..ros import codecs
+from ..ros import interface as iface
+from ..scenario import Scenario
+from ..stack.launcher import resolve_params
+from ..stack.processes import pick_domain_id
+from .fault_checks import _grid_messages, bag_opens, loop_trace, lost_in_range, safe_stop_check
+from .fault_injection import JunkInjector
+
+#: wall seconds after the plant reports ``running`` before a kill or SIGINT
+KILL_AFTER_LOCKSTEP_S = 0.8
+KILL_AFTER_REALTIME_S = 8.0
+#: mpc.input_delay of the 50 ms link case: the actuator's 0.04 s plus three 0.05 s hops
+LINK_DELAY_INPUT_DELAY = 0.18
+
+
+@dataclass
+class FaultRow:
+    case: str
+    node: str
+    survived: bool
+    logged: bool
+    safe_stop: bool | None
+    messages_lost: int | None
+    lap_completed: bool | None
+    detail: str
+
+    @property
+    def passed(self) -> bool:
+        return (self.survived and self.logged and self.safe_stop is not False
+                and self.messages_lost == 0 and self.lap_completed is not False)
+
+
+# --- one launched run, seen from outside ------------------------------------------------------
+
+class LaunchedRun:
+    """``ptmpc launch`` in a subprocess, with what a fault case needs to watch and hurt it."""
+
+    def __init__(self, out: Path, args: list[str], domain_id: int):
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        self.domain_id = domain_id
+        cmd = [sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--out", str(out), "--no-progress",
+               "--domain-id", str(domain_id), *args]
+        self._log = open(out / "launch.log", "wb")  # noqa: SIM115 - open for the run's lifetime
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def log(self, node: str | None = None) -> str:
+        path = self.out / "launch.log" if node is None else self.out / "logs" / f"{node}.log"
+        try:
+            return path.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def wait_running(self, timeout: float = 90.0) -> bool:
+        """Until the plant logs that it runs (False if the launcher ended or time ran out)."""
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if "]: running" in self.log("plant_simulator"):
+                return True
+            if self.proc.poll() is not None:
+                return False
+            time.sleep(0.05)
+        return False
+
+    def node_pids(self) -> dict[str, int]:
+        """The run's node processes (their command lines name this run's params.yaml)."""
+        marker = str(self.out.resolve() / "params.yaml")
+        out = {}
+        for d in Path("/proc").iterdir():
+            if not d.name.isdigit():
+                continue
+            try:
+                args = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            text = [a.decode(errors="replace") for a in args]
+            if marker in text:
+                name = next((a.split(":=", 1)[1] for a in text if a.startswith("__node:=")), "?")
+                out[name] = int(d.name)
+        return out
+
+    def kill(self, node: str, sig: int = signal.SIGKILL) -> bool:
+        pid = self.node_pids().get(node)
+        if pid is None:
+            return False
+        os.kill(pid, sig)
+        return True
+
+    def wait(self, timeout: float) -> int | None:
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                return self.proc.wait(timeout=30.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                return None
+        finally:
+            self._log.close()
+
+    def orphans(self) -> list[int]:
+        """Processes of the run still alive after the launcher exited (killed, then reported)."""
+        left = self.node_pids()
+        for pid in left.values():
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        return sorted(left.values())
+
+    def run_json(self) -> dict:
+        try:
+            return json.loads((self.out / "run.json").read_text())
+        except (OSError, ValueError):
+            return {}
+
+
+# --- reading a run's bag ---------------------------------------------------------------------
+
+
+# --- junk on DDS ---------------------------------------------------------------------------------
+
+
+# --- the cases -------------------------------------------------------------------------------
+
+#: node -> the topics it subscribes that another node publishes (what junk is sent on)
+NODE_INPUTS = {
+    "plant_simulator": [iface.TOPIC_COMMAND],
+    "path_publisher": [iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE],  # as a second publisher
+    "condition_classifier": [iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING, iface.TOPIC_TRACK],
+    "mpc_controller": [iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING, iface.TOPIC_TRACK,
+                       iface.TOPIC_SPEED_PROFILE, iface.TOPIC_CONDITION],
+}
+
+CASES = (
+    *(f"bad_messages:{n}" for n in NODE_INPUTS),
+    "nan_measurement_lockstep",
+    "controller_killed_lockstep",
+    "controller_killed_realtime",
+    "classifier_killed_realtime",
+    "link_drop_10pct",
+    "link_delay_50ms",
+    "qp_forced_to_fail",
+    "recorder_sigkill_recover",
+    "launcher_sigint",
+)
+
+#: words a node's log uses when it refuses input
+REFUSAL_WORDS = ("rejected", "dropped", "invalid", "bad ", "non-finite", "implausible")
+
+
+class FaultMatrix:
+    """Runs the cases of :data:`CASES` (scenario ``normal``, controller ``switched``)."""
+
+    def __init__(self, out: Path, scenario: str = "normal", duration: float | None = None,
+                 extra_args: list[str] | None = None, progress: Callable[[str], None] | None = None):
+        self.out = Path(out)
+        self.scenario = scenario
+        self.duration = duration
+        self.extra = list(extra_args or [])
+        self.params = resolve_params(scenario, "switched")
+        self.track = Scenario.from_params(self.params).track
+        self.ts_ns = round(self.params["mpc.sample_time"] * 1e9)
+        self.progress = progress or (lambda s: None)
+        self._reference: dict | None = None
+
+    # -- helpers
+    def _args(self, *more: str, realtime: bool = False, duration: float | None = None) -> list[str]:
+        args = ["--scenario", self.scenario, "--controller", "switched", *self.extra, *more]
+        d = duration if duration is not None else self.duration
+        if d is not None:
+            args += ["--duration", str(d)]
+        if realtime:
+            args.append("--realtime")
+        return args
+
+    def _launch(self, name: str, args: list[str]) -> LaunchedRun:
+        lease = pick_domain_id()
+        lease.release()  # the launcher takes it (--domain-id); the probe found it free
+        return LaunchedRun(self.out / name.replace(":", "_"), args, lease.domain_id)
+
+    def _timeout(self) -> float:
+        return 300.0 + 3.0 * Scenario.from_params(self.params).time_limit()
+
+    def _mpc_overlay(self, case: str, values: dict) -> Path:
+        """A ``--params`` file setting ``mpc.*`` ``values`` for one case."""
+        path = self.out / f"{case}.params.yaml"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(to_param_file_text({f"mpc.{k}": v for k, v in values.items()}))
+        return path
+
+    def _finish(self, run: LaunchedRun) -> tuple[int | None, list[int], dict]:
+        rc = run.wait(self._timeout())
+        return rc, run.orphans(), run.run_json()
+
+    def reference(self) -> dict:
+        """The clean lockstep run every junk case is compared with."""
+        if self._reference is None:
+            run = self._launch("reference", self._args())
+            rc, orphans, info = self._finish(run)
+            if rc != 0:
+                raise RuntimeError(f"the clean reference run failed (exit {rc}); see {run.out}/launch.log")
+            self._reference = loop_trace(run.out / "bag", self.ts_ns)
+        return self._reference
+
+    def run(self, cases: list[str] | None = None) -> list[FaultRow]:
+        rows = []
+        for case in cases or CASES:
+            if case not in CASES:
+                raise ValueError(f"unknown fault case {case!r}; known: {', '.join(CASES)}")
+            self.progress(case)
+            t0 = time.perf_counter()
+            try:
+                row = self._case(case)
+            except Exception as exc:  # noqa: BLE001 - a broken case is a failed row, never a crash
+                row = FaultRow(case, case.split(":")[-1], False, False, None, None, None,
+                               f"the case itself failed: {exc!r}")
+            row.detail += f" [{time.perf_counter() - t0:.0f} s]"
+            rows.append(row)
+        return rows
+
+    def _case(self, case: str) -> FaultRow:
+        if case.startswith("bad_messages:"):
+            return self._bad_messages(case, case.split(":", 1)[1])
+        return getattr(self, "_" + case)(case)
+
+    @staticmethod
+    def _clean_exit(info: dict, except_node: str | None = None) -> bool:
+        codes = info.get("exit_codes") or {}
+        return bool(codes) and all(c == 0 for n, c in codes.items() if n != except_node)
+
+    # -- junk into each node, then: does it still command correctly?
+    def _bad_messages(self, case: str, node: str) -> FaultRow:
+        ref = self.reference()
+        run = self._launch(case, self._args())
+        injector = None
+        if run.wait_running():
+            injector = JunkInjector(run.domain_id, NODE_INPUTS[node], self.track)
+            injector.start()
+        rc, orphans, info = self._finish(run)
+        if injector is not None:
+            injector.stop()
+        trace = loop_trace(run.out / "bag", self.ts_ns)
+        same = {t: trace[t] == ref[t] for t in ref}
+        readers = [n for n in ("condition_classifier", "mpc_controller") if n != node] \
+            if node == "path_publisher" else [node]
+        logged = any(w in run.log(n) for n in readers for w in REFUSAL_WORDS)
+        lost, _ = lost_in_range(run.out / "bag", self.ts_ns, commands=True)
+        metrics = _metrics(run.out)
+        sent = injector.sent if injector else 0
+        detail = (f"{sent} junk messages on {', '.join(NODE_INPUTS[node])}"
+                  + (f" (injector error {injector.error})" if injector and injector.error else "")
+                  + "; loop identical to the clean run: "
+                  + ", ".join(f"{t} {'yes' if ok else 'NO'}" for t, ok in same.items()))
+        return FaultRow(case, node, rc == 0 and self._clean_exit(info) and not orphans and sent > 0,
+                        logged, None, lost, bool(metrics.get("completed")) and all(same.values()),
+                        detail + _orphan_note(orphans))
+
+    def _nan_measurement_lockstep(self, case: str) -> FaultRow:
+        t_nan = 5.0
+        hook = f"plant_simulator:fault_nan_measurement_at:={t_nan}"
+        run = self._launch(case, self._args("--node-param", hook))
+        rc, orphans, info = self._finish(run)
+        bag = run.out / "bag"
+        grid = _grid_messages(bag, [iface.TOPIC_COMMAND], self.ts_ns)[iface.TOPIC_COMMAND]
+
+        stamp = round(t_nan * 1e9)
+        safe = None
+        if stamp in grid and stamp - self.ts_ns in grid:
+            _, steer, accel, _ = codecs.command_from_msg(grid[stamp])
+            _, prev_steer, _, _ = codecs.command_from_msg(grid[stamp - self.ts_ns])
+            safe = steer == prev_steer and accel == -self.params["mpc.safe_stop_deceleration"]
+        logged = "non-finite" in run.log("mpc_controller")
+        lost, _ = lost_in_range(bag, self.ts_ns, commands=True)
+        metrics = _metrics(run.out)
+        return FaultRow(case, "mpc_controller", rc == 0 and self._clean_exit(info) and not orphans, logged,
+                        bool(safe), lost, bool(metrics.get("completed")),
+                        f"NaN speed in the measurement at t={t_nan} s: answered with the safe command "
+                        f"(steering held, {-self.params['mpc.safe_stop_deceleration']} m/s^2): {bool(safe)}; "
+                        f"the loop went on (status {info.get('status')})" + _orphan_note(orphans))
+
+    def _killed(self, case: str, node: str, realtime: bool) -> FaultRow:
+        run = self._launch(case, self._args(realtime=realtime, duration=self.duration))
+        killed = False
+        if run.wait_running():
+            time.sleep(KILL_AFTER_REALTIME_S if realtime else KILL_AFTER_LOCKSTEP_S)
+            killed = run.kill(node)
+        rc, orphans, info = self._finish(run)
+        bag = run.out / "bag"
+        named = f"node '{node}' died" in run.log()
+        opens, how = bag_opens(bag)
+        lost, last = lost_in_range(bag, self.ts_ns, commands=not realtime) if opens else (None, -1)
+        cmds = _grid_messages(bag, [iface.TOPIC_COMMAND], self.ts_ns)[iface.TOPIC_COMMAND] if opens else {}
+        t_fault = max(cmds) if cmds else 0
+        if realtime:
+            check = safe_stop_check(bag, self.params, t_fault) if opens else {"ok": False, "why": how}
+            safe = bool(check.get("ok"))
+            stop_note = f"safe stop {check}"
+        else:
+            # lockstep: the plant steps only on a command, so the car did not move after the kill
+            safe = None if not cmds else last <= t_fault + self.ts_ns
+            stop_note = (f"the plant froze at t={last / 1e9:.2f} s, its last command at "
+                         f"t={t_fault / 1e9:.2f} s (lockstep: no step without a command)")
+        survived = killed and rc == 1 and info.get("failed_node") == node and \
+            self._clean_exit(info, except_node=node) and not orphans
+        return FaultRow(case, node, survived, named, safe, lost, None,
+                        f"SIGKILL {'sent' if killed else 'NOT sent'}; launcher exit {rc}, "
+                        f"{info.get('status')}; {stop_note}; bag: {how}" + _orphan_note(orphans))
+
+    def _controller_killed_lockstep(self, case):
+        return self._killed(case, "mpc_controller", realtime=False)
+
+    def _controller_killed_realtime(self, case):
+        return self._killed(case, "mpc_controller", realtime=True)
+
+    def _classifier_killed_realtime(self, case):
+        return self._killed(case, "condition_classifier", realtime=True)
+
+    def _link(self, case: str, *link_args: str) -> FaultRow:
+        run = self._launch(case, self._args(*link_args, realtime=True))
+        rc, orphans, info = self._finish(run)
+        bag = run.out / "bag"
+        lost, _ = lost_in_range(bag, self.ts_ns)
+        metrics = _metrics(run.out)
+        timing = info.get("timing") or {}
+        logged = "deadline" in run.log("plant_simulator") or "dropped" in run.log("link_relay")
+        return FaultRow(case, "link_relay", rc == 0 and self._clean_exit(info) and not orphans, logged, None,
+                        lost, bool(metrics.get("completed")),
+                        f"{' '.join(link_args)}, real time: {info.get('status')}; deadline misses "
+                        f"{timing.get('deadline_misses')}, unanswered {timing.get('dropped')}; RMS e "
+                        f"{metrics.get('rms_dev_m', float('nan')):.3f} m, max e "
+                        f"{metrics.get('max_dev_m', float('nan')):.3f} m" + _orphan_note(orphans))
+
+    def _link_drop_10pct(self, case):
+        return self._link(case, "--link-drop", "0.1", "--link-seed", "7")
+
+    def _link_delay_50ms(self, case):
+        # 50 ms on every hop makes a 150-170 ms loop (sensors -> classifier -> controller ->
+        # plant, plus up to one period): the MPC's delay compensation is told so, as a user would
+        # for such a network. Measured with the shipped 0.04 s: the switched controller left the
+        # road at t = 17 s (max |e| 8.2 m); with 0.18 s it completes the lap.
+        overlay = self._mpc_overlay(case, {"input_delay": LINK_DELAY_INPUT_DELAY})
+        return self._link(case, "--link-delay", "0.05", "--params", str(overlay))
+
+    def _qp_forced_to_fail(self, case: str) -> FaultRow:
+        """From t = 10 s every QP fails (the controller's fault hook wraps its backend): fallbacks
+        (the shifted last plan), then after mpc.max_consecutive_fallbacks the latched safe
+        command, which must bring the car to rest."""
+        t_fail = 10.0
+        hook = f"mpc_controller:fault_qp_fail_from:={t_fail}"
+        run = self._launch(case, self._args("--node-param", hook, duration=t_fail + 10.0))
+        rc, orphans, info = self._finish(run)
+        bag = run.out / "bag"
+
+        steps = mpc_steps_from_bag(bag)
+        failed = sorted(s for s, r in steps.items() if str(r["qp_status"]).startswith("fallback"))
+        lost, _ = lost_in_range(bag, self.ts_ns, commands=True)
+        n = self.params["mpc.max_consecutive_fallbacks"]
+        # the safe stop starts with the n-th failure in a row (the first n - 1 fly the shifted plan)
+        t_first = failed[n - 1] if len(failed) >= n else None
+        check = safe_stop_check(bag, self.params, t_first) if t_first is not None else {"ok": False}
+        logged = "QP not solved" in run.log("mpc_controller")
+        survived = rc in (0, 1) and self._clean_exit(info) and not orphans
+        return FaultRow(case, "mpc_controller", survived, logged, bool(check.get("ok")), lost, None,
+                        f"every QP fails from t={t_fail} s: {len(failed)} of {len(steps)} steps fell back "
+                        f"(the first {n - 1} on the shifted plan, then the safe command); from the safe "
+                        f"command on: {check}" + _orphan_note(orphans))
+
+    def _recorder_sigkill_recover(self, case: str) -> FaultRow:
+        run = self._launch(case, self._args())
+        killed = False
+        if run.wait_running():
+            time.sleep(KILL_AFTER_LOCKSTEP_S)
+            killed = run.kill("bag_recorder")
+        rc, orphans, info = self._finish(run)
+        bag = run.out / "bag"
+        opens, how = bag_opens(bag)
+        lost, last = lost_in_range(bag, self.ts_ns, cut_at_first_end=True) if opens else (None, -1)
+        # the plant's count from its last /plant/timing (a typed field, never its log)
+        published = (info.get("timing") or {}).get("published")
+        chunk = "; the plant's count of published measurements is not known" if published is None else ""
+        if published is not None and last >= 0:
+            kept = last // self.ts_ns + 1
+            chunk = (f"; open chunk: the bag is complete up to t={last / 1e9:.2f} s ({kept} measurements); "
+                     f"the plant had published at least {int(published)} by its last /plant/timing (1 Hz), "
+                     f"so at least {max(0, int(published) - kept)} measurements went with the open chunk "
+                     "or came after the kill")
+        survived = killed and rc == 1 and info.get("failed_node") == "bag_recorder" and \
+            self._clean_exit(info, except_node="bag_recorder") and not orphans
+        recovered = info.get("bag_recovered") or {}
+        return FaultRow(case, "bag_recorder", survived and bool(recovered.get("recovered")),
+                        "node 'bag_recorder' died" in run.log(), None, lost, None,
+                        f"SIGKILL {'sent' if killed else 'NOT sent'}; recovered: {recovered}; "
+                        f"bag: {how}{chunk}" + _orphan_note(orphans))
+
+    def _launcher_sigint(self, case: str) -> FaultRow:
+        run = self._launch(case, self._args())
+        sent = False
+        if run.wait_running():
+            time.sleep(KILL_AFTER_LOCKSTEP_S)
+            run.proc.send_signal(signal.SIGINT)
+            sent = True
+        rc, orphans, info = self._finish(run)
+        bag = run.out / "bag"
+        opens, how = bag_opens(bag)
+        lost, last = lost_in_range(bag, self.ts_ns) if opens else (None, -1)
+        recovered = bool((info.get("bag_recovered") or {}).get("recovered"))
+        survived = sent and rc == 130 and self._clean_exit(info) and not orphans and opens and not recovered
+        return FaultRow(case, "launcher", survived, "interrupted" in run.log(), None, lost, None,
+                        f"SIGINT {'sent' if sent else 'NOT sent'}; exit {rc}; {info.get('status')}; "
+                        f"bag closed by the recorder (no recovery needed: {not recovered}), {how}; "
+                        f"it ends at t={last / 1e9:.2f} s" + _orphan_note(orphans))
+
+
+def _orphan_note(orphans: list[int]) -> str:
+    return f"; ORPHANS left (killed now): {orphans}" if orphans else ""
+
+
+def _metrics(run_dir: Path) -> dict:
+    try:
+        return json.loads((run_dir / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def format_table(rows: list[FaultRow]) -> str:
+    def cell(v):
+        if v is None:
+            return "n/a"
+        if isinstance(v, bool):
+            return "yes" if v else "**NO**"
+        return str(v)
+
+    lines = ["| case | node | survived | logged | safe stop | messages lost | lap completed |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r.case} | {r.node} | {cell(r.survived)} | {cell(r.logged)} | {cell(r.safe_stop)} | "
+                     f"{cell(r.messages_lost)} | {cell(r.lap_completed)} |")
+    return "\n".join(lines)
+
+
+def run_faults(out: Path, cases: list[str] | None = None, scenario: str = "normal",
+               duration: float | None = None,
+               progress: Callable[[str], None] | None = None) -> list[FaultRow]:
+    """Run the matrix, write ``out/faults.json`` and ``out/faults.md``; returns the rows."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = FaultMatrix(out, scenario, duration, progress=progress).run(cases)
+    (out / "faults.json").write_text(json.dumps([asdict(r) for r in rows], indent=2))
+    details = "\n".join(f"- **{r.case}**: {r.detail}" for r in rows)
+    (out / "faults.md").write_text(format_table(rows) + "\n\n" + details + "\n")
+    return rows
+
+

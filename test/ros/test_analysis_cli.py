@@ -1,0 +1,190 @@
+"""Issue 4: ``ptmpc analyze`` and ``ptmpc compare`` on bags the launcher wrote, lockstep and real time."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("rclpy")
+
+
+
+def ptmpc(*args):
+    return subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", *args], capture_output=True,
+                          text=True, env=dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST"),
+                          timeout=600)
+
+
+@pytest.fixture(scope="module")
+def runs(circle_beta_run, tmp_path_factory):
+    """lockstep: the session's shared circle/beta 2 s run (test/conftest.py); realtime: its own."""
+    root = tmp_path_factory.mktemp("runs")
+    rt = ptmpc("launch", "--scenario", "circle", "--controller", "switched", "--duration", "3", "--realtime",
+               "--out", str(root / "realtime"), "--no-progress", "--timeout", "300")
+    assert rt.returncode == 0, rt.stderr[-3000:]
+    return {"lockstep": circle_beta_run.out, "realtime": root / "realtime"}
+
+
+def test_analyze_lockstep_bag_reproduces_launch_metrics(runs, tmp_path):
+    res = ptmpc("analyze", str(runs["lockstep"] / "bag"), "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    got = json.loads((tmp_path / "metrics.json").read_text())
+    launched = json.loads((runs["lockstep"] / "metrics.json").read_text())
+    for key in ("overshoot_m", "steady_state_error_m", "yaw_rate_overshoot_radps", "completed"):
+        assert got[key] == launched[key]
+    for name in ("circle_beta_fig4.png", "circle_beta_track.png", "circle_beta_deviation.png",
+                 "circle_beta_classifier.png"):
+        assert (tmp_path / name).stat().st_size > 5000
+
+
+def test_analyze_realtime_bag(runs, tmp_path):
+    res = ptmpc("analyze", str(runs["realtime"]), "--out", str(tmp_path))  # a run dir works too
+    assert res.returncode == 0, res.stderr
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["completed"] is True
+    # Real time at 50 Hz on the circle: the offset is still being taken out, no divergence.
+    assert m["steady_state_error_m"] < 0.5
+    assert sum(m["qp_status_counts"].values()) > 100
+    # the loop chain ran under SCHED_FIFO (or run.json says why not), the observers did not
+    sched = json.loads((runs["realtime"] / "run.json").read_text())["scheduling"]
+    for name in ("plant_simulator", "condition_classifier", "mpc_controller"):
+        assert sched[name] == "SCHED_FIFO 20" or "refused" in sched[name], sched
+    assert sched["bag_recorder"].startswith("SCHED_OTHER")
+
+
+def test_compare_two_bags(runs, tmp_path):
+    res = ptmpc("compare", str(runs["lockstep"] / "bag"), str(runs["realtime"] / "bag"),
+                "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    table = (tmp_path / "table3.md").read_text()
+    assert "| beta |" in table and "| switched |" in table
+    assert (tmp_path / "circle_deviation.png").is_file() and (tmp_path / "circle_fig4.png").is_file()
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    # labelled by run directory; the circle is not the paper's road: no paper columns
+    lock, rt = runs["lockstep"].name, runs["realtime"].name
+    assert set(m) == {lock, rt}
+    assert m[lock]["controller"] == "beta" and m[rt]["controller"] == "switched"
+    assert m[lock]["paper"] is None and m[lock]["paper_road"] is False
+    diff = json.loads((tmp_path / "differences.json").read_text())["parameters"]
+    assert diff["mpc.mode"] == ["beta", "switched"]
+    assert diff["run.json: lockstep"] == [True, False]
+    assert "scenario.duration" in diff  # the lockstep run is the shared 2 s one, real time 3 s
+
+
+def test_compare_one_process_per_node_against_the_composed_loop(aggressive_switched_run,
+                                                               aggressive_switched_composed_run, tmp_path):
+    """The same lap launched both ways: compare names the one difference (run.json: composed), and
+    the figures are the same."""
+    per_node, composed = aggressive_switched_run.out, aggressive_switched_composed_run.out
+    res = ptmpc("compare", str(per_node / "bag"), str(composed / "bag"), "--labels", "per_node,composed",
+                "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    diff = json.loads((tmp_path / "differences.json").read_text())["parameters"]
+    assert diff == {"run.json: composed": [False, True]}, diff
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    for k in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps"):
+        assert m["per_node"][k] == m["composed"][k]
+
+
+def test_compare_any_runs_same_scenario_and_controller(runs, tmp_path):
+    """Two runs of one scenario and controller (two tunings, or a repeat) are compared, not refused:
+    labels from --labels, and a table saying the parameters are the same."""
+    bag = str(runs["lockstep"] / "bag")
+    res = ptmpc("compare", bag, bag, "--labels", "first,second", "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    table = (tmp_path / "table3.md").read_text()
+    assert "| first | circle | beta |" in table and "| second | circle | beta |" in table
+    assert "All runs have the same parameters." in table
+    res = ptmpc("compare", bag, bag, "--labels", "only_one", "--out", str(tmp_path / "x"))
+    assert res.returncode == 2 and "2 runs" in res.stderr
+
+
+def test_bag_is_self_contained(tmp_path):
+    """A run on a user's own track, then the track file and the run's params.yaml moved away and
+    the bag copied elsewhere: analyze needs nothing but the bag and gives the same metrics."""
+    import shutil
+
+    track = tmp_path / "mine.csv"
+    track.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
+                     "0,40,0,0,0\n1,60,40,0,0.02\n2,80,100,0.02,0.02\n3,60,180,0.02,0\n")
+    run = tmp_path / "run"
+    res = ptmpc("launch", "--scenario", "normal", "--controller", "beta", "--track", str(track),
+                "--duration", "3", "--out", str(run), "--no-progress", "--timeout", "300")
+    assert res.returncode == 0, res.stderr[-3000:]
+    launched = json.loads((run / "metrics.json").read_text())
+    elsewhere = tmp_path / "colleague" / "bag"
+    shutil.copytree(run / "bag", elsewhere)
+    track.unlink()
+    shutil.rmtree(run)
+    res = ptmpc("analyze", str(elsewhere), "--out", str(tmp_path / "analysis"))
+    assert res.returncode in (0, 1), res.stderr  # 1: a 3 s run does not complete the lap
+    got = json.loads((tmp_path / "analysis" / "metrics.json").read_text())
+    for key in ("max_dev_m", "rms_dev_m", "std_yaw_rate_radps", "end_reason", "max_speed_error_mps"):
+        assert got[key] == launched[key], key
+    # compare: a "normal" run on another road is not set beside the paper's Table 3
+    res = ptmpc("compare", str(elsewhere), "--out", str(tmp_path / "cmp"))
+    assert res.returncode == 0, res.stderr
+    table = (tmp_path / "cmp" / "table3.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| colleague |"))
+    assert "mine.csv [0, end] m, 240 m" in row and "| n/a | n/a | n/a |" in row, row
+    assert "paper's road" not in table
+
+
+def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):
+    """A copy of a complete lockstep bag without some samples: missing_stamps names them."""
+    from path_tracking_mpc.analysis import from_bag as analysis
+    from path_tracking_mpc.ros import codecs, interface as iface
+    from path_tracking_mpc.bag.reader import BagReader
+    from path_tracking_mpc.bag.writer import BagWriter
+
+    src = circle_beta_run.out / "bag"
+    assert set(analysis.missing_stamps(src, 0.02, "beta").values()) == {0}
+    reader = BagReader(src)
+    last = max(codecs.message_stamp_ns(m) for _, _, _, m in reader.messages([iface.TOPIC_ODOMETRY]))
+    # the imu of the last measurement too: per-step topics cover it, answers do not
+    dropped = {iface.TOPIC_COMMAND: {3 * 20_000_000, 7 * 20_000_000}, iface.TOPIC_IMU: {0, last}}
+    with BagWriter(tmp_path / "holes") as w:
+        for name, info in reader.topics().items():
+            w.add_topic(name, info.type, info.qos)
+        for raw in reader.raw_messages(None):
+            if raw.topic in dropped:
+                from rclpy.serialization import deserialize_message
+
+                from path_tracking_mpc.bag.reader import get_message_class
+
+                msg = deserialize_message(raw.data, get_message_class(raw.msg_type))
+                if codecs.message_stamp_ns(msg) in dropped[raw.topic]:
+                    continue
+            w.write(raw.topic, raw.data, raw.log_time_ns)
+    missing = analysis.missing_stamps(tmp_path / "holes", 0.02, "beta")
+    assert missing[iface.TOPIC_COMMAND] == 2 and missing[iface.TOPIC_IMU] == 2
+    assert all(n == 0 for t, n in missing.items() if t not in dropped), missing
+
+
+def test_a_bag_older_than_some_parameters_still_loads(circle_beta_run, tmp_path, capsys):
+    """A bag whose stored parameters predate some: those of config.ADDED get the value its run had
+    (no note), any other comes from the shipped config, and stderr names it."""
+    import shutil
+
+    from path_tracking_mpc.analysis.from_bag import PARAMS_KEY, params_from_bag, store_params_in_bag
+    from path_tracking_mpc.bag.reader import read_metadata
+    from path_tracking_mpc.config import load_scenario_params
+
+    bag = tmp_path / "old" / "bag"
+    shutil.copytree(circle_beta_run.out / "bag", bag)
+    text = read_metadata(bag)["custom_data"][PARAMS_KEY]
+    old = "\n".join(ln for ln in text.splitlines()
+                    if not ln.strip().startswith(("kapania_gain:", "mass_scale:", "friction_scale:")))
+    assert old != text
+    store_params_in_bag(bag, old + "\n")
+    capsys.readouterr()
+    p = params_from_bag(bag)
+    shipped = load_scenario_params("circle")
+    assert p["mpc.kapania_gain"] == shipped["mpc.kapania_gain"]
+    assert p["plant.mass_scale"] == 1.0 and p["plant.friction_scale"] == 1.0
+    note = capsys.readouterr().err
+    assert "mpc.kapania_gain" in note and "mass_scale" not in note and "friction_scale" not in note

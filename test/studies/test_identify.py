@@ -1,0 +1,436 @@
+"""``ptmpc excite`` / ``ptmpc identify`` (issue 11): the estimators against hand-checked values and
+synthetic runs with known answers, the excitation manoeuvre, and the issue's variant (a 0.4 rad/s,
+0.06 s steering servo on tires 30 % softer than vehicle.* says): identified within 15 % (actuator)
+and 20 % (stiffness), and the aggressive lap with the identified overlay beats the shipped tuning."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+VARIANT_FILE = ROOT / "config" / "variants" / "slow_steering_soft_tires.yaml"
+TS = 0.02
+
+
+def _record(time, command, steering, **kw):
+    from path_tracking_mpc.studies.identify_data import Record
+
+    z = np.zeros_like(time)
+    cols = {k: kw.get(k, z) for k in ("vx", "vy", "yaw_rate", "ay", "ax")}
+    return Record(time=time, command=command, steering=steering, **cols)
+
+
+def _step_commands(seed: int, amplitude: float, seconds: float = 30.0):
+    """Piecewise-constant commands on the 20 ms grid: a new random level every 0.4-1.0 s."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, seconds, TS)
+    cmd = np.zeros_like(t)
+    k = 10
+    while k < t.size:
+        n = int(rng.integers(20, 50))
+        cmd[k:k + n] = rng.uniform(-amplitude, amplitude)
+        k += n
+    return t, cmd
+
+
+# --- the actuator model ---------------------------------------------------------------------------
+
+def test_lag_step_is_the_closed_form_of_the_rate_limited_lag():
+    """dx/dt = clip((u - x) / tau, -R, R): at R until |u - x| = R tau, then exponential."""
+    from path_tracking_mpc.studies.identify_actuator import _lag_step
+
+    tau, rate = np.array([0.1]), np.array([1.0])
+    # u = 0.5 from 0: 0.4 s at 1 rad/s (to u - R tau = 0.4), then 0.5 - 0.1 exp(-(t - 0.4) / 0.1)
+    x, lim = _lag_step(np.array([0.0]), 0.5, 0.2, tau, rate)
+    assert (x[0], lim[0]) == pytest.approx((0.2, 0.2), abs=1e-15)
+    x, lim = _lag_step(np.array([0.0]), 0.5, 0.5, tau, rate)
+    assert (x[0], lim[0]) == pytest.approx((0.5 - 0.1 * math.exp(-1.0), 0.4), abs=1e-15)
+    # a step inside the band R tau never meets the rate limit: the plain lag
+    x, lim = _lag_step(np.array([0.0]), 0.05, 0.1, tau, rate)
+    assert (x[0], lim[0]) == pytest.approx((0.05 * (1.0 - math.exp(-1.0)), 0.0), abs=1e-15)
+    # tau = 0: a pure rate limiter
+    x, _ = _lag_step(np.array([0.0, 0.0]), 0.5, np.array([0.2, 0.6]), np.zeros(2), np.ones(2))
+    assert x == pytest.approx([0.2, 0.5], abs=1e-15)
+
+
+def test_simulate_actuator_delays_and_holds_the_command():
+    """The command answering stamp j is held from t_j; the target is the command T_d earlier."""
+    from path_tracking_mpc.studies import identify_actuator as ident
+
+    t = np.arange(20) * TS
+    cmd = np.where(np.arange(20) >= 5, 0.1, 0.0)          # commanded at t = 0.10 s
+    sim, _ = ident.simulate_actuator(t, cmd, 0.0, dead_time=[0.03, 0.03, 0.02], time_constant=0.0,
+                                     rate_limit=[100.0, 5.0, 5.0])
+    # T_d 0.03 s: the target moves at 0.13 s; a 100 rad/s actuator is there by 0.14 s
+    assert sim[0, 6] == 0.0 and sim[0, 7] == pytest.approx(0.1, abs=1e-15)
+    # 5 rad/s: 0.05 rad after 0.01 s, there at 0.15 s
+    assert sim[1, 7] == pytest.approx(0.05, abs=1e-15) and sim[1, 8] == pytest.approx(0.1, abs=1e-15)
+    # T_d 0.02 s = one period: the target moves at t_6 exactly
+    assert sim[2, 6] == 0.0 and sim[2, 7] == pytest.approx(0.1, abs=1e-15)
+    if ident.compiled_kernel() is not None:  # the compiled loop is the same closed form as the numpy one
+        t, cmd = _step_commands(3, 0.2, 10.0)
+        rng = np.random.default_rng(4)
+        cand = dict(dead_time=rng.uniform(0, 0.1, 50), time_constant=rng.uniform(0, 0.2, 50),
+                    rate_limit=rng.uniform(0.1, 3.0, 50))
+        a, la = ident.simulate_actuator(t, cmd, 0.01, **cand)
+        b, lb = ident.simulate_actuator(t, cmd, 0.01, **cand, compiled=False)
+        assert np.max(np.abs(a - b)) < 1e-12 and np.max(np.abs(la - lb)) < 1e-9
+
+
+def test_fit_actuator_recovers_a_known_actuator():
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify_actuator import fit_actuator, simulate_actuator
+
+    p = load_scenario_params("excite").identify
+    t, cmd = _step_commands(1, 0.15)
+    true = dict(dead_time=0.03, time_constant=0.07, rate_limit=0.6)
+    meas = simulate_actuator(t, cmd, 0.0, **true)[0][0]
+    fit = fit_actuator([_record(t, cmd, meas)], p)
+    assert fit.dead_time.value == pytest.approx(0.03, rel=0.02)
+    assert fit.time_constant.value == pytest.approx(0.07, rel=0.02)
+    assert fit.rate_limit.value == pytest.approx(0.6, rel=0.02)
+    assert fit.input_delay.value == pytest.approx(0.10, rel=0.02)
+    assert all(e.identifiable for e in fit.estimates())
+    assert fit.rate_limited_time >= p.min_rate_limited_time
+
+
+def test_rate_limit_not_identifiable_when_the_commands_never_asked_for_it():
+    """Steps of 0.02 rad ask 0.02 / 0.07 = 0.29 rad/s of a 0.6 rad/s actuator: the rate limit is
+    reported as a lower bound, left out of the overlay; the lag and dead time are still found."""
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify import identify, overlay
+    from path_tracking_mpc.studies.identify_actuator import simulate_actuator
+
+    params = load_scenario_params("excite")
+    t, cmd = _step_commands(2, 0.02)
+    meas = simulate_actuator(t, cmd, 0.0, dead_time=0.03, time_constant=0.07, rate_limit=0.6)[0][0]
+    ident = identify([_record(t, cmd, meas)], params)   # vx = 0: nothing for the tire fit
+    rate = ident.actuator.rate_limit
+    assert not rate.identifiable and rate.lower_bound and rate.value <= 0.6
+    assert "never asked" in rate.reason
+    assert ident.actuator.time_constant.value == pytest.approx(0.07, rel=0.02)
+    assert ident.actuator.dead_time.value == pytest.approx(0.03, rel=0.02)
+    ov = overlay(ident)
+    assert set(ov) == {"mpc.input_delay"} and ov["mpc.input_delay"] == pytest.approx(0.10, rel=0.02)
+    front = ident.tires.front_stiffness
+    assert not front.identifiable and "nothing to fit" in front.reason
+
+
+# --- the statistics -------------------------------------------------------------------------------
+
+def test_standard_error_is_the_textbook_one_and_correlation_inflates_it():
+    from path_tracking_mpc.studies.identify_data import autocorrelation_factor, standard_errors
+
+    rng = np.random.default_rng(5)
+    n = 2000
+    x = np.linspace(1.0, 2.0, n)
+    y = 3.0 * x + rng.normal(0.0, 0.1, n)
+    b = float(x @ y / (x @ x))
+    r = y - b * x
+    textbook = math.sqrt(float(r @ r) / (n - 1) / float(x @ x))
+    assert standard_errors(x[:, None], r, factor=1.0)[0] == pytest.approx(textbook, rel=1e-12)
+    assert 1.0 <= autocorrelation_factor(rng.normal(size=20000)) < 1.05
+    e = rng.normal(size=20000)
+    ar = np.empty_like(e)
+    ar[0] = e[0]
+    for i in range(1, e.size):
+        ar[i] = 0.5 * ar[i - 1] + e[i]
+    assert autocorrelation_factor(ar) == pytest.approx((1 + 0.5) / (1 - 0.5), rel=0.1)
+
+
+# --- the tires ------------------------------------------------------------------------------------
+
+def _single_track_run(vehicle, cf, cr, iz, mu, amplitude, ux=12.0, seconds=20.0):
+    """The model identify assumes, integrated finely and sampled at 20 ms: (1)-(2) with Fiala
+    tires (3), at a constant Ux, steered by a smooth two-sine signal of ``amplitude`` (rad)."""
+    from scipy.integrate import solve_ivp
+
+    from path_tracking_mpc import tire
+
+    m, a, b = vehicle.mass, vehicle.cg_to_front_axle, vehicle.cg_to_rear_axle
+
+    def delta(t):
+        return amplitude * (0.6 * np.sin(2 * np.pi * 0.3 * t) + 0.4 * np.sin(2 * np.pi * 1.1 * t + 1.0)) \
+            * np.minimum(t / 2.0, 1.0)
+
+    def forces(vy, r, t):
+        d = delta(t)
+        ff = tire.lateral_force(np.arctan((vy + a * r) / ux) - d, cf, mu, vehicle.front_tire_load)
+        fr = tire.lateral_force(np.arctan((vy - b * r) / ux), cr, mu, vehicle.rear_tire_load)
+        return ff * np.cos(d), fr, d
+
+    def rhs(t, y):
+        ff, fr, _ = forces(y[0], y[1], t)
+        return [(2 * ff + 2 * fr) / m - y[1] * ux, (2 * a * ff - 2 * b * fr) / iz]
+
+    t = np.arange(0.0, seconds, TS)
+    sol = solve_ivp(rhs, (0.0, seconds), [0.0, 0.0], t_eval=t, rtol=1e-10, atol=1e-12, max_step=0.005)
+    vy, r = sol.y
+    ff, fr, d = forces(vy, r, t)
+    return _record(t, d, d, vx=np.full_like(t, ux), vy=vy, yaw_rate=r, ay=(2 * ff + 2 * fr) / m)
+
+
+@pytest.mark.parametrize("mu,amplitude,friction_reached", [(0.95, 0.03, False), (0.5, 0.2, True)])
+def test_fit_tires_recovers_the_single_track_model(mu, amplitude, friction_reached):
+    """Known C_f, C_r, I_zz, mu (not vehicle.*'s): recovered to 1 % (I_zz: the central difference
+    of r at 20 ms costs 0.3 %); friction identified only where the run reached it."""
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify_tires import fit_tires
+
+    params = load_scenario_params("excite")
+    v = params.vehicle
+    rec = _single_track_run(v, 30000.0, 25000.0, 1500.0, mu, amplitude)
+    fit = fit_tires([rec], v, params.identify)
+    assert fit.front_stiffness.value == pytest.approx(30000.0, rel=0.01)
+    assert fit.rear_stiffness.value == pytest.approx(25000.0, rel=0.01)
+    assert fit.yaw_inertia.value == pytest.approx(1500.0, rel=0.01)
+    assert all(e.identifiable for e in (fit.front_stiffness, fit.rear_stiffness, fit.yaw_inertia))
+    assert not fit.mass.identifiable
+    assert fit.friction.identifiable is friction_reached
+    if friction_reached:
+        assert fit.friction.value == pytest.approx(mu, rel=0.01)
+    else:
+        assert fit.friction.lower_bound and fit.friction.value < mu and "not reached" in fit.friction.reason
+
+
+# --- overlay ----------------------------------------------------------------------------------
+
+def _fake_identification(params, cf=30000.0, cr=20000.0, iz=1500.0, rate_ok=True):
+    from path_tracking_mpc.studies.identify_actuator import ActuatorFit
+    from path_tracking_mpc.studies.identify_data import Estimate
+    from path_tracking_mpc.studies.identify import Identification
+    from path_tracking_mpc.studies.identify_tires import TireFit
+
+    def e(name, value, ok=True):
+        return Estimate(name, value, "-", 0.0, ok, "")
+
+    act = ActuatorFit(e("steering_dead_time", 0.01), e("steering_time_constant", 0.05),
+                      e("steering_rate_limit", 0.5, rate_ok), e("input_delay", 0.06), 0.0, 1.0, 0.5)
+    tires = TireFit(e("front_cornering_stiffness", cf), e("rear_cornering_stiffness", cr),
+                    e("yaw_inertia", iz), e("friction_coefficient", 0.4, False), e("mass", 1230.0, False),
+                    100, 0.0)
+    return Identification(act, tires, params)
+
+
+def test_overlay_writes_the_stiffness_in_the_runs_convention_and_keeps_the_plant():
+    from path_tracking_mpc.config import load_scenario_params, overrides_from_files
+    from path_tracking_mpc.studies.identify import overlay, same_plant_overlay
+
+    shipped = load_scenario_params("aggressive")
+    ov = overlay(_fake_identification(shipped, rate_ok=False))
+    assert ov == {"mpc.input_delay": 0.06, "vehicle.cornering_stiffness_convention": "per_tire",
+                  "vehicle.front_cornering_stiffness": 30000.0, "vehicle.rear_cornering_stiffness": 20000.0,
+                  "vehicle.yaw_inertia": 1500.0}
+    sports = load_scenario_params("aggressive",
+                                  overrides_from_files([ROOT / "config/variants/sports_car.yaml"]))
+    ov2 = overlay(_fake_identification(sports))
+    assert ov2["vehicle.cornering_stiffness_convention"] == "per_axle"
+    assert ov2["vehicle.front_cornering_stiffness"] == 60000.0 and ov2["mpc.steering_rate_limit"] == 0.5
+    # the same simulated car before and after the overlay
+    variant = load_scenario_params("aggressive", overrides_from_files([VARIANT_FILE]))
+    after = variant.with_overrides(same_plant_overlay(variant, ov))
+    before_car = variant.plant.true_vehicle(variant.vehicle)
+    after_car = after.plant.true_vehicle(after.vehicle)
+    for f in ("front_tire_stiffness", "rear_tire_stiffness", "yaw_inertia", "mass", "friction_coefficient"):
+        assert getattr(after_car, f) == pytest.approx(getattr(before_car, f), rel=1e-12), f
+    assert after.vehicle.front_tire_stiffness == 30000.0      # the controller is told the identified value
+
+
+# --- the excitation ---------------------------------------------------------------------------
+
+def test_excitation_script_timing_and_amplitudes():
+    from path_tracking_mpc.config import ConfigError, load_scenario_params
+    from path_tracking_mpc.excitation import ExcitationScript, understeer_gradient
+    from path_tracking_mpc.studies.excite import excite_overrides
+
+    params = load_scenario_params("excite")
+    v, mp = params.vehicle, params.mpc
+    s = ExcitationScript(v, mp)
+    n_ev = len(mp.excitation_lateral_accelerations)
+    seg = mp.excitation_settle_time + n_ev * (4 * mp.excitation_hold_time + mp.excitation_rest_time)
+    assert s.duration == pytest.approx(len(mp.excitation_speeds) * seg)
+    assert excite_overrides(params) == {"scenario.initial_speed": mp.excitation_speeds[0],
+                                        "scenario.duration": pytest.approx(s.duration)}
+    u, ay, T = mp.excitation_speeds[1], mp.excitation_lateral_accelerations[1], mp.excitation_hold_time
+    a_hand = ay * (v.wheelbase + understeer_gradient(v) * u * u) / (u * u)
+    ev = s.segments[1].events[1]
+    assert abs(ev.amplitude) == pytest.approx(min(a_hand, mp.excitation_max_steering), rel=1e-12)
+    # +A for T, -A for 2T, +A for T, then rest; the sign alternates from event to event
+    assert [s.steering(ev.start + k * T) for k in (0.5, 1.5, 2.5, 3.5, 4.5)] == pytest.approx(
+        [ev.amplitude, -ev.amplitude, -ev.amplitude, ev.amplitude, 0.0])
+    assert np.sign(s.segments[1].events[0].amplitude) == -np.sign(ev.amplitude)
+    # the speed ramps to each segment's speed at the configured acceleration, then holds it
+    acc = mp.excitation_speed_change_acceleration
+    assert s.speed(s.segments[1].start + 1.0) == pytest.approx((mp.excitation_speeds[0] + acc, acc))
+    assert s.speed(s.segments[1].start + mp.excitation_settle_time - 0.01) == (mp.excitation_speeds[1], 0.0)
+    with pytest.raises(ConfigError, match="excitation_settle_time"):
+        ExcitationScript(v, params.with_overrides({"mpc.excitation_settle_time": 1.0}).mpc)
+
+
+def test_excitation_mode_commands_the_script_plus_path_keeping():
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.controller import PathTrackingController
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.ros.codecs import mpc_step_row
+    from path_tracking_mpc.ros.interface import MPC_STEP_LABEL, QP_STATUS_CODES, TRACKING_ERROR_CODES
+    from path_tracking_mpc.scenario import Scenario
+
+    params = load_scenario_params("excite", {"mpc.mode": "excitation"})
+    sc = Scenario.from_params(params)
+    ctl = PathTrackingController.from_params(params, sc.track, sc.profile)
+    mp = params.mpc
+    ev = ctl.excitation.segments[0].events[0]
+    t0 = 7.0   # the script's clock starts at the first step the controller answers
+
+    def m(t, y=0.0):
+        return Measurement(stamp_ns=round(t * 1e9), x=100.0, y=y, yaw=0.0, vx=8.0, vy=0.0, yaw_rate=0.0,
+                           ax=0.0, ay=0.0, steering_angle=0.0)
+
+    first = ctl.step(m(t0))
+    assert first.steering_angle == 0.0 and first.law == "excitation" and first.speed_reference == 8.0
+    c = ctl.step(m(t0 + ev.start + 0.5 * mp.excitation_hold_time))
+    assert c.steering_angle == pytest.approx(ev.amplitude, abs=1e-12)
+    c = ctl.step(m(t0 + ev.start + 1.5 * mp.excitation_hold_time, y=0.5))   # 0.5 m left of the path
+    keep = -math.atan(mp.excitation_lateral_gain * 0.5 / 9.0)   # -atan(k e / (v + 1))
+    assert c.steering_angle == pytest.approx(-ev.amplitude + keep, abs=1e-9)
+    row = dict(zip(MPC_STEP_LABEL.split(","), mpc_step_row(c, c.stamp_ns)))   # /control/mpc_step
+    assert (row["qp_status"], row["tracking_error"]) == (QP_STATUS_CODES["excitation"],
+                                                         TRACKING_ERROR_CODES["excitation"])
+
+
+# --- the issue's variant ----------------------------------------------------------------------
+
+VARIANT = {"plant.steering_rate_limit": 0.4, "plant.steering_time_constant": 0.06,
+           "plant.front_stiffness_scale": 0.7, "plant.rear_stiffness_scale": 0.7}
+
+
+@pytest.fixture(scope="module")
+def variant_identification():
+    """The excitation on the variant, in process, and what identify makes of it."""
+    from path_tracking_mpc.config import load_scenario_params, overrides_from_files
+    from path_tracking_mpc.studies.excite import excite_overrides
+    from path_tracking_mpc.studies.identify import identify
+    from path_tracking_mpc.studies.identify_data import record_from_run
+    from path_tracking_mpc.studies.runner import run_closed_loop
+
+    assert overrides_from_files([VARIANT_FILE]) == VARIANT   # the shipped variant file is this car
+    params = load_scenario_params("excite", VARIANT)
+    params = params.with_overrides(excite_overrides(params))
+    run = run_closed_loop(params, mode="excitation")
+    assert run.end_reason == "completed"
+    return identify([record_from_run(run.measurements, run.commands, "variant")], params, truth=True)
+
+
+def _check_variant_figures(ov, truth):
+    assert ov["mpc.steering_rate_limit"] == pytest.approx(0.4, rel=0.15)
+    assert ov["mpc.input_delay"] == pytest.approx(0.06, rel=0.15)
+    assert ov["vehicle.cornering_stiffness_convention"] == "per_tire"
+    for axle in ("front", "rear"):
+        key = f"{axle}_cornering_stiffness"
+        assert ov[f"vehicle.{key}"] == pytest.approx(truth[key], rel=0.2), key
+
+
+@pytest.mark.slow
+def test_variant_identified_and_the_aggressive_lap_beats_the_shipped_tuning(variant_identification, tmp_path):
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify import overlay, same_plant_overrides, write_outputs
+    from path_tracking_mpc.studies.runner import run_closed_loop
+
+    ident = variant_identification
+    truth = ident.truth
+    assert truth["front_cornering_stiffness"] == pytest.approx(0.7 * 48840.0)
+    act = ident.actuator
+    assert act.rate_limit.value == pytest.approx(0.4, rel=0.15) and act.rate_limit.identifiable
+    assert act.time_constant.value == pytest.approx(0.06, rel=0.15)
+    assert abs(act.dead_time.value) <= 0.15 * 0.06            # the variant has none
+    ov = overlay(ident)
+    _check_variant_figures(ov, truth)
+    files = write_outputs(ident, tmp_path, ["variant"])
+    assert {"overlay", "same_plant", "report", "Actuator", "Tires"} <= set(files)
+    # the excitation stays below half of mu g: friction is not identified, and the overlay says so
+    assert not ident.tires.friction.identifiable and "vehicle.friction_coefficient" not in ov
+    assert "so not written: friction_coefficient" in files["overlay"].read_text()
+    shipped = run_closed_loop(load_scenario_params("aggressive", VARIANT), mode="switched")
+    told = same_plant_overrides(VARIANT, ov, "aggressive")   # the same car, the controller told ov
+    tuned = run_closed_loop(load_scenario_params("aggressive", told), mode="switched")
+    rms_shipped, rms_tuned = shipped.table3_metrics()["rms_dev_m"], tuned.table3_metrics()["rms_dev_m"]
+    assert tuned.end_reason == "completed"
+    assert rms_tuned < rms_shipped, (rms_tuned, rms_shipped)
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_cli_excite_then_identify_on_the_stack(variant_identification, tmp_path):
+    """``ptmpc excite`` on the ROS 2 stack (lockstep: the same floats as in process), then
+    ``ptmpc identify`` on its bag: the same overlay as the in-process route, within the issue's
+    tolerances, with the report and its figures."""
+    pytest.importorskip("rclpy")
+    from path_tracking_mpc.config import overrides_from_files
+    from path_tracking_mpc.studies.identify import overlay
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    run = tmp_path / "ex"
+    ex = subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", "excite", "--out", str(run),
+                         "--params", str(VARIANT_FILE), "--no-progress", "--timeout", "300"],
+                        capture_output=True, text=True, env=env, timeout=600)
+    assert ex.returncode == 0, ex.stdout[-2000:] + ex.stderr[-3000:]
+    assert "next: ptmpc identify" in ex.stdout
+    out = tmp_path / "id"
+    idr = subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", "identify", str(run),
+                          "--out", str(out)], capture_output=True, text=True, env=env, timeout=300)
+    assert idr.returncode == 0, idr.stdout[-2000:] + idr.stderr[-3000:]
+    assert "steering_rate_limit" in idr.stdout
+    ov = overrides_from_files([out / "identified.yaml"])
+    _check_variant_figures(ov, variant_identification.truth)
+    in_process = overlay(variant_identification)
+    assert set(ov) == set(in_process)
+    for k, v in in_process.items():
+        assert ov[k] == (pytest.approx(v, rel=1e-3) if isinstance(v, float) else v), k
+    same = overrides_from_files([out / "identified_same_plant.yaml"])
+    assert same["plant.front_stiffness_scale"] == pytest.approx(
+        48840.0 * 0.7 / ov["vehicle.front_cornering_stiffness"], rel=1e-9)
+    md = (out / "identify.md").read_text()
+    assert "simulator's truth" in md and "friction_coefficient" in md
+    for png in ("identify_actuator.png", "identify_tires.png", "identify_equations.png"):
+        assert (out / png).stat().st_size > 10_000, png
+
+
+def test_identify_json_is_strict_json_when_a_figure_could_not_be_computed(tmp_path):
+    """A figure the run does not excite is NaN in the estimates; identify.json carries it as null,
+    so strict readers (jq, JSON.parse) open the file."""
+    import json
+    import math
+
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify import write_outputs
+    from path_tracking_mpc.json_out import finite_or_none
+
+    from dataclasses import replace
+
+    from path_tracking_mpc.studies.identify_data import Estimate
+
+    ident = _fake_identification(load_scenario_params("aggressive"))
+    nan = float("nan")
+    ident = replace(ident, tires=replace(ident.tires, yaw_inertia=Estimate("yaw_inertia", nan, "kg m^2", nan,
+                                                                           False, "not excited")))
+    write_outputs(ident, tmp_path, ["fake"])
+    text = (tmp_path / "identify.json").read_text()
+
+    def refuse(token):
+        raise ValueError(f"non-standard JSON token {token}")
+
+    data = json.loads(text, parse_constant=refuse)
+    assert data["estimates"]["yaw_inertia"]["value"] is None
+    assert data["estimates"]["front_cornering_stiffness"]["value"] == 30000.0
+    import numpy as np
+
+    assert finite_or_none({"a": (1.0, np.float64("inf"), [np.float32("nan")]), "b": np.int64(3)}) == \
+        {"a": [1.0, None, [None]], "b": np.int64(3)}
+    assert not math.isnan(finite_or_none(np.float64(2.5)))
