@@ -156,6 +156,43 @@ def test_as_params_only_at_the_edges():
     assert calls <= AS_PARAMS_EDGES, calls - AS_PARAMS_EDGES
 
 
+#: modules whose function-level imports are explained once, in the module docstring
+LAZY_BY_DOCSTRING = {"path_tracking_mpc.cli"}
+
+
+def unexplained_lazy_imports(root: Path) -> list[str]:
+    """Imports inside functions without a comment on their line or the line above saying why
+    (a measured start-up cost, an optional dependency, rclpy kept out of the bag analysis)."""
+    out = []
+    for pkg in PACKAGES:
+        for f in sorted((root / pkg).rglob("*.py")):
+            if module_name(f, root) in LAZY_BY_DOCSTRING:
+                continue
+            text = f.read_text()
+            lines = text.splitlines()
+            for fn in ast.walk(ast.parse(text)):
+                if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    continue
+                for node in ast.walk(fn):
+                    if isinstance(node, (ast.Import, ast.ImportFrom)):
+                        here = lines[node.end_lineno - 1][node.end_col_offset:]
+                        above = lines[node.lineno - 2].strip() if node.lineno > 1 else ""
+                        if "#" not in here and not above.startswith("#"):
+                            out.append(f"{f.relative_to(root)}:{node.lineno}")
+    return out
+
+
+def test_imports_inside_functions_say_why():
+    assert unexplained_lazy_imports(ROOT) == []
+
+
+def test_the_lazy_import_check_sees_an_unexplained_one(tmp_path):
+    root = _tree(tmp_path, {"path_tracking_mpc/a.py": "def f():\n    import json\n",
+                            "path_tracking_mpc/b.py": "def f():\n    import scipy  # on use: 0.8 s\n",
+                            "path_tracking_mpc/c.py": "def f():\n    # optional\n    import numba\n"})
+    assert unexplained_lazy_imports(root) == ["path_tracking_mpc/a.py:2"]
+
+
 def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
     for rel, text in files.items():
         p = tmp_path / rel
