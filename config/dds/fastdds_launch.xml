@@ -10,7 +10,7 @@
   Writers heartbeat every 50 ms instead of every 3 s. Why: a reader that falls behind (the
   recorder, briefly starved of CPU on 2 cores) has samples discarded at its full shared-memory
   port; a reliable writer repairs them only after its next heartbeat, and at 10x real time its
-  history (ros_interface.DATA_DEPTH samples) covered 2 s, less than 3 s: measured, blocks of
+  history (ros.interface.DATA_DEPTH samples) covered 2 s, less than 3 s: measured, blocks of
   26-300 samples per topic were missing from demo bags, and the last ~0.4 s of a run when the
   writers exited before repairing. The heartbeat costs a few small messages per second.
   Nothing else differs from rmw_fastrtps_cpp's defaults (transports, localhost-only discovery).

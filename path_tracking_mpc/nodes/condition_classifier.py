@@ -59,7 +59,7 @@ class ConditionClassifierNode(Node):
         self.pub = self.create_publisher(Float64MultiArray, iface.TOPIC_CONDITION, iface.data_qos())
         self.gate = LockstepGate(self.pub.publish)
         self.outputs = MatchedReaders([(self.pub, self.min_subscribers)])
-        self._encode_condition = RowEncoder(iface.CONDITION_LABEL)  # serialized (ros_cdr)
+        self._encode_condition = RowEncoder(iface.CONDITION_LABEL)  # serialized (ros.codecs)
         self.last_condition = None
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())

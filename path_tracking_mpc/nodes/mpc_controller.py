@@ -90,7 +90,7 @@ class MpcControllerNode(Node):
         n = self.min_subscribers
         self.outputs = MatchedReaders([(self.pub_cmd, n), (self.pub_step, min(n, 1)),
                                        (self.pub_pred, min(n, 1))])
-        # per-step messages as serialized bytes (ros_cdr: the same messages, without rclpy's
+        # per-step messages as serialized bytes (ros.codecs encoders: the same messages, without rclpy's
         # per-field conversion on every publish); x_1..x_Np is Np poses
         self._encode_command = RowEncoder(iface.COMMAND_LABEL)
         self._encode_step = RowEncoder(iface.MPC_STEP_LABEL)
@@ -103,7 +103,7 @@ class MpcControllerNode(Node):
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
         if self.mode == "switched":
             self.create_subscription(Float64MultiArray, iface.TOPIC_CONDITION, self._on_condition, qos,
-                                     raw=True)  # bytes read by ros_cdr
+                                     raw=True)  # bytes read by ros.cdr
         subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
         self.create_timer(0.05, self._process, clock=steady_clock())
         mp = self.mpc_params

@@ -121,7 +121,7 @@ class PlantNode(Node):
         self.pub_steer = self.create_publisher(JointState, iface.TOPIC_STEERING, qos)
         self.pub_status = self.create_publisher(String, iface.TOPIC_STATUS, latched)
         self.pub_utilization = self.create_publisher(Float64MultiArray, iface.TOPIC_TIRE_UTILIZATION, qos)
-        # per-step messages as serialized bytes (ros_cdr: the same messages, without rclpy's
+        # per-step messages as serialized bytes (ros.codecs encoders: the same messages, without rclpy's
         # per-field conversion on every publish)
         self._encode_measurement = MeasurementEncoder()
         self._encode_utilization = RowEncoder(iface.UTILIZATION_LABEL)

@@ -212,7 +212,7 @@ def utilization_row(stamp_ns: int, front: float, rear: float) -> list[float]:
 
 
 def utilization_to_msg(stamp_ns: int, front: float, rear: float):
-    """One row ``stamp_ns, front, rear`` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
+    """One row ``stamp_ns, front, rear`` (:class:`RowEncoder` writes the same as bytes)."""
     return row_msg(UTILIZATION_LABEL, utilization_row(stamp_ns, front, rear))
 
 
@@ -305,7 +305,7 @@ def condition_row(c: Condition) -> list[float]:
 
 
 def condition_to_msg(c: Condition):
-    """One row of :data:`CONDITION_LABEL` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
+    """One row of :data:`CONDITION_LABEL` (:class:`RowEncoder` writes the same as bytes)."""
     return row_msg(CONDITION_LABEL, condition_row(c))
 
 
@@ -334,7 +334,7 @@ def command_row(stamp_ns: int, steering_angle: float, acceleration: float, front
 
 
 def command_to_msg(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float):
-    """One row of :data:`COMMAND_LABEL` (``ros_cdr.RowEncoder`` writes the same as bytes)."""
+    """One row of :data:`COMMAND_LABEL` (:class:`RowEncoder` writes the same as bytes)."""
     return row_msg(COMMAND_LABEL, command_row(stamp_ns, steering_angle, acceleration, front_force))
 
 
@@ -372,7 +372,7 @@ def qp_status_name(code: int) -> str:
 
 def mpc_step_to_msg(cmd, stamp_ns: int):
     """One row of :data:`MPC_STEP_LABEL` for a ControlCommand: what the MPC did at this stamp
-    (``ros_cdr.RowEncoder`` writes the same as bytes)."""
+    (:class:`RowEncoder` writes the same as bytes)."""
     return row_msg(MPC_STEP_LABEL, mpc_step_row(cmd, stamp_ns))
 
 
