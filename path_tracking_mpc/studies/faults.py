@@ -72,6 +72,11 @@ class FaultRow:
 
 # --- one launched run, seen from outside ------------------------------------------------------
 
+def _default_sigint() -> None:
+    """In the launcher's child process, before exec: SIGINT back to its default action."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class LaunchedRun:
     """``ptmpc launch`` in a subprocess, with what a fault case needs to watch and hurt it."""
 
@@ -82,8 +87,11 @@ class LaunchedRun:
         cmd = [sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--out", str(out), "--no-progress",
                "--domain-id", str(domain_id), *args]
         self._log = open(out / "launch.log", "wb")  # noqa: SIM115 - open for the run's lifetime
+        # SIGINT as from a terminal: a matrix started in the background (``cmd &``) inherits
+        # SIGINT ignored, and the launcher would never see the launcher_sigint case's signal
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
+                                     stdin=subprocess.DEVNULL, start_new_session=True,
+                                     preexec_fn=_default_sigint)
 
     def log(self, node: str | None = None) -> str:
         path = self.out / "launch.log" if node is None else self.out / "logs" / f"{node}.log"
