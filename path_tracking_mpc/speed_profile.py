@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .config import ConfigError, ScenarioParams
-from .track import Track
+from .track import Track, frozen_columns
 
 PROFILE_KEYS = ("s", "speed", "acceleration")
 FRICTION_CHORDS = 16  # chords of the inscribed friction-circle polygon per quadrant
@@ -65,16 +65,7 @@ class SpeedProfile:
     acceleration: np.ndarray
 
     def __post_init__(self) -> None:
-        arrays = []
-        for name in PROFILE_KEYS:
-            a = np.array(getattr(self, name), dtype=np.float64, copy=True).reshape(-1)
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"speed profile '{name}' must be finite")
-            a.flags.writeable = False
-            arrays.append(a)
-        n = len(arrays[0])
-        if n < 2 or any(len(a) != n for a in arrays):
-            raise ValueError("speed profile arrays need >= 2 entries and equal lengths")
+        arrays = frozen_columns({name: getattr(self, name) for name in PROFILE_KEYS}, "speed profile")
         if not np.all(np.diff(arrays[0]) > 0.0):
             raise ValueError("speed profile 's' must increase strictly")
         if np.any(arrays[1] < 0.0):

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from bisect import bisect_left, bisect_right
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -43,6 +43,24 @@ _MAX_TURN = 0.25  # rad of heading change per quadrature piece
 _JUMP_RAMP = 1e-6  # m; a curvature jump in a table becomes a symmetric ramp this long
 _KNOT_MERGE = 1e-9  # m; knots closer than this are merged
 _SINC_SMALL = 1e-4
+
+
+def frozen_columns(columns: Mapping[str, Any], what: str) -> list[np.ndarray]:
+    """``columns`` as read-only float64 vectors of one length >= 2, every value finite: the
+    samples a :class:`Track` or a speed profile is held as (they travel between nodes as these
+    arrays, so a bad one is refused where it is built). ValueError names ``what`` and the column."""
+    arrays = []
+    for name, v in columns.items():
+        a = np.array(v, dtype=np.float64, copy=True).reshape(-1)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{what} '{name}' must be finite")
+        a.flags.writeable = False
+        arrays.append(a)
+    n = len(arrays[0])
+    if n < 2 or any(len(a) != n for a in arrays):
+        raise ValueError(f"{what} need >= 2 entries and equal lengths, got "
+                         + ", ".join(f"{k}={len(a)}" for k, a in zip(columns, arrays)))
+    return arrays
 
 
 class Projection(NamedTuple):
@@ -199,17 +217,8 @@ class Track:
                  "_y", "_yl")
 
     def __init__(self, s: Any, x: Any, y: Any, heading: Any, curvature: Any) -> None:
-        arrays = []
-        for name, v in zip(SAMPLE_KEYS, (s, x, y, heading, curvature)):
-            a = np.array(v, dtype=np.float64, copy=True).reshape(-1)
-            if not np.all(np.isfinite(a)):
-                raise ValueError(f"track samples '{name}' must be finite")
-            a.flags.writeable = False
-            arrays.append(a)
+        arrays = frozen_columns(dict(zip(SAMPLE_KEYS, (s, x, y, heading, curvature))), "track samples")
         n = len(arrays[0])
-        if n < 2 or any(len(a) != n for a in arrays):
-            raise ValueError("track samples need >= 2 entries and equal lengths, got "
-                             + ", ".join(f"{k}={len(a)}" for k, a in zip(SAMPLE_KEYS, arrays)))
         if arrays[0][0] != 0.0 or not np.all(np.diff(arrays[0]) > 0.0):
             raise ValueError("track samples 's' must start at 0 and increase strictly")
         sa, xa, ya, ha, ka = arrays
