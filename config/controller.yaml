@@ -105,6 +105,28 @@
       # Not in the paper: first-order low-pass (s) of r, a_y and dphi before the finite
       # differences, for noisy sensors. 0 = the paper's classifier on raw signals.
       measurement_filter_time_constant: 0.0
+      # Not in the paper: candidate variables for a classifier learned from data
+      # (docs/paper_notes.md, "Classifier variables beyond Table 1"). Each is computed every step and goes out on
+      # /classifier/condition; its RMS over rms_window goes through Fig. 8's membership with its own
+      # [L1, L2], inverted (1 - mu) with direction -1 (a high value meaning y2), and enters alpha of
+      # Fig. 9 with its weight beside Table 1's. Weight 0 (all of them here): no part in alpha, the
+      # paper's classifier exactly. The limits are round placeholders, not calibrated.
+      preview_time: 0.5              # s, the path read at s + vx * this by the two below
+      lateral_acceleration_limits: [4.0, 8.0]     # m/s^2, |a_y| (IMU)
+      lateral_acceleration_weight: 0.0
+      lateral_acceleration_direction: 1
+      grip_utilization_limits: [0.5, 0.9]         # -, sqrt(a_x^2 + a_y^2) / (mu g), mu g of vehicle.*
+      grip_utilization_weight: 0.0
+      grip_utilization_direction: 1
+      preview_curvature_limits: [0.005, 0.02]     # 1/m, |kappa| of the path at s + vx * preview_time
+      preview_curvature_weight: 0.0
+      preview_curvature_direction: 1
+      curvature_rate_limits: [0.003, 0.012]       # 1/(m s), |dkappa/ds| vx there
+      curvature_rate_weight: 0.0
+      curvature_rate_direction: 1
+      speed_limits: [15.0, 30.0]                  # m/s, vx
+      speed_weight: 0.0
+      speed_direction: 1
     speed_controller:
       kp: 1.0                        # 1/s on speed error
       ki: 0.2                        # 1/s^2

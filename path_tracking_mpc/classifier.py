@@ -1,10 +1,10 @@
-"""Fuzzy condition classifier of section IV-A (Fig. 8, Fig. 9, Table 1).
+"""Fuzzy condition classifier of section IV-A (Fig. 8, Fig. 9, Table 1), plus candidate variables.
 
-Each control period the four classification variables are formed from the measurement:
-yaw acceleration (finite difference of the measured yaw rate), lateral jerk (finite difference
-of the IMU's a_y), velocity heading deviation (11) ``dphi = dpsi + beta`` and its rate. Their RMS
-over ``rms_window`` goes through the trapezoidal memberships of Fig. 8 (0 below L1, 1 above L2,
-linear between); the condition indicator alpha is the weighted mean of Fig. 9, and
+Each control period the four classification variables of the paper are formed from the
+measurement: yaw acceleration (finite difference of the measured yaw rate), lateral jerk (finite
+difference of the IMU's a_y), velocity heading deviation (11) ``dphi = dpsi + beta`` and its rate.
+Their RMS over ``rms_window`` goes through the trapezoidal memberships of Fig. 8 (0 below L1, 1
+above L2, linear between); the condition indicator alpha is the weighted mean of Fig. 9, and
 ``alpha >= 0.5`` means transient (switch flag 1).
 
 Update timing. Step 1) of IV-B reads "if n < 10 (T_b/T_s) hold alpha, else update". Read
@@ -18,22 +18,109 @@ Sensor noise. The variables are finite differences, so measurement noise goes st
 them (with 0.1 m/s^2 of a_y noise the lateral jerk alone reads ~7 m/s^3, above L1).
 ``classifier.measurement_filter_time_constant`` > 0 passes r, a_y and dphi through a first-order
 low-pass before differencing; 0 (the default) is the paper's classifier on raw signals.
+
+Candidate variables (not in the paper). :data:`CANDIDATE_VARIABLES` follow Table 1's four, so that
+a classifier can be learned from data (docs/paper_notes.md, "Classifier variables beyond
+Table 1"). Each is formed from what the classifier already has, the measurement and the track
+through its :class:`~path_tracking_mpc.track.FrenetTracker` (foot point s), plus the car's mu g it
+is given (``vehicle.friction_coefficient`` x ``vehicle.gravity``, the car the controller is told
+about):
+
+* ``lateral_acceleration`` = |a_y| (m/s^2), the IMU's;
+* ``grip_utilization`` = sqrt(a_x^2 + a_y^2) / (mu g) (-), the share of the friction circle the
+  measured acceleration uses. Not |a_y| / (mu g): that is ``lateral_acceleration`` over a
+  constant, the same membership with scaled limits. a_x adds braking and driving in a corner,
+  where the tires leave their linear range first, and the limits, shares of the car's grip, carry
+  over to a car of another mu. Front and rear utilization apart would need the axle forces from
+  a_y and the yaw acceleration (a noisy finite difference) and m, Izz, a, b; in steady cornering
+  both equal |a_y| / (mu g), which the two variables above already carry;
+* ``preview_curvature`` = |kappa(s_p)| (1/m) and ``curvature_rate`` = |dkappa/ds(s_p)| vx
+  (1/(m s)), at the previewed station s_p = s + max(vx, 0) ``classifier.preview_time``: a
+  transient begins where the curvature starts to change, and at the foot point it is already
+  under way (``preview_time`` 0: the foot point). dkappa/ds is the path's own (its curvature is
+  linear between samples), ds/dt taken as vx;
+* ``speed`` = vx (m/s).
+
+The levels (|a_y|, the friction share, vx) come from the raw measurement even with the low-pass
+on: the RMS over the window already averages their noise; the filter is for the differences.
+Every candidate is computed at every step (one bisection on the track and a few flops) and
+published with the condition, so that runs of the paper's classifier record what a learner needs.
+Its RMS goes through Fig. 8's membership with ``classifier.<name>_limits`` [L1, L2];
+``classifier.<name>_direction`` -1 inverts it (1 - mu: a high value means steady, y2), +1 keeps
+Fig. 8's sense. The paper's four have no direction: Fig. 8 and the Fig. 7 procedure define them
+rising toward transient. ``classifier.<name>_weight`` enters Fig. 9 beside ``classifier.weights``.
+
+A weight of 0 takes no part in alpha: the sums of Fig. 9 skip it, nothing is added (not even
+0.0 x mu, so a NaN or inf in an unused variable cannot reach alpha). With Table 1's limits and
+weights and every candidate at weight 0 (the shipped config,
+config/variants/paper_table1_classifier.yaml) alpha is the paper's bit for bit: the same products
+added in the same order (x + 0.0 == x would hold too, but skipping needs no argument).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 from .config import ClassifierParams
 from .measurement import Measurement, wrap_angle
 from .track import FrenetTracker
 
-VARIABLES = ("yaw_acceleration", "lateral_jerk", "velocity_heading_error", "velocity_heading_error_rate")
-#: the unit of each variable (and of its RMS and Table 1 limits), in :data:`VARIABLES` order
+#: Table 1's variables, in its order (``classifier.*_limits`` and ``classifier.weights``)
+PAPER_VARIABLES = ("yaw_acceleration", "lateral_jerk", "velocity_heading_error",
+                   "velocity_heading_error_rate")
+#: the candidates, not in the paper: ``classifier.<name>_limits``, ``_weight`` and ``_direction`` each
+CANDIDATE_VARIABLES = ("lateral_acceleration", "grip_utilization", "preview_curvature", "curvature_rate",
+                       "speed")
+#: every variable: the order of a :class:`Condition`'s ``rms``, ``memberships`` and ``raw``
+VARIABLES = PAPER_VARIABLES + CANDIDATE_VARIABLES
+#: the unit of each variable (and of its RMS and limits)
 VARIABLE_UNITS = {"yaw_acceleration": "rad/s^2", "lateral_jerk": "m/s^3", "velocity_heading_error": "rad",
-                  "velocity_heading_error_rate": "rad/s"}
+                  "velocity_heading_error_rate": "rad/s", "lateral_acceleration": "m/s^2",
+                  "grip_utilization": "-", "preview_curvature": "1/m", "curvature_rate": "1/(m s)",
+                  "speed": "m/s"}
+#: what each variable is (module docstring), for the message's documentation
+VARIABLE_MEANINGS = {
+    "yaw_acceleration": "dr/dt, finite difference of the measured yaw rate (Table 1)",
+    "lateral_jerk": "da_y/dt, finite difference of the IMU's a_y (Table 1)",
+    "velocity_heading_error": "dphi = dpsi + beta of (11) (Table 1)",
+    "velocity_heading_error_rate": "d(dphi)/dt, finite difference of dphi (Table 1)",
+    "lateral_acceleration": "|a_y| of the IMU (not in the paper)",
+    "grip_utilization": "sqrt(a_x^2 + a_y^2) / (mu g), mu g of vehicle.* (not in the paper)",
+    "preview_curvature": "|kappa| of the path at s + vx * classifier.preview_time (not in the paper)",
+    "curvature_rate": "|dkappa/ds| vx of the path at s + vx * classifier.preview_time (not in the paper)",
+    "speed": "vx (not in the paper)",
+}
+
+_FIELDS = {f.name for f in fields(ClassifierParams)}
+_UNDECLARED = [f"classifier.{v}_{p}" for v in CANDIDATE_VARIABLES for p in ("limits", "weight", "direction")
+               if f"{v}_{p}" not in _FIELDS]
+if _UNDECLARED or set(VARIABLE_UNITS) != set(VARIABLES) or set(VARIABLE_MEANINGS) != set(VARIABLES):
+    raise ImportError(f"classifier variables without their parameters, unit or meaning: {_UNDECLARED}")
+
+
+def variable_limits(params: ClassifierParams) -> tuple[tuple[float, float], ...]:
+    """[L1, L2] of every variable in :data:`VARIABLES` order: Table 1's, then the candidates'."""
+    return (params.yaw_acceleration_limits, params.lateral_jerk_limits, params.velocity_heading_error_limits,
+            params.velocity_heading_error_rate_limits,
+            *(getattr(params, f"{v}_limits") for v in CANDIDATE_VARIABLES))
+
+
+def variable_weights(params: ClassifierParams) -> tuple[float, ...]:
+    """The weight of every variable in Fig. 9, :data:`VARIABLES` order (Table 1's ``weights`` first)."""
+    return (*params.weights, *(getattr(params, f"{v}_weight") for v in CANDIDATE_VARIABLES))
+
+
+def variable_directions(params: ClassifierParams) -> tuple[int, ...]:
+    """+1 (Fig. 8: high -> transient) or -1 (membership inverted) of every variable; Table 1's are +1."""
+    return (1,) * len(PAPER_VARIABLES) + tuple(getattr(params, f"{v}_direction") for v in CANDIDATE_VARIABLES)
+
+
+def shown_variables(params: ClassifierParams) -> tuple[str, ...]:
+    """What figures and summaries show: Table 1's four and the candidates that take part in alpha."""
+    weights = dict(zip(VARIABLES, variable_weights(params)))
+    return PAPER_VARIABLES + tuple(v for v in CANDIDATE_VARIABLES if weights[v] > 0.0)
 
 
 def trapezoid_membership(value: float, lower: float, upper: float) -> float:
@@ -45,25 +132,36 @@ def trapezoid_membership(value: float, lower: float, upper: float) -> float:
     return (value - lower) / (upper - lower)
 
 
+def membership(value: float, lower: float, upper: float, direction: int = 1) -> float:
+    """Fig. 8's membership, or 1 minus it for ``direction`` -1 (a high value means steady)."""
+    mu = trapezoid_membership(value, lower, upper)
+    return mu if direction > 0 else 1.0 - mu
+
+
 def condition_indicator(rms_values, params: ClassifierParams) -> tuple[float, tuple[float, ...]]:
-    """Fig. 9: alpha = sum w_i mu_i / sum w_i; returns (alpha, memberships)."""
-    limits = (params.yaw_acceleration_limits, params.lateral_jerk_limits,
-              params.velocity_heading_error_limits, params.velocity_heading_error_rate_limits)
-    memberships = tuple(trapezoid_membership(v, lo, hi) for v, (lo, hi) in zip(rms_values, limits))
-    w = params.weights
-    return sum(wi * mi for wi, mi in zip(w, memberships)) / sum(w), memberships
+    """Fig. 9: alpha = sum w_i mu_i / sum w_i over the variables of nonzero weight; returns (alpha,
+    the memberships of every variable). ``rms_values`` in :data:`VARIABLES` order."""
+    memberships = tuple(membership(v, lo, hi, d) for v, (lo, hi), d in
+                        zip(rms_values, variable_limits(params), variable_directions(params), strict=True))
+    weighted = total = 0.0
+    for w, mu in zip(variable_weights(params), memberships):
+        if w != 0.0:  # weight 0: no part in alpha, nothing added (module docstring)
+            weighted += w * mu
+            total += w
+    return weighted / total, memberships
 
 
 @dataclass(frozen=True)
 class Condition:
-    """Classifier output at one control step (held between updates)."""
+    """Classifier output at one control step (held between updates); ``rms``, ``memberships``
+    and ``raw`` hold every variable, in :data:`VARIABLES` order (Table 1's four first)."""
 
     stamp_ns: int
     alpha: float                       # condition indicator, 0..1
     transient: bool                    # alpha >= threshold: use y3 (beta_ss) in switched mode
-    rms: tuple[float, float, float, float]          # RMS of VARIABLES at the last update
-    memberships: tuple[float, float, float, float]
-    raw: tuple[float, float, float, float]          # instantaneous VARIABLES at this step
+    rms: tuple[float, ...]             # RMS of VARIABLES at the last update
+    memberships: tuple[float, ...]     # of VARIABLES at the last update (direction applied)
+    raw: tuple[float, ...]             # instantaneous VARIABLES at this step
     updated: bool                      # alpha recomputed at this step
 
     @property
@@ -72,12 +170,16 @@ class Condition:
 
 
 class ConditionClassifier:
-    """Stateful classifier: call :meth:`update` once per control period, in order."""
+    """Stateful classifier: call :meth:`update` once per control period, in order. ``track`` is the
+    path (a :class:`~path_tracking_mpc.track.Track`); ``friction_coefficient`` and ``gravity`` are
+    the car's as the controller is told (``vehicle.*``), for ``grip_utilization``."""
 
-    def __init__(self, params: ClassifierParams, sample_time: float, track):
+    def __init__(self, params: ClassifierParams, sample_time: float, track, *, friction_coefficient: float,
+                 gravity: float):
         self.p = params
         self.ts = sample_time
         self.track = track
+        self.grip_acceleration = friction_coefficient * gravity  # mu g (m/s^2)
         self._frenet = FrenetTracker(track)
         tau = params.measurement_filter_time_constant
         self._gain = 1.0 if tau <= 0.0 else sample_time / (tau + sample_time)  # discrete 1st order
@@ -85,30 +187,41 @@ class ConditionClassifier:
         self.window_steps = max(1, int(round(params.rms_window / sample_time)))
         self.reset()
 
+    @classmethod
+    def from_params(cls, params, track) -> "ConditionClassifier":
+        """From ``classifier.*``, ``mpc.sample_time``, ``vehicle.friction_coefficient`` and
+        ``vehicle.gravity`` of a parameter mapping (a node's holds no other ``vehicle.*``)."""
+        return cls(ClassifierParams.from_params(params), float(params["mpc.sample_time"]), track,
+                   friction_coefficient=float(params["vehicle.friction_coefficient"]),
+                   gravity=float(params["vehicle.gravity"]))
+
     def reset(self) -> None:
         self._buf = deque(maxlen=self.window_steps)
         self._prev = None  # (yaw_rate, ay, dphi), filtered
         self._n = 0
         self._frenet.reset()
         self._alpha = 0.0
-        self._rms = (0.0, 0.0, 0.0, 0.0)
-        self._mem = (0.0, 0.0, 0.0, 0.0)
+        self._rms = (0.0,) * len(VARIABLES)
+        self._mem = (0.0,) * len(VARIABLES)
 
-    def variables(self, m: Measurement) -> tuple[float, float, float, float]:
-        """Instantaneous yaw acceleration, lateral jerk, dphi (11) and its rate."""
+    def variables(self, m: Measurement) -> tuple[float, ...]:
+        """Every variable at this step, :data:`VARIABLES` order: yaw acceleration, lateral jerk,
+        dphi (11) and its rate (Table 1), then the candidates (module docstring)."""
         proj = self._frenet.project(m.x, m.y)
         dphi = self._frenet.heading_error(m.yaw, proj) + m.sideslip
         r, ay = m.yaw_rate, m.ay
         if self._prev is None:
-            raw = (0.0, 0.0, dphi, 0.0)
+            paper = (0.0, 0.0, dphi, 0.0)
         else:
             r0, ay0, dphi0 = self._prev
             if self._gain < 1.0:
                 g = self._gain
                 r, ay, dphi = r0 + g * (r - r0), ay0 + g * (ay - ay0), dphi0 + g * wrap_angle(dphi - dphi0)
-            raw = ((r - r0) / self.ts, (ay - ay0) / self.ts, dphi, wrap_angle(dphi - dphi0) / self.ts)
+            paper = ((r - r0) / self.ts, (ay - ay0) / self.ts, dphi, wrap_angle(dphi - dphi0) / self.ts)
         self._prev = (r, ay, dphi)
-        return raw
+        kappa, slope = self.track.curvature_and_slope(proj.s + max(m.vx, 0.0) * self.p.preview_time)
+        return (*paper, abs(m.ay), math.hypot(m.ax, m.ay) / self.grip_acceleration, abs(kappa),
+                abs(slope) * abs(m.vx), m.vx)
 
     def update(self, m: Measurement) -> Condition:
         raw = self.variables(m)
@@ -116,7 +229,8 @@ class ConditionClassifier:
         updated = self._n % self.update_steps == 0
         if updated:
             k = len(self._buf)
-            self._rms = tuple(math.sqrt(sum(row[i] ** 2 for row in self._buf) / k) for i in range(4))
+            self._rms = tuple(math.sqrt(sum(row[i] ** 2 for row in self._buf) / k)
+                              for i in range(len(VARIABLES)))
             self._alpha, self._mem = condition_indicator(self._rms, self.p)
         self._n += 1
         return Condition(m.stamp_ns, self._alpha, self._alpha >= self.p.transient_threshold,

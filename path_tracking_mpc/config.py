@@ -227,6 +227,7 @@ ADDED = {
     "scenario.speed_scale": 1.0,
     # 2026-12-15: closed circuits; before, every path was driven once, open
     "scenario.closed": False, "scenario.laps": 1,
+    # (the classifier's candidate variables: added below, from the schema)
 }
 
 
@@ -258,13 +259,16 @@ def _check_cross(p: Mapping[str, Any]) -> None:
     if "mpc.control_horizon" in p and "mpc.prediction_horizon" in p:
         need(p["mpc.control_horizon"] <= p["mpc.prediction_horizon"],
              "parameter 'mpc.control_horizon' must not exceed 'mpc.prediction_horizon'")
-    for key in ("yaw_acceleration_limits", "lateral_jerk_limits", "velocity_heading_error_limits",
-                "velocity_heading_error_rate_limits"):
-        name = f"classifier.{key}"
+    for name in _CLASSIFIER_LIMITS:
         if name in p:
             need(p[name][0] < p[name][1], f"parameter '{name}' needs L1 < L2, got {p[name]}")
-    if "classifier.weights" in p:
-        need(sum(p["classifier.weights"]) > 0.0, "parameter 'classifier.weights' must not sum to 0")
+    for name in _CLASSIFIER_DIRECTIONS:
+        if name in p:
+            need(p[name] in (-1, 1), f"parameter '{name}' must be +1 or -1, got {p[name]}")
+    # alpha of Fig. 9 divides by the sum of every weight: decided once all of them are known
+    if all(n in p for n in _CLASSIFIER_WEIGHTS):
+        total = sum(p["classifier.weights"]) + sum(p[n] for n in _CLASSIFIER_WEIGHTS[1:])
+        need(total > 0.0, "parameters 'classifier.weights' and 'classifier.*_weight' must not sum to 0")
     if "speed_controller.acceleration_limits" in p:
         lo, hi = p["speed_controller.acceleration_limits"]
         need(lo < 0.0 < hi, "parameter 'speed_controller.acceleration_limits' needs lo < 0 < hi")
@@ -552,6 +556,35 @@ class ClassifierParams(_Section):
     transient_threshold: float = param('alpha threshold', 0.0, 1.0)
     measurement_filter_time_constant: float = param(
         'Low-pass of r, a_y, dphi before differencing (s); 0: raw, as the paper', 0.0, 10.0)
+    # Not in the paper: candidate variables (classifier.CANDIDATE_VARIABLES), each with L1, L2 as
+    # Table 1's, a weight (0: no part in alpha, the paper's classifier exactly) and a direction.
+    preview_time: float = param(
+        'Preview of preview_curvature and curvature_rate: the path at s + vx * this (s)', 0.0, 10.0)
+    lateral_acceleration_limits: tuple = param('L1, L2 of |a_y| (m/s^2); not in the paper', 0.0, BIG,
+                                               length=2)
+    lateral_acceleration_weight: float = param('Weight of lateral_acceleration in alpha (0: no part)', 0.0,
+                                               BIG)
+    lateral_acceleration_direction: int = param(
+        'lateral_acceleration: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
+    grip_utilization_limits: tuple = param(
+        'L1, L2 of sqrt(a_x^2 + a_y^2) / (mu g) (-), mu g of vehicle.*; not in the paper', 0.0, BIG, length=2)
+    grip_utilization_weight: float = param('Weight of grip_utilization in alpha (0: no part)', 0.0, BIG)
+    grip_utilization_direction: int = param(
+        'grip_utilization: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
+    preview_curvature_limits: tuple = param(
+        'L1, L2 of |kappa| at s + vx * preview_time (1/m); not in the paper', 0.0, BIG, length=2)
+    preview_curvature_weight: float = param('Weight of preview_curvature in alpha (0: no part)', 0.0, BIG)
+    preview_curvature_direction: int = param(
+        'preview_curvature: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
+    curvature_rate_limits: tuple = param(
+        'L1, L2 of |dkappa/ds| vx at s + vx * preview_time (1/(m s)); not in the paper', 0.0, BIG, length=2)
+    curvature_rate_weight: float = param('Weight of curvature_rate in alpha (0: no part)', 0.0, BIG)
+    curvature_rate_direction: int = param(
+        'curvature_rate: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
+    speed_limits: tuple = param('L1, L2 of vx (m/s); not in the paper', 0.0, BIG, length=2)
+    speed_weight: float = param('Weight of speed in alpha (0: no part)', 0.0, BIG)
+    speed_direction: int = param(
+        'speed: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
 
 
 @dataclass(frozen=True)
@@ -665,6 +698,15 @@ def _schema() -> dict[str, ParamSpec]:
 
 #: every parameter: name -> type, range, description (ROS descriptors too), from the dataclasses
 SCHEMA: dict[str, ParamSpec] = _schema()
+#: the classifier's [L1, L2] pairs, directions and weights (Table 1's list first), for the cross-checks
+_CLASSIFIER_LIMITS = tuple(n for n in SCHEMA if n.startswith("classifier.") and n.endswith("_limits"))
+_CLASSIFIER_DIRECTIONS = tuple(n for n in SCHEMA if n.startswith("classifier.") and n.endswith("_direction"))
+_CLASSIFIER_WEIGHTS = ("classifier.weights",
+                       *(n for n in SCHEMA if n.startswith("classifier.") and n.endswith("_weight")))
+# issue 20: the classifier's candidate variables; before them, the paper's four alone: weight 0 (no
+# part in alpha), direction +1. Their limits and classifier.preview_time then change nothing; an
+# old bag gets them from the shipped config.
+ADDED.update({**{n: 0.0 for n in _CLASSIFIER_WEIGHTS[1:]}, **{n: 1 for n in _CLASSIFIER_DIRECTIONS}})
 
 
 class Params(Mapping):

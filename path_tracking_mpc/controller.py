@@ -84,7 +84,9 @@ class PathTrackingController:
             budget = drive_limits.table(v_top, 2.0 * vehicle.friction_coefficient * vehicle.gravity)
         self.speed = SpeedController(speed_params, mpc_params.sample_time, budget)
         # Used only when step() gets no condition in switched mode (the standalone API).
-        self.own_classifier = (ConditionClassifier(classifier_params, mpc_params.sample_time, track)
+        self.own_classifier = (ConditionClassifier(classifier_params, mpc_params.sample_time, track,
+                                                   friction_coefficient=vehicle.friction_coefficient,
+                                                   gravity=vehicle.gravity)
                                if classifier_params is not None else None)
         self._horizon_steps = np.arange(mpc_params.prediction_horizon + 1) * mpc_params.sample_time
         self._frenet = FrenetTracker(track)

@@ -562,6 +562,17 @@ class Track:
         k = self._k[j] + 2.0 * np.where(ext, 0.0, self._c[np.minimum(j, self._n - 2)]) * u
         return k
 
+    def curvature_and_slope(self, s: float) -> tuple[float, float]:
+        """(kappa(s), dkappa/ds(s)) at one station (1/m, 1/m^2), without the position's quadrature:
+        kappa as :meth:`curvature` gives it, dkappa/ds the constant slope of the sample interval
+        holding s (the interval starting at s on a sample), 0 beyond the ends."""
+        s = float(s)
+        j = self._interval(s)
+        if j < 0 or j >= self._n - 1:  # extension: the end curvature, held
+            return self._kl[0 if j < 0 else self._n - 1], 0.0
+        c = self._cl[j]
+        return self._kl[j] + 2.0 * c * (s - self._sl[j]), 2.0 * c
+
     def heading(self, s: Any) -> Any:
         """psi_r(s) (unwrapped): piecewise quadratic; linear in s beyond the ends."""
         if np.ndim(s) == 0:

@@ -15,7 +15,14 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..baselines import BASELINES
-from ..classifier import VARIABLES
+from ..classifier import (
+    PAPER_VARIABLES,
+    VARIABLES,
+    shown_variables,
+    variable_directions,
+    variable_limits,
+    variable_weights,
+)
 from ..config import ClassifierParams, load_scenario_params
 from ..controller import MODES
 from ..metrics import RunTrace
@@ -79,21 +86,24 @@ def paper_figures(scenario_name: str, mode: str, scenario_params, track):
 def classifier_summary(switched: Mapping, cp: ClassifierParams) -> dict:
     """How close the switched run came to switching: peak alpha, the share of steps transient,
     and each variable's peak RMS beside Table 1's L1/L2 (the question of Fig. 13)."""
-    rms = np.asarray(switched["rms"]).reshape(-1, 4)
+    rms = np.asarray(switched["rms"]).reshape(-1, len(VARIABLES))
     alpha = np.asarray(switched["alpha"], dtype=float)
     flags = np.asarray(switched["switch_flag"], dtype=float)
     station = np.asarray(switched["station"], dtype=float)
-    limits = (cp.yaw_acceleration_limits, cp.lateral_jerk_limits, cp.velocity_heading_error_limits,
-              cp.velocity_heading_error_rate_limits)
+    limits, weights = variable_limits(cp), variable_weights(cp)
+    directions = variable_directions(cp)
     out = {"max_alpha": float(alpha.max()) if alpha.size else float("nan"),
            "station_of_max_alpha_m": float(station[int(np.argmax(alpha))]) if alpha.size else float("nan"),
            "transient_share": float(flags.mean()) if flags.size else 0.0,
            "threshold": cp.transient_threshold, "variables": {}}
-    for i, name in enumerate(VARIABLES):
+    for name in shown_variables(cp):
+        i = VARIABLES.index(name)
         col = rms[:, i] if rms.size else np.zeros(1)
         out["variables"][name] = {"max_rms": float(col.max()), "L1": limits[i][0], "L2": limits[i][1],
                                   "share_above_L1": float(np.mean(col > limits[i][0])),
-                                  "weight": cp.weights[i]}
+                                  "weight": weights[i]}
+        if name not in PAPER_VARIABLES:  # a candidate (Table 1's have no direction)
+            out["variables"][name]["direction"] = directions[i]
     return out
 
 
@@ -110,7 +120,8 @@ def format_classifier_rows(rows: Sequence[tuple[str, Mapping]], first_column: st
              "|---|---|---|---|---|---|---|"]
     for lab, c in rows:
         for name, v in c["variables"].items():
-            lines.append(f"| {lab} | {name} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
+            shown = name + (" (inverted)" if v.get("direction", 1) < 0 else "")
+            lines.append(f"| {lab} | {shown} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
                          f"{v['share_above_L1']:.3f} | {v['weight']:.1f} |")
         lines.append(f"| {lab} | **alpha** | {c['max_alpha']:.3f} "
                      f"(s = {c['station_of_max_alpha_m']:.0f} m) | | "
@@ -120,14 +131,12 @@ def format_classifier_rows(rows: Sequence[tuple[str, Mapping]], first_column: st
 
 def write_scenario_figures(out: Path, name: str, scen, traces: Mapping[str, RunTrace], switched: dict,
                            cp: ClassifierParams) -> list[Path]:
-    limits = (cp.yaw_acceleration_limits, cp.lateral_jerk_limits, cp.velocity_heading_error_limits,
-              cp.velocity_heading_error_rate_limits)
     return [
         plots.track_figure(scen.track, scen.profile, traces, out / f"{name}_track.png",
                            f"{name}: path, curvature and speed (Fig. 10-11)"),
         plots.deviation_figure(traces, switched, out / f"{name}_deviation.png",
                                f"{name}: lateral deviation, alpha and switch flag (Fig. 12)"),
-        plots.classifier_figure(switched, limits, out / f"{name}_classifier.png",
+        plots.classifier_figure(switched, cp, out / f"{name}_classifier.png",
                                 f"{name}: classification variables, RMS (Fig. 13)"),
     ]
 

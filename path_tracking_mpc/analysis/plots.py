@@ -15,7 +15,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..classifier import VARIABLE_UNITS, VARIABLES  # noqa: E402
+from ..classifier import (  # noqa: E402
+    VARIABLE_UNITS,
+    VARIABLES,
+    shown_variables,
+    variable_directions,
+    variable_limits,
+)
+from ..config import ClassifierParams  # noqa: E402
 
 COLORS = {"original": "tab:gray", "beta": "tab:blue", "beta_ss": "tab:green", "switched": "tab:red",
           "kapania": "tab:purple", "pure_pursuit": "tab:orange", "stanley": "tab:brown"}
@@ -95,15 +102,21 @@ def deviation_figure(runs: Mapping[str, object], switched: Mapping[str, np.ndarr
     return path
 
 
-def classifier_figure(switched: Mapping[str, np.ndarray], limits, path: Path, title: str = "") -> Path:
-    """Fig. 13: the four classification variables (RMS) with their L1/L2 lines."""
-    fig, ax = plt.subplots(4, 1, figsize=(10, 8), sharex=True)
-    for i, name in enumerate(VARIABLES):
-        ax[i].plot(switched["station"], switched["rms"][:, i], color="tab:blue")
-        lo, hi = limits[i]
+def classifier_figure(switched: Mapping[str, np.ndarray], cp: ClassifierParams, path: Path,
+                      title: str = "") -> Path:
+    """Fig. 13: the classification variables (RMS) with their L1/L2 lines: Table 1's four and the
+    candidates that take part in alpha (``classifier.shown_variables``)."""
+    shown = shown_variables(cp)
+    limits = dict(zip(VARIABLES, variable_limits(cp)))
+    inverted = {v for v, d in zip(VARIABLES, variable_directions(cp)) if d < 0}
+    fig, ax = plt.subplots(len(shown), 1, figsize=(10, 2 * len(shown)), sharex=True)
+    for i, name in enumerate(shown):
+        ax[i].plot(switched["station"], switched["rms"][:, VARIABLES.index(name)], color="tab:blue")
+        lo, hi = limits[name]
         ax[i].axhline(lo, color="tab:green", ls="--", lw=0.8, label="L1")
         ax[i].axhline(hi, color="tab:red", ls="--", lw=0.8, label="L2")
-        ax[i].set_ylabel(f"{name}\n({VARIABLE_UNITS[name]})", fontsize=7)
+        note = ", inverted" if name in inverted else ""
+        ax[i].set_ylabel(f"{name}\n({VARIABLE_UNITS[name]}{note})", fontsize=7)
     ax[0].legend(fontsize=7)
     ax[-1].set_xlabel("s (m)")
     ax[0].set_title(title)

@@ -172,8 +172,11 @@ def _own_doc(cls: type) -> str:
 
 def _readers(prefix: str) -> str:
     nodes = [n for n, (prefixes, _) in ros_params.NODE_PREFIXES.items() if prefix in prefixes]
-    extras = [f"`{n}` (`{x}` only)" for n, (_, names) in ros_params.NODE_PREFIXES.items() for x in names
-              if x.split(".")[0] == prefix and n not in nodes]
+    extras = []
+    for n, (_, names) in ros_params.NODE_PREFIXES.items():
+        own = [f"`{x}`" for x in names if x.split(".")[0] == prefix]
+        if own and n not in nodes:
+            extras.append(f"`{n}` ({', '.join(own)} only)")
     return ", ".join([_code(n) for n in nodes] + extras) or "no node (offline tools only)"
 
 

@@ -19,6 +19,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from ..classifier import VARIABLES
 from ..config import ClassifierParams, ConfigError
 from ..metrics import trace_from_measurements
 from ..ros import codecs
@@ -91,15 +92,9 @@ def load_bag_run(path) -> BagRun:
         "station": trace.station[keep] if keep else np.zeros(0),
         "alpha": np.array([r[0] for r in rows], dtype=float),
         "switch_flag": np.array([r[1] for r in rows], dtype=float),
-        "rms": np.array([r[2] for r in rows], dtype=float).reshape(-1, 4),
+        "rms": np.array([r[2] for r in rows], dtype=float).reshape(-1, len(VARIABLES)),
     }
     return BagRun(bag, params, scenario, str(params["mpc.mode"]), trace, metrics, series)
-
-
-def _limits(params) -> tuple:
-    cp = ClassifierParams.from_params(params)
-    return (cp.yaw_acceleration_limits, cp.lateral_jerk_limits, cp.velocity_heading_error_limits,
-            cp.velocity_heading_error_rate_limits)
 
 
 def analyze(path, out) -> dict:
@@ -118,7 +113,8 @@ def analyze(path, out) -> dict:
     plots.deviation_figure(traces, series, out / f"{name}_deviation.png",
                            f"{name}: lateral deviation, alpha and switch flag (Fig. 12)")
     if series is not None:
-        plots.classifier_figure(series, _limits(run.params), out / f"{name}_classifier.png",
+        plots.classifier_figure(series, ClassifierParams.from_params(run.params),
+                                out / f"{name}_classifier.png",
                                 f"{name}: classification variables, RMS (Fig. 13)")
     return run.metrics
 
@@ -285,7 +281,8 @@ def compare(paths: Sequence, out, labels: Sequence[str] | None = None) -> str:
         plots.deviation_figure(traces, series, out / f"{key}_deviation.png",
                                f"{key}: lateral deviation, alpha and switch flag (Fig. 12)")
         if series is not None:
-            plots.classifier_figure(series, _limits(sw.params), out / f"{key}_classifier.png",
+            plots.classifier_figure(series, ClassifierParams.from_params(sw.params),
+                                    out / f"{key}_classifier.png",
                                     f"{key}: classification variables, RMS (Fig. 13)")
     table = "\n".join(parts)
     (out / "table3.md").write_text(table)

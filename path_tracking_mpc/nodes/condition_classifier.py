@@ -91,7 +91,9 @@ class ConditionClassifierNode(Node):
         self.track_samples = samples
         self.tuning.take()
         self.cparams = self.tuning.params.classifier
-        self.classifier = ConditionClassifier(self.cparams, self.ts, track)
+        self.classifier = ConditionClassifier(self.cparams, self.ts, track,
+                                              friction_coefficient=self.params["vehicle.friction_coefficient"],
+                                              gravity=self.params["vehicle.gravity"])
         freeze_heap()  # the working state out of the 1 Hz collection's way
         self.get_logger().info(f"track received: {track}")
         self._process()

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ..classifier import Condition, condition_indicator
+from ..classifier import PAPER_VARIABLES, VARIABLES, Condition, condition_indicator
 from ..measurement import Measurement, ns_to_stamp, quaternion_from_yaw, stamp_to_ns, yaw_from_quaternion
 from ..speed_profile import SpeedProfile
 from ..track import Track
@@ -23,7 +23,8 @@ from .interface import (
     COMMAND_LABEL,
     COMMAND_NAMES,
     CONDITION_LABEL,
-    CONDITION_NAMES,
+    CONDITION_LABEL_V1,
+    CONDITION_NAMES_V1,
     FALLBACK_CODE_OFFSET,
     LEGACY_DIAGNOSTIC_NAME,
     MAP_FRAME,
@@ -299,9 +300,11 @@ def predicted_poses(track, station: float, ux: float, ts: float, states):
 # --- condition and command <-> one-row Float64MultiArray --------------------------------------
 
 def condition_row(c: Condition) -> list[float]:
-    """The values of :data:`CONDITION_LABEL` (the stamp as float64, exact below 2^53 ns)."""
+    """The values of :data:`CONDITION_LABEL` (the stamp as float64, exact below 2^53 ns): Table 1's
+    four variables' RMS and values, then the candidates' (the V1 layout extended)."""
+    n = len(PAPER_VARIABLES)
     return [float(c.stamp_ns), float(c.alpha), float(c.switch_flag), float(c.updated),
-            *map(float, c.rms), *map(float, c.raw)]
+            *map(float, c.rms[:n]), *map(float, c.raw[:n]), *map(float, c.rms[n:]), *map(float, c.raw[n:])]
 
 
 def condition_to_msg(c: Condition):
@@ -311,21 +314,29 @@ def condition_to_msg(c: Condition):
 
 def condition_from_msg(msg, classifier_params=None) -> Condition:
     """Rebuild a :class:`Condition` (memberships recomputed when ``classifier_params`` is given,
-    else NaN: they are not transmitted). Reads the JointState of older bags too."""
-    if hasattr(msg, "name"):  # sensor_msgs/JointState, bags before the typed topic
+    else NaN: they are not transmitted). Reads the layout before the candidate variables
+    (:data:`CONDITION_LABEL_V1`, their values NaN) and the JointState of older bags too."""
+    if hasattr(msg, "name"):  # sensor_msgs/JointState, bags before the typed topic (Table 1's four)
         names = list(msg.name)
-        if names != list(CONDITION_NAMES) or len(msg.position) != len(CONDITION_NAMES):
-            raise ValueError(f"condition message needs names {list(CONDITION_NAMES)}, got {names}")
-        stamp, v = header_stamp_ns(msg), [float(x) for x in msg.position]
+        if names != list(CONDITION_NAMES_V1) or len(msg.position) != len(CONDITION_NAMES_V1):
+            raise ValueError(f"condition message needs names {list(CONDITION_NAMES_V1)}, got {names}")
+        stamp, v = header_stamp_ns(msg), dict(zip(names, (float(x) for x in msg.position)))
     else:
-        cols = matrix_from_msg(msg, CONDITION_LABEL, min_rows=1)
-        stamp, v = int(cols["stamp_ns"][0]), [float(cols[k][0]) for k in CONDITION_NAMES]
-    rms = tuple(v[3:7])
+        try:
+            cols = matrix_from_msg(msg, CONDITION_LABEL, min_rows=1)
+        except ValueError as exc:
+            try:  # a bag recorded before the candidate variables
+                cols = matrix_from_msg(msg, CONDITION_LABEL_V1, min_rows=1)
+            except ValueError:
+                raise exc from None
+        stamp, v = int(cols["stamp_ns"][0]), {k: float(c[0]) for k, c in cols.items()}
+    rms = tuple(v.get(f"rms_{name}", math.nan) for name in VARIABLES)  # NaN: not in an old layout
+    raw = tuple(v.get(name, math.nan) for name in VARIABLES)
     if classifier_params is not None:
         mem = condition_indicator(rms, classifier_params)[1]
     else:
-        mem = (math.nan,) * 4
-    return Condition(stamp, v[0], v[1] >= 0.5, rms, tuple(mem), tuple(v[7:11]), v[2] >= 0.5)
+        mem = (math.nan,) * len(VARIABLES)
+    return Condition(stamp, v["alpha"], v["switch_flag"] >= 0.5, rms, tuple(mem), raw, v["updated"] >= 0.5)
 
 
 def command_row(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float) -> list[float]:

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..classifier import VARIABLE_UNITS
+from ..classifier import CANDIDATE_VARIABLES, PAPER_VARIABLES, VARIABLE_MEANINGS, VARIABLE_UNITS
 from ..loop_timing import TIMING_KEYS
 
 # --- names ----------------------------------------------------------------------------------
@@ -216,17 +216,26 @@ PROFILE_COLUMNS = (
     Column("speed", "m/s", "speed reference U_xd(s)"),
     Column("acceleration", "m/s^2", "acceleration reference a_ref(s)"),
 )
-# the classifier's variables (classifier.VARIABLES) with the units of their Table 1 limits
-_VARIABLE_UNITS = tuple(VARIABLE_UNITS.items())
+
+
+def _variable_columns(variables) -> tuple[Column, ...]:
+    """The RMS at the last update, then the value at this step, of each of ``variables``."""
+    return (*(Column(f"rms_{v}", VARIABLE_UNITS[v],
+                     f"RMS of {v} over classifier.rms_window, at the last update") for v in variables),
+            *(Column(v, VARIABLE_UNITS[v], f"{VARIABLE_MEANINGS[v]}, at this step") for v in variables))
+
+
+# the classifier's variables (classifier.VARIABLES) with the units of their limits: Table 1's four
+# in the first 12 columns (the layout of bags before the candidates, CONDITION_LABEL_V1), the
+# candidates after them
 CONDITION_COLUMNS = (
     _STAMP,
     Column("alpha", "-", "condition indicator, 0..1"),
     Column("switch_flag", "0/1",
            "1: transient (alpha >= classifier.transient_threshold): y3 in switched mode"),
     Column("updated", "0/1", "1: alpha was recomputed at this step (every classifier.buffer_time)"),
-    *(Column(f"rms_{v}", u, f"RMS of {v} over classifier.rms_window, at the last update")
-      for v, u in _VARIABLE_UNITS),
-    *(Column(v, u, f"{v} at this step") for v, u in _VARIABLE_UNITS),
+    *_variable_columns(PAPER_VARIABLES),
+    *_variable_columns(CANDIDATE_VARIABLES),
 )
 COMMAND_COLUMNS = (
     _STAMP,
@@ -286,10 +295,14 @@ def _documented_columns(keys, docs) -> tuple[Column, ...]:
 TIMING_COLUMNS = _documented_columns((*TIMING_KEYS, *TIMING_RUN_KEYS), _TIMING_DOCS)
 
 CONDITION_NAMES = tuple(c.name for c in CONDITION_COLUMNS[1:])
+#: the condition's columns before the candidate variables: Table 1's four only (old bags, also
+#: as the JointState names of the oldest)
+CONDITION_NAMES_V1 = CONDITION_NAMES[:3 + 2 * len(PAPER_VARIABLES)]
 COMMAND_NAMES = tuple(c.name for c in COMMAND_COLUMNS[1:])
 #: the one-row layouts of /classifier/condition and /control/command (bags recorded before these
 #: carried the same values as sensor_msgs/JointState ``name``/``position``: still decoded)
 CONDITION_LABEL = ",".join(c.name for c in CONDITION_COLUMNS)
+CONDITION_LABEL_V1 = ",".join((_STAMP.name, *CONDITION_NAMES_V1))
 COMMAND_LABEL = ",".join(c.name for c in COMMAND_COLUMNS)
 TRACK_LABEL = ",".join(c.name for c in TRACK_COLUMNS)
 PROFILE_LABEL = ",".join(c.name for c in PROFILE_COLUMNS)

@@ -62,6 +62,8 @@ TUNABLE = frozenset({
     "classifier.yaw_acceleration_limits", "classifier.lateral_jerk_limits",
     "classifier.velocity_heading_error_limits", "classifier.velocity_heading_error_rate_limits",
     "classifier.weights", "classifier.transient_threshold",
+    # the candidate variables' limits, weights and directions (config.ClassifierParams)
+    *(n for n in SCHEMA if n.startswith("classifier.") and n.endswith(("_limits", "_weight", "_direction"))),
     "speed_controller.kp", "speed_controller.ki", "speed_controller.kd",
 })
 READ_ONLY_NOTE = "read-only while running (shapes the QP, the timing or the set-up): set it at start"
@@ -78,7 +80,8 @@ NODE_TUNABLE: dict[str, frozenset[str]] = {
 NODE_PREFIXES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "plant_simulator": (("vehicle", "plant", "scenario", "speed_profile"), ("mpc.sample_time",)),
     "path_publisher": (("scenario", "vehicle", "speed_profile"), ()),
-    "condition_classifier": (("classifier", "mpc"), ()),
+    # mu g of the car for classifier variable grip_utilization
+    "condition_classifier": (("classifier", "mpc"), ("vehicle.friction_coefficient", "vehicle.gravity")),
     "mpc_controller": (("vehicle", "mpc", "speed_controller", "classifier", "speed_profile"), ()),
 }
 

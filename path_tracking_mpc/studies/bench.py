@@ -36,7 +36,7 @@ import numpy as np
 from sim_plant import make_plant
 
 from ..classifier import ConditionClassifier
-from ..config import ClassifierParams, MpcParams, PlantParams, VehicleParams, load_scenario_params
+from ..config import MpcParams, PlantParams, VehicleParams, load_scenario_params
 from ..json_out import dumps as strict_json
 from ..measurement import Measurement
 from ..qp_solvers import solve_dense_reference
@@ -159,7 +159,7 @@ def _micro(params, scen) -> dict:
         plant.step(0.01, 0.0, 0.02)
         plant.measure()
     out["plant_realtime_factor"] = 10.0 / (time.perf_counter() - t0)
-    cls = ConditionClassifier(ClassifierParams.from_params(params), 0.02, tr)
+    cls = ConditionClassifier.from_params(params, tr)
     t0 = time.perf_counter()
     for k in range(2000):
         cls.update(Measurement(k * 20_000_000, float(pts[k % len(pts)][0]), float(pts[k % len(pts)][1]),

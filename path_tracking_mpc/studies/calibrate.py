@@ -49,10 +49,12 @@ Here, step by step (every tunable is a ``ptmpc calibrate`` argument, defaults in
    majority at the top, or y2 does not win the lowest segment) shows no usable trend: its limits
    stay the shipped ones, and the report says so.
 
-Outputs: ``DIR/classifier.yaml`` (a ``--params`` overlay of ``classifier.*_limits``),
+Outputs: ``DIR/classifier.yaml`` (a ``--params`` overlay of Table 1's four ``classifier.*_limits``),
 ``DIR/calibrate.md``, ``DIR/calibrate.json``, ``DIR/points.csv`` and ``DIR/fig7.png`` (Fig. 7 redrawn),
 plus Table 3's switched controller rerun with the derived limits beside the shipped ones (the other
-three controllers do not read ``classifier.*``: their rows are one run each).
+three controllers do not read ``classifier.*``: their rows are one run each). The procedure derives
+Table 1's four; ``points.csv`` carries every variable's RMS, the candidate variables' too (not in
+the paper, :mod:`~path_tracking_mpc.classifier`), as data for choosing their limits and weights.
 """
 
 from __future__ import annotations
@@ -68,7 +70,7 @@ import numpy as np
 
 from .. import json_out
 from ..analysis.paper import PAPER_TABLE3, TABLE3_SCENARIOS
-from ..classifier import VARIABLES, ConditionClassifier
+from ..classifier import PAPER_VARIABLES, VARIABLES, ConditionClassifier
 from ..config import ConfigError, load_scenario_params
 from ..controller import MODES
 from ..drive_limits import DriveLimits
@@ -261,11 +263,12 @@ def _rms(x: np.ndarray) -> float:
 def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict[str, np.ndarray]:
     """Points of one (beta, beta_ss) pair of runs
     (:class:`~path_tracking_mpc.studies.experiments.RunSummary`):
-    ``rms`` (n, 4), the classifier's RMS of the beta run, ``e_beta`` and ``e_beta_ss`` (n,), each
+    ``rms`` (n, len(VARIABLES)), the classifier's RMS of the beta run (every variable of
+    :data:`~path_tracking_mpc.classifier.VARIABLES`), ``e_beta`` and ``e_beta_ss`` (n,), each
     controller's RMS lateral deviation over the same stations, and ``station`` (n,), the end of
     each point. See the module docstring (step 3)."""
     sw = beta.switched
-    rms = np.asarray(sw["rms"], dtype=float).reshape(-1, 4)
+    rms = np.asarray(sw["rms"], dtype=float).reshape(-1, len(VARIABLES))
     updates = np.flatnonzero(np.asarray(sw["updated"], dtype=bool))
     updates = updates[updates >= window_steps - 1]           # a full RMS window behind it
     st_b = np.asarray(beta.trace.station, dtype=float)
@@ -283,7 +286,7 @@ def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict
         out["e_beta"].append(_rms(e_b[rows]))
         out["e_beta_ss"].append(_rms(np.interp(s, st_s, e_s)))
         out["station"].append(float(s.max()))
-    return {"rms": np.array(out["rms"], dtype=float).reshape(-1, 4),
+    return {"rms": np.array(out["rms"], dtype=float).reshape(-1, len(VARIABLES)),
             "e_beta": np.array(out["e_beta"], dtype=float),
             "e_beta_ss": np.array(out["e_beta_ss"], dtype=float),
             "station": np.array(out["station"], dtype=float)}
@@ -376,7 +379,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
     base = dict(overrides or {})
     params = load_scenario_params(opts.scenario, base)
     cp = params.classifier
-    shipped = {v: tuple(float(x) for x in params[limit_key(v)]) for v in VARIABLES}
+    shipped = {v: tuple(float(x) for x in params[limit_key(v)]) for v in PAPER_VARIABLES}
 
     # 1. paths
     path_files = []
@@ -403,7 +406,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
     runs = dict(zip(keys, results[:len(jobs)]))
 
     # 3. points
-    window_steps = ConditionClassifier(cp, params.mpc.sample_time, path_files[0][1]).window_steps
+    window_steps = ConditionClassifier.from_params(params, path_files[0][1]).window_steps
     cols: dict[str, list] = {"a_y": [], "path": [], "station": [], "rms": [], "e_beta": [], "e_beta_ss": []}
     run_rows = []
     peak_ay: dict[float, float] = {}
@@ -425,7 +428,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
                                  "rms_dev_m": _rms(r.trace.lateral_error),
                                  "max_dev_m": float(np.max(np.abs(r.trace.lateral_error))),
                                  "length_m": float(track.length), "points": n})
-    rms = np.array(cols["rms"], dtype=float).reshape(-1, 4)
+    rms = np.array(cols["rms"], dtype=float).reshape(-1, len(VARIABLES))
     e_b = np.array(cols["e_beta"], dtype=float)
     e_s = np.array(cols["e_beta_ss"], dtype=float)
     if rms.shape[0] == 0:
@@ -433,7 +436,8 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
 
     # 4./5. segments and limits
     variables = {}
-    for j, v in enumerate(VARIABLES):
+    for v in PAPER_VARIABLES:
+        j = VARIABLES.index(v)
         seg = segment_win_rates(rms[:, j], e_b, e_s, opts.segments, opts.tie_tolerance, opts.range_quantile)
         decided = [a + b for a, b in zip(seg["y2_wins"], seg["y3_wins"])]
         lim = derive_limits(seg["edges"], seg["y3_win_rate"], decided, opts.min_points, opts.steady_share,
@@ -441,7 +445,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
         used = (lim["L1"], lim["L2"]) if lim["status"] == "calibrated" else shipped[v]
         variables[v] = {"segments": seg, **lim, "shipped": list(shipped[v]), "paper": list(PAPER_TABLE1[v]),
                         "limits": [float(used[0]), float(used[1])], "max_rms": float(rms[:, j].max())}
-    overlay = {limit_key(v): variables[v]["limits"] for v in VARIABLES}
+    overlay = {limit_key(v): variables[v]["limits"] for v in PAPER_VARIABLES}
     write_overlay(out / "classifier.yaml", overlay, variables)
 
     decided_all = np.abs(e_b - e_s) > opts.tie_tolerance

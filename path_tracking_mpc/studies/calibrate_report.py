@@ -11,7 +11,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..analysis.plots import COLORS
-from ..classifier import VARIABLE_UNITS, VARIABLES
+from ..classifier import PAPER_VARIABLES, VARIABLE_UNITS, VARIABLES
 from ..config import to_param_file_text
 
 
@@ -19,7 +19,7 @@ def write_overlay(path: Path, overlay: Mapping[str, Sequence[float]], variables:
     """``classifier.yaml``: a ROS parameter file of the four limits (``--params`` overlay)."""
     head = ["# ptmpc calibrate: classifier limits [L1, L2] from the Fig. 7 procedure (calibrate.md).",
             "#   ptmpc experiment table3 --out DIR --params <this file>"]
-    for v in VARIABLES:
+    for v in PAPER_VARIABLES:
         d = variables[v]
         head.append(f"# {v}: " + ("derived" if d["status"] == "calibrated"
                                   else f"shipped kept ({d['status']}: {d['reason']})"))
@@ -51,7 +51,7 @@ def plot_fig7(path: Path, variables: Mapping, opts) -> Path:
 
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 8))
-    for ax, v in zip(axes.ravel(), VARIABLES):
+    for ax, v in zip(axes.ravel(), PAPER_VARIABLES):
         d = variables[v]
         seg = d["segments"]
         edges = np.array(seg["edges"])
@@ -98,7 +98,7 @@ def format_limits(summary: Mapping) -> str:
     lines = ["| variable | unit | Table 1 L1 / L2 | shipped L1 / L2 | derived L1 / L2 | status "
              "| max RMS seen |",
              "|---|---|---|---|---|---|---|"]
-    for v in VARIABLES:
+    for v in PAPER_VARIABLES:
         d = summary["variables"][v]
         derived = f"{_fmt(d['L1'])} / {_fmt(d['L2'])}" if d["status"] == "calibrated" else "- (shipped kept)"
         status = d["status"] + (f": {d['reason']}" if d["reason"] else "")
@@ -124,7 +124,7 @@ def format_table3_rows(rows: Sequence[Mapping]) -> str:
 
 def format_segments(summary: Mapping) -> str:
     out = []
-    for v in VARIABLES:
+    for v in PAPER_VARIABLES:
         seg = summary["variables"][v]["segments"]
         e = seg["edges"]
         out += [f"**{v}** ({VARIABLE_UNITS[v]})", "",

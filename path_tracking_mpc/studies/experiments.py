@@ -26,6 +26,7 @@ from ..analysis.paper import (
     write_scenario_figures,
 )
 from ..baselines import BASELINES
+from ..classifier import VARIABLES
 from ..config import ClassifierParams, load_scenario_params
 from ..controller import MODES
 from ..metrics import RunTrace, fig4_metrics, table3_metrics
@@ -41,7 +42,7 @@ class RunSummary:
     scenario: str
     mode: str
     trace: RunTrace
-    switched: dict          # station, alpha, switch_flag, rms (N, 4)
+    switched: dict          # station, alpha, switch_flag, rms (N, len(classifier.VARIABLES))
     qp_status_counts: dict
     wall_time: float
     solve_time_mean: float
@@ -55,7 +56,7 @@ def summarize(result) -> RunSummary:
         "station": st,
         "alpha": np.array([c.alpha for c in result.conditions]),
         "switch_flag": np.array([c.switch_flag for c in result.conditions]),
-        "rms": np.array([c.rms for c in result.conditions]).reshape(-1, 4),
+        "rms": np.array([c.rms for c in result.conditions]).reshape(-1, len(VARIABLES)),
         "updated": np.array([c.updated for c in result.conditions], dtype=bool),  # alpha recomputed
         "tracking_error": [c.tracking_error for c in result.commands],
     }

@@ -1,28 +1,48 @@
-"""Condition classifier of section IV-A: memberships (Fig. 8), alpha (Fig. 9), buffer time."""
+"""Condition classifier of section IV-A: memberships (Fig. 8), alpha (Fig. 9), buffer time; the
+candidate variables beside Table 1's (hand-checked values, the direction flag, weight 0 exact)."""
 
 import math
-from dataclasses import dataclass, replace
+import struct
+from dataclasses import replace
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from path_tracking_mpc.classifier import ConditionClassifier, condition_indicator, trapezoid_membership
-from path_tracking_mpc.config import ClassifierParams
+from path_tracking_mpc.classifier import (
+    CANDIDATE_VARIABLES,
+    PAPER_VARIABLES,
+    VARIABLES,
+    ConditionClassifier,
+    condition_indicator,
+    membership,
+    shown_variables,
+    trapezoid_membership,
+    variable_weights,
+)
+from path_tracking_mpc.config import ClassifierParams, ConfigError, load_scenario_params, overrides_from_files
 from path_tracking_mpc.measurement import Measurement
+from path_tracking_mpc.track import Track
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER_VARIANT = ROOT / "config" / "variants" / "paper_table1_classifier.yaml"
 
 
-@dataclass
-class _Proj:
-    s: float
-    lateral_error: float
-    heading: float
-    curvature: float = 0.0
-
-
-class StraightTrack:
+def straight_track(length=2000.0):
     """The x axis: heading 0, e = y."""
+    s = np.linspace(0.0, length, 201)
+    return Track.from_samples(s=s, x=s.copy(), y=np.zeros_like(s), heading=np.zeros_like(s),
+                              curvature=np.zeros_like(s))
 
-    def project(self, x, y, s_hint=None):
-        return _Proj(x, y, 0.0)
+
+def classifier(params, track=None, friction_coefficient=0.95, gravity=9.81):
+    return ConditionClassifier(params, 0.02, track if track is not None else straight_track(),
+                               friction_coefficient=friction_coefficient, gravity=gravity)
+
+
+def rms_of(**values):
+    """An RMS vector in VARIABLES order: the named values, 0 elsewhere."""
+    return tuple(float(values.get(v, 0.0)) for v in VARIABLES)
 
 
 @pytest.fixture()
@@ -48,11 +68,16 @@ def test_trapezoid_membership_at_limits():
 
 def test_condition_indicator_weighted_mean(cp):
     # yaw acc at L2 (1), jerk at L1 (0), dphi midway (0.5), dphi rate beyond L2 (1)
-    alpha, mem = condition_indicator((1.0, 3.33, 0.0265, 0.2), cp)
-    assert mem == pytest.approx((1.0, 0.0, 0.5, 1.0))
+    alpha, mem = condition_indicator(rms_of(yaw_acceleration=1.0, lateral_jerk=3.33,
+                                            velocity_heading_error=0.0265,
+                                            velocity_heading_error_rate=0.2), cp)
+    assert mem[:4] == pytest.approx((1.0, 0.0, 0.5, 1.0))
     assert alpha == pytest.approx(0.2 * 1 + 0.2 * 0 + 0.3 * 0.5 + 0.3 * 1)
-    assert condition_indicator((0, 0, 0, 0), cp)[0] == 0.0
-    assert condition_indicator((9, 99, 9, 9), cp)[0] == pytest.approx(1.0)
+    assert condition_indicator(rms_of(), cp)[0] == 0.0
+    assert condition_indicator(rms_of(yaw_acceleration=9, lateral_jerk=99, velocity_heading_error=9,
+                                      velocity_heading_error_rate=9), cp)[0] == pytest.approx(1.0)
+    with pytest.raises(ValueError):  # every variable, not Table 1's four alone
+        condition_indicator((0.0, 0.0, 0.0, 0.0), cp)
 
 
 def meas(k, yaw_rate=0.0, ay=0.0, vy=0.0, yaw=0.0):
@@ -60,7 +85,7 @@ def meas(k, yaw_rate=0.0, ay=0.0, vy=0.0, yaw=0.0):
 
 
 def test_variables_are_finite_differences(cp):
-    c = ConditionClassifier(cp, 0.02, StraightTrack())
+    c = classifier(cp)
     c.update(meas(0, yaw_rate=0.1, ay=1.0, vy=0.2, yaw=0.01))
     cond = c.update(meas(1, yaw_rate=0.12, ay=1.5, vy=0.2, yaw=0.02))
     beta = math.atan2(0.2, 20.0)
@@ -71,7 +96,7 @@ def test_variables_are_finite_differences(cp):
 
 
 def test_alpha_updates_every_buffer_time_and_holds(cp):
-    c = ConditionClassifier(cp, 0.02, StraightTrack())
+    c = classifier(cp)
     assert c.update_steps == 10 and c.window_steps == 10
     conds = [c.update(meas(k)) for k in range(10)]  # steady: alpha 0
     assert all(x.alpha == 0.0 for x in conds)
@@ -87,7 +112,7 @@ def test_alpha_updates_every_buffer_time_and_holds(cp):
 
 
 def test_transient_threshold(cp):
-    c = ConditionClassifier(replace(cp, weights=(1.0, 0.0, 0.0, 0.0)), 0.02, StraightTrack())
+    c = classifier(replace(cp, weights=(1.0, 0.0, 0.0, 0.0)))
     c.update(meas(0))
     for k in range(1, 10):
         c.update(meas(k, yaw_rate=2.0 * k * 0.02))
@@ -96,14 +121,12 @@ def test_transient_threshold(cp):
 
 
 def test_measurement_filter_reduces_noise_driven_alpha(cp):
-    import numpy as np
-
     rng = np.random.default_rng(3)
     noise = [(0.005 * rng.standard_normal(), 0.1 * rng.standard_normal(), 0.002 * rng.standard_normal())
              for _ in range(200)]
 
     def run(params):
-        c = ConditionClassifier(params, 0.02, StraightTrack())
+        c = classifier(params)
         out = []
         for k, (nr, nay, nyaw) in enumerate(noise):
             out.append(c.update(meas(k, yaw_rate=nr, ay=nay, yaw=nyaw)))
@@ -116,6 +139,177 @@ def test_measurement_filter_reduces_noise_driven_alpha(cp):
     assert np.mean([c.alpha for c in raw[20:]]) > 0.3
     assert np.mean([c.alpha for c in filtered[20:]]) < 0.5 * np.mean([c.alpha for c in raw[20:]])
     # A real ramp still registers through the filter (yaw acceleration 2 rad/s^2 > L2).
-    c = ConditionClassifier(replace(cp, measurement_filter_time_constant=0.1), 0.02, StraightTrack())
+    c = classifier(replace(cp, measurement_filter_time_constant=0.1))
     conds = [c.update(meas(k, yaw_rate=2.0 * k * 0.02)) for k in range(60)]
     assert conds[-1].rms[0] > 1.0
+
+
+# --- the candidate variables (not in the paper) ------------------------------------------------
+
+
+def test_candidates_ship_with_weight_0_and_direction_plus_1(cp):
+    """The shipped classifier is Table 1's: no candidate takes part in alpha."""
+    assert variable_weights(cp)[len(PAPER_VARIABLES):] == (0.0,) * len(CANDIDATE_VARIABLES)
+    assert all(getattr(cp, f"{v}_direction") == 1 for v in CANDIDATE_VARIABLES)
+    assert shown_variables(cp) == PAPER_VARIABLES
+    assert VARIABLES[:4] == ("yaw_acceleration", "lateral_jerk", "velocity_heading_error",
+                             "velocity_heading_error_rate")
+
+
+@pytest.fixture()
+def clothoid_track(tmp_path):
+    """100 m straight, a 100 m clothoid from kappa 0 to 0.02 1/m (dkappa/ds = 2e-4 1/m^2), then
+    200 m of the 50 m radius."""
+    f = tmp_path / "clothoid.csv"
+    f.write_text("segment,length_m,start_s_m,kappa_start_per_m,kappa_end_per_m\n"
+                 "0,100,0,0,0\n1,100,100,0,0.02\n2,200,200,0.02,0.02\n")
+    return Track.from_clothoid_table(f, sample_spacing=0.5)
+
+
+def on_path(track, s, k=0, vx=20.0, ax=3.0, ay=-6.0):
+    x, y = track.position(s)
+    return Measurement(k * 20_000_000, float(x), float(y), float(track.heading(s)), vx, 0.0, 0.0, ax, ay, 0.0)
+
+
+def candidates(cond):
+    return dict(zip(VARIABLES, cond.raw))
+
+
+def test_each_candidate_variable_against_a_hand_checked_value(cp, clothoid_track):
+    # mu g = 1.0 x 10.0 = 10 m/s^2; the car on the path at s = 140 m, vx 20 m/s, a_x 3, a_y -6 m/s^2
+    c = classifier(replace(cp, preview_time=0.5), clothoid_track, friction_coefficient=1.0, gravity=10.0)
+    got = candidates(c.update(on_path(clothoid_track, 140.0)))
+    assert got["lateral_acceleration"] == 6.0                                  # |a_y|
+    assert got["grip_utilization"] == pytest.approx(math.sqrt(45.0) / 10.0, rel=1e-15)  # |(3, -6)| / 10
+    # previewed 0.5 s x 20 m/s = 10 m ahead, s = 150 m: kappa = 0.02 x 50 / 100
+    assert got["preview_curvature"] == pytest.approx(0.01, rel=1e-9)
+    assert got["curvature_rate"] == pytest.approx(2e-4 * 20.0, rel=1e-9)        # |dkappa/ds| vx
+    assert got["speed"] == 20.0
+    # no preview: the foot point, s = 140 m
+    got = candidates(classifier(replace(cp, preview_time=0.0), clothoid_track).update(
+        on_path(clothoid_track, 140.0)))
+    assert got["preview_curvature"] == pytest.approx(0.008, rel=1e-9)
+    assert got["curvature_rate"] == pytest.approx(4e-3, rel=1e-9)
+    # at s = 195 m the preview (205 m) is in the arc: the curvature stops changing there
+    got = candidates(classifier(replace(cp, preview_time=0.5), clothoid_track).update(
+        on_path(clothoid_track, 195.0)))
+    assert got["preview_curvature"] == pytest.approx(0.02, rel=1e-12) and got["curvature_rate"] == 0.0
+    # past the end of the path: its end curvature, held
+    got = candidates(classifier(replace(cp, preview_time=0.5), clothoid_track).update(
+        on_path(clothoid_track, 395.0)))
+    assert got["preview_curvature"] == 0.02 and got["curvature_rate"] == 0.0
+    # reversing: no preview behind the car, the rate by the speed's magnitude
+    got = candidates(classifier(replace(cp, preview_time=0.5), clothoid_track).update(
+        on_path(clothoid_track, 140.0, vx=-2.0)))
+    assert got["preview_curvature"] == pytest.approx(0.008, rel=1e-9)
+    assert got["curvature_rate"] == pytest.approx(2e-4 * 2.0, rel=1e-9) and got["speed"] == -2.0
+
+
+def test_candidates_rms_and_membership_over_the_window(cp, clothoid_track):
+    """Held for a window, a candidate's RMS is its value and its membership Fig. 8's at its own limits."""
+    c = classifier(replace(cp, preview_time=0.5), clothoid_track, friction_coefficient=1.0, gravity=10.0)
+    conds = [c.update(on_path(clothoid_track, 140.0, k)) for k in range(11)]
+    assert conds[10].updated
+    rms, mem = dict(zip(VARIABLES, conds[10].rms)), dict(zip(VARIABLES, conds[10].memberships))
+    assert rms["lateral_acceleration"] == pytest.approx(6.0) and rms["speed"] == pytest.approx(20.0)
+    assert mem["lateral_acceleration"] == pytest.approx(0.5)                    # (6 - 4) / (8 - 4)
+    assert mem["grip_utilization"] == pytest.approx((math.sqrt(45.0) / 10.0 - 0.5) / 0.4)
+    assert mem["preview_curvature"] == pytest.approx((0.01 - 0.005) / 0.015)
+    assert mem["curvature_rate"] == pytest.approx((0.004 - 0.003) / 0.009)
+    assert mem["speed"] == pytest.approx(5.0 / 15.0)
+    assert conds[10].alpha == 0.0  # weights 0: none of it reaches alpha
+
+
+def test_the_direction_flag_inverts_the_membership(cp):
+    for value, up in ((0.0, 0.0), (1.0, 0.0), (2.0, 0.5), (3.0, 1.0), (5.0, 1.0)):
+        assert membership(value, 1.0, 3.0, 1) == up
+        assert membership(value, 1.0, 3.0, -1) == 1.0 - up
+    # speed alone in alpha, 20 m/s between L1 15 and L2 30: mu 1/3, inverted 2/3
+    only_speed = replace(cp, weights=(0.0, 0.0, 0.0, 0.0), speed_weight=1.0, speed_limits=(15.0, 30.0))
+    rms = rms_of(speed=20.0)
+    assert condition_indicator(rms, only_speed)[0] == pytest.approx(1.0 / 3.0)
+    alpha, mem = condition_indicator(rms, replace(only_speed, speed_direction=-1))
+    assert alpha == pytest.approx(2.0 / 3.0) and mem[VARIABLES.index("speed")] == pytest.approx(2.0 / 3.0)
+    # through the classifier: transient at 20 m/s only when a high speed means steady
+    for direction, transient in ((1, False), (-1, True)):
+        c = classifier(replace(only_speed, speed_direction=direction))
+        assert c.update(meas(0)).transient is transient
+
+
+def test_direction_and_weights_are_checked():
+    with pytest.raises(ConfigError, match=r"\+1 or -1"):
+        load_scenario_params("normal", {"classifier.speed_direction": 0})
+    with pytest.raises(ConfigError, match="maximum"):
+        load_scenario_params("normal", {"classifier.speed_direction": 2})
+    with pytest.raises(ConfigError, match="L1 < L2"):
+        load_scenario_params("normal", {"classifier.preview_curvature_limits": [0.02, 0.01]})
+    with pytest.raises(ConfigError, match="sum to 0"):
+        load_scenario_params("normal", {"classifier.weights": [0.0, 0.0, 0.0, 0.0]})
+    # a classifier of candidates only is a classifier
+    p = load_scenario_params("normal", {"classifier.weights": [0.0, 0.0, 0.0, 0.0],
+                                        "classifier.speed_weight": 1.0})
+    assert shown_variables(p.classifier) == (*PAPER_VARIABLES, "speed")
+
+
+def _paper_alpha(rms4, cp) -> float:
+    """Today's paper classifier, as it was before the candidates: Fig. 8 on Table 1's four, Fig. 9."""
+    limits = (cp.yaw_acceleration_limits, cp.lateral_jerk_limits, cp.velocity_heading_error_limits,
+              cp.velocity_heading_error_rate_limits)
+    mem = tuple(trapezoid_membership(v, lo, hi) for v, (lo, hi) in zip(rms4, limits))
+    return sum(wi * mi for wi, mi in zip(cp.weights, mem)) / sum(cp.weights)
+
+
+def _bits(x: float) -> bytes:
+    return struct.pack("<d", x)
+
+
+def test_weight_0_leaves_alpha_bit_identical_to_the_papers_classifier(cp, clothoid_track):
+    rng = np.random.default_rng(20)
+    odd = (math.nan, math.inf, -math.inf, -0.0, 1e308, -1e308, 5e-324)
+    table1 = (cp.yaw_acceleration_limits, cp.lateral_jerk_limits, cp.velocity_heading_error_limits,
+              cp.velocity_heading_error_rate_limits)
+    for _ in range(3000):
+        paper = [float(rng.choice([lo, hi, rng.uniform(0.0, 1.5 * hi)])) for lo, hi in table1]
+        cand = [float(rng.choice(odd)) if rng.random() < 0.5 else float(rng.normal(0.0, 10.0))
+                for _ in CANDIDATE_VARIABLES]
+        other = replace(cp, **{f"{v}_direction": int(rng.choice([-1, 1])) for v in CANDIDATE_VARIABLES},
+                        **{f"{v}_limits": tuple(sorted(rng.uniform(0.0, 5.0, 2)))
+                           for v in CANDIDATE_VARIABLES})
+        alpha = condition_indicator((*paper, *cand), other)[0]
+        assert _bits(alpha) == _bits(_paper_alpha(paper, cp)), (paper, cand)
+    # Over a drive through the clothoid with noisy sensors: every step's alpha is the paper's of its
+    # RMS, and the candidates' limits, directions, preview and mu g change none of it.
+    ms = [replace(on_path(clothoid_track, 60.0 + 0.4 * k, k, ax=float(rng.normal(0, 2)),
+                          ay=float(rng.normal(0, 3))),
+                  yaw_rate=float(rng.normal(0, 0.05)), vy=float(rng.normal(0, 0.3))) for k in range(600)]
+    c1 = classifier(cp, clothoid_track)
+    c2 = classifier(replace(cp, preview_time=3.0, speed_direction=-1, lateral_acceleration_limits=(0.0, 0.1)),
+                    clothoid_track, friction_coefficient=0.3, gravity=1.0)
+    alphas = []
+    for m in ms:
+        a, b = c1.update(m), c2.update(m)
+        assert _bits(a.alpha) == _bits(_paper_alpha(a.rms[:4], cp)) == _bits(b.alpha)
+        assert a.rms[:4] == b.rms[:4] and a.transient == b.transient
+        alphas.append(a.alpha)
+    assert max(alphas) > 0.2  # the drive does move alpha
+    # ... and a weight, however small, does take part (the comparison sees a candidate in alpha)
+    rms = rms_of(lateral_acceleration=9.0, yaw_acceleration=0.5)
+    with_candidate = replace(cp, lateral_acceleration_weight=1e-9)
+    assert condition_indicator(rms, with_candidate)[0] != _paper_alpha(rms[:4], cp)
+
+
+def test_the_paper_table1_variant_is_table1_with_no_candidate():
+    """config/variants/paper_table1_classifier.yaml: Table 1's limits and weights, IV-B's Tb, the
+    0.5 threshold, raw signals, every candidate at weight 0; today it is the shipped classifier."""
+    v = overrides_from_files([PAPER_VARIANT])
+    assert v["classifier.yaw_acceleration_limits"] == [0.25, 1.0]
+    assert v["classifier.lateral_jerk_limits"] == [3.33, 10.0]
+    assert v["classifier.velocity_heading_error_limits"] == [0.013, 0.04]
+    assert v["classifier.velocity_heading_error_rate_limits"] == [0.03, 0.08]
+    assert v["classifier.weights"] == [0.2, 0.2, 0.3, 0.3]
+    assert (v["classifier.buffer_time"], v["classifier.rms_window"], v["classifier.transient_threshold"],
+            v["classifier.measurement_filter_time_constant"]) == (0.2, 0.2, 0.5, 0.0)
+    assert all(v[f"classifier.{c}_weight"] == 0.0 for c in CANDIDATE_VARIABLES)
+    assert set(v) <= {n for n in v if n.startswith("classifier.")}
+    shipped = load_scenario_params("aggressive")
+    assert dict(shipped.with_overrides(v)) == dict(shipped)

@@ -135,6 +135,25 @@ def test_curvature_linear_between_samples_and_clamped(road):
     np.testing.assert_array_equal(road.curvature(np.array([-5.0, 1e4])), smp["curvature"][[0, -1]])
 
 
+def test_curvature_and_slope_is_the_curvature_and_its_derivative(road):
+    """The classifier's preview: kappa bit for bit as curvature() gives it, dkappa/ds the slope of
+    the sample interval (a central difference inside it), 0 beyond the ends."""
+    smp = road.to_samples()
+    s = np.random.default_rng(4).uniform(-20.0, road.length + 20.0, 300)
+    for si in s:
+        kappa, slope = road.curvature_and_slope(float(si))
+        assert kappa == road.curvature(float(si))
+        j = int(np.searchsorted(smp["s"], si, side="right")) - 1
+        if 0 <= j < len(smp["s"]) - 1:
+            ds = smp["s"][j + 1] - smp["s"][j]
+            expected = (smp["curvature"][j + 1] - smp["curvature"][j]) / ds
+            assert slope == pytest.approx(expected, rel=1e-9, abs=1e-15)
+        else:
+            assert slope == 0.0
+    assert road.curvature_and_slope(smp["s"][5]) == (smp["curvature"][5], pytest.approx(
+        (smp["curvature"][6] - smp["curvature"][5]) / (smp["s"][6] - smp["s"][5]), rel=1e-9, abs=1e-15))
+
+
 def test_scalar_and_array_queries_agree(road):
     s = np.random.default_rng(3).uniform(-20.0, road.length + 20.0, 300)
     p = road.position(s)
