@@ -71,10 +71,14 @@ def test_timing_columns_are_what_the_plant_publishes():
 
 
 def test_condition_columns_follow_the_classifier_variables():
-    from path_tracking_mpc.classifier import VARIABLES
+    """Table 1's four in the layout of the bags before the candidates (CONDITION_LABEL_V1), then the
+    candidate variables, each as its RMS and its value."""
+    from path_tracking_mpc.classifier import CANDIDATE_VARIABLES, PAPER_VARIABLES
 
-    assert iface.CONDITION_NAMES == ("alpha", "switch_flag", "updated", *(f"rms_{v}" for v in VARIABLES),
-                                     *VARIABLES)
+    v1 = ("alpha", "switch_flag", "updated", *(f"rms_{v}" for v in PAPER_VARIABLES), *PAPER_VARIABLES)
+    assert iface.CONDITION_NAMES_V1 == v1
+    assert iface.CONDITION_NAMES == (*v1, *(f"rms_{v}" for v in CANDIDATE_VARIABLES), *CANDIDATE_VARIABLES)
+    assert iface.CONDITION_LABEL_V1 == ",".join(("stamp_ns", *v1))
 
 
 def test_qos_specs_are_the_profiles_in_use():

@@ -261,7 +261,6 @@ def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params
     from std_msgs.msg import Float64MultiArray
 
     from path_tracking_mpc.classifier import ConditionClassifier
-    from path_tracking_mpc.config import ClassifierParams
 
     conds = ros.collect(Float64MultiArray, iface.TOPIC_CONDITION)
     sensors = SensorPublisher(ros)
@@ -287,7 +286,7 @@ def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params
     assert ros.spin_until(lambda: len(conds) == len(measurements) + 1)
     ros.spin_for(0.5)
     assert len(conds) == len(measurements) + 1
-    ref = ConditionClassifier(ClassifierParams.from_params(params), params["mpc.sample_time"], scenario.track)
+    ref = ConditionClassifier.from_params(params, scenario.track)
     expected = [ref.update(received(m)) for m in measurements]
     got = [codecs.condition_from_msg(c) for c in conds]
     assert [c.stamp_ns for c in got] == [m.stamp_ns for m in measurements] + [measurements[-1].stamp_ns]
@@ -453,7 +452,6 @@ def test_controller_switched_waits_for_the_condition(ros, params, params_file, s
     from std_msgs.msg import Float64MultiArray
 
     from path_tracking_mpc.classifier import ConditionClassifier
-    from path_tracking_mpc.config import ClassifierParams
     from path_tracking_mpc.controller import PathTrackingController
 
     cmds = ros.collect(Float64MultiArray, iface.TOPIC_COMMAND)
@@ -467,8 +465,7 @@ def test_controller_switched_waits_for_the_condition(ros, params, params_file, s
     sensors.publish(measurements[0])
     ros.spin_for(1.0)
     assert cmds == []
-    cond = ConditionClassifier(ClassifierParams.from_params(params), params["mpc.sample_time"],
-                               scenario.track).update(m)
+    cond = ConditionClassifier.from_params(params, scenario.track).update(m)
     cond_pub.publish(codecs.condition_to_msg(cond))
     assert ros.spin_until(lambda: cmds, proc="mpc_controller")
     ref = PathTrackingController.from_params(params.with_overrides({"mpc.mode": "switched"}), scenario.track,

@@ -104,8 +104,9 @@ def _track():
 def _condition(stamp_ns=1_020_000_000):
     from path_tracking_mpc.classifier import Condition
 
-    return Condition(stamp_ns, 0.625, True, (0.1, 0.2, 0.03, 0.04), (math.nan,) * 4,
-                     (1.5, -2.5, 0.01, -0.02), True)
+    # every variable (classifier.VARIABLES): Table 1's four, then the candidates
+    return Condition(stamp_ns, 0.625, True, (0.1, 0.2, 0.03, 0.04, 6.5, 0.71, 0.012, 0.004, 21.5),
+                     (math.nan,) * 9, (1.5, -2.5, 0.01, -0.02, 7.0, 0.8, 0.013, 0.005, 21.0), True)
 
 
 def test_condition_and_command_are_labelled_one_row_matrices():
@@ -131,16 +132,51 @@ def test_condition_and_command_are_labelled_one_row_matrices():
         codecs.condition_from_msg(cmd)
 
 
+def test_condition_columns_are_the_v1_layout_then_the_candidates():
+    """The first 12 columns are the layout before the candidate variables, unchanged; the
+    candidates' RMS and values follow, in classifier.CANDIDATE_VARIABLES order."""
+    from path_tracking_mpc.classifier import CANDIDATE_VARIABLES
+
+    c = _condition()
+    row = codecs.condition_row(c)
+    assert iface.CONDITION_LABEL.startswith(iface.CONDITION_LABEL_V1 + ",")
+    assert len(iface.CONDITION_LABEL_V1.split(",")) == 12
+    assert iface.CONDITION_LABEL.split(",")[12:] == [*(f"rms_{v}" for v in CANDIDATE_VARIABLES),
+                                                     *CANDIDATE_VARIABLES]
+    assert row == [1_020_000_000.0, 0.625, 1.0, 1.0, *c.rms[:4], *c.raw[:4], *c.rms[4:], *c.raw[4:]]
+
+
+def test_condition_of_a_bag_before_the_candidates_still_decodes():
+    """A V1 row (Table 1's four): the candidates come back NaN, memberships recomputed for all."""
+    from rclpy.serialization import serialize_message
+
+    from path_tracking_mpc.classifier import membership
+    from path_tracking_mpc.config import load_scenario_params
+
+    c = _condition()
+    v1 = codecs.row_msg(iface.CONDITION_LABEL_V1, codecs.condition_row(c)[:12])
+    params = load_scenario_params("normal")
+    for msg in (v1, serialize_message(v1)):
+        back = codecs.condition_from_msg(msg, params.classifier)
+        assert (back.stamp_ns, back.alpha, back.transient, back.updated) == (c.stamp_ns, c.alpha, True, True)
+        assert back.rms[:4] == c.rms[:4] and back.raw[:4] == c.raw[:4]
+        assert all(math.isnan(x) for x in (*back.rms[4:], *back.raw[4:], *back.memberships[4:]))
+        assert back.memberships[0] == membership(0.1, 0.25, 1.0)
+    with pytest.raises(ValueError, match="layout"):  # neither layout
+        codecs.condition_from_msg(codecs.row_msg(iface.CONDITION_LABEL_V1 + ",x", [0.0] * 13))
+
+
 def test_joint_state_condition_and_command_of_old_bags_still_decode():
     from sensor_msgs.msg import JointState
 
     c = _condition()
-    old = JointState(name=list(iface.CONDITION_NAMES),
-                     position=[c.alpha, 1.0, 1.0, *c.rms, *c.raw])
+    old = JointState(name=list(iface.CONDITION_NAMES_V1),
+                     position=[c.alpha, 1.0, 1.0, *c.rms[:4], *c.raw[:4]])
     old.header.stamp.sec, old.header.stamp.nanosec = 1, 20_000_000
     back = codecs.condition_from_msg(old)
-    assert (back.stamp_ns, back.alpha, back.transient, back.rms, back.raw) == (
-        c.stamp_ns, c.alpha, c.transient, c.rms, c.raw)
+    assert (back.stamp_ns, back.alpha, back.transient, back.rms[:4], back.raw[:4]) == (
+        c.stamp_ns, c.alpha, c.transient, c.rms[:4], c.raw[:4])
+    assert all(math.isnan(x) for x in (*back.rms[4:], *back.raw[4:]))
     cmd = JointState(name=list(iface.COMMAND_NAMES), position=[0.02, -1.0, 350.0])
     cmd.header.stamp.sec = 4
     assert codecs.command_from_msg(cmd) == (4_000_000_000, 0.02, -1.0, 350.0)

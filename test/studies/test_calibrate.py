@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from path_tracking_mpc.studies import calibrate as cal
-from path_tracking_mpc.classifier import VARIABLES
+from path_tracking_mpc.classifier import PAPER_VARIABLES, VARIABLES
 from path_tracking_mpc.config import ConfigError, load_scenario_params, overrides_from_files
 from path_tracking_mpc.track import Track
 from path_tracking_mpc.track_files import load_clothoid_table
@@ -156,13 +156,13 @@ def _summary(station, e, rms=None, updated=None):
     n = len(station)
     trace = SimpleNamespace(station=np.asarray(station, float), lateral_error=np.asarray(e))
     return SimpleNamespace(trace=trace,
-                           switched={"rms": rms if rms is not None else np.zeros((n, 4)),
+                           switched={"rms": rms if rms is not None else np.zeros((n, len(VARIABLES))),
                                      "updated": updated if updated is not None else np.zeros(n, bool)})
 
 
 def test_window_points_hand_case():
     n = 60
-    rms = np.zeros((n, 4))
+    rms = np.zeros((n, len(VARIABLES)))
     rms[:, 0] = np.arange(n) * 0.1
     updated = np.arange(n) % 10 == 0
     beta = _summary(np.arange(n) * 2.0, np.full(n, 0.1), rms, updated)
@@ -188,7 +188,7 @@ def test_window_points_hand_case():
 def test_overlay_loads_and_unknown_keys_are_refused(tmp_path):
     limits = {"yaw_acceleration": [0.3, 1.2], "lateral_jerk": [4.0, 11.0],
               "velocity_heading_error": [0.01, 0.05], "velocity_heading_error_rate": [0.02, 0.09]}
-    variables = {v: {"status": "calibrated", "reason": ""} for v in VARIABLES}
+    variables = {v: {"status": "calibrated", "reason": ""} for v in PAPER_VARIABLES}
     f = cal.write_overlay(tmp_path / "classifier.yaml", {cal.limit_key(v): x for v, x in limits.items()},
                           variables)
     p = load_scenario_params("normal", overrides_from_files([f]))
@@ -234,13 +234,15 @@ def test_cli_tiny_run_writes_everything(tmp_path, capsys):
     assert len(s["runs"]) == 4 and {r["mode"] for r in s["runs"]} == {"beta", "beta_ss"}
     rows = (out / "points.csv").read_text().strip().splitlines()
     assert len(rows) - 1 == s["points"] > 0
-    for v in VARIABLES:
+    assert rows[0].split(",")[3:-2] == [f"rms_{v}" for v in VARIABLES]  # every variable's RMS, candidates too
+    assert list(s["variables"]) == list(PAPER_VARIABLES)                # Table 1's limits derived
+    for v in PAPER_VARIABLES:
         seg = s["variables"][v]["segments"]
         assert sum(seg["y2_wins"]) + sum(seg["y3_wins"]) == s["decided_points"]
         assert sum(seg["y2_wins"]) + sum(seg["y3_wins"]) + sum(seg["ties"]) == s["points"]
     # the overlay is what the report says and loads as a --params file
     p = load_scenario_params("normal", overrides_from_files([out / "classifier.yaml"]))
-    for v in VARIABLES:
+    for v in PAPER_VARIABLES:
         assert list(p[cal.limit_key(v)]) == pytest.approx(s["variables"][v]["limits"])
         if s["variables"][v]["status"] != "calibrated":
             assert s["variables"][v]["limits"] == s["variables"][v]["shipped"]
