@@ -105,12 +105,13 @@
       # Not in the paper: first-order low-pass (s) of r, a_y and dphi before the finite
       # differences, for noisy sensors. 0 = the paper's classifier on raw signals.
       measurement_filter_time_constant: 0.0
-      # Not in the paper: candidate variables for a classifier learned from data
-      # (docs/paper_notes.md, "Classifier variables beyond Table 1"). Each is computed every step and goes out on
-      # /classifier/condition; its RMS over rms_window goes through Fig. 8's membership with its own
-      # [L1, L2], inverted (1 - mu) with direction -1 (a high value meaning y2), and enters alpha of
-      # Fig. 9 with its weight beside Table 1's. Weight 0 (all of them here): no part in alpha, the
-      # paper's classifier exactly. The limits are round placeholders, not calibrated.
+      # Not in the paper: candidate variables beside Table 1's, for a classifier learned from data
+      # (docs/paper_notes.md, "Classifier variables beyond Table 1"). Each is computed every step
+      # and published on /classifier/condition; its RMS over rms_window goes through Fig. 8's
+      # membership with its own [L1, L2], inverted (1 - mu) with direction -1 (a high value meaning
+      # y2), and enters alpha of Fig. 9 with its weight beside Table 1's. Weight 0 (each of them
+      # here): no part in alpha, the paper's classifier exactly. The limits are round
+      # placeholders, not calibrated.
       preview_time: 0.5              # s, the path read at s + vx * this by the two below
       lateral_acceleration_limits: [4.0, 8.0]     # m/s^2, |a_y| (IMU)
       lateral_acceleration_weight: 0.0

@@ -2,7 +2,8 @@
 
 Run: ``condition_classifier --ros-args --params-file params.yaml -p use_sim_time:=true``.
 Parameters: every ``classifier.*`` and ``mpc.*`` entry of the schema (``mpc.sample_time`` is
-the finite-difference step), see :mod:`path_tracking_mpc.ros.params`; node-local
+the finite-difference step) and ``vehicle.friction_coefficient`` and ``vehicle.gravity`` (mu g of
+the ``grip_utilization`` variable), see :mod:`path_tracking_mpc.ros.params`; node-local
 ``min_subscribers`` (int, 0): do not publish a condition before /classifier/condition has that
 many matched readers (the launcher sets it so the recorder never misses the first one).
 
@@ -10,12 +11,14 @@ Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by ``hea
 the :class:`~path_tracking_mpc.measurement.Measurement` the in-process runner sees) and the
 latched /planning/track. Publishes /classifier/condition (std_msgs/Float64MultiArray, one row of
 :data:`~path_tracking_mpc.ros.interface.CONDITION_LABEL`: the measurement's stamp_ns, alpha,
-switch_flag, updated, the four RMS values and the four instantaneous variables) and
+switch_flag, updated, the RMS values and the instantaneous values of Table 1's four variables, then
+of the candidate variables, :data:`~path_tracking_mpc.classifier.VARIABLES`) and
 /diagnostics at 1 Hz (WARN: waiting for the track, lockstep repeats; ERROR: rejected inputs).
 
-Live tuning: ``classifier.*_limits``, ``classifier.weights`` and ``classifier.transient_threshold``
-can be set while running (``ros2 param set /condition_classifier classifier.transient_threshold
-0.4``); they are checked like at start, logged, and apply from the next update on.
+Live tuning: ``classifier.*_limits``, ``classifier.weights``, the candidates' ``classifier.*_weight``
+and ``classifier.*_direction`` and ``classifier.transient_threshold`` can be set while running
+(``ros2 param set /condition_classifier classifier.transient_threshold 0.4``); they are checked like
+at start, logged, and apply from the next update on.
 
 :meth:`~path_tracking_mpc.classifier.ConditionClassifier.update` runs exactly once per new stamp,
 in stamp order. A repeated stamp (the plant's lockstep resend) republishes the cached condition;

@@ -20,7 +20,7 @@ refuses, with one message naming the parameter(s) and exit code 2:
   with ``require_all``).
 
 Live tuning: the parameters of :data:`TUNABLE` (the MPC weights Q, R, W, the classifier's limits,
-weights and threshold, the speed loop's gains) are declared writable; a node owning a
+weights, directions and threshold, the speed loop's gains) are declared writable; a node owning a
 :class:`LiveTuning` takes ``ros2 param set`` for them, checks the value with the schema's range
 and the cross-checks (:func:`~path_tracking_mpc.config.validate_params`), refuses with the reason
 otherwise, logs the change and hands the new :class:`~path_tracking_mpc.config.Params` to the next

@@ -52,3 +52,36 @@ def test_the_paper_table1_variant_reproduces_table3_to_the_digit(tmp_path):
     for lap in ("normal", "aggressive"):
         assert list(metrics[lap]["switched"]["classifier"]["variables"]) == [
             "yaw_acceleration", "lateral_jerk", "velocity_heading_error", "velocity_heading_error_rate"]
+
+
+def test_summary_and_figure_show_table1_and_the_weighted_candidates(tmp_path):
+    """Table 1's four always; a candidate once its weight is above 0 (with its direction), none
+    of weight 0."""
+    import matplotlib.image
+    import numpy as np
+
+    from path_tracking_mpc.analysis import plots
+    from path_tracking_mpc.analysis.paper import classifier_summary, format_classifier_rows
+    from path_tracking_mpc.classifier import VARIABLES
+    from path_tracking_mpc.config import load_scenario_params
+
+    n = 50
+    rms = np.zeros((n, len(VARIABLES)))
+    rms[:, VARIABLES.index("speed")] = np.linspace(10.0, 30.0, n)
+    rms[:, VARIABLES.index("lateral_acceleration")] = np.nan  # weight 0: never looked at
+    series = {"station": np.arange(n) * 2.0, "alpha": np.zeros(n), "switch_flag": np.zeros(n), "rms": rms}
+    cp = load_scenario_params("normal", {"classifier.speed_weight": 0.5,
+                                         "classifier.speed_direction": -1}).classifier
+    s = classifier_summary(series, cp)
+    assert list(s["variables"]) == ["yaw_acceleration", "lateral_jerk", "velocity_heading_error",
+                                    "velocity_heading_error_rate", "speed"]
+    speed = s["variables"]["speed"]
+    assert (speed["max_rms"], speed["L1"], speed["L2"], speed["weight"], speed["direction"]) == (
+        30.0, 15.0, 30.0, 0.5, -1)
+    assert "direction" not in s["variables"]["yaw_acceleration"]
+    assert "| x | speed (inverted) | 30 | 15 | 30 |" in format_classifier_rows([("x", s)], "lap")
+    png = plots.classifier_figure(series, cp, tmp_path / "fig13.png")
+    four = plots.classifier_figure(series, load_scenario_params("normal").classifier, tmp_path / "four.png")
+    # one panel per variable shown, 2 inches each at 110 dpi
+    assert matplotlib.image.imread(png).shape[0] == 5 * 220
+    assert matplotlib.image.imread(four).shape[0] == 4 * 220
