@@ -93,11 +93,14 @@ VARIABLE_MEANINGS = {
     "speed": "vx (not in the paper)",
 }
 
+# a candidate added here needs its three parameters in config.ClassifierParams, a unit and a meaning
 _FIELDS = {f.name for f in fields(ClassifierParams)}
 _UNDECLARED = [f"classifier.{v}_{p}" for v in CANDIDATE_VARIABLES for p in ("limits", "weight", "direction")
                if f"{v}_{p}" not in _FIELDS]
-if _UNDECLARED or set(VARIABLE_UNITS) != set(VARIABLES) or set(VARIABLE_MEANINGS) != set(VARIABLES):
-    raise ImportError(f"classifier variables without their parameters, unit or meaning: {_UNDECLARED}")
+_UNDECLARED += [f"the unit of {v}" for v in VARIABLES if v not in VARIABLE_UNITS]
+_UNDECLARED += [f"the meaning of {v}" for v in VARIABLES if v not in VARIABLE_MEANINGS]
+if _UNDECLARED:
+    raise ImportError("classifier variables lack " + ", ".join(_UNDECLARED))
 
 
 def variable_limits(params: ClassifierParams) -> tuple[tuple[float, float], ...]:

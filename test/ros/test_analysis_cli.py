@@ -165,6 +165,58 @@ def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):
     assert all(n == 0 for t, n in missing.items() if t not in dropped), missing
 
 
+def test_a_bag_from_before_the_candidate_variables_analyses_like_today(circle_beta_run, tmp_path, capsys):
+    """A bag of the layout before the classifier's candidate variables: conditions of 12 columns
+    (CONDITION_LABEL_V1), stored parameters without classifier.preview_time and the candidates'.
+    It loads and analyses as the same bag of today, the candidates NaN and at weight 0."""
+    import math
+
+    import numpy as np
+    import yaml
+    from rclpy.serialization import deserialize_message, serialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    from path_tracking_mpc.analysis.from_bag import PARAMS_KEY, params_from_bag, store_params_in_bag
+    from path_tracking_mpc.analysis.report import analyze, load_bag_run
+    from path_tracking_mpc.bag.reader import BagReader, read_metadata
+    from path_tracking_mpc.bag.writer import BagWriter
+    from path_tracking_mpc.classifier import CANDIDATE_VARIABLES
+    from path_tracking_mpc.ros import codecs, interface as iface
+
+    src = circle_beta_run.out / "bag"
+    old = tmp_path / "old" / "bag"
+    reader = BagReader(src)
+    with BagWriter(old) as w:
+        for name, info in reader.topics().items():
+            w.add_topic(name, info.type, info.qos)
+        for raw in reader.raw_messages(None):
+            data = raw.data
+            if raw.topic == iface.TOPIC_CONDITION:
+                row = list(deserialize_message(raw.data, Float64MultiArray).data)
+                data = serialize_message(codecs.row_msg(iface.CONDITION_LABEL_V1, row[:12]))
+            w.write(raw.topic, data, raw.log_time_ns)
+    tree = yaml.safe_load(read_metadata(src)["custom_data"][PARAMS_KEY])
+    cls = tree["/**"]["ros__parameters"]["classifier"]
+    for key in [k for k in cls if k == "preview_time" or k.startswith(CANDIDATE_VARIABLES)]:
+        del cls[key]
+    store_params_in_bag(old, yaml.safe_dump(tree, sort_keys=False))
+    capsys.readouterr()
+    p = params_from_bag(old)
+    assert all(p[f"classifier.{v}_weight"] == 0.0 and p[f"classifier.{v}_direction"] == 1
+               for v in CANDIDATE_VARIABLES)
+    note = capsys.readouterr().err
+    assert "classifier.preview_time" in note and "classifier.speed_limits" in note and "_weight" not in note
+    now, then = load_bag_run(src), load_bag_run(old)
+    assert now.metrics == then.metrics
+    for key in ("station", "alpha", "switch_flag"):
+        np.testing.assert_array_equal(now.series[key], then.series[key])
+    np.testing.assert_array_equal(now.series["rms"][:, :4], then.series["rms"][:, :4])
+    assert np.all(np.isfinite(now.series["rms"])) and np.all(np.isnan(then.series["rms"][:, 4:]))
+    assert then.series["rms"].shape[0] > 50 and not math.isnan(then.series["rms"][0, 0])
+    assert analyze(old, tmp_path / "report") == now.metrics
+    assert (tmp_path / "report" / "circle_beta_classifier.png").is_file()
+
+
 def test_a_bag_older_than_some_parameters_still_loads(circle_beta_run, tmp_path, capsys):
     """A bag whose stored parameters predate some: those of config.ADDED get the value its run had
     (no note), any other comes from the shipped config, and stderr names it."""
