@@ -30,11 +30,11 @@ about):
 * ``grip_utilization`` = sqrt(a_x^2 + a_y^2) / (mu g) (-), the share of the friction circle the
   measured acceleration uses. Not |a_y| / (mu g): that is ``lateral_acceleration`` over a
   constant, the same membership with scaled limits. a_x adds braking and driving in a corner,
-  where the tires leave their linear range first, and the limits, shares of the car's grip, carry
+  which take from the same friction as cornering, and the limits, shares of the car's grip, carry
   over to a car of another mu. Front and rear utilization apart would need the axle forces from
   a_y and the yaw acceleration (a noisy finite difference) and m, Izz, a, b; in steady cornering
   both equal |a_y| / (mu g), which the two variables above already carry;
-* ``preview_curvature`` = |kappa(s_p)| (1/m) and ``curvature_rate`` = |dkappa/ds(s_p)| vx
+* ``preview_curvature`` = |kappa(s_p)| (1/m) and ``curvature_rate`` = |dkappa/ds(s_p)| |vx|
   (1/(m s)), at the previewed station s_p = s + max(vx, 0) ``classifier.preview_time``: a
   transient begins where the curvature starts to change, and at the foot point it is already
   under way (``preview_time`` 0: the foot point). dkappa/ds is the path's own (its curvature is
