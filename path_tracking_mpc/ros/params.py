@@ -20,7 +20,7 @@ refuses, with one message naming the parameter(s) and exit code 2:
   with ``require_all``).
 
 Live tuning: the parameters of :data:`TUNABLE` (the MPC weights Q, R, W, the classifier's limits,
-weights and threshold, the speed loop's gains) are declared writable; a node owning a
+weights, directions and threshold, the speed loop's gains) are declared writable; a node owning a
 :class:`LiveTuning` takes ``ros2 param set`` for them, checks the value with the schema's range
 and the cross-checks (:func:`~path_tracking_mpc.config.validate_params`), refuses with the reason
 otherwise, logs the change and hands the new :class:`~path_tracking_mpc.config.Params` to the next
@@ -62,6 +62,8 @@ TUNABLE = frozenset({
     "classifier.yaw_acceleration_limits", "classifier.lateral_jerk_limits",
     "classifier.velocity_heading_error_limits", "classifier.velocity_heading_error_rate_limits",
     "classifier.weights", "classifier.transient_threshold",
+    # the candidate variables' limits, weights and directions (config.ClassifierParams)
+    *(n for n in SCHEMA if n.startswith("classifier.") and n.endswith(("_limits", "_weight", "_direction"))),
     "speed_controller.kp", "speed_controller.ki", "speed_controller.kd",
 })
 READ_ONLY_NOTE = "read-only while running (shapes the QP, the timing or the set-up): set it at start"
@@ -78,7 +80,8 @@ NODE_TUNABLE: dict[str, frozenset[str]] = {
 NODE_PREFIXES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "plant_simulator": (("vehicle", "plant", "scenario", "speed_profile"), ("mpc.sample_time",)),
     "path_publisher": (("scenario", "vehicle", "speed_profile"), ()),
-    "condition_classifier": (("classifier", "mpc"), ()),
+    # mu g of the car for classifier variable grip_utilization
+    "condition_classifier": (("classifier", "mpc"), ("vehicle.friction_coefficient", "vehicle.gravity")),
     "mpc_controller": (("vehicle", "mpc", "speed_controller", "classifier", "speed_profile"), ()),
 }
 
