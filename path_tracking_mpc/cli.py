@@ -55,6 +55,8 @@ def cmd_experiment(args) -> int:
     from .scenario import track_overrides
     from .studies import experiments
 
+    if args.name == "switching":
+        return cmd_switching(args)
     _check_track(args)
     overrides = _file_overrides(args)
     overrides.update(track_overrides(args.track, tuple(args.window) if args.window else None,
@@ -90,6 +92,38 @@ def cmd_experiment(args) -> int:
     return 0 if ok else 1
 
 
+def cmd_switching(args) -> int:
+    """Exit 0 when every run ran (a lap that goes off the road is a result), 1 when one raised."""
+    from .studies import switching
+
+    given = [f"--{n}" for n in ("track", "window", "laps", "plant") if getattr(args, n, None) is not None]
+    if getattr(args, "baselines", False):
+        given.append("--baselines")
+    if given:
+        raise ConfigError(f"experiment switching drives its own test set (roads, cars); {', '.join(given)} "
+                          "do not apply (use --roads, --cars, --paths)")
+    cars = switching.parse_names(args.cars, list(switching.CARS), "car(s)")
+    roads = switching.parse_names(args.roads, switching.ROAD_GROUPS, "road(s)")
+    paths = switching.DEFAULT_PATHS if args.paths is None else args.paths
+    bar = _progress_bar(switching.run_count(cars, roads, paths), "switching")
+
+    def progress(r):
+        bar.update(1)
+        bar.set_postfix_str(f"{r.scenario}/{r.mode} {r.status} in {r.wall_time:.0f}s")
+
+    t0 = time.perf_counter()
+    try:
+        summary = switching.run_switching(Path(args.out), cars, roads, paths, args.seed,
+                                          _file_overrides(args), args.workers, progress)
+    finally:
+        bar.close()
+    print(switching.format_table(summary))
+    print(switching.format_summary(summary))
+    print(f"wrote {args.out}/switching.json, switching.md, switching_where.png, switching_windows.csv: "
+          f"{summary['runs']} runs in {time.perf_counter() - t0:.1f} s")
+    return 0 if summary["all_ran"] else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["replay"]:
@@ -100,8 +134,10 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
 
     ex = sub.add_parser("experiment", help="in-process experiments of the paper")
-    ex.add_argument("name", choices=["fig4", "table3", "y3"],
-                    help="fig4, table3, or y3 (every reading of beta_ss in (13), see the README)")
+    ex.add_argument("name", choices=["fig4", "table3", "y3", "switching"],
+                    help="fig4, table3, y3 (every reading of beta_ss in (13), see the README), or switching "
+                         "(beta, beta_ss, switched and the oracles of a perfect switch over a test set of "
+                         "roads and cars, path_tracking_mpc/studies/switching.py)")
     ex.add_argument("--out", required=True)
     ex.add_argument("--track", help="clothoid table, x-y CSV, GPX or KML (default: the scenario's)")
     ex.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
@@ -112,7 +148,18 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--baselines", action="store_true",
                     help="table3: also the baseline steering laws kapania, pure_pursuit, stanley")
     ex.add_argument("--params", nargs="+", metavar="FILE",
-                    help="ROS parameter files applied over the shipped ones (e.g. another car)")
+                    help="ROS parameter files applied over the shipped ones (e.g. another car; switching: "
+                         "under every car of the test set)")
+    ex.add_argument("--cars", default=None, metavar="A,B",
+                    help="switching: cars of the test set, of shipped,sports_car,slow_steering_soft_tires,"
+                         "bicycle (default all)")
+    ex.add_argument("--roads", default=None, metavar="A,B",
+                    help="switching: roads of the test set, of thunderhill,synthetic_circuit,paper,random "
+                         "(default all)")
+    ex.add_argument("--paths", type=int, default=None, metavar="N",
+                    help="switching: seeded random roads of ptmpc calibrate's generator (default 4: 20 "
+                         "exceed the 10 min budget on 2 cores)")
+    ex.add_argument("--seed", type=int, default=1, help="switching: seed of the random roads (default 1)")
     ex.set_defaults(func=cmd_experiment)
 
     demo = sub.add_parser("demo", help="the main job: Table 3 on the ROS 2 stack, report from the bags")

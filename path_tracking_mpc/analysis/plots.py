@@ -111,3 +111,58 @@ def classifier_figure(switched: Mapping[str, np.ndarray], limits, path: Path, ti
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def win_share_figure(panels, path: Path, title: str = "") -> Path:
+    """Where y3 wins (``ptmpc experiment switching``), one column per variable: top, y3's share of
+    the decided windows per bin (one line per car, ``all`` in black, the decided windows as grey
+    bars); bottom, each window's RMS e of y2 minus y3 (> 0: y3 better, symlog in mm) against the
+    variable. ``panels``: dicts of ``label``, ``edges``, ``shares`` (group -> per-bin share or
+    None), ``decided`` (per bin), ``points`` (car -> (x, delta e)), ``log_x``."""
+    n = max(len(panels), 1)
+    fig, ax = plt.subplots(2, n, figsize=(3.4 * n, 7), squeeze=False)
+    palette = plt.get_cmap("tab10")
+    rng = np.random.default_rng(0)
+    cars = list(panels[0]["points"]) if panels else []
+    for j, p in enumerate(panels):
+        top, bottom = ax[0, j], ax[1, j]
+        nb = len(p["edges"]) - 1
+        labels = [f"{p['edges'][i]:g}" for i in range(nb)]
+        counts = top.twinx()
+        counts.bar(range(nb), p["decided"], color="0.85", width=0.8, zorder=0)
+        counts.set_ylabel("decided windows", fontsize=7)
+        counts.tick_params(labelsize=6)
+        top.set_zorder(counts.get_zorder() + 1)
+        top.patch.set_visible(False)
+        for k, (group, share) in enumerate(p["shares"].items()):
+            y = [np.nan if v is None else 100.0 * v for v in share]
+            style = dict(color="k", lw=2.0) if group == "all" else dict(color=palette(cars.index(group) % 10),
+                                                                         lw=1.0)
+            top.plot(range(nb), y, marker="o", ms=3, label=group, **style)
+        top.axhline(50.0, color="k", lw=0.5, ls=":")
+        top.set_ylim(0, 100)
+        top.set_xticks(range(nb))
+        top.set_xticklabels(labels, rotation=60, fontsize=6)
+        top.set_xlabel(f"{p['label']}, bin from", fontsize=7)
+        if j == 0:
+            top.set_ylabel("y3 wins (% of decided windows)")
+            top.legend(fontsize=6)
+        for car, (x, d) in p["points"].items():
+            if len(x) > 4000:  # a readable cloud: a fixed random subset
+                keep = rng.choice(len(x), 4000, replace=False)
+                x, d = x[keep], d[keep]
+            bottom.scatter(x, 1e3 * np.asarray(d), s=2, alpha=0.3, color=palette(cars.index(car) % 10),
+                           label=car)
+        bottom.set_yscale("symlog", linthresh=1.0)
+        if p.get("log_x"):
+            bottom.set_xscale("symlog", linthresh=max(p["edges"][1], 1e-6))
+        bottom.axhline(0.0, color="k", lw=0.5)
+        bottom.set_xlabel(p["label"], fontsize=7)
+        bottom.tick_params(labelsize=6)
+        if j == 0:
+            bottom.set_ylabel("RMS e y2 - y3 per window (mm)\n> 0: y3 better")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

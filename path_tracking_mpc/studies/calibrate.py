@@ -262,8 +262,9 @@ def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict
     """Points of one (beta, beta_ss) pair of runs
     (:class:`~path_tracking_mpc.studies.experiments.RunSummary`):
     ``rms`` (n, 4), the classifier's RMS of the beta run, ``e_beta`` and ``e_beta_ss`` (n,), each
-    controller's RMS lateral deviation over the same stations, and ``station`` (n,), the end of
-    each point. See the module docstring (step 3)."""
+    controller's RMS lateral deviation over the same stations, ``station`` (n,), the end of
+    each point, and ``rows``, each point's rows of the beta run's trace. See the module docstring
+    (step 3)."""
     sw = beta.switched
     rms = np.asarray(sw["rms"], dtype=float).reshape(-1, 4)
     updates = np.flatnonzero(np.asarray(sw["updated"], dtype=bool))
@@ -272,7 +273,7 @@ def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict
     e_b = np.asarray(beta.trace.lateral_error, dtype=float)
     st_s = np.maximum.accumulate(np.asarray(beta_ss.trace.station, dtype=float))
     e_s = np.asarray(beta_ss.trace.lateral_error, dtype=float)
-    out: dict[str, list] = {"rms": [], "e_beta": [], "e_beta_ss": [], "station": []}
+    out: dict[str, list] = {"rms": [], "e_beta": [], "e_beta_ss": [], "station": [], "rows": []}
     for g in range(0, len(updates) - window_updates + 1, window_updates):
         group = updates[g:g + window_updates]
         rows = np.unique(np.concatenate([np.arange(u - window_steps + 1, u + 1) for u in group]))
@@ -283,7 +284,8 @@ def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict
         out["e_beta"].append(_rms(e_b[rows]))
         out["e_beta_ss"].append(_rms(np.interp(s, st_s, e_s)))
         out["station"].append(float(s.max()))
-    return {"rms": np.array(out["rms"], dtype=float).reshape(-1, 4),
+        out["rows"].append(rows)
+    return {"rows": out["rows"],"rms": np.array(out["rms"], dtype=float).reshape(-1, 4),
             "e_beta": np.array(out["e_beta"], dtype=float),
             "e_beta_ss": np.array(out["e_beta_ss"], dtype=float),
             "station": np.array(out["station"], dtype=float)}
@@ -293,15 +295,22 @@ def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict
 
 
 def segment_win_rates(values: np.ndarray, e_beta: np.ndarray, e_beta_ss: np.ndarray, segments: int,
-                      tie_tolerance: float, range_quantile: float = 1.0) -> dict:
+                      tie_tolerance: float, range_quantile: float = 1.0,
+                      edges: Sequence[float] | None = None) -> dict:
     """Per segment of [0, upper], upper the ``range_quantile`` quantile of ``values`` (1: the max,
     as the paper; values above it count in the last segment): the points y2 (beta) and y3
     (beta_ss) track better in (lower RMS e by more than ``tie_tolerance``), the ties, and y3's win
-    rate among decided points (None where none is decided)."""
+    rate among decided points (None where none is decided). Given ``edges`` (increasing), the
+    segments are those instead (``segments`` and ``range_quantile`` are then unused; values
+    beyond the last edge count in the last segment, below the first in the first)."""
     values = np.asarray(values, dtype=float)
     diff = np.asarray(e_beta, dtype=float) - np.asarray(e_beta_ss, dtype=float)   # > 0: y3 better
-    upper = float(np.quantile(values, range_quantile)) if values.size else 0.0
-    edges = np.linspace(0.0, upper if upper > 0.0 else 1.0, segments + 1)
+    if edges is not None:
+        edges = np.asarray(edges, dtype=float)
+        segments = len(edges) - 1
+    else:
+        upper = float(np.quantile(values, range_quantile)) if values.size else 0.0
+        edges = np.linspace(0.0, upper if upper > 0.0 else 1.0, segments + 1)
     idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, segments - 1)
     y3 = np.bincount(idx[diff > tie_tolerance], minlength=segments)
     y2 = np.bincount(idx[diff < -tie_tolerance], minlength=segments)

@@ -12,7 +12,7 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -70,11 +70,14 @@ def _run_job(job: tuple) -> RunSummary:
     return summarize(run_closed_loop(params, mode=mode, plant_model=plant))
 
 
-def run_jobs(jobs: list[tuple], workers: int = 2, progress: Callable[[RunSummary], None] | None = None):
+def run_jobs(jobs: list[tuple], workers: int = 2, progress: Callable[[RunSummary], None] | None = None,
+             runner: Callable[[tuple], Any] = _run_job):
+    """Each job (scenario, mode, overrides, plant) through ``runner`` (a module-level function, so
+    the pool can pickle it; default one closed-loop run and its :class:`RunSummary`), in job order."""
     out = []
     if workers <= 1:
         for j in jobs:
-            r = _run_job(j)
+            r = runner(j)
             out.append(r)
             if progress:
                 progress(r)
@@ -83,7 +86,7 @@ def run_jobs(jobs: list[tuple], workers: int = 2, progress: Callable[[RunSummary
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex:
-        futs = [ex.submit(_run_job, j) for j in jobs]
+        futs = [ex.submit(runner, j) for j in jobs]
         for f in futs:
             r = f.result()
             out.append(r)

@@ -1,0 +1,660 @@
+"""``ptmpc experiment switching``: how much room a switched tracking error has (issue 20, part 1).
+
+The switched controller (IV-B) runs y2 (``beta``, (10)) while the classifier (IV-A, Fig. 9) reads
+steady and y3 (``beta_ss``, (12)-(13)) while it reads transient. Before the classifier is changed,
+this study measures what a perfect switch could gain: on every lap of the test set it runs
+``beta``, ``beta_ss`` and ``switched`` (the in-process closed loop,
+:func:`~path_tracking_mpc.studies.runner.run_closed_loop`, through
+:func:`~path_tracking_mpc.studies.experiments.run_jobs`) and reports, per lap:
+
+- each controller's RMS and max lateral deviation e (Table 3's figures), completed and end reason;
+  a run that does not complete (off the road, ``deviation``; ``timeout``) is shown as such, with no
+  RMS or max in the table (the JSON keeps what it drove under ``driven_part``); a run that raises
+  is ``error`` and makes the command exit 1;
+- the **per-lap oracle**: min(beta, beta_ss) RMS over the modes that completed the lap, and which
+  (a tie goes to beta, the steady mode);
+- the **per-window oracle**: the lap cut into windows of ``classifier.buffer_time`` (Tb = 0.2 s,
+  the classifier's update period: a switch can only happen at a window's end) as ``ptmpc
+  calibrate``'s points are (:func:`~path_tracking_mpc.studies.calibrate.window_points`: the beta
+  run's rows between two classifier updates; beta_ss's e at the same stations, "at the same
+  position of the desired path"); per window the better mode is the one with the lower RMS e, and
+  the oracle is the lap's RMS if every window had its better mode,
+  sqrt(mean_w min(RMS_beta,w^2, RMS_beta_ss,w^2)) (:func:`window_oracle_rms`). It is the hindsight
+  best of the two runs, a bound on what a perfect classifier could reach, not a run: a real switch
+  carries the state of one mode into the other. Only laps where beta and beta_ss both complete
+  have one;
+- the switched run's switch count (transitions of the switch flag, :func:`switch_count`), peak
+  alpha and the share of steps it ran y3.
+
+And where y3 wins: each window's (of the laps with both modes completed) conditions on the beta run
+(the run the switched controller drives while steady, as calibrate's points): mean |a_y|, mean
+front and rear tire utilization (the plant's |F| / (mu Fz) of each axle's most used wheel,
+:class:`~path_tracking_mpc.metrics.RunTrace`), mean |kappa| of the path and of its rate
+|dkappa/ds| and |dkappa/dt| = |dkappa/ds| U_x. The y3 win share (windows y3 tracks better in by
+more than calibrate's 1 mm tie tolerance, among the decided ones) is binned by each
+(:data:`WHERE_BINS`, fixed edges so cars and runs compare), pooled and per car.
+
+Test set (:data:`ROADS`, :data:`CARS`, :data:`SCENARIOS`): every road with both shipped scenarios
+(normal, a_c = 5 m/s^2; aggressive, a_c = 8 m/s^2) on every car:
+
+- ``paper``: the paper's 1.5 km road, the shipped scenarios as they are (Table 3's laps);
+- ``synthetic_circuit``: config/tracks/synthetic_circuit.csv (1916 m) whole, closed, one lap;
+- ``thunderhill``: the full racing line config/tracks/thunderhill_race_clothoids.csv (4543 m),
+  open, whole;
+- ``random_NN``: ``--paths`` seeded random roads of ``ptmpc calibrate``'s generator with its
+  default options (:func:`~path_tracking_mpc.studies.calibrate.draw_roads`, about 2000 m each),
+  the same roads as ``ptmpc calibrate --paths N --seed S`` draws; written to DIR/paths/.
+
+Cars: ``shipped`` (config/*.yaml), ``sports_car`` and ``slow_steering_soft_tires``
+(config/variants/, parameter overlays) on the double-track plant, and ``bicycle`` (the shipped
+car on the ``bicycle`` plant, the MPC's own model). ``--params`` files apply under every car.
+
+Budget. The issue asks for <= 10 min for the whole test set on the 2-core machine. Measured
+there (2 workers, the machine shared with another engineer's runs, so about 1.5 cores free): a
+lap of 1 km with its three runs costs about 6 s of wall time on the double-track plant (about
+20x real time per run), so the default set of 20 random roads on four cars (552 runs, 93 km per
+controller per car) takes about 22 min. Defaults that fit: :data:`DEFAULT_PATHS` = 4 random roads
+on all four cars (264 runs, about 8 min). The test set is not weakened otherwise: every fixed road,
+both scenarios, every car; ``--paths 20`` runs the full set.
+
+Outputs: ``DIR/switching.json`` (strict JSON, :mod:`~path_tracking_mpc.json_out`),
+``DIR/switching.md`` (a row per lap, then the summary and the binned win shares),
+``DIR/switching_where.png`` (:func:`~path_tracking_mpc.analysis.plots.win_share_figure`) and
+``DIR/switching_windows.csv`` (every window, for the physics that explains it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from .. import json_out
+from ..analysis import plots
+from ..analysis.paper import TABLE3_SCENARIOS
+from ..classifier import ConditionClassifier
+from ..config import ConfigError, default_config_dir, load_scenario_params, overrides_from_files
+from ..metrics import table3_metrics
+from ..scenario import Scenario, track_overrides
+from . import calibrate as cal
+from .experiments import RunSummary, run_jobs, summarize
+from .runner import run_closed_loop
+
+#: the controllers of every lap: y2, y3 and the switched one (IV-B)
+MODES = ("beta", "beta_ss", "switched")
+#: the two modes the oracles choose between
+ORACLE_MODES = cal.CONTROLLERS
+#: the shipped scenarios, each road is driven with both
+SCENARIOS = TABLE3_SCENARIOS
+
+
+@dataclass(frozen=True)
+class Car:
+    """A car of the test set: parameter overlays (config/ relative) and plain overrides."""
+
+    name: str
+    files: tuple[str, ...] = ()
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    about: str = ""
+
+    def params_overrides(self) -> dict:
+        out = overrides_from_files([default_config_dir() / f for f in self.files])
+        out.update(self.overrides)
+        return out
+
+
+#: the cars (``--cars``), in table order
+CARS = {c.name: c for c in (
+    Car("shipped", about="config/vehicle.yaml and controller.yaml, double-track plant"),
+    Car("sports_car", ("variants/sports_car.yaml",), about="1400 kg RWD coupe, grippy tires"),
+    Car("slow_steering_soft_tires", ("variants/slow_steering_soft_tires.yaml",),
+        about="plant: 0.4 rad/s steering, 30 % softer tires than the controller knows"),
+    Car("bicycle", overrides={"plant.model": "bicycle"}, about="the shipped car on the MPC's own model"),
+)}
+
+
+@dataclass(frozen=True)
+class Road:
+    """A road of the test set: its track file (config/ relative; None: the scenario's own) and
+    whether it is a closed circuit driven once."""
+
+    name: str
+    track_file: str | None
+    closed: bool = False
+    about: str = ""
+
+    def params_overrides(self) -> dict:
+        if self.track_file is None:
+            return {}
+        path = Path(self.track_file)
+        path = path if path.is_absolute() else default_config_dir() / path
+        return track_overrides(str(path), None, 1 if self.closed else None)
+
+
+#: the fixed roads (``--roads`` picks among these and ``random``), longest first (pool balance)
+ROADS = (
+    Road("thunderhill", "tracks/thunderhill_race_clothoids.csv", about="the full racing line, 4543 m, open"),
+    Road("synthetic_circuit", "tracks/synthetic_circuit.csv", closed=True,
+         about="1916 m closed circuit, one lap"),
+    Road("paper", None, about="the paper's 1.5 km road (Thunderhill 1990-3490 m), Table 3's laps"),
+)
+ROAD_GROUPS = tuple(r.name for r in ROADS) + ("random",)
+DEFAULT_PATHS = 4   # random roads; 20 exceed the 10 min budget (module docstring, Budget)
+DEFAULT_SEED = 1
+
+#: where-y3-wins bins: variable -> (label, fixed edges; beyond the last edge counts in the last bin)
+WHERE_BINS = {
+    "ay": ("mean |a_y| (m/s^2)", [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]),
+    "front_utilization": ("mean front tire utilization", [0.0, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95]),
+    "rear_utilization": ("mean rear tire utilization", [0.0, 0.2, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95]),
+    "curvature": ("mean |kappa| (1/m)", [0.0, 0.001, 0.003, 0.005, 0.01, 0.015, 0.02, 0.03, 0.05]),
+    "curvature_rate_s": ("mean |dkappa/ds| (1/m^2)", [0.0, 1e-5, 1e-4, 3e-4, 1e-3, 3e-3]),
+    "curvature_rate_t": ("mean |dkappa/dt| (1/(m s))", [0.0, 1e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1]),
+}
+
+
+# --- one run --------------------------------------------------------------------------------------
+
+
+@dataclass
+class ModeRun:
+    """One controller's run of a lap (picklable): the summary of the experiments, the path's
+    curvature and its rate dkappa/ds at each trace row, and the classifier's update period in steps."""
+
+    scenario: str
+    mode: str
+    summary: RunSummary
+    curvature: np.ndarray
+    curvature_rate: np.ndarray
+    window_steps: int
+    sample_time: float
+
+    @property
+    def wall_time(self) -> float:
+        return self.summary.wall_time
+
+    @property
+    def status(self) -> str:
+        return self.summary.trace.end_reason
+
+
+@dataclass
+class RunError:
+    """A run that raised: reported, never a number."""
+
+    scenario: str
+    mode: str
+    error: str
+    wall_time: float
+    status: str = "error"
+
+
+def run_mode(job: tuple) -> ModeRun | RunError:
+    """One job of :func:`~path_tracking_mpc.studies.experiments.run_jobs` (scenario, mode,
+    overrides, plant): the closed loop, plus the path's curvature along the run; an exception
+    becomes a :class:`RunError`."""
+    scenario, mode, overrides, plant = job
+    t0 = time.perf_counter()
+    try:
+        params = load_scenario_params(scenario, overrides)
+        scen = Scenario.from_params(params)
+        summary = summarize(run_closed_loop(params, mode=mode, plant_model=plant, scenario=scen))
+        samples = scen.track.to_samples()
+        station = summary.trace.station
+        rate = np.gradient(samples["curvature"], samples["s"])
+        steps = ConditionClassifier(params.classifier, params.mpc.sample_time, scen.track).update_steps
+        return ModeRun(scenario, mode, summary, np.asarray(scen.track.curvature(station), dtype=float),
+                       np.interp(station, samples["s"], rate), steps, params.mpc.sample_time)
+    except Exception as exc:  # noqa: BLE001 - a run that raises is a row of the report, not a lost study
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+        return RunError(scenario, mode, f"{type(exc).__name__}: {exc}{where}".replace("\n", " ")[:500],
+                        time.perf_counter() - t0)
+
+
+# --- the measures, on plain arrays ------------------------------------------------------------------
+
+
+def switch_count(flags: Sequence[int]) -> int:
+    """Transitions of the switch flag (0 -> 1 and 1 -> 0) over a run."""
+    f = np.asarray(flags, dtype=int)
+    return int(np.count_nonzero(np.diff(f))) if f.size > 1 else 0
+
+
+def lap_oracle(rms: Mapping[str, float | None]) -> tuple[str | None, float | None]:
+    """The per-lap oracle: the mode (of ``rms``' keys, a mode that did not complete is None) with
+    the smaller lap RMS, and that RMS; a tie goes to the first (beta). (None, None) if none
+    completed."""
+    best = None
+    for mode, value in rms.items():
+        if value is not None and (best is None or value < best[1]):
+            best = (mode, float(value))
+    return best if best is not None else (None, None)
+
+
+def window_oracle_rms(e_beta: np.ndarray, e_beta_ss: np.ndarray) -> float | None:
+    """The per-window oracle of equal windows: sqrt(mean_w min(RMS_beta,w^2, RMS_beta_ss,w^2)),
+    from each window's RMS e of either mode; None without windows."""
+    b, s = np.asarray(e_beta, dtype=float), np.asarray(e_beta_ss, dtype=float)
+    if b.size == 0:
+        return None
+    return float(np.sqrt(np.mean(np.minimum(b, s) ** 2)))
+
+
+def _rms(x: np.ndarray) -> float | None:
+    return float(np.sqrt(np.mean(np.square(x)))) if len(x) else None
+
+
+def _mean_abs(x: np.ndarray) -> float:
+    return float(np.mean(np.abs(x)))
+
+
+def window_features(beta: ModeRun, pts: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """Per window of :func:`~path_tracking_mpc.studies.calibrate.window_points`: the beta run's
+    conditions (:data:`WHERE_BINS`' variables) and both modes' RMS e."""
+    tr = beta.summary.trace
+    rate_t = np.abs(beta.curvature_rate) * np.abs(tr.speed)
+    cols: dict[str, list] = {k: [] for k in WHERE_BINS}
+    for rows in pts["rows"]:
+        cols["ay"].append(_mean_abs(tr.ay[rows]))
+        cols["front_utilization"].append(float(np.mean(tr.front_utilization[rows])))
+        cols["rear_utilization"].append(float(np.mean(tr.rear_utilization[rows])))
+        cols["curvature"].append(_mean_abs(beta.curvature[rows]))
+        cols["curvature_rate_s"].append(_mean_abs(beta.curvature_rate[rows]))
+        cols["curvature_rate_t"].append(float(np.mean(rate_t[rows])))
+    out = {k: np.asarray(v, dtype=float) for k, v in cols.items()}
+    out.update(station=np.asarray(pts["station"], dtype=float), e_beta=np.asarray(pts["e_beta"], dtype=float),
+               e_beta_ss=np.asarray(pts["e_beta_ss"], dtype=float))
+    return out
+
+
+def mode_metrics(run: ModeRun | RunError) -> dict:
+    """A controller's lap: completed, end reason, RMS / max e (None unless completed; what it
+    drove is under ``driven_part``), peak tire use."""
+    if isinstance(run, RunError):
+        return {"ran": False, "completed": False, "end_reason": "error", "error": run.error,
+                "rms_dev_m": None, "max_dev_m": None, "wall_time_s": run.wall_time}
+    tr = run.summary.trace
+    m = table3_metrics(tr)
+    out = {"ran": True, "completed": m["completed"], "end_reason": m["end_reason"],
+           "rms_dev_m": m["rms_dev_m"] if m["completed"] else None,
+           "max_dev_m": m["max_dev_m"] if m["completed"] else None,
+           "std_yaw_rate_radps": m["std_yaw_rate_radps"], "duration_s": m["duration_s"],
+           "max_front_utilization": m.get("max_front_utilization"),
+           "max_rear_utilization": m.get("max_rear_utilization"),
+           "end_station_m": float(tr.station[-1]) if tr.station.size else None,
+           "wall_time_s": run.wall_time}
+    if not m["completed"]:
+        out["driven_part"] = {"rms_dev_m": m["rms_dev_m"], "max_dev_m": m["max_dev_m"],
+                              "end_station_m": out["end_station_m"]}
+    return out
+
+
+def analyze_lap(runs: Mapping[str, ModeRun | RunError], tie_tolerance: float) -> tuple[dict, dict | None]:
+    """One lap's row (the per-lap and per-window oracles, the switched run's switches) and its
+    windows' features (None unless beta and beta_ss both completed)."""
+    row: dict[str, Any] = {"runs": {m: mode_metrics(runs[m]) for m in MODES}}
+    mode, rms = lap_oracle({m: row["runs"][m]["rms_dev_m"] for m in ORACLE_MODES})
+    row["lap_oracle"] = {"mode": mode, "rms_dev_m": rms}
+    sw = runs["switched"]
+    if isinstance(sw, ModeRun):
+        flags = np.asarray(sw.summary.switched["switch_flag"], dtype=float)
+        alpha = np.asarray(sw.summary.switched["alpha"], dtype=float)
+        row["switches"] = switch_count(flags)
+        row["peak_alpha"] = float(alpha.max()) if alpha.size else None
+        row["transient_share"] = float(flags.mean()) if flags.size else None
+    else:
+        row.update(switches=None, peak_alpha=None, transient_share=None)
+    b, s = runs["beta"], runs["beta_ss"]
+    if not (row["runs"]["beta"]["completed"] and row["runs"]["beta_ss"]["completed"]):
+        row["window_oracle"] = {"rms_dev_m": None, "reason": "beta or beta_ss did not complete the lap"}
+        return row, None
+    pts = cal.window_points(b.summary, s.summary, b.window_steps, 1)
+    e_b, e_s = pts["e_beta"], pts["e_beta_ss"]
+    diff = e_b - e_s
+    row["window_oracle"] = {
+        "rms_dev_m": window_oracle_rms(e_b, e_s), "window_s": b.window_steps * b.sample_time,
+        "windows": int(e_b.size), "y3_windows": int(np.sum(diff > tie_tolerance)),
+        "y2_windows": int(np.sum(diff < -tie_tolerance)), "ties": int(np.sum(np.abs(diff) <= tie_tolerance)),
+        "beta_rms_over_windows_m": _rms(e_b), "beta_ss_rms_over_windows_m": _rms(e_s)}
+    return row, window_features(b, pts)
+
+
+# --- the test set and the study ---------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Lap:
+    car: str
+    road: str
+    scenario: str
+
+
+def parse_names(text: str | None, known: Sequence[str], what: str) -> list[str]:
+    """A comma-separated subset of ``known`` (None: all), in ``known``'s order."""
+    if text is None:
+        return list(known)
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in known]
+    if unknown or not names:
+        raise ConfigError(f"unknown {what} {unknown or text!r}; known: {', '.join(known)}")
+    return [n for n in known if n in names]
+
+
+def random_roads(out_dir: Path, paths: int, seed: int, sample_spacing: float) -> list[Road]:
+    """``paths`` seeded random roads of ``ptmpc calibrate``'s generator with its default options."""
+    ap = argparse.ArgumentParser()
+    cal.add_arguments(ap)
+    opts = cal.options_from_args(ap.parse_args(["--out", str(out_dir), "--paths", str(paths),
+                                                "--seed", str(seed)]))
+    opts.check()
+    return [Road(f"random_{i:02d}", str(f.resolve()), about=f"calibrate's seed [{seed}, {i}]")
+            for i, (f, _) in enumerate(cal.draw_roads(opts, out_dir, sample_spacing))]
+
+
+def tie_tolerance_default() -> float:
+    """Calibrate's tie tolerance (its ``--tie-tolerance`` default)."""
+    ap = argparse.ArgumentParser()
+    cal.add_arguments(ap)
+    return float(ap.parse_args(["--out", "-"]).tie_tolerance)
+
+
+def run_count(cars: Sequence[str], roads: Sequence[str], paths: int) -> int:
+    fixed = sum(1 for r in roads if r != "random") + (paths if "random" in roads else 0)
+    return len(cars) * fixed * len(SCENARIOS) * len(MODES)
+
+
+def run_switching(out: Path, cars: Sequence[str] | None = None, roads: Sequence[str] | None = None,
+                  paths: int = DEFAULT_PATHS, seed: int = DEFAULT_SEED, overrides: Mapping | None = None,
+                  workers: int = 2, progress: Callable | None = None) -> dict:
+    """Run the test set (module docstring) and write every output into ``out``; returns the content
+    of ``switching.json``."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cars = list(cars or CARS)
+    groups = list(roads or ROAD_GROUPS)
+    if "random" in groups and paths < 1:
+        raise ConfigError(f"--paths must be >= 1 with random roads, got {paths}")
+    base = dict(overrides or {})
+    road_list = [r for r in ROADS if r.name in groups]
+    if "random" in groups:
+        spacing = load_scenario_params("normal", base).scenario.track_sample_spacing
+        road_list += random_roads(out / "paths", paths, seed, spacing)
+    laps, jobs = [], []
+    for road in road_list:          # longest roads first: the pool's last jobs are short ones
+        for car in cars:
+            o = {**base, **CARS[car].params_overrides(), **road.params_overrides()}
+            for sc in SCENARIOS:
+                laps.append(Lap(car, road.name, sc))
+                jobs += [(sc, mode, o, None) for mode in MODES]
+    results = run_jobs(jobs, workers, progress, runner=run_mode)
+    tie = tie_tolerance_default()
+    rows, windows = [], []
+    for i, lap in enumerate(laps):
+        runs = dict(zip(MODES, results[3 * i:3 * i + 3]))
+        row, win = analyze_lap(runs, tie)
+        rows.append({"car": lap.car, "road": lap.road, "scenario": lap.scenario, **row})
+        if win is not None:
+            windows.append((lap, win))
+    errors = [{"car": r["car"], "road": r["road"], "scenario": r["scenario"], "mode": m,
+               "error": r["runs"][m]["error"]} for r in rows for m in MODES if not r["runs"][m]["ran"]]
+    pooled = _pool_windows(windows)
+    where = where_tables(pooled, cars, tie)
+    summary = {
+        "test_set": {"cars": {c: {"files": list(CARS[c].files), "overrides": dict(CARS[c].overrides),
+                                  "about": CARS[c].about} for c in cars},
+                     "roads": [{"name": r.name, "track_file": r.track_file, "closed": r.closed,
+                                "about": r.about} for r in road_list],
+                     "scenarios": list(SCENARIOS), "modes": list(MODES), "paths": paths if "random" in groups
+                     else 0, "seed": seed, "params_overrides": sorted(base)},
+        "tie_tolerance_m": tie,
+        "laps": rows, "errors": errors, "all_ran": not errors,
+        "summary": summarize_laps(rows, cars),
+        "where": where,
+        "runs": len(jobs), "workers": workers,
+        "simulated_s": float(sum(r["runs"][m].get("duration_s") or 0.0 for r in rows for m in MODES)),
+    }
+    write_windows_csv(out / "switching_windows.csv", pooled)
+    plots.win_share_figure(where_panels(where, pooled, cars), out / "switching_where.png",
+                           "Where y3 (beta_ss) tracks better than y2 (beta): windows of Tb = 0.2 s")
+    summary["wall_time_s"] = time.perf_counter() - t0
+    (out / "switching.json").write_text(json_out.dumps(summary, indent=2))
+    (out / "switching.md").write_text(format_report(summary))
+    return summary
+
+
+def _pool_windows(windows: Sequence[tuple[Lap, dict]]) -> dict[str, np.ndarray]:
+    keys = ("station", "e_beta", "e_beta_ss", *WHERE_BINS)
+    pooled: dict[str, Any] = {k: np.concatenate([w[k] for _, w in windows]) if windows else np.zeros(0)
+                              for k in keys}
+    for name in ("car", "road", "scenario"):
+        pooled[name] = np.array([getattr(lap, name) for lap, w in windows for _ in range(w["e_beta"].size)],
+                                dtype=object)
+    return pooled
+
+
+def where_tables(pooled: Mapping[str, np.ndarray], cars: Sequence[str], tie: float) -> dict:
+    """Per :data:`WHERE_BINS` variable: its edges and, for every car and all pooled, the windows
+    each mode wins per bin and y3's win share (:func:`~path_tracking_mpc.studies.calibrate.segment_win_rates`
+    on the fixed edges); windows where the plant reports no value are left out."""
+    out = {}
+    for var, (label, edges) in WHERE_BINS.items():
+        groups = {}
+        for group in ("all", *cars):
+            m = np.isfinite(pooled[var]) & (np.ones(pooled[var].size, bool) if group == "all"
+                                            else pooled["car"] == group)
+            seg = cal.segment_win_rates(pooled[var][m], pooled["e_beta"][m], pooled["e_beta_ss"][m], 0, tie,
+                                        edges=edges)
+            groups[group] = {k: seg[k] for k in ("y2_wins", "y3_wins", "ties", "y3_win_rate")}
+        out[var] = {"label": label, "edges": list(edges), "groups": groups}
+    return out
+
+
+def where_panels(where: Mapping, pooled: Mapping[str, np.ndarray], cars: Sequence[str]) -> list[dict]:
+    """The figure's panels: per variable the binned y3 win share and the windows' RMS e of y2 minus
+    y3 (> 0: y3 better) against the variable, per car."""
+    panels = []
+    d = pooled["e_beta"] - pooled["e_beta_ss"]
+    for var, w in where.items():
+        points = {}
+        for car in cars:
+            m = (pooled["car"] == car) & np.isfinite(pooled[var])
+            points[car] = (pooled[var][m], d[m])
+        panels.append({"label": w["label"], "edges": w["edges"],
+                       "shares": {g: w["groups"][g]["y3_win_rate"] for g in w["groups"]},
+                       "decided": [a + b for a, b in zip(w["groups"]["all"]["y2_wins"],
+                                                         w["groups"]["all"]["y3_wins"])],
+                       "points": points, "log_x": var.startswith("curvature")})
+    return panels
+
+
+def _mean(values: Sequence[float]) -> float | None:
+    return float(np.mean(values)) if len(values) else None
+
+
+def summarize_laps(rows: Sequence[Mapping], cars: Sequence[str]) -> dict:
+    """On how many laps beta_ss beats beta; how far switched is from the per-lap and the per-window
+    oracle; the room between the per-lap and the per-window oracle; pooled and per car."""
+    def stats(sel: Sequence[Mapping]) -> dict:
+        both = [r for r in sel if r["runs"]["beta"]["completed"] and r["runs"]["beta_ss"]["completed"]]
+        ss_better = [r for r in both if r["runs"]["beta_ss"]["rms_dev_m"] < r["runs"]["beta"]["rms_dev_m"]]
+        gap = [r["runs"]["switched"]["rms_dev_m"] - r["lap_oracle"]["rms_dev_m"] for r in sel
+               if r["runs"]["switched"]["completed"] and r["lap_oracle"]["rms_dev_m"] is not None]
+        win = [r for r in sel if r["window_oracle"]["rms_dev_m"] is not None]
+        room = [r["lap_oracle"]["rms_dev_m"] - r["window_oracle"]["rms_dev_m"] for r in win]
+        rel = [(r["lap_oracle"]["rms_dev_m"] - r["window_oracle"]["rms_dev_m"]) / r["lap_oracle"]["rms_dev_m"]
+               for r in win if r["lap_oracle"]["rms_dev_m"] > 0]
+        sw_win = [r["runs"]["switched"]["rms_dev_m"] - r["window_oracle"]["rms_dev_m"] for r in win
+                  if r["runs"]["switched"]["completed"]]
+        failed = [{"car": r["car"], "road": r["road"], "scenario": r["scenario"], "mode": m,
+                   "end_reason": r["runs"][m]["end_reason"],
+                   "end_station_m": r["runs"][m].get("end_station_m")}
+                  for r in sel for m in MODES if not r["runs"][m]["completed"]]
+        y3w = sum(r["window_oracle"]["y3_windows"] for r in win)
+        y2w = sum(r["window_oracle"]["y2_windows"] for r in win)
+        return {
+            "laps": len(sel),
+            "laps_all_completed": sum(all(r["runs"][m]["completed"] for m in MODES) for r in sel),
+            "laps_both_modes_completed": len(both), "beta_ss_beats_beta": len(ss_better),
+            "switched_minus_lap_oracle_m": {"laps": len(gap), "mean": _mean(gap),
+                                            "median": float(np.median(gap)) if gap else None,
+                                            "max": float(np.max(gap)) if gap else None,
+                                            "within_1mm": sum(g <= 1e-3 for g in gap)},
+            "switched_minus_window_oracle_m": {"laps": len(sw_win), "mean": _mean(sw_win)},
+            "lap_minus_window_oracle_m": {"laps": len(room), "mean": _mean(room),
+                                          "max": float(np.max(room)) if room else None,
+                                          "mean_relative": _mean(rel)},
+            "y3_window_share": y3w / (y3w + y2w) if y3w + y2w else None,
+            "laps_that_switch": sum(1 for r in sel if r["switches"]),
+            "switches": sum(r["switches"] or 0 for r in sel),
+            "peak_alpha": max((r["peak_alpha"] for r in sel if r["peak_alpha"] is not None), default=None),
+            "failed_runs": failed,
+        }
+
+    return {"all": stats(rows), "by_car": {c: stats([r for r in rows if r["car"] == c]) for c in cars}}
+
+
+def write_windows_csv(path: Path, pooled: Mapping[str, np.ndarray]) -> Path:
+    """Every window of the laps with both modes completed: lap, end station, both RMS e, conditions."""
+    keys = ("car", "road", "scenario", "station", "e_beta", "e_beta_ss", *WHERE_BINS)
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow([k if k not in ("station", "e_beta", "e_beta_ss") else
+                    {"station": "station_m", "e_beta": "rms_e_beta_m", "e_beta_ss": "rms_e_beta_ss_m"}[k]
+                    for k in keys])
+        for i in range(pooled["e_beta"].size):
+            w.writerow([pooled[k][i] if k in ("car", "road", "scenario") else f"{pooled[k][i]:.6g}"
+                        for k in keys])
+    return path
+
+
+# --- report ---------------------------------------------------------------------------------------------
+
+
+def _cell(run: Mapping) -> str:
+    if run["completed"]:
+        return f"{run['rms_dev_m']:.3f} / {run['max_dev_m']:.3f}"
+    if not run["ran"]:
+        return "ERROR"
+    where = run.get("end_station_m")
+    return f"NO: {run['end_reason']}" + (f" at s = {where:.0f} m" if where is not None else "")
+
+
+def _num(value: float | None, fmt: str = ".3f") -> str:
+    return "-" if value is None or not math.isfinite(value) else format(value, fmt)
+
+
+def _yes(run: Mapping) -> str:
+    return "yes" if run["completed"] else ("ERROR" if not run["ran"] else "NO")
+
+
+def format_table(summary: Mapping) -> str:
+    """The table, a row per lap."""
+    lines = ["| car | road | scenario | beta RMS / max (m) | beta_ss RMS / max (m) | switched RMS / max (m) "
+             "| per-lap oracle (m) | per-window oracle (m) | switches | peak alpha "
+             "| completed beta / beta_ss / switched |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary["laps"]:
+        runs = r["runs"]
+        lo = r["lap_oracle"]
+        oracle = "-" if lo["mode"] is None else f"{lo['rms_dev_m']:.3f} ({lo['mode']})"
+        lines.append(f"| {r['car']} | {r['road']} | {r['scenario']} | {_cell(runs['beta'])} "
+                     f"| {_cell(runs['beta_ss'])} | {_cell(runs['switched'])} | {oracle} "
+                     f"| {_num(r['window_oracle']['rms_dev_m'])} "
+                     f"| {'-' if r['switches'] is None else r['switches']} | {_num(r['peak_alpha'])} "
+                     f"| {' / '.join(_yes(runs[m]) for m in MODES)} |")
+    return "\n".join(lines) + "\n"
+
+
+def _bin_labels(edges: Sequence[float]) -> list[str]:
+    return [f"{edges[j]:g} - {edges[j + 1]:g}" for j in range(len(edges) - 2)] + [f">= {edges[-2]:g}"]
+
+
+def format_where(where: Mapping) -> str:
+    """Per variable: y3's win share per bin, pooled and per car, as ``share (decided windows)``."""
+    parts = []
+    for w in where.values():
+        groups = list(w["groups"])
+        lines = [f"### y3 win share by {w['label']}", "",
+                 "| bin | " + " | ".join(groups) + " |", "|---|" + "---|" * len(groups)]
+        for j, label in enumerate(_bin_labels(w["edges"])):
+            cells = []
+            for g in groups:
+                x = w["groups"][g]
+                n = x["y2_wins"][j] + x["y3_wins"][j]
+                rate = x["y3_win_rate"][j]
+                cells.append("-" if rate is None else f"{100 * rate:.0f} % ({n})")
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        parts.append("\n".join(lines) + "\n")
+    return "\n".join(parts)
+
+
+def _pct(share: float | None) -> str:
+    return "-" if share is None else f"{100 * share:.0f} %"
+
+
+def format_summary(summary: Mapping) -> str:
+    """On how many laps beta_ss beats beta, how far switched is from the oracles, per car."""
+    s = summary["summary"]
+    a = s["all"]
+    gap, room = a["switched_minus_lap_oracle_m"], a["lap_minus_window_oracle_m"]
+    gap_w = a["switched_minus_window_oracle_m"]
+    lines = ["## Summary", "",
+             f"- Laps: {a['laps']} ({summary['runs']} runs); every run completed on "
+             f"{a['laps_all_completed']}; runs that raised: {len(summary['errors'])}.",
+             f"- beta_ss beats beta (lower lap RMS) on {a['beta_ss_beats_beta']} of the "
+             f"{a['laps_both_modes_completed']} laps both complete.",
+             f"- switched minus the per-lap oracle (laps switched completes): mean "
+             f"{_num(gap['mean'], '.4f')} m, median {_num(gap['median'], '.4f')} m, max "
+             f"{_num(gap['max'], '.4f')} m; within 1 mm on {gap['within_1mm']} of {gap['laps']}.",
+             f"- switched minus the per-window oracle: mean {_num(gap_w['mean'], '.4f')} m over "
+             f"{gap_w['laps']} laps.",
+             f"- The room a perfect window-by-window switch has beyond the per-lap oracle: mean "
+             f"{_num(room['mean'], '.4f')} m (max {_num(room['max'], '.4f')} m), "
+             f"{_pct(room['mean_relative'])} of the per-lap oracle's RMS, over {room['laps']} laps.",
+             f"- y3 tracks better in {_pct(a['y3_window_share'])} of the decided windows; the switched "
+             f"run switches on {a['laps_that_switch']} laps ({a['switches']} switches), peak alpha "
+             f"{_num(a['peak_alpha'])}.",
+             ""]
+    if a["failed_runs"]:
+        lines += ["Runs that did not complete:", ""]
+        lines += [f"- {f['car']} / {f['road']} / {f['scenario']} / {f['mode']}: {f['end_reason']}"
+                  + ("" if f["end_station_m"] is None else f" at s = {f['end_station_m']:.0f} m")
+                  for f in a["failed_runs"]]
+        lines.append("")
+    for e in summary["errors"]:
+        lines.append(f"- ERROR {e['car']} / {e['road']} / {e['scenario']} / {e['mode']}: {e['error']}")
+    if summary["errors"]:
+        lines.append("")
+    lines += ["| car | laps | all completed | beta_ss beats beta | switched - lap oracle, mean (m) "
+              "| lap oracle - window oracle, mean (m) | y3 window share | laps that switch | peak alpha |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for car, c in s["by_car"].items():
+        lines.append(f"| {car} | {c['laps']} | {c['laps_all_completed']} | {c['beta_ss_beats_beta']} / "
+                     f"{c['laps_both_modes_completed']} "
+                     f"| {_num(c['switched_minus_lap_oracle_m']['mean'], '.4f')} "
+                     f"| {_num(c['lap_minus_window_oracle_m']['mean'], '.4f')} "
+                     f"| {_pct(c['y3_window_share'])} | {c['laps_that_switch']} "
+                     f"| {_num(c['peak_alpha'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def format_report(summary: Mapping) -> str:
+    return ("# Switching: the room a switched tracking error has\n\n" + format_table(summary) + "\n"
+            + format_summary(summary) + "\n## Where y3 wins (windows of the laps both modes complete)\n\n"
+            + format_where(summary["where"])
+            + f"\n{summary['runs']} runs, {summary['simulated_s']:.0f} s simulated, "
+            f"{summary['wall_time_s']:.0f} s wall with {summary['workers']} workers.\n")
+
+
+__all__ = ["CARS", "ROADS", "ROAD_GROUPS", "SCENARIOS", "MODES", "WHERE_BINS", "DEFAULT_PATHS",
+           "run_switching", "run_mode", "switch_count", "lap_oracle", "window_oracle_rms", "analyze_lap",
+           "format_table", "format_report", "run_count", "parse_names"]
