@@ -157,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="switching: roads of the test set, of thunderhill,synthetic_circuit,paper,random "
                          "(default all)")
     ex.add_argument("--paths", type=int, default=None, metavar="N",
-                    help="switching: seeded random roads of ptmpc calibrate's generator (default 4: 20 "
+                    help="switching: seeded random roads of ptmpc calibrate's generator (default 2: 20 "
                          "exceed the 10 min budget on 2 cores)")
     ex.add_argument("--seed", type=int, default=1, help="switching: seed of the random roads (default 1)")
     ex.set_defaults(func=cmd_experiment)

@@ -49,13 +49,19 @@ Cars: ``shipped`` (config/*.yaml), ``sports_car`` and ``slow_steering_soft_tires
 (config/variants/, parameter overlays) on the double-track plant, and ``bicycle`` (the shipped
 car on the ``bicycle`` plant, the MPC's own model). ``--params`` files apply under every car.
 
-Budget. The issue asks for <= 10 min for the whole test set on the 2-core machine. Measured
-there (2 workers, the machine shared with another engineer's runs, so about 1.5 cores free): a
-lap of 1 km with its three runs costs about 6 s of wall time on the double-track plant (about
-20x real time per run), so the default set of 20 random roads on four cars (552 runs, 93 km per
-controller per car) takes about 22 min. Defaults that fit: :data:`DEFAULT_PATHS` = 4 random roads
-on all four cars (264 runs, about 8 min). The test set is not weakened otherwise: every fixed road,
-both scenarios, every car; ``--paths 20`` runs the full set.
+Budget. The issue asks for <= 10 min for the whole test set on the 2-core machine. It does not
+fit. Measured there with 2 workers, the machine shared with another engineer's runs (load 2-6):
+the closed loop runs at about 21 simulated seconds per wall second over both workers, and a lap of
+a random road (about 2000 m, 117 s normal, 98 s aggressive) costs its three runs 645 s simulated
+per car. The full set, 20 random roads on four cars (:func:`run_count`: 552 runs, 59 000 s
+simulated), takes about 46 min (extrapolated from the default run below). The default,
+:data:`DEFAULT_PATHS` = 2 random roads on all four cars (120 runs, 12 300 s simulated), took 573 s
+(9.6 min) under that load; 3 roads would take about 11.5 min. Only the number of random roads is
+cut: every fixed road, both scenarios and every car stay; ``--paths 20`` runs the issue's full set.
+
+Limits. A window's winner is the mode whose run was nearer the path there, and that carries the
+run's whole history before the window (as calibrate's points do); the per-window oracle stitches
+two runs that never met, so it is a yardstick, not a trajectory a controller could drive.
 
 Outputs: ``DIR/switching.json`` (strict JSON, :mod:`~path_tracking_mpc.json_out`),
 ``DIR/switching.md`` (a row per lap, then the summary and the binned win shares),
@@ -146,7 +152,7 @@ ROADS = (
     Road("paper", None, about="the paper's 1.5 km road (Thunderhill 1990-3490 m), Table 3's laps"),
 )
 ROAD_GROUPS = tuple(r.name for r in ROADS) + ("random",)
-DEFAULT_PATHS = 4   # random roads; 20 exceed the 10 min budget (module docstring, Budget)
+DEFAULT_PATHS = 2   # random roads; 20 exceed the 10 min budget (module docstring, Budget)
 DEFAULT_SEED = 1
 
 #: where-y3-wins bins: variable -> (label, fixed edges; beyond the last edge counts in the last bin)
