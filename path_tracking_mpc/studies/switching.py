@@ -50,14 +50,15 @@ Cars: ``shipped`` (config/*.yaml), ``sports_car`` and ``slow_steering_soft_tires
 car on the ``bicycle`` plant, the MPC's own model). ``--params`` files apply under every car.
 
 Budget. The issue asks for <= 10 min for the whole test set on the 2-core machine. It does not
-fit. Measured there with 2 workers, the machine shared with another engineer's runs (load 2-6):
-the closed loop runs at about 21 simulated seconds per wall second over both workers, and a lap of
-a random road (about 2000 m, 117 s normal, 98 s aggressive) costs its three runs 645 s simulated
-per car. The full set, 20 random roads on four cars (:func:`run_count`: 552 runs, 59 000 s
-simulated), takes about 46 min (extrapolated from the default run below). The default,
-:data:`DEFAULT_PATHS` = 2 random roads on all four cars (120 runs, 12 300 s simulated), took 573 s
-(9.6 min) under that load; 3 roads would take about 11.5 min. Only the number of random roads is
-cut: every fixed road, both scenarios and every car stay; ``--paths 20`` runs the issue's full set.
+fit. Measured there with 2 workers, the machine shared with another engineer's runs: the full set,
+20 random roads on four cars (:func:`run_count`: 552 runs, 56 550 s simulated), took 2189 s
+(36.5 min; 26 simulated seconds per wall second over both workers, load 2-3). A random road
+(about 2000 m; 117 s normal, 98 s aggressive) costs its six runs about 645 s simulated per car,
+about 100 s of wall time for the four cars. The default, :data:`DEFAULT_PATHS` = 2 random roads on
+all four cars (120 runs, 12 300 s simulated), took 573 s (9.6 min) with the other engineer's
+fault matrix running beside it (load 4-6), about 8 min at the full set's rate; 3 roads would be
+about 10 min at best. Only the number of random roads is cut: every fixed road, both scenarios,
+every car and every measure stay; ``--paths 20`` runs the issue's full set.
 
 Limits. A window's winner is the mode whose run was nearer the path there, and that carries the
 run's whole history before the window (as calibrate's points do); the per-window oracle stitches
@@ -338,6 +339,8 @@ def analyze_lap(runs: Mapping[str, ModeRun | RunError], tie_tolerance: float) ->
 
 @dataclass(frozen=True)
 class Lap:
+    """A lap of the test set: one car on one road in one scenario (three runs, :data:`MODES`)."""
+
     car: str
     road: str
     scenario: str
