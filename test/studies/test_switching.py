@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from path_tracking_mpc.classifier import VARIABLES
 from path_tracking_mpc.metrics import RunTrace
 from path_tracking_mpc.studies import switching as sw
 from path_tracking_mpc.studies.experiments import RunSummary
@@ -28,7 +29,8 @@ def _run(mode: str, e, station=None, flags=None, alpha=None, end_reason="complet
                      front_utilization=np.full(n, 0.5), rear_utilization=np.full(n, 0.4))
     series = {"station": st, "alpha": np.zeros(n) if alpha is None else np.asarray(alpha, float),
               "switch_flag": np.zeros(n) if flags is None else np.asarray(flags, float),
-              "rms": np.zeros((n, 4)), "updated": np.arange(n) % 10 == 0, "tracking_error": [mode] * n}
+              "rms": np.zeros((n, len(VARIABLES))), "updated": np.arange(n) % 10 == 0,
+              "tracking_error": [mode] * n}
     summary = RunSummary("normal", mode, trace, series, {}, 1.0, 0.0, 0.0)
     return sw.ModeRun("normal", mode, summary, np.full(n, 0.01), np.full(n, 1e-4), 10, 0.02)
 
