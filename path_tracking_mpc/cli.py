@@ -94,7 +94,7 @@ def cmd_experiment(args) -> int:
 
 def cmd_switching(args) -> int:
     """Exit 0 when every run ran (a lap that goes off the road is a result), 1 when one raised."""
-    from .studies import switching
+    from .studies import switching, switching_report
 
     given = [f"--{n}" for n in ("track", "window", "laps", "plant") if getattr(args, n, None) is not None]
     if getattr(args, "baselines", False):
@@ -117,8 +117,8 @@ def cmd_switching(args) -> int:
                                           _file_overrides(args), args.workers, progress)
     finally:
         bar.close()
-    print(switching.format_table(summary))
-    print(switching.format_summary(summary))
+    print(switching_report.format_table(summary))
+    print(switching_report.format_summary(summary))
     print(f"wrote {args.out}/switching.json, switching.md, switching_where.png, switching_windows.csv: "
           f"{summary['runs']} runs in {time.perf_counter() - t0:.1f} s")
     return 0 if summary["all_ran"] else 1

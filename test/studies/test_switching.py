@@ -13,6 +13,7 @@ import pytest
 from path_tracking_mpc.classifier import VARIABLES
 from path_tracking_mpc.metrics import RunTrace
 from path_tracking_mpc.studies import switching as sw
+from path_tracking_mpc.studies import switching_report as swr
 from path_tracking_mpc.studies.experiments import RunSummary
 
 
@@ -91,13 +92,13 @@ def test_a_failed_run_is_not_completed_and_not_a_number():
     assert ss["driven_part"]["max_dev_m"] == pytest.approx(8.5) and ss["end_station_m"] == pytest.approx(48.0)
     assert row["lap_oracle"]["mode"] == "beta"                   # the mode that completed
     assert row["window_oracle"]["rms_dev_m"] is None and win is None
-    table = sw.format_table({"laps": [{"car": "c", "road": "r", "scenario": "normal", **row}]})
+    table = swr.format_table({"laps": [{"car": "c", "road": "r", "scenario": "normal", **row}]})
     assert "| NO: deviation at s = 48 m |" in table and "| yes / NO / yes |" in table
     # a run that raised
     err = sw.RunError("normal", "beta", "ValueError: boom", 0.1)
     row, _ = sw.analyze_lap({"beta": err, "beta_ss": off, "switched": _run("switched", e)}, 0.001)
     assert row["lap_oracle"] == {"mode": None, "rms_dev_m": None}
-    table = sw.format_table({"laps": [{"car": "c", "road": "r", "scenario": "normal", **row}]})
+    table = swr.format_table({"laps": [{"car": "c", "road": "r", "scenario": "normal", **row}]})
     assert "| ERROR |" in table and "| ERROR / NO / yes |" in table
 
 
