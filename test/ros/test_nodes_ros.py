@@ -697,7 +697,10 @@ def test_plant_watchdog_brakes_to_a_stop_without_commands(ros, params, tmp_path)
                                   "scenario.initial_lateral_offset": 0.2})
     ros.start("plant_simulator", write_params_file(long, tmp_path / "long.yaml"), "lockstep:=false",
               "min_subscribers:=0")
-    assert ros.spin_until(lambda: any(s.data.endswith("watchdog") for s in status), proc="plant_simulator")
+    # /plant/status is latched with depth 1: a reader matched late (a loaded machine: seen once,
+    # discovery after the car had stopped) gets only the last state, already watchdog_stopped
+    watchdog = (iface.STATUS_WATCHDOG, iface.STATUS_WATCHDOG_STOPPED)
+    assert ros.spin_until(lambda: any(s.data in watchdog for s in status), proc="plant_simulator")
     timeout = params["plant.command_timeout"]
 
     def sim_t(msg):
