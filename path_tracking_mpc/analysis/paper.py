@@ -129,16 +129,20 @@ def format_classifier_rows(rows: Sequence[tuple[str, Mapping]], first_column: st
     return "\n".join(lines) + "\n"
 
 
-def write_scenario_figures(out: Path, name: str, scen, traces: Mapping[str, RunTrace], switched: dict,
-                           cp: ClassifierParams) -> list[Path]:
-    return [
+def write_scenario_figures(out: Path, name: str, scen, traces: Mapping[str, RunTrace], switched: dict | None,
+                           cp: ClassifierParams | None) -> list[Path]:
+    """Fig. 10-11 (path, curvature, speed) and Fig. 12 (deviation, alpha, switch flag) of
+    ``traces``; Fig. 13 (the classifier's RMS against L1/L2) only with a switched run's series."""
+    figures = [
         plots.track_figure(scen.track, scen.profile, traces, out / f"{name}_track.png",
                            f"{name}: path, curvature and speed (Fig. 10-11)"),
         plots.deviation_figure(traces, switched, out / f"{name}_deviation.png",
                                f"{name}: lateral deviation, alpha and switch flag (Fig. 12)"),
-        plots.classifier_figure(switched, cp, out / f"{name}_classifier.png",
-                                f"{name}: classification variables, RMS (Fig. 13)"),
     ]
+    if switched is not None:
+        figures.append(plots.classifier_figure(switched, cp, out / f"{name}_classifier.png",
+                                               f"{name}: classification variables, RMS (Fig. 13)"))
+    return figures
 
 
 def format_table3(metrics: Mapping) -> str:

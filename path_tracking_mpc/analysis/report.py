@@ -33,7 +33,14 @@ from .from_bag import (
     scenario_from_bag,
     utilization_from_bag,
 )
-from .paper import classifier_summary, format_classifier_rows, format_fig4, on_paper_road, paper_figures
+from .paper import (
+    classifier_summary,
+    format_classifier_rows,
+    format_fig4,
+    on_paper_road,
+    paper_figures,
+    write_scenario_figures,
+)
 
 
 @dataclass
@@ -107,15 +114,8 @@ def analyze(path, out) -> dict:
     traces = {run.mode: run.trace}
     if run.scenario_name == "circle":
         plots.fig4(traces, out / f"{name}_fig4.png")
-    plots.track_figure(run.scenario.track, run.scenario.profile, traces, out / f"{name}_track.png",
-                       f"{name}: path, curvature and speed (Fig. 10-11)")
     series = run.series if run.series["alpha"].size else None
-    plots.deviation_figure(traces, series, out / f"{name}_deviation.png",
-                           f"{name}: lateral deviation, alpha and switch flag (Fig. 12)")
-    if series is not None:
-        plots.classifier_figure(series, ClassifierParams.from_params(run.params),
-                                out / f"{name}_classifier.png",
-                                f"{name}: classification variables, RMS (Fig. 13)")
+    write_scenario_figures(out, name, run.scenario, traces, series, ClassifierParams.from_params(run.params))
     return run.metrics
 
 
@@ -275,15 +275,8 @@ def compare(paths: Sequence, out, labels: Sequence[str] | None = None) -> str:
         traces = {lab: r.trace for lab, r in members}
         first = members[0][1]
         sw = next((r for _, r in members if r.mode == "switched" and r.series["alpha"].size), None)
-        series = sw.series if sw is not None else None
-        plots.track_figure(first.scenario.track, first.scenario.profile, traces, out / f"{key}_track.png",
-                           f"{key}: path, curvature and speed (Fig. 10-11)")
-        plots.deviation_figure(traces, series, out / f"{key}_deviation.png",
-                               f"{key}: lateral deviation, alpha and switch flag (Fig. 12)")
-        if series is not None:
-            plots.classifier_figure(series, ClassifierParams.from_params(sw.params),
-                                    out / f"{key}_classifier.png",
-                                    f"{key}: classification variables, RMS (Fig. 13)")
+        series, cp = (sw.series, ClassifierParams.from_params(sw.params)) if sw is not None else (None, None)
+        write_scenario_figures(out, key, first.scenario, traces, series, cp)
     table = "\n".join(parts)
     (out / "table3.md").write_text(table)
     (out / "metrics.json").write_text(json.dumps(

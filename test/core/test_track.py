@@ -472,3 +472,22 @@ def test_a_point_track_survives_the_planning_topic_and_junk_does_not(tmp_path):
     d["y"][200] += 0.5  # one point moved half a metre
     with pytest.raises(ValueError, match="track sample 200: position"):
         codecs.track_from_msg(codecs.track_to_msg(Track.from_samples(**d)))
+
+
+def test_samples_are_refused_where_they_are_built_naming_the_column():
+    """One check for a track's and a speed profile's columns (track.frozen_columns): finite,
+    one length >= 2, read-only afterwards."""
+    from path_tracking_mpc.speed_profile import SpeedProfile
+    from path_tracking_mpc.track import frozen_columns
+
+    cols = frozen_columns({"s": [0, 1, 2], "v": (3, 4, 5)}, "demo")
+    assert [c.tolist() for c in cols] == [[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]]
+    assert not cols[0].flags.writeable
+    with pytest.raises(ValueError, match="demo 'v' must be finite"):
+        frozen_columns({"s": [0, 1], "v": [1, float("nan")]}, "demo")
+    with pytest.raises(ValueError, match=r"demo need >= 2 entries and equal lengths, got s=2, v=3"):
+        frozen_columns({"s": [0, 1], "v": [1, 2, 3]}, "demo")
+    with pytest.raises(ValueError, match="speed profile 'speed' must be finite"):
+        SpeedProfile(np.array([0.0, 1.0]), np.array([1.0, np.inf]), np.zeros(2))
+    with pytest.raises(ValueError, match="speed profile need >= 2 entries"):
+        SpeedProfile(np.array([0.0]), np.array([1.0]), np.zeros(1))
