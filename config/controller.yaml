@@ -3,6 +3,10 @@
   ros__parameters:
     mpc:
       mode: switched                 # original (y1) | beta (y2) | beta_ss (y3) | switched (y2/y3)
+      # Not in the paper: how switched uses alpha. hard: y3 while transient, else y2 (IV-B);
+      # blend: [dpsi + (1 - w) beta + w beta_ss, e], w = blend_weight_scale x alpha.
+      switch_law: hard
+      blend_weight_scale: 1.0
       sample_time: 0.02              # s, Ts of (31)
       control_horizon: 15            # Nc of (31)
       prediction_horizon: 50         # Np of (31)
@@ -101,7 +105,9 @@
       velocity_heading_error_limits: [0.013, 0.04]  # rad
       velocity_heading_error_rate_limits: [0.03, 0.08]  # rad/s
       weights: [0.2, 0.2, 0.3, 0.3]
+      directions: [1, 1, 1, 1]       # not in the paper: -1 inverts a membership (1 - mu)
       transient_threshold: 0.5       # alpha >= this is transient (switch flag 1)
+      hysteresis: 0.0                # not in the paper: band around the threshold (0: the paper's test)
       # Not in the paper: first-order low-pass (s) of r, a_y and dphi before the finite
       # differences, for noisy sensors. 0 = the paper's classifier on raw signals.
       measurement_filter_time_constant: 0.0

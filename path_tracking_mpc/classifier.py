@@ -116,8 +116,10 @@ def variable_weights(params: ClassifierParams) -> tuple[float, ...]:
 
 
 def variable_directions(params: ClassifierParams) -> tuple[int, ...]:
-    """+1 (Fig. 8: high -> transient) or -1 (membership inverted) of every variable; Table 1's are +1."""
-    return (1,) * len(PAPER_VARIABLES) + tuple(getattr(params, f"{v}_direction") for v in CANDIDATE_VARIABLES)
+    """+1 (Fig. 8: high -> transient) or -1 (membership inverted) of every variable; Table 1's four
+    from ``classifier.directions`` (the paper's: +1 each), the candidates' from ``_direction``."""
+    return (tuple(int(d) for d in params.directions)
+            + tuple(int(getattr(params, f"{v}_direction")) for v in CANDIDATE_VARIABLES))
 
 
 def shown_variables(params: ClassifierParams) -> tuple[str, ...]:
@@ -152,6 +154,15 @@ def condition_indicator(rms_values, params: ClassifierParams) -> tuple[float, tu
             weighted += w * mu
             total += w
     return weighted / total, memberships
+
+
+def switch_decision(alpha: float, transient: bool, threshold: float, hysteresis: float) -> bool:
+    """IV-A: alpha >= threshold is transient. With ``hysteresis`` h > 0 (not in the paper) the
+    threshold is thr + h/2 from steady and thr - h/2 from transient, so that an alpha hovering
+    near thr does not switch the tracking error every Tb; h = 0 is the paper's test exactly."""
+    if hysteresis == 0.0:
+        return alpha >= threshold
+    return alpha >= threshold - 0.5 * hysteresis if transient else alpha >= threshold + 0.5 * hysteresis
 
 
 @dataclass(frozen=True)
@@ -204,6 +215,7 @@ class ConditionClassifier:
         self._n = 0
         self._frenet.reset()
         self._alpha = 0.0
+        self._transient = False
         self._rms = (0.0,) * len(VARIABLES)
         self._mem = (0.0,) * len(VARIABLES)
 
@@ -235,6 +247,7 @@ class ConditionClassifier:
             self._rms = tuple(math.sqrt(sum(row[i] ** 2 for row in self._buf) / k)
                               for i in range(len(VARIABLES)))
             self._alpha, self._mem = condition_indicator(self._rms, self.p)
+            self._transient = switch_decision(self._alpha, self._transient, self.p.transient_threshold,
+                                              self.p.hysteresis)
         self._n += 1
-        return Condition(m.stamp_ns, self._alpha, self._alpha >= self.p.transient_threshold,
-                         self._rms, self._mem, raw, updated)
+        return Condition(m.stamp_ns, self._alpha, self._transient, self._rms, self._mem, raw, updated)

@@ -229,8 +229,9 @@ def main(argv: list[str] | None = None) -> int:
     _sweep_arguments(sw)
     sw.set_defaults(func=cmd_sweep)
 
-    cal = sub.add_parser("calibrate", help="the paper's Fig. 7 procedure: beta and beta_ss on seeded random "
-                                           "paths at several a_y, classifier L1/L2 derived "
+    cal = sub.add_parser("calibrate", help="the condition classifier from data: the paper's Fig. 7 procedure "
+                                           "on seeded random paths at several a_y, every variable and "
+                                           "direction, candidates checked in closed loop, held-out roads "
                                            "(DIR/classifier.yaml, calibrate.md, fig7.png, calibrate.json)")
     from .studies.calibrate import add_arguments as _calibrate_arguments
 
@@ -278,7 +279,7 @@ def cmd_demo(args) -> int:
 def cmd_calibrate(args) -> int:
     from .config import load_scenario_params
     from .studies.calibrate import calibrate, options_from_args, run_count
-    from .studies.calibrate_report import format_limits, format_table3_rows
+    from .studies.calibrate_report import format_candidates, format_limits, format_table3_rows
 
     opts = options_from_args(args)
     opts.check()
@@ -295,10 +296,12 @@ def cmd_calibrate(args) -> int:
     finally:
         bar.close()
     print(format_limits(summary))
+    print(format_candidates(summary))
+    print(f"chosen: {summary['chosen']}")
     if "table3" in summary:
         print(format_table3_rows(summary["table3"]))
-    print(f"wrote {args.out}/classifier.yaml, calibrate.md, calibrate.json, points.csv, fig7.png "
-          f"in {time.perf_counter() - t0:.0f} s")
+    print(f"wrote {args.out}/classifier.yaml, table1_limits.yaml, calibrate.md, calibrate.json, points.csv, "
+          f"fig7.png in {time.perf_counter() - t0:.0f} s")
     return 0
 
 

@@ -262,6 +262,14 @@ def _check_cross(p: Mapping[str, Any]) -> None:
     for name in _CLASSIFIER_LIMITS:
         if name in p:
             need(p[name][0] < p[name][1], f"parameter '{name}' needs L1 < L2, got {p[name]}")
+    if "classifier.directions" in p:
+        need(all(d in (-1.0, 1.0) for d in p["classifier.directions"]),
+             f"parameter 'classifier.directions' must hold +1 or -1 each, got {p['classifier.directions']}")
+    if "classifier.hysteresis" in p and "classifier.transient_threshold" in p:
+        h, thr = p["classifier.hysteresis"], p["classifier.transient_threshold"]
+        need(thr - h / 2 > 0.0 and thr + h / 2 <= 1.0,
+             f"parameter 'classifier.hysteresis' {h} leaves no band inside (0, 1] around "
+             f"'classifier.transient_threshold' {thr}")
     for name in _CLASSIFIER_DIRECTIONS:
         if name in p:
             need(p[name] in (-1, 1), f"parameter '{name}' must be +1 or -1, got {p[name]}")
@@ -489,6 +497,11 @@ class MpcParams(_Section):
     mode: str = param('Tracking error of the MPC, or a baseline steering law',
                       choices=('original', 'beta', 'beta_ss', 'switched',
                                'kapania', 'pure_pursuit', 'stanley', 'excitation'))
+    # not in the paper: how switched uses alpha. hard: y3 when transient, else y2 (IV-B);
+    # blend: [dpsi + (1 - w) beta + w beta_ss, e] with w = blend_weight_scale x alpha (mpc.BLEND)
+    switch_law: str = param('switched: hard (IV-B, y2 or y3 by the flag) or blend (y2, y3 mixed by alpha)',
+                            choices=('hard', 'blend'))
+    blend_weight_scale: float = param('blend: the beta_ss weight w = this x alpha (-)', 0.0, 1.0)
     sample_time: float = param('Ts (s), (31)', 0.001, 1.0)
     control_horizon: int = param('Nc, (31)', 1, 200)
     prediction_horizon: int = param('Np, (31)', 1, 500)
@@ -553,7 +566,13 @@ class ClassifierParams(_Section):
     velocity_heading_error_limits: tuple = param('L1, L2 (rad), Table 1', 0.0, BIG, length=2)
     velocity_heading_error_rate_limits: tuple = param('L1, L2 (rad/s), Table 1', 0.0, BIG, length=2)
     weights: tuple = param('Weights, Table 1', 0.0, BIG, length=4)
+    # Not in the paper: Fig. 8 rises toward transient for all four; -1 inverts one (1 - mu), as a
+    # candidate's _direction does, for a classifier calibrated from data (ptmpc calibrate)
+    directions: tuple = param('+1 (Fig. 8) or -1 (1 - mu) for each of Table 1\'s four', -1.0, 1.0, length=4)
     transient_threshold: float = param('alpha threshold', 0.0, 1.0)
+    hysteresis: float = param(
+        'Band around transient_threshold: to transient at >= thr + h/2, back at < thr - h/2; 0: the paper',
+        0.0, 1.0)
     measurement_filter_time_constant: float = param(
         'Low-pass of r, a_y, dphi before differencing (s); 0: raw, as the paper', 0.0, 10.0)
     # Not in the paper: candidate variables (classifier.CANDIDATE_VARIABLES), each with L1, L2 as
@@ -706,7 +725,10 @@ _CLASSIFIER_WEIGHTS = ("classifier.weights",
 # issue 20: the classifier's candidate variables; before them, the paper's four alone: weight 0 (no
 # part in alpha), direction +1. Their limits and classifier.preview_time then change nothing; an
 # old bag gets them from the shipped config.
-ADDED.update({**{n: 0.0 for n in _CLASSIFIER_WEIGHTS[1:]}, **{n: 1 for n in _CLASSIFIER_DIRECTIONS}})
+ADDED.update({**{n: 0.0 for n in _CLASSIFIER_WEIGHTS[1:]}, **{n: 1 for n in _CLASSIFIER_DIRECTIONS},
+              "classifier.directions": [1.0, 1.0, 1.0, 1.0], "classifier.hysteresis": 0.0,
+              # and the switch law: before it, switched switched hard (IV-B)
+              "mpc.switch_law": "hard", "mpc.blend_weight_scale": 1.0})
 
 
 class Params(Mapping):

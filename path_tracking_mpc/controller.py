@@ -22,7 +22,7 @@ from .config import ClassifierParams, MpcParams, Params, SpeedControllerParams, 
 from .drive_limits import DriveLimits
 from .excitation import ExcitationScript, path_keeping_steering
 from .measurement import Measurement
-from .mpc import MpcSolution, PathTrackingMPC
+from .mpc import BLEND, MpcSolution, PathTrackingMPC
 from .speed_controller import SpeedController
 from .track import FrenetTracker
 
@@ -51,11 +51,14 @@ class ControlCommand:
     law: str = "mpc"           # mpc | low_speed | safe_stop | kapania | pure_pursuit | stanley | excitation
 
 
-def tracking_error_for(mode: str, condition: Condition | None) -> str:
-    """original -> y1, beta -> y2, beta_ss -> y3; switched -> y3 when transient, else y2 (IV-B)."""
+def tracking_error_for(mode: str, condition: Condition | None, switch_law: str = "hard") -> str:
+    """original -> y1, beta -> y2, beta_ss -> y3; switched -> y3 when transient, else y2 (IV-B),
+    or with ``switch_law`` ``blend`` the mix of both by alpha (:data:`~path_tracking_mpc.mpc.BLEND`)."""
     if mode == "switched":
         if condition is None:
             raise ValueError("switched mode needs the classifier's condition")
+        if switch_law == "blend":
+            return BLEND
         return "beta_ss" if condition.transient else "beta"
     if mode not in CONTROLLERS:
         raise ValueError(f"unknown controller mode {mode!r}; expected one of {CONTROLLERS}")
@@ -156,7 +159,7 @@ class PathTrackingController:
             if self.own_classifier is None:
                 raise ValueError("switched mode needs a condition or classifier parameters")
             condition = self.own_classifier.update(m)
-        tracking_error = tracking_error_for(self.mode, condition)
+        tracking_error = tracking_error_for(self.mode, condition, self.params.switch_law)
         proj, dpsi, ux, stations, kappa, v_ref, a_ref = self._frame(m)
         alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
         if self.mode in BASELINES:
@@ -166,10 +169,12 @@ class PathTrackingController:
         low_speed = m.vx < self.params.low_speed_threshold
         if low_speed and not self.safe_stop_latched:
             return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
-        speed_preview = (self.profile.speed_at(stations) if tracking_error == "beta_ss"
+        speed_preview = (self.profile.speed_at(stations) if tracking_error in ("beta_ss", BLEND)
                          and self.params.beta_ss_source == "profile_preview" else None)
+        weight = (min(1.0, max(0.0, self.params.blend_weight_scale * condition.alpha))
+                  if tracking_error == BLEND else None)
         sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error,
-                             speed_preview=speed_preview, lateral_acceleration=m.ay)
+                             speed_preview=speed_preview, lateral_acceleration=m.ay, beta_ss_weight=weight)
         self.consecutive_fallbacks = 0 if sol.solved else self.consecutive_fallbacks + 1
         if sol.solved:
             self.safe_stop_latched = False   # the QP works again: the MPC steers again

@@ -28,6 +28,9 @@ from .config import MpcParams, VehicleParams
 from .qp_solvers import FailingSolver, QPResult, QuadraticProgram, make_qp_solver
 
 TRACKING_ERRORS = ("original", "beta", "beta_ss")
+#: not in the paper: y2 and y3 mixed by a weight w in [0, 1] (``mpc.switch_law`` ``blend``):
+#: [dpsi + (1 - w) beta + w beta_ss, e], w = 0 is y2 and w = 1 is y3 (:func:`blended_output_matrix`)
+BLEND = "blend"
 #: readings of beta_ss in (13) for y3's offset d3 of (17) (``mpc.beta_ss_source``):
 #: ``step`` kappa and Ux at step k, held over the horizon (the paper: "a priori", d3 constant);
 #: ``curvature_preview`` kappa previewed at each horizon step, Ux of step k;
@@ -188,6 +191,12 @@ def output_matrix(tracking_error: str):
     if tracking_error in ("original", "beta_ss"):
         return np.array([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
     raise ValueError(f"unknown tracking error {tracking_error!r}; expected one of {TRACKING_ERRORS}")
+
+
+def blended_output_matrix(beta_ss_weight: float):
+    """C of the blend: (1 - w) C2 + w C3 of (17), whose offset is w d3 (beta_ss of (13))."""
+    w = float(beta_ss_weight)
+    return np.array([[1.0 - w, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 
 def front_steering_angle(v: VehicleParams, speed: float, sideslip: float, yaw_rate: float,
@@ -542,8 +551,11 @@ class PathTrackingMPC:
 
     def solve(self, sideslip: float, yaw_rate: float, heading_error: float, lateral_error: float,
               speed: float, curvature_preview, tracking_error: str, speed_preview=None,
-              lateral_acceleration: float | None = None) -> MpcSolution:
+              lateral_acceleration: float | None = None, beta_ss_weight: float | None = None) -> MpcSolution:
         """One receding-horizon step; ``curvature_preview`` holds kappa at steps 0..Np.
+
+        ``tracking_error`` :data:`BLEND` mixes y2 and y3 with ``beta_ss_weight`` w in [0, 1]
+        (:func:`blended_output_matrix`, offset w d3); the others ignore it.
 
         ``speed_preview`` (U_xd at steps 0..Np) and ``lateral_acceleration`` (measured a_y) are
         read only by the ``profile_preview`` and ``measured_lateral_acceleration`` readings of
@@ -554,7 +566,11 @@ class PathTrackingMPC:
         ux, kappa, x0, lin, pred, H, G = self.prepare(sideslip, yaw_rate, heading_error, lateral_error, speed,
                                                       curvature_preview)
         ux_prev = None
-        if tracking_error == "beta_ss" and p.beta_ss_source == "profile_preview":
+        uses_ss = tracking_error == "beta_ss" or tracking_error == BLEND
+        if tracking_error == BLEND and not (beta_ss_weight is not None and 0.0 <= beta_ss_weight <= 1.0):
+            raise ValueError(f"tracking error 'blend' needs a beta_ss_weight in [0, 1], "
+                             f"got {beta_ss_weight!r}")
+        if uses_ss and p.beta_ss_source == "profile_preview":
             if speed_preview is None:
                 raise ValueError("beta_ss_source 'profile_preview' needs speed_preview")
             ux_prev = np.maximum(np.asarray(speed_preview, dtype=float), p.min_speed)
@@ -563,10 +579,12 @@ class PathTrackingMPC:
             if self.delay_steps:
                 ux_prev = np.concatenate([ux_prev[self.delay_steps:], np.full(self.delay_steps, ux_prev[-1])])
         C = self._outputs.get(tracking_error)
-        if C is None:
+        if tracking_error == BLEND:
+            C = blended_output_matrix(beta_ss_weight)
+        elif C is None:
             C = output_matrix(tracking_error)  # raises, naming the known ones
         y_offset = np.zeros((npred, 2))
-        if tracking_error == "beta_ss":
+        if uses_ss:
             # d3 of (17): beta_ss of (13) "a priori" from kappa and Ux at step k, constant over the
             # horizon as in (17) (``step``, the default); the other readings: BETA_SS_SOURCES.
             src = p.beta_ss_source
@@ -582,6 +600,8 @@ class PathTrackingMPC:
                 y_offset[:, 0] = steady_state_sideslip(v, ux, kappa[0], float(lateral_acceleration))
             else:  # validated by the schema
                 raise ValueError(f"unknown beta_ss_source {src!r}; expected one of {BETA_SS_SOURCES}")
+            if tracking_error == BLEND:
+                y_offset[:, 0] *= beta_ss_weight
         f_prev = self._prev_force / unit
         qp = self.build_qp(pred, C, y_offset, H, G, f_prev)
         warm = None

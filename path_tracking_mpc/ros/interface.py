@@ -332,7 +332,7 @@ QP_STATUS_CODES: dict[str, int] = {
 FALLBACK_CODE_OFFSET = 100
 UNKNOWN_QP_STATUS = 99
 #: ``tracking_error`` column: the output of (31) used at the step
-TRACKING_ERROR_CODES = {"original": 0, "beta": 1, "beta_ss": 2,
+TRACKING_ERROR_CODES = {"original": 0, "beta": 1, "beta_ss": 2, "blend": 3,  # blend: y2, y3 mixed by alpha
                         "kapania": 10, "pure_pursuit": 11, "stanley": 12,  # baselines: no tracking error
                         "excitation": 13}  # ptmpc excite's manoeuvre
 

@@ -61,7 +61,7 @@ TUNABLE = frozenset({
     "mpc.weight_heading", "mpc.weight_lateral", "mpc.weight_force_rate", "mpc.weight_slack",
     "classifier.yaw_acceleration_limits", "classifier.lateral_jerk_limits",
     "classifier.velocity_heading_error_limits", "classifier.velocity_heading_error_rate_limits",
-    "classifier.weights", "classifier.transient_threshold",
+    "classifier.weights", "classifier.transient_threshold", "classifier.directions", "classifier.hysteresis",
     # the candidate variables' limits, weights and directions (config.ClassifierParams)
     *(n for n in SCHEMA if n.startswith("classifier.") and n.endswith(("_limits", "_weight", "_direction"))),
     "speed_controller.kp", "speed_controller.ki", "speed_controller.kd",

@@ -1,4 +1,4 @@
-"""``ptmpc calibrate``: the paper's Fig. 7 procedure for Table 1's L1/L2, automated.
+"""``ptmpc calibrate``: the condition classifier from data, the paper's Fig. 7 procedure automated.
 
 The paper (IV-A) runs the controller with beta (y2) and the one with beta_ss (y3) over a path
 with a wide range of curvature at a_y = 5, 6, 7, 8, 9 m/s^2, divides [0, max] of each
@@ -49,12 +49,28 @@ Here, step by step (every tunable is a ``ptmpc calibrate`` argument, defaults in
    majority at the top, or y2 does not win the lowest segment) shows no usable trend: its limits
    stay the shipped ones, and the report says so.
 
-Outputs: ``DIR/classifier.yaml`` (a ``--params`` overlay of Table 1's four ``classifier.*_limits``),
-``DIR/calibrate.md``, ``DIR/calibrate.json``, ``DIR/points.csv`` and ``DIR/fig7.png`` (Fig. 7 redrawn),
-plus Table 3's switched controller rerun with the derived limits beside the shipped ones (the other
-three controllers do not read ``classifier.*``: their rows are one run each). The procedure derives
-Table 1's four; ``points.csv`` carries every variable's RMS, the candidate variables' too (not in
-the paper, :mod:`~path_tracking_mpc.classifier`), as data for choosing their limits and weights.
+6. **The whole classifier** (issue 20; :mod:`.classifier_fit`): the same segments for every
+   variable of :data:`~path_tracking_mpc.classifier.VARIABLES` (Table 1's four and the candidates),
+   in both directions (a high value meaning y3, or y2) and with both readings of Fig. 7
+   (:data:`~.classifier_fit.READINGS`: the paper's 70 % / majority, and 50 % / 90 %); each trend
+   found is a term. The terms alone and in pairs, at hysteresis 0 and 0.2, are ranked by an
+   open-loop score (each lap stitched window by window from the two runs as the flag picks, over
+   min(beta, beta_ss)); the ``--candidates`` best, the paper's Table 1 classifier and Table 1 with
+   the limits of step 5 are then each run as ``switched`` on every training and held-out lap. The
+   one with the lowest mean ratio of switched RMS e to min(beta, beta_ss) **on the training
+   roads** is chosen (a lap switched loses where a fixed mode completes counts
+   :data:`LOST_LAP_RATIO`); a tie keeps the paper's.
+7. **Held-out roads**: ``--validation-paths`` more random paths of seed ``--seed`` +
+   :data:`VALIDATION_SEED_OFFSET`, driven by beta, beta_ss and every candidate, never used to
+   choose: their figures (the issue's targets: within 1.02 x and below 0.95 x of min(beta, beta_ss),
+   lost laps, max deviation beyond the worse fixed mode, switches per lap) say how the choice
+   carries over to roads it did not see.
+
+Outputs: ``DIR/classifier.yaml`` (the chosen classifier as a ``--params`` overlay of every
+``classifier.*`` limit, weight and direction, the threshold and the hysteresis),
+``DIR/table1_limits.yaml`` (step 5's four limits alone), ``DIR/calibrate.md``, ``DIR/calibrate.json``,
+``DIR/points.csv`` and ``DIR/fig7.png`` (Fig. 7 redrawn), plus Table 3 with every controller as
+shipped and the switched one with the chosen classifier.
 """
 
 from __future__ import annotations
@@ -62,23 +78,25 @@ from __future__ import annotations
 import csv
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
 from .. import json_out
 from ..analysis.paper import PAPER_TABLE3, TABLE3_SCENARIOS
 from ..classifier import PAPER_VARIABLES, VARIABLES, ConditionClassifier
-from ..config import ConfigError, load_scenario_params
+from ..config import ConfigError, default_config_dir, load_scenario_params, overrides_from_files
 from ..controller import MODES
 from ..drive_limits import DriveLimits
 from ..metrics import table3_metrics
 from ..scenario import check_turnable
 from ..track import Track
 from ..track_files import TABLE_COLUMNS
-from .calibrate_report import format_report, plot_fig7, write_overlay, write_points_csv
+from . import classifier_fit as fit
+from .classifier_fit import derive_limits, segment_win_rates  # noqa: F401 - calibrate's steps 4, 5
+from .calibrate_report import format_report, plot_fig7, write_classifier, write_overlay, write_points_csv
 from .experiments import run_jobs
 
 #: Table 1 of the paper (L1, L2), for comparison only (the shipped values are config/controller.yaml)
@@ -118,6 +136,8 @@ class CalibrateOptions:
     window_updates: int
     seed: int
     table3: bool
+    validation_paths: int = 3
+    candidates: int = 3
 
     def check(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -142,6 +162,8 @@ class CalibrateOptions:
              "--transient-share must exceed 1 - --steady-share (a segment cannot be both)")
         need(self.tie_tolerance >= 0.0, "--tie-tolerance must be >= 0")
         need(self.window_updates >= 1, "--window-updates must be >= 1")
+        need(self.validation_paths >= 1, f"--validation-paths must be >= 1, got {self.validation_paths}")
+        need(self.candidates >= 1, f"--candidates must be >= 1, got {self.candidates}")
 
 
 # --- 1. paths ------------------------------------------------------------------------------------
@@ -294,87 +316,51 @@ def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict
             "station": np.array(out["station"], dtype=float)}
 
 
-# --- 4. segments and 5. the criterion ---------------------------------------------------------------
-
-
-def segment_win_rates(values: np.ndarray, e_beta: np.ndarray, e_beta_ss: np.ndarray, segments: int,
-                      tie_tolerance: float, range_quantile: float = 1.0,
-                      edges: Sequence[float] | None = None) -> dict:
-    """Per segment of [0, upper], upper the ``range_quantile`` quantile of ``values`` (1: the max,
-    as the paper; values above it count in the last segment): the points y2 (beta) and y3
-    (beta_ss) track better in (lower RMS e by more than ``tie_tolerance``), the ties, and y3's win
-    rate among decided points (None where none is decided). Given ``edges`` (increasing), the
-    segments are those instead (``segments`` and ``range_quantile`` are then unused; values
-    beyond the last edge count in the last segment, below the first in the first)."""
-    values = np.asarray(values, dtype=float)
-    diff = np.asarray(e_beta, dtype=float) - np.asarray(e_beta_ss, dtype=float)   # > 0: y3 better
-    if edges is not None:
-        edges = np.asarray(edges, dtype=float)
-        segments = len(edges) - 1
-    else:
-        upper = float(np.quantile(values, range_quantile)) if values.size else 0.0
-        edges = np.linspace(0.0, upper if upper > 0.0 else 1.0, segments + 1)
-    idx = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, segments - 1)
-    y3 = np.bincount(idx[diff > tie_tolerance], minlength=segments)
-    y2 = np.bincount(idx[diff < -tie_tolerance], minlength=segments)
-    ties = np.bincount(idx[np.abs(diff) <= tie_tolerance], minlength=segments)
-    decided = y2 + y3
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rate = np.where(decided > 0, y3 / np.maximum(decided, 1), np.nan)
-    return {"edges": edges.tolist(), "max": float(values.max()) if values.size else 0.0,
-            "y2_wins": y2.tolist(), "y3_wins": y3.tolist(), "ties": ties.tolist(),
-            "y3_win_rate": [None if not np.isfinite(r) else float(r) for r in rate]}
-
-
-def derive_limits(edges: Sequence[float], y3_win_rate: Sequence[float | None], decided: Sequence[int],
-                  min_points: int, steady_share: float, transient_share: float) -> dict:
-    """The paper's reading of Fig. 7 (module docstring, step 5) on one variable's segments:
-    ``{"status", "L1", "L2", "steady_segments", "transient_from", "reason"}``; status is
-    ``calibrated`` or ``no trend`` (then L1 = L2 = None and ``reason`` says why)."""
-    edges = [float(e) for e in edges]
-    n = len(edges) - 1
-    rate = [float("nan") if r is None else float(r) for r in y3_win_rate]
-    used = [j for j in range(n) if decided[j] >= min_points and math.isfinite(rate[j])]
-    out: dict[str, Any] = {"status": "no trend", "L1": None, "L2": None, "steady_segments": 0,
-                           "transient_from": None, "reason": ""}
-    if not used:
-        out["reason"] = f"no segment has {min_points} decided points"
-        return out
-    steady_last = None
-    for j in used:
-        if rate[j] <= 1.0 - steady_share:
-            steady_last = j
-        else:
-            break
-    if steady_last is None:
-        out["reason"] = (f"y2 wins only {100 * (1 - rate[used[0]]):.0f} % of the lowest segment "
-                         f"(needs {100 * steady_share:.0f} %): no steady segment")
-        return out
-    first_transient = None
-    for j in reversed(used):
-        if j <= steady_last or rate[j] <= transient_share:
-            break
-        first_transient = j
-    if first_transient is None:
-        top = used[-1]
-        out["reason"] = (f"y3 wins {100 * rate[top]:.0f} % of the top segment with data "
-                         f"(needs more than {100 * transient_share:.0f} %): no transient segment")
-        return out
-    l1 = edges[steady_last + 1]
-    l2 = edges[first_transient]
-    if l2 <= l1:
-        l2 = edges[first_transient + 1]
-    out.update(status="calibrated", L1=l1, L2=l2, steady_segments=used.index(steady_last) + 1,
-               transient_from=first_transient, reason="")
-    return out
-
-
 # --- the whole procedure ---------------------------------------------------------------------------
+
+#: the held-out roads' seed is ``--seed`` + this (calibrate never trains on them)
+VALIDATION_SEED_OFFSET = 10_000
+#: a lap the switched controller loses where a fixed mode completes it counts as this ratio
+LOST_LAP_RATIO = 10.0
 
 
 def _job_overrides(base: Mapping, track_file: Path, a_y: float) -> dict:
     return {**base, "scenario.track_file": str(track_file.resolve()), "scenario.window": [0.0, -1.0],
             **level_overrides(a_y)}
+
+
+def paper_classifier_overlay() -> dict:
+    """The paper's classifier (config/variants/paper_table1_classifier.yaml) as overrides."""
+    return overrides_from_files([default_config_dir() / "variants" / "paper_table1_classifier.yaml"])
+
+
+def lap_ratio(switched: Mapping, beta: Mapping, beta_ss: Mapping) -> dict:
+    """One lap of the closed-loop check: the switched RMS e over min(beta, beta_ss) of the fixed
+    modes that completed, the max deviations, and whether switched lost a lap a fixed mode
+    completed (then the ratio is :data:`LOST_LAP_RATIO`). Each argument: ``completed``, ``rms``,
+    ``max`` of a run."""
+    fixed = [r for r in (beta, beta_ss) if r["completed"]]
+    out = {"switched_rms": switched["rms"] if switched["completed"] else None,
+           "best_fixed_rms": min(r["rms"] for r in fixed) if fixed else None,
+           "worse_fixed_max": max(r["max"] for r in fixed) if fixed else None,
+           "switched_max": switched["max"] if switched["completed"] else None,
+           "lost": bool(fixed) and not switched["completed"]}
+    if not fixed:
+        out["ratio"] = None
+    elif not switched["completed"]:
+        out["ratio"] = LOST_LAP_RATIO
+    else:
+        out["ratio"] = switched["rms"] / out["best_fixed_rms"] if out["best_fixed_rms"] > 0 else 1.0
+    return out
+
+
+def _run_row(r) -> dict:
+    e = np.asarray(r.trace.lateral_error, dtype=float)
+    flags = np.asarray(r.switched["switch_flag"], dtype=int)
+    return {"completed": r.trace.end_reason == "completed", "end_reason": r.trace.end_reason,
+            "rms": _rms(e) if e.size else float("nan"),
+            "max": float(np.max(np.abs(e))) if e.size else float("nan"),
+            "switches": int(np.count_nonzero(np.diff(flags))) if flags.size > 1 else 0}
 
 
 def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = None, plant: str | None = None,
@@ -388,62 +374,69 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
     base = dict(overrides or {})
     params = load_scenario_params(opts.scenario, base)
     cp = params.classifier
-    shipped = {v: tuple(float(x) for x in params[limit_key(v)]) for v in PAPER_VARIABLES}
+    shipped = {v: tuple(float(x) for x in params[limit_key(v)]) for v in VARIABLES}
 
-    # 1. paths
-    path_files = []
-    for f, track in draw_roads(opts, out / "paths", params.scenario.track_sample_spacing):
-        check_turnable(track, params.vehicle.wheelbase, params.vehicle.steering_angle_limit, str(f))
-        path_files.append((f, track))
+    # 1. paths: the training roads, and the held-out roads of another seed
+    spacing = params.scenario.track_sample_spacing
+    path_files, held_out = [], []
+    for dest, o, sub in ((path_files, opts, "paths"),
+                         (held_out, replace(opts, seed=opts.seed + VALIDATION_SEED_OFFSET,
+                                            paths=opts.validation_paths), "validation_paths")):
+        for f, track in draw_roads(o, out / sub, spacing):
+            check_turnable(track, params.vehicle.wheelbase, params.vehicle.steering_angle_limit, str(f))
+            dest.append((f, track))
 
-    # 2. runs
+    # 2. runs: beta and beta_ss on every road and level
     limit = grip_limit(params)
     levels = run_levels(opts.ay_levels, limit)
     run_ay = sorted({lv["run"] for lv in levels})
-    jobs, keys = [], []
-    for a_y in run_ay:
-        for i, (f, _) in enumerate(path_files):
-            for mode in CONTROLLERS:
-                jobs.append((opts.scenario, mode, _job_overrides(base, f, a_y), plant))
-                keys.append((a_y, i, mode))
-    if opts.table3:
-        jobs_t3, keys_t3 = _table3_jobs(base, plant, None)
-    else:
-        jobs_t3, keys_t3 = [], []
-    # one pool for all: the Table 3 runs with the shipped limits go with the calibration runs
-    results = run_jobs(jobs + jobs_t3, workers, progress)
-    runs = dict(zip(keys, results[:len(jobs)]))
+    laps = [(kind, a_y, i) for kind, roads in (("train", path_files), ("held_out", held_out))
+            for a_y in run_ay for i in range(len(roads))]
+    road_of = {"train": path_files, "held_out": held_out}
+    jobs = [(opts.scenario, mode, _job_overrides(base, road_of[k][i][0], a_y), plant)
+            for k, a_y, i in laps for mode in CONTROLLERS]
+    results = run_jobs(jobs, workers, progress)
+    runs = {(lap, mode): r for lap, (mode, r) in zip([lp for lp in laps for _ in CONTROLLERS],
+                                                     zip(CONTROLLERS * len(laps), results))}
 
-    # 3. points
+    # 3. points (training roads only)
     window_steps = ConditionClassifier.from_params(params, path_files[0][1]).window_steps
-    cols: dict[str, list] = {"a_y": [], "path": [], "station": [], "rms": [], "e_beta": [], "e_beta_ss": []}
+    cols: dict[str, list] = {"a_y": [], "path": [], "station": [], "rms": [], "e_beta": [], "e_beta_ss": [],
+                             "lap": []}
     run_rows = []
     peak_ay: dict[float, float] = {}
-    for a_y in run_ay:
-        for i, (_, track) in enumerate(path_files):
-            rb, rs = runs[(a_y, i, "beta")], runs[(a_y, i, "beta_ss")]
+    for n_lap, lap in enumerate(laps):
+        kind, a_y, i = lap
+        rb, rs = runs[(lap, "beta")], runs[(lap, "beta_ss")]
+        track = road_of[kind][i][1]
+        if kind == "train":
             pts = window_points(rb, rs, window_steps, opts.window_updates)
             n = len(pts["e_beta"])
             cols["a_y"] += [a_y] * n
             cols["path"] += [i] * n
+            cols["lap"] += [n_lap] * n
             for k in ("station", "e_beta", "e_beta_ss"):
                 cols[k] += pts[k].tolist()
             cols["rms"] += pts["rms"].tolist()
-            tr = rb.trace
-            prof_ay = float(np.max(np.abs(np.asarray(track.curvature(tr.station))) * tr.speed_reference ** 2))
-            peak_ay[a_y] = max(peak_ay.get(a_y, 0.0), prof_ay)
-            for mode, r in (("beta", rb), ("beta_ss", rs)):
-                run_rows.append({"a_y": a_y, "path": i, "mode": mode, "end_reason": r.trace.end_reason,
-                                 "rms_dev_m": _rms(r.trace.lateral_error),
-                                 "max_dev_m": float(np.max(np.abs(r.trace.lateral_error))),
-                                 "length_m": float(track.length), "points": n})
+        else:
+            n = None
+        tr = rb.trace
+        prof_ay = float(np.max(np.abs(np.asarray(track.curvature(tr.station))) * tr.speed_reference ** 2))
+        peak_ay[a_y] = max(peak_ay.get(a_y, 0.0), prof_ay)
+        for mode, r in (("beta", rb), ("beta_ss", rs)):
+            run_rows.append({"roads": kind, "a_y": a_y, "path": i, "mode": mode,
+                             "end_reason": r.trace.end_reason,
+                             "rms_dev_m": _rms(r.trace.lateral_error),
+                             "max_dev_m": float(np.max(np.abs(r.trace.lateral_error))),
+                             "length_m": float(track.length), "points": n})
     rms = np.array(cols["rms"], dtype=float).reshape(-1, len(VARIABLES))
     e_b = np.array(cols["e_beta"], dtype=float)
     e_s = np.array(cols["e_beta_ss"], dtype=float)
+    lap_ids = np.array(cols["lap"], dtype=int)
     if rms.shape[0] == 0:
         raise ConfigError("calibrate: no points (every run ended before its first classifier window)")
 
-    # 4./5. segments and limits
+    # 4./5. segments and Table 1's limits (the paper's procedure for its four variables)
     variables = {}
     for v in PAPER_VARIABLES:
         j = VARIABLES.index(v)
@@ -454,8 +447,50 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
         used = (lim["L1"], lim["L2"]) if lim["status"] == "calibrated" else shipped[v]
         variables[v] = {"segments": seg, **lim, "shipped": list(shipped[v]), "paper": list(PAPER_TABLE1[v]),
                         "limits": [float(used[0]), float(used[1])], "max_rms": float(rms[:, j].max())}
-    overlay = {limit_key(v): variables[v]["limits"] for v in PAPER_VARIABLES}
-    write_overlay(out / "classifier.yaml", overlay, variables)
+    table1_overlay = {limit_key(v): variables[v]["limits"] for v in PAPER_VARIABLES}
+    write_overlay(out / "table1_limits.yaml", table1_overlay, variables)
+
+    # 6. the whole classifier: terms, the open-loop search, then every candidate in closed loop
+    terms, term_table = fit.derive_terms(rms, e_b, e_s, segments=opts.segments,
+                                         tie_tolerance=opts.tie_tolerance, range_quantile=opts.range_quantile,
+                                         min_points=opts.min_points)
+    terms += fit.split_terms(rms, lap_ids, e_b, e_s)
+    found = fit.search(terms, rms, lap_ids, e_b, e_s, top=opts.candidates)
+    paper = paper_classifier_overlay()
+    candidates = [("paper Table 1", paper, None),
+                  ("Table 1, derived limits", {**paper, **table1_overlay}, None)]
+    candidates += [(c.label, c.overlay(shipped), c) for c in found]
+    # blends: the best candidates' first variables and, from the physics (docs/paper_notes.md: y3's
+    # offset beta_ss is the model's, whose error grows toward the grip limit), grip use falling
+    ramps = dict.fromkeys([(c.terms[0][0].variable, c.terms[0][0].direction) for c in found]
+                          + [("grip_utilization", -1)])
+    for v, d in ramps:
+        t = fit.span_term(rms, v, d)
+        if t is None:
+            continue
+        for scale in fit.BLEND_SCALES:
+            c = fit.Candidate(((t, 1.0),), switch_law="blend", blend_scale=scale)
+            candidates.append((c.label, c.overlay(shipped), c))
+    sw_jobs = [(opts.scenario, "switched", {**_job_overrides(base, road_of[k][i][0], a_y), **ov}, plant)
+               for _, ov, _ in candidates for k, a_y, i in laps]
+    sw_results = run_jobs(sw_jobs, workers, progress)
+    cand_rows = []
+    for c_i, (label, ov, cand) in enumerate(candidates):
+        per_lap = []
+        for l_i, lap in enumerate(laps):
+            sw = _run_row(sw_results[c_i * len(laps) + l_i])
+            row = lap_ratio(sw, _run_row(runs[(lap, "beta")]), _run_row(runs[(lap, "beta_ss")]))
+            per_lap.append({"roads": lap[0], "a_y": lap[1], "path": lap[2], **row, "switches": sw["switches"],
+                            "end_reason": sw["end_reason"]})
+        cand_rows.append({"label": label, "overlay": ov,
+                          "open_loop": None if cand is None else dict(cand.details),
+                          "train": _ratio_stats([r for r in per_lap if r["roads"] == "train"]),
+                          "held_out": _ratio_stats([r for r in per_lap if r["roads"] == "held_out"]),
+                          "laps": per_lap})
+    # chosen on the training roads alone; a tie keeps the earlier (the paper's classifier first)
+    chosen = min(range(len(cand_rows)), key=lambda k: cand_rows[k]["train"]["mean_ratio"])
+    overlay = cand_rows[chosen]["overlay"]
+    write_classifier(out / "classifier.yaml", overlay, cand_rows[chosen], opts)
 
     decided_all = np.abs(e_b - e_s) > opts.tie_tolerance
     summary = {
@@ -471,21 +506,37 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
         "points": int(rms.shape[0]), "decided_points": int(decided_all.sum()),
         "y3_win_share": float(np.mean(e_s[decided_all] < e_b[decided_all])) if decided_all.any() else None,
         "y3_win_share_by_level": _share_by_level(np.array(cols["a_y"]), e_b, e_s, decided_all),
-        "variables": variables, "overlay": overlay,
+        "variables": variables, "table1_overlay": table1_overlay,
+        "terms": term_table, "candidates": cand_rows, "chosen": cand_rows[chosen]["label"],
+        "overlay": overlay,
     }
     write_points_csv(out / "points.csv", cols)
     plot_fig7(out / "fig7.png", variables, opts)
 
-    # Table 3: the switched controller with the derived limits beside the shipped ones
+    # Table 3: every controller as shipped, and switched with the derived classifier
     if opts.table3:
+        jobs_t3, keys_t3 = _table3_jobs(base, plant, None)
         jobs_cal, keys_cal = _table3_jobs(base, plant, overlay)
-        results_cal = run_jobs(jobs_cal, workers, progress)
-        summary["table3"] = table3_rows(dict(zip(keys_t3, results[len(jobs):])),
-                                        dict(zip(keys_cal, results_cal)))
+        res = run_jobs(jobs_t3 + jobs_cal, workers, progress)
+        summary["table3"] = table3_rows(dict(zip(keys_t3, res[:len(jobs_t3)])),
+                                        dict(zip(keys_cal, res[len(jobs_t3):])))
     summary["wall_time_s"] = time.perf_counter() - t0
     (out / "calibrate.json").write_text(json_out.dumps(summary, indent=2))
     (out / "calibrate.md").write_text(format_report(summary))
     return summary
+
+
+def _ratio_stats(rows: Sequence[Mapping]) -> dict:
+    """The targets of issue 20 over some laps: mean ratio (the selection's measure), laps within
+    1.02 x and below 0.95 x min(beta, beta_ss), lost laps, max deviation beyond the worse fixed mode."""
+    r = [x for x in rows if x["ratio"] is not None]
+    ratios = [x["ratio"] for x in r]
+    return {"laps": len(r), "mean_ratio": float(np.mean(ratios)) if ratios else float("inf"),
+            "within_1_02": sum(x <= 1.02 for x in ratios), "below_0_95": sum(x <= 0.95 for x in ratios),
+            "lost": sum(x["lost"] for x in r),
+            "max_dev_beyond_worse_fixed": sum(1 for x in r if x["switched_max"] is not None
+                                              and x["switched_max"] > x["worse_fixed_max"]),
+            "switches_per_lap": float(np.mean([x["switches"] for x in r])) if r else None}
 
 
 def _share_by_level(a_y: np.ndarray, e_b: np.ndarray, e_s: np.ndarray, decided: np.ndarray) -> dict:
@@ -540,8 +591,8 @@ def add_arguments(p) -> None:
     p.add_argument("--plant", choices=["bicycle", "double_track"], help="plant model (default: plant.model)")
     p.add_argument("--workers", type=int, default=2, help=f"runs at a time {d}")
     p.add_argument("--seed", type=int, default=1, help=f"seed of the random paths {d}")
-    p.add_argument("--paths", type=int, default=8, help=f"number of random paths {d}")
-    p.add_argument("--path-length", type=float, default=2000.0, help=f"length of each path (m) {d}")
+    p.add_argument("--paths", type=int, default=4, help=f"number of random training paths {d}")
+    p.add_argument("--path-length", type=float, default=1200.0, help=f"length of each path (m) {d}")
     p.add_argument("--kappa-range", type=float, nargs=2, default=[0.003, 0.05], metavar=("LO", "HI"),
                    help=f"corner curvature magnitudes, log-uniform (1/m) {d}")
     p.add_argument("--rate-range", type=float, nargs=2, default=[0.0003, 0.006], metavar=("LO", "HI"),
@@ -553,8 +604,8 @@ def add_arguments(p) -> None:
     p.add_argument("--straight-probability", type=float, default=0.4,
                    help=f"chance of a straight after a corner (else the next corner follows) {d}")
     p.add_argument("--lead-length", type=float, default=60.0, help=f"straight lead-in and lead-out (m) {d}")
-    p.add_argument("--ay", type=float, nargs="+", default=[5.0, 6.0, 7.0, 8.0, 9.0], metavar="A",
-                   help=f"lateral acceleration levels (m/s^2), a_c of the profile {d}")
+    p.add_argument("--ay", type=float, nargs="+", default=[5.0, 6.5, 8.0], metavar="A",
+                   help=f"lateral acceleration levels (m/s^2), a_c of the profile (paper: 5 6 7 8 9) {d}")
     p.add_argument("--scenario", default="aggressive",
                    help=f"scenario file for the profile's other limits (jerk, drive, max speed) {d}")
     p.add_argument("--segments", type=int, default=10, help=f"equal segments of [0, max RMS] (paper: 10) {d}")
@@ -571,6 +622,11 @@ def add_arguments(p) -> None:
                    help=f"RMS e difference (m) below which a point is a tie {d}")
     p.add_argument("--window-updates", type=int, default=1,
                    help=f"classifier updates per point (1: one update, classifier.buffer_time) {d}")
+    p.add_argument("--validation-paths", type=int, default=3,
+                   help=f"held-out random paths (seed --seed + {VALIDATION_SEED_OFFSET}), never trained "
+                        f"on {d}")
+    p.add_argument("--candidates", type=int, default=2,
+                   help=f"best open-loop classifiers checked in closed loop, beside Table 1's {d}")
     p.add_argument("--no-table3", action="store_true", help="skip the Table 3 rerun")
 
 
@@ -583,10 +639,13 @@ def options_from_args(args) -> CalibrateOptions:
         segments=args.segments, range_quantile=args.range_quantile, min_points=args.min_points,
         steady_share=args.steady_share,
         transient_share=args.transient_share, tie_tolerance=args.tie_tolerance,
-        window_updates=args.window_updates, seed=args.seed, table3=not args.no_table3)
+        window_updates=args.window_updates, seed=args.seed, table3=not args.no_table3,
+        validation_paths=args.validation_paths, candidates=args.candidates)
 
 
 def run_count(opts: CalibrateOptions, params) -> int:
     """Runs the procedure will make (for a progress bar)."""
     levels = {lv["run"] for lv in run_levels(opts.ay_levels, grip_limit(params))}
-    return 2 * opts.paths * len(levels) + (10 if opts.table3 else 0)
+    laps = (opts.paths + opts.validation_paths) * len(levels)
+    blends = len(fit.BLEND_SCALES) * (opts.candidates + 1)   # at most
+    return 2 * laps + (2 + opts.candidates + blends) * laps + (10 if opts.table3 else 0)

@@ -28,13 +28,31 @@ def write_overlay(path: Path, overlay: Mapping[str, Sequence[float]], variables:
     return path
 
 
+def write_classifier(path: Path, overlay: Mapping, chosen: Mapping, opts) -> Path:
+    """``classifier.yaml``: the whole derived classifier (every ``classifier.*`` limit, weight and
+    direction, the threshold and the hysteresis) as a ROS parameter file (``--params`` overlay)."""
+    tr, ho = chosen["train"], chosen["held_out"]
+    head = ["# ptmpc calibrate: the condition classifier derived from data (calibrate.md).",
+            f"# chosen: {chosen['label']}",
+            f"# training roads (seed {opts.seed}, {opts.paths} paths): mean switched / min(beta, beta_ss) "
+            f"RMS {tr['mean_ratio']:.3f}, within 1.02 x on {tr['within_1_02']} of {tr['laps']} laps",
+            f"# held-out roads ({opts.validation_paths} paths, never trained on): mean "
+            f"{ho['mean_ratio']:.3f}, within 1.02 x on {ho['within_1_02']} of {ho['laps']} laps, "
+            f"below 0.95 x on {ho['below_0_95']}",
+            "#   ptmpc experiment table3 --out DIR --params <this file>"]
+    body = to_param_file_text({k: (list(v) if isinstance(v, (list, tuple)) else v)
+                               for k, v in overlay.items()})
+    path.write_text("\n".join(head) + "\n" + body)
+    return path
+
+
 def write_points_csv(path: Path, cols: Mapping[str, list]) -> Path:
     with path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["a_y_mps2", "path", "station_m", *(f"rms_{v}" for v in VARIABLES),
+        w.writerow(["a_y_mps2", "path", "lap", "station_m", *(f"rms_{v}" for v in VARIABLES),
                     "rms_e_beta_m", "rms_e_beta_ss_m"])
         for k in range(len(cols["e_beta"])):
-            w.writerow([cols["a_y"][k], cols["path"][k], f"{cols['station'][k]:.3f}",
+            w.writerow([cols["a_y"][k], cols["path"][k], cols["lap"][k], f"{cols['station'][k]:.3f}",
                         *(f"{x:.6g}" for x in cols["rms"][k]),
                         f"{cols['e_beta'][k]:.6g}", f"{cols['e_beta_ss'][k]:.6g}"])
     return path
@@ -122,6 +140,37 @@ def format_table3_rows(rows: Sequence[Mapping]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def format_candidates(summary: Mapping) -> str:
+    """The closed-loop check: each candidate on the training and the held-out roads."""
+    lines = ["| classifier | open-loop ratio | train: mean ratio | within 1.02 x | below 0.95 x | lost "
+             "| held out: mean ratio | within 1.02 x | below 0.95 x | lost | max dev > worse fixed "
+             "| switches / lap |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in summary["candidates"]:
+        tr, ho = c["train"], c["held_out"]
+        ol = "-" if c["open_loop"] is None else f"{c['open_loop']['mean_ratio']:.3f}"
+        mark = " **(chosen)**" if c["label"] == summary["chosen"] else ""
+        lines.append(f"| {c['label']}{mark} | {ol} | {tr['mean_ratio']:.3f} | "
+                     f"{tr['within_1_02']} / {tr['laps']} | {tr['below_0_95']} | {tr['lost']} | "
+                     f"{ho['mean_ratio']:.3f} | "
+                     f"{ho['within_1_02']} / {ho['laps']} | {ho['below_0_95']} | {ho['lost']} | "
+                     f"{tr['max_dev_beyond_worse_fixed'] + ho['max_dev_beyond_worse_fixed']} | "
+                     f"{_fmt(ho['switches_per_lap'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def format_terms(summary: Mapping) -> str:
+    """Per variable, direction and reading of Fig. 7: the limits, or why none."""
+    keys = [k for k in next(iter(summary["terms"].values())) if k != "segments"]
+    lines = ["| variable | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+    for v, row in summary["terms"].items():
+        cells = []
+        for k in keys:
+            t = row[k]
+            cells.append(f"{_fmt(t['limits'][0])} / {_fmt(t['limits'][1])}" if t["limits"] else "-")
+        lines.append(f"| {v} ({VARIABLE_UNITS[v]}) | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def format_segments(summary: Mapping) -> str:
     out = []
     for v in PAPER_VARIABLES:
@@ -184,13 +233,28 @@ def format_report(summary: Mapping) -> str:
         f"than {o['min_points']} decided points are skipped. A variable without both keeps its shipped "
         "limits.", "",
         "## Limits", "", format_limits(summary),
-        "`classifier.yaml` holds the limits used (derived, or shipped where kept): "
-        "`ptmpc experiment table3 --params classifier.yaml`.", "",
+        "`table1_limits.yaml` holds these limits (derived, or shipped where kept).", "",
     ]
+    lines += [
+        "## The whole classifier", "",
+        "Every variable (Table 1's four and the candidates), in both directions (+: a high value means "
+        "transient, y3, as Fig. 8; -: it means steady, y2) and with both readings of Fig. 7 (paper_70: "
+        "the criterion above; even_90: L1 where y2 stops holding half the points, L2 from where y3 "
+        "wins 90 %), on the same segments. `-`: no trend in that reading.", "", format_terms(summary),
+        "Each term alone, then the best with a second one, at hysteresis 0 and 0.2, ranked by the "
+        "open-loop ratio (each lap's RMS e stitched window by window from the beta and the beta_ss run "
+        "as the classifier's flag picks, over the lap's min(beta, beta_ss)); the best go to the closed "
+        "loop beside the paper's Table 1 classifier and Table 1 with the derived limits. Ratio: the "
+        "switched run's RMS e over min(beta, beta_ss) on the same lap (a lap switched loses and a "
+        f"fixed mode completes counts {10:g}). Chosen: the lowest mean ratio on the training roads; "
+        "the held-out roads (another seed) are reported, never used to choose.", "",
+        format_candidates(summary),
+        f"`classifier.yaml` holds the chosen classifier ({summary['chosen']}); `table1_limits.yaml` Table "
+        "1's four limits alone.", ""]
     if "table3" in summary:
-        lines += ["## Table 3 with the shipped and the derived limits", "",
+        lines += ["## Table 3 with the shipped and the derived classifier", "",
                   "original, beta and beta_ss do not read `classifier.*`: one run each; the switched "
-                  "controller once with the shipped limits, once with `classifier.yaml`.",
+                  "controller once as shipped, once with `classifier.yaml`.",
                   "", format_table3_rows(summary["table3"])]
     lines += ["## Win rates per segment (Fig. 7, `fig7.png`)", "", format_segments(summary),
               f"Wall time {summary.get('wall_time_s', float('nan')):.0f} s."]

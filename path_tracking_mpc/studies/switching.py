@@ -151,7 +151,7 @@ ROADS = (
 )
 ROAD_GROUPS = tuple(r.name for r in ROADS) + ("random",)
 DEFAULT_PATHS = 2   # random roads; 20 exceed the 10 min budget (module docstring, Budget)
-DEFAULT_SEED = 1
+DEFAULT_SEED = 500   # not calibrate's training (--seed 1) or held-out (10001) roads: the test set is held out
 
 
 # --- one run --------------------------------------------------------------------------------------

@@ -310,6 +310,57 @@ def test_the_paper_table1_variant_is_table1_with_no_candidate():
     assert (v["classifier.buffer_time"], v["classifier.rms_window"], v["classifier.transient_threshold"],
             v["classifier.measurement_filter_time_constant"]) == (0.2, 0.2, 0.5, 0.0)
     assert all(v[f"classifier.{c}_weight"] == 0.0 for c in CANDIDATE_VARIABLES)
-    assert set(v) <= {n for n in v if n.startswith("classifier.")}
+    assert set(v) - {n for n in v if n.startswith("classifier.")} == {"mpc.switch_law"}
+    assert v["mpc.switch_law"] == "hard" and v["classifier.hysteresis"] == 0.0
+    assert v["classifier.directions"] == [1.0, 1.0, 1.0, 1.0]
     shipped = load_scenario_params("aggressive")
     assert dict(shipped.with_overrides(v)) == dict(shipped)
+
+
+def test_table1_directions_invert_a_paper_variables_membership(cp):
+    """classifier.directions: -1 on a Table 1 variable is 1 - mu of Fig. 8, as a candidate's flag."""
+    rms = rms_of(yaw_acceleration=0.625)       # halfway between L1 0.25 and L2 1.0
+    one = replace(cp, weights=(1.0, 0.0, 0.0, 0.0))
+    assert condition_indicator(rms, one)[0] == pytest.approx(0.5)
+    rms = rms_of(yaw_acceleration=0.4)          # mu = 0.15 / 0.75 = 0.2
+    assert condition_indicator(rms, one)[0] == pytest.approx(0.2)
+    assert condition_indicator(rms, replace(one, directions=(-1.0, 1.0, 1.0, 1.0)))[0] == pytest.approx(0.8)
+    with pytest.raises(ConfigError, match=r"\+1 or -1"):
+        load_scenario_params("normal", {"classifier.directions": [1, 0, 1, 1]})
+
+
+def test_switch_decision_hysteresis_band():
+    from path_tracking_mpc.classifier import switch_decision
+
+    # h = 0 is the paper's alpha >= threshold, whatever the state
+    for alpha in (0.0, 0.49, 0.5, 0.51, 1.0):
+        for state in (False, True):
+            assert switch_decision(alpha, state, 0.5, 0.0) is (alpha >= 0.5)
+    # h = 0.2: to transient at 0.6, back to steady below 0.4
+    assert switch_decision(0.55, False, 0.5, 0.2) is False
+    assert switch_decision(0.6, False, 0.5, 0.2) is True
+    assert switch_decision(0.45, True, 0.5, 0.2) is True
+    assert switch_decision(0.39, True, 0.5, 0.2) is False
+    with pytest.raises(ConfigError, match="hysteresis"):
+        load_scenario_params("normal", {"classifier.hysteresis": 1.0})
+
+
+def test_hysteresis_holds_the_flag_through_the_classifier(cp):
+    """alpha 0.45 after a transient stays transient with h = 0.2 (not with h = 0), and 0.55 from
+    steady stays steady."""
+    only_speed = replace(cp, weights=(0.0, 0.0, 0.0, 0.0), speed_weight=1.0, speed_limits=(10.0, 20.0))
+
+    def run(h, speeds):
+        c = classifier(replace(only_speed, hysteresis=h))
+        flags = []
+        for k, v in enumerate(speeds):
+            flags.append(c.update(replace(meas(k), vx=v)).transient)
+        return flags
+
+    # the updates at steps 10, 20, 30 see steps 1-10, 11-20, 21-30: alpha 0.9, then 0.45, then 0.3
+    speeds = [19.0] * 11 + [14.5] * 10 + [13.0] * 10
+    assert run(0.0, speeds)[10::10] == [True, False, False]
+    assert run(0.2, speeds)[10::10] == [True, True, False]
+    rising = [15.5] * 11 + [19.0] * 10            # alpha 0.55, then 0.9
+    assert run(0.0, rising)[10::10] == [True, True]
+    assert run(0.2, rising)[10::10] == [False, True]

@@ -217,42 +217,62 @@ def test_cli_rejects_bad_options(tmp_path, capsys):
     assert "beyond what the car can turn" in capsys.readouterr().err
 
 
-@pytest.mark.slow  # runs closed-loop laps (~11 s): not in make test-fast
+@pytest.mark.slow  # runs closed-loop laps (~30 s): not in make test-fast
 def test_cli_tiny_run_writes_everything(tmp_path, capsys):
     from path_tracking_mpc.cli import main
 
     out = tmp_path / "cal"
     rc = main(["calibrate", "--out", str(out), "--paths", "1", "--path-length", "250", "--lead-length", "30",
-               "--ay", "5", "8", "--min-points", "1", "--workers", "2", "--seed", "7"])
+               "--ay", "5", "8", "--min-points", "1", "--workers", "2", "--seed", "7",
+               "--validation-paths", "1", "--candidates", "1"])
     assert rc == 0
     printed = capsys.readouterr().out
-    for name in ("classifier.yaml", "calibrate.md", "calibrate.json", "points.csv", "fig7.png",
-                 "paths/path_00.csv"):
+    for name in ("classifier.yaml", "table1_limits.yaml", "calibrate.md", "calibrate.json", "points.csv",
+                 "fig7.png", "paths/path_00.csv", "validation_paths/path_00.csv"):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
+    # the held-out road is another road
+    assert (out / "paths/path_00.csv").read_text() != (out / "validation_paths/path_00.csv").read_text()
     s = json.loads((out / "calibrate.json").read_text())
     assert [lv["run"] for lv in s["levels"]] == [5.0, 8.0]
-    assert len(s["runs"]) == 4 and {r["mode"] for r in s["runs"]} == {"beta", "beta_ss"}
+    assert len(s["runs"]) == 8 and {r["mode"] for r in s["runs"]} == {"beta", "beta_ss"}
+    assert sum(r["roads"] == "held_out" for r in s["runs"]) == 4
     rows = (out / "points.csv").read_text().strip().splitlines()
     assert len(rows) - 1 == s["points"] > 0
-    assert rows[0].split(",")[3:-2] == [f"rms_{v}" for v in VARIABLES]  # every variable's RMS, candidates too
+    assert rows[0].split(",")[4:-2] == [f"rms_{v}" for v in VARIABLES]  # every variable's RMS, candidates too
     assert list(s["variables"]) == list(PAPER_VARIABLES)                # Table 1's limits derived
     for v in PAPER_VARIABLES:
         seg = s["variables"][v]["segments"]
         assert sum(seg["y2_wins"]) + sum(seg["y3_wins"]) == s["decided_points"]
         assert sum(seg["y2_wins"]) + sum(seg["y3_wins"]) + sum(seg["ties"]) == s["points"]
-    # the overlay is what the report says and loads as a --params file
-    p = load_scenario_params("normal", overrides_from_files([out / "classifier.yaml"]))
+    # table1_limits.yaml: step 5's four limits, loadable as a --params file
+    p = load_scenario_params("normal", overrides_from_files([out / "table1_limits.yaml"]))
     for v in PAPER_VARIABLES:
         assert list(p[cal.limit_key(v)]) == pytest.approx(s["variables"][v]["limits"])
         if s["variables"][v]["status"] != "calibrated":
             assert s["variables"][v]["limits"] == s["variables"][v]["shipped"]
-    # Table 3: four controllers with the shipped limits and the switched one with the derived ones
+    # every term of every variable was tried in both directions and readings
+    assert set(s["terms"]) == set(VARIABLES)
+    assert all({"+@paper_70", "-@paper_70", "+@even_90", "-@even_90"} <= set(t) for t in s["terms"].values())
+    # the candidates: Table 1 and Table 1 with the derived limits first, each run on every lap
+    labels = [c["label"] for c in s["candidates"]]
+    assert labels[:2] == ["paper Table 1", "Table 1, derived limits"] and s["chosen"] in labels
+    for c in s["candidates"]:
+        assert c["train"]["laps"] + c["held_out"]["laps"] <= 4 and len(c["laps"]) == 4
+    chosen = next(c for c in s["candidates"] if c["label"] == s["chosen"])
+    assert chosen["train"]["mean_ratio"] == min(c["train"]["mean_ratio"] for c in s["candidates"])
+    # classifier.yaml: the chosen classifier, whole
+    p = load_scenario_params("normal", overrides_from_files([out / "classifier.yaml"]))
+    for k, v in chosen["overlay"].items():
+        got = p[k]
+        assert (list(got) if isinstance(got, tuple) else got) == pytest.approx(v), k
+    # Table 3: four controllers as shipped and the switched one with the derived classifier
     t3 = s["table3"]
     assert [(r["scenario"], r["controller"], r["limits"]) for r in t3[:5]] == [
         ("normal", "original", "-"), ("normal", "beta", "-"), ("normal", "beta_ss", "-"),
         ("normal", "switched", "shipped"), ("normal", "switched", "calibrated")]
     assert len(t3) == 10 and all(r["completed"] for r in t3)
     md = (out / "calibrate.md").read_text()
-    assert "## Table 3 with the shipped and the derived limits" in md
+    assert "## Table 3 with the shipped and the derived classifier" in md
     assert "| aggressive | switched | calibrated |" in md
-    assert "Table 1 L1 / L2" in printed
+    assert "**(chosen)**" in md
+    assert "Table 1 L1 / L2" in printed and "chosen: " in printed

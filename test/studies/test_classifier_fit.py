@@ -1,0 +1,153 @@
+"""The whole classifier from calibrate's points (studies/classifier_fit.py): directions, both
+readings of Fig. 7, the open-loop score, the search; a planted rule is recovered, too few decided
+points give no term."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from path_tracking_mpc.classifier import VARIABLES, condition_indicator
+from path_tracking_mpc.config import ClassifierParams, load_scenario_params
+from path_tracking_mpc.studies import classifier_fit as fit
+from path_tracking_mpc.studies.calibrate import LOST_LAP_RATIO, lap_ratio
+
+GRIP = VARIABLES.index("grip_utilization")
+JERK = VARIABLES.index("lateral_jerk")
+
+
+def planted(n_laps=6, per_lap=400, threshold=0.5, seed=3):
+    """Points where y3 tracks better exactly when grip_utilization < threshold (direction -1),
+    lateral jerk random noise; 4 mm against 6 mm RMS e."""
+    rng = np.random.default_rng(seed)
+    n = n_laps * per_lap
+    rms = np.abs(rng.normal(0.0, 1.0, (n, len(VARIABLES))))
+    rms[:, GRIP] = rng.uniform(0.0, 1.0, n)
+    y3 = rms[:, GRIP] < threshold
+    e_beta = np.where(y3, 0.006, 0.004) + rng.uniform(0, 1e-4, n)
+    e_beta_ss = np.where(y3, 0.004, 0.006) + rng.uniform(0, 1e-4, n)
+    laps = np.repeat(np.arange(n_laps), per_lap)
+    return rms, laps, e_beta, e_beta_ss
+
+
+def derive(rms, e_b, e_s, min_points=20, variables=VARIABLES):
+    return fit.derive_terms(rms, e_b, e_s, segments=10, tie_tolerance=1e-3, range_quantile=1.0,
+                            min_points=min_points, variables=variables)
+
+
+def test_a_planted_rule_is_recovered_with_its_direction_and_threshold():
+    rms, laps, e_b, e_s = planted()
+    terms, table = derive(rms, e_b, e_s)
+    grip = [t for t in terms if t.variable == "grip_utilization"]
+    assert grip and all(t.direction == -1 for t in grip)           # low grip use -> y3
+    for t in grip:
+        # 1 - mu is 1 below L1, 0 above L2: alpha crosses 0.5 within a segment of the planted 0.5
+        assert abs(0.5 * (t.limits[0] + t.limits[1]) - 0.5) <= 0.1 and t.limits[1] - t.limits[0] <= 0.21
+    assert table["grip_utilization"]["+@paper_70"]["limits"] is None   # no rising trend
+    assert not [t for t in terms if t.variable == "lateral_jerk"]      # noise: no trend
+    best = fit.search(terms, rms, laps, e_b, e_s, top=3)
+    assert best[0].terms[0][0].variable == "grip_utilization"
+    # the stitched lap beats both fixed modes (each wins half the points)
+    assert best[0].score < 0.9
+    ov = best[0].overlay({v: (0.0, 1.0) for v in VARIABLES})
+    assert ov["classifier.grip_utilization_direction"] == -1
+    assert ov["classifier.grip_utilization_weight"] == 1.0
+    assert ov["classifier.weights"] == [0.0, 0.0, 0.0, 0.0]
+    # and the overlay is a valid classifier that decides as planted
+    p = load_scenario_params("normal", ov)
+    cp = p.classifier
+    low, high = np.zeros(len(VARIABLES)), np.zeros(len(VARIABLES))
+    low[GRIP], high[GRIP] = 0.2, 0.8
+    assert condition_indicator(low, cp)[0] >= 0.5 > condition_indicator(high, cp)[0]
+
+
+def test_too_few_decided_points_give_no_term():
+    rms, laps, e_b, e_s = planted(n_laps=1, per_lap=60)
+    terms, table = derive(rms, e_b, e_s, min_points=50, variables=("grip_utilization",))
+    assert terms == []
+    assert "decided points" in table["grip_utilization"]["-@paper_70"]["reason"]
+    assert fit.search(terms, rms, laps, e_b, e_s) == []
+    # ties are not decided: the same points with 0.5 mm differences give nothing at 1 mm tolerance
+    rms, laps, e_b, e_s = planted()
+    close = e_b - 0.25 * (e_b - e_s)        # |e_b - close| = 0.5 mm
+    terms, _ = derive(rms, e_b, close, variables=("grip_utilization",))
+    assert terms == []
+
+
+def test_the_two_readings_differ_where_the_trend_is_soft():
+    """y3's share rises linearly with the value: the 70 % reading ends the steady run earlier
+    than the 50 % one, and the 90 % transient share starts later than the majority."""
+    rng = np.random.default_rng(5)
+    n = 20000
+    rms = np.zeros((n, len(VARIABLES)))
+    rms[:, JERK] = rng.uniform(0.0, 10.0, n)
+    y3 = rng.uniform(0.0, 10.0, n) < rms[:, JERK]
+    e_b = np.where(y3, 0.006, 0.004)
+    e_s = np.where(y3, 0.004, 0.006)
+    _, table = derive(rms, e_b, e_s, variables=("lateral_jerk",))
+    paper = table["lateral_jerk"]["+@paper_70"]["limits"]
+    even = table["lateral_jerk"]["+@even_90"]["limits"]
+    assert paper is not None and even is not None
+    assert paper[0] < even[0] and paper[1] < even[1]
+    assert paper == pytest.approx([3.0, 5.0], rel=1e-3) and even == pytest.approx([5.0, 9.0], rel=1e-3)
+
+
+def test_vectorised_alpha_equals_the_classifier(params):
+    rng = np.random.default_rng(1)
+    rms = np.abs(rng.normal(0, 1, (200, len(VARIABLES))))
+    t1 = fit.Term("grip_utilization", -1, (0.3, 0.6), "paper_70")
+    t2 = fit.Term("velocity_heading_error", 1, (0.5, 1.5), "even_90")
+    cand = fit.Candidate(((t1, 1.0), (t2, 2.0)))
+    cp = ClassifierParams.from_params(params.with_overrides(cand.overlay(
+        {v: (0.0, 1.0) for v in VARIABLES})))
+    got = fit.alphas(rms, cand)
+    want = [condition_indicator(row, cp)[0] for row in rms]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
+
+
+def test_flags_follow_the_hysteresis_and_restart_each_lap():
+    alpha = np.array([0.55, 0.65, 0.45, 0.35, 0.45, 0.45])
+    laps = np.array([0, 0, 0, 0, 1, 1])
+    assert fit.flags_in_order(alpha, laps, 0.5, 0.0).tolist() == [True, True, False, False, False, False]
+    assert fit.flags_in_order(alpha, laps, 0.5, 0.2).tolist() == [False, True, True, False, False, False]
+
+
+def test_lap_ratios_stitch_the_better_mode_per_window():
+    e_b = np.array([1.0, 1.0, 3.0, 3.0])
+    e_s = np.array([3.0, 3.0, 1.0, 1.0])
+    laps = np.zeros(4, dtype=int)
+    best = fit.lap_ratios(np.array([False, False, True, True]), laps, e_b, e_s)[0]
+    assert best["ratio"] == pytest.approx(1.0 / np.sqrt(5.0)) and best["switches"] == 1
+    worst = fit.lap_ratios(np.array([True, True, False, False]), laps, e_b, e_s)[0]
+    assert worst["ratio"] == pytest.approx(3.0 / np.sqrt(5.0))
+
+
+def test_lap_ratio_of_a_closed_loop_lap():
+    ok = {"completed": True, "rms": 0.04, "max": 0.2}
+    assert lap_ratio({"completed": True, "rms": 0.03, "max": 0.1}, ok,
+                     {"completed": True, "rms": 0.05, "max": 0.3})["ratio"] == pytest.approx(0.75)
+    off = {"completed": False, "rms": 1.0, "max": 8.0}
+    lost = lap_ratio(off, ok, off)
+    assert lost["lost"] and lost["ratio"] == LOST_LAP_RATIO
+    none = lap_ratio(off, replace_completed(ok), replace_completed(ok))
+    assert none["ratio"] is None and not none["lost"]
+
+
+def replace_completed(run):
+    return {**run, "completed": False}
+
+
+def test_candidate_overlay_keeps_unused_limits_and_sets_every_key():
+    t = fit.Term("speed", -1, (10.0, 20.0), "paper_70")
+    ov = fit.Candidate(((t, 1.0),), hysteresis=0.2).overlay({v: (1.0, 2.0) for v in VARIABLES})
+    assert ov["classifier.speed_limits"] == [10.0, 20.0] and ov["classifier.speed_direction"] == -1
+    assert ov["classifier.lateral_acceleration_limits"] == [1.0, 2.0]
+    assert ov["classifier.hysteresis"] == 0.2 and ov["classifier.directions"] == [1, 1, 1, 1]
+    keys = {k for k in ov}
+    assert {f"classifier.{v}_limits" for v in VARIABLES} <= keys
+
+
+def test_dataclass_replace_of_a_candidate_is_a_candidate():
+    t = fit.Term("speed", 1, (10.0, 20.0), "paper_70")
+    c = replace(fit.Candidate(((t, 1.0),)), hysteresis=0.2)
+    assert "h 0.2" in c.label
