@@ -53,6 +53,10 @@
       # (the car knows no path), and measured at 9 m/s^2 in a curve of the normal lap the rear
       # slid and |e| grew 1.5 m; at 8 m/s^2 it grew 0.4 m.
       watchdog_deceleration: 8.0
+      # s of sim time: a command answering a measurement older than this (a stalled controller's
+      # backlog) is ignored: it neither steers nor releases the watchdog. Above the loop's worst
+      # legitimate age (~0.17 s with 50 ms on every hop, ptmpc faults link_delay_50ms).
+      max_command_age: 0.5
       drive_time_constant: 0.15          # s, powertrain/brake force build-up
       max_brake_deceleration: 10.0       # m/s^2, brake system capability (tires limit first)
       wheel_radius: 0.31                 # m, 205/55 R16

@@ -451,6 +451,8 @@ class PlantParams(_Section):
     command_timeout: float = param('Real time: brake to a stop after this long without a valid command (s)',
                                    0.001, 60.0)
     watchdog_deceleration: float = param('Braking of the plant watchdog (m/s^2)', 0.1, 20.0)
+    max_command_age: float = param('Ignore a command answering a measurement older than this (s)',
+                                   0.001, 60.0)
     drive_time_constant: float = param('Drive/brake force lag (s)', 0.0, 5.0)
     max_brake_deceleration: float = param('Brake capability (m/s^2)', 0.1, 50.0)
     wheel_radius: float = param('Wheel radius (m)', 0.05, 3.0)

@@ -55,6 +55,7 @@ from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.codecs import PathEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
+from ..lockstep import ConditionPairing
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
 from ..ros.node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
 from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
@@ -79,14 +80,14 @@ class MpcControllerNode(Node):
         self.controller = None
         self.track = None
         self.profile = None
-        self.pending: dict = {}
-        self.conditions: dict = {}
         self._solve_ms: list[float] = []
         qos, latched = iface.data_qos(), iface.latched_qos()
         self.pub_cmd = self.create_publisher(Float64MultiArray, iface.TOPIC_COMMAND, qos)
         self.pub_pred = self.create_publisher(Path, iface.TOPIC_PREDICTED_PATH, qos)
         self.pub_step = self.create_publisher(Float64MultiArray, iface.TOPIC_MPC_STEP, qos)
         self.gate = LockstepGate(self.pub_cmd.publish)
+        # measurements and (switched) conditions by stamp until both halves are here
+        self.pairing = ConditionPairing(self.gate, needs_condition=self.mode == "switched")
         n = self.min_subscribers
         self.outputs = MatchedReaders([(self.pub_cmd, n), (self.pub_step, min(n, 1)),
                                        (self.pub_pred, min(n, 1))])
@@ -184,12 +185,10 @@ class MpcControllerNode(Node):
             self.get_logger().error(f"bad condition message: {exc}", throttle_duration_sec=2.0)
             self.diagnostics.error("rejected a bad condition message")
             return
-        if not self.gate.is_next(cond.stamp_ns):
-            return  # answered already, or stamped too far ahead to be the plant's next
-        self.conditions[cond.stamp_ns] = cond
-        while len(self.conditions) > 1000:
-            del self.conditions[next(iter(self.conditions))]  # the longest-waiting
-        self._process()
+        # kept even when it runs ahead of the measurements (a backlog after a stall): only an
+        # answered stamp's condition is dropped, or the controller could never rejoin
+        if self.pairing.add_condition(cond.stamp_ns, cond):
+            self._process()
 
     def _on_rejected_sensor(self, topic: str, reason: str, stamp_ns: int | None) -> None:
         self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
@@ -205,7 +204,7 @@ class MpcControllerNode(Node):
         brake = -self.mpc_params.safe_stop_deceleration
         self.gate.answer_rejected(self._encode_command.encode(
             codecs.command_row(stamp_ns, self.last_steering, brake, 0.0)))
-        self.pending.pop(stamp_ns, None)
+        self.pairing.discard(stamp_ns)
 
     def _on_measurement(self, m) -> None:
         verdict = self.gate.admit(m)
@@ -224,10 +223,9 @@ class MpcControllerNode(Node):
         elif verdict == LockstepGate.FUTURE:
             self.gate.report_future(self, self.diagnostics, m)
         elif verdict == LockstepGate.NEW:
-            self.pending[m.stamp_ns] = m
-            while len(self.pending) > 1000:  # no condition comes (a dead classifier): bounded
-                del self.pending[next(iter(self.pending))]
-            if self.controller is not None and self.mode == "switched" and m.stamp_ns not in self.conditions:
+            self.pairing.add_measurement(m)
+            if self.controller is not None and self.mode == "switched" and \
+                    not self.pairing.has_condition(m.stamp_ns):
                 # the condition-free part of the step, while the classifier works on the same
                 # measurement (the step reuses it: same floats, less time on the loop's path)
                 try:
@@ -237,24 +235,13 @@ class MpcControllerNode(Node):
             self._process()
 
     def _process(self) -> None:
-        if not self.pending or self.controller is None or not self.outputs.ready():
+        if self.controller is None or self.pairing.ready() is None or not self.outputs.ready():
             return
-        cond = None
-        if self.mode == "switched":
-            # the newest measurement whose condition is here: when conditions lag more than a
-            # period behind (a slow link), waiting for the newest one's would starve the loop
-            ready = [s for s in self.pending if s in self.conditions]
-            if not ready:
-                return
-            stamp = max(ready)
-            cond = self.conditions[stamp]
-        else:
-            stamp = max(self.pending)
-        m = self.pending[stamp]
-        for s in [s for s in self.pending if s <= stamp]:
-            del self.pending[s]   # older ones are skipped; newer ones wait for their conditions
-        for s in [s for s in self.conditions if s <= stamp]:
-            del self.conditions[s]
+        # the newest measurement (switched: the newest whose condition is here: when conditions
+        # lag more than a period behind, a slow link, waiting for the newest one's would starve
+        # the loop); older ones are skipped
+        m, cond = self.pairing.take()
+        stamp = m.stamp_ns
         tuned = self.tuning.take()
         if tuned is not None:  # live tuning, from this step on
             self.params = tuned

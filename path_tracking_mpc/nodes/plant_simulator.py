@@ -19,12 +19,14 @@ Publishes /clock (rosgraph_msgs/Clock), /vehicle/odometry (nav_msgs/Odometry, ma
 /vehicle/imu (sensor_msgs/Imu), /vehicle/steering (sensor_msgs/JointState) and /plant/status
 (std_msgs/String, latched: ``running``, then ``finished:<end_reason>``; in real time
 ``running:watchdog`` while the watchdog brakes, ``running:watchdog_stopped`` once the car stands
-still, ``running`` again if valid commands come back before) and
+still, ``running`` again if valid commands come back; a command answering a measurement more than
+``plant.max_command_age`` before the one the plant waits on is ignored: a stalled controller's
+backlog neither steers the car nor releases the watchdog) and
 /plant/tire_utilization (std_msgs/Float64MultiArray, where the plant models it); subscribes
 /control/command (std_msgs/Float64MultiArray, one row of
 :data:`~path_tracking_mpc.ros.interface.COMMAND_LABEL`). /diagnostics at 1 Hz: WARN on lockstep
-resends, missed control deadlines (real time) and while waiting to start, ERROR on rejected (bad
-or non-finite) commands. The topic table and the lockstep protocol are in
+resends, missed control deadlines (real time), too old commands and while waiting to start,
+ERROR on rejected (bad or non-finite) commands. The topic table and the lockstep protocol are in
 :mod:`path_tracking_mpc.ros.interface`.
 
 The start state and the end rule come from :class:`~path_tracking_mpc.scenario.Scenario`; the end
@@ -51,6 +53,7 @@ from std_srvs.srv import Trigger
 from sim_plant import make_plant_for
 
 from ..config import ConfigError
+from ..lockstep import SUPERSEDED, TOO_OLD, UNPUBLISHED, command_verdict
 from ..loop_timing import CommandTiming
 from ..measurement import as_transmitted, implausible_command_field
 from ..ros import codecs
@@ -95,6 +98,7 @@ class PlantNode(Node):
             raise ConfigError(str(exc)) from exc
         self.ts = float(params["mpc.sample_time"])
         self.command_timeout = params.plant.command_timeout
+        self.max_command_age_ns = round(params.plant.max_command_age * 1e9)
         self.watchdog_deceleration = params.plant.watchdog_deceleration
         self.plant.reset(**self.scenario.initial_state())
         self._monitor = self.scenario.monitor()
@@ -104,6 +108,7 @@ class PlantNode(Node):
         self._latest_cmd = (0.0, 0.0)
         self._last_cmd_stamp = -1        # newest command stamp taken
         self.rejected_commands = 0
+        self.stale_commands = 0          # ignored: older than plant.max_command_age
         self._held_cmd = (0.0, 0.0)
         self._last_valid_cmd_ns = 0      # plant time of the last valid command (watchdog)
         self.watchdog_active = False
@@ -163,6 +168,7 @@ class PlantNode(Node):
         values.update({f"timing {k}": v for k, v in summary.items()})
         values["watchdog engagements"] = self.watchdog_engagements
         values["rejected commands"] = self.rejected_commands
+        values["commands too old"] = self.stale_commands
         t = "" if self._pending_stamp is None else f" at t={self._pending_stamp / 1e9:.3f} s"
         return f"{self.state}{t}", values
 
@@ -284,15 +290,25 @@ class PlantNode(Node):
             self.diagnostics.error("rejected a bad command message")
             self.rejected_commands += 1
             return
-        if self._pending_stamp is None or stamp > self._pending_stamp:
+        verdict = command_verdict(stamp, self._pending_stamp, self._last_cmd_stamp, self.max_command_age_ns)
+        if verdict == UNPUBLISHED:
             # it answers no measurement this plant has published: junk, or another plant's loop
             self.get_logger().error(f"rejected a command for t={stamp / 1e9:.3f} s: no such measurement "
                                     "was published yet", throttle_duration_sec=2.0)
             self.diagnostics.error("rejected a command for a measurement not published")
             self.rejected_commands += 1
             return
-        if stamp < self._last_cmd_stamp:
+        if verdict == SUPERSEDED:
             return  # older than a command already taken (a late repeat)
+        if verdict == TOO_OLD:
+            # a backlog (the controller stalled): about a car that has moved on; it neither
+            # steers nor releases the watchdog
+            self.stale_commands += 1
+            self.get_logger().warning(
+                f"ignored a command for t={stamp / 1e9:.3f} s at t={self._pending_stamp / 1e9:.3f} s: older "
+                f"than plant.max_command_age ({self.stale_commands} so far)", throttle_duration_sec=2.0)
+            self.diagnostics.warn("ignored a command older than plant.max_command_age")
+            return
         self._last_cmd_stamp = stamp
         bad = implausible_command_field(steering, accel)
         if bad is not None:

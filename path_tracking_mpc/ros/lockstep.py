@@ -5,8 +5,8 @@ from the raw bytes (frame ids checked);
 :func:`subscribe_measurements` subscribes the three topics and calls back with complete
 measurements; :class:`LockstepGate` is the gate each answering node (classifier, controller)
 owns in front of its state: a new, finite stamp goes through, a repeat is answered from the
-cache without touching any state, an older stamp is dropped (protocol in
-:mod:`path_tracking_mpc.ros.interface`).
+cache without touching any state, an older stamp is dropped (the rules are ROS-free, in
+:mod:`path_tracking_mpc.lockstep`; protocol in :mod:`path_tracking_mpc.ros.interface`).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Any
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu, JointState
 
+from ..lockstep import LockstepGate as _CoreGate
 from ..measurement import Measurement
 from .cdr import read_imu, read_joint_state, read_odometry
 from .codecs import measurement_from_fields
@@ -168,89 +169,13 @@ def subscribe_measurements(node, on_measurement: Callable[[Measurement], None],
     return assembler
 
 
-class LockstepGate:
-    """Answers every measurement stamp exactly once, in stamp order.
-
-    :meth:`admit` says what to do with a measurement: :data:`NEW` (a new, finite stamp: compute
-    the answer, then :meth:`answered`), :data:`REPEAT` (the last answered stamp again, a plant
-    resend: the cached answer has been republished through ``publish``), :data:`STALE` (older
-    than the last answer: dropped), :data:`FUTURE` (more than ``max_stamp_jump_ns`` after the
-    last answer: dropped) or :data:`NON_FINITE` (rejected). The counters feed the node's
-    /diagnostics.
-
-    Rejected input never moves the gate: its safe answer goes out through
-    :meth:`answer_rejected`, so a bad message with a far-future stamp cannot make every real
-    stamp after it look stale (a lockstep loop would stall on it). A jump is accepted again once
-    ``resync_count`` measurements in a row jumped and kept in step among themselves (each within
-    ``max_stamp_jump_ns`` of the previous one): a plant that really moved on, e.g. after this
-    node stalled for a while in real time; one injected message cannot do that.
-    """
-
-    NEW, REPEAT, STALE, FUTURE, NON_FINITE = "new", "repeat", "stale", "future", "non-finite"
-
-    def __init__(self, publish: Callable[[Any], None], max_stamp_jump_ns: int = 1_000_000_000,
-                 resync_count: int = 5):
-        self.publish = publish
-        self.max_stamp_jump_ns = int(max_stamp_jump_ns)
-        self.resync_count = int(resync_count)
-        self.last_stamp: int | None = None
-        self.cached: Any = None
-        self.answers = 0
-        self.repeats = 0
-        self.stale = 0
-        self.future = 0
-        self.rejected = 0
-        self._jumps: list[int] = []   # consecutive stamps that jumped (resync)
-
-    def is_answered(self, stamp_ns: int) -> bool:
-        """True for a stamp at or before the last answered one."""
-        return self.last_stamp is not None and stamp_ns <= self.last_stamp
-
-    def is_next(self, stamp_ns: int) -> bool:
-        """True for a stamp the plant could be waiting on: not answered yet, and not more than
-        ``max_stamp_jump_ns`` after the last answer. Only such stamps get a safe answer."""
-        return not self.is_answered(stamp_ns) and (
-            self.last_stamp is None or stamp_ns - self.last_stamp <= self.max_stamp_jump_ns)
-
-    def admit(self, m: Measurement) -> str:
-        stamp = m.stamp_ns
-        if self.is_answered(stamp):
-            if stamp == self.last_stamp:
-                self.repeats += 1
-                if self.cached is not None:
-                    self.publish(self.cached)
-                return self.REPEAT
-            self.stale += 1
-            return self.STALE
-        plausible = m.implausible_field() is None
-        if not self.is_next(stamp):
-            if not (plausible and self._jumps and 0 < stamp - self._jumps[-1] <= self.max_stamp_jump_ns):
-                self._jumps.clear()
-            if plausible:
-                self._jumps.append(stamp)
-            if len(self._jumps) < self.resync_count:
-                self.future += 1
-                return self.FUTURE
-        self._jumps.clear()
-        if not plausible:  # non-finite or absurd: never acted upon
-            self.rejected += 1
-            return self.NON_FINITE
-        return self.NEW
-
-    def answered(self, stamp_ns: int, msg: Any) -> None:
-        """Record (and publish) the answer to ``stamp_ns``."""
-        self.last_stamp = stamp_ns
-        self.cached = msg
-        self.answers += 1
-        self.publish(msg)
+class LockstepGate(_CoreGate):
+    """:class:`path_tracking_mpc.lockstep.LockstepGate` (the rules, ROS-free) with the node's
+    report of a dropped far-future measurement."""
 
     def report_future(self, node, diagnostics, m: Measurement) -> None:
         """Log (throttled) and count a measurement :meth:`admit` called :data:`FUTURE`."""
         node.get_logger().error(f"dropped a measurement stamped t={m.time:.3f} s, more than "
-                                f"{self.max_stamp_jump_ns / 1e9:g} s after the last answered one",
+                                f"{self.max_stamp_jump_ns / 1e9:g} s after the newest admitted one",
                                 throttle_duration_sec=2.0)
         diagnostics.error("dropped a measurement with a far-future stamp")
-
-    def answer_rejected(self, msg: Any) -> None:
-        """Publish the answer to rejected input (the safe command) without moving the gate."""
-        self.publish(msg)
