@@ -77,3 +77,65 @@ class CommandTiming:
                 "deadline_misses": self.deadline_misses, "max_latency_ms": 1e3 * self.max_latency,
                 "dropped": self.dropped, "max_publish_lateness_ms": 1e3 * self.max_publish_lateness,
                 "misses_after_late_publish": self.misses_after_late_publish}
+
+
+
+class AnswerWatch:
+    """Whether the loop still answers, as the launcher sees it from outside (1 Hz reports).
+
+    The plant's count of answered measurements (/plant/timing) is the verdict: when it has not
+    grown for ``bound_s`` wall seconds, the run is not being controlled (lockstep: no step;
+    real time: the plant runs on under its watchdog), whatever the nodes say. :meth:`culprit`
+    names whom: the plant if it went silent itself; else the first node of ``chain`` (upstream
+    first: the classifier feeds the controller) that went silent (no /diagnostics: a stopped
+    process) or whose last answered stamp (the header of its /diagnostics) is behind the plant's
+    current one (lockstep: at all; real time: by more than half the bound, a healthy node is a
+    period behind and the reports are up to a second apart); else the last node (it answers,
+    but nothing it sends reaches the plant in time). ROS-free: the launcher feeds it."""
+
+    PLANT = "plant_simulator"
+
+    def __init__(self, bound_s: float, chain: list[str], start_wall: float, lockstep: bool):
+        self.bound_s = float(bound_s)
+        self.chain = list(chain)
+        self.lag_ns = 0 if lockstep else round(0.5 * self.bound_s * 1e9)
+        self._answered: int | None = None
+        self._answered_at = start_wall        # wall time the plant's count last grew
+        self._plant_heard = start_wall
+        self._plant_stamp: int | None = None  # the stamp the plant is at
+        self._heard = {n: start_wall for n in self.chain}
+        self._stamps: dict[str, int] = {}
+
+    def on_plant(self, answered: int, stamp_ns: int, wall: float) -> None:
+        """A /plant/timing report: its answered count and the stamp it is at."""
+        self._plant_heard = wall
+        self._plant_stamp = stamp_ns
+        if self._answered is None or answered > self._answered:
+            self._answered_at = wall
+        self._answered = answered
+
+    def on_node(self, node: str, last_answered_ns: int, wall: float) -> None:
+        """A node's /diagnostics report (stamped with the last stamp it answered)."""
+        if node in self._heard:
+            self._heard[node] = wall
+            self._stamps[node] = last_answered_ns
+
+    def silent_for(self, wall: float) -> float:
+        """Wall seconds since the plant last took a new answer (or since the start)."""
+        return wall - self._answered_at
+
+    def unresponsive(self, wall: float) -> str | None:
+        """The node to blame when the plant took no answer for ``bound_s`` s, else None."""
+        return self.culprit(wall) if self.silent_for(wall) >= self.bound_s else None
+
+    def culprit(self, wall: float) -> str:
+        if wall - self._plant_heard >= self.bound_s:
+            return self.PLANT
+        for node in self.chain:
+            if wall - self._heard[node] >= self.bound_s:
+                return node
+        if self._plant_stamp is not None:
+            for node in self.chain:
+                if self._stamps.get(node, -1) < self._plant_stamp - self.lag_ns:
+                    return node
+        return self.chain[-1]

@@ -373,9 +373,11 @@ TOPICS: tuple[Topic, ...] = (
     Topic(TOPIC_MPC_STEP, "std_msgs/msg/Float64MultiArray", DATA_QOS, (_CONTROLLER,), (),
           "what the MPC did, one row per answered stamp (codecs.mpc_step_from_msg)", "", MPC_STEP_COLUMNS),
     Topic(TOPIC_DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS,
-          (_PLANT, _PATH, _CLASSIFIER, _CONTROLLER, _RECORDER, _RELAY), (),
+          (_PLANT, _PATH, _CLASSIFIER, _CONTROLLER, _RECORDER, _RELAY), (LAUNCHER_NODE,),
           "1 Hz (steady clock) health: one status named after the node, OK / WARN / ERROR with the "
-          "reasons of the last second and the totals (ros.diagnostics.NodeDiagnostics)"),
+          "reasons of the last second and the totals (ros.diagnostics.NodeDiagnostics); the classifier's "
+          "and the controller's are stamped with the last stamp they answered: the launcher names an "
+          "unresponsive node from them (loop_timing.AnswerWatch)"),
     Topic(TOPIC_PARAMETER_EVENTS, "rcl_interfaces/msg/ParameterEvent", PARAMETER_EVENTS_QOS,
           (EVERY_NODE,), (),
           "every parameter change (live tuning: ros.params.LiveTuning), recorded in the bag"),
@@ -388,8 +390,8 @@ TOPICS: tuple[Topic, ...] = (
           UTILIZATION_COLUMNS),
     Topic(TOPIC_TIMING, "std_msgs/msg/Float64MultiArray", LATCHED_QOS, (_PLANT,), (LAUNCHER_NODE,),
           "the loop's deadline counts (loop_timing.CommandTiming.summary()) and where the run is; "
-          "1 Hz while running and once at the end: run.json timing, the launcher's progress and stall "
-          "detection", "", TIMING_COLUMNS),
+          "1 Hz while running and once at the end: run.json timing, the launcher's progress and its "
+          "unresponsive check (answered not growing for --stall-timeout)", "", TIMING_COLUMNS),
 )
 
 SERVICES: tuple[Service, ...] = (

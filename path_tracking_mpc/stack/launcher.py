@@ -23,15 +23,17 @@ launcher. For ``ptmpc launch --scenario S --controller C [--plant P] [--track F 
    and calls ``/plant/start``; the nodes' ``min_subscribers`` make sure no publisher sends
    before the recorder (and the other readers) matched;
 5. shows progress (time or station, from the plant's 1 Hz /plant/timing) until /plant/status says
-   ``finished:<reason>`` or ``--timeout`` wall seconds pass; stops every process (SIGINT, then
-   SIGTERM and SIGKILL after a grace period);
+   ``finished:<reason>`` or ``--timeout`` wall seconds pass, or the plant takes no answer for
+   ``--stall-timeout`` wall seconds (:class:`~path_tracking_mpc.loop_timing.AnswerWatch`, lockstep
+   and real time alike: the run is ``failed: <node> unresponsive``, also when it finished that
+   way); stops every process (SIGINT, then SIGTERM and SIGKILL after a grace period);
 6. writes ``DIR/run.json`` (timings, domain, exit codes) and, with a ``score`` function
    (``ptmpc launch`` passes :func:`path_tracking_mpc.analysis.from_bag.score_launched_run`),
    ``DIR/metrics.json`` computed FROM THE BAG in the schema of the in-process experiment for one
    run, and the topic counts.
 
-Exit status: 0 completed, 1 incomplete run (timeout, deviation) or a node process died (its name
-and the last lines of its log are printed), 2 bad input.
+Exit status: 0 completed, 1 incomplete run (timeout, deviation, an unresponsive node) or a node
+process died (its name and the last lines of its log are printed), 2 bad input.
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, String
@@ -55,8 +58,11 @@ from std_srvs.srv import Trigger
 from ..bag.recover import damaged_files, recover
 from ..config import ConfigError, load_scenario_params, to_param_file_text
 from ..controller import CONTROLLERS
+from ..loop_timing import AnswerWatch
+from ..measurement import stamp_to_ns
 from ..ros import codecs
 from ..ros import interface as iface
+from ..ros.diagnostics import diagnostics_qos
 from ..ros.node import make_executor
 from ..scenario import Scenario, track_overrides
 from .processes import (
@@ -129,7 +135,7 @@ class LaunchOptions:
     out: Path = Path("runs/launch")
     timeout: float | None = None          # wall seconds for the run (after start)
     startup_timeout: float = 120.0        # wall seconds for the graph to connect
-    stall_timeout: float = 5.0            # lockstep: wall seconds without a new control step
+    stall_timeout: float = 5.0            # wall seconds without an answer taken by the plant
     overrides: dict = field(default_factory=dict)
     domain_id: int | None = None
     progress: bool = True
@@ -349,6 +355,8 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     run["timing"] = info.get("timing")
     if "stall_detected_after_s" in info:
         run["stall_detected_after_s"] = info["stall_detected_after_s"]
+        run["unresponsive_node"] = info["unresponsive_node"]
+        run["failure"] = info["failure"]
     run["wall_s_per_sim_s"] = t_run / sim_end if sim_end else None
     if score is None:  # not scored: the exit code says only whether the plant finished its run
         metrics, ok = None, True
@@ -382,10 +390,16 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
     node = rclpy.create_node("ptmpc_launcher", context=ctx)
     executor = make_executor(context=ctx)
     executor.add_node(node)
-    state = {"status": "", "t": 0.0, "s": 0.0}
+    # "plant": the plant's /plant/status; "status": the run's, the plant's until the launcher
+    # gives its own verdict (a timeout, an unresponsive node), which the plant's never overwrites
+    state = {"status": "", "plant": "", "t": 0.0, "s": 0.0, "verdict": False}
 
     def on_status(msg):
-        state["status"] = msg.data
+        state["plant"] = msg.data
+        if not state["verdict"]:
+            state["status"] = msg.data
+
+    watch: AnswerWatch | None = None
 
     def on_timing(msg):  # 1 Hz: progress and deadline counts (no per-step topic for the launcher)
         try:
@@ -394,10 +408,19 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
             return
         state["t"], state["s"] = timing.pop("sim_time"), timing.pop("station")
         info["timing"] = timing
+        if watch is not None:
+            watch.on_plant(int(timing["answered"]), round(state["t"] * 1e9), time.monotonic())
+
+    def on_diagnostics(msg):  # 1 Hz per node: who is alive, and the last stamp it answered
+        if watch is not None:
+            stamp = stamp_to_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
+            for st in msg.status:
+                watch.on_node(st.name, stamp, time.monotonic())
 
     sub_status = node.create_subscription(String, iface.TOPIC_STATUS, on_status, iface.latched_qos())
     sub_timing = node.create_subscription(Float64MultiArray, iface.TOPIC_TIMING, on_timing,
                                           iface.latched_qos())
+    node.create_subscription(DiagnosticArray, iface.TOPIC_DIAGNOSTICS, on_diagnostics, diagnostics_qos())
     client = node.create_client(Trigger, iface.SERVICE_START)
     expected = _expected_subscriptions(mode, opts.link)
     progress = None
@@ -451,29 +474,33 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
         progress = _Progress(sim_total, unit, opts.progress)
         # --- 3. run -------------------------------------------------------------------------------
         deadline = time.monotonic() + timeout
-        last_t, last_advance = state["t"], time.monotonic()
+        chain = ["condition_classifier", "mpc_controller"] if mode == "switched" else ["mpc_controller"]
+        watch = AnswerWatch(opts.stall_timeout, chain, time.monotonic(), lockstep=not opts.realtime)
         while not state["status"].startswith(iface.STATUS_FINISHED):
             executor.spin_once(timeout_sec=0.05)
             dead = _dead(children)
             if dead is not None:
                 if opts.realtime:
-                    _let_the_watchdog_stop_the_car(executor, children, dead, state, info)
+                    _let_the_watchdog_stop_the_car(executor, children, dead.name, state, info,
+                                                   f"died (exit code {dead.poll()})")
                 return _died(dead)
             progress.update(state["t"] if unit == "s" else state["s"])
             now = time.monotonic()
-            if state["t"] != last_t:
-                last_t, last_advance = state["t"], now
-            elif not opts.realtime and now - last_advance > opts.stall_timeout:
-                # every process is alive but the loop stopped (e.g. a measurement nobody answers)
-                state["status"] = (f"stalled: no control step for {opts.stall_timeout:.0f} s wall at sim "
-                                   f"t = {last_t:.2f} s (see the node logs)")
-                info["stall_detected_after_s"] = now - last_advance
-                print(f"ptmpc launch: {state['status']}; stopping the stack", file=sys.stderr, flush=True)
+            if watch.unresponsive(now) is not None:
+                # every process is alive but the plant gets no answer (a measurement nobody
+                # answers, a node stopped or stuck); real time: the watchdog brakes meanwhile
+                _unresponsive(watch, now, state, info, opts)
+                if opts.realtime:
+                    _let_the_watchdog_stop_the_car(executor, children, info["unresponsive_node"], state,
+                                                   info)
                 break
             if now > deadline:
-                state["status"] = f"timeout after {timeout:.0f} s wall"
+                state["status"], state["verdict"] = f"timeout after {timeout:.0f} s wall", True
                 break
         t_run = time.perf_counter() - t_start
+        if state["status"].startswith(iface.STATUS_FINISHED) and watch.unresponsive(time.monotonic()):
+            # finished, but not under control: the last stall_timeout seconds went unanswered
+            _unresponsive(watch, time.monotonic(), state, info, opts)
         # Let the recorder take the last messages before everybody is stopped.
         settle = time.monotonic() + 1.0
         while time.monotonic() < settle:
@@ -490,28 +517,43 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
         rclpy.try_shutdown(context=ctx)
 
 
+def _unresponsive(watch: AnswerWatch, now: float, state: dict, info: dict, opts: LaunchOptions) -> None:
+    """The run's verdict when the plant took no answer for ``--stall-timeout`` s: ``failed: <node>
+    unresponsive`` (exit 1), never ``finished``, with the why in run.json."""
+    name = watch.unresponsive(now) or watch.culprit(now)
+    silent = watch.silent_for(now)
+    state["status"], state["verdict"] = f"failed: {name} unresponsive", True
+    info["unresponsive_node"] = name
+    info["failure"] = (f"stalled: the plant took no answer for {silent:.1f} s wall (bound --stall-timeout "
+                       f"{opts.stall_timeout:g} s) at sim t = {state['t']:.2f} s; see the node logs")
+    info["stall_detected_after_s"] = silent
+    print(f"ptmpc launch: {state['status']}: {info['failure']}; stopping the stack", file=sys.stderr,
+          flush=True)
+
+
 #: wall seconds the launcher leaves the plant's watchdog to stop the car after a node died
 SAFE_STOP_WAIT_S = 15.0
 
 
-def _let_the_watchdog_stop_the_car(executor, children, dead: Child, state: dict, info: dict) -> None:
-    """Real time, a node other than the plant died: the car is still moving. Before the stack
-    is taken down, the plant's watchdog (no valid command for plant.command_timeout) brakes it to a
-    standstill; wait for /plant/status to say so (bounded by SAFE_STOP_WAIT_S), so the bag records
-    the stop. Nothing to wait for when the plant itself died, or the recorder (nothing would be
-    recorded; the controller still steers)."""
+def _let_the_watchdog_stop_the_car(executor, children, culprit: str, state: dict, info: dict,
+                                   why: str = "stopped answering") -> None:
+    """Real time, a node other than the plant died or stopped answering: the car may still be
+    moving. Before the stack is taken down, the plant's watchdog (no valid command for
+    plant.command_timeout) brakes it to a standstill; wait for /plant/status to say so (bounded by
+    SAFE_STOP_WAIT_S), so the bag records the stop. Nothing to wait for when the plant itself is
+    the culprit, or the recorder (nothing would be recorded; the controller still steers)."""
     plant = next((c for c in children if c.name == "plant_simulator"), None)
-    if plant is None or dead is plant or plant.poll() is not None or dead.name == "bag_recorder":
+    if plant is None or culprit in (plant.name, "bag_recorder") or plant.poll() is not None:
         return
-    print(f"ptmpc launch: node '{dead.name}' died (exit code {dead.poll()}); waiting for the plant's "
-          "watchdog to stop the car", file=sys.stderr, flush=True)
+    print(f"ptmpc launch: node '{culprit}' {why}; waiting for the plant's watchdog to stop the car",
+          file=sys.stderr, flush=True)
     t0 = time.monotonic()
     while time.monotonic() - t0 < SAFE_STOP_WAIT_S and plant.poll() is None:
         executor.spin_once(timeout_sec=0.05)
-        if state["status"] in (iface.STATUS_WATCHDOG_STOPPED,) or \
-                state["status"].startswith(iface.STATUS_FINISHED):
+        if state["plant"] in (iface.STATUS_WATCHDOG_STOPPED,) or \
+                state["plant"].startswith(iface.STATUS_FINISHED):
             break
-    info["safe_stop"] = {"plant_status": state["status"], "waited_s": round(time.monotonic() - t0, 3)}
+    info["safe_stop"] = {"plant_status": state["plant"], "waited_s": round(time.monotonic() - t0, 3)}
     # let the recorder take the stop's last samples
     settle = time.monotonic() + 0.5
     while time.monotonic() < settle:
@@ -557,7 +599,8 @@ def add_arguments(p) -> None:
                    help="address the Foxglove server binds (default 127.0.0.1, like the localhost-only "
                         "discovery)")
     p.add_argument("--stall-timeout", type=float, default=5.0,
-                   help="lockstep: give up after this many wall seconds without a control step")
+                   help="end the run as 'failed: <node> unresponsive' (exit 1) when the plant takes no "
+                        "answer for this many wall seconds (lockstep: no step; real time: on its watchdog)")
     p.add_argument("--params", nargs="+", metavar="FILE",
                    help="ROS parameter files applied over the shipped ones (e.g. another car)")
     p.add_argument("--link-drop", type=float, default=0.0, metavar="P",
