@@ -211,8 +211,8 @@ def main(argv: list[str] | None = None) -> int:
     bench.set_defaults(func=cmd_bench)
 
     faults = sub.add_parser("faults", help="the fault matrix against the real stack: DIR/faults.json and "
-                                           "faults.md (junk input, killed nodes, drop/delay, QP failure, "
-                                           "recorder SIGKILL, launcher SIGINT)")
+                                           "faults.md (junk input, killed and stalled nodes, drop/delay, "
+                                           "QP failure, recorder SIGKILL, launcher SIGINT)")
     faults.add_argument("--out", required=True)
     faults.add_argument("--cases", default=None,
                         help="comma-separated subset of the cases (default: all; see faults.CASES)")

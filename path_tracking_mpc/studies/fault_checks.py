@@ -150,3 +150,47 @@ STOP_WITHIN_S = 3.0
 
 #: ... and its lateral error grows less than this meanwhile (m)
 MAX_E_GROWTH_M = 1.0
+
+
+def braked_check(bag: Path, params, t_from_ns: int, t_to_ns: int) -> dict:
+    """From the bag: did the car brake between the two stamps (a controller silent meanwhile:
+    the plant's watchdog), with |e| growing less than :data:`MAX_E_GROWTH_M`? Braked: at rest at
+    ``t_to_ns`` or slower by at least half of what ``plant.watchdog_deceleration`` takes off
+    after ``plant.command_timeout``."""
+    ms = [m for m in measurements_from_bag(bag, params["mpc.sample_time"])
+          if t_from_ns <= m.stamp_ns <= t_to_ns]
+    if len(ms) < 2:
+        return {"ok": False, "why": "no measurements in the gap"}
+    tracker = FrenetTracker(scenario_from_bag(bag, params).track)
+    errors = [abs(tracker.project(m.x, m.y).lateral_error) for m in ms]
+    v0, v1 = math.hypot(ms[0].vx, ms[0].vy), math.hypot(ms[-1].vx, ms[-1].vy)
+    span = (ms[-1].stamp_ns - ms[0].stamp_ns) / 1e9
+    want = 0.5 * params["plant.watchdog_deceleration"] * max(0.0, span - params["plant.command_timeout"])
+    out = {"speed_before_mps": round(v0, 3), "speed_after_mps": round(v1, 3), "gap_s": round(span, 3),
+           "lateral_error_growth_m": round(max(errors) - errors[0], 4)}
+    out["ok"] = (v1 < iface.STANDSTILL_SPEED or v0 - v1 >= want) and max(errors) - errors[0] < MAX_E_GROWTH_M
+    return out
+
+
+def command_silence(bag: Path, ts_ns: int) -> tuple[int, int]:
+    """(the plant's stamp when the longest silence of /control/command began, its stamp when the
+    next command came), read in recording order: a stalled controller's backlog fills the
+    stamps of its silence afterwards, so the gap is in arrival, not in stamps."""
+    reader = BagReader(bag)
+    plant, last_log, prev_log, best = -1, 0, None, (0, 0, -1)
+    for raw in reader.raw_messages([iface.TOPIC_ODOMETRY, iface.TOPIC_COMMAND]):
+        try:
+            stamp = read_stamp_ns(raw.data, raw.msg_type)
+        except ValueError:
+            continue
+        if stamp < 0 or stamp % ts_ns:
+            continue
+        if raw.topic == iface.TOPIC_ODOMETRY:
+            plant, last_log = max(plant, stamp), raw.log_time_ns
+            continue
+        if prev_log is not None and raw.log_time_ns - prev_log[0] > best[2]:
+            best = (prev_log[1], plant, raw.log_time_ns - prev_log[0])
+        prev_log = (raw.log_time_ns, plant)
+    if prev_log is not None and last_log - prev_log[0] > best[2]:  # silent to the end
+        best = (prev_log[1], plant, last_log - prev_log[0])
+    return best[0], best[1]

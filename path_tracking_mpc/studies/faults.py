@@ -19,7 +19,8 @@ recorder's open chunk is counted apart, in ``detail``), ``lap_completed`` (where
 The cases (:data:`CASES`): junk into each node, then the check that it still commands correctly
 (lockstep is deterministic, so every real-stamp command, condition and odometry must equal the
 clean reference run's bit for bit); a NaN measurement in lockstep; the controller killed in
-lockstep and in real time; the classifier killed (real time); 10 % message drop and 50 ms delay
+lockstep and in real time; the classifier killed (real time); the controller SIGSTOPped for 2 s
+(real time: it rejoins, or the run fails naming it); 10 % message drop and 50 ms delay
 on every hop of the loop (real time, the normal lap must still complete); the QP forced to
 fail; the recorder SIGKILLed (the launcher recovers the bag); SIGINT to the launcher.
 """
@@ -43,12 +44,22 @@ from ..ros import interface as iface
 from ..scenario import Scenario
 from ..stack.launcher import resolve_params
 from ..stack.processes import pick_domain_id
-from .fault_checks import _grid_messages, bag_opens, loop_trace, lost_in_range, safe_stop_check
+from .fault_checks import (
+    _grid_messages,
+    bag_opens,
+    braked_check,
+    command_silence,
+    loop_trace,
+    lost_in_range,
+    safe_stop_check,
+)
 from .fault_injection import JunkInjector
 
 #: wall seconds after the plant reports ``running`` before a kill or SIGINT
 KILL_AFTER_LOCKSTEP_S = 0.8
 KILL_AFTER_REALTIME_S = 8.0
+#: wall seconds the controller_stalled_realtime case keeps the controller SIGSTOPped
+STALL_S = 2.0
 #: mpc.input_delay of the 50 ms link case: the actuator's 0.04 s plus three 0.05 s hops
 LINK_DELAY_INPUT_DELAY = 0.18
 
@@ -188,6 +199,7 @@ CASES = (
     "controller_killed_lockstep",
     "controller_killed_realtime",
     "classifier_killed_realtime",
+    "controller_stalled_realtime",
     "link_drop_10pct",
     "link_delay_50ms",
     "qp_forced_to_fail",
@@ -365,6 +377,48 @@ class FaultMatrix:
 
     def _classifier_killed_realtime(self, case):
         return self._killed(case, "condition_classifier", realtime=True)
+
+    def _controller_stalled_realtime(self, case: str) -> FaultRow:
+        """The controller (switched) SIGSTOPped for STALL_S s of real time, then SIGCONT: the
+        watchdog brakes meanwhile, and then either the controller rejoins (its commands resume
+        to the end and the lap completes, exit 0) or the launcher fails the run naming it (exit 1,
+        ``failed: <node> unresponsive``); never exit 0 with the controller silent."""
+        node = "mpc_controller"
+        run = self._launch(case, self._args(realtime=True, duration=self.duration))
+        stopped = False
+        if run.wait_running():
+            time.sleep(KILL_AFTER_REALTIME_S)
+            stopped = run.kill(node, signal.SIGSTOP)
+            time.sleep(STALL_S)
+            run.kill(node, signal.SIGCONT)
+        rc, orphans, info = self._finish(run)
+        bag = run.out / "bag"
+        opens, how = bag_opens(bag)
+        lost, last = lost_in_range(bag, self.ts_ns) if opens else (None, -1)
+        grid = _grid_messages(bag, [iface.TOPIC_COMMAND], self.ts_ns)[iface.TOPIC_COMMAND] if opens else {}
+        cmds = sorted(grid)
+        gap = command_silence(bag, self.ts_ns) if opens else (0, 0)   # the stall, in the plant's time
+        braked = braked_check(bag, self.params, *gap) if opens and gap[1] > gap[0] else {"ok": False}
+        last_cmd = cmds[-1] if cmds else -1
+        resumed = last_cmd >= last - self.ts_ns * round(1.0 / self.params["mpc.sample_time"])
+        metrics = _metrics(run.out)
+        status = str(info.get("status"))
+        recovered = rc == 0 and status.startswith(iface.STATUS_FINISHED) and resumed and \
+            bool(metrics.get("completed"))
+        named = info.get("unresponsive_node")
+        failed_named = rc == 1 and named is not None and status == f"failed: {named} unresponsive"
+        survived = stopped and (recovered or failed_named) and self._clean_exit(info) and not orphans
+        timing = info.get("timing") or {}
+        verdict = "recovered" if recovered else "failed, named" if failed_named else "NEITHER"
+        return FaultRow(case, node, survived, "no valid command" in run.log("plant_simulator"),
+                        bool(braked.get("ok")), lost, bool(metrics.get("completed")) if recovered else None,
+                        f"SIGSTOP {'sent' if stopped else 'NOT sent'} for {STALL_S:g} s, then SIGCONT; "
+                        f"launcher exit {rc}, {status}" + (f" ({info.get('failure')})" if named else "")
+                        + f"; {verdict}: commands {'resumed' if resumed else 'did NOT resume'} (the last "
+                        f"at t={last_cmd / 1e9:.2f} s of {last / 1e9:.2f} s), unanswered "
+                        f"{timing.get('dropped')} of {timing.get('published')}; the stall "
+                        f"t={gap[0] / 1e9:.2f}..{gap[1] / 1e9:.2f} s, braked: {braked}; bag: {how}"
+                        + _orphan_note(orphans))
 
     def _link(self, case: str, *link_args: str) -> FaultRow:
         run = self._launch(case, self._args(*link_args, realtime=True))

@@ -15,7 +15,8 @@ import pytest
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 CASES = ["bad_messages:mpc_controller", "bad_messages:plant_simulator", "nan_measurement_lockstep",
-         "controller_killed_realtime", "qp_forced_to_fail", "recorder_sigkill_recover", "launcher_sigint"]
+         "controller_killed_realtime", "controller_stalled_realtime", "qp_forced_to_fail",
+         "recorder_sigkill_recover", "launcher_sigint"]
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +50,8 @@ def test_rows_say_what_was_checked(rows):
     assert by_case["nan_measurement_lockstep"].safe_stop is True
     stop = by_case["controller_killed_realtime"]
     assert stop.safe_stop is True and "'ok': True" in stop.detail
+    stall = by_case["controller_stalled_realtime"]   # SIGSTOP 2 s: braked, then rejoined or named
+    assert stall.safe_stop is True and ("; recovered:" in stall.detail or "; failed, named:" in stall.detail)
     assert by_case["qp_forced_to_fail"].safe_stop is True
     rec = by_case["recorder_sigkill_recover"]
     assert "'recovered': True" in rec.detail and "rosbags open it" in rec.detail
