@@ -156,10 +156,13 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--roads", default=None, metavar="A,B",
                     help="switching: roads of the test set, of thunderhill,synthetic_circuit,paper,random "
                          "(default all)")
+    # the defaults are switching.DEFAULT_PATHS and DEFAULT_SEED (test_switching checks): the
+    # parser does not import the study
     ex.add_argument("--paths", type=int, default=None, metavar="N",
-                    help="switching: seeded random roads of ptmpc calibrate's generator (default 2: 20 "
-                         "exceed the 10 min budget on 2 cores)")
-    ex.add_argument("--seed", type=int, default=1, help="switching: seed of the random roads (default 1)")
+                    help="switching: seeded random roads of ptmpc calibrate's generator (default 4: 20 is "
+                         "the issue's full set)")
+    ex.add_argument("--seed", type=int, default=500,
+                    help="switching: seed of the random roads (default 500: not calibrate's seeds)")
     ex.set_defaults(func=cmd_experiment)
 
     demo = sub.add_parser("demo", help="the main job: Table 3 on the ROS 2 stack, report from the bags")

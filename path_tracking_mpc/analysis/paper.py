@@ -23,7 +23,7 @@ from ..classifier import (
     variable_limits,
     variable_weights,
 )
-from ..config import ClassifierParams, load_scenario_params
+from ..config import ClassifierParams, default_config_dir, load_scenario_params, overrides_from_files
 from ..controller import MODES
 from ..metrics import RunTrace
 from ..track import Track
@@ -39,6 +39,18 @@ PAPER_TABLE3 = {
 
 
 TABLE3_SCENARIOS = ("normal", "aggressive")
+
+#: Table 3's row of the switched controller with the paper's own classifier and hard switch
+#: (config/variants/paper_table1_classifier.yaml), beside ``switched`` as shipped (issue 20)
+SWITCHED_TABLE1 = "switched_table1"
+PAPER_CLASSIFIER_FILE = "variants/paper_table1_classifier.yaml"
+for _lap in PAPER_TABLE3.values():
+    _lap[SWITCHED_TABLE1] = _lap["switched"]
+
+
+def paper_classifier_overrides() -> dict:
+    """The paper's classifier and switch (:data:`PAPER_CLASSIFIER_FILE` of the config dir) as overrides."""
+    return overrides_from_files([default_config_dir() / PAPER_CLASSIFIER_FILE])
 
 
 #: a run is on the paper's road when its path has the shipped window's length and curvature
@@ -152,7 +164,7 @@ def format_table3(metrics: Mapping) -> str:
     for sc in TABLE3_SCENARIOS:
         if sc not in metrics:
             continue
-        for m in MODES + BASELINES:
+        for m in MODES + (SWITCHED_TABLE1,) + BASELINES:
             if m not in metrics[sc]:
                 continue
             r = metrics[sc][m]

@@ -85,9 +85,9 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from .. import json_out
-from ..analysis.paper import PAPER_TABLE3, TABLE3_SCENARIOS
+from ..analysis.paper import PAPER_TABLE3, TABLE3_SCENARIOS, paper_classifier_overrides
 from ..classifier import PAPER_VARIABLES, VARIABLES, ConditionClassifier
-from ..config import ConfigError, default_config_dir, load_scenario_params, overrides_from_files
+from ..config import ConfigError, load_scenario_params
 from ..controller import MODES
 from ..drive_limits import DriveLimits
 from ..metrics import table3_metrics
@@ -329,11 +329,6 @@ def _job_overrides(base: Mapping, track_file: Path, a_y: float) -> dict:
             **level_overrides(a_y)}
 
 
-def paper_classifier_overlay() -> dict:
-    """The paper's classifier (config/variants/paper_table1_classifier.yaml) as overrides."""
-    return overrides_from_files([default_config_dir() / "variants" / "paper_table1_classifier.yaml"])
-
-
 def lap_ratio(switched: Mapping, beta: Mapping, beta_ss: Mapping) -> dict:
     """One lap of the closed-loop check: the switched RMS e over min(beta, beta_ss) of the fixed
     modes that completed, the max deviations, and whether switched lost a lap a fixed mode
@@ -456,7 +451,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
                                          min_points=opts.min_points)
     terms += fit.split_terms(rms, lap_ids, e_b, e_s)
     found = fit.search(terms, rms, lap_ids, e_b, e_s, top=opts.candidates)
-    paper = paper_classifier_overlay()
+    paper = paper_classifier_overrides()
     candidates = [("paper Table 1", paper, None),
                   ("Table 1, derived limits", {**paper, **table1_overlay}, None)]
     candidates += [(c.label, c.overlay(shipped), c) for c in found]

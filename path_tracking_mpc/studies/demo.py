@@ -1,8 +1,9 @@
 """``ptmpc demo`` (``make demo``): Table 3 on the full DDS stack, reported from the bags.
 
-Eight runs (normal and aggressive lap x four controllers), each ``ptmpc launch`` in its own
-process group with its own DDS domain, two at a time on a 2-core machine; then
-``ptmpc compare`` over the eight bags writes the report. Layout::
+Ten runs (normal and aggressive lap x four controllers, and the switched controller once more
+with the paper's Table 1 classifier and hard switch, ``switched_table1``), each ``ptmpc launch`` in
+its own process group with its own DDS domain, two at a time on a 2-core machine; then
+``ptmpc compare`` over the bags writes the report. Layout::
 
     runs/<timestamp>/<scenario>_<controller>/{params.yaml,bag/,logs/,metrics.json}
     runs/<timestamp>/report/{report.md,table3.md,metrics.json,*.png}
@@ -15,8 +16,9 @@ import sys
 import time
 from pathlib import Path
 
-from ..analysis.paper import TABLE3_SCENARIOS
+from ..analysis.paper import PAPER_CLASSIFIER_FILE, SWITCHED_TABLE1, TABLE3_SCENARIOS
 from ..analysis.report import compare
+from ..config import default_config_dir
 from ..controller import MODES
 
 
@@ -24,6 +26,8 @@ def run_demo(root: Path, parallel: int = 2, scenarios=TABLE3_SCENARIOS, modes=MO
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
     jobs = [(sc, m) for sc in scenarios for m in modes]
+    if "switched" in modes:
+        jobs += [(sc, SWITCHED_TABLE1) for sc in scenarios]
     pending = list(jobs)
     running: dict[tuple, tuple[subprocess.Popen, float]] = {}
     results: dict[tuple, int] = {}
@@ -35,7 +39,10 @@ def run_demo(root: Path, parallel: int = 2, scenarios=TABLE3_SCENARIOS, modes=MO
                 sc, m = pending.pop(0)
                 out = root / f"{sc}_{m}"
                 cmd = [sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--scenario", sc,
-                       "--controller", m, "--out", str(out), "--no-progress"]
+                       "--controller", "switched" if m == SWITCHED_TABLE1 else m, "--out", str(out),
+                       "--no-progress"]
+                if m == SWITCHED_TABLE1:
+                    cmd += ["--params", str(default_config_dir() / PAPER_CLASSIFIER_FILE)]
                 log = open(root / f"{sc}_{m}.launch.log", "w")
                 proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
                 running[(sc, m)] = (proc, time.perf_counter())
@@ -57,7 +64,8 @@ def run_demo(root: Path, parallel: int = 2, scenarios=TABLE3_SCENARIOS, modes=MO
     report = root / "report"
     table = compare(bags, report) if bags else "(no bag)"
     lines = ["# path_tracking_mpc demo report", "",
-             f"{len(jobs)} runs on the ROS 2 stack (lockstep, double_track plant), "
+             f"{len(jobs)} runs on the ROS 2 stack (lockstep, double_track plant; {SWITCHED_TABLE1}: "
+             "switched with the paper's Table 1 classifier and hard switch), "
              f"{time.perf_counter() - t_start:.0f} s wall. Metrics computed from the bags.", "",
              table, ""]
     for sc in scenarios:

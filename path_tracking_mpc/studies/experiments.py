@@ -18,10 +18,12 @@ import numpy as np
 
 from ..analysis import plots
 from ..analysis.paper import (
+    SWITCHED_TABLE1,
     TABLE3_SCENARIOS,
     classifier_summary,
     format_classifier_summary,
     format_table3,
+    paper_classifier_overrides,
     paper_figures,
     write_scenario_figures,
 )
@@ -117,9 +119,14 @@ def run_table3(out: Path, plant: str | None = None, overrides: Mapping | None = 
     out.mkdir(parents=True, exist_ok=True)
     modes = MODES + (BASELINES if baselines else ())
     jobs = [(sc, mode, dict(overrides or {}), plant) for sc in TABLE3_SCENARIOS for mode in modes]
+    # switched once more with the paper's classifier and hard switch, beside the shipped one
+    paper = paper_classifier_overrides()
+    jobs += [(sc, "switched", {**dict(overrides or {}), **paper}, plant) for sc in TABLE3_SCENARIOS]
     results = run_jobs(jobs, workers, progress)
     metrics: dict = {sc: {} for sc in TABLE3_SCENARIOS}
-    by = {(r.scenario, r.mode): r for r in results}
+    n = len(TABLE3_SCENARIOS) * len(modes)
+    by = {(r.scenario, r.mode): r for r in results[:n]}
+    by.update({(r.scenario, SWITCHED_TABLE1): r for r in results[n:]})
     for sc in TABLE3_SCENARIOS:
         params = load_scenario_params(sc, overrides)
         scen = Scenario.from_params(params)
@@ -130,6 +137,11 @@ def run_table3(out: Path, plant: str | None = None, overrides: Mapping | None = 
             metrics[sc][m]["solve_time_max_ms"] = 1e3 * runs[m].solve_time_max
             # the paper's columns belong beside this row only on its road at its a_c
             metrics[sc][m]["paper_road"] = paper_figures(sc, "beta", scen.params, scen.track) is not None
+        t1 = by[(sc, SWITCHED_TABLE1)]
+        cp1 = ClassifierParams.from_params(params.with_overrides(paper))
+        metrics[sc][SWITCHED_TABLE1] = {**table3_metrics(t1.trace, t1.qp_status_counts),
+                                        "paper_road": metrics[sc]["switched"]["paper_road"],
+                                        "classifier": classifier_summary(t1.switched, cp1)}
         metrics[sc]["switched"]["classifier"] = classifier_summary(runs["switched"].switched,
                                                                    ClassifierParams.from_params(params))
         write_scenario_figures(out, sc, scen, {m: runs[m].trace for m in modes}, runs["switched"].switched,

@@ -47,18 +47,22 @@ Test set (:data:`ROADS`, :data:`CARS`, :data:`SCENARIOS`): every road with both 
 
 Cars: ``shipped`` (config/*.yaml), ``sports_car`` and ``slow_steering_soft_tires``
 (config/variants/, parameter overlays) on the double-track plant, and ``bicycle`` (the shipped
-car on the ``bicycle`` plant, the MPC's own model). ``--params`` files apply under every car.
+car on the ``bicycle`` plant, the MPC's own model). Each drives ``switched`` with the classifier
+``ptmpc calibrate`` derived for that car and plant (:attr:`Car.classifier_file`; the shipped car's
+is config/controller.yaml's). ``--params`` files apply under every car.
 
-Budget. The issue asks for <= 10 min for the whole test set on the 2-core machine. It does not
-fit. Measured there with 2 workers, the machine shared with another engineer's runs: the full set,
-20 random roads on four cars (:func:`run_count`: 552 runs, 56 550 s simulated), took 2189 s
-(36.5 min; 26 simulated seconds per wall second over both workers, load 2-3). A random road
-(about 2000 m; 117 s normal, 98 s aggressive) costs its six runs about 645 s simulated per car,
-about 100 s of wall time for the four cars. The default, :data:`DEFAULT_PATHS` = 2 random roads on
-all four cars (120 runs, 12 300 s simulated), took 573 s (9.6 min) with the other engineer's
-fault matrix running beside it (load 4-6), about 8 min at the full set's rate; 3 roads would be
-about 10 min at best. Only the number of random roads is cut: every fixed road, both scenarios,
-every car and every measure stay; ``--paths 20`` runs the issue's full set.
+Held out. Calibrate trains on random roads of seed 1 and reports on held-out ones of seed 10001;
+this test set's random roads are seed :data:`DEFAULT_SEED` (500), and the fixed roads are never
+in calibration: every lap here is held out. The **targets** of issue 20 (:func:`targets`) are
+counted per car over every lap: switched within 1.02 x min(beta, beta_ss) of the fixed modes
+that completed, below 0.95 x, max deviation beyond the worse fixed mode, laps switched loses that
+both fixed modes complete, and the paper road's RMS against today's beta.
+
+Budget. The issue asks for <= 10 min for the whole test set on the 2-core machine. Measured
+there (session 8, 2 workers, roads of 2000 m): 20 random roads on four cars, 552 runs and
+56 550 s simulated, took 36.5 min. Calibrate's roads are 1200 m now (``--path-length``), which the
+random roads here follow; ``--paths 20`` is the issue's full set, :data:`DEFAULT_PATHS` the
+default (the README quotes the measured time of both).
 
 Limits. A window's winner is the mode whose run was nearer the path there, and that carries the
 run's whole history before the window (as calibrate's points do); the per-window oracle stitches
@@ -101,15 +105,19 @@ SCENARIOS = TABLE3_SCENARIOS
 
 @dataclass(frozen=True)
 class Car:
-    """A car of the test set: parameter overlays (config/ relative) and plain overrides."""
+    """A car of the test set: parameter overlays (config/ relative) and plain overrides, then the
+    classifier ``ptmpc calibrate`` derived for it (``classifier_file``; None: the shipped default,
+    calibrated for the shipped car). The README's calibration commands made each."""
 
     name: str
     files: tuple[str, ...] = ()
     overrides: Mapping[str, Any] = field(default_factory=dict)
     about: str = ""
+    classifier_file: str | None = None
 
     def params_overrides(self) -> dict:
-        out = overrides_from_files([default_config_dir() / f for f in self.files])
+        files = list(self.files) + ([self.classifier_file] if self.classifier_file else [])
+        out = overrides_from_files([default_config_dir() / f for f in files])
         out.update(self.overrides)
         return out
 
@@ -117,10 +125,13 @@ class Car:
 #: the cars (``--cars``), in table order
 CARS = {c.name: c for c in (
     Car("shipped", about="config/vehicle.yaml and controller.yaml, double-track plant"),
-    Car("sports_car", ("variants/sports_car.yaml",), about="1400 kg RWD coupe, grippy tires"),
+    Car("sports_car", ("variants/sports_car.yaml",), about="1400 kg RWD coupe, grippy tires",
+        classifier_file="variants/classifier_sports_car.yaml"),
     Car("slow_steering_soft_tires", ("variants/slow_steering_soft_tires.yaml",),
-        about="plant: 0.4 rad/s steering, 30 % softer tires than the controller knows"),
-    Car("bicycle", overrides={"plant.model": "bicycle"}, about="the shipped car on the MPC's own model"),
+        about="plant: 0.4 rad/s steering, 30 % softer tires than the controller knows",
+        classifier_file="variants/classifier_slow_steering_soft_tires.yaml"),
+    Car("bicycle", overrides={"plant.model": "bicycle"}, about="the shipped car on the MPC's own model",
+        classifier_file="variants/classifier_bicycle_plant.yaml"),
 )}
 
 
@@ -150,7 +161,7 @@ ROADS = (
     Road("paper", None, about="the paper's 1.5 km road (Thunderhill 1990-3490 m), Table 3's laps"),
 )
 ROAD_GROUPS = tuple(r.name for r in ROADS) + ("random",)
-DEFAULT_PATHS = 2   # random roads; 20 exceed the 10 min budget (module docstring, Budget)
+DEFAULT_PATHS = 4   # random roads; --paths 20 is the issue's full set (module docstring, Budget)
 DEFAULT_SEED = 500   # not calibrate's training (--seed 1) or held-out (10001) roads: the test set is held out
 
 
@@ -414,6 +425,7 @@ def run_switching(out: Path, cars: Sequence[str] | None = None, roads: Sequence[
         "tie_tolerance_m": tie,
         "laps": rows, "errors": errors, "all_ran": not errors,
         "summary": summarize_laps(rows, cars),
+        "targets": targets(rows, cars),
         "where": where,
         "runs": len(jobs), "workers": workers,
         "simulated_s": float(sum(r["runs"][m].get("duration_s") or 0.0 for r in rows for m in MODES)),
@@ -470,6 +482,62 @@ def where_panels(where: Mapping, pooled: Mapping[str, np.ndarray], cars: Sequenc
                                                          w["groups"]["all"]["y3_wins"])],
                        "points": points, "log_x": var.startswith("curvature")})
     return panels
+
+
+#: issue 20's targets: switched <= WITHIN x min(beta, beta_ss) on SHARE_WITHIN of the laps, <= BELOW x
+#: on SHARE_BELOW; on the paper road at most today's beta (Table 3: 0.041 normal, 0.088 aggressive)
+WITHIN, SHARE_WITHIN, BELOW, SHARE_BELOW = 1.02, 0.95, 0.95, 0.20
+PAPER_ROAD_TARGETS_M = {"normal": 0.041, "aggressive": 0.088}
+
+
+def lap_ratio_row(row: Mapping) -> dict:
+    """One lap against the targets: switched RMS over min(beta, beta_ss) of the fixed modes that
+    completed, and whether switched lost the lap or went further from the path than the worse
+    fixed mode."""
+    runs = row["runs"]
+    fixed = [runs[m] for m in ORACLE_MODES if runs[m]["completed"]]
+    sw = runs["switched"]
+    out = {"ratio": None, "lost": bool(fixed) and not sw["completed"],
+           "lost_where_both_complete": len(fixed) == len(ORACLE_MODES) and not sw["completed"],
+           "max_beyond_worse": False}
+    if fixed and sw["completed"]:
+        best = min(r["rms_dev_m"] for r in fixed)
+        out["ratio"] = sw["rms_dev_m"] / best if best > 0 else 1.0
+        out["max_beyond_worse"] = sw["max_dev_m"] > max(r["max_dev_m"] for r in fixed)
+    return out
+
+
+def targets(rows: Sequence[Mapping], cars: Sequence[str]) -> dict:
+    """Issue 20's targets per car and pooled (every lap of the test set is held out: calibrate
+    trains on other seeds and never on the fixed roads)."""
+    def stats(sel: Sequence[Mapping]) -> dict:
+        per = [lap_ratio_row(r) for r in sel]
+        ratios = [p["ratio"] for p in per if p["ratio"] is not None]
+        scored = [p for p in per if p["ratio"] is not None or p["lost"]]
+        n = len(scored)
+        within = sum(1 for p in scored if p["ratio"] is not None and p["ratio"] <= WITHIN)
+        below = sum(1 for p in scored if p["ratio"] is not None and p["ratio"] <= BELOW)
+        worse = sum(p["max_beyond_worse"] for p in per)
+        lost = sum(p["lost_where_both_complete"] for p in per)
+        return {"laps": n, "within": within, "below": below, "max_beyond_worse": worse,
+                "lost_where_both_complete": lost,
+                "median_ratio": float(np.median(ratios)) if ratios else None,
+                "worst_ratio": float(np.max(ratios)) if ratios else None,
+                "met": {"within": n > 0 and within >= SHARE_WITHIN * n,
+                        "below": n > 0 and below >= SHARE_BELOW * n,
+                        "max_dev": worse == 0, "lost": lost == 0}}
+
+    paper = {}
+    for r in rows:
+        if r["road"] == "paper" and r["car"] == "shipped":
+            sw = r["runs"]["switched"]
+            goal = PAPER_ROAD_TARGETS_M[r["scenario"]]
+            paper[r["scenario"]] = {"switched_rms_m": sw["rms_dev_m"], "target_m": goal,
+                                    "met": sw["completed"] and sw["rms_dev_m"] <= goal}
+    return {"all": stats(rows), "by_car": {c: stats([r for r in rows if r["car"] == c]) for c in cars},
+            "paper_road": paper,
+            "definition": {"within": WITHIN, "share_within": SHARE_WITHIN, "below": BELOW,
+                           "share_below": SHARE_BELOW}}
 
 
 def _mean(values: Sequence[float]) -> float | None:

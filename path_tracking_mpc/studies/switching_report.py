@@ -147,8 +147,38 @@ def format_summary(summary: Mapping) -> str:
     return "\n".join(lines) + "\n"
 
 
+def format_targets(summary: Mapping) -> str:
+    """Issue 20's targets, per car and pooled: met or not, with the counts."""
+    t = summary["targets"]
+    d = t["definition"]
+    lines = [f"| car | laps | switched <= {d['within']:g} x min(beta, beta_ss) "
+             f"(target {100 * d['share_within']:.0f} %) | <= {d['below']:g} x min "
+             f"(target {100 * d['share_below']:.0f} %) | max dev beyond the worse fixed mode (target 0) "
+             "| lost where both fixed complete (target 0) | median / worst ratio |",
+             "|---|---|---|---|---|---|---|"]
+
+    def ok(flag: bool) -> str:
+        return "met" if flag else "**missed**"
+
+    for name, s in [*t["by_car"].items(), ("all", t["all"])]:
+        n = max(s["laps"], 1)
+        lines.append(f"| {name} | {s['laps']} | {s['within']} ({100 * s['within'] / n:.0f} %, "
+                     f"{ok(s['met']['within'])}) "
+                     f"| {s['below']} ({100 * s['below'] / n:.0f} %, {ok(s['met']['below'])}) "
+                     f"| {s['max_beyond_worse']} ({ok(s['met']['max_dev'])}) "
+                     f"| {s['lost_where_both_complete']} ({ok(s['met']['lost'])}) "
+                     f"| {_num(s['median_ratio'])} / {_num(s['worst_ratio'])} |")
+    for sc, p in t["paper_road"].items():
+        lines.append("")
+        lines.append(f"- paper road, {sc}, shipped car: switched {_num(p['switched_rms_m'])} m RMS against "
+                     f"the target {p['target_m']:.3f} m: {ok(p['met'])}")
+    return "\n".join(lines) + "\n"
+
+
 def format_report(summary: Mapping) -> str:
     return ("# Switching: the room a switched tracking error has\n\n" + format_table(summary) + "\n"
+            + "## Targets (issue 20; every lap here is held out from calibration)\n\n"
+            + format_targets(summary) + "\n"
             + format_summary(summary) + "\n## Where y3 wins (windows of the laps both modes complete)\n\n"
             + format_where(summary["where"])
             + f"\n{summary['runs']} runs, {summary['simulated_s']:.0f} s simulated, "

@@ -46,8 +46,12 @@ def _rows(markdown: str) -> list[str]:
 @pytest.mark.slow
 def test_the_paper_table1_variant_reproduces_table3_to_the_digit(tmp_path):
     metrics = run_table3(tmp_path, overrides=overrides_from_files([VARIANT]), workers=2)
-    got = _rows(format_table3(metrics) + "\n" + format_classifier_summary(metrics))
+    rows = _rows(format_table3(metrics) + "\n" + format_classifier_summary(metrics))
+    # Table 3's switched_table1 row is the paper's classifier whatever is shipped: here both are
+    table1 = [r for r in rows if "| switched_table1 |" in r]
+    got = [r for r in rows if r not in table1]
     assert got == list(TABLE3_BEFORE_THE_CANDIDATES)
+    assert table1 == [r.replace("| switched |", "| switched_table1 |") for r in got if "| switched |" in r]
     # only Table 1's four are summarised: no candidate takes part in alpha
     for lap in ("normal", "aggressive"):
         assert list(metrics[lap]["switched"]["classifier"]["variables"]) == [

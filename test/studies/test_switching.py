@@ -127,7 +127,7 @@ def test_cli_help_states_the_modules_defaults(capsys):
         main(["experiment", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert f"random roads of ptmpc calibrate's generator (default {sw.DEFAULT_PATHS}:" in text
-    assert f"seed of the random roads (default {sw.DEFAULT_SEED})" in text
+    assert f"seed of the random roads (default {sw.DEFAULT_SEED}:" in text
     assert ",".join(sw.CARS) in text and ",".join(sw.ROAD_GROUPS) in text
     # the full test set: 4 cars x (3 fixed + 20 random roads) x 2 scenarios x 3 controllers
     assert sw.run_count(list(sw.CARS), sw.ROAD_GROUPS, 20) == 552
