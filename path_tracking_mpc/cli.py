@@ -180,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     an = sub.add_parser("analyze", help="metrics.json and Fig. 10-13 figures of one bag")
     an.add_argument("bag", help="bag directory (or a launcher run directory holding bag/)")
     an.add_argument("--out", required=True)
+    an.add_argument("--force", action="store_true", help=FORCE_HELP)
     an.set_defaults(func=cmd_analyze)
 
     cmp_ = sub.add_parser("compare", help="any set of runs side by side: metrics (with the paper's Table 3 "
@@ -189,12 +190,14 @@ def main(argv: list[str] | None = None) -> int:
     cmp_.add_argument("--out", required=True)
     cmp_.add_argument("--labels", default=None,
                       help="comma-separated run labels, one per bag (default: each run's directory name)")
+    cmp_.add_argument("--force", action="store_true", help=FORCE_HELP)
     cmp_.set_defaults(func=cmd_compare)
 
     bag = sub.add_parser("bag", help="bag maintenance")
     bag_sub = bag.add_subparsers(dest="bag_command", required=True)
     rec = bag_sub.add_parser("recover", help="rebuild the summary, footer and metadata.yaml of a bag whose "
-                                             "recorder was killed (the damaged file is kept as .damaged)")
+                                             "recorder was killed or whose file is damaged, dropping every "
+                                             "chunk that fails its CRC (the damaged file stays as .damaged)")
     rec.add_argument("bag", help="bag directory")
     rec.set_defaults(func=cmd_bag_recover)
 
@@ -253,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
 
     args = parser.parse_args(argv)
     try:
+        _check_out(args)
         return args.func(args)
     except ConfigError as exc:
         print(f"ptmpc: error: {exc}", file=sys.stderr)
@@ -260,6 +264,33 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ptmpc: interrupted", file=sys.stderr)
         return 130
+    except ValueError as exc:
+        from .bag.errors import BagError
+
+        if not isinstance(exc, BagError):
+            raise
+        print(f"ptmpc: error: {exc}", file=sys.stderr)  # a bag that cannot be read as it is
+        return 2
+
+
+FORCE_HELP = ("read a damaged bag anyway: skip every chunk that fails its CRC or does not decompress "
+              "(stderr says which, and how many messages of which log-time range are dropped); "
+              "without it a damaged bag is refused with exit code 2")
+
+
+def _check_out(args) -> None:
+    """--out names a directory: an existing file there is refused before any work."""
+    out = getattr(args, "out", None)
+    if out and Path(out).exists() and not Path(out).is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+
+
+def _checked_bags(bags, force: bool, prog: str):
+    """The bags' check (:func:`path_tracking_mpc.bag.verify.checked_bags`): a damaged one is refused
+    (exit 2) unless --force; the returned context reads them."""
+    from .bag.verify import checked_bags
+
+    return checked_bags(bags, force, prog)
 
 
 def cmd_demo(args) -> int:
@@ -371,28 +402,35 @@ def cmd_bag_recover(args) -> int:
         res = recover(args.bag)
     except (OSError, ValueError) as exc:
         raise ConfigError(str(exc)) from exc
+    for p in res["dropped"]:
+        print(f"ptmpc bag recover: dropped: {p['description']}", file=sys.stderr)
     print(json.dumps(res, indent=2))
-    print(f"{args.bag}: " + (f"recovered {res['messages']} messages" if res["recovered"]
-                              else "complete, nothing to recover"))
+    print(f"{args.bag}: " + (f"recovered {res['messages']} messages; lost: {res['dropped_messages']}"
+                              if res["recovered"] else "complete, nothing to recover"))
     return 0
 
 
 def cmd_analyze(args) -> int:
     import json
 
-    from .analysis.report import analyze
+    from .analysis.report import analyze, find_bag
 
-    metrics = analyze(args.bag, args.out)
+    bag = find_bag(args.bag)
+    with _checked_bags([bag], args.force, "ptmpc analyze"):
+        metrics = analyze(bag, args.out)
     print(json.dumps(metrics, indent=2))
     print(f"wrote {args.out}/metrics.json and figures")
     return 0 if metrics.get("completed") else 1
 
 
 def cmd_compare(args) -> int:
-    from .analysis.report import compare
+    from .analysis.report import compare, find_bag
 
     labels = [x.strip() for x in args.labels.split(",")] if args.labels else None
-    print(compare(args.bags, args.out, labels))
+    bags = [find_bag(b) for b in args.bags]
+    with _checked_bags(bags, args.force, "ptmpc compare"):
+        table = compare(args.bags, args.out, labels)
+    print(table)
     print(f"wrote {args.out}/table3.md, metrics.json, differences.json and overlay figures")
     return 0
 

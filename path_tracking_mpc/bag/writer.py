@@ -19,7 +19,8 @@ MCAP file (what ``rosbag2_storage_mcap`` writes):
 * a Metadata record ``rosbag2`` with ``serialized_metadata`` (the BagMetadata YAML, as the plugin's
   ``update_metadata`` writes on close, so rosbag2 can rebuild metadata from the MCAP alone);
 * summary section: repeated schemas and channels, Statistics, chunk/metadata indexes, summary
-  offsets, CRCs (all from the ``mcap`` package's Writer).
+  offsets, CRCs (all from the ``mcap`` package's Writer): each chunk's uncompressed CRC, the summary
+  CRC in the Footer and the data section CRC in DataEnd (what :mod:`.mcapfile` checks on read).
 
 ``metadata.yaml`` (``rosbag2_bagfile_information``): version 9, storage_identifier ``mcap``, duration
 / starting_time of log times, message_count, ``topics_with_message_count`` (topic_metadata: name,
@@ -136,7 +137,7 @@ class BagWriter:
         self._file = open(self.mcap_path, "wb")  # noqa: SIM115 - closed in close()
         try:
             self._mcap = Writer(self._file, chunk_size=int(chunk_size),
-                                compression=_COMPRESSION[comp])
+                                compression=_COMPRESSION[comp], enable_data_crcs=True)
             self._mcap.start(profile="ros2", library=LIBRARY)
             self._file.flush()
         except BaseException:

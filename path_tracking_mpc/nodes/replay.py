@@ -17,8 +17,13 @@ recorded CDR bytes untouched (``Publisher.publish(bytes)``) on their recorded to
 * ``wait_subscribers``: wait up to that many seconds until every publisher has a subscriber before
   starting (volatile messages published before discovery completes are lost otherwise).
 
+* Verified first: :func:`main` checks the whole bag (:func:`~path_tracking_mpc.bag.verify.checked_bags`)
+  before DDS starts; a damaged bag (a chunk failing its CRC, a cut file) is refused with exit code
+  2 naming the file, chunk and byte offset, unless ``--force`` (the damaged chunks are skipped,
+  stderr says what is dropped). A bag (or topic selection) without a message is refused: exit 2.
+
 CLI: ``python -m path_tracking_mpc.nodes.replay BAG [--rate R] [--topics T ...] [--loop]
-[--no-clock] [--delay S] [--wait-subscribers S]`` (``ptmpc replay`` calls :func:`main`).
+[--no-clock] [--delay S] [--wait-subscribers S] [--force]`` (``ptmpc replay`` calls :func:`main`).
 """
 
 from __future__ import annotations
@@ -37,8 +42,10 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
+from ..bag.errors import NoMessagesError
 from ..bag.qos import qos_to_profile
 from ..bag.reader import BagReader
+from ..bag.verify import checked_bags
 
 __all__ = ["main", "replay"]
 
@@ -78,6 +85,9 @@ def replay(
     selected = set(infos) if topics is None else {t for t in topics if t in infos}
     if topics is not None and not selected:
         raise ValueError(f"none of {list(topics)} is in the bag (topics: {sorted(infos)})")
+    if not any(infos[t].count for t in selected):
+        raise NoMessagesError(f"{bag_dir}: no message to replay"
+                              + (f" on {sorted(selected)}" if topics is not None else " (the bag is empty)"))
 
     own_init = node is None and not rclpy.ok()
     if own_init:
@@ -169,6 +179,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--delay", type=float, default=0.0, help="seconds to wait before playing")
     p.add_argument("--wait-subscribers", type=float, default=2.0,
                    help="wait up to S seconds for subscribers on every topic")
+    p.add_argument("--force", action="store_true",
+                   help="replay a damaged bag anyway, skipping the chunks that fail their CRC (stderr says "
+                        "what is dropped); without it a damaged bag is refused with exit code 2")
     return p
 
 
@@ -176,6 +189,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     args = _parser().parse_args(remove_ros_args(["replay", *argv])[1:])
+    try:  # the whole bag checked before DDS starts: a damaged one is refused, never republished
+        reading = checked_bags([args.bag], args.force, "replay")
+    except (OSError, ValueError) as exc:
+        print(f"replay: {exc}", file=sys.stderr)
+        return 2
 
     def on_term(_signum: int, _frame: Any) -> None:
         raise KeyboardInterrupt
@@ -183,9 +201,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     old = signal.signal(signal.SIGTERM, on_term)
     rclpy.init(args=["replay", *argv], signal_handler_options=SignalHandlerOptions.NO)
     try:
-        n = replay(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
-                   clock=args.clock, delay=args.delay, wait_subscribers=args.wait_subscribers,
-                   clock_hz=args.clock_hz)
+        with reading:
+            n = replay(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
+                       clock=args.clock, delay=args.delay, wait_subscribers=args.wait_subscribers,
+                       clock_hz=args.clock_hz)
         print(f"replayed {n} messages from {args.bag}")
         return 0
     except KeyboardInterrupt:

@@ -22,6 +22,7 @@ import numpy as np
 
 from .. import json_out, tire
 from ..analysis.from_bag import first_per_stamp, measurements_from_bag, params_from_bag, topic_counts
+from ..bag.verify import checked_bags
 from ..config import (
     ConfigError,
     Params,
@@ -386,6 +387,9 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, help="output directory (identified.yaml, identify.md, figures)")
     p.add_argument("--params", nargs="+", metavar="FILE",
                    help="parameter files over the bag's parameters (identify.*, or vehicle.* known better)")
+    p.add_argument("--force", action="store_true",
+                   help="read a damaged bag anyway, skipping the chunks that fail their CRC (stderr says "
+                        "what is dropped); without it a damaged bag is refused with exit code 2")
 
 
 def run_cli(args) -> int:
@@ -393,7 +397,8 @@ def run_cli(args) -> int:
     identifiable, 2 on bad input."""
     overrides = overrides_from_files(args.params or [])
     try:
-        ident, files = identify_bags(args.bags, args.out, overrides)
+        with checked_bags([_bag_dir(b) for b in args.bags], getattr(args, "force", False), "ptmpc identify"):
+            ident, files = identify_bags(args.bags, args.out, overrides)
     except (OSError, ValueError) as exc:
         if isinstance(exc, ConfigError):
             raise

@@ -240,3 +240,48 @@ def test_a_bag_older_than_some_parameters_still_loads(circle_beta_run, tmp_path,
     assert p["plant.mass_scale"] == 1.0 and p["plant.friction_scale"] == 1.0
     note = capsys.readouterr().err
     assert "mpc.kapania_gain" in note and "mass_scale" not in note and "friction_scale" not in note
+
+
+def test_a_damaged_run_bag_is_refused_and_force_scores_the_rest(circle_beta_run, tmp_path):
+    """Issue 22: a flipped bit in one chunk of a run's bag gave silently wrong metrics with exit 0.
+    Now analyze names the file, the chunk and its byte offset and exits 2; --force skips that
+    chunk, says how much it dropped and scores the rest; the clean copy scores as launched."""
+    from path_tracking_mpc.bag.mcapfile import McapFile
+    from path_tracking_mpc.bag.reader import BagReader, check_bag, read_metadata
+    from path_tracking_mpc.bag.writer import BagWriter
+
+    src = circle_beta_run.out / "bag"
+    bag = tmp_path / "bag"
+    reader = BagReader(src)
+    with BagWriter(bag, chunk_size=32 * 1024, custom_data=read_metadata(src)["custom_data"]) as w:
+        for name, info in reader.topics().items():  # the same messages in chunks of 32 KiB
+            w.add_topic(name, info.type, info.qos, type_hash=info.type_hash, msgdef=info.msgdef)
+        for raw in reader.raw_messages():
+            w.write(raw.topic, raw.data, raw.log_time_ns, raw.publish_time_ns)
+    ok = ptmpc("analyze", str(bag), "--out", str(tmp_path / "ok"))
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads((tmp_path / "ok" / "metrics.json").read_text()) == json.loads(
+        (circle_beta_run.out / "metrics.json").read_text())
+    mcap = next(bag.glob("*.mcap"))
+    clean = mcap.read_bytes()
+    chunks = McapFile(mcap).summary.chunk_indexes
+    assert len(chunks) > 3
+    number = len(chunks) // 2
+    ci = chunks[number]
+    for at in range(ci.chunk_start_offset + ci.chunk_length // 2, ci.chunk_start_offset + ci.chunk_length):
+        data = bytearray(clean)
+        data[at] ^= 0x10
+        mcap.write_bytes(bytes(data))
+        problems = check_bag(bag).problems
+        if problems and problems[0].kind == "chunk":
+            break
+    assert [(p.kind, p.chunk) for p in problems] == [("chunk", number)]
+    res = ptmpc("analyze", str(bag), "--out", str(tmp_path / "a"))
+    assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
+    assert f"{mcap}: chunk {number} at byte {ci.chunk_start_offset}" in res.stderr
+    assert not (tmp_path / "a" / "metrics.json").exists()
+    forced = ptmpc("analyze", str(bag), "--out", str(tmp_path / "f"), "--force")
+    assert forced.returncode in (0, 1) and "Traceback" not in forced.stderr, forced.stderr
+    assert f"chunk {number} at byte {ci.chunk_start_offset}" in forced.stderr
+    assert f"{problems[0].messages} messages dropped" in forced.stderr and "log time" in forced.stderr
+    assert (tmp_path / "f" / "metrics.json").is_file()
