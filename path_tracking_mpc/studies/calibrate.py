@@ -455,15 +455,12 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
     candidates = [("paper Table 1", paper, None),
                   ("Table 1, derived limits", {**paper, **table1_overlay}, None)]
     candidates += [(c.label, c.overlay(shipped), c) for c in found]
-    # blends: the best candidates' first variables and, from the physics (docs/paper_notes.md: y3's
-    # offset beta_ss is the model's, whose error grows toward the grip limit), grip use falling
-    ramps = dict.fromkeys([(c.terms[0][0].variable, c.terms[0][0].direction) for c in found]
-                          + [("grip_utilization", -1)])
-    for v, d in ramps:
-        t = fit.span_term(rms, v, d)
-        if t is None:
-            continue
-        for scale in fit.BLEND_SCALES:
+    # blends (mpc.switch_law blend): the weight of y3 ramps down with the grip used. From the
+    # physics, not the fit: y3's offset beta_ss is the model's (13), whose error grows toward the
+    # grip limit, while y2's measured beta lags (docs/paper_notes.md, "The switch that pays")
+    for q_lo, q_hi, scale in fit.BLEND_RAMPS:
+        t = fit.span_term(rms, "grip_utilization", -1, (q_lo, q_hi))
+        if t is not None:
             c = fit.Candidate(((t, 1.0),), switch_law="blend", blend_scale=scale)
             candidates.append((c.label, c.overlay(shipped), c))
     sw_jobs = [(opts.scenario, "switched", {**_job_overrides(base, road_of[k][i][0], a_y), **ov}, plant)
@@ -478,7 +475,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
             per_lap.append({"roads": lap[0], "a_y": lap[1], "path": lap[2], **row, "switches": sw["switches"],
                             "end_reason": sw["end_reason"]})
         cand_rows.append({"label": label, "overlay": ov,
-                          "open_loop": None if cand is None else dict(cand.details),
+                          "open_loop": dict(cand.details) if cand is not None and cand.details else None,
                           "train": _ratio_stats([r for r in per_lap if r["roads"] == "train"]),
                           "held_out": _ratio_stats([r for r in per_lap if r["roads"] == "held_out"]),
                           "laps": per_lap})
@@ -642,5 +639,5 @@ def run_count(opts: CalibrateOptions, params) -> int:
     """Runs the procedure will make (for a progress bar)."""
     levels = {lv["run"] for lv in run_levels(opts.ay_levels, grip_limit(params))}
     laps = (opts.paths + opts.validation_paths) * len(levels)
-    blends = len(fit.BLEND_SCALES) * (opts.candidates + 1)   # at most
+    blends = len(fit.BLEND_RAMPS)
     return 2 * laps + (2 + opts.candidates + blends) * laps + (10 if opts.table3 else 0)

@@ -131,10 +131,9 @@ READINGS = (
 PAIR_WEIGHTS = (0.5, 1.0, 2.0)
 #: hysteresis bands tried (classifier.hysteresis; 0: the paper's alpha >= 0.5)
 HYSTERESIS_CHOICES = (0.0, 0.2)
-#: quantiles of a variable between which a ``span`` term ramps (blend candidates, step 4)
-SPAN_QUANTILES = (0.1, 0.9)
-#: mpc.blend_weight_scale values tried for a blend candidate
-BLEND_SCALES = (0.5, 1.0)
+#: blend candidates (step 4): a ``span`` term ramping between these quantiles of the variable, with
+#: this mpc.blend_weight_scale; ramps ending lower hand back to y2 earlier
+BLEND_RAMPS = ((0.1, 0.5, 1.0), (0.1, 0.75, 1.0), (0.1, 0.9, 1.0), (0.1, 0.9, 0.5))
 #: the split reading's thresholds: this many quantiles of the variable (step 1)
 SPLIT_QUANTILES = 24
 
@@ -334,11 +333,11 @@ def split_terms(rms: np.ndarray, laps: np.ndarray, e_beta: np.ndarray, e_beta_ss
     return out
 
 
-def span_term(rms: np.ndarray, variable: str, direction: int) -> Term | None:
-    """A ramp over the bulk of a variable's values (:data:`SPAN_QUANTILES`), for a blend: its
-    weight then follows the variable gradually instead of flipping at one value."""
-    lo, hi = (float(x) for x in np.quantile(rms[:, VARIABLES.index(variable)], SPAN_QUANTILES))
-    return Term(variable, direction, (lo, hi), "span") if hi > lo else None
+def span_term(rms: np.ndarray, variable: str, direction: int, quantiles: tuple[float, float]) -> Term | None:
+    """A ramp between two quantiles of a variable's values, for a blend: its weight then follows
+    the variable gradually instead of flipping at one value."""
+    lo, hi = (float(x) for x in np.quantile(rms[:, VARIABLES.index(variable)], quantiles))
+    return Term(variable, direction, (lo, hi), f"span_{quantiles[0]:g}_{quantiles[1]:g}") if hi > lo else None
 
 
 def search(terms: Sequence[Term], rms: np.ndarray, laps: np.ndarray, e_beta: np.ndarray,
