@@ -25,6 +25,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml", "README.md"]),
         *tree("config", "share/" + package_name),
+        *tree("launch", "share/" + package_name),  # ros2 launch path_tracking_mpc stack.launch.py
     ],
     # ROS wheels stay out of install_requires: a system ROS 2 Jazzy provides rclpy and messages.
     install_requires=["setuptools", "numpy", "scipy", "osqp", "daqp", "pyyaml", "matplotlib", "mcap"],
@@ -40,6 +41,8 @@ setup(
     description="Switched-tracking-error MPC path tracking for ROS 2 Jazzy",
     license="Apache-2.0",
     tests_require=["pytest"],
+    # the same list as setup.cfg [options.entry_points] (test/lint/test_package_files.py checks it):
+    # each is an executable of `ros2 run path_tracking_mpc NAME` (install_scripts in setup.cfg)
     entry_points={
         "console_scripts": [
             "ptmpc = path_tracking_mpc.cli:main",
@@ -51,6 +54,7 @@ setup(
             "foxglove_live = path_tracking_mpc.nodes.foxglove_live:main",
             "link_relay = path_tracking_mpc.nodes.link_relay:main",
             "loop_container = path_tracking_mpc.nodes.loop_container:main",
+            "replay = path_tracking_mpc.nodes.replay:main",
         ],
     },
 )

@@ -23,7 +23,9 @@ recorded CDR bytes untouched (``Publisher.publish(bytes)``) on their recorded to
   stderr says what is dropped). A bag (or topic selection) without a message is refused: exit 2.
 
 CLI: ``python -m path_tracking_mpc.nodes.replay BAG [--rate R] [--topics T ...] [--loop]
-[--no-clock] [--delay S] [--wait-subscribers S] [--force]`` (``ptmpc replay`` calls :func:`main`).
+[--no-clock] [--delay S] [--wait-subscribers S] [--force]``; installed as the executable ``replay``
+(``ros2 run path_tracking_mpc replay BAG``; ``ptmpc replay`` calls :func:`main` too). Ctrl-C ends
+it with exit code 0.
 """
 
 from __future__ import annotations
@@ -186,34 +188,41 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-
+    """``replay BAG ...`` (``ros2 run path_tracking_mpc replay``, ``ptmpc replay``): 0 when the bag
+    was replayed or Ctrl-C (SIGINT) ended it - the way to stop ``--loop``, as with ``ros2 bag
+    play`` -, 143 on SIGTERM, 2 on a bad or damaged bag."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = _parser().parse_args(remove_ros_args(["replay", *argv])[1:])
-    try:  # the whole bag checked before DDS starts: a damaged one is refused, never republished
-        reading = checked_bags([args.bag], args.force, "replay")
-    except (OSError, ValueError) as exc:
-        print(f"replay: {exc}", file=sys.stderr)
-        return 2
+    terminated = []
 
     def on_term(_signum: int, _frame: Any) -> None:
+        terminated.append(True)
         raise KeyboardInterrupt
 
     old = signal.signal(signal.SIGTERM, on_term)
-    rclpy.init(args=["replay", *argv], signal_handler_options=SignalHandlerOptions.NO)
     try:
-        with reading:
-            n = replay(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
-                       clock=args.clock, delay=args.delay, wait_subscribers=args.wait_subscribers,
-                       clock_hz=args.clock_hz)
-        print(f"replayed {n} messages from {args.bag}")
-        return 0
+        args = _parser().parse_args(remove_ros_args(["replay", *argv])[1:])
+        try:  # the whole bag checked before DDS starts: a damaged one is refused, never republished
+            reading = checked_bags([args.bag], args.force, "replay")
+        except (OSError, ValueError) as exc:
+            print(f"replay: {exc}", file=sys.stderr)
+            return 2
+        rclpy.init(args=["replay", *argv], signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            with reading:
+                n = replay(args.bag, rate=args.rate, topics=args.topics, loop=args.loop,
+                           clock=args.clock, delay=args.delay, wait_subscribers=args.wait_subscribers,
+                           clock_hz=args.clock_hz)
+            print(f"replayed {n} messages from {args.bag}", flush=True)
+            return 0
+        except (OSError, ValueError) as exc:
+            print(f"replay: {exc}", file=sys.stderr)
+            return 2
+        finally:
+            rclpy.try_shutdown()
     except KeyboardInterrupt:
-        return 130
-    except (OSError, ValueError) as exc:
-        print(f"replay: {exc}", file=sys.stderr)
-        return 2
+        print(f"replay: stopped ({'SIGTERM' if terminated else 'Ctrl-C'})", file=sys.stderr, flush=True)
+        return 143 if terminated else 0
     finally:
-        rclpy.try_shutdown()
         signal.signal(signal.SIGTERM, old)
 
 

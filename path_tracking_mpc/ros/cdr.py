@@ -11,14 +11,15 @@ then only patches those bytes. Everything else (frame ids, labels, sequence leng
 rclpy wrote it. At construction it encodes random values and checks them against rclpy's own
 ``deserialize_message``, so a template that got a layout wrong raises instead of publishing
 garbage; a prototype whose variable parts change (another frame id, another label) needs a new
-template.
+template. ``size`` cuts rclpy's trailing alignment padding off where the standard encoding ends
+earlier (:func:`joint_state_size`).
 """
 
 from __future__ import annotations
 
 import copy
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -76,7 +77,8 @@ class CdrTemplate:
     with ``[i]`` for array items) and ``stamp_fields`` (builtin_interfaces/Time fields) patched
     per :meth:`encode`."""
 
-    def __init__(self, prototype, float_fields: Sequence[str], stamp_fields: Sequence[str] = ()):
+    def __init__(self, prototype, float_fields: Sequence[str], stamp_fields: Sequence[str] = (),
+                 size: Callable[[bytes], int] | None = None):
         # ROS on use: bags and their analysis load this module without rclpy
         from rclpy.serialization import serialize_message
 
@@ -99,6 +101,12 @@ class CdrTemplate:
         self._buf = bytearray(serialize_message(prototype))
         if len(self._buf) != len(raw):
             raise RuntimeError("CdrTemplate: the sentinel values changed the serialized size")
+        if size is not None:  # drop trailing padding only: every patched field stays inside
+            end = size(bytes(self._buf))
+            ends = [int(a) + 8 for a in (*self._float_at, *self._sec_at)]
+            if not max(ends, default=0) <= end <= len(self._buf):
+                raise RuntimeError(f"CdrTemplate: size {end} cuts a field of {self.msg_type.__name__}")
+            del self._buf[end:]
         self._bytes = np.frombuffer(self._buf, dtype=np.uint8)
         self._float_idx = self._float_at[:, None] + np.arange(8)
         self._stamp_idx = self._sec_at[:, None] + np.arange(8)
@@ -235,6 +243,25 @@ def read_joint_state(data: bytes) -> tuple[int, str, list[str], np.ndarray]:
         raise ValueError(f"{n} joint names in a {len(data)}-byte buffer")
     names = [r.string() for _ in range(n)]
     return stamp, frame, names, r.f64_sequence()
+
+
+def joint_state_size(data: bytes) -> int:
+    """Bytes of a serialized sensor_msgs/JointState in standard XCDR1: up to the end of its last
+    field (``effort``'s). rclpy's Fast-CDR 2 also aligns the elements of an EMPTY float64
+    sequence to 8 bytes and so writes 4 bytes of padding after it: trailing after an empty
+    ``effort``, which rosbags (a message ends at most 3 bytes after its last field) rejects with
+    ``CDR message size mismatch``; in the middle after an empty ``position`` or ``velocity``, which
+    no cut can mend (the plant fills both). Both decoders read the cut message."""
+    r = CdrReader(data)
+    r.header()
+    n = r.u32()
+    if n > len(data):
+        raise ValueError(f"{n} joint names in a {len(data)}-byte buffer")
+    for _ in range(n):
+        r.string()
+    for _ in range(3):  # position, velocity, effort
+        r.f64_sequence()
+    return r.pos
 
 
 def read_matrix(data: bytes) -> tuple[list[tuple[str, int, int]], int, np.ndarray]:

@@ -17,7 +17,7 @@ from ..classifier import PAPER_VARIABLES, VARIABLES, Condition, condition_indica
 from ..measurement import Measurement, ns_to_stamp, quaternion_from_yaw, stamp_to_ns, yaw_from_quaternion
 from ..speed_profile import SpeedProfile
 from ..track import Track
-from .cdr import CdrTemplate, read_matrix
+from .cdr import CdrTemplate, joint_state_size, read_matrix
 from .interface import (
     BASE_FRAME,
     COMMAND_LABEL,
@@ -84,8 +84,11 @@ def clock_msg(stamp_ns: int):
     return Clock(clock=to_time_msg(stamp_ns))
 
 
-def measurement_to_msgs(m: Measurement):
-    """``(Odometry, Imu, JointState)`` of a plant measurement (yaw as a quaternion)."""
+def measurement_to_msgs(m: Measurement, steering_rate: float = 0.0):
+    """``(Odometry, Imu, JointState)`` of a plant measurement (yaw as a quaternion). JointState:
+    position = the road-wheel angle, velocity = ``steering_rate`` (rad/s; the plant publishes
+    :class:`SteeringRate`'s), effort empty (no steering torque is modelled). velocity is never
+    empty: Fast-CDR pads an empty float64 sequence and rosbags cannot decode it then."""
     from nav_msgs.msg import Odometry  # ROS on use: bags and their analysis load this module without rclpy
 
     # ROS on use: bags and their analysis load this module without rclpy
@@ -113,7 +116,28 @@ def measurement_to_msgs(m: Measurement):
     steer.header = _header(m.stamp_ns, BASE_FRAME)
     steer.name = [STEERING_JOINT]
     steer.position = [float(m.steering_angle)]
+    steer.velocity = [float(steering_rate)]
     return odom, imu, steer
+
+
+class SteeringRate:
+    """/vehicle/steering's velocity: the mean road-wheel angle rate over the last control period,
+    (delta_k - delta_{k-1}) / (t_k - t_{k-1}) of the published angles (rad/s); 0 at the first
+    measurement and after the stamp goes back (a reset holds the steering still); the same stamp
+    again (a resend) keeps its rate."""
+
+    def __init__(self):
+        self._last: tuple[int, float] | None = None
+        self.rate = 0.0
+
+    def update(self, stamp_ns: int, angle: float) -> float:
+        last = self._last
+        if last is None or stamp_ns < last[0]:
+            self.rate = 0.0
+        elif stamp_ns > last[0]:
+            self.rate = (float(angle) - last[1]) / ((stamp_ns - last[0]) / 1e9)
+        self._last = (int(stamp_ns), float(angle))
+        return self.rate
 
 
 def measurement_from_msgs(odom, imu, steer) -> Measurement:
@@ -476,7 +500,8 @@ class RowEncoder:
 class MeasurementEncoder:
     """/clock, /vehicle/odometry, /vehicle/imu and /vehicle/steering of a plant measurement, the
     same messages as :func:`~path_tracking_mpc.ros.codecs.clock_msg` and
-    :func:`~path_tracking_mpc.ros.codecs.measurement_to_msgs`, as bytes."""
+    :func:`~path_tracking_mpc.ros.codecs.measurement_to_msgs`, as bytes; the steering's velocity
+    is the :class:`SteeringRate` of the measurements encoded so far (one encoder per plant)."""
 
     def __init__(self):
         proto = Measurement(stamp_ns=0, x=0.0, y=0.0, yaw=0.0, vx=0.0, vy=0.0, yaw_rate=0.0, ax=0.0, ay=0.0,
@@ -489,7 +514,9 @@ class MeasurementEncoder:
                                         twist + "angular.z"], ["header.stamp"])
         self._imu = CdrTemplate(imu, ["angular_velocity.z", "linear_acceleration.x", "linear_acceleration.y"],
                                 ["header.stamp"])
-        self._steer = CdrTemplate(steer, ["position[0]"], ["header.stamp"])
+        # cut at the standard end: rclpy pads the empty effort (cdr.joint_state_size)
+        self._steer = CdrTemplate(steer, ["position[0]", "velocity[0]"], ["header.stamp"], joint_state_size)
+        self.steering_rate = SteeringRate()
 
     def encode(self, m) -> tuple[bytes, bytes, bytes, bytes]:
         _, _, qz, qw = quaternion_from_yaw(m.yaw)
@@ -497,4 +524,4 @@ class MeasurementEncoder:
         return (self._clock.encode((), t),
                 self._odom.encode((m.x, m.y, qz, qw, m.vx, m.vy, m.yaw_rate), t),
                 self._imu.encode((m.yaw_rate, m.ax, m.ay), t),
-                self._steer.encode((m.steering_angle,), t))
+                self._steer.encode((m.steering_angle, self.steering_rate.update(t, m.steering_angle)), t))

@@ -354,7 +354,8 @@ TOPICS: tuple[Topic, ...] = (
           "angular_velocity.z (rad/s), linear_acceleration.x/y (m/s^2, gravity removed); no "
           "orientation (covariance[0] = -1); " + _PER_STEP, BASE_FRAME),
     Topic(TOPIC_STEERING, "sensor_msgs/msg/JointState", DATA_QOS, (_PLANT,), _SENSOR_READERS,
-          f"joint {STEERING_JOINT}: position = road-wheel angle (rad); " + _PER_STEP, BASE_FRAME),
+          f"joint {STEERING_JOINT}: position = road-wheel angle (rad), velocity = its mean rate over "
+          "the last period (rad/s; 0 at the first), effort empty (not modelled); " + _PER_STEP, BASE_FRAME),
     Topic(TOPIC_PATH, "nav_msgs/msg/Path", LATCHED_QOS, (_PATH,), (),
           "the track samples as poses (m), for RViz; at start and on every relayed path", MAP_FRAME),
     Topic(TOPIC_TRACK, "std_msgs/msg/Float64MultiArray", LATCHED_QOS, (_PATH,), (_CLASSIFIER, _CONTROLLER),

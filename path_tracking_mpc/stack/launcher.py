@@ -1,9 +1,11 @@
 """``ptmpc launch``: run one scenario on the DDS stack, one OS process per node (``--compose``:
 the loop's three nodes in one, :mod:`path_tracking_mpc.nodes.loop_container`), and score it.
 
-There is no ``ros2 launch`` here (no ``launch`` package on PyPI wheels), so this module is the
-launcher. For ``ptmpc launch --scenario S --controller C [--plant P] [--track F --window S0 S1]
-[--realtime] --out DIR [--timeout T]`` it
+The PyPI wheels have no ``launch`` package, so this module is the launcher (with a full ROS
+install, ``launch/stack.launch.py`` starts the same nodes from the same table,
+:mod:`~path_tracking_mpc.stack.node_table`, without the supervision below). For ``ptmpc launch
+--scenario S --controller C [--plant P] [--track F --window S0 S1] [--realtime] --out DIR
+[--timeout T]`` it
 
 1. resolves the parameters (:func:`~path_tracking_mpc.config.load_scenario_params` + the
    controller/plant/track overrides, ``scenario.track_file`` made absolute) and writes ONE merged
@@ -56,7 +58,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from ..bag.recover import damaged_files, recover
-from ..config import ConfigError, load_scenario_params, to_param_file_text
+from ..config import ConfigError
 from ..controller import CONTROLLERS
 from ..loop_timing import AnswerWatch
 from ..measurement import stamp_to_ns
@@ -64,7 +66,8 @@ from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.diagnostics import diagnostics_qos
 from ..ros.node import make_executor
-from ..scenario import Scenario, track_overrides
+from ..scenario import Scenario
+from .node_table import NODES, node_parameters, resolve_params, write_params_file
 from .processes import (
     CONTAINER,
     DEFAULT_RT_PRIORITY,
@@ -82,37 +85,7 @@ from .processes import (
     stop_children,
 )
 
-#: (node name, module) in start order; the recorder first so it is up early
-NODES = (
-    ("bag_recorder", "path_tracking_mpc.nodes.bag_recorder"),
-    ("path_publisher", "path_tracking_mpc.nodes.path_publisher"),
-    ("condition_classifier", "path_tracking_mpc.nodes.condition_classifier"),
-    ("mpc_controller", "path_tracking_mpc.nodes.mpc_controller"),
-    ("plant_simulator", "path_tracking_mpc.nodes.plant_simulator"),
-)
-
-
-# --- parameters --------------------------------------------------------------------------------
-
-def resolve_params(scenario: str, controller: str | None = None, plant: str | None = None,
-                   track: str | None = None, window: tuple[float, float] | None = None,
-                   overrides: Mapping[str, Any] | None = None, laps: int | None = None):
-    """The merged, validated parameters of one run (a Params: track file absolute)."""
-    o: dict[str, Any] = dict(track_overrides(track, window, laps))
-    if controller is not None:
-        o["mpc.mode"] = controller
-    if plant is not None:
-        o["plant.model"] = plant
-    o.update(overrides or {})
-    return load_scenario_params(scenario, o)
-
-
-def write_params_file(params: Mapping[str, Any], path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("# Merged parameters of one ptmpc launch run (every node reads this file).\n"
-                    + to_param_file_text(params))
-    return path
+# the node table (NODES, parameters) is rclpy-free in node_table.py: launch/stack.launch.py reads it too
 
 
 # --- domain ids ----------------------------------------------------------------------------------
@@ -160,11 +133,6 @@ class LaunchResult:
     metrics: dict | None
     run: dict
     failed_node: str | None = None
-
-
-def _recorder_topics() -> str:
-    items = ", ".join(f"'{name}:{t}'" for name, t in iface.TOPIC_TYPES.items())
-    return f"topics:=[{items}]"
 
 
 #: the loop's hops a ``--link-drop/--link-delay`` run sends through ``link_relay``: what each
@@ -249,52 +217,9 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     sim_total = scenario.params.duration if scenario.params.duration > 0 else scenario.track.length
     timeout = opts.timeout if opts.timeout is not None else 120.0 + 20.0 * scenario.time_limit()
 
+    children = plan_children(opts, mode, params_file, bag_dir, out)
     lease = DomainLease(opts.domain_id) if opts.domain_id is not None else pick_domain_id()
     env = child_env(lease.domain_id)
-    extra = {
-        "bag_recorder": [f"output_dir:={bag_dir}", _recorder_topics(), "discovery_period:=0.1"],
-        "path_publisher": [],
-        "condition_classifier": [f"min_subscribers:={2 if mode == 'switched' else 1}"],
-        "mpc_controller": ["min_subscribers:=2"],
-        "plant_simulator": ["autostart:=false", "min_subscribers:=3",
-                            f"lockstep:={'false' if opts.realtime else 'true'}"],
-    }
-    nodes = list(NODES)
-    remaps: dict[str, list[str]] = {}
-    if opts.link:
-        # the loop's hops through a lossy, slow relay; the recorder keeps what was published
-        linked = _expected_subscriptions(mode, link=True)["link_relay"]
-        nodes.insert(1, ("link_relay", "path_tracking_mpc.nodes.link_relay"))
-        specs = [f"{t}:{iface.TOPIC_TYPES[t]}" for t in linked]
-        extra["link_relay"] = [f"topics:={specs}", f"prefix:={LINK_PREFIX}", f"drop:={float(opts.link_drop)}",
-                               f"delay:={float(opts.link_delay)}", f"seed:={int(opts.link_seed)}"]
-        for name, topics in LINKED_INPUTS.items():
-            remaps[name] = [f"{t}:={LINK_PREFIX}{t}" for t in topics if t in linked]
-        # the plant's sensor readers: the recorder and the relay
-        extra["plant_simulator"] = [a if not a.startswith("min_subscribers") else "min_subscribers:=2"
-                                    for a in extra["plant_simulator"]]
-    if opts.foxglove_port is not None:
-        try:
-            import foxglove  # noqa: F401 - only to fail early with a clear message
-        except ImportError as exc:
-            raise ConfigError("--foxglove needs the optional package foxglove-sdk "
-                              "(pip install foxglove-sdk, or the package's extra [live])") from exc
-        nodes.append(("foxglove_live", "path_tracking_mpc.nodes.foxglove_live"))
-        extra["foxglove_live"] = [f"port:={opts.foxglove_port}", f"host:={opts.foxglove_host}"]
-    for name, items in opts.node_params.items():
-        if name not in extra:
-            raise ConfigError(f"--node-param: no node '{name}' in this run; nodes: {', '.join(extra)}")
-        extra[name] = extra[name] + list(items)
-    children = [Child(name, node_command(module, name, params_file, extra[name], remaps.get(name, ())),
-                      out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0),
-                      rt_priority=opts.rt_priority if opts.realtime and name in LOOP_CHAIN else 0)
-                for name, module in nodes if not (opts.compose and name in LOOP_CHAIN)]
-    if opts.compose:
-        name = CONTAINER[0]
-        children.append(Child(name, container_command(params_file, extra), out / "logs" / f"{name}.log",
-                              rt_priority=opts.rt_priority if opts.realtime else 0))
-    if not 0 <= opts.rt_priority <= 99:
-        raise ConfigError(f"--rt-priority {opts.rt_priority}: SCHED_FIFO priorities are 1-99 (0 = off)")
     run: dict[str, Any] = {"scenario": opts.scenario, "controller": mode, "plant": params["plant.model"],
                            "lockstep": not opts.realtime, "composed": opts.compose,
                            "domain_id": lease.domain_id,
@@ -367,6 +292,50 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     (out / "run.json").write_text(json.dumps(run, indent=2))
     ok = ok and status.startswith(iface.STATUS_FINISHED)
     return LaunchResult(0 if ok else 1, status, metrics, run)
+
+
+def plan_children(opts: LaunchOptions, mode: str, params_file: Path, bag_dir: Path, out: Path) -> list[Child]:
+    """The processes of a run (none started): :data:`~path_tracking_mpc.stack.node_table.NODES`
+    with their node-local parameters, and the relay, the Foxglove bridge or the container the
+    options ask for."""
+    extra = node_parameters(mode, bag_dir, opts.realtime)
+    nodes = list(NODES)
+    remaps: dict[str, list[str]] = {}
+    if opts.link:
+        # the loop's hops through a lossy, slow relay; the recorder keeps what was published
+        linked = _expected_subscriptions(mode, link=True)["link_relay"]
+        nodes.insert(1, ("link_relay", "path_tracking_mpc.nodes.link_relay"))
+        specs = [f"{t}:{iface.TOPIC_TYPES[t]}" for t in linked]
+        extra["link_relay"] = [f"topics:={specs}", f"prefix:={LINK_PREFIX}", f"drop:={float(opts.link_drop)}",
+                               f"delay:={float(opts.link_delay)}", f"seed:={int(opts.link_seed)}"]
+        for name, topics in LINKED_INPUTS.items():
+            remaps[name] = [f"{t}:={LINK_PREFIX}{t}" for t in topics if t in linked]
+        # the plant's sensor readers: the recorder and the relay
+        extra["plant_simulator"] = [a if not a.startswith("min_subscribers") else "min_subscribers:=2"
+                                    for a in extra["plant_simulator"]]
+    if opts.foxglove_port is not None:
+        try:
+            import foxglove  # noqa: F401 - only to fail early with a clear message
+        except ImportError as exc:
+            raise ConfigError("--foxglove needs the optional package foxglove-sdk "
+                              "(pip install foxglove-sdk, or the package's extra [live])") from exc
+        nodes.append(("foxglove_live", "path_tracking_mpc.nodes.foxglove_live"))
+        extra["foxglove_live"] = [f"port:={opts.foxglove_port}", f"host:={opts.foxglove_host}"]
+    for name, items in opts.node_params.items():
+        if name not in extra:
+            raise ConfigError(f"--node-param: no node '{name}' in this run; nodes: {', '.join(extra)}")
+        extra[name] = extra[name] + list(items)
+    children = [Child(name, node_command(module, name, params_file, extra[name], remaps.get(name, ())),
+                      out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0),
+                      rt_priority=opts.rt_priority if opts.realtime and name in LOOP_CHAIN else 0)
+                for name, module in nodes if not (opts.compose and name in LOOP_CHAIN)]
+    if opts.compose:
+        name = CONTAINER[0]
+        children.append(Child(name, container_command(params_file, extra), out / "logs" / f"{name}.log",
+                              rt_priority=opts.rt_priority if opts.realtime else 0))
+    if not 0 <= opts.rt_priority <= 99:
+        raise ConfigError(f"--rt-priority {opts.rt_priority}: SCHED_FIFO priorities are 1-99 (0 = off)")
+    return children
 
 
 def _dead(children: list[Child]) -> Child | None:

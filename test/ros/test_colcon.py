@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow  # and ros, as every test of test/ros
 
 ROOT = Path(__file__).resolve().parents[2]
 EXECUTABLES = ("plant_simulator", "path_publisher", "condition_classifier", "mpc_controller", "bag_recorder",
-               "loop_container", "ptmpc")
+               "loop_container", "replay", "ptmpc")
 IGNORE = shutil.ignore_patterns(".venv", ".git", "__pycache__", "*.egg-info", ".pytest_cache", ".ruff_cache",
                                 "runs", "build", "install", "log", "*.mcap")
 
@@ -44,6 +44,8 @@ def test_colcon_build_installs_the_package(tmp_path):
     assert (pkg / "share" / "ament_index" / "resource_index" / "packages" / "path_tracking_mpc").is_file()
     assert (pkg / "share" / "path_tracking_mpc" / "package.xml").is_file()
     assert (pkg / "share" / "path_tracking_mpc" / "config" / "vehicle.yaml").is_file()
+    for launch_file in ("stack.launch.py", "plant.launch.py"):  # ros2 launch path_tracking_mpc FILE
+        assert (pkg / "share" / "path_tracking_mpc" / "launch" / launch_file).is_file()
     # The installed executable runs like `ros2 run path_tracking_mpc condition_classifier`: with no
     # arguments it starts with the installed shipped config and stays up; a bad value exits 2.
     site = next(pkg.glob("lib/python3*/site-packages"))

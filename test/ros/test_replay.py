@@ -181,3 +181,39 @@ def test_replay_rejects_bad_arguments(tmp_path):
         replay(str(tmp_path / "bag"), rate=0.0)
     with pytest.raises(ValueError):
         replay(str(tmp_path / "bag"), topics=["/nope"])
+
+
+@pytest.mark.parametrize("sig, code", [("SIGINT", 0), ("SIGTERM", 143)])
+def test_replay_executable_exits_0_on_ctrl_c(tmp_path, sig, code):
+    """``ros2 run path_tracking_mpc replay BAG --loop`` (the console script of setup.cfg) ended by
+    Ctrl-C exits 0, like ``ros2 bag play``; SIGTERM gives 143."""
+    import configparser
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    cfg = configparser.ConfigParser()
+    cfg.read(root / "setup.cfg")
+    scripts = dict(line.replace(" ", "").split("=") for line in
+                   cfg["options.entry_points"]["console_scripts"].splitlines() if line.strip())
+    module, func = scripts["replay"].split(":")
+    _make_bag(tmp_path / "bag")
+    lease = pick_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(lease.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    # what the installed executable runs: sys.exit(<entry point>()), ROS arguments as ros2 run adds them
+    code_text = f"import sys; from {module} import {func}; sys.exit({func}())"
+    try:
+        proc = subprocess.Popen([sys.executable, "-c", code_text, str(tmp_path / "bag"), "--loop",
+                                 "--wait-subscribers", "0", "--ros-args", "-r", "__node:=replay"],
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        time.sleep(4.0)  # imports, the bag check, rclpy init: then looping over the 0.2 s bag
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(getattr(signal, sig))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        lease.release()
+    assert proc.returncode == code, out + err
+    assert "Traceback" not in err and "stopped" in err, err

@@ -232,7 +232,7 @@ def test_measurement_encoder_bytes_are_the_messages_rclpy_would_serialize():
     for _ in range(50):
         m = Measurement(int(rng.integers(0, 10**13)), *(rng.normal(size=9) * 30.0))
         clock, odom, imu, steer = enc.encode(m)
-        want_odom, want_imu, want_steer = codecs.measurement_to_msgs(m)
+        want_odom, want_imu, want_steer = codecs.measurement_to_msgs(m, enc.steering_rate.rate)
         assert deserialize_message(clock, Clock) == codecs.clock_msg(m.stamp_ns)
         assert deserialize_message(odom, Odometry) == want_odom
         assert deserialize_message(imu, Imu) == want_imu
@@ -455,3 +455,48 @@ def test_timing_row_round_trip_and_the_older_layout():
     assert got == old
     with pytest.raises(ValueError, match="layout"):
         rc.timing_from_msg(rc.row_msg("published,answered", [1, 2]))
+
+
+def test_steering_rate_is_the_backward_difference_of_the_published_angles():
+    rate = codecs.SteeringRate()
+    assert rate.update(0, 0.01) == 0.0                      # the first measurement: at rest
+    assert rate.update(20_000_000, 0.03) == pytest.approx(1.0)   # 0.02 rad in 20 ms
+    assert rate.update(20_000_000, 0.03) == pytest.approx(1.0)   # a resend keeps its rate
+    assert rate.update(40_000_000, 0.03) == 0.0
+    assert rate.update(0, 0.2) == 0.0                       # the stamp went back: a reset
+
+
+def test_steering_bytes_are_standard_cdr_and_old_ones_still_decode():
+    """/vehicle/steering (issue 21, item 6): velocity filled, effort empty, the message cut at its
+    standard end - rosbags, rclpy and our CDR reader read the bytes; the bags before it (velocity
+    and effort empty, Fast-CDR's 92 bytes) still decode with rclpy and our reader."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosbags.typesys import Stores, get_typestore
+    from sensor_msgs.msg import JointState
+
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.ros.cdr import read_joint_state
+    from path_tracking_mpc.ros.codecs import MeasurementEncoder
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    enc = MeasurementEncoder()
+    for i, angle in enumerate((0.01, 0.03, -0.2)):
+        m = Measurement(i * 20_000_000, 1.0, 2.0, 0.3, 10.0, 0.1, 0.2, 0.5, 1.5, angle)
+        data = enc.encode(m)[3]
+        ros = store.deserialize_cdr(data, "sensor_msgs/msg/JointState")
+        assert (list(ros.name), ros.position.tolist(), ros.velocity.tolist(), ros.effort.tolist()) == \
+            (["front_steering_angle"], [angle], [enc.steering_rate.rate], [])
+        # rosbags' own encoding is as long (the padding bytes are rclpy's, never read)
+        assert len(store.serialize_cdr(ros, "sensor_msgs/msg/JointState")) == len(data)
+        msg = deserialize_message(data, JointState)
+        assert list(msg.velocity) == [enc.steering_rate.rate] and list(msg.effort) == []
+        assert read_joint_state(data)[3].tolist() == [angle]
+    # the old layout: rclpy's own serialization with velocity and effort empty
+    _, _, steer = codecs.measurement_to_msgs(m)
+    steer.velocity = []
+    old = bytes(serialize_message(steer))
+    assert len(old) == 92
+    with pytest.raises(Exception, match="size mismatch"):  # noqa: PT011 - rosbags' SerdeError
+        store.deserialize_cdr(old, "sensor_msgs/msg/JointState")
+    assert list(deserialize_message(old, JointState).position) == [-0.2]
+    assert read_joint_state(old)[3].tolist() == [-0.2]
