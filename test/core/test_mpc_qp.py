@@ -115,7 +115,7 @@ def test_steering_6_at_saturation(vehicle, fyf):
 
 # --- the QP (24)-(30), built independently --------------------------------------------------
 
-def independent_qp(vehicle, mp, x0, ux, kappa, tracking_error, f_prev_n):
+def independent_qp(vehicle, mp, x0, ux, kappa, tracking_error, f_prev_n, blend_weight=None):
     """The QP of (24)-(30) from the definitions: z = [F_0..F_{Nc-1} (kN), s_0..s_3].
 
     Prediction by stepping the discrete model of (18) once per unit input (no condensing code),
@@ -139,11 +139,17 @@ def independent_qp(vehicle, mp, x0, ux, kappa, tracking_error, f_prev_n):
     cols = np.stack([simulate(np.eye(nc)[c]) - base for c in range(nc)], axis=-1)  # (Np, 4, Nc)
     if tracking_error == "beta":
         head = base[:, 2] + base[:, 0], cols[:, 2] + cols[:, 0]
+    elif tracking_error == "blend":  # (1 - w) y2 + w y3, not in the paper (mpc.switch_law blend)
+        w = blend_weight
+        head = base[:, 2] + (1 - w) * base[:, 0], cols[:, 2] + (1 - w) * cols[:, 0]
     else:
         head = base[:, 2].copy(), cols[:, 2]
-    if tracking_error == "beta_ss":  # y3: + beta_ss of (13) at kappa_0, Ux (the "step" reading)
-        f_ss = M * A_ / (A_ + B_) * ux**2 * kappa[0] / 2.0
-        head = (head[0] + fiala_inverse(f_ss, CR, FZR) + B_ * kappa[0], head[1])
+    f_ss = M * A_ / (A_ + B_) * ux**2 * kappa[0] / 2.0
+    beta_ss = fiala_inverse(f_ss, CR, FZR) + B_ * kappa[0]   # (13) at kappa_0, Ux (the "step" reading)
+    if tracking_error == "beta_ss":  # y3: + beta_ss
+        head = (head[0] + beta_ss, head[1])
+    if tracking_error == "blend":
+        head = (head[0] + blend_weight * beta_ss, head[1])
     y_const = np.stack([head[0], base[:, 3]], axis=1)                 # (Np, 2)
     y_lin = np.stack([head[1], cols[:, 3]], axis=1)                    # (Np, 2, Nc)
     q_w = np.array([mp.weight_heading, mp.weight_lateral])
@@ -299,3 +305,31 @@ def test_envelope_26_holds_over_the_horizon(vehicle, mp):
     off = PathTrackingMPC(vehicle, replace(mp, envelope_enabled=False))
     off.reset(front_force=f_prev)
     assert np.max(np.abs(off.solve(*x0, ux, kappa, te).predicted_forces - sol.predicted_forces)) > 10.0
+
+
+# --- the blend of y2 and y3 (not in the paper: mpc.switch_law blend) ----------------------------
+
+
+@pytest.mark.parametrize("w", [0.0, 0.3, 0.8, 1.0])
+def test_blend_matches_an_independent_solve_and_its_ends_are_y2_and_y3(vehicle, mp, w):
+    x0, ux, kappa, f_prev = [0.03, 0.35, -0.02, 0.3], 20.0, np.linspace(0.02, 0.03, 51), 1200.0
+    mpc = PathTrackingMPC(vehicle, mp)
+    mpc.reset(front_force=f_prev)
+    sol = mpc.solve(*x0, ux, kappa, "blend", beta_ss_weight=w)
+    assert sol.solved and sol.tracking_error == "blend"
+    z_ref, _ = solve_independent(independent_qp(vehicle, mp, x0, ux, kappa, "blend", f_prev, blend_weight=w))
+    nc = mp.control_horizon
+    np.testing.assert_allclose(np.concatenate([sol.predicted_forces[:nc] / mp.force_unit, sol.slack]), z_ref,
+                               atol=1e-7, rtol=0)
+    if w in (0.0, 1.0):   # the ends: y2 and y3 themselves
+        ref = PathTrackingMPC(vehicle, mp)
+        ref.reset(front_force=f_prev)
+        end = ref.solve(*x0, ux, kappa, "beta" if w == 0.0 else "beta_ss")
+        np.testing.assert_allclose(sol.predicted_forces, end.predicted_forces, atol=1e-9, rtol=0)
+
+
+def test_blend_needs_a_weight_in_0_1(vehicle, mp):
+    mpc = PathTrackingMPC(vehicle, mp)
+    for bad in (None, -0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="beta_ss_weight"):
+            mpc.solve(0.0, 0.0, 0.0, 0.0, 20.0, np.zeros(51), "blend", beta_ss_weight=bad)
