@@ -5,7 +5,9 @@
       mode: switched                 # original (y1) | beta (y2) | beta_ss (y3) | switched (y2/y3)
       # Not in the paper: how switched uses alpha. hard: y3 while transient, else y2 (IV-B);
       # blend: [dpsi + (1 - w) beta + w beta_ss, e], w = blend_weight_scale x alpha.
-      switch_law: hard
+      # Shipped: the blend ptmpc calibrate chose for this car (README, "The switch"); the
+      # paper's hard switch with Table 1: config/variants/paper_table1_classifier.yaml.
+      switch_law: blend
       blend_weight_scale: 1.0
       sample_time: 0.02              # s, Ts of (31)
       control_horizon: 15            # Nc of (31)
@@ -99,12 +101,14 @@
     classifier:
       buffer_time: 0.2               # s, Tb: alpha is recomputed every Tb and held between
       rms_window: 0.2                # s, window of the RMS of each variable
-      # Table 1: L1, L2 and weight of each variable.
+      # Table 1: L1, L2 of each variable. Its weights [0.2, 0.2, 0.3, 0.3] are the paper's
+      # (config/variants/paper_table1_classifier.yaml); the calibrated classifier shipped here
+      # gives them 0 and reads grip_utilization alone (below).
       yaw_acceleration_limits: [0.25, 1.0]          # rad/s^2
       lateral_jerk_limits: [3.33, 10.0]             # m/s^3
       velocity_heading_error_limits: [0.013, 0.04]  # rad
       velocity_heading_error_rate_limits: [0.03, 0.08]  # rad/s
-      weights: [0.2, 0.2, 0.3, 0.3]
+      weights: [0.0, 0.0, 0.0, 0.0]
       directions: [1, 1, 1, 1]       # not in the paper: -1 inverts a membership (1 - mu)
       transient_threshold: 0.5       # alpha >= this is transient (switch flag 1)
       hysteresis: 0.0                # not in the paper: band around the threshold (0: the paper's test)
@@ -115,16 +119,17 @@
       # (docs/paper_notes.md, "Classifier variables beyond Table 1"). Each is computed every step
       # and published on /classifier/condition; its RMS over rms_window goes through Fig. 8's
       # membership with its own [L1, L2], inverted (1 - mu) with direction -1 (a high value meaning
-      # y2), and enters alpha of Fig. 9 with its weight beside Table 1's. Weight 0 (each of them
-      # here): no part in alpha, the paper's classifier exactly. The limits are round
-      # placeholders, not calibrated.
+      # y2), and enters alpha of Fig. 9 with its weight beside Table 1's. Weight 0: no part in
+      # alpha. grip_utilization is ptmpc calibrate's choice for this car (`ptmpc calibrate --out
+      # DIR`, seed 1: the ramp between the 10 % and 75 % quantiles of its RMS on the training
+      # roads, rounded to 3 decimals); the other limits are round placeholders, not calibrated.
       preview_time: 0.5              # s, the path read at s + vx * this by the two below
       lateral_acceleration_limits: [4.0, 8.0]     # m/s^2, |a_y| (IMU)
       lateral_acceleration_weight: 0.0
       lateral_acceleration_direction: 1
-      grip_utilization_limits: [0.5, 0.9]         # -, sqrt(a_x^2 + a_y^2) / (mu g), mu g of vehicle.*
-      grip_utilization_weight: 0.0
-      grip_utilization_direction: 1
+      grip_utilization_limits: [0.271, 0.694]     # -, sqrt(a_x^2 + a_y^2) / (mu g), mu g of vehicle.*
+      grip_utilization_weight: 1.0
+      grip_utilization_direction: -1              # a high grip use means y2 (the measured beta)
       preview_curvature_limits: [0.005, 0.02]     # 1/m, |kappa| of the path at s + vx * preview_time
       preview_curvature_weight: 0.0
       preview_curvature_direction: 1

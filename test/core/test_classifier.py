@@ -47,6 +47,13 @@ def rms_of(**values):
 
 @pytest.fixture()
 def cp(params):
+    """The paper's classifier (Table 1, config/variants/paper_table1_classifier.yaml), which these
+    tests are about; the shipped one is the calibrated blend (test below)."""
+    return ClassifierParams.from_params(params.with_overrides(overrides_from_files([PAPER_VARIANT])))
+
+
+@pytest.fixture()
+def shipped_cp(params):
     return ClassifierParams.from_params(params)
 
 
@@ -147,11 +154,15 @@ def test_measurement_filter_reduces_noise_driven_alpha(cp):
 # --- the candidate variables (not in the paper) ------------------------------------------------
 
 
-def test_candidates_ship_with_weight_0_and_direction_plus_1(cp):
-    """The shipped classifier is Table 1's: no candidate takes part in alpha."""
-    assert variable_weights(cp)[len(PAPER_VARIABLES):] == (0.0,) * len(CANDIDATE_VARIABLES)
-    assert all(getattr(cp, f"{v}_direction") == 1 for v in CANDIDATE_VARIABLES)
-    assert shown_variables(cp) == PAPER_VARIABLES
+def test_the_shipped_classifier_is_the_calibrated_grip_ramp(shipped_cp):
+    """The shipped classifier is ptmpc calibrate's choice for the shipped car: grip use alone,
+    falling (a high value means y2), Table 1's weights 0; the paper's is the variant file."""
+    cp = shipped_cp
+    weights = dict(zip(VARIABLES, variable_weights(cp)))
+    assert {v for v, w in weights.items() if w > 0} == {"grip_utilization"}
+    assert cp.grip_utilization_direction == -1
+    assert all(getattr(cp, f"{v}_direction") == 1 for v in CANDIDATE_VARIABLES if v != "grip_utilization")
+    assert shown_variables(cp) == PAPER_VARIABLES + ("grip_utilization",)
     assert VARIABLES[:4] == ("yaw_acceleration", "lateral_jerk", "velocity_heading_error",
                              "velocity_heading_error_rate")
 
@@ -207,7 +218,8 @@ def test_each_candidate_variable_against_a_hand_checked_value(cp, clothoid_track
 
 def test_candidates_rms_and_membership_over_the_window(cp, clothoid_track):
     """Held for a window, a candidate's RMS is its value and its membership Fig. 8's at its own limits."""
-    c = classifier(replace(cp, preview_time=0.5), clothoid_track, friction_coefficient=1.0, gravity=10.0)
+    at = replace(cp, preview_time=0.5, grip_utilization_limits=(0.5, 0.9), grip_utilization_direction=1)
+    c = classifier(at, clothoid_track, friction_coefficient=1.0, gravity=10.0)
     conds = [c.update(on_path(clothoid_track, 140.0, k)) for k in range(11)]
     assert conds[10].updated
     rms, mem = dict(zip(VARIABLES, conds[10].rms)), dict(zip(VARIABLES, conds[10].memberships))
@@ -244,9 +256,11 @@ def test_direction_and_weights_are_checked():
     with pytest.raises(ConfigError, match="L1 < L2"):
         load_scenario_params("normal", {"classifier.preview_curvature_limits": [0.02, 0.01]})
     with pytest.raises(ConfigError, match="sum to 0"):
-        load_scenario_params("normal", {"classifier.weights": [0.0, 0.0, 0.0, 0.0]})
+        load_scenario_params("normal", {"classifier.weights": [0.0, 0.0, 0.0, 0.0],
+                                        "classifier.grip_utilization_weight": 0.0})
     # a classifier of candidates only is a classifier
     p = load_scenario_params("normal", {"classifier.weights": [0.0, 0.0, 0.0, 0.0],
+                                        "classifier.grip_utilization_weight": 0.0,
                                         "classifier.speed_weight": 1.0})
     assert shown_variables(p.classifier) == (*PAPER_VARIABLES, "speed")
 
@@ -313,8 +327,13 @@ def test_the_paper_table1_variant_is_table1_with_no_candidate():
     assert set(v) - {n for n in v if n.startswith("classifier.")} == {"mpc.switch_law"}
     assert v["mpc.switch_law"] == "hard" and v["classifier.hysteresis"] == 0.0
     assert v["classifier.directions"] == [1.0, 1.0, 1.0, 1.0]
+    # over the shipped config (the calibrated blend) it changes only what calibration changed
     shipped = load_scenario_params("aggressive")
-    assert dict(shipped.with_overrides(v)) == dict(shipped)
+    paper = shipped.with_overrides(v)
+    changed = {k for k in shipped if paper[k] != shipped[k]}
+    assert changed <= {"classifier.weights", "classifier.grip_utilization_weight", "mpc.switch_law",
+                       "classifier.hysteresis", "classifier.directions"}
+    assert paper["mpc.switch_law"] == "hard" and tuple(paper["classifier.weights"]) == (0.2, 0.2, 0.3, 0.3)
 
 
 def test_table1_directions_invert_a_paper_variables_membership(cp):
