@@ -203,7 +203,7 @@ def format_report(summary: Mapping) -> str:
     lv = ", ".join(level(x) for x in summary["levels"])
     incomplete = [r for r in summary["runs"] if r["end_reason"] != "completed"]
     lines = [
-        "# Classifier limits from the Fig. 7 procedure (`ptmpc calibrate`)", "",
+        "# The condition classifier from data (`ptmpc calibrate`)", "",
         f"- car: mass {summary['car']['mass']:g} kg, mu {summary['car']['friction_coefficient']:g}, "
         f"wheelbase {summary['car']['wheelbase']:g} m; plant `{summary['plant']}`; "
         f"scenario file `{o['scenario']}` for the speed profile's other limits",
@@ -244,7 +244,9 @@ def format_report(summary: Mapping) -> str:
         "Each term alone, then the best with a second one, at hysteresis 0 and 0.2, ranked by the "
         "open-loop ratio (each lap's RMS e stitched window by window from the beta and the beta_ss run "
         "as the classifier's flag picks, over the lap's min(beta, beta_ss)); the best go to the closed "
-        "loop beside the paper's Table 1 classifier and Table 1 with the derived limits. Ratio: the "
+        "loop beside the paper's Table 1 classifier, Table 1 with the derived limits, and blends "
+        "(`mpc.switch_law: blend`) whose y3 weight ramps down with grip use between two quantiles "
+        "of its RMS (`span_<lo>_<hi>`). Ratio: the "
         "switched run's RMS e over min(beta, beta_ss) on the same lap (a lap switched loses and a "
         f"fixed mode completes counts {10:g}). Chosen: the lowest mean ratio on the training roads; "
         "the held-out roads (another seed) are reported, never used to choose.", "",

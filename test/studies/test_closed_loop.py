@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from path_tracking_mpc.analysis.paper import paper_classifier_overrides
 from path_tracking_mpc.config import load_scenario_params
 from path_tracking_mpc.controller import MODES
 from path_tracking_mpc.metrics import fig4_metrics, table3_metrics
@@ -29,12 +30,25 @@ def test_controller_tracks_short_track(plant, mode):
 
 
 def test_switched_uses_both_tracking_errors_when_transient():
-    params = load_scenario_params("aggressive", {"scenario.window": [2750.0, 3000.0]})
+    """The paper's hard switch (IV-B, the Table 1 variant): y3 exactly where alpha >= 0.5."""
+    params = load_scenario_params("aggressive", {"scenario.window": [2750.0, 3000.0],
+                                                 **paper_classifier_overrides()})
     result = run_closed_loop(params, mode="switched")
     used = {c.tracking_error for c in result.commands}
     assert used == {"beta", "beta_ss"}
     for cond, cmd in zip(result.conditions, result.commands):
         assert cmd.tracking_error == ("beta_ss" if cond.alpha >= 0.5 else "beta")
+
+
+def test_switched_as_shipped_blends_by_grip_use():
+    """The shipped switched (calibrated): every MPC step the blend, the y3 weight = alpha, which
+    falls where the grip use rises (the grip_utilization ramp, inverted)."""
+    params = load_scenario_params("aggressive", {"scenario.window": [2750.0, 3000.0]})
+    result = run_closed_loop(params, mode="switched")
+    mpc_steps = [(c, k) for c, k in zip(result.conditions, result.commands) if k.law == "mpc"]
+    assert mpc_steps and {k.tracking_error for _, k in mpc_steps} == {"blend"}
+    alpha = np.array([c.alpha for c, _ in mpc_steps])
+    assert alpha.min() < 0.2 and alpha.max() > 0.8   # both ends of the ramp on this window
 
 
 def test_offset_at_30_mps_dies_out_without_yaw_oscillation():
