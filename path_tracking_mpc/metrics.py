@@ -12,7 +12,8 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from .measurement import Measurement
+from .measurement import Measurement, wrap_angle
+from .track import Projection
 
 
 @dataclass
@@ -38,18 +39,26 @@ class RunTrace:
 
 
 def trace_from_measurements(measurements: Iterable[Measurement], scenario,
-                            utilization: Mapping[int, tuple[float, float]] | None = None) -> RunTrace:
+                            utilization: Mapping[int, tuple[float, float]] | None = None,
+                            projections: Sequence[Projection] | None = None) -> RunTrace:
     """Project every measurement and cut at the scenario's end rule (inclusive).
 
-    ``utilization``: stamp -> (front, rear) tire utilization where the plant reports it."""
+    ``utilization``: stamp -> (front, rear) tire utilization where the plant reports it.
+    ``projections``: the foot points a fresh :meth:`~path_tracking_mpc.scenario.Scenario.monitor`
+    gave these measurements, in order (the in-process runner's own monitor did exactly that):
+    used as they are instead of projecting again, the same bits."""
     rows = []
     monitor = scenario.monitor()
     reason = "incomplete"
     utilization = utilization or {}
     nan2 = (math.nan, math.nan)
-    for m in measurements:
-        proj, end = monitor.check(m.stamp_ns, m.x, m.y)
-        dpsi = monitor.tracker.heading_error(m.yaw, proj)
+    for k, m in enumerate(measurements):
+        if projections is None:
+            proj, end = monitor.check(m.stamp_ns, m.x, m.y)
+        else:
+            proj = projections[k]
+            end = scenario.end_reason(m.stamp_ns, proj.s, proj.lateral_error)
+        dpsi = wrap_angle(m.yaw - proj.heading)  # (10), as FrenetTracker.heading_error
         rows.append((m.time, proj.s, proj.lateral_error, dpsi, m.yaw_rate,
                      m.sideslip, m.vx, m.ax, m.ay, m.steering_angle, m.x, m.y,
                      *utilization.get(m.stamp_ns, nan2)))

@@ -213,8 +213,8 @@ class Track:
     """Immutable reference path: samples (s, x, y, heading, curvature), curvature linear between
     samples, s strictly increasing from 0. ``heading`` is unwrapped (continuous in s)."""
 
-    __slots__ = ("_c", "_cl", "_h", "_hl", "_k", "_kl", "_m", "_ml", "_n", "_s", "_sl", "_x", "_xl",
-                 "_y", "_yl")
+    __slots__ = ("_c", "_cl", "_h", "_hl", "_k", "_kl", "_kappa_table", "_last_projection", "_m", "_ml", "_n",
+                 "_s", "_sl", "_x", "_xl", "_y", "_yl")
 
     def __init__(self, s: Any, x: Any, y: Any, heading: Any, curvature: Any) -> None:
         arrays = frozen_columns(dict(zip(SAMPLE_KEYS, (s, x, y, heading, curvature))), "track samples")
@@ -233,6 +233,16 @@ class Track:
                           ("_yl", ya.tolist()), ("_hl", ha.tolist()), ("_kl", ka.tolist()),
                           ("_cl", c.tolist()), ("_ml", m.tolist()), ("_n", n)):
             setter(self, name, val)
+        # (arguments, answer) of the last project(): a memo, not state (project is a pure function)
+        setter(self, "_last_projection", None)
+        # curvature(): base station, base kappa and twice the slope, indexed by searchsorted's
+        # 0..n (0: before the start, n: past the end, both with slope 0): three gathers per query
+        ends = np.zeros(1)
+        table = (np.concatenate([sa[:1], sa, sa[-1:]]), np.concatenate([ka[:1], ka, ka[-1:]]),
+                 np.concatenate([ends, 2.0 * c, ends]))
+        for a in table:
+            a.flags.writeable = False
+        setter(self, "_kappa_table", table)
 
     def __setattr__(self, name: str, value: Any) -> None:
         raise AttributeError("Track is immutable")
@@ -567,9 +577,10 @@ class Track:
         if np.ndim(s) == 0:
             return self._eval_scalar(float(s))[3]
         s = np.asarray(s, dtype=np.float64)
-        j, u, ext = self._split(s)
-        k = self._k[j] + 2.0 * np.where(ext, 0.0, self._c[np.minimum(j, self._n - 2)]) * u
-        return k
+        s0, k0, c2 = self._kappa_table
+        i = np.searchsorted(self._s, s, side="right")  # sample interval + 1
+        # k0 + (2 c) u with u from the interval's start (beyond the ends: the end's, slope 0)
+        return k0[i] + c2[i] * (s - s0[i])
 
     def curvature_and_slope(self, s: float) -> tuple[float, float]:
         """(kappa(s), dkappa/ds(s)) at one station (1/m, 1/m^2), without the position's quadrature:
@@ -669,9 +680,22 @@ class Track:
         the tangency condition ``(p - c(s)) . t(s) = 0`` in the sample interval where it changes
         sign (golden-section search on the distance as the fallback). Before the start or after
         the end the foot point lies on the end extension (closed form). The result depends only
-        on (x, y) and the chosen sample, so every process computes the same bits."""
+        on (x, y) and the chosen sample, so every process computes the same bits.
+
+        The last answer is kept: in one control period the run's end rule, the classifier and the
+        controller each project the same pose from the same hint (their trackers have seen the
+        same poses), and the second and third get the first one's result instead of a recount."""
         x = float(x)
         y = float(y)
+        key = (x, y, s_hint, search_radius)
+        last = self._last_projection
+        if last is not None and last[0] == key:
+            return last[1]
+        proj = self._project(x, y, s_hint, search_radius)
+        object.__setattr__(self, "_last_projection", (key, proj))
+        return proj
+
+    def _project(self, x: float, y: float, s_hint: float | None, search_radius: float) -> Projection:
         sl = self._sl
         n = self._n
         if s_hint is None:

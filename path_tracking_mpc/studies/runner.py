@@ -24,6 +24,7 @@ from ..controller import ControlCommand, PathTrackingController
 from ..measurement import Measurement, as_transmitted
 from ..metrics import RunTrace, fig4_metrics, table3_metrics, trace_from_measurements
 from ..scenario import Scenario
+from ..track import Projection
 
 
 @dataclass
@@ -84,6 +85,7 @@ def _run(params, mode, plant_model, scenario, progress, qp_log, t_wall) -> RunRe
     controller = PathTrackingController.from_params(params, scenario.track, scenario.profile)
     controller.mpc.qp_log = qp_log
     measurements: list[Measurement] = []
+    projections: list[Projection] = []  # the monitor's foot point of each measurement, for the trace
     conditions: list[Condition] = []
     commands: list[ControlCommand] = []
     utilization: dict[int, tuple[float, float]] = {}
@@ -96,6 +98,7 @@ def _run(params, mode, plant_model, scenario, progress, qp_log, t_wall) -> RunRe
         if use is not None:
             utilization[m.stamp_ns] = use
         proj, reason = monitor.check(m.stamp_ns, m.x, m.y)
+        projections.append(proj)
         if reason is not None:
             break
         cond = classifier.update(m)
@@ -105,7 +108,7 @@ def _run(params, mode, plant_model, scenario, progress, qp_log, t_wall) -> RunRe
         plant.step(cmd.steering_angle, cmd.acceleration, ts)
         if progress is not None and len(measurements) % 25 == 0:
             progress(m.time if scenario.params.duration > 0 else proj.s, total)
-    trace = trace_from_measurements(measurements, scenario, utilization)
+    trace = trace_from_measurements(measurements, scenario, utilization, projections)
     return RunResult(scenario.params.name, controller.mode, plant.__class__.__name__, measurements,
                      conditions, commands, trace, dict(controller.mpc.status_counts),
                      time.perf_counter() - t_wall, [c.solution.solve_time for c in commands])
