@@ -39,6 +39,7 @@ import hashlib
 import math
 import os
 import tempfile
+from bisect import bisect_right
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,6 +52,29 @@ from .track import Track, frozen_columns
 PROFILE_KEYS = ("s", "speed", "acceleration")
 FRICTION_CHORDS = 16  # chords of the inscribed friction-circle polygon per quadrant
 _V_FLOOR = 0.5  # m/s; floor of v_ub in the objective weights
+
+
+def _interp_scalar(x: float, xp: list, fp: list) -> float:
+    """``np.interp(x, xp, fp)`` of one float, step for step as numpy computes it (the same bits,
+    a tenth of the time): the end values outside, fp[j] on a grid point, else
+    slope (x - xp[j]) + fp[j] (from the right end if that is nan)."""
+    x = float(x)
+    if x != x:
+        return x
+    if x < xp[0]:
+        return float(fp[0])
+    if x >= xp[-1]:
+        return float(fp[-1])
+    j = bisect_right(xp, x) - 1
+    if xp[j] == x:
+        return float(fp[j])
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    y = slope * (x - xp[j]) + fp[j]
+    if y != y:
+        y = slope * (x - xp[j + 1]) + fp[j + 1]
+        if y != y and fp[j] == fp[j + 1]:
+            y = fp[j]
+    return y
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +96,8 @@ class SpeedProfile:
             raise ValueError("speed profile 'speed' must be >= 0")
         for name, a in zip(PROFILE_KEYS, arrays):
             object.__setattr__(self, name, a)
+        # lists for the scalar lookups of the control loop (_interp_scalar)
+        object.__setattr__(self, "_lists", tuple(a.tolist() for a in arrays))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, SpeedProfile):
@@ -82,11 +108,15 @@ class SpeedProfile:
 
     def speed_at(self, s: Any) -> Any:
         """U_xd(s), linear between grid points, the end values beyond the ends."""
+        if isinstance(s, float):
+            return _interp_scalar(s, self._lists[0], self._lists[1])
         v = np.interp(s, self.s, self.speed)
         return float(v) if np.ndim(v) == 0 else v
 
     def acceleration_at(self, s: Any) -> Any:
         """a_x(s), linear between grid points, the end values beyond the ends."""
+        if isinstance(s, float):
+            return _interp_scalar(s, self._lists[0], self._lists[2])
         a = np.interp(s, self.s, self.acceleration)
         return float(a) if np.ndim(a) == 0 else a
 
