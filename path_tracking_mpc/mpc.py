@@ -165,6 +165,29 @@ def discretize_zoh(A, inputs, ts: float):
     return E[:n, :n], E[:n, n:]
 
 
+def zoh_exponent(v: VehicleParams, speed: float, lin: RearTireLinearization, force_unit: float,
+                 ts: float) -> np.ndarray:
+    """``M ts``, the matrix :func:`discretize_zoh` exponentiates, for (16) with the inputs
+    [B_Fyf force_unit, B_kappa, d]: the floats of ``continuous_model`` and ``discretize_zoh``
+    (same products, same order), written into one (7, 7) array instead of eight small ones
+    (the MPC's per-step path; test_mpc_equations checks it bit for bit)."""
+    m, izz, a, b, ux = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle, speed
+    c = lin.stiffness
+    f0 = lin.force + c * lin.slip  # F_r bar + C_r bar alpha_r bar
+    #      beta, r, dpsi, e of A                                    | B_Fyf | B_kappa | d
+    return np.array([
+        [(-2.0 * c / (m * ux)) * ts, (2.0 * c * b / (m * ux**2) - 1.0) * ts, 0.0, 0.0,
+         ((2.0 / (m * ux)) * force_unit) * ts, 0.0, (2.0 * f0 / (m * ux)) * ts],
+        [(2.0 * c * b / izz) * ts, (-2.0 * c * b**2 / (izz * ux)) * ts, 0.0, 0.0,
+         ((2.0 * a / izz) * force_unit) * ts, 0.0, (-2.0 * b * f0 / izz) * ts],
+        [0.0, 1.0 * ts, 0.0, 0.0, 0.0, -ux * ts, 0.0],
+        [ux * ts, 0.0, ux * ts, 0.0, 0.0, 0.0, 0.0],
+        [0.0] * 7,
+        [0.0] * 7,
+        [0.0] * 7,
+    ])
+
+
 def stability_envelope(v: VehicleParams, speed: float, alpha_sat: float | None = None):
     """Equations (20)-(23): H (2x4) and G (2,) with |H x| <= G.
 
@@ -340,9 +363,10 @@ def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0
     u[0, 0] += Ad @ x0
     u[0, 1] = bd
     u[:, 2] = bd
+    rows = u.reshape(-1, 4)  # a view: step i's three inputs are rows 3 i .. 3 i + 2
     power_t, shift = Ad.T, 1
     while shift < npred:  # after this pass u[i] = sum over i - 2 shift < j <= i of Ad^(i-j) u[j]
-        u[shift:] += (u[:-shift].reshape(-1, 4) @ power_t).reshape(-1, 3, 4)
+        rows[3 * shift:] += rows[:-3 * shift] @ power_t
         shift *= 2
         if shift < npred:
             power_t = power_t @ power_t
@@ -467,7 +491,7 @@ class PathTrackingMPC:
         """
         p, lay = self.p, self.layout
         npred, ne = self.np_, self.ne
-        R = pred.responses @ np.vstack([C, H]).T          # (2 Np + 1, 4): C rows, then H rows
+        R = pred.responses @ np.concatenate((C, H)).T     # (2 Np + 1, 4): C rows, then H rows
         psi_t = np.take(R, lay.output_take)                # d y / d z_forces, transposed (Nc, 2 Np)
         y0 = (pred.x_free[1:] @ C.T + y_offset).reshape(2 * npred)
         psi_q = psi_t * self._qdiag
@@ -482,10 +506,10 @@ class PathTrackingMPC:
         up = self._up_template.copy()
         lo[0] += f_prev
         up[0] += f_prev
-        A[lay.envelope, lay.forces] = np.take(R, lay.envelope_take) * lay.envelope_sign
+        np.multiply(np.take(R, lay.envelope_take), lay.envelope_sign, out=A[lay.envelope, lay.forces])
         if p.envelope_enabled:
             hx = pred.x_free[1:ne + 1] @ H.T                  # (ne, 2)
-            env_up = lay.envelope_rows(up)
+            env_up = up[lay.envelope].reshape(ne, 2, 2)      # lay.envelope_rows(up)
             env_up[:, :, 0] = G - hx
             env_up[:, :, 1] = G + hx
         return QuadraticProgram(P, q, self._lb, self._ub, A, lo, up)
@@ -525,15 +549,24 @@ class PathTrackingMPC:
         x0 = np.array([sideslip, yaw_rate, heading_error, lateral_error], dtype=float)
         lin = rear_tire_linearization(v, ux, float(kappa[0]), sideslip, yaw_rate,
                                       p.linearization_slip_epsilon)
-        A, B, Bk, d = continuous_model(v, ux, lin)
-        Ad, Bd_all = discretize_zoh(A, np.column_stack([B * unit, Bk, d]), p.sample_time)
+        # (16) discretized by (18): discretize_zoh(continuous_model(...)) with one array built
+        E = expm_small(zoh_exponent(v, ux, lin, unit, p.sample_time))
+        Ad, Bd_all = E[:4, :4], E[:4, 4:]
         bd, bkd, dd = Bd_all[:, 0], Bd_all[:, 1], Bd_all[:, 2]
         if self.delay_steps:
             # Input-delay compensation: the forces already sent act during the delay, so the
             # horizon starts from the state they lead to (0 delay: the paper's model as is).
+            # x0 <- Ad x0 + bd f + bkd kappa_j + dd, the sums per element in that order
+            cols = tuple(zip(bd.tolist(), bkd.tolist(), dd.tolist()))
             for j, f in enumerate(self._force_history):
-                x0 = Ad @ x0 + bd * (f / unit) + bkd * kappa[j] + dd
-            kappa = np.concatenate([kappa[self.delay_steps:], np.full(self.delay_steps, kappa[-1])])
+                fu, kj = f / unit, float(kappa[j])
+                x0 = np.array([ax + b_ * fu + bk * kj + d_ for ax, (b_, bk, d_) in
+                               zip((Ad @ x0).tolist(), cols)])
+            d = self.delay_steps
+            shifted = np.empty_like(kappa)  # the preview from the step the horizon starts at
+            shifted[:-d] = kappa[d:]
+            shifted[-d:] = kappa[-1]
+            kappa = shifted
         pred = condense(Ad, bd, bkd, dd, x0, kappa, self.nc, npred, self.layout)
         H, G = stability_envelope(v, ux, self._alpha_sat)
         out = (ux, kappa, x0, lin, pred, H, G)

@@ -22,6 +22,7 @@ MPC fall back to its shifted previous plan (see :mod:`path_tracking_mpc.mpc`).
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Protocol
@@ -121,8 +122,9 @@ class DaqpSolver:
         else:  # an explicit all-inactive sense: no working set carried over (cold start)
             self._model.update(H=qp.P, f=qp.q, A=qp.A, bupper=bu, blower=bl, sense=self._sense.copy())
         x, _, flag, info = self._model.solve()
-        status = DAQP_EXIT_FLAGS.get(int(flag), f"daqp exit flag {int(flag)}")
-        solved = int(flag) == 1 and x is not None and bool(np.all(np.isfinite(x)))
+        flag = int(flag)
+        status = DAQP_EXIT_FLAGS.get(flag) or f"daqp exit flag {flag}"
+        solved = flag == 1 and x is not None and all(map(math.isfinite, x.tolist()))
         return QPResult(np.asarray(x, dtype=float) if solved else None, status, solved,
                         int(info.get("iterations", 0)), time.perf_counter() - t0)
 
