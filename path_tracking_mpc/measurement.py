@@ -9,7 +9,7 @@ in-process runner and the DDS stack feed the core bit-identical numbers.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 NS_PER_S = 1_000_000_000
 
@@ -49,9 +49,10 @@ class Measurement:
     def implausible_field(self) -> str | None:
         """The first field that is non-finite or beyond what any car measures
         (:data:`PLAUSIBLE_LIMITS`), or None when the measurement can be used."""
-        for name, limit in PLAUSIBLE_LIMITS.items():
-            v = getattr(self, name)
-            if not (math.isfinite(v) and abs(v) <= limit):
+        values = (self.x, self.y, self.yaw, self.vx, self.vy, self.yaw_rate, self.ax, self.ay,
+                  self.steering_angle)
+        for name, v, limit in zip(_PLAUSIBLE_NAMES, values, _PLAUSIBLE_BOUNDS):
+            if not abs(v) <= limit:  # False for nan too; inf is beyond every limit
                 return name
         return None
 
@@ -60,6 +61,10 @@ class Measurement:
 PLAUSIBLE_LIMITS = {"x": 1e7, "y": 1e7, "yaw": 1e3, "vx": 150.0, "vy": 50.0, "yaw_rate": 10.0,
                     "ax": 100.0, "ay": 100.0, "steering_angle": 1.6}
 
+
+_PLAUSIBLE_NAMES = ("x", "y", "yaw", "vx", "vy", "yaw_rate", "ax", "ay", "steering_angle")
+_PLAUSIBLE_BOUNDS = tuple(PLAUSIBLE_LIMITS[k] for k in _PLAUSIBLE_NAMES)
+assert tuple(PLAUSIBLE_LIMITS) == _PLAUSIBLE_NAMES  # implausible_field reports the first, in this order
 
 #: |field| bounds of a usable command (rad road-wheel angle, m/s^2): what the plant accepts
 PLAUSIBLE_COMMAND_LIMITS = {"steering_angle": 1.6, "acceleration": 100.0}
@@ -90,7 +95,9 @@ def yaw_from_quaternion(qx: float, qy: float, qz: float, qw: float) -> float:
 
 def as_transmitted(m: Measurement) -> Measurement:
     """The measurement as a subscriber reconstructs it from Odometry + Imu."""
-    return replace(m, yaw=yaw_from_quaternion(*quaternion_from_yaw(m.yaw)))
+    # the constructor, not dataclasses.replace (a third of the time, once per control step)
+    return Measurement(m.stamp_ns, m.x, m.y, yaw_from_quaternion(*quaternion_from_yaw(m.yaw)), m.vx, m.vy,
+                       m.yaw_rate, m.ax, m.ay, m.steering_angle)
 
 
 def stamp_to_ns(sec: int, nanosec: int) -> int:

@@ -298,6 +298,7 @@ class DoubleTrackPlant(Plant):
         self._axf = 0.0
         self._ayf = 0.0
         self._fifo = deque()
+        self._eval_memo = None  # (arguments, result) of the last compiled derivative (_eval)
         if self.compiled:
             from . import _kernels  # optional numba (extra "fast"): without it the plain-Python RK4 runs
 
@@ -336,7 +337,14 @@ class DoubleTrackPlant(Plant):
                 self._axf, self._ayf, self._target(), self._request(self._accel_cmd))
         if not self.compiled:
             return self._deriv(*args, out)
-        d = self._kderiv(self._k, *args)
+        # measure() and tire_utilization() both evaluate the same state between two steps: the
+        # kernel is a pure function of its arguments, so its last answer is kept
+        memo = self._eval_memo
+        if memo is not None and memo[0] == args:
+            d = memo[1]
+        else:
+            d = self._kderiv(self._k, *args)
+            self._eval_memo = (args, d)
         if out is not None:
             out.update(fz=d[12:16], fx=d[16:20], fy=d[20:24], fx_request=d[24:28], drive_force=d[28],
                        resistance=d[29], mz=d[30])
