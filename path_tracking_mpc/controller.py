@@ -205,8 +205,9 @@ class PathTrackingController:
 
     def _frame(self, m: Measurement):
         """Projection, heading error, Ux and the previews of ``m`` (computed once per measurement)."""
-        if self._frame_cache is not None and self._frame_cache[0] == m:
-            return self._frame_cache[1]
+        cache = self._frame_cache
+        if cache is not None and (cache[0] is m or cache[0] == m):
+            return cache[1]
         proj = self._frenet.project(m.x, m.y)
         dpsi = self._frenet.heading_error(m.yaw, proj)
         ux = max(m.vx, self.params.min_speed)

@@ -126,11 +126,11 @@ def expm_small(X: np.ndarray) -> np.ndarray:
     if not math.isfinite(norm):
         return np.full((n, n), np.nan)
     s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    W = _powers_template(n).copy()  # I, X, X^2, X^3
     if s:
-        X = X * (0.5 ** s)
-    W = np.empty((4, n, n))  # I, X, X^2, X^3
-    W[0] = _eye(n)
-    W[1] = X
+        X = np.multiply(X, 0.5 ** s, out=W[1])
+    else:
+        W[1] = X
     np.matmul(X, X, out=W[2])
     np.matmul(W[2], X, out=W[3])
     X4 = W[3] @ X
@@ -141,14 +141,16 @@ def expm_small(X: np.ndarray) -> np.ndarray:
     return E
 
 
-_EYES: dict[int, np.ndarray] = {}
+_POWERS: dict[int, np.ndarray] = {}
 
 
-def _eye(n: int) -> np.ndarray:
-    e = _EYES.get(n)
-    if e is None:
-        e = _EYES[n] = np.eye(n)
-    return e
+def _powers_template(n: int) -> np.ndarray:
+    """(4, n, n) with the identity in front: expm_small's X^0..X^3, copied and filled per call."""
+    w = _POWERS.get(n)
+    if w is None:
+        w = _POWERS[n] = np.zeros((4, n, n))
+        w[0] = np.eye(n)
+    return w
 
 
 def discretize_zoh(A, inputs, ts: float):
@@ -235,6 +237,35 @@ class MpcSolution:
     slack: np.ndarray             # (4,)
     rear: RearTireLinearization | None = None
     extras: dict = field(default_factory=dict)
+
+
+class PlannedStates:
+    """The predicted states of a solved step, formed on first read: x_free + gamma z (29) is a
+    gather and a product the closed loop itself never uses (the controller node publishes it)."""
+
+    __slots__ = ("prediction", "z_forces")
+
+    def __init__(self, prediction: "Prediction", z_forces: np.ndarray):
+        self.prediction, self.z_forces = prediction, z_forces
+
+    def __call__(self) -> np.ndarray:
+        return self.prediction.states(self.z_forces)
+
+
+def _get_predicted_states(sol: MpcSolution) -> np.ndarray:
+    x = sol.__dict__["_predicted_states"]
+    if isinstance(x, PlannedStates):
+        x = sol.__dict__["_predicted_states"] = x()
+    return x
+
+
+def _set_predicted_states(sol: MpcSolution, x) -> None:
+    sol.__dict__["_predicted_states"] = x
+
+
+# MpcSolution.predicted_states takes an array or a PlannedStates (read: always the array)
+MpcSolution.predicted_states = property(_get_predicted_states, _set_predicted_states,
+                                        doc="(Np + 1, 4): x_0 .. x_Np")
 
 
 def _gather_index(control_horizon: int, prediction_horizon: int) -> np.ndarray:
@@ -341,8 +372,11 @@ class Prediction:
     def states(self, z_forces: np.ndarray) -> np.ndarray:
         """x_0 .. x_Np under the forces ``z_forces`` (force_unit)."""
         x = self.x_free.copy()
-        x[1:] += (np.take(self.responses, self.state_take) @ z_forces).reshape(-1, 4)
+        x[1:] += (self.responses.take(self.state_take) @ z_forces).reshape(-1, 4)
         return x
+
+
+_ZERO_ROW = np.zeros((1, 4))  # the response of no force, last in Prediction.responses
 
 
 def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0: np.ndarray,
@@ -359,7 +393,7 @@ def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0
     nc, npred = control_horizon, prediction_horizon
     # u[i] rows: [free-response input, impulse input, step input] at step i (row vectors).
     u = np.zeros((npred, 3, 4))
-    u[:, 0] = kappa[:npred, None] * bkd + dd
+    np.add(np.multiply.outer(kappa[:npred], bkd), dd, out=u[:, 0])  # kappa_i bkd + dd
     u[0, 0] += Ad @ x0
     u[0, 1] = bd
     u[:, 2] = bd
@@ -370,13 +404,8 @@ def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0
         shift *= 2
         if shift < npred:
             power_t = power_t @ power_t
-    x_free = np.empty((npred + 1, 4))
-    x_free[0] = x0
-    x_free[1:] = u[:, 0]
-    responses = np.empty((2 * npred + 1, 4))
-    responses[:npred] = u[:, 1]
-    responses[npred:2 * npred] = u[:, 2]
-    responses[-1] = 0.0
+    x_free = np.concatenate((x0[None], u[:, 0]))
+    responses = np.concatenate((u[:, 1], u[:, 2], _ZERO_ROW))
     if layout is None:
         layout = QpLayout(nc, npred, 0)
     return Prediction(x_free, responses, layout.gather, layout.state_take)
@@ -492,21 +521,19 @@ class PathTrackingMPC:
         p, lay = self.p, self.layout
         npred, ne = self.np_, self.ne
         R = pred.responses @ np.concatenate((C, H)).T     # (2 Np + 1, 4): C rows, then H rows
-        psi_t = np.take(R, lay.output_take)                # d y / d z_forces, transposed (Nc, 2 Np)
+        psi_t = R.take(lay.output_take)                    # d y / d z_forces, transposed (Nc, 2 Np)
         y0 = (pred.x_free[1:] @ C.T + y_offset).reshape(2 * npred)
         psi_q = psi_t * self._qdiag
         P = self._p_const.copy()
         P[lay.forces, lay.forces] += 2.0 * (psi_q @ psi_t.T)
-        q = np.empty(lay.nz)
-        q[lay.forces] = 2.0 * (psi_q @ y0)
+        q = np.concatenate((2.0 * (psi_q @ y0), self._q_slack))  # forces, then slacks
         q[0] -= 2.0 * p.weight_force_rate * f_prev
-        q[lay.slacks] = self._q_slack
         A = self._a_template.copy()
         lo = self._lo_template.copy()
         up = self._up_template.copy()
         lo[0] += f_prev
         up[0] += f_prev
-        np.multiply(np.take(R, lay.envelope_take), lay.envelope_sign, out=A[lay.envelope, lay.forces])
+        np.multiply(R.take(lay.envelope_take), lay.envelope_sign, out=A[lay.envelope, lay.forces])
         if p.envelope_enabled:
             hx = pred.x_free[1:ne + 1] @ H.T                  # (ne, 2)
             env_up = up[lay.envelope].reshape(ne, 2, 2)      # lay.envelope_rows(up)
@@ -635,8 +662,8 @@ class PathTrackingMPC:
             self._force_history = self._force_history[1:] + [force]
         # (6) at the state the force will meet: the measured one, or the delay-predicted one.
         steering = front_steering_angle(v, ux, float(x0[0]), float(x0[1]), force)
-        x_pred = pred.states(z[:nc])
-        forces = np.take(z, self._held_forces) * unit                     # (29)
+        x_pred = PlannedStates(pred, z[:nc])  # pred.states(z[:nc]) when read
+        forces = z.take(self._held_forces) * unit                         # (29)
         return MpcSolution(front_force=force, steering_angle=steering, tracking_error=tracking_error,
                            status=status, solved=bool(res.solved), solve_time=time.perf_counter() - t0,
                            iterations=res.iterations, predicted_states=x_pred,

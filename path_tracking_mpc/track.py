@@ -578,7 +578,7 @@ class Track:
             return self._eval_scalar(float(s))[3]
         s = np.asarray(s, dtype=np.float64)
         s0, k0, c2 = self._kappa_table
-        i = np.searchsorted(self._s, s, side="right")  # sample interval + 1
+        i = self._s.searchsorted(s, side="right")  # sample interval + 1
         # k0 + (2 c) u with u from the interval's start (beyond the ends: the end's, slope 0)
         return k0[i] + c2[i] * (s - s0[i])
 
