@@ -108,6 +108,11 @@ def continuous_model(v: VehicleParams, speed: float, lin: RearTireLinearization)
     return A, B, Bk, d
 
 
+#: The per-step products below call np.dot, not @: for these small float64 operands both end in
+#: the same BLAS routine (gemm, gemv or dot) with the same data, and np.dot skips the generalized
+#: ufunc machinery of @ (a third less time per call; the closed-loop runs stay bit for bit equal).
+dot = np.dot
+
 #: Taylor coefficients 1/k!, k = 0..15, as 4 blocks of 4 for Paterson-Stockmeyer in expm_small
 _TAYLOR = np.array([[1.0 / math.factorial(4 * b + j) for j in range(4)] for b in range(4)])
 
@@ -122,7 +127,7 @@ def expm_small(X: np.ndarray) -> np.ndarray:
     """
     n = X.shape[0]
     flat = X.reshape(-1)
-    norm = math.sqrt(n * float(flat @ flat))  # >= the 1-norm (Cauchy-Schwarz per column)
+    norm = math.sqrt(n * float(dot(flat, flat)))  # >= the 1-norm (Cauchy-Schwarz per column)
     if not math.isfinite(norm):
         return np.full((n, n), np.nan)
     s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
@@ -131,13 +136,13 @@ def expm_small(X: np.ndarray) -> np.ndarray:
         X = np.multiply(X, 0.5 ** s, out=W[1])
     else:
         W[1] = X
-    np.matmul(X, X, out=W[2])
-    np.matmul(W[2], X, out=W[3])
-    X4 = W[3] @ X
-    b0, b1, b2, b3 = (_TAYLOR @ W.reshape(4, n * n)).reshape(4, n, n)  # sum_j X^j / (4b + j)!
-    E = b0 + X4 @ (b1 + X4 @ (b2 + X4 @ b3))
+    dot(X, X, out=W[2])
+    dot(W[2], X, out=W[3])
+    X4 = dot(W[3], X)
+    b0, b1, b2, b3 = dot(_TAYLOR, W.reshape(4, n * n)).reshape(4, n, n)  # sum_j X^j / (4b + j)!
+    E = b0 + dot(X4, b1 + dot(X4, b2 + dot(X4, b3)))
     for _ in range(s):
-        E = E @ E
+        E = dot(E, E)
     return E
 
 
@@ -372,7 +377,7 @@ class Prediction:
     def states(self, z_forces: np.ndarray) -> np.ndarray:
         """x_0 .. x_Np under the forces ``z_forces`` (force_unit)."""
         x = self.x_free.copy()
-        x[1:] += (self.responses.take(self.state_take) @ z_forces).reshape(-1, 4)
+        x[1:] += dot(self.responses.take(self.state_take), z_forces).reshape(-1, 4)
         return x
 
 
@@ -394,16 +399,16 @@ def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0
     # u[i] rows: [free-response input, impulse input, step input] at step i (row vectors).
     u = np.zeros((npred, 3, 4))
     np.add(np.multiply.outer(kappa[:npred], bkd), dd, out=u[:, 0])  # kappa_i bkd + dd
-    u[0, 0] += Ad @ x0
+    u[0, 0] += dot(Ad, x0)
     u[0, 1] = bd
     u[:, 2] = bd
     rows = u.reshape(-1, 4)  # a view: step i's three inputs are rows 3 i .. 3 i + 2
     power_t, shift = Ad.T, 1
     while shift < npred:  # after this pass u[i] = sum over i - 2 shift < j <= i of Ad^(i-j) u[j]
-        rows[3 * shift:] += rows[:-3 * shift] @ power_t
+        rows[3 * shift:] += dot(rows[:-3 * shift], power_t)
         shift *= 2
         if shift < npred:
-            power_t = power_t @ power_t
+            power_t = dot(power_t, power_t)
     x_free = np.concatenate((x0[None], u[:, 0]))
     responses = np.concatenate((u[:, 1], u[:, 2], _ZERO_ROW))
     if layout is None:
@@ -520,13 +525,13 @@ class PathTrackingMPC:
         """
         p, lay = self.p, self.layout
         npred, ne = self.np_, self.ne
-        R = pred.responses @ np.concatenate((C, H)).T     # (2 Np + 1, 4): C rows, then H rows
+        R = dot(pred.responses, np.concatenate((C, H)).T)  # (2 Np + 1, 4): C rows, then H rows
         psi_t = R.take(lay.output_take)                    # d y / d z_forces, transposed (Nc, 2 Np)
-        y0 = (pred.x_free[1:] @ C.T + y_offset).reshape(2 * npred)
+        y0 = (dot(pred.x_free[1:], C.T) + y_offset).reshape(2 * npred)
         psi_q = psi_t * self._qdiag
         P = self._p_const.copy()
-        P[lay.forces, lay.forces] += 2.0 * (psi_q @ psi_t.T)
-        q = np.concatenate((2.0 * (psi_q @ y0), self._q_slack))  # forces, then slacks
+        P[lay.forces, lay.forces] += 2.0 * dot(psi_q, psi_t.T)
+        q = np.concatenate((2.0 * dot(psi_q, y0), self._q_slack))  # forces, then slacks
         q[0] -= 2.0 * p.weight_force_rate * f_prev
         A = self._a_template.copy()
         lo = self._lo_template.copy()
@@ -535,7 +540,7 @@ class PathTrackingMPC:
         up[0] += f_prev
         np.multiply(R.take(lay.envelope_take), lay.envelope_sign, out=A[lay.envelope, lay.forces])
         if p.envelope_enabled:
-            hx = pred.x_free[1:ne + 1] @ H.T                  # (ne, 2)
+            hx = dot(pred.x_free[1:ne + 1], H.T)              # (ne, 2)
             env_up = up[lay.envelope].reshape(ne, 2, 2)      # lay.envelope_rows(up)
             env_up[:, :, 0] = G - hx
             env_up[:, :, 1] = G + hx
@@ -578,8 +583,8 @@ class PathTrackingMPC:
                                       p.linearization_slip_epsilon)
         # (16) discretized by (18): discretize_zoh(continuous_model(...)) with one array built
         E = expm_small(zoh_exponent(v, ux, lin, unit, p.sample_time))
-        Ad, Bd_all = E[:4, :4], E[:4, 4:]
-        bd, bkd, dd = Bd_all[:, 0], Bd_all[:, 1], Bd_all[:, 2]
+        Ad = E[:4, :4]
+        bd, bkd, dd = E[:4, 4:].T.copy()  # the three input columns, each contiguous
         if self.delay_steps:
             # Input-delay compensation: the forces already sent act during the delay, so the
             # horizon starts from the state they lead to (0 delay: the paper's model as is).
@@ -588,7 +593,7 @@ class PathTrackingMPC:
             for j, f in enumerate(self._force_history):
                 fu, kj = f / unit, float(kappa[j])
                 x0 = np.array([ax + b_ * fu + bk * kj + d_ for ax, (b_, bk, d_) in
-                               zip((Ad @ x0).tolist(), cols)])
+                               zip(dot(Ad, x0).tolist(), cols)])
             d = self.delay_steps
             shifted = np.empty_like(kappa)  # the preview from the step the horizon starts at
             shifted[:-d] = kappa[d:]

@@ -709,7 +709,7 @@ class Track:
                 hi = lo + 1
         dx = self._x[lo:hi] - x
         dy = self._y[lo:hi] - y
-        i = lo + int(np.argmin(dx * dx + dy * dy))
+        i = lo + int((dx * dx + dy * dy).argmin())
         return self._project_from(i, x, y)
 
     def _tangency(self, x: float, y: float, i: int) -> float:
