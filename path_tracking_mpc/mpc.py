@@ -111,7 +111,7 @@ def continuous_model(v: VehicleParams, speed: float, lin: RearTireLinearization)
 #: The per-step products below call np.dot, not @: for these small float64 operands both end in
 #: the same BLAS routine (gemm, gemv or dot) with the same data, and np.dot skips the generalized
 #: ufunc machinery of @ (a third less time per call; the closed-loop runs stay bit for bit equal).
-dot = np.dot
+_dot = np.dot
 
 #: Taylor coefficients 1/k!, k = 0..15, as 4 blocks of 4 for Paterson-Stockmeyer in expm_small
 _TAYLOR = np.array([[1.0 / math.factorial(4 * b + j) for j in range(4)] for b in range(4)])
@@ -127,7 +127,7 @@ def expm_small(X: np.ndarray) -> np.ndarray:
     """
     n = X.shape[0]
     flat = X.reshape(-1)
-    norm = math.sqrt(n * float(dot(flat, flat)))  # >= the 1-norm (Cauchy-Schwarz per column)
+    norm = math.sqrt(n * float(_dot(flat, flat)))  # >= the 1-norm (Cauchy-Schwarz per column)
     if not math.isfinite(norm):
         return np.full((n, n), np.nan)
     s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
@@ -136,13 +136,13 @@ def expm_small(X: np.ndarray) -> np.ndarray:
         X = np.multiply(X, 0.5 ** s, out=W[1])
     else:
         W[1] = X
-    dot(X, X, out=W[2])
-    dot(W[2], X, out=W[3])
-    X4 = dot(W[3], X)
-    b0, b1, b2, b3 = dot(_TAYLOR, W.reshape(4, n * n)).reshape(4, n, n)  # sum_j X^j / (4b + j)!
-    E = b0 + dot(X4, b1 + dot(X4, b2 + dot(X4, b3)))
+    _dot(X, X, out=W[2])
+    _dot(W[2], X, out=W[3])
+    X4 = _dot(W[3], X)
+    b0, b1, b2, b3 = _dot(_TAYLOR, W.reshape(4, n * n)).reshape(4, n, n)  # sum_j X^j / (4b + j)!
+    E = b0 + _dot(X4, b1 + _dot(X4, b2 + _dot(X4, b3)))
     for _ in range(s):
-        E = dot(E, E)
+        E = _dot(E, E)
     return E
 
 
@@ -177,7 +177,7 @@ def zoh_exponent(v: VehicleParams, speed: float, lin: RearTireLinearization, for
     """``M ts``, the matrix :func:`discretize_zoh` exponentiates, for (16) with the inputs
     [B_Fyf force_unit, B_kappa, d]: the floats of ``continuous_model`` and ``discretize_zoh``
     (same products, same order), written into one (7, 7) array instead of eight small ones
-    (the MPC's per-step path; test_mpc_equations checks it bit for bit)."""
+    (the MPC's per-step path; test_fast_paths checks it bit for bit)."""
     m, izz, a, b, ux = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle, speed
     c = lin.stiffness
     f0 = lin.force + c * lin.slip  # F_r bar + C_r bar alpha_r bar
@@ -377,7 +377,7 @@ class Prediction:
     def states(self, z_forces: np.ndarray) -> np.ndarray:
         """x_0 .. x_Np under the forces ``z_forces`` (force_unit)."""
         x = self.x_free.copy()
-        x[1:] += dot(self.responses.take(self.state_take), z_forces).reshape(-1, 4)
+        x[1:] += _dot(self.responses.take(self.state_take), z_forces).reshape(-1, 4)
         return x
 
 
@@ -399,16 +399,16 @@ def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0
     # u[i] rows: [free-response input, impulse input, step input] at step i (row vectors).
     u = np.zeros((npred, 3, 4))
     np.add(np.multiply.outer(kappa[:npred], bkd), dd, out=u[:, 0])  # kappa_i bkd + dd
-    u[0, 0] += dot(Ad, x0)
+    u[0, 0] += _dot(Ad, x0)
     u[0, 1] = bd
     u[:, 2] = bd
     rows = u.reshape(-1, 4)  # a view: step i's three inputs are rows 3 i .. 3 i + 2
     power_t, shift = Ad.T, 1
     while shift < npred:  # after this pass u[i] = sum over i - 2 shift < j <= i of Ad^(i-j) u[j]
-        rows[3 * shift:] += dot(rows[:-3 * shift], power_t)
+        rows[3 * shift:] += _dot(rows[:-3 * shift], power_t)
         shift *= 2
         if shift < npred:
-            power_t = dot(power_t, power_t)
+            power_t = _dot(power_t, power_t)
     x_free = np.concatenate((x0[None], u[:, 0]))
     responses = np.concatenate((u[:, 1], u[:, 2], _ZERO_ROW))
     if layout is None:
@@ -525,13 +525,13 @@ class PathTrackingMPC:
         """
         p, lay = self.p, self.layout
         npred, ne = self.np_, self.ne
-        R = dot(pred.responses, np.concatenate((C, H)).T)  # (2 Np + 1, 4): C rows, then H rows
+        R = _dot(pred.responses, np.concatenate((C, H)).T)  # (2 Np + 1, 4): C rows, then H rows
         psi_t = R.take(lay.output_take)                    # d y / d z_forces, transposed (Nc, 2 Np)
-        y0 = (dot(pred.x_free[1:], C.T) + y_offset).reshape(2 * npred)
+        y0 = (_dot(pred.x_free[1:], C.T) + y_offset).reshape(2 * npred)
         psi_q = psi_t * self._qdiag
         P = self._p_const.copy()
-        P[lay.forces, lay.forces] += 2.0 * dot(psi_q, psi_t.T)
-        q = np.concatenate((2.0 * dot(psi_q, y0), self._q_slack))  # forces, then slacks
+        P[lay.forces, lay.forces] += 2.0 * _dot(psi_q, psi_t.T)
+        q = np.concatenate((2.0 * _dot(psi_q, y0), self._q_slack))  # forces, then slacks
         q[0] -= 2.0 * p.weight_force_rate * f_prev
         A = self._a_template.copy()
         lo = self._lo_template.copy()
@@ -540,7 +540,7 @@ class PathTrackingMPC:
         up[0] += f_prev
         np.multiply(R.take(lay.envelope_take), lay.envelope_sign, out=A[lay.envelope, lay.forces])
         if p.envelope_enabled:
-            hx = dot(pred.x_free[1:ne + 1], H.T)              # (ne, 2)
+            hx = _dot(pred.x_free[1:ne + 1], H.T)              # (ne, 2)
             env_up = up[lay.envelope].reshape(ne, 2, 2)      # lay.envelope_rows(up)
             env_up[:, :, 0] = G - hx
             env_up[:, :, 1] = G + hx
@@ -593,7 +593,7 @@ class PathTrackingMPC:
             for j, f in enumerate(self._force_history):
                 fu, kj = f / unit, float(kappa[j])
                 x0 = np.array([ax + b_ * fu + bk * kj + d_ for ax, (b_, bk, d_) in
-                               zip(dot(Ad, x0).tolist(), cols)])
+                               zip(_dot(Ad, x0).tolist(), cols)])
             d = self.delay_steps
             shifted = np.empty_like(kappa)  # the preview from the step the horizon starts at
             shifted[:-d] = kappa[d:]
