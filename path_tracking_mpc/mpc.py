@@ -111,6 +111,11 @@ def continuous_model(v: VehicleParams, speed: float, lin: RearTireLinearization)
     return A, B, Bk, d
 
 
+#: The per-step products below call np.dot, not @: for these small float64 operands both end in
+#: the same BLAS routine (gemm, gemv or dot) with the same data, and np.dot skips the generalized
+#: ufunc machinery of @ (a third less time per call; the closed-loop runs stay bit for bit equal).
+_dot = np.dot
+
 #: Taylor coefficients 1/k!, k = 0..15, as 4 blocks of 4 for Paterson-Stockmeyer in expm_small
 _TAYLOR = np.array([[1.0 / math.factorial(4 * b + j) for j in range(4)] for b in range(4)])
 
@@ -125,33 +130,35 @@ def expm_small(X: np.ndarray) -> np.ndarray:
     """
     n = X.shape[0]
     flat = X.reshape(-1)
-    norm = math.sqrt(n * float(flat @ flat))  # >= the 1-norm (Cauchy-Schwarz per column)
+    norm = math.sqrt(n * float(_dot(flat, flat)))  # >= the 1-norm (Cauchy-Schwarz per column)
     if not math.isfinite(norm):
         return np.full((n, n), np.nan)
     s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    W = _powers_template(n).copy()  # I, X, X^2, X^3
     if s:
-        X = X * (0.5 ** s)
-    W = np.empty((4, n, n))  # I, X, X^2, X^3
-    W[0] = _eye(n)
-    W[1] = X
-    np.matmul(X, X, out=W[2])
-    np.matmul(W[2], X, out=W[3])
-    X4 = W[3] @ X
-    b0, b1, b2, b3 = (_TAYLOR @ W.reshape(4, n * n)).reshape(4, n, n)  # sum_j X^j / (4b + j)!
-    E = b0 + X4 @ (b1 + X4 @ (b2 + X4 @ b3))
+        X = np.multiply(X, 0.5 ** s, out=W[1])
+    else:
+        W[1] = X
+    _dot(X, X, out=W[2])
+    _dot(W[2], X, out=W[3])
+    X4 = _dot(W[3], X)
+    b0, b1, b2, b3 = _dot(_TAYLOR, W.reshape(4, n * n)).reshape(4, n, n)  # sum_j X^j / (4b + j)!
+    E = b0 + _dot(X4, b1 + _dot(X4, b2 + _dot(X4, b3)))
     for _ in range(s):
-        E = E @ E
+        E = _dot(E, E)
     return E
 
 
-_EYES: dict[int, np.ndarray] = {}
+_POWERS: dict[int, np.ndarray] = {}
 
 
-def _eye(n: int) -> np.ndarray:
-    e = _EYES.get(n)
-    if e is None:
-        e = _EYES[n] = np.eye(n)
-    return e
+def _powers_template(n: int) -> np.ndarray:
+    """(4, n, n) with the identity in front: expm_small's X^0..X^3, copied and filled per call."""
+    w = _POWERS.get(n)
+    if w is None:
+        w = _POWERS[n] = np.zeros((4, n, n))
+        w[0] = np.eye(n)
+    return w
 
 
 def discretize_zoh(A, inputs, ts: float):
@@ -166,6 +173,29 @@ def discretize_zoh(A, inputs, ts: float):
     M[:n, n:] = inputs
     E = expm_small(M * ts)
     return E[:n, :n], E[:n, n:]
+
+
+def zoh_exponent(v: VehicleParams, speed: float, lin: RearTireLinearization, force_unit: float,
+                 ts: float) -> np.ndarray:
+    """``M ts``, the matrix :func:`discretize_zoh` exponentiates, for (16) with the inputs
+    [B_Fyf force_unit, B_kappa, d]: the floats of ``continuous_model`` and ``discretize_zoh``
+    (same products, same order), written into one (7, 7) array instead of eight small ones
+    (the MPC's per-step path; test_fast_paths checks it bit for bit)."""
+    m, izz, a, b, ux = v.mass, v.yaw_inertia, v.cg_to_front_axle, v.cg_to_rear_axle, speed
+    c = lin.stiffness
+    f0 = lin.force + c * lin.slip  # F_r bar + C_r bar alpha_r bar
+    #      beta, r, dpsi, e of A                                    | B_Fyf | B_kappa | d
+    return np.array([
+        [(-2.0 * c / (m * ux)) * ts, (2.0 * c * b / (m * ux**2) - 1.0) * ts, 0.0, 0.0,
+         ((2.0 / (m * ux)) * force_unit) * ts, 0.0, (2.0 * f0 / (m * ux)) * ts],
+        [(2.0 * c * b / izz) * ts, (-2.0 * c * b**2 / (izz * ux)) * ts, 0.0, 0.0,
+         ((2.0 * a / izz) * force_unit) * ts, 0.0, (-2.0 * b * f0 / izz) * ts],
+        [0.0, 1.0 * ts, 0.0, 0.0, 0.0, -ux * ts, 0.0],
+        [ux * ts, 0.0, ux * ts, 0.0, 0.0, 0.0, 0.0],
+        [0.0] * 7,
+        [0.0] * 7,
+        [0.0] * 7,
+    ])
 
 
 def stability_envelope(v: VehicleParams, speed: float, alpha_sat: float | None = None):
@@ -221,6 +251,35 @@ class MpcSolution:
     slack: np.ndarray             # (4,)
     rear: RearTireLinearization | None = None
     extras: dict = field(default_factory=dict)
+
+
+class PlannedStates:
+    """The predicted states of a solved step, formed on first read: x_free + gamma z (29) is a
+    gather and a product the closed loop itself never uses (the controller node publishes it)."""
+
+    __slots__ = ("prediction", "z_forces")
+
+    def __init__(self, prediction: "Prediction", z_forces: np.ndarray):
+        self.prediction, self.z_forces = prediction, z_forces
+
+    def __call__(self) -> np.ndarray:
+        return self.prediction.states(self.z_forces)
+
+
+def _get_predicted_states(sol: MpcSolution) -> np.ndarray:
+    x = sol.__dict__["_predicted_states"]
+    if isinstance(x, PlannedStates):
+        x = sol.__dict__["_predicted_states"] = x()
+    return x
+
+
+def _set_predicted_states(sol: MpcSolution, x) -> None:
+    sol.__dict__["_predicted_states"] = x
+
+
+# MpcSolution.predicted_states takes an array or a PlannedStates (read: always the array)
+MpcSolution.predicted_states = property(_get_predicted_states, _set_predicted_states,
+                                        doc="(Np + 1, 4): x_0 .. x_Np")
 
 
 def _gather_index(control_horizon: int, prediction_horizon: int) -> np.ndarray:
@@ -327,8 +386,11 @@ class Prediction:
     def states(self, z_forces: np.ndarray) -> np.ndarray:
         """x_0 .. x_Np under the forces ``z_forces`` (force_unit)."""
         x = self.x_free.copy()
-        x[1:] += (np.take(self.responses, self.state_take) @ z_forces).reshape(-1, 4)
+        x[1:] += _dot(self.responses.take(self.state_take), z_forces).reshape(-1, 4)
         return x
+
+
+_ZERO_ROW = np.zeros((1, 4))  # the response of no force, last in Prediction.responses
 
 
 def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0: np.ndarray,
@@ -345,23 +407,19 @@ def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0
     nc, npred = control_horizon, prediction_horizon
     # u[i] rows: [free-response input, impulse input, step input] at step i (row vectors).
     u = np.zeros((npred, 3, 4))
-    u[:, 0] = kappa[:npred, None] * bkd + dd
-    u[0, 0] += Ad @ x0
+    np.add(np.multiply.outer(kappa[:npred], bkd), dd, out=u[:, 0])  # kappa_i bkd + dd
+    u[0, 0] += _dot(Ad, x0)
     u[0, 1] = bd
     u[:, 2] = bd
+    rows = u.reshape(-1, 4)  # a view: step i's three inputs are rows 3 i .. 3 i + 2
     power_t, shift = Ad.T, 1
     while shift < npred:  # after this pass u[i] = sum over i - 2 shift < j <= i of Ad^(i-j) u[j]
-        u[shift:] += (u[:-shift].reshape(-1, 4) @ power_t).reshape(-1, 3, 4)
+        rows[3 * shift:] += _dot(rows[:-3 * shift], power_t)
         shift *= 2
         if shift < npred:
-            power_t = power_t @ power_t
-    x_free = np.empty((npred + 1, 4))
-    x_free[0] = x0
-    x_free[1:] = u[:, 0]
-    responses = np.empty((2 * npred + 1, 4))
-    responses[:npred] = u[:, 1]
-    responses[npred:2 * npred] = u[:, 2]
-    responses[-1] = 0.0
+            power_t = _dot(power_t, power_t)
+    x_free = np.concatenate((x0[None], u[:, 0]))
+    responses = np.concatenate((u[:, 1], u[:, 2], _ZERO_ROW))
     if layout is None:
         layout = QpLayout(nc, npred, 0)
     return Prediction(x_free, responses, layout.gather, layout.state_take)
@@ -476,25 +534,23 @@ class PathTrackingMPC:
         """
         p, lay = self.p, self.layout
         npred, ne = self.np_, self.ne
-        R = pred.responses @ np.vstack([C, H]).T          # (2 Np + 1, 4): C rows, then H rows
-        psi_t = np.take(R, lay.output_take)                # d y / d z_forces, transposed (Nc, 2 Np)
-        y0 = (pred.x_free[1:] @ C.T + y_offset).reshape(2 * npred)
+        R = _dot(pred.responses, np.concatenate((C, H)).T)  # (2 Np + 1, 4): C rows, then H rows
+        psi_t = R.take(lay.output_take)                    # d y / d z_forces, transposed (Nc, 2 Np)
+        y0 = (_dot(pred.x_free[1:], C.T) + y_offset).reshape(2 * npred)
         psi_q = psi_t * self._qdiag
         P = self._p_const.copy()
-        P[lay.forces, lay.forces] += 2.0 * (psi_q @ psi_t.T)
-        q = np.empty(lay.nz)
-        q[lay.forces] = 2.0 * (psi_q @ y0)
+        P[lay.forces, lay.forces] += 2.0 * _dot(psi_q, psi_t.T)
+        q = np.concatenate((2.0 * _dot(psi_q, y0), self._q_slack))  # forces, then slacks
         q[0] -= 2.0 * p.weight_force_rate * f_prev
-        q[lay.slacks] = self._q_slack
         A = self._a_template.copy()
         lo = self._lo_template.copy()
         up = self._up_template.copy()
         lo[0] += f_prev
         up[0] += f_prev
-        A[lay.envelope, lay.forces] = np.take(R, lay.envelope_take) * lay.envelope_sign
+        np.multiply(R.take(lay.envelope_take), lay.envelope_sign, out=A[lay.envelope, lay.forces])
         if p.envelope_enabled:
-            hx = pred.x_free[1:ne + 1] @ H.T                  # (ne, 2)
-            env_up = lay.envelope_rows(up)
+            hx = _dot(pred.x_free[1:ne + 1], H.T)              # (ne, 2)
+            env_up = up[lay.envelope].reshape(ne, 2, 2)      # lay.envelope_rows(up)
             env_up[:, :, 0] = G - hx
             env_up[:, :, 1] = G + hx
         return QuadraticProgram(P, q, self._lb, self._ub, A, lo, up)
@@ -534,15 +590,24 @@ class PathTrackingMPC:
         x0 = np.array([sideslip, yaw_rate, heading_error, lateral_error], dtype=float)
         lin = rear_tire_linearization(v, ux, float(kappa[0]), sideslip, yaw_rate,
                                       p.linearization_slip_epsilon)
-        A, B, Bk, d = continuous_model(v, ux, lin)
-        Ad, Bd_all = discretize_zoh(A, np.column_stack([B * unit, Bk, d]), p.sample_time)
-        bd, bkd, dd = Bd_all[:, 0], Bd_all[:, 1], Bd_all[:, 2]
+        # (16) discretized by (18): discretize_zoh(continuous_model(...)) with one array built
+        E = expm_small(zoh_exponent(v, ux, lin, unit, p.sample_time))
+        Ad = E[:4, :4]
+        bd, bkd, dd = E[:4, 4:].T.copy()  # the three input columns, each contiguous
         if self.delay_steps:
             # Input-delay compensation: the forces already sent act during the delay, so the
             # horizon starts from the state they lead to (0 delay: the paper's model as is).
+            # x0 <- Ad x0 + bd f + bkd kappa_j + dd, the sums per element in that order
+            cols = tuple(zip(bd.tolist(), bkd.tolist(), dd.tolist()))
             for j, f in enumerate(self._force_history):
-                x0 = Ad @ x0 + bd * (f / unit) + bkd * kappa[j] + dd
-            kappa = np.concatenate([kappa[self.delay_steps:], np.full(self.delay_steps, kappa[-1])])
+                fu, kj = f / unit, float(kappa[j])
+                x0 = np.array([ax + b_ * fu + bk * kj + d_ for ax, (b_, bk, d_) in
+                               zip(_dot(Ad, x0).tolist(), cols)])
+            d = self.delay_steps
+            shifted = np.empty_like(kappa)  # the preview from the step the horizon starts at
+            shifted[:-d] = kappa[d:]
+            shifted[-d:] = kappa[-1]
+            kappa = shifted
         pred = condense(Ad, bd, bkd, dd, x0, kappa, self.nc, npred, self.layout)
         H, G = stability_envelope(v, ux, self._alpha_sat)
         out = (ux, kappa, x0, lin, pred, H, G)
@@ -622,8 +687,8 @@ class PathTrackingMPC:
             self._force_history = self._force_history[1:] + [force]
         # (6) at the state the force will meet: the measured one, or the delay-predicted one.
         steering = front_steering_angle(v, ux, float(x0[0]), float(x0[1]), force)
-        x_pred = pred.states(z[:nc])
-        forces = np.take(z, self._held_forces) * unit                     # (29)
+        x_pred = PlannedStates(pred, z[:nc])  # pred.states(z[:nc]) when read
+        forces = z.take(self._held_forces) * unit                         # (29)
         return MpcSolution(front_force=force, steering_angle=steering, tracking_error=tracking_error,
                            status=status, solved=bool(res.solved), solve_time=time.perf_counter() - t0,
                            iterations=res.iterations, predicted_states=x_pred,
