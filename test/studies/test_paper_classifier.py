@@ -74,8 +74,8 @@ def test_summary_and_figure_show_table1_and_the_weighted_candidates(tmp_path):
     rms[:, VARIABLES.index("speed")] = np.linspace(10.0, 30.0, n)
     rms[:, VARIABLES.index("lateral_acceleration")] = np.nan  # weight 0: never looked at
     series = {"station": np.arange(n) * 2.0, "alpha": np.zeros(n), "switch_flag": np.zeros(n), "rms": rms}
-    cp = load_scenario_params("normal", {"classifier.speed_weight": 0.5,
-                                         "classifier.speed_direction": -1}).classifier
+    cp = load_scenario_params("normal", {"classifier.speed_weight": 0.5, "classifier.speed_direction": -1,
+                                         "classifier.grip_utilization_weight": 0.0}).classifier
     s = classifier_summary(series, cp)
     assert list(s["variables"]) == ["yaw_acceleration", "lateral_jerk", "velocity_heading_error",
                                     "velocity_heading_error_rate", "speed"]
@@ -85,7 +85,8 @@ def test_summary_and_figure_show_table1_and_the_weighted_candidates(tmp_path):
     assert "direction" not in s["variables"]["yaw_acceleration"]
     assert "| x | speed (inverted) | 30 | 15 | 30 |" in format_classifier_rows([("x", s)], "lap")
     png = plots.classifier_figure(series, cp, tmp_path / "fig13.png")
-    four = plots.classifier_figure(series, load_scenario_params("normal").classifier, tmp_path / "four.png")
+    table1 = load_scenario_params("normal", overrides_from_files([VARIANT])).classifier
+    four = plots.classifier_figure(series, table1, tmp_path / "four.png")
     # one panel per variable shown, 2 inches each at 110 dpi
     assert matplotlib.image.imread(png).shape[0] == 5 * 220
     assert matplotlib.image.imread(four).shape[0] == 4 * 220
