@@ -221,3 +221,37 @@ def test_cli_off_the_road_is_a_result_an_exception_is_not(tmp_path, capsys):
     s = _strict((out / "switching.json").read_text())
     assert not s["all_ran"] and len(s["errors"]) == 6
     assert "| ERROR / ERROR / ERROR |" in (out / "switching.md").read_text()
+
+
+# --- issue 20's targets ---------------------------------------------------------------------------
+
+
+def _lap(car, road, sc, beta, beta_ss, switched):
+    """A row of the report: each mode's (completed, rms, max)."""
+    def run(v):
+        done, rms, mx = v
+        return {"completed": done, "ran": True, "rms_dev_m": rms if done else None,
+                "max_dev_m": mx if done else None}
+    return {"car": car, "road": road, "scenario": sc,
+            "runs": {"beta": run(beta), "beta_ss": run(beta_ss), "switched": run(switched)}}
+
+
+def test_targets_count_each_lap_against_the_better_fixed_mode():
+    c = "shipped"
+    rows = [
+        _lap(c, "paper", "normal", (True, 0.041, 0.11), (True, 0.044, 0.12), (True, 0.037, 0.09)),  # 0.90
+        _lap(c, "r1", "normal", (True, 0.050, 0.2), (True, 0.040, 0.1), (True, 0.0405, 0.15)),  # 1.0125
+        _lap(c, "r2", "aggressive", (True, 0.10, 0.3), (True, 0.20, 0.5), (True, 0.11, 0.6)),  # 1.1, max
+        _lap(c, "r3", "aggressive", (True, 0.10, 0.3), (True, 0.20, 0.5), (False, 0, 0)),  # lost
+        _lap(c, "paper", "aggressive", (False, 0, 0), (False, 0, 0), (False, 0, 0)),  # unscored
+    ]
+    t = sw.targets(rows, ["shipped"])
+    a = t["by_car"]["shipped"]
+    got = (a["laps"], a["within"], a["below"], a["max_beyond_worse"], a["lost_where_both_complete"])
+    assert got == (4, 2, 1, 1, 1)
+    assert not a["met"]["within"] and a["met"]["below"] and not a["met"]["max_dev"] and not a["met"]["lost"]
+    assert a["median_ratio"] == pytest.approx(np.median([0.037 / 0.041, 0.0405 / 0.040, 1.1]))
+    # the paper road against today's beta: met on the normal lap; the aggressive one did not complete
+    assert t["paper_road"]["normal"]["met"] and not t["paper_road"]["aggressive"]["met"]
+    text = swr.format_targets({"targets": t})
+    assert "| shipped | 4 | 2 (50 %, **missed**)" in text and "1 (25 %, met)" in text
