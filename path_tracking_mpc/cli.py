@@ -44,6 +44,17 @@ def _check_track(args) -> None:
         load_track_file(args.track)
 
 
+def _check_paths(scenarios, overrides: dict) -> None:
+    """Before any run starts: the driven path of each scenario with the --track, --laps and
+    --params given (read, laid out, within track.MAX_PATH_SAMPLES: ``--laps 100`` is refused here
+    in a second, not after a pool has started and a speed profile been planned)."""
+    from .config import load_scenario_params
+    from .scenario import scenario_track
+
+    for name in scenarios:
+        scenario_track(load_scenario_params(name, overrides))
+
+
 def _file_overrides(args) -> dict:
     from .config import overrides_from_files
 
@@ -61,6 +72,9 @@ def cmd_experiment(args) -> int:
     overrides = _file_overrides(args)
     overrides.update(track_overrides(args.track, tuple(args.window) if args.window else None,
                                      getattr(args, "laps", None)))
+    if args.track or getattr(args, "laps", None) is not None or getattr(args, "params", None):
+        _check_paths({"fig4": ("circle",), "table3": paper.TABLE3_SCENARIOS,
+                      "y3": ("circle", *paper.TABLE3_SCENARIOS)}[args.name], overrides)
     out = Path(args.out)
     n = {"fig4": 4, "table3": 14 if getattr(args, "baselines", False) else 8, "y3": 23}[args.name]
     bar = _progress_bar(n, f"{args.name}")
@@ -258,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     _identify_arguments(ident)
     ident.set_defaults(func=cmd_identify)
 
+    for p in (ex, demo, la, an, cmp_, bench, faults, sw, cal, exc, ident):
+        p.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     args = parser.parse_args(argv)
     try:
         _check_out(args)
@@ -282,11 +298,36 @@ FORCE_HELP = ("read a damaged bag anyway: skip every chunk that fails its CRC or
               "without it a damaged bag is refused with exit code 2")
 
 
-def _check_out(args) -> None:
-    """--out names a directory: an existing file there is refused before any work."""
-    out = getattr(args, "out", None)
-    if out and Path(out).exists() and not Path(out).is_dir():
-        raise ConfigError(f"--out {out}: exists and is not a directory")
+OVERWRITE_HELP = ("write into an --out directory that is not empty, replacing the files this command writes "
+                  "(without it --out must be new or empty; an --out that is or holds an input is refused "
+                  "either way)")
+
+#: the arguments naming a command's input files or directories (never written: --out may not be
+#: or hold one)
+INPUT_ARGS = ("params", "track", "bag", "bags", "sweep_config")
+
+#: commands that resume into their own --out: a directory holding this file is theirs
+RESUMES = {"sweep": "sweep.csv"}
+
+
+def _inputs(args) -> list[str]:
+    out = []
+    for name in INPUT_ARGS:
+        v = getattr(args, name, None)
+        out += [v] if isinstance(v, str) else list(v or [])
+    return out
+
+
+def _check_out(args, out=None) -> None:
+    """Every command's --out, before any work (:func:`path_tracking_mpc.file_guard.check_out_dir`):
+    a directory, new or empty unless --overwrite (``ptmpc sweep`` also resumes into one holding
+    its sweep.csv), never one that is or holds an input of the command."""
+    from .file_guard import check_out_dir
+
+    out = out if out is not None else getattr(args, "out", None)
+    if out:
+        check_out_dir(out, _inputs(args), overwrite=getattr(args, "overwrite", False),
+                      resume=RESUMES.get(getattr(args, "command", None)))
 
 
 def _checked_bags(bags, force: bool, prog: str):
@@ -299,6 +340,7 @@ def _checked_bags(bags, force: bool, prog: str):
 
 def cmd_demo(args) -> int:
     out = Path(args.out or f"runs/{time.strftime('%Y%m%d-%H%M%S')}")
+    _check_out(args, out)  # the default: a fresh directory, refused if that second's is taken
     if args.in_process:
         ns = argparse.Namespace(name="table3", out=str(out), track=None, window=None, plant=None,
                                 workers=args.workers, baselines=args.baselines)

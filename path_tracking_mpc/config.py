@@ -18,11 +18,10 @@ from typing import Any, Iterable, Mapping
 
 import yaml
 
+from .errors import ConfigError
+from .file_guard import check_regular_file, load_yaml, read_text
+
 PACKAGE_NAME = "path_tracking_mpc"
-
-
-class ConfigError(ValueError):
-    """A parameter file or value is invalid; the message names the key and the file."""
 
 
 @dataclass(frozen=True)
@@ -153,8 +152,6 @@ def _section_applies(section: str, node_name: str | None) -> bool:
     return key in ("**", "*") or key == node_name.lstrip("/")
 
 
-#: libyaml's loader where PyYAML has it (~10x faster than the pure-Python one)
-_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 _YAML_CACHE: dict[tuple[str, int, int], Any] = {}
 
 
@@ -164,27 +161,14 @@ MAX_PARAM_FILE_BYTES = 4 * 1024 * 1024
 
 def _parsed_yaml(path: Path) -> Any:
     """The YAML document of ``path``, parsed once per file version (path, mtime, size): a node
-    reads the same shipped files once per parameter section, ~20 times at start-up."""
-    try:
-        st = path.stat()
-        key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
-        if key in _YAML_CACHE:
-            return _YAML_CACHE[key]
-        if st.st_size > MAX_PARAM_FILE_BYTES:
-            raise ConfigError(f"parameter file {path}: {st.st_size} bytes, more than the "
-                              f"{MAX_PARAM_FILE_BYTES} a parameter file may have")
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"cannot read parameter file {path}: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"parameter file {path}: not a text file ({exc.reason} at byte "
-                          f"{exc.start})") from exc
-    try:
-        doc = yaml.load(text, Loader=_YAML_LOADER)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = f" line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(f"{path}{line}: invalid YAML: {exc}") from exc
+    reads the same shipped files once per parameter section, ~20 times at start-up. Only a
+    regular file of at most :data:`MAX_PARAM_FILE_BYTES` is read, and no YAML alias is expanded
+    (:mod:`path_tracking_mpc.file_guard`)."""
+    st = check_regular_file(path, "parameter file", MAX_PARAM_FILE_BYTES)
+    key = (str(path.resolve()), st.st_mtime_ns, st.st_size)
+    if key in _YAML_CACHE:
+        return _YAML_CACHE[key]
+    doc = load_yaml(read_text(path, "parameter file", MAX_PARAM_FILE_BYTES), str(path))
     _YAML_CACHE[key] = doc
     return doc
 

@@ -51,23 +51,9 @@ class Scenario:
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> "Scenario":
         p = as_params(params)
-        sc = p.scenario
-        if sc.closed and tuple(sc.window) != (0.0, -1.0):
-            raise ConfigError(f"scenario.closed: a circuit is driven whole, from its start; "
-                              f"scenario.window {list(sc.window)} must be [0, -1]")
-        if not sc.closed and sc.laps != 1:
-            raise ConfigError(f"scenario.laps {sc.laps}: more than one lap needs scenario.closed: true")
-        track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
-                                smoothing=sc.point_track_smoothing, closed=sc.closed)
-        if sc.closed:
-            track = track.circuit(sc.laps, sc.track_file)
-        check_turnable(track, p.vehicle.wheelbase, p.vehicle.steering_angle_limit, sc.track_file)
-        # after the curvature check (a too-tight hairpin is refused for that, more to the point);
-        # point tracks were checked as they were built, naming the nearest input point
-        if track_file_format(sc.track_file) == "clothoid":
-            track.check_no_doubling_back(sc.track_file)
+        track = scenario_track(p)
         limits = DriveLimits.from_params(p) if p.speed_profile.drive_limits_enabled else None
-        return cls(sc, track, speed_profile_from_scenario(track, sc, limits))
+        return cls(p.scenario, track, speed_profile_from_scenario(track, p.scenario, limits))
 
     @classmethod
     def from_parts(cls, params: ScenarioParams, track: Track, profile) -> "Scenario":
@@ -134,6 +120,31 @@ class RunMonitor:
         """The foot point of (x, y) and None while running, or the reason the run ends here."""
         proj = self.tracker.project(x, y)
         return proj, self.scenario.end_reason(stamp_ns, proj.s, proj.lateral_error)
+
+
+def scenario_track(params: Mapping[str, Any]) -> Track:
+    """The driven path of ``scenario.*`` (:meth:`Scenario.from_params` without the speed profile,
+    so cheap: ``ptmpc`` checks a --track, --laps or --params with it before any run starts): the
+    track file read and checked, the window cut, a circuit laid out ``scenario.laps`` times (within
+    :data:`~path_tracking_mpc.track.MAX_PATH_SAMPLES`), the car able to turn it and the path not
+    running back over itself."""
+    p = as_params(params)
+    sc = p.scenario
+    if sc.closed and tuple(sc.window) != (0.0, -1.0):
+        raise ConfigError(f"scenario.closed: a circuit is driven whole, from its start; "
+                          f"scenario.window {list(sc.window)} must be [0, -1]")
+    if not sc.closed and sc.laps != 1:
+        raise ConfigError(f"scenario.laps {sc.laps}: more than one lap needs scenario.closed: true")
+    track = Track.from_file(sc.track_file, window=sc.window, sample_spacing=sc.track_sample_spacing,
+                            smoothing=sc.point_track_smoothing, closed=sc.closed)
+    if sc.closed:
+        track = track.circuit(sc.laps, sc.track_file)
+    check_turnable(track, p.vehicle.wheelbase, p.vehicle.steering_angle_limit, sc.track_file)
+    # after the curvature check (a too-tight hairpin is refused for that, more to the point);
+    # point tracks were checked as they were built, naming the nearest input point
+    if track_file_format(sc.track_file) == "clothoid":
+        track.check_no_doubling_back(sc.track_file)
+    return track
 
 
 def track_overrides(track: str | None, window: tuple[float, float] | None, laps: int | None = None) -> dict:

@@ -153,11 +153,26 @@ def _integrate(ks: np.ndarray, kk: np.ndarray, spacing: float, psi0: float,
 
 # --- track -------------------------------------------------------------------------------------
 
-def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (i < j) of points closer than ``r``: a grid of r-cells, each point against its
-    own cell and four neighbours (numpy only: scipy.spatial's import alone costs ~0.5 s of a
-    node's start-up)."""
+#: candidate pairs :func:`close_pair_blocks` examines at a time (~8 arrays of them: ~16 MB)
+PAIR_BLOCK = 1 << 18
+
+_NEIGHBOUR_CELLS = ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1))
+
+
+def close_pair_blocks(x: np.ndarray, y: np.ndarray, r: float):
+    """:func:`_close_pairs` in blocks: ``(i, j)`` arrays of the pairs (i < j) closer than ``r``,
+    at most :data:`PAIR_BLOCK` candidates examined per block (more only for one point whose
+    neighbourhood holds more), in the order :func:`_close_pairs` returns them.
+
+    Memory is linear in the number of points: the candidates are never all held at once. They
+    are quadratic in the number of times a path passes one place: a circuit laid end to end N
+    times (:meth:`Track.circuit`) has N points in every cell where one lap has one, so every
+    point has N times the candidates, N**2 times those of one lap in all (Thunderhill: 77 thousand
+    for one lap, 1.9 million for 5, 771 million for 100, of which the 350 million of one neighbour
+    cell offset, held at once, were the MemoryError of issue 22)."""
     n = len(x)
+    if n == 0:
+        return
     cx = np.floor(x / r).astype(np.int64)
     cy = np.floor(y / r).astype(np.int64)
     span = int(cy.max() - cy.min()) + 3
@@ -165,25 +180,57 @@ def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> tuple[np.ndarray, np
     key = cx * span + cy
     order = np.argsort(key, kind="stable")
     skey = key[order]
-    out_i, out_j = [], []
-    for dx, dy in ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1)):
+    for dx, dy in _NEIGHBOUR_CELLS:
         nkey = (cx + dx) * span + (cy + dy)
         lo = np.searchsorted(skey, nkey, "left")
-        hi = np.searchsorted(skey, nkey, "right")
-        counts = hi - lo
-        total = int(counts.sum())
-        if total == 0:
+        counts = np.searchsorted(skey, nkey, "right") - lo
+        ends = np.cumsum(counts)
+        if int(ends[-1]) == 0:
             continue
-        ii = np.repeat(np.arange(n), counts)
-        jj = order[np.repeat(lo, counts) + np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)]
-        keep = (ii != jj) & (np.hypot(x[ii] - x[jj], y[ii] - y[jj]) < r)
-        if dx == 0 and dy == 0:
-            keep &= ii < jj
-        out_i.append(np.minimum(ii[keep], jj[keep]))
-        out_j.append(np.maximum(ii[keep], jj[keep]))
-    if not out_i:
+        a = 0
+        while a < n:
+            done = int(ends[a - 1]) if a else 0
+            b = min(n, max(a + 1, int(np.searchsorted(ends, done + PAIR_BLOCK, "right"))))
+            c = counts[a:b]
+            total = int(ends[b - 1]) - done
+            if total:
+                ii = np.repeat(np.arange(a, b), c)
+                jj = order[np.repeat(lo[a:b], c) + np.arange(total) - np.repeat(np.cumsum(c) - c, c)]
+                keep = (ii != jj) & (np.hypot(x[ii] - x[jj], y[ii] - y[jj]) < r)
+                if dx == 0 and dy == 0:
+                    keep &= ii < jj
+                ii, jj = ii[keep], jj[keep]
+                yield np.minimum(ii, jj), np.maximum(ii, jj)
+            a = b
+
+
+def _close_pairs(x: np.ndarray, y: np.ndarray, r: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i < j) of points closer than ``r``: a grid of r-cells, each point against its
+    own cell and four neighbours (numpy only: scipy.spatial's import alone costs ~0.5 s of a
+    node's start-up). The blocks of :func:`close_pair_blocks` joined: what a caller keeps of
+    them should be filtered block by block instead (:meth:`Track.doubling_back` does)."""
+    blocks = list(close_pair_blocks(x, y, r))
+    if not blocks:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return np.concatenate(out_i), np.concatenate(out_j)
+    return np.concatenate([i for i, _ in blocks]), np.concatenate([j for _, j in blocks])
+
+
+#: the most samples a path (the whole driven path: every lap of a circuit) may have: its speed
+#: profile is one LP over every sample, measured at ~40 kB of memory per sample and superlinear
+#: time (Thunderhill at 0.5 m: one lap 9129 samples, 0.46 GB and 7 s; two laps 0.84 GB and 20 s;
+#: five laps, 45641, 1.7 GB and 100 s before a node started). 30 000 keep it near 1.2 GB and a
+#: minute: 3 laps of Thunderhill, 15 km at the shipped 0.5 m spacing. Checked before a table is
+#: integrated, a point track resampled, laps laid end to end.
+MAX_PATH_SAMPLES = 30_000
+
+
+def check_path_samples(n: int, source: str, what: str) -> None:
+    """ConfigError naming ``source`` when a path would have more than :data:`MAX_PATH_SAMPLES`."""
+    if n > MAX_PATH_SAMPLES:
+        raise ConfigError(f"{source}: {what} would have {n} samples, more than the {MAX_PATH_SAMPLES} "
+                          f"a driven path may have (its speed profile plans every sample in one LP, "
+                          f"~40 kB each); a shorter window, fewer laps or a larger "
+                          f"scenario.track_sample_spacing")
 
 
 #: a point track of a circuit (``closed``) may end this many median point spacings from its start:
@@ -317,6 +364,9 @@ class Track:
         wks = np.concatenate(([s0], ks[inner], [s1]))
         wkk = np.interp(wks, ks, kk)
         wkk[1:-1] = kk[inner]
+        pieces = np.maximum(1, np.ceil(np.diff(wks) / sample_spacing - 1e-9))
+        check_path_samples(int(pieces.sum()) + 1, str(path), f"the window [{s0:g}, {s1:g}] m at "
+                           f"{sample_spacing:g} m spacing")
         samples = _integrate(wks - s0, wkk, sample_spacing, float(initial_heading),
                              (float(origin[0]), float(origin[1])))
         samples["s"][0] = 0.0
@@ -393,6 +443,7 @@ class Track:
             raise ConfigError(f"{path}: window [{window[0]}, {window[1]}] is not inside the path's "
                               f"length [0, {total:.3f}] m (or is empty)")
         m = max(2, math.ceil((s1 - s0) / sample_spacing - 1e-9) + 1)
+        check_path_samples(m, str(path), f"the window [{s0:g}, {s1:g}] m at {sample_spacing:g} m spacing")
         s = np.linspace(s0, min(s1, total), m)
         u = np.interp(s, s_fine, u_fine)
         x, y = splev(u, tck)
@@ -434,19 +485,22 @@ class Track:
         """(i, j, distance) of the first samples where the path runs back over itself (see
         :data:`MIN_SELF_SEPARATION_M`), None if it never does."""
         s, x, y, h = self._s, self._x, self._y, self._h
-        i, j = _close_pairs(x, y, min_separation)
+        length = float(s[-1])
+        found_i, found_j = [], []
+        # block by block, keeping only the pairs that run back (memory linear in the samples:
+        # close_pair_blocks); neighbours along the path are near each other by construction; so
+        # are the start and end of a closed path
+        for i, j in close_pair_blocks(x, y, min_separation):
+            far = (s[j] - s[i] > 4.0 * min_separation) & ~((s[i] < 10.0) & (s[j] > length - 10.0))
+            dh = np.abs(np.angle(np.exp(1j * (h[j] - h[i]))))
+            back = far & (dh > math.pi - math.radians(OVERLAP_ANGLE_DEG))
+            found_i.append(i[back])
+            found_j.append(j[back])
+        i = np.concatenate(found_i) if found_i else np.zeros(0, np.int64)
+        j = np.concatenate(found_j) if found_j else np.zeros(0, np.int64)
         if not len(i):
             return None
-        length = float(s[-1])
-        # neighbours along the path are near each other by construction; so are the start and end
-        # of a closed path
-        far = (s[j] - s[i] > 4.0 * min_separation) & ~((s[i] < 10.0) & (s[j] > length - 10.0))
-        dh = np.abs(np.angle(np.exp(1j * (h[j] - h[i]))))
-        back = far & (dh > math.pi - math.radians(OVERLAP_ANGLE_DEG))
-        if not np.any(back):
-            return None
-        k = np.flatnonzero(back)
-        first = k[np.lexsort((s[j[k]], s[i[k]]))[0]]
+        first = int(np.lexsort((s[j], s[i]))[0])
         a, b = int(i[first]), int(j[first])
         return a, b, float(math.hypot(x[a] - x[b], y[a] - y[b]))
 
@@ -478,6 +532,8 @@ class Track:
         end rule work on a circuit unchanged, and a lap boundary is not a discontinuity."""
         if not 1 <= int(laps) <= MAX_CIRCUIT_LAPS:
             raise ConfigError(f"{source}: laps {laps}: a circuit is driven 1 to {MAX_CIRCUIT_LAPS} times")
+        check_path_samples(int(laps) * (self._n - 1) + 1, source,
+                           f"laps {laps} (--laps, scenario.laps) of {self._n} samples each")
         s, x, y, h, k = self._s, self._x, self._y, self._h, self._k
         length = float(s[-1])
         gap = math.hypot(float(x[-1] - x[0]), float(y[-1] - y[0]))

@@ -2,7 +2,9 @@
 see ``config/tracks/README.md``), x-y point CSVs (``x_m,y_m``, also the TUM racetrack-database's
 ``#``-commented header) and GPX/KML centre lines (WGS84 to local east/north). Each loader
 names the file and line or point of the first problem (:class:`~path_tracking_mpc.config.ConfigError`);
-a file is size-checked before it is read. :class:`~path_tracking_mpc.track.Track` builds from them.
+a file is read only if it is a regular file under :data:`MAX_TRACK_FILE_BYTES` (``os.stat`` first:
+never a FIFO or a device, :mod:`path_tracking_mpc.file_guard`) and holds at most
+:data:`MAX_TRACK_ROWS` rows or points. :class:`~path_tracking_mpc.track.Track` builds from them.
 """
 
 from __future__ import annotations
@@ -13,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError
+from .errors import ConfigError
+from .file_guard import read_bytes, read_text
 
 TABLE_COLUMNS = ("segment", "length_m", "start_s_m", "kappa_start_per_m", "kappa_end_per_m")
 
@@ -23,14 +26,24 @@ CONTIGUITY_TOLERANCE = 1e-3  # m; start_s_m of a row vs start + length of the pr
 
 #: a track file larger than this is refused before it is read (a 5 km clothoid table is ~10 kB,
 #: an x-y CSV at 0.1 m spacing ~2 MB)
-MAX_TRACK_FILE_BYTES = 64 * 1024 * 1024
+MAX_TRACK_FILE_BYTES = 16 * 1024 * 1024
 
 
-def _check_size(path: Path, what: str) -> None:
-    """Refuse a file over :data:`MAX_TRACK_FILE_BYTES` before reading it (OSError passes up)."""
-    size = path.stat().st_size
-    if size > MAX_TRACK_FILE_BYTES:
-        raise ConfigError(f"{path}: {size} bytes, more than the {MAX_TRACK_FILE_BYTES} a {what} may have")
+#: a track file with more rows (table segments, x-y points, GPX/KML points) is refused before they
+#: are parsed: a point track is fitted on 40 samples per point (8 float64 arrays of them, ~2.6 kB a
+#: point: 50 000 points ~130 MB), and 50 000 points are a 50 km line at 1 m
+MAX_TRACK_ROWS = 50_000
+
+
+#: 1/m; a clothoid table row curving tighter than this (a 0.1 m radius) is refused as it is read:
+#: no road bends so (what the car cannot turn is refused later, naming its limit), and the
+#: integration's quadrature pieces grow with it (1e6 1/m took minutes)
+MAX_TABLE_CURVATURE = 10.0
+
+
+def _check_rows(path: Path, n: int, what: str) -> None:
+    if n > MAX_TRACK_ROWS:
+        raise ConfigError(f"{what} {path}: {n} rows, more than the {MAX_TRACK_ROWS} a {what} may have")
 
 
 def _numeric_rows(path: Path, columns: tuple[str, ...], what: str) -> list[tuple[int, list[float]]]:
@@ -38,17 +51,15 @@ def _numeric_rows(path: Path, columns: tuple[str, ...], what: str) -> list[tuple
     ``columns`` (more columns allowed; blank and ``#`` lines skipped). Raises :class:`ConfigError`
     naming the file and line for a missing column, a wrong field count, a non-numeric or a
     non-finite value."""
-    try:
-        _check_size(path, what)
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"cannot read {what} {path}: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from exc
+    text = read_text(path, what, MAX_TRACK_FILE_BYTES)
+    if text.count("\n") > 2 * MAX_TRACK_ROWS:  # before the lines are split (blank and # lines allowed)
+        raise ConfigError(f"{what} {path}: {text.count(chr(10))} lines, more than the {MAX_TRACK_ROWS} "
+                          f"rows a {what} may have")
     lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1) if ln.strip()]
     lines = _with_commented_header(lines, columns)
     if not lines:
         raise ConfigError(f"{path}: empty {what} (no header)")
+    _check_rows(path, len(lines) - 1, what)
     header_line, header_text = lines[0]
     header = [h.strip() for h in next(csv.reader([header_text]))]
     missing = [c for c in columns if c not in header]
@@ -99,7 +110,8 @@ def load_clothoid_table(path: str | Path) -> np.ndarray:
     """Read a clothoid segment table; returns an ``(n, 5)`` float64 array in :data:`TABLE_COLUMNS`
     order. Raises :class:`ConfigError` naming the file and line for a missing column, a
     non-numeric or non-finite value, a non-positive length, a ``start_s_m`` that does not continue
-    the previous row (tolerance :data:`CONTIGUITY_TOLERANCE`) or an empty table. Blank lines and
+    the previous row (tolerance :data:`CONTIGUITY_TOLERANCE`), a curvature beyond
+    :data:`MAX_TABLE_CURVATURE` or an empty table. Blank lines and
     lines starting with ``#`` are skipped."""
     path = Path(path)
     rows: list[list[float]] = []
@@ -107,6 +119,10 @@ def load_clothoid_table(path: str | Path) -> np.ndarray:
     for lineno, vals in _numeric_rows(path, TABLE_COLUMNS, "clothoid table"):
         if vals[1] <= 0.0:
             raise ConfigError(f"{path} line {lineno}: length_m must be positive, got {vals[1]!r}")
+        for name, k in zip(TABLE_COLUMNS[3:], vals[3:]):
+            if abs(k) > MAX_TABLE_CURVATURE:
+                raise ConfigError(f"{path} line {lineno}: {name} {k!r} is beyond +-{MAX_TABLE_CURVATURE} 1/m "
+                                  f"(a {1 / MAX_TABLE_CURVATURE:g} m radius)")
         if prev_end is not None and abs(vals[2] - prev_end) > CONTIGUITY_TOLERANCE:
             raise ConfigError(f"{path} line {lineno}: start_s_m {vals[2]!r} does not continue the "
                               f"previous segment, which ends at {prev_end!r} (tolerance "
@@ -138,19 +154,13 @@ def track_file_format(path: str | Path) -> str:
     writes it), else ``'clothoid'``."""
     if Path(path).suffix.lower() in GEO_SUFFIXES:
         return "geo"
-    try:
-        with open(path) as f:
-            for ln in f:
-                if not ln.strip():
-                    continue
-                if _names_columns(ln, XY_COLUMNS):
-                    return "points"   # a header, also a commented one (TUM racetrack-database)
-                if not ln.lstrip().startswith("#"):
-                    return "clothoid"
-    except OSError as exc:
-        raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not a text file ({exc.reason} at byte {exc.start})") from exc
+    for ln in read_text(path, "track file", MAX_TRACK_FILE_BYTES).splitlines():
+        if not ln.strip():
+            continue
+        if _names_columns(ln, XY_COLUMNS):
+            return "points"   # a header, also a commented one (TUM racetrack-database)
+        if not ln.lstrip().startswith("#"):
+            return "clothoid"
     return "clothoid"
 
 
@@ -195,11 +205,14 @@ def load_geo_points(path: str | Path) -> np.ndarray:
     import xml.etree.ElementTree as ET  # on use: only GPX/KML tracks need the XML parser
 
     path = Path(path)
+    data = read_bytes(path, "track file", MAX_TRACK_FILE_BYTES)
+    if data.count(b"<") > 8 * MAX_TRACK_ROWS:  # before the tree is built (a point has a few elements)
+        raise ConfigError(f"track file {path}: {data.count(b'<')} XML tags, more than the "
+                          f"{8 * MAX_TRACK_ROWS} of {MAX_TRACK_ROWS} points")
     try:
-        _check_size(path, "track file")
-        root = ET.parse(path).getroot()
-    except OSError as exc:
-        raise ConfigError(f"cannot read track file {path}: {exc.strerror}") from exc
+        # expat refuses entity expansion bombs itself (billion laughs, Python >= 3.7.1 with
+        # expat >= 2.4)
+        root = ET.fromstring(data)
     except ET.ParseError as exc:
         raise ConfigError(f"{path}: not valid XML ({exc})") from exc
 
@@ -218,6 +231,7 @@ def load_geo_points(path: str | Path) -> np.ndarray:
             for item in (coords.text or "").split() if coords is not None else []:
                 parts = item.split(",")
                 raw.append((parts[1] if len(parts) > 1 else "", parts[0]))
+    _check_rows(path, len(raw), "track file")
     lat, lon = [], []
     for i, (a, b) in enumerate(raw, start=1):
         try:

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..classifier import VARIABLES
 from ..config import ClassifierParams, ConfigError
+from ..file_guard import read_bytes
 from ..metrics import trace_from_measurements
 from ..ros import codecs
 from ..ros import interface as iface
@@ -205,9 +206,11 @@ def run_facts(bag_dir: Path) -> dict:
     one process per node or composed (``--compose``; runs from before it had one process per
     node); {} for a bag without one."""
     f = Path(bag_dir).resolve().parent / "run.json"
-    try:
-        run = json.loads(f.read_text())
-    except (OSError, ValueError):
+    if not f.is_file():
+        return {}
+    try:  # a regular file under 16 MB only (ours are ~3 kB)
+        run = json.loads(read_bytes(f, "run.json", 16 * 1024 * 1024))
+    except (ValueError, RecursionError):  # ConfigError too: unreadable, a FIFO, too large, not JSON
         return {}
     out = {}
     if "lockstep" in run:

@@ -31,8 +31,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-import yaml
-
+from ..file_guard import load_yaml
 from .yamlfmt import dump_yaml
 
 __all__ = [
@@ -163,8 +162,7 @@ def parse_qos_list(value: Any) -> list[dict[str, Any]]:
     if value is None or value == "":
         return []
     if isinstance(value, str):
-
-        value = yaml.safe_load(value)
+        value = load_yaml(value, "offered_qos_profiles")  # no YAML alias expanded
         if not value:
             return []
     if isinstance(value, Mapping):

@@ -40,15 +40,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import yaml
 from mcap.records import Channel, Message, Schema
 
+from ..errors import ConfigError
+from ..file_guard import load_yaml, read_bytes
 from .errors import BagCorruptError, BagError, Problem
 from .mcapfile import ChunkDamage, McapFile
 from .qos import parse_qos_list
 
 __all__ = ["BagCheck", "BagReader", "RawMessage", "TopicInfo", "check_bag", "get_message_class",
            "read_metadata", "read_raw", "skipping_damaged_chunks"]
+
+#: a metadata.yaml larger than this is refused before it is read (ours are ~5 kB plus the run's
+#: parameter file, ~10 kB)
+MAX_METADATA_BYTES = 16 * 1024 * 1024
 
 #: what a reader does with a damaged chunk when not told: "raise" or "skip"
 _ON_CORRUPT: ContextVar[str] = ContextVar("path_tracking_mpc_bag_on_corrupt", default="raise")
@@ -99,16 +104,22 @@ def read_metadata(bag_dir: str | os.PathLike) -> dict | None:
     ``topics_with_message_count`` or ``custom_data`` have the wrong types."""
 
     path = Path(bag_dir) / "metadata.yaml"
-    if not path.is_file():
+    if not os.path.lexists(path):
         return None
+    try:  # a regular file under the limit only, never a FIFO or a device; no YAML alias expanded
+        data_bytes = read_bytes(path, "bag metadata", MAX_METADATA_BYTES)
+    except ConfigError as exc:
+        raise BagError(str(exc)) from exc
     try:
-        text = path.read_text(encoding="utf-8")
+        text = data_bytes.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise BagError(f"{path}: not a YAML text file ({exc.reason} at byte {exc.start})") from exc
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise BagError(f"{path}: not valid YAML ({_one_line(exc)})") from exc
+        data = load_yaml(text, str(path))
+    except ConfigError as exc:
+        if "invalid YAML" in str(exc):
+            raise BagError(f"{path}: not valid YAML ({_one_line(exc.__cause__ or exc)})") from exc
+        raise BagError(str(exc)) from exc
     info = data.get(_INFO_KEY) if isinstance(data, dict) else None
     if not isinstance(info, dict):
         raise BagError(f"{path}: no '{_INFO_KEY}' mapping (a rosbag2 metadata.yaml has one)")

@@ -40,8 +40,6 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from ..config import (
     MOVED,
     SCHEMA,
@@ -53,6 +51,7 @@ from ..config import (
     read_param_file,
     validate_params,
 )
+from ..file_guard import load_yaml
 
 OUR_PREFIXES = ("vehicle", "plant", "mpc", "classifier", "speed_controller", "speed_profile", "scenario")
 
@@ -221,9 +220,9 @@ def ros_parameter_args(argv: Iterable[str]) -> tuple[list[Path], list[tuple[str 
                 raise ConfigError(f"bad parameter argument '{item}' (expected name:=value)")
             key, text = item.split(":=", 1)
             node, _, name = key.rpartition(":")
-            try:
-                value = yaml.safe_load(text) if text != "" else ""
-            except yaml.YAMLError as exc:
+            try:  # no YAML alias expanded (rcl refuses them in values too)
+                value = load_yaml(text, f"parameter '{name}'") if text != "" else ""
+            except ConfigError as exc:
                 raise ConfigError(f"parameter '{name}': cannot parse value {text!r}: {exc}") from exc
             assigns.append((node or None, name, value))
         i += 1

@@ -95,8 +95,9 @@ class LaunchedRun:
         self.out = out
         out.mkdir(parents=True, exist_ok=True)
         self.domain_id = domain_id
-        cmd = [sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--out", str(out), "--no-progress",
-               "--domain-id", str(domain_id), *args]
+        # --overwrite: the run directory already holds launch.log, opened below
+        cmd = [sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--out", str(out), "--overwrite",
+               "--no-progress", "--domain-id", str(domain_id), *args]
         self._log = open(out / "launch.log", "wb")  # noqa: SIM115 - open for the run's lifetime
         # SIGINT as from a terminal: a matrix started in the background (``cmd &``) inherits
         # SIGINT ignored, and the launcher would never see the launcher_sigint case's signal

@@ -40,6 +40,7 @@ import numpy as np
 
 from .. import tire
 from ..config import ConfigError, load_scenario_params, overrides_from_files
+from ..file_guard import check_regular_file
 from ..metrics import table3_metrics
 from .runner import run_closed_loop
 from .sweep_report import format_summary, heatmaps
@@ -58,6 +59,8 @@ from .sweep_spec import (
 
 CSV_NAME = "sweep.csv"
 MD_NAME = "sweep.md"
+#: a sweep.csv larger than this is refused (a row is ~0.5 kB: 500 000 runs)
+MAX_SWEEP_CSV_BYTES = 256 * 1024 * 1024
 
 
 # --------------------------------------------------------------------------- configuration
@@ -197,8 +200,10 @@ def _parse(text: str, kind: str) -> Any:
 def read_rows(path: Path | str) -> list[dict[str, Any]]:
     """The rows of a sweep.csv (typed); a torn last line (a killed sweep) is ignored."""
     path = Path(path)
-    if not path.is_file():
+    if not os.path.lexists(path):
         return []
+    # a regular file only (a FIFO would block the read here and the append after)
+    check_regular_file(path, "sweep table", MAX_SWEEP_CSV_BYTES)
     with path.open(newline="") as f:
         reader = csv.reader(f)
         header = next(reader, None)

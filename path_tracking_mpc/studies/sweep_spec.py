@@ -14,8 +14,6 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-import yaml
-
 from ..baselines import BASELINES
 from ..config import (
     ConfigError,
@@ -25,6 +23,11 @@ from ..config import (
     resolve_track_file,
 )
 from ..controller import MODES
+from ..file_guard import load_yaml, read_bytes, read_text
+from ..track_files import MAX_TRACK_FILE_BYTES
+
+#: a sweep config larger than this is refused before it is read (the shipped one is ~3 kB)
+MAX_SWEEP_CONFIG_BYTES = 1024 * 1024
 
 #: the axes, in the order of the CSV columns: name -> (unit, description)
 AXES: dict[str, tuple[str, str]] = {
@@ -88,12 +91,8 @@ class SweepConfig:
     @classmethod
     def load(cls, path: Path | str | None = None) -> "SweepConfig":
         path = Path(path) if path else default_config_dir() / "sweep.yaml"
-        try:
-            doc = yaml.safe_load(path.read_text())
-        except OSError as exc:
-            raise ConfigError(f"cannot read sweep config {path}: {exc.strerror}") from exc
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{path}: invalid YAML: {exc}") from exc
+        # a regular file under the limit, no YAML alias expanded (path_tracking_mpc.file_guard)
+        doc = load_yaml(read_text(path, "sweep config", MAX_SWEEP_CONFIG_BYTES), str(path))
         where = f" (in {path})"
         if not isinstance(doc, Mapping):
             raise ConfigError(f"{path}: expected a mapping")
@@ -299,7 +298,8 @@ def run_basis(scenario: str, overrides: Mapping[str, Any]) -> dict[str, str]:
     values = {k: (track.name if k == "scenario.track_file" else params[k]) for k in params}
     return {"code": source_digest(),
             "params": hashlib.sha256(_canonical(values).encode()).hexdigest()[:16],
-            "track": hashlib.sha256(track.read_bytes()).hexdigest()[:16] if track.is_file() else "none"}
+            "track": hashlib.sha256(read_bytes(track, "track file", MAX_TRACK_FILE_BYTES)).hexdigest()[:16]
+            if track.is_file() else "none"}
 
 
 def overlay_id(overrides: Mapping[str, Any]) -> str:

@@ -311,7 +311,11 @@ def test_launch_refuses_an_existing_bag(tmp_path):
     (out / "bag" / "x.mcap").write_bytes(b"")
     r = subprocess.run(launch_cmd(out, "beta", "--duration", "2"), capture_output=True, text=True, env=_env(),
                        timeout=300)
-    assert r.returncode == 2 and "already holds a bag" in r.stderr
+    assert r.returncode == 2 and "not empty (holds bag)" in r.stderr, r.stderr
+    # --overwrite writes over the run's own files, never over a bag
+    r = subprocess.run(launch_cmd(out, "beta", "--duration", "2", "--overwrite"), capture_output=True,
+                       text=True, env=_env(), timeout=300)
+    assert r.returncode == 2 and "already holds a bag" in r.stderr, r.stderr
 
 
 def test_launch_serves_the_run_live_over_foxglove(tmp_path):
