@@ -29,15 +29,21 @@ def main() -> int:
     ap.add_argument("--demo", help="a finished `make demo` run directory (runs/<timestamp>)")
     args = ap.parse_args()
     out = Path(args.out)
+    # --overwrite: each run rewrites its own results directory; check=True: a failed run stops
+    # the update instead of leaving the last run's tables in the README
     ptmpc = [sys.executable, "-m", "path_tracking_mpc.cli"]
-    subprocess.run(ptmpc + ["experiment", "fig4", "--out", str(out / "fig4")], check=False)
+
+    def experiment(*args: str) -> None:
+        subprocess.run(ptmpc + ["experiment", *args, "--overwrite"], check=True)
+
+    experiment("fig4", "--out", str(out / "fig4"))
     if args.demo:
         t3 = Path(args.demo) / "report"
         source = (f"`make demo` (the ROS 2 stack, metrics from the bags; run `{Path(args.demo).name}`) "
                   "and `ptmpc experiment fig4`")
     else:
         t3 = out / "table3"
-        subprocess.run(ptmpc + ["experiment", "table3", "--out", str(t3)], check=False)
+        experiment("table3", "--out", str(t3))
         source = "`ptmpc experiment fig4` and `ptmpc experiment table3` (in-process)"
     from path_tracking_mpc.analysis.paper import format_fig4
 
@@ -49,23 +55,25 @@ def main() -> int:
                      (t3 / "aggressive_deviation.png", "aggressive_deviation.png"),
                      (t3 / "aggressive_classifier.png", "aggressive_classifier.png")]:
         shutil.copy(src, figs / dst)
-    subprocess.run(ptmpc + ["experiment", "y3", "--out", str(out / "y3")], check=False)
+    experiment("y3", "--out", str(out / "y3"))
     y3 = (out / "y3" / "y3_readings.md").read_text()
-    subprocess.run(ptmpc + ["experiment", "table3", "--window", "0", "-1", "--out", str(out / "full_line")],
-                   check=False)
+    experiment("table3", "--window", "0", "-1", "--out", str(out / "full_line"))
     full_line = (out / "full_line" / "table3.md").read_text().split("\n\n")[0] + "\n"
-    subprocess.run(ptmpc + ["experiment", "table3", "--plant", "bicycle", "--out", str(out / "bicycle")],
-                   check=False)
+    experiment("table3", "--plant", "bicycle", "--out", str(out / "bicycle"))
     bicycle = (out / "bicycle" / "table3.md").read_text().split("\n\n")[0] + "\n"
     variants = []
-    for name, title in [("paper_exact_controller", "the paper's controller exactly (`mpc.input_delay: 0`)"),
-                        ("sports_car", "another car (`config/variants/sports_car.yaml`: 1400 kg, "
-                                       "stiff tires, mu 1.1)")]:
+    for name, files, title in [
+            ("paper_exact_controller", ["paper_exact_controller.yaml"],
+             "the paper's controller exactly (`mpc.input_delay: 0`)"),
+            ("sports_car", ["sports_car.yaml", "classifier_sports_car.yaml"],
+             "another car (`config/variants/sports_car.yaml`: 1400 kg, stiff tires, mu 1.1, and the "
+             "classifier calibrated for it)")]:
         vout = out / name
-        subprocess.run(ptmpc + ["experiment", "table3", "--out", str(vout), "--params",
-                                str(ROOT / "config" / "variants" / f"{name}.yaml")], check=False)
-        variants += [f"**Table 3 with {title}** (`ptmpc experiment table3 --params "
-                     f"config/variants/{name}.yaml`):", "", (vout / "table3.md").read_text()]
+        experiment("table3", "--out", str(vout), "--params",
+                   *[str(ROOT / "config" / "variants" / f) for f in files])
+        shown = " ".join(f"config/variants/{f}" for f in files)
+        variants += [f"**Table 3 with {title}** (`ptmpc experiment table3 --params {shown}`):", "",
+                     (vout / "table3.md").read_text()]
     block = "\n".join([
         BEGIN,
         f"Produced by `tools/update_readme_results.py` from {source},",
