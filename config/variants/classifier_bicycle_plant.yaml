@@ -1,0 +1,65 @@
+# The condition classifier ptmpc calibrate derived for bicycle (issue 20), copied unchanged from
+# the classifier.yaml of:
+#   ptmpc calibrate --out DIR --plant bicycle --paths 3 --validation-paths 1 --no-table3
+# (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
+# Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
+# ptmpc calibrate: the condition classifier derived from data (calibrate.md).
+# chosen: 1 x grip_utilization-@split + 0.5 x velocity_heading_error+@split, h 0.2
+# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.962, within 1.02 x on 9 of 9 laps
+# held-out roads (1 paths, never trained on): mean 0.991, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
+#   ptmpc experiment table3 --out DIR --params <this file>
+/**:
+  ros__parameters:
+    classifier:
+      yaw_acceleration_limits:
+      - 0.25
+      - 1.0
+      lateral_jerk_limits:
+      - 3.33
+      - 10.0
+      velocity_heading_error_limits:
+      - 0.00020708170212756336
+      - 0.000285093114803483
+      velocity_heading_error_rate_limits:
+      - 0.03
+      - 0.08
+      lateral_acceleration_limits:
+      - 4.0
+      - 8.0
+      grip_utilization_limits:
+      - 0.7560910301233702
+      - 0.853882503720711
+      preview_curvature_limits:
+      - 0.005
+      - 0.02
+      curvature_rate_limits:
+      - 0.003
+      - 0.012
+      speed_limits:
+      - 15.0
+      - 30.0
+      weights:
+      - 0.0
+      - 0.0
+      - 0.5
+      - 0.0
+      directions:
+      - 1
+      - 1
+      - 1
+      - 1
+      lateral_acceleration_weight: 0.0
+      lateral_acceleration_direction: 1
+      grip_utilization_weight: 1.0
+      grip_utilization_direction: -1
+      preview_curvature_weight: 0.0
+      preview_curvature_direction: 1
+      curvature_rate_weight: 0.0
+      curvature_rate_direction: 1
+      speed_weight: 0.0
+      speed_direction: 1
+      transient_threshold: 0.5
+      hysteresis: 0.2
+    mpc:
+      switch_law: hard
+      blend_weight_scale: 1.0
