@@ -27,7 +27,16 @@ import numpy as np
 
 from ..bag.reader import BagReader, read_metadata
 from ..bag.writer import write_metadata_yaml
-from ..config import ADDED, SCHEMA, ConfigError, as_params, default_config_dir, load_params, read_param_file
+from ..config import (
+    ADDED,
+    MOVED,
+    SCHEMA,
+    ConfigError,
+    as_params,
+    default_config_dir,
+    load_params,
+    read_param_file,
+)
 from ..measurement import Measurement
 from ..metrics import fig4_metrics, table3_metrics, trace_from_measurements
 from ..ros import codecs
@@ -84,9 +93,12 @@ def _stored_params(path: Path, bag_dir) -> dict:
             raise
     d = default_config_dir()
     shipped = [d / "vehicle.yaml", d / "controller.yaml"]
-    stored = set(read_param_file(path)) | set(ADDED)
+    raw = {MOVED.get(k, k) for k in read_param_file(path)}
+    stored = raw | set(ADDED)
     filled = sorted(k for f in shipped for k in read_param_file(f) if k in SCHEMA and k not in stored)
-    out = load_params(shipped + [path], migrate=True)
+    # what the bag lacks of ADDED is the value its run had, over the shipped files (which may have
+    # changed it since: the shipped classifier weighs grip use, an old run's did not)
+    out = load_params(shipped + [path], {k: v for k, v in ADDED.items() if k not in raw}, migrate=True)
     if filled:
         print(f"ptmpc: note: {bag_dir}: parameters newer than the bag taken from the shipped config: "
               f"{', '.join(filled)}", file=sys.stderr)

@@ -199,6 +199,12 @@ def test_a_bag_from_before_the_candidate_variables_analyses_like_today(circle_be
     cls = tree["/**"]["ros__parameters"]["classifier"]
     for key in [k for k in cls if k == "preview_time" or k.startswith(CANDIDATE_VARIABLES)]:
         del cls[key]
+    # and as a bag of then had them: Table 1's weights, no directions, hysteresis or switch law
+    cls["weights"] = [0.2, 0.2, 0.3, 0.3]
+    for key in ("directions", "hysteresis"):
+        cls.pop(key, None)
+    for key in ("switch_law", "blend_weight_scale"):
+        tree["/**"]["ros__parameters"]["mpc"].pop(key, None)
     store_params_in_bag(old, yaml.safe_dump(tree, sort_keys=False))
     capsys.readouterr()
     p = params_from_bag(old)

@@ -423,12 +423,13 @@ def test_controller_live_tuning_applies_at_the_next_step(ros, params, params_fil
     assert all(r.successful for r in results), [r.reason for r in results]
     # refused, with the reason: out of range, a cross-check, a parameter that shapes the QP
     refused = {name: _set_parameters(ros, "mpc_controller", **{name: v})[0] for name, v in [
-        ("mpc__weight_lateral", -1.0), ("classifier__weights", [0.0, 0.0, 0.0, 0.0]),
+        ("mpc__weight_lateral", -1.0), ("classifier__grip_utilization_weight", 0.0),
         ("classifier__lateral_jerk_limits", [5.0, 1.0]), ("mpc__prediction_horizon", 5),
         ("mpc__weight_slack", [1.0, 2.0])]}
     assert not any(r.successful for r in refused.values()), refused
     assert "read-only" in refused["mpc__prediction_horizon"].reason
-    assert "sum to 0" in refused["classifier__weights"].reason
+    # the shipped classifier weighs grip use alone (Table 1's weights 0): without it none is left
+    assert "sum to 0" in refused["classifier__grip_utilization_weight"].reason
     assert "L1 < L2" in refused["classifier__lateral_jerk_limits"].reason
     assert "4 numbers" in refused["mpc__weight_slack"].reason
     tuned = base.with_overrides({"mpc.weight_lateral": 25.0, "mpc.weight_heading": 400.0,

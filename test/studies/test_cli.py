@@ -38,16 +38,16 @@ def test_table3_on_a_custom_track_and_window(tmp_path):
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())
     assert set(m) == {"normal", "aggressive"}
     for sc in m.values():
-        assert set(sc) == set(MODES)
+        assert set(sc) == set(MODES) | {"switched_table1"}   # the paper's switch beside the shipped one
         for r in sc.values():
             assert {"max_dev_m", "rms_dev_m", "std_yaw_rate_radps", "completed"} <= set(r)
             assert r["rms_dev_m"] <= r["max_dev_m"]
             assert r["paper_road"] is False
     table, classifier = (tmp_path / "o" / "table3.md").read_text().split("\n\n")
-    assert table.count("\n") == 2 + 8 - 1
+    assert table.count("\n") == 2 + 10 - 1   # 4 controllers and switched_table1 on each lap
     # not the paper's road: its Table 3 is not set beside these rows
     assert all(row.count("| n/a | n/a | n/a |") == 1 for row in table.splitlines()[2:]), table
-    assert classifier.count("\n") == 2 + 2 * 5  # four variables and alpha, per lap
+    assert classifier.count("\n") == 2 + 2 * 6  # Table 1, grip use, alpha; per lap
     assert m["aggressive"]["switched"]["classifier"]["variables"]["lateral_jerk"]["L2"] == 10.0
     for name in ("normal_track.png", "normal_deviation.png", "aggressive_classifier.png"):
         assert (tmp_path / "o" / name).is_file()
