@@ -322,6 +322,8 @@ def window_points(beta, beta_ss, window_steps: int, window_updates: int) -> dict
 VALIDATION_SEED_OFFSET = 10_000
 #: a lap the switched controller loses where a fixed mode completes it counts as this ratio
 LOST_LAP_RATIO = 10.0
+#: issue 20's targets: switched RMS e within TARGET_WITHIN x and below TARGET_BELOW x min(beta, beta_ss)
+TARGET_WITHIN, TARGET_BELOW = 1.02, 0.95
 
 
 def _job_overrides(base: Mapping, track_file: Path, a_y: float) -> dict:
@@ -350,12 +352,10 @@ def lap_ratio(switched: Mapping, beta: Mapping, beta_ss: Mapping) -> dict:
 
 
 def _run_row(r) -> dict:
-    e = np.asarray(r.trace.lateral_error, dtype=float)
+    m = table3_metrics(r.trace)
     flags = np.asarray(r.switched["switch_flag"], dtype=int)
-    return {"completed": r.trace.end_reason == "completed", "end_reason": r.trace.end_reason,
-            "rms": _rms(e) if e.size else float("nan"),
-            "max": float(np.max(np.abs(e))) if e.size else float("nan"),
-            "switches": int(np.count_nonzero(np.diff(flags))) if flags.size > 1 else 0}
+    return {"completed": m["completed"], "end_reason": m["end_reason"], "rms": m["rms_dev_m"],
+            "max": m["max_dev_m"], "switches": int(np.count_nonzero(np.diff(flags))) if flags.size > 1 else 0}
 
 
 def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = None, plant: str | None = None,
@@ -524,7 +524,8 @@ def _ratio_stats(rows: Sequence[Mapping]) -> dict:
     r = [x for x in rows if x["ratio"] is not None]
     ratios = [x["ratio"] for x in r]
     return {"laps": len(r), "mean_ratio": float(np.mean(ratios)) if ratios else float("inf"),
-            "within_1_02": sum(x <= 1.02 for x in ratios), "below_0_95": sum(x <= 0.95 for x in ratios),
+            "within_1_02": sum(x <= TARGET_WITHIN for x in ratios),
+            "below_0_95": sum(x <= TARGET_BELOW for x in ratios),
             "lost": sum(x["lost"] for x in r),
             "max_dev_beyond_worse_fixed": sum(1 for x in r if x["switched_max"] is not None
                                               and x["switched_max"] > x["worse_fixed_max"]),

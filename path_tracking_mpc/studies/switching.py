@@ -486,7 +486,7 @@ def where_panels(where: Mapping, pooled: Mapping[str, np.ndarray], cars: Sequenc
 
 #: issue 20's targets: switched <= WITHIN x min(beta, beta_ss) on SHARE_WITHIN of the laps, <= BELOW x
 #: on SHARE_BELOW; on the paper road at most today's beta (Table 3: 0.041 normal, 0.088 aggressive)
-WITHIN, SHARE_WITHIN, BELOW, SHARE_BELOW = 1.02, 0.95, 0.95, 0.20
+WITHIN, SHARE_WITHIN, BELOW, SHARE_BELOW = cal.TARGET_WITHIN, 0.95, cal.TARGET_BELOW, 0.20
 PAPER_ROAD_TARGETS_M = {"normal": 0.041, "aggressive": 0.088}
 
 
@@ -494,17 +494,13 @@ def lap_ratio_row(row: Mapping) -> dict:
     """One lap against the targets: switched RMS over min(beta, beta_ss) of the fixed modes that
     completed, and whether switched lost the lap or went further from the path than the worse
     fixed mode."""
-    runs = row["runs"]
-    fixed = [runs[m] for m in ORACLE_MODES if runs[m]["completed"]]
-    sw = runs["switched"]
-    out = {"ratio": None, "lost": bool(fixed) and not sw["completed"],
-           "lost_where_both_complete": len(fixed) == len(ORACLE_MODES) and not sw["completed"],
-           "max_beyond_worse": False}
-    if fixed and sw["completed"]:
-        best = min(r["rms_dev_m"] for r in fixed)
-        out["ratio"] = sw["rms_dev_m"] / best if best > 0 else 1.0
-        out["max_beyond_worse"] = sw["max_dev_m"] > max(r["max_dev_m"] for r in fixed)
-    return out
+    runs = {m: {"completed": r["completed"], "rms": r["rms_dev_m"], "max": r["max_dev_m"]}
+            for m, r in row["runs"].items()}
+    r = cal.lap_ratio(runs["switched"], *(runs[m] for m in ORACLE_MODES))   # calibrate's measure
+    return {"ratio": None if r["lost"] else r["ratio"], "lost": r["lost"],
+            "lost_where_both_complete": all(runs[m]["completed"] for m in ORACLE_MODES)
+            and not runs["switched"]["completed"],
+            "max_beyond_worse": r["switched_max"] is not None and r["switched_max"] > r["worse_fixed_max"]}
 
 
 def targets(rows: Sequence[Mapping], cars: Sequence[str]) -> dict:
