@@ -139,6 +139,14 @@
       speed_limits: [15.0, 30.0]                  # m/s, vx
       speed_weight: 0.0
       speed_direction: 1
+      # the plan's grip use: the peak of U_xd^2 |kappa| / (mu g) of the speed profile over the next
+      # plan_preview_time of driving (classifier.py). 2 s: a corner is seen before its braking zone.
+      plan_preview_time: 2.0                      # s
+      planned_grip_utilization_limits: [0.7, 0.85]  # -
+      planned_grip_utilization_weight: 0.0
+      planned_grip_utilization_direction: 1
+      # not in the paper: none, or the candidate whose membership multiplies alpha (a fuzzy AND)
+      gate_variable: none
     speed_controller:
       kp: 1.0                        # 1/s on speed error
       ki: 0.2                        # 1/s^2

@@ -39,7 +39,21 @@ about):
   transient begins where the curvature starts to change, and at the foot point it is already
   under way (``preview_time`` 0: the foot point). dkappa/ds is the path's own (its curvature is
   linear between samples), ds/dt taken as vx;
-* ``speed`` = vx (m/s).
+* ``speed`` = vx (m/s);
+* ``planned_grip_utilization`` = max U_xd(s')^2 |kappa(s')| / (mu g) over s' in [s, s + max(vx, 0)
+  ``classifier.plan_preview_time``] (-): the share of the car's grip the speed profile plans to
+  use in cornering ahead, from the profile and the path (the classifier is given both), not from
+  the car's state. It reads the plan: how close to its grip the lap is driven before a corner
+  begins, where a measured level (``grip_utilization``) only sees the corner once it is under way.
+  Lateral only: the sideslip a tracking error is built from is the cornering's.
+
+The gate (not in the paper). ``classifier.gate_variable`` names one candidate whose membership
+multiplies alpha (a fuzzy AND, the product t-norm): alpha = (sum w_i mu_i / sum w_i) mu_gate. With
+the gate closed (mu_gate = 0) the classifier says steady, y2, whatever the weighted mean says;
+``none`` (the default of an old bag) is Fig. 9 alone. Why: y3's beta_ss of (13) is the linear
+tire's steady state; a lap planned near the grip limit drives the rear tire into saturation,
+where the real sideslip leaves beta_ss, and the blend's or the switch's move to y3 between corners
+then costs at the next corner entry (measured: ``ptmpc experiment switching``, docs/results.md).
 
 The levels (|a_y|, the friction share, vx) come from the raw measurement even with the low-pass
 on: the RMS over the window already averages their noise; the filter is for the differences.
@@ -59,12 +73,16 @@ added in the same order (x + 0.0 == x would hold too, but skipping needs no argu
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass, fields
 
-from .config import ClassifierParams
+import numpy as np
+
+from .config import GATE_CHOICES, ClassifierParams
 from .measurement import Measurement, wrap_angle
+from .speed_profile import interp_scalar
 from .track import FrenetTracker
 
 #: Table 1's variables, in its order (``classifier.*_limits`` and ``classifier.weights``)
@@ -72,14 +90,14 @@ PAPER_VARIABLES = ("yaw_acceleration", "lateral_jerk", "velocity_heading_error",
                    "velocity_heading_error_rate")
 #: the candidates, not in the paper: ``classifier.<name>_limits``, ``_weight`` and ``_direction`` each
 CANDIDATE_VARIABLES = ("lateral_acceleration", "grip_utilization", "preview_curvature", "curvature_rate",
-                       "speed")
+                       "speed", "planned_grip_utilization")
 #: every variable: the order of a :class:`Condition`'s ``rms``, ``memberships`` and ``raw``
 VARIABLES = PAPER_VARIABLES + CANDIDATE_VARIABLES
 #: the unit of each variable (and of its RMS and limits)
 VARIABLE_UNITS = {"yaw_acceleration": "rad/s^2", "lateral_jerk": "m/s^3", "velocity_heading_error": "rad",
                   "velocity_heading_error_rate": "rad/s", "lateral_acceleration": "m/s^2",
                   "grip_utilization": "-", "preview_curvature": "1/m", "curvature_rate": "1/(m s)",
-                  "speed": "m/s"}
+                  "speed": "m/s", "planned_grip_utilization": "-"}
 #: what each variable is (module docstring), for the message's documentation
 VARIABLE_MEANINGS = {
     "yaw_acceleration": "dr/dt, finite difference of the measured yaw rate (Table 1)",
@@ -91,6 +109,8 @@ VARIABLE_MEANINGS = {
     "preview_curvature": "|kappa| of the path at s + vx * classifier.preview_time (not in the paper)",
     "curvature_rate": "|dkappa/ds| vx of the path at s + vx * classifier.preview_time (not in the paper)",
     "speed": "vx (not in the paper)",
+    "planned_grip_utilization": "peak of U_xd^2 |kappa| / (mu g) of the speed profile over s .. s + vx * "
+                                "classifier.plan_preview_time (not in the paper)",
 }
 
 # a candidate added here needs its three parameters in config.ClassifierParams, a unit and a meaning
@@ -99,6 +119,8 @@ _UNDECLARED = [f"classifier.{v}_{p}" for v in CANDIDATE_VARIABLES for p in ("lim
                if f"{v}_{p}" not in _FIELDS]
 _UNDECLARED += [f"the unit of {v}" for v in VARIABLES if v not in VARIABLE_UNITS]
 _UNDECLARED += [f"the meaning of {v}" for v in VARIABLES if v not in VARIABLE_MEANINGS]
+_UNDECLARED += [f"a gate choice {g!r} that is no candidate" for g in GATE_CHOICES
+                if g != "none" and g not in CANDIDATE_VARIABLES]
 if _UNDECLARED:
     raise ImportError("classifier variables lack " + ", ".join(_UNDECLARED))
 
@@ -144,8 +166,10 @@ def membership(value: float, lower: float, upper: float, direction: int = 1) -> 
 
 
 def condition_indicator(rms_values, params: ClassifierParams) -> tuple[float, tuple[float, ...]]:
-    """Fig. 9: alpha = sum w_i mu_i / sum w_i over the variables of nonzero weight; returns (alpha,
-    the memberships of every variable). ``rms_values`` in :data:`VARIABLES` order."""
+    """Fig. 9: alpha = sum w_i mu_i / sum w_i over the variables of nonzero weight, times the
+    membership of ``classifier.gate_variable`` unless it is ``none`` (not in the paper, module
+    docstring); returns (alpha, the memberships of every variable). ``rms_values`` in
+    :data:`VARIABLES` order."""
     memberships = tuple(membership(v, lo, hi, d) for v, (lo, hi), d in
                         zip(rms_values, variable_limits(params), variable_directions(params), strict=True))
     weighted = total = 0.0
@@ -153,7 +177,10 @@ def condition_indicator(rms_values, params: ClassifierParams) -> tuple[float, tu
         if w != 0.0:  # weight 0: no part in alpha, nothing added (module docstring)
             weighted += w * mu
             total += w
-    return weighted / total, memberships
+    alpha = weighted / total
+    if params.gate_variable != "none":  # not in the paper: a fuzzy AND with one membership
+        alpha *= memberships[VARIABLES.index(params.gate_variable)]
+    return alpha, memberships
 
 
 def switch_decision(alpha: float, transient: bool, threshold: float, hysteresis: float) -> bool:
@@ -163,6 +190,33 @@ def switch_decision(alpha: float, transient: bool, threshold: float, hysteresis:
     if hysteresis == 0.0:
         return alpha >= threshold
     return alpha >= threshold - 0.5 * hysteresis if transient else alpha >= threshold + 0.5 * hysteresis
+
+
+def rms_window_steps(params: ClassifierParams, sample_time: float) -> int:
+    """Samples in the RMS window (``classifier.rms_window`` / Ts, at least one)."""
+    return max(1, int(round(params.rms_window / sample_time)))
+
+
+def _reads_plan(params: ClassifierParams) -> bool:
+    return params.planned_grip_utilization_weight != 0.0 or params.gate_variable == "planned_grip_utilization"
+
+
+def _planned_grip(track, profile, grip_acceleration: float) -> tuple[list, list]:
+    """(stations, U_xd^2 |kappa| / (mu g) there) on the profile's grid, for :func:`_window_peak`."""
+    grid = np.asarray(profile.s, dtype=float)
+    share = np.asarray(profile.speed, dtype=float) ** 2 * np.abs(track.curvature(grid)) / grip_acceleration
+    return grid.tolist(), share.tolist()
+
+
+def _window_peak(plan: tuple[list, list], start: float, end: float) -> float:
+    """The largest planned share over [start, end]: the grid points inside and both ends (linear
+    between grid points, the end values beyond the profile's ends)."""
+    grid, share = plan
+    i0, i1 = bisect.bisect_right(grid, start), bisect.bisect_left(grid, end)
+    peak = max(interp_scalar(start, grid, share), interp_scalar(end, grid, share))
+    if i1 > i0:
+        peak = max(peak, max(share[i0:i1]))
+    return peak
 
 
 @dataclass(frozen=True)
@@ -185,27 +239,33 @@ class Condition:
 
 class ConditionClassifier:
     """Stateful classifier: call :meth:`update` once per control period, in order. ``track`` is the
-    path (a :class:`~path_tracking_mpc.track.Track`); ``friction_coefficient`` and ``gravity`` are
-    the car's as the controller is told (``vehicle.*``), for ``grip_utilization``."""
+    path (a :class:`~path_tracking_mpc.track.Track`), ``profile`` the speed profile driven on it (a
+    :class:`~path_tracking_mpc.speed_profile.SpeedProfile`, for ``planned_grip_utilization``; None:
+    that variable reads NaN and must take no part); ``friction_coefficient`` and ``gravity`` are the
+    car's as the controller is told (``vehicle.*``), for the two grip variables."""
 
-    def __init__(self, params: ClassifierParams, sample_time: float, track, *, friction_coefficient: float,
-                 gravity: float):
+    def __init__(self, params: ClassifierParams, sample_time: float, track, profile=None, *,
+                 friction_coefficient: float, gravity: float):
         self.p = params
         self.ts = sample_time
         self.track = track
         self.grip_acceleration = friction_coefficient * gravity  # mu g (m/s^2)
+        self._plan = None if profile is None else _planned_grip(track, profile, self.grip_acceleration)
+        if self._plan is None and _reads_plan(params):
+            raise ValueError("classifier.planned_grip_utilization takes part in alpha (a weight or the "
+                             "gate) but the classifier was given no speed profile")
         self._frenet = FrenetTracker(track)
         tau = params.measurement_filter_time_constant
         self._gain = 1.0 if tau <= 0.0 else sample_time / (tau + sample_time)  # discrete 1st order
         self.update_steps = max(1, int(round(params.buffer_time / sample_time)))
-        self.window_steps = max(1, int(round(params.rms_window / sample_time)))
+        self.window_steps = rms_window_steps(params, sample_time)
         self.reset()
 
     @classmethod
-    def from_params(cls, params, track) -> "ConditionClassifier":
+    def from_params(cls, params, track, profile=None) -> "ConditionClassifier":
         """From ``classifier.*``, ``mpc.sample_time``, ``vehicle.friction_coefficient`` and
         ``vehicle.gravity`` of a parameter mapping (a node's holds no other ``vehicle.*``)."""
-        return cls(ClassifierParams.from_params(params), float(params["mpc.sample_time"]), track,
+        return cls(ClassifierParams.from_params(params), float(params["mpc.sample_time"]), track, profile,
                    friction_coefficient=float(params["vehicle.friction_coefficient"]),
                    gravity=float(params["vehicle.gravity"]))
 
@@ -235,8 +295,10 @@ class ConditionClassifier:
             paper = ((r - r0) / self.ts, (ay - ay0) / self.ts, dphi, wrap_angle(dphi - dphi0) / self.ts)
         self._prev = (r, ay, dphi)
         kappa, slope = self.track.curvature_and_slope(proj.s + max(m.vx, 0.0) * self.p.preview_time)
+        planned = (math.nan if self._plan is None
+                   else _window_peak(self._plan, proj.s, proj.s + max(m.vx, 0.0) * self.p.plan_preview_time))
         return (*paper, abs(m.ay), math.hypot(m.ax, m.ay) / self.grip_acceleration, abs(kappa),
-                abs(slope) * abs(m.vx), m.vx)
+                abs(slope) * abs(m.vx), m.vx, planned)
 
     def update(self, m: Measurement) -> Condition:
         raw = self.variables(m)

@@ -541,6 +541,11 @@ class MpcParams(_Section):
     osqp_max_iter: int = param('OSQP max_iter', 10, 10000000)
 
 
+#: ``classifier.gate_variable``: none (Fig. 9 as the paper) or a candidate (classifier.CANDIDATE_VARIABLES)
+GATE_CHOICES = ("none", "planned_grip_utilization", "grip_utilization", "lateral_acceleration", "speed",
+                "preview_curvature", "curvature_rate")
+
+
 @dataclass(frozen=True)
 class ClassifierParams(_Section):
     PREFIX = "classifier"
@@ -590,6 +595,18 @@ class ClassifierParams(_Section):
     speed_weight: float = param('Weight of speed in alpha (0: no part)', 0.0, BIG)
     speed_direction: int = param(
         'speed: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
+    plan_preview_time: float = param(
+        'Preview of planned_grip_utilization: the speed profile over s .. s + vx * this (s)', 0.0, 30.0)
+    planned_grip_utilization_limits: tuple = param(
+        'L1, L2 of the peak planned v^2 |kappa| / (mu g) ahead (-); not in the paper', 0.0, BIG, length=2)
+    planned_grip_utilization_weight: float = param('Weight of planned_grip_utilization in alpha (0: no part)',
+                                                   0.0, BIG)
+    planned_grip_utilization_direction: int = param(
+        'planned_grip_utilization: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
+    # Not in the paper: alpha of Fig. 9 times one variable's membership (a fuzzy AND), so that a
+    # condition of the plan can close the switch whatever the weighted mean says (classifier.py)
+    gate_variable: str = param('none, or the candidate whose membership multiplies alpha (a fuzzy AND)',
+                               choices=GATE_CHOICES)
 
 
 @dataclass(frozen=True)
@@ -713,6 +730,8 @@ _CLASSIFIER_WEIGHTS = ("classifier.weights",
 # old bag gets them from the shipped config.
 ADDED.update({**{n: 0.0 for n in _CLASSIFIER_WEIGHTS[1:]}, **{n: 1 for n in _CLASSIFIER_DIRECTIONS},
               "classifier.directions": [1.0, 1.0, 1.0, 1.0], "classifier.hysteresis": 0.0,
+              # 2026-12-20: the plan's grip use and the gate; before, no gate (Fig. 9 as the paper)
+              "classifier.gate_variable": "none",
               # and the switch law: before it, switched switched hard (IV-B)
               "mpc.switch_law": "hard", "mpc.blend_weight_scale": 1.0})
 

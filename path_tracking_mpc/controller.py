@@ -87,7 +87,7 @@ class PathTrackingController:
             budget = drive_limits.table(v_top, 2.0 * vehicle.friction_coefficient * vehicle.gravity)
         self.speed = SpeedController(speed_params, mpc_params.sample_time, budget)
         # Used only when step() gets no condition in switched mode (the standalone API).
-        self.own_classifier = (ConditionClassifier(classifier_params, mpc_params.sample_time, track,
+        self.own_classifier = (ConditionClassifier(classifier_params, mpc_params.sample_time, track, profile,
                                                    friction_coefficient=vehicle.friction_coefficient,
                                                    gravity=vehicle.gravity)
                                if classifier_params is not None else None)

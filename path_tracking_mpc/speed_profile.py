@@ -54,7 +54,7 @@ FRICTION_CHORDS = 16  # chords of the inscribed friction-circle polygon per quad
 _V_FLOOR = 0.5  # m/s; floor of v_ub in the objective weights
 
 
-def _interp_scalar(x: float, xp: list, fp: list) -> float:
+def interp_scalar(x: float, xp: list, fp: list) -> float:
     """``np.interp(x, xp, fp)`` of one float, step for step as numpy computes it (the same bits,
     a tenth of the time): the end values outside, fp[j] on a grid point, else
     slope (x - xp[j]) + fp[j] (from the right end if that is nan)."""
@@ -96,7 +96,7 @@ class SpeedProfile:
             raise ValueError("speed profile 'speed' must be >= 0")
         for name, a in zip(PROFILE_KEYS, arrays):
             object.__setattr__(self, name, a)
-        # lists for the scalar lookups of the control loop (_interp_scalar)
+        # lists for the scalar lookups of the control loop (interp_scalar)
         object.__setattr__(self, "_lists", tuple(a.tolist() for a in arrays))
 
     def __eq__(self, other: object) -> bool:
@@ -109,14 +109,14 @@ class SpeedProfile:
     def speed_at(self, s: Any) -> Any:
         """U_xd(s), linear between grid points, the end values beyond the ends."""
         if isinstance(s, float):
-            return _interp_scalar(s, self._lists[0], self._lists[1])
+            return interp_scalar(s, self._lists[0], self._lists[1])
         v = np.interp(s, self.s, self.speed)
         return float(v) if np.ndim(v) == 0 else v
 
     def acceleration_at(self, s: Any) -> Any:
         """a_x(s), linear between grid points, the end values beyond the ends."""
         if isinstance(s, float):
-            return _interp_scalar(s, self._lists[0], self._lists[2])
+            return interp_scalar(s, self._lists[0], self._lists[2])
         a = np.interp(s, self.s, self.acceleration)
         return float(a) if np.ndim(a) == 0 else a
 

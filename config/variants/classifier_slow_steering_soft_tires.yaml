@@ -45,3 +45,5 @@
       preview_curvature_weight: 0.0
       curvature_rate_weight: 0.0
       speed_weight: 0.0
+      planned_grip_utilization_weight: 0.0
+      gate_variable: none               # no gate (Fig. 9 alone)

@@ -57,6 +57,8 @@
       curvature_rate_weight: 0.0
       curvature_rate_direction: 1
       speed_weight: 0.0
+      planned_grip_utilization_weight: 0.0
+      gate_variable: none               # no gate (Fig. 9 alone)
       speed_direction: 1
       transient_threshold: 0.5
       hysteresis: 0.0

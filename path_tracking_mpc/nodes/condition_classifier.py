@@ -9,7 +9,8 @@ many matched readers (the launcher sets it so the recorder never misses the firs
 
 Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by ``header.stamp`` into
 the :class:`~path_tracking_mpc.measurement.Measurement` the in-process runner sees) and the
-latched /planning/track. Publishes /classifier/condition (std_msgs/Float64MultiArray, one row of
+latched /planning/track and /planning/speed_profile (the plan, for ``planned_grip_utilization``).
+Publishes /classifier/condition (std_msgs/Float64MultiArray, one row of
 :data:`~path_tracking_mpc.ros.interface.CONDITION_LABEL`: the measurement's stamp_ns, alpha,
 switch_flag, updated, the RMS values and the instantaneous values of Table 1's four variables, then
 of the candidate variables, :data:`~path_tracking_mpc.classifier.VARIABLES`) and
@@ -23,7 +24,7 @@ at start, logged, and apply from the next update on.
 :meth:`~path_tracking_mpc.classifier.ConditionClassifier.update` runs exactly once per new stamp,
 in stamp order. A repeated stamp (the plant's lockstep resend) republishes the cached condition;
 older stamps are ignored; non-finite measurements are logged (throttled) and skipped.
-Measurements that arrive before the track are buffered and answered once it arrives.
+Measurements that arrive before the track and profile are buffered and answered once both arrive.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from ..ros import interface as iface
 from ..ros.codecs import RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
-from ..ros.node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
+from ..ros.node import freeze_heap, parse_or_log, path_pair_mismatch, same_arrays, spin, steady_clock
 from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "condition_classifier"
@@ -57,6 +58,7 @@ class ConditionClassifierNode(Node):
                                                  "Matched readers needed before publishing", 0, 1000))
         self.tuning = LiveTuning(self, self.params, NODE_TUNABLE[NODE_NAME])
         self.classifier = None
+        self.track = self.profile = None
         self.track_samples = None
         self.pending: dict = {}
         self.pub = self.create_publisher(Float64MultiArray, iface.TOPIC_CONDITION, iface.data_qos())
@@ -66,6 +68,9 @@ class ConditionClassifierNode(Node):
         self.last_condition = None
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())
+        # the plan, for planned_grip_utilization (classifier.py): the same variables as in-process
+        self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile,
+                                 iface.latched_qos())
         subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
         self.create_timer(0.05, self._process, clock=steady_clock())
         self.get_logger().info(f"Ts={self.ts} s, Tb={self.cparams.buffer_time} s; waiting for "
@@ -73,7 +78,7 @@ class ConditionClassifierNode(Node):
 
     def _summary(self):
         if self.classifier is None:
-            self.diagnostics.warn(f"waiting for {iface.TOPIC_TRACK}")
+            self.diagnostics.warn(f"waiting for {iface.TOPIC_TRACK} and {iface.TOPIC_SPEED_PROFILE}")
         values = {"updates": self.gate.answers, "lockstep repeats": self.gate.repeats,
                   "rejected measurements": self.gate.rejected,
                   "future-stamped measurements": self.gate.future, "pending": len(self.pending),
@@ -87,18 +92,36 @@ class ConditionClassifierNode(Node):
         if track is None:
             return
         samples = track.to_samples()
-        if self.track_samples is not None:
-            if same_arrays(samples, self.track_samples):
-                return
-            self.get_logger().warning("a different track arrived: the classifier restarts")
-        self.track_samples = samples
+        if self.track_samples is not None and same_arrays(samples, self.track_samples):
+            return
+        self.track, self.track_samples = track, samples
+        self.get_logger().info(f"track received: {track}")
+        self._build()
+
+    def _on_profile(self, msg) -> None:
+        profile = parse_or_log(self, msg, codecs.profile_from_msg, iface.TOPIC_SPEED_PROFILE,
+                               self.diagnostics)
+        if profile is None or (self.profile is not None and profile == self.profile):
+            return
+        self.profile = profile
+        self.get_logger().info(f"speed profile received: {len(profile.s)} points")
+        self._build()
+
+    def _build(self) -> None:
+        if self.track is None or self.profile is None:
+            return
+        mismatch = path_pair_mismatch(self.track, self.profile)
+        if mismatch is not None:
+            self.get_logger().info(mismatch)
+            return
+        if self.classifier is not None:
+            self.get_logger().warning("new track or speed profile: the classifier restarts")
         self.tuning.take()
         self.cparams = self.tuning.params.classifier
-        self.classifier = ConditionClassifier(self.cparams, self.ts, track,
+        self.classifier = ConditionClassifier(self.cparams, self.ts, self.track, self.profile,
                                               friction_coefficient=self.params["vehicle.friction_coefficient"],
                                               gravity=self.params["vehicle.gravity"])
         freeze_heap()  # the working state out of the 1 Hz collection's way
-        self.get_logger().info(f"track received: {track}")
         self._process()
 
     def _on_rejected_sensor(self, topic: str, reason: str, stamp_ns: int | None) -> None:

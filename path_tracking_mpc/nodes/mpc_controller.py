@@ -57,7 +57,7 @@ from ..ros.codecs import PathEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
 from ..lockstep import ConditionPairing
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
-from ..ros.node import freeze_heap, parse_or_log, same_arrays, spin, steady_clock
+from ..ros.node import freeze_heap, parse_or_log, path_pair_mismatch, same_arrays, spin, steady_clock
 from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "mpc_controller"
@@ -160,12 +160,11 @@ class MpcControllerNode(Node):
     def _build(self) -> None:
         if self.track is None or self.profile is None:
             return
-        end = float(self.profile.s[-1])
-        if abs(end - self.track.length) > 1e-3 + 1e-9 * self.track.length:
+        mismatch = path_pair_mismatch(self.track, self.profile)
+        if mismatch is not None:
             # a new path is on its way (path_publisher relays the profile, then the track): the
             # controller keeps steering on the pair it has until both match
-            self.get_logger().info(f"the speed profile ends at {end:.3f} m, the track at "
-                                   f"{self.track.length:.3f} m: waiting for the matching one")
+            self.get_logger().info(mismatch)
             return
         if self.controller is not None:
             self.get_logger().warning("new track or speed profile: the controller restarts")

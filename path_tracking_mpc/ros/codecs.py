@@ -24,6 +24,7 @@ from .interface import (
     COMMAND_NAMES,
     CONDITION_LABEL,
     CONDITION_LABEL_V1,
+    CONDITION_LABEL_V2,
     CONDITION_NAMES_V1,
     FALLBACK_CODE_OFFSET,
     LEGACY_DIAGNOSTIC_NAME,
@@ -339,20 +340,23 @@ def condition_to_msg(c: Condition):
 def condition_from_msg(msg, classifier_params=None) -> Condition:
     """Rebuild a :class:`Condition` (memberships recomputed when ``classifier_params`` is given,
     else NaN: they are not transmitted). Reads the layout before the candidate variables
-    (:data:`CONDITION_LABEL_V1`, their values NaN) and the JointState of older bags too."""
+    (:data:`CONDITION_LABEL_V1`) and before the plan's grip use (:data:`CONDITION_LABEL_V2`), what
+    they lack NaN, and the JointState of older bags too."""
     if hasattr(msg, "name"):  # sensor_msgs/JointState, bags before the typed topic (Table 1's four)
         names = list(msg.name)
         if names != list(CONDITION_NAMES_V1) or len(msg.position) != len(CONDITION_NAMES_V1):
             raise ValueError(f"condition message needs names {list(CONDITION_NAMES_V1)}, got {names}")
         stamp, v = header_stamp_ns(msg), dict(zip(names, (float(x) for x in msg.position)))
     else:
-        try:
-            cols = matrix_from_msg(msg, CONDITION_LABEL, min_rows=1)
-        except ValueError as exc:
-            try:  # a bag recorded before the candidate variables
-                cols = matrix_from_msg(msg, CONDITION_LABEL_V1, min_rows=1)
-            except ValueError:
-                raise exc from None
+        cols, errors = None, []
+        for label in (CONDITION_LABEL, CONDITION_LABEL_V2, CONDITION_LABEL_V1):  # newest first
+            try:
+                cols = matrix_from_msg(msg, label, min_rows=1)
+                break
+            except ValueError as exc:
+                errors.append(exc)
+        if cols is None:
+            raise errors[0]  # what the current layout lacks
         stamp, v = int(cols["stamp_ns"][0]), {k: float(c[0]) for k, c in cols.items()}
     rms = tuple(v.get(f"rms_{name}", math.nan) for name in VARIABLES)  # NaN: not in an old layout
     raw = tuple(v.get(name, math.nan) for name in VARIABLES)

@@ -303,6 +303,10 @@ COMMAND_NAMES = tuple(c.name for c in COMMAND_COLUMNS[1:])
 #: carried the same values as sensor_msgs/JointState ``name``/``position``: still decoded)
 CONDITION_LABEL = ",".join(c.name for c in CONDITION_COLUMNS)
 CONDITION_LABEL_V1 = ",".join((_STAMP.name, *CONDITION_NAMES_V1))
+#: the layout of bags from the candidates up to the plan's grip use (2026-12-20), still decoded
+CONDITION_LABEL_V2 = ",".join(c.name for c in (
+    *CONDITION_COLUMNS[:4], *_variable_columns(PAPER_VARIABLES),
+    *_variable_columns(CANDIDATE_VARIABLES[:CANDIDATE_VARIABLES.index("planned_grip_utilization")])))
 COMMAND_LABEL = ",".join(c.name for c in COMMAND_COLUMNS)
 TRACK_LABEL = ",".join(c.name for c in TRACK_COLUMNS)
 PROFILE_LABEL = ",".join(c.name for c in PROFILE_COLUMNS)
@@ -361,8 +365,9 @@ TOPICS: tuple[Topic, ...] = (
     Topic(TOPIC_TRACK, "std_msgs/msg/Float64MultiArray", LATCHED_QOS, (_PATH,), (_CLASSIFIER, _CONTROLLER),
           "Track.to_samples(): rebuilds the track bit for bit (codecs.track_from_msg)", MAP_FRAME,
           TRACK_COLUMNS, "n"),
-    Topic(TOPIC_SPEED_PROFILE, "std_msgs/msg/Float64MultiArray", LATCHED_QOS, (_PATH,), (_CONTROLLER,),
-          "the planned speed profile (codecs.profile_from_msg)", "", PROFILE_COLUMNS, "n"),
+    Topic(TOPIC_SPEED_PROFILE, "std_msgs/msg/Float64MultiArray", LATCHED_QOS, (_PATH,),
+          (_CLASSIFIER, _CONTROLLER), "the planned speed profile (codecs.profile_from_msg)", "",
+          PROFILE_COLUMNS, "n"),
     Topic(TOPIC_CONDITION, "std_msgs/msg/Float64MultiArray", DATA_QOS, (_CLASSIFIER,), (_CONTROLLER,),
           "the classifier's state (IV-A) at the stamp; the controller reads it in mpc.mode switched only; "
           + _PER_STEP, "", CONDITION_COLUMNS),

@@ -185,3 +185,13 @@ def all_finite(values: Iterable[float]) -> bool:
 
 def same_arrays(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]) -> bool:
     return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def path_pair_mismatch(track, profile) -> str | None:
+    """None when the speed profile ends where the track does (one path), else what to log while
+    the matching one is on its way (path_publisher relays the profile, then the track)."""
+    end = float(profile.s[-1])
+    if abs(end - track.length) > 1e-3 + 1e-9 * track.length:
+        return (f"the speed profile ends at {end:.3f} m, the track at {track.length:.3f} m: "
+                "waiting for the matching one")
+    return None

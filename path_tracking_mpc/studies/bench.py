@@ -159,7 +159,7 @@ def _micro(params, scen) -> dict:
         plant.step(0.01, 0.0, 0.02)
         plant.measure()
     out["plant_realtime_factor"] = 10.0 / (time.perf_counter() - t0)
-    cls = ConditionClassifier.from_params(params, tr)
+    cls = ConditionClassifier.from_params(params, tr, scen.profile)
     t0 = time.perf_counter()
     for k in range(2000):
         cls.update(Measurement(k * 20_000_000, float(pts[k % len(pts)][0]), float(pts[k % len(pts)][1]),

@@ -86,7 +86,7 @@ import numpy as np
 
 from .. import json_out
 from ..analysis.paper import PAPER_TABLE3, TABLE3_SCENARIOS, paper_classifier_overrides
-from ..classifier import PAPER_VARIABLES, VARIABLES, ConditionClassifier
+from ..classifier import PAPER_VARIABLES, VARIABLES, rms_window_steps
 from ..config import ConfigError, load_scenario_params
 from ..controller import MODES
 from ..drive_limits import DriveLimits
@@ -107,6 +107,10 @@ CONTROLLERS = ("beta", "beta_ss")   # y2, y3
 
 #: draws of one random path before calibrate gives up (see calibrate(), step 1)
 MAX_PATH_ATTEMPTS = 20
+
+
+#: the variable calibrate tries as the gate of its blends (classifier.gate_variable)
+GATE_VARIABLE = "planned_grip_utilization"
 
 
 def limit_key(variable: str) -> str:
@@ -138,6 +142,7 @@ class CalibrateOptions:
     table3: bool
     validation_paths: int = 3
     candidates: int = 3
+    gates: int = 1
 
     def check(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -164,6 +169,7 @@ class CalibrateOptions:
         need(self.window_updates >= 1, "--window-updates must be >= 1")
         need(self.validation_paths >= 1, f"--validation-paths must be >= 1, got {self.validation_paths}")
         need(self.candidates >= 1, f"--candidates must be >= 1, got {self.candidates}")
+        need(self.gates >= 0, f"--gates must be >= 0, got {self.gates}")
 
 
 # --- 1. paths ------------------------------------------------------------------------------------
@@ -395,7 +401,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
                                                      zip(CONTROLLERS * len(laps), results))}
 
     # 3. points (training roads only)
-    window_steps = ConditionClassifier.from_params(params, path_files[0][1]).window_steps
+    window_steps = rms_window_steps(cp, params.mpc.sample_time)
     cols: dict[str, list] = {"a_y": [], "path": [], "station": [], "rms": [], "e_beta": [], "e_beta_ss": [],
                              "lap": []}
     run_rows = []
@@ -458,11 +464,17 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
     # blends (mpc.switch_law blend): the weight of y3 ramps down with the grip used. From the
     # physics, not the fit: y3's offset beta_ss is the model's (13), whose error grows toward the
     # grip limit, while y2's measured beta lags (docs/paper_notes.md, "The switch that pays")
+    blends = []
     for q_lo, q_hi, scale in fit.BLEND_RAMPS:
         t = fit.span_term(rms, "grip_utilization", -1, (q_lo, q_hi))
         if t is not None:
-            c = fit.Candidate(((t, 1.0),), switch_law="blend", blend_scale=scale)
-            candidates.append((c.label, c.overlay(shipped), c))
+            blends.append(fit.Candidate(((t, 1.0),), switch_law="blend", blend_scale=scale))
+    # ... and each blend gated (classifier.gate_variable) by the plan's grip use, falling, with the
+    # limits its terms got from the fit: the switch closed where the lap is planned near the grip
+    # limit, before the corner (classifier.py, "The gate")
+    gates = fit.gate_terms(terms, GATE_VARIABLE, opts.gates)
+    for c in blends + [replace(c, gate=g) for g in gates for c in blends]:
+        candidates.append((c.label, c.overlay(shipped), c))
     sw_jobs = [(opts.scenario, "switched", {**_job_overrides(base, road_of[k][i][0], a_y), **ov}, plant)
                for _, ov, _ in candidates for k, a_y, i in laps]
     sw_results = run_jobs(sw_jobs, workers, progress)
@@ -620,6 +632,8 @@ def add_arguments(p) -> None:
                         f"on {d}")
     p.add_argument("--candidates", type=int, default=2,
                    help=f"best open-loop classifiers checked in closed loop, beside Table 1's {d}")
+    p.add_argument("--gates", type=int, default=1,
+                   help=f"gates of the blends from the fit's terms of {GATE_VARIABLE} (0: no gated blend)")
     p.add_argument("--no-table3", action="store_true", help="skip the Table 3 rerun")
 
 
@@ -633,12 +647,12 @@ def options_from_args(args) -> CalibrateOptions:
         steady_share=args.steady_share,
         transient_share=args.transient_share, tie_tolerance=args.tie_tolerance,
         window_updates=args.window_updates, seed=args.seed, table3=not args.no_table3,
-        validation_paths=args.validation_paths, candidates=args.candidates)
+        validation_paths=args.validation_paths, candidates=args.candidates, gates=args.gates)
 
 
 def run_count(opts: CalibrateOptions, params) -> int:
     """Runs the procedure will make (for a progress bar)."""
     levels = {lv["run"] for lv in run_levels(opts.ay_levels, grip_limit(params))}
     laps = (opts.paths + opts.validation_paths) * len(levels)
-    blends = len(fit.BLEND_RAMPS)
+    blends = len(fit.BLEND_RAMPS) * (1 + opts.gates)  # at most: a gate the fit cannot derive is left out
     return 2 * laps + (2 + opts.candidates + blends) * laps + (10 if opts.table3 else 0)

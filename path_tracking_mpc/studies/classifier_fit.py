@@ -161,6 +161,7 @@ class Candidate:
     hysteresis: float = 0.0
     switch_law: str = "hard"          # mpc.switch_law
     blend_scale: float = 1.0          # mpc.blend_weight_scale (blend only)
+    gate: Term | None = None          # classifier.gate_variable: alpha x this term's membership
     name: str = ""
     score: float | None = None
     details: Mapping = field(default_factory=dict)
@@ -171,7 +172,8 @@ class Candidate:
             return self.name
         parts = [f"{w:g} x {t.key}" for t, w in self.terms]
         law = f", blend x {self.blend_scale:g}" if self.switch_law == "blend" else ""
-        return " + ".join(parts) + (f", h {self.hysteresis:g}" if self.hysteresis else "") + law
+        gate = f", gate {self.gate.key}" if self.gate is not None else ""
+        return " + ".join(parts) + (f", h {self.hysteresis:g}" if self.hysteresis else "") + law + gate
 
     def overlay(self, base_limits: Mapping[str, Sequence[float]]) -> dict:
         """The ``classifier.*`` parameter overlay: every variable's limits (``base_limits`` where no
@@ -179,6 +181,9 @@ class Candidate:
         limits = {v: [float(x) for x in base_limits[v]] for v in VARIABLES}
         weights = {v: 0.0 for v in VARIABLES}
         directions = {v: 1 for v in VARIABLES}
+        if self.gate is not None:  # its limits and direction; a term of the same variable wins below
+            limits[self.gate.variable] = [float(self.gate.limits[0]), float(self.gate.limits[1])]
+            directions[self.gate.variable] = int(self.gate.direction)
         for term, w in self.terms:
             limits[term.variable] = [float(term.limits[0]), float(term.limits[1])]
             weights[term.variable] = float(w)
@@ -193,6 +198,7 @@ class Candidate:
         out["classifier.hysteresis"] = float(self.hysteresis)
         out["mpc.switch_law"] = self.switch_law
         out["mpc.blend_weight_scale"] = float(self.blend_scale)
+        out["classifier.gate_variable"] = self.gate.variable if self.gate is not None else "none"
         return out
 
 
@@ -255,12 +261,17 @@ def memberships(values: np.ndarray, limits: tuple[float, float], direction: int)
 
 
 def alphas(rms: np.ndarray, cand: Candidate) -> np.ndarray:
-    """Fig. 9 at every point: sum w mu / sum w over the candidate's terms."""
+    """Fig. 9 at every point: sum w mu / sum w over the candidate's terms, times the gate's
+    membership (classifier.condition_indicator)."""
     total = sum(w for _, w in cand.terms)
     acc = np.zeros(rms.shape[0])
     for term, w in cand.terms:
         acc += w * memberships(rms[:, VARIABLES.index(term.variable)], term.limits, term.direction)
-    return acc / total
+    alpha = acc / total
+    if cand.gate is not None:
+        g = cand.gate
+        alpha = alpha * memberships(rms[:, VARIABLES.index(g.variable)], g.limits, g.direction)
+    return alpha
 
 
 def flags_in_order(alpha: np.ndarray, laps: np.ndarray, threshold: float, hysteresis: float) -> np.ndarray:
@@ -338,6 +349,17 @@ def span_term(rms: np.ndarray, variable: str, direction: int, quantiles: tuple[f
     the variable gradually instead of flipping at one value."""
     lo, hi = (float(x) for x in np.quantile(rms[:, VARIABLES.index(variable)], quantiles))
     return Term(variable, direction, (lo, hi), f"span_{quantiles[0]:g}_{quantiles[1]:g}") if hi > lo else None
+
+
+def gate_terms(terms: Sequence[Term], variable: str, count: int) -> list[Term]:
+    """Up to ``count`` gates for ``variable``: its falling terms (a high value closes the switch),
+    in the order the fit found them, one per distinct pair of limits."""
+    out, seen = [], set()
+    for t in terms:
+        if t.variable == variable and t.direction < 0 and t.limits not in seen and len(out) < count:
+            seen.add(t.limits)
+            out.append(t)
+    return out
 
 
 def search(terms: Sequence[Term], rms: np.ndarray, laps: np.ndarray, e_beta: np.ndarray,

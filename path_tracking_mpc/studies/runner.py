@@ -81,7 +81,7 @@ def _run(params, mode, plant_model, scenario, progress, qp_log, t_wall) -> RunRe
     ts = mpc_params.sample_time
     plant = make_plant_for(params, plant_model)
     plant.reset(**scenario.initial_state())
-    classifier = ConditionClassifier.from_params(params, scenario.track)
+    classifier = ConditionClassifier.from_params(params, scenario.track, scenario.profile)
     controller = PathTrackingController.from_params(params, scenario.track, scenario.profile)
     controller.mpc.qp_log = qp_log
     measurements: list[Measurement] = []

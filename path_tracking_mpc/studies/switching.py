@@ -214,7 +214,7 @@ def run_mode(job: tuple) -> ModeRun | RunError:
         samples = scen.track.to_samples()
         station = summary.trace.station
         rate = np.gradient(samples["curvature"], samples["s"])
-        steps = ConditionClassifier.from_params(params, scen.track).update_steps
+        steps = ConditionClassifier.from_params(params, scen.track, scen.profile).update_steps
         return ModeRun(scenario, mode, summary, np.asarray(scen.track.curvature(station), dtype=float),
                        np.interp(station, samples["s"], rate), steps, params.mpc.sample_time)
     except Exception as exc:  # noqa: BLE001 - a run that raises is a row of the report, not a lost study

@@ -22,6 +22,7 @@ from path_tracking_mpc.classifier import (
 )
 from path_tracking_mpc.config import ClassifierParams, ConfigError, load_scenario_params, overrides_from_files
 from path_tracking_mpc.measurement import Measurement
+from path_tracking_mpc.speed_profile import SpeedProfile
 from path_tracking_mpc.track import Track
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -232,6 +233,57 @@ def test_candidates_rms_and_membership_over_the_window(cp, clothoid_track):
     assert conds[10].alpha == 0.0  # weights 0: none of it reaches alpha
 
 
+def constant_profile(track, speed):
+    s = np.linspace(0.0, track.length, 801)
+    return SpeedProfile.from_arrays(s, np.full_like(s, speed), np.zeros_like(s))
+
+
+def test_planned_grip_utilization_is_the_plans_peak_ahead(cp, clothoid_track):
+    """max U_xd^2 |kappa| / (mu g) over s .. s + vx T of the profile, not of the measured speed."""
+    at = replace(cp, plan_preview_time=0.5)
+    def planned(profile, s, vx=20.0, cparams=at):
+        c = ConditionClassifier(cparams, 0.02, clothoid_track, profile, friction_coefficient=1.0, gravity=10.0)
+        return candidates(c.update(on_path(clothoid_track, s, vx=vx)))["planned_grip_utilization"]
+
+    fast = constant_profile(clothoid_track, 20.0)
+    # [140, 150] m in the clothoid: kappa 0.008 .. 0.01, the peak at the far end: 400 x 0.01 / 10
+    assert planned(fast, 140.0) == pytest.approx(0.4, rel=1e-9)
+    assert planned(fast, 40.0) == 0.0                                       # [40, 50]: straight
+    assert planned(fast, 195.0) == pytest.approx(0.8, rel=1e-9)             # into the arc, 0.02
+    # the plan's speed, not the car's: the same car at 30 m/s on a 10 m/s plan reads 100 x kappa / 10,
+    # over the window its own speed spans (0.5 s x 30 m/s = 15 m: [140, 155], kappa up to 0.011)
+    slow = constant_profile(clothoid_track, 10.0)
+    assert planned(slow, 140.0, vx=30.0) == pytest.approx(100.0 * 0.011 / 10.0, rel=1e-9)
+    # a plan that slows into the arc: the peak is where speed^2 kappa is largest, inside the window
+    s = np.linspace(0.0, clothoid_track.length, 801)
+    braking = SpeedProfile.from_arrays(s, np.where(s < 150.0, 30.0, 15.0), np.zeros_like(s))
+    got = planned(braking, 140.0, cparams=replace(cp, plan_preview_time=2.0))  # [140, 180]
+    assert got == pytest.approx(900.0 * 0.02 * (149.5 - 100.0) / 100.0 / 10.0, rel=1e-9)  # 30 m/s at 149.5 m
+    # no profile: NaN, and refused where it would take part
+    c = classifier(at, clothoid_track)
+    assert math.isnan(candidates(c.update(on_path(clothoid_track, 140.0)))["planned_grip_utilization"])
+    for reads in (replace(at, planned_grip_utilization_weight=1.0),
+                  replace(at, gate_variable="planned_grip_utilization")):
+        with pytest.raises(ValueError, match="no speed profile"):
+            classifier(reads, clothoid_track)
+
+
+def test_the_gate_multiplies_alpha_by_its_membership(cp):
+    """gate_variable: alpha of Fig. 9 times the gate's membership (its own limits and direction);
+    none is Fig. 9 alone, bit for bit."""
+    rms = rms_of(yaw_acceleration=0.8, lateral_jerk=12.0, velocity_heading_error=0.03,
+                 planned_grip_utilization=0.8)
+    paper = condition_indicator(rms, cp)[0]
+    assert _bits(condition_indicator(rms, replace(cp, gate_variable="none"))[0]) == _bits(paper)
+    gated = replace(cp, gate_variable="planned_grip_utilization", planned_grip_utilization_limits=(0.7, 0.9))
+    assert condition_indicator(rms, gated)[0] == pytest.approx(paper * 0.5)           # mu = 0.5
+    closed = replace(gated, planned_grip_utilization_direction=-1, planned_grip_utilization_limits=(0.5, 0.6))
+    assert condition_indicator(rms, closed)[0] == 0.0                                # 1 - 1
+    opened = replace(closed, planned_grip_utilization_limits=(0.9, 1.0))
+    assert condition_indicator(rms, opened)[0] == paper                              # 1 - 0
+    assert paper > 0.3
+
+
 def test_the_direction_flag_inverts_the_membership(cp):
     for value, up in ((0.0, 0.0), (1.0, 0.0), (2.0, 0.5), (3.0, 1.0), (5.0, 1.0)):
         assert membership(value, 1.0, 3.0, 1) == up
@@ -332,7 +384,9 @@ def test_the_paper_table1_variant_is_table1_with_no_candidate():
     paper = shipped.with_overrides(v)
     changed = {k for k in shipped if paper[k] != shipped[k]}
     assert changed <= {"classifier.weights", "classifier.grip_utilization_weight", "mpc.switch_law",
-                       "classifier.hysteresis", "classifier.directions"}
+                       "classifier.hysteresis", "classifier.directions", "classifier.gate_variable",
+                       "classifier.planned_grip_utilization_weight"}
+    assert paper["classifier.gate_variable"] == "none"
     assert paper["mpc.switch_law"] == "hard" and tuple(paper["classifier.weights"]) == (0.2, 0.2, 0.3, 0.3)
 
 

@@ -17,7 +17,7 @@ from path_tracking_mpc.mpc import (
     zoh_exponent,
 )
 from path_tracking_mpc.scenario import Scenario
-from path_tracking_mpc.speed_profile import _interp_scalar
+from path_tracking_mpc.speed_profile import interp_scalar
 
 
 def bits(a) -> np.ndarray:
@@ -69,7 +69,7 @@ def test_scalar_interp_is_np_interp(scenario):
         got = np.array([f(float(v)) for v in s])
         assert (bits(got) == bits(np.interp(s, prof.s, arr))).all()
         assert (bits([f(v) for v in s[:50]]) == bits(f(s[:50]))).all()  # arrays: np.interp itself
-    assert np.isnan(_interp_scalar(float("nan"), prof.s.tolist(), prof.speed.tolist()))
+    assert np.isnan(interp_scalar(float("nan"), prof.s.tolist(), prof.speed.tolist()))
 
 
 def test_trace_from_the_runs_projections_is_the_projected_trace():

@@ -276,7 +276,13 @@ def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params
     assert ros.spin_until(lambda: "invalid /planning/track" in ros.log("condition_classifier"))
     assert conds == [] and ros.procs["condition_classifier"].poll() is None
     ros.node.destroy_publisher(empty)
-    publish_planning(ros, scenario, profile=False)
+    pubs = publish_planning(ros, scenario, profile=False)
+    assert ros.spin_until(lambda: "track received" in ros.log("condition_classifier"))
+    ros.spin_for(0.5)
+    assert conds == []  # the track alone: it waits for the plan too (planned_grip_utilization)
+    profile = ros.node.create_publisher(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, iface.latched_qos())
+    profile.publish(codecs.profile_to_msg(scenario.profile))
+    pubs.append(profile)
     assert ros.spin_until(lambda: len(conds) == 1, proc="condition_classifier")
     for i, m in enumerate(measurements[1:], start=1):
         sensors.publish(m)
@@ -286,7 +292,7 @@ def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params
     assert ros.spin_until(lambda: len(conds) == len(measurements) + 1)
     ros.spin_for(0.5)
     assert len(conds) == len(measurements) + 1
-    ref = ConditionClassifier.from_params(params, scenario.track)
+    ref = ConditionClassifier.from_params(params, scenario.track, scenario.profile)
     expected = [ref.update(received(m)) for m in measurements]
     got = [codecs.condition_from_msg(c) for c in conds]
     assert [c.stamp_ns for c in got] == [m.stamp_ns for m in measurements] + [measurements[-1].stamp_ns]
@@ -466,7 +472,7 @@ def test_controller_switched_waits_for_the_condition(ros, params, params_file, s
     sensors.publish(measurements[0])
     ros.spin_for(1.0)
     assert cmds == []
-    cond = ConditionClassifier.from_params(params, scenario.track).update(m)
+    cond = ConditionClassifier.from_params(params, scenario.track, scenario.profile).update(m)
     cond_pub.publish(codecs.condition_to_msg(cond))
     assert ros.spin_until(lambda: cmds, proc="mpc_controller")
     ref = PathTrackingController.from_params(params.with_overrides({"mpc.mode": "switched"}), scenario.track,

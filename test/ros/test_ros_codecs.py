@@ -105,8 +105,8 @@ def _condition(stamp_ns=1_020_000_000):
     from path_tracking_mpc.classifier import Condition
 
     # every variable (classifier.VARIABLES): Table 1's four, then the candidates
-    return Condition(stamp_ns, 0.625, True, (0.1, 0.2, 0.03, 0.04, 6.5, 0.71, 0.012, 0.004, 21.5),
-                     (math.nan,) * 9, (1.5, -2.5, 0.01, -0.02, 7.0, 0.8, 0.013, 0.005, 21.0), True)
+    return Condition(stamp_ns, 0.625, True, (0.1, 0.2, 0.03, 0.04, 6.5, 0.71, 0.012, 0.004, 21.5, 0.83),
+                     (math.nan,) * 10, (1.5, -2.5, 0.01, -0.02, 7.0, 0.8, 0.013, 0.005, 21.0, 0.86), True)
 
 
 def test_condition_and_command_are_labelled_one_row_matrices():
@@ -164,6 +164,21 @@ def test_condition_of_a_bag_before_the_candidates_still_decodes():
         assert back.memberships[0] == membership(0.1, 0.25, 1.0)
     with pytest.raises(ValueError, match="layout"):  # neither layout
         codecs.condition_from_msg(codecs.row_msg(iface.CONDITION_LABEL_V1 + ",x", [0.0] * 13))
+
+
+def test_condition_of_a_bag_before_the_plan_still_decodes():
+    """A V2 row (the candidates before planned_grip_utilization): that one comes back NaN, the rest
+    as written."""
+    from path_tracking_mpc.classifier import VARIABLES
+
+    c = _condition()
+    names = iface.CONDITION_LABEL_V2.split(",")
+    assert "planned_grip_utilization" not in names and len(names) == len(iface.CONDITION_LABEL.split(",")) - 2
+    values = dict(zip(iface.CONDITION_LABEL.split(","), codecs.condition_row(c)))
+    back = codecs.condition_from_msg(codecs.row_msg(iface.CONDITION_LABEL_V2, [values[k] for k in names]))
+    plan = VARIABLES.index("planned_grip_utilization")
+    assert math.isnan(back.rms[plan]) and math.isnan(back.raw[plan])
+    assert back.rms[:plan] == c.rms[:plan] and back.raw[:plan] == c.raw[:plan]
 
 
 def test_joint_state_condition_and_command_of_old_bags_still_decode():

@@ -103,6 +103,24 @@ def test_vectorised_alpha_equals_the_classifier(params):
     got = fit.alphas(rms, cand)
     want = [condition_indicator(row, cp)[0] for row in rms]
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
+    # gated by the plan's grip use: the same product as the classifier's
+    gated = replace(cand, gate=fit.Term("planned_grip_utilization", -1, (0.4, 1.2), "split"))
+    cp = ClassifierParams.from_params(params.with_overrides(gated.overlay({v: (0.0, 1.0) for v in VARIABLES})))
+    assert cp.gate_variable == "planned_grip_utilization" and cp.planned_grip_utilization_direction == -1
+    got = fit.alphas(rms, gated)
+    np.testing.assert_allclose(got, [condition_indicator(row, cp)[0] for row in rms], rtol=0, atol=1e-15)
+    assert np.any(got < fit.alphas(rms, cand) - 0.1) and np.any(got == fit.alphas(rms, cand))
+
+
+def test_gate_terms_are_the_falling_terms_of_the_variable_once_per_limits():
+    v = "planned_grip_utilization"
+    terms = [fit.Term(v, 1, (0.5, 0.8), "paper_70"), fit.Term(v, -1, (0.6, 0.8), "paper_70"),
+             fit.Term("speed", -1, (1.0, 2.0), "split"), fit.Term(v, -1, (0.6, 0.8), "split"),
+             fit.Term(v, -1, (0.7, 0.9), "even_90")]
+    assert fit.gate_terms(terms, v, 5) == [terms[1], terms[4]]
+    assert fit.gate_terms(terms, v, 1) == [terms[1]] and fit.gate_terms(terms, v, 0) == []
+    label = replace(fit.Candidate(((terms[2], 1.0),)), gate=terms[1]).label
+    assert label.endswith(f"gate {terms[1].key}")
 
 
 def test_flags_follow_the_hysteresis_and_restart_each_lap():
@@ -143,6 +161,7 @@ def test_candidate_overlay_keeps_unused_limits_and_sets_every_key():
     assert ov["classifier.speed_limits"] == [10.0, 20.0] and ov["classifier.speed_direction"] == -1
     assert ov["classifier.lateral_acceleration_limits"] == [1.0, 2.0]
     assert ov["classifier.hysteresis"] == 0.2 and ov["classifier.directions"] == [1, 1, 1, 1]
+    assert ov["classifier.gate_variable"] == "none"  # no gate: an old shipped gate never leaks in
     keys = {k for k in ov}
     assert {f"classifier.{v}_limits" for v in VARIABLES} <= keys
 
