@@ -674,6 +674,9 @@ class IdentifyParams(_Section):
     friction_min_utilization: float = param(
         'Friction counts as identified when an axle used this share of its fitted mu Fz', 0.1, 1.0)
     split_block_time: float = param('Split-half check: interleaved blocks of this length (s)', 0.02, 600.0)
+    model_error_warning: float = param(
+        'Warn that the tires are not Fiala when the fit and the small-slip slope differ by this share',
+        0.0, 10.0)
     signal_filter_time_constant: float = param(
         'Tire fit: zero-phase low-pass of vx, vy, r, a_y, delta alike, before dr/dt (s); 0: raw', 0.0, 10.0)
 

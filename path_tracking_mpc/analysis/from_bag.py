@@ -34,6 +34,7 @@ from ..config import (
     ConfigError,
     as_params,
     default_config_dir,
+    default_param_files,
     load_params,
     read_param_file,
 )
@@ -63,46 +64,77 @@ def store_params_in_bag(bag_dir, params_text: str) -> bool:
     return True
 
 
-def params_from_bag(bag_dir) -> dict:
-    """The parameters of a run: ``custom_data`` of the bag, else ``params.yaml`` beside it."""
+def params_from_bag(bag_dir, overrides: Mapping[str, Any] | None = None,
+                    fill_scenario: str | None = None) -> dict:
+    """The parameters of a run: ``custom_data`` of the bag, else ``params.yaml`` beside it
+    (:func:`stored_params`)."""
+    return stored_params(bag_dir, overrides, fill_scenario)[0]
 
 
+def stored_params(bag_dir, overrides: Mapping[str, Any] | None = None,
+                  fill_scenario: str | None = None) -> tuple[dict, list[str]]:
+    """(parameters, the names taken from the shipped config) of a run's bag: ``custom_data`` of
+    the bag, else ``params.yaml`` beside it. ``overrides`` (e.g. of ``--params`` files) apply
+    before validation, so they may supply what the bag lacks. ``fill_scenario``: a bag of a real
+    car may hold only ``vehicle.*``, or no parameters at all; what it lacks comes from the shipped
+    vehicle.yaml, controller.yaml and ``scenarios/<fill_scenario>.yaml`` (without it, a bag with
+    no parameters is refused and its ``scenario.*`` must be there)."""
     text = ((read_metadata(bag_dir) or {}).get("custom_data") or {}).get(PARAMS_KEY)
     if text is None:
         beside = Path(bag_dir).parent / "params.yaml"
-        if not beside.is_file():
+        if beside.is_file():
+            return _stored_params(beside, bag_dir, overrides, fill_scenario)
+        if fill_scenario is None:
             raise ConfigError(f"{bag_dir}: no parameters in the bag metadata and no {beside}")
-        return _stored_params(beside, bag_dir)
+        return _stored_params(None, bag_dir, overrides, fill_scenario)
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / "params.yaml"
         f.write_text(text)
-        return _stored_params(f, bag_dir)
+        return _stored_params(f, bag_dir, overrides, fill_scenario)
 
 
-def _stored_params(path: Path, bag_dir) -> dict:
-    """A run's stored parameters, validated. A bag of an older version: moved names renamed and
-    added parameters given the value its run had (config.MOVED, config.ADDED); a parameter that
-    came later still, e.g. a baseline's gain in a bag that ran an MPC mode, is taken from the
-    shipped vehicle.yaml / controller.yaml, and stderr names it."""
-
-
+def _stored_params(path: Path | None, bag_dir, overrides: Mapping[str, Any] | None = None,
+                   fill_scenario: str | None = None) -> tuple[dict, list[str]]:
+    """A run's stored parameters (``path``; None: the bag has none) with ``overrides``, validated.
+    A bag of an older version: moved names renamed and added parameters given the value its run
+    had (config.MOVED, config.ADDED); a parameter that came later still, e.g. a baseline's gain
+    in a bag that ran an MPC mode, is taken from the shipped vehicle.yaml / controller.yaml (and
+    the ``fill_scenario`` file), and stderr names it. A section the stored parameters lack
+    entirely (a real car's bag with only ``vehicle.*``) is not an older bag: ADDED does not apply
+    there, the shipped files fill it."""
+    files = [path] if path is not None else []
+    overrides = dict(overrides or {})
     try:
-        return load_params([path], migrate=True)
+        return load_params(files, overrides, migrate=True), []
     except ConfigError as exc:
         if "missing parameter" not in str(exc):
             raise
     d = default_config_dir()
     shipped = [d / "vehicle.yaml", d / "controller.yaml"]
-    raw = {MOVED.get(k, k) for k in read_param_file(path)}
-    stored = raw | set(ADDED)
-    filled = sorted(k for f in shipped for k in read_param_file(f) if k in SCHEMA and k not in stored)
+    if fill_scenario is not None:
+        shipped.append(default_param_files(fill_scenario, d)[-1])
+    raw = {MOVED.get(k, k) for k in read_param_file(path)} if path is not None else set()
+    sections = {k.split(".")[0] for k in raw}
+    stored = raw | set(overrides) | {k for k in ADDED if k.split(".")[0] in sections}
+    filled = sorted({k for f in shipped for k in read_param_file(f) if k in SCHEMA and k not in stored})
     # what the bag lacks of ADDED is the value its run had, over the shipped files (which may have
     # changed it since: the shipped classifier weighs grip use, an old run's did not)
-    out = load_params(shipped + [path], {k: v for k, v in ADDED.items() if k not in raw}, migrate=True)
+    added = {k: v for k, v in ADDED.items() if k not in raw and k.split(".")[0] in sections}
+    out = load_params(shipped + files, {**added, **overrides}, migrate=True)
     if filled:
-        print(f"ptmpc: note: {bag_dir}: parameters newer than the bag taken from the shipped config: "
-              f"{', '.join(filled)}", file=sys.stderr)
-    return out
+        print(f"ptmpc: note: {bag_dir}: parameters the bag lacks taken from the shipped config: "
+              f"{_names_by_section(filled)}", file=sys.stderr)
+    return out, filled
+
+
+def _names_by_section(names: list[str]) -> str:
+    """``names`` with every section given whole written ``section.*``."""
+    out = []
+    for sec in dict.fromkeys(n.split(".")[0] for n in names):
+        everything = [n for n in SCHEMA if n.split(".")[0] == sec]
+        mine = [n for n in names if n.split(".")[0] == sec]
+        out += [f"{sec}.*"] if set(everything) <= set(mine) else mine
+    return ", ".join(out)
 
 
 def first_per_stamp(bag_dir, topic: str, decode) -> dict[int, Any]:

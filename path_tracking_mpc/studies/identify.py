@@ -21,9 +21,16 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .. import json_out, tire
-from ..analysis.from_bag import first_per_stamp, measurements_from_bag, params_from_bag, topic_counts
+from ..analysis.from_bag import (
+    first_per_stamp,
+    measurements_from_bag,
+    params_from_bag,
+    stored_params,
+    topic_counts,
+)
 from ..bag.verify import checked_bags
 from ..config import (
+    SCHEMA,
     ConfigError,
     Params,
     VehicleParams,
@@ -101,9 +108,23 @@ class Identification:
     params: Any                  # the run's parameters (Params)
     records: list = field(default_factory=list)
     truth: dict | None = None    # the simulated plant's car, when the runs came from the simulator
+    assumed_vehicle: list = field(default_factory=list)  # vehicle.* neither the bags nor --params held
 
     def estimates(self) -> list[Estimate]:
         return self.actuator.estimates() + self.tires.estimates()
+
+    def warnings(self) -> list[str]:
+        """What the figures rest on that the run did not show: a tire that does not fit the model,
+        a car taken from the shipped vehicle.yaml."""
+        out = list(self.tires.warnings())
+        if self.assumed_vehicle:
+            names = ("every vehicle.*" if len(self.assumed_vehicle) == sum(k.startswith("vehicle.") for k in
+                                                                           SCHEMA)
+                     else ", ".join(self.assumed_vehicle))
+            out.append(f"{names} of the shipped vehicle.yaml, neither the bag nor --params held it: the tire "
+                       "fit takes vehicle.mass and the axle positions as known, so its figures are those of "
+                       "that car; give the car's vehicle.* with --params")
+        return out
 
     def as_dict(self) -> dict:
         def row(e):
@@ -116,7 +137,9 @@ class Identification:
                 "actuator_rms_error_rad": self.actuator.rms_error,
                 "rate_limited_time_s": self.actuator.rate_limited_time,
                 "tire_fit_samples": self.tires.samples, "tire_rms_residual_n": self.tires.rms_residual,
-                "overlay": overlay(self)}
+                "tire_model_check": {c.axle: c.as_dict() for c in self.tires.model_checks},
+                "assumed_vehicle_parameters": list(self.assumed_vehicle),
+                "warnings": self.warnings(), "overlay": overlay(self)}
 
 
 def plant_truth(p: Params) -> dict:
@@ -206,18 +229,22 @@ def _fmt(x, unit: str) -> str:
     return f"{x:.4g}"
 
 
+#: the table's short name of each uncertainty kind (identify_data.UNCERTAINTY_KINDS)
+_KIND_LABELS = {"std_error": "s.e.", "split": "split", "model_error": "model error"}
+
+
 def format_table(ident: Identification) -> str:
     """Markdown: each figure, its uncertainty, identifiable or not and why; with the simulator's
     truth and the error where the runs came from the simulator."""
     truth = ident.truth
-    cols = (["figure", "identified", "+-", "identifiable"] + (["simulator's truth", "error"] if truth else [])
-            + ["note"])
+    cols = (["figure", "identified", "+-", "+- is", "identifiable"]
+            + (["simulator's truth", "error"] if truth else []) + ["note"])
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for e in ident.estimates():
         rel = f" ({e.relative_uncertainty:.1%})" if math.isfinite(e.uncertainty) and e.value else ""
         value = (">= " if e.lower_bound else "") + _fmt(e.value, e.unit)
         row = [f"{e.name} ({e.unit})", value, _fmt(e.uncertainty, e.unit) + rel,
-               "yes" if e.identifiable else "no"]
+               _KIND_LABELS.get(e.uncertainty_kind, "-"), "yes" if e.identifiable else "no"]
         if truth:
             tv = truth.get(e.name)
             known = tv and math.isfinite(e.value) and not e.lower_bound
@@ -225,6 +252,10 @@ def format_table(ident: Identification) -> str:
             row += [_fmt(tv, e.unit), err]
         lines.append("| " + " | ".join(row + [e.reason]) + " |")
     return "\n".join(lines) + "\n"
+
+
+def format_warnings(ident: Identification) -> str:
+    return "".join(f"warning: {w}\n" for w in ident.warnings())
 
 
 def write_outputs(ident: Identification, out, sources: Sequence[str] = ()) -> dict[str, Path]:
@@ -252,13 +283,18 @@ def write_outputs(ident: Identification, out, sources: Sequence[str] = ()) -> di
     (out / "identify.json").write_text(json_out.dumps(ident.as_dict(), indent=2))
     act, t = ident.actuator, ident.tires
     md = ["# ptmpc identify", "", "Runs: " + (", ".join(f"`{s}`" for s in sources) or "-"), "",
-          format_table(ident), "",
+          format_table(ident), "", *[f"**Warning:** {w}." for w in ident.warnings()],
+          *([""] if ident.warnings() else []),
           f"Actuator model against the measured angle: RMS {act.rms_error * 1e3:.3f} mrad; the fitted "
           f"actuator was at its rate limit for {act.rate_limited_time:.2f} s. Tire fit: {t.samples} samples, "
           f"RMS residual {t.rms_residual:.0f} N.", "",
-          "Uncertainty: the larger of the fit's standard error (inflated for correlated residuals) and half "
-          "the difference between the estimates of the even and the odd "
-          f"{ident.params.identify.split_block_time:g} s blocks. A figure is identifiable when this is at "
+          "Uncertainty (\"+-\"; \"+- is\" names the term that set it): the largest of the fit's "
+          "standard error (s.e.: the residual variance, inflated for correlated residuals), half the "
+          "difference between the estimates of the even and the odd "
+          f"{ident.params.identify.split_block_time:g} s blocks (split) and, for the stiffness, the model "
+          "error: the gap between the Fiala fit's "
+          "stiffness and the zero-slip slope of a general curve fitted at small slip, plus twice that "
+          "slope's standard error. A figure is identifiable when this is at "
           f"most {ident.params.identify.max_relative_uncertainty:g} of its value (dead time and lag: of "
           "their sum).", "",
           "## identified.yaml", "", "```yaml", to_param_file_text(ov).rstrip(), "```", ""]
@@ -354,27 +390,37 @@ def plot_fits(ident: Identification, out: Path) -> dict[str, Path]:
     return figs
 
 
+#: the shipped scenario whose file fills ``scenario.*`` for a bag without them (a real car's bag
+#: may hold only vehicle.*): identify reads no scenario.*, the excitation is what it is made for
+FILL_SCENARIO = "excite"
+
+
 def identify_bags(bags: Sequence, out,
                   overrides: Mapping[str, Any] | None = None) -> tuple[Identification, dict]:
     """``ptmpc identify``: read the bags (or launcher run directories), fit, write the outputs.
     The bags must be of one car (the same ``vehicle.*``); ``overrides`` (e.g. ``identify.*`` of
-    ``--params`` files) apply over the first bag's parameters. The simulator's truth is reported
-    when every bag came from it (it has /plant/timing)."""
+    ``--params`` files, or a real car's ``vehicle.*``) apply over each bag's parameters before
+    they are validated. What a bag's parameters lack comes from the shipped files
+    (:data:`FILL_SCENARIO`); the report warns when that includes ``vehicle.*``, which the tire fit
+    takes as known. The simulator's truth is reported when every bag came from it (it has
+    /plant/timing)."""
     bags = [_bag_dir(b) for b in bags]
     for b in bags:
         if not (b / "metadata.yaml").is_file():
             raise ConfigError(f"{b}: not a bag directory (no metadata.yaml)")
-    params = [params_from_bag(b) for b in bags]
-    first = as_params(params[0])
+    loaded = [stored_params(b, overrides, FILL_SCENARIO) for b in bags]
+    params = [as_params(pb) for pb, _ in loaded]
+    first = params[0]
     for b, pb in zip(bags[1:], params[1:]):
         diff = [k for k in first if k.startswith("vehicle.") and pb.get(k) != first[k]]
         if diff:
             raise ConfigError(f"{b} is of another car than {bags[0]} ({', '.join(diff)} differ): "
                               "identify one car at a time")
-    p = first.with_overrides(dict(overrides)) if overrides else first
-    records = [record_from_bag(b, p) for b in bags]
+    assumed = sorted({k for _, filled in loaded for k in filled if k.startswith("vehicle.")})
+    records = [record_from_bag(b, first) for b in bags]
     simulated = all(iface.TOPIC_TIMING in topic_counts(b) for b in bags)
-    ident = identify(records, p, truth=simulated)
+    ident = identify(records, first, truth=simulated)
+    ident.assumed_vehicle = assumed
     files = write_outputs(ident, out, [str(b) for b in bags])
     return ident, files
 
@@ -404,6 +450,7 @@ def run_cli(args) -> int:
             raise
         raise ConfigError(str(exc)) from exc
     print(format_table(ident))
+    print(format_warnings(ident), end="")
     ov = overlay(ident)
     print(to_param_file_text(ov).rstrip())
     print("wrote " + ", ".join(str(f) for k, f in files.items() if k in ("overlay", "same_plant", "report")))

@@ -2,11 +2,16 @@
 stamps, the commanded and the measured road-wheel angle, vx, vy, r, a_y), from a bag or an
 in-process run, and every figure as an :class:`Estimate` with its uncertainty.
 
-**Uncertainty.** For each figure the larger of (a) the standard error of the least-squares fit,
-sigma^2 (J^T J)^-1, inflated by (1 + rho) / (1 - rho) for the lag-1 autocorrelation rho of the
-residuals (a time series is not independent samples), and (b) half the difference between the
-estimates of two disjoint halves of the data (even and odd blocks of ``identify.split_block_time``
-seconds): model error that the standard error does not see shows up as disagreement. A figure is
+**Uncertainty.** For each figure the largest of (a) the standard error of the least-squares fit,
+sigma^2 (J^T J)^-1 with sigma^2 the actual residual variance, inflated by (1 + rho) / (1 - rho)
+for the lag-1 autocorrelation rho of the residuals (a time series is not independent samples),
+(b) half the difference between the estimates of two disjoint halves of the data (even and odd
+blocks of ``identify.split_block_time`` seconds), and (c) for the cornering stiffness, the model
+error: how far the Fiala fit's stiffness is from the slope at zero slip of a curve of no assumed
+shape fitted to the small-slip samples, plus twice that slope's standard error
+(:func:`~.identify_tires.check_tire_model`). (a) and (b) see noise and excitation that differs
+over time; only (c) sees a tire that is not Fiala (every block holds the same wrong curve).
+Each estimate says which of the three it is (``uncertainty_kind``). A figure is
 identifiable (and written to the overlay) only if this uncertainty is at most
 ``identify.max_relative_uncertainty`` of its value (dead time, lag and their sum: of the sum, or
 of one control period if the sum is shorter, so that a 0 s dead time can be identified as 0).
@@ -90,11 +95,18 @@ def block_masks(time: np.ndarray, block: float) -> tuple[np.ndarray, np.ndarray]
     return k % 2 == 0, k % 2 == 1
 
 
+#: what an estimate's uncertainty is, by the term that set it (:func:`_uncertainty`)
+UNCERTAINTY_KINDS = {"std_error": "standard error (residual-based, inflated for correlated residuals)",
+                     "split": "split-half (even vs odd time blocks)",
+                     "model_error": "model error (Fiala fit vs the small-slip slope of a general curve)"}
+
+
 @dataclass
 class Estimate:
-    """One identified figure. ``uncertainty`` is max(std error, |split A - split B| / 2) (NaN
-    where not computed); ``identifiable`` says whether it may be used, ``reason`` why (not).
-    ``lower_bound``: not identifiable, and ``value`` is only what the run showed it to be at least."""
+    """One identified figure. ``uncertainty`` is the largest of the std error, |split A - split B| / 2
+    and the ``model_error`` bound (NaN where not computed); ``identifiable`` says whether it may be
+    used, ``reason`` why (not). ``lower_bound``: not identifiable, and ``value`` is only what the
+    run showed it to be at least."""
 
     name: str
     value: float
@@ -105,6 +117,7 @@ class Estimate:
     std_error: float = math.nan
     split: tuple[float, float] | None = None
     lower_bound: bool = False
+    model_error: float = math.nan
 
     def __post_init__(self):
         self.identifiable = bool(self.identifiable)
@@ -114,17 +127,34 @@ class Estimate:
     def relative_uncertainty(self) -> float:
         return abs(self.uncertainty / self.value) if self.value else math.inf
 
+    @property
+    def uncertainty_kind(self) -> str:
+        """Which term the uncertainty is (a key of :data:`UNCERTAINTY_KINDS`; "" when none)."""
+        terms = _terms(self.std_error, self.split, self.model_error)
+        return max(terms, key=terms.get) if terms and math.isfinite(self.uncertainty) else ""
+
     def as_dict(self) -> dict:
         return {"value": self.value, "unit": self.unit, "uncertainty": self.uncertainty,
-                "relative_uncertainty": self.relative_uncertainty, "identifiable": self.identifiable,
-                "reason": self.reason, "std_error": self.std_error,
+                "relative_uncertainty": self.relative_uncertainty,
+                "uncertainty_kind": UNCERTAINTY_KINDS.get(self.uncertainty_kind),
+                "identifiable": self.identifiable, "reason": self.reason, "std_error": self.std_error,
                 "split": list(self.split) if self.split is not None else None,
-                "lower_bound": self.lower_bound}
+                "model_error": self.model_error, "lower_bound": self.lower_bound}
 
 
-def _uncertainty(std_error: float, split: tuple[float, float] | None) -> float:
-    half = abs(split[0] - split[1]) / 2.0 if split is not None else 0.0
-    return max(std_error, half) if math.isfinite(std_error) else std_error
+def _terms(std_error: float, split: tuple[float, float] | None, model_error: float = math.nan) -> dict:
+    terms = {"std_error": std_error, "model_error": model_error}
+    if split is not None:
+        half = abs(split[0] - split[1]) / 2.0
+        terms["split"] = half if math.isfinite(half) else math.inf   # a half that could not be fitted
+    return {k: v for k, v in terms.items() if not math.isnan(v)}
+
+
+def _uncertainty(std_error: float, split: tuple[float, float] | None, model_error: float = math.nan) -> float:
+    """The largest of the terms (NaN or inf std error: that, the fit has no standard error)."""
+    if not math.isfinite(std_error):
+        return std_error
+    return max(_terms(std_error, split, model_error).values())
 
 
 def autocorrelation_factor(residual: np.ndarray) -> float:

@@ -22,6 +22,16 @@ uncertainty too large: the tires stayed linear) mu of ``vehicle.*`` is used and 
 with |a_y| <= ``identify.linear_region_share`` mu g. I_zz is identifiable when dr/dt was excited
 enough for its uncertainty to be small; otherwise the fit is redone with I_zz of ``vehicle.*``.
 
+**Model check** (:func:`check_tire_model`). A tire that is not Fiala still gives a tight fit: the
+curve's stiffness and mu trade against each other until the wrong shape fits on average (magic-
+formula tires fitted as Fiala at 0.9 mu g: C 20 % high with a standard error of 1 %). So each
+axle's force (from the two equations with the fitted I_zz) is also fitted, on the samples with
+|F| <= ``identify.linear_region_share`` mu Fz, by F = -(c1 t + c2 |t| t + c3 t^3), t = tan(alpha):
+exactly Fiala below saturation, and to third order any tire curve, so c1 is the stiffness at
+zero slip whatever the tire. |C - c1| + 2 se(c1) is the stiffness's model-error term; when
+|C - c1| is both beyond the noise (2 x their combined standard error) and more than
+``identify.model_error_warning`` of C, the report warns that the tires do not fit the model.
+
 The mass is not identifiable from lateral data: every force scales with it, so the stiffness
 found is the one relative to ``vehicle.mass``. Friction counts as identified only if an axle
 used ``identify.friction_min_utilization`` of the fitted mu Fz (the run reached it); otherwise the
@@ -111,6 +121,87 @@ def single_track_forces(v: VehicleParams, ay, yaw_acc, yaw_inertia: float):
 
 
 @dataclass
+class TireModelCheck:
+    """One axle's Fiala stiffness against the zero-slip slope c1 of a curve of no assumed shape
+    (see the module docstring); per tire, N/rad. NaN where the run had too few small-slip samples."""
+
+    axle: str
+    fiala_stiffness: float
+    fiala_std_error: float
+    small_slip_stiffness: float
+    small_slip_std_error: float
+    samples: int
+    fiala_rms: float             # N per tire, the Fiala curve on those samples ...
+    general_rms: float           # ... and the general curve
+    warning_share: float         # identify.model_error_warning
+    tolerance: float             # identify.max_relative_uncertainty
+
+    @property
+    def gap(self) -> float:
+        return abs(self.fiala_stiffness - self.small_slip_stiffness)
+
+    @property
+    def checked(self) -> bool:
+        """The small-slip samples determine c1: 2 se(c1) within the tolerance of the stiffness
+        (a steady run, all at one slip, does not)."""
+        se = self.small_slip_std_error
+        return math.isfinite(se) and 2.0 * se <= self.tolerance * abs(self.fiala_stiffness)
+
+    @property
+    def model_error(self) -> float:
+        """The stiffness's model-error term: |C - c1| + 2 se(c1); NaN when unchecked."""
+        return self.gap + 2.0 * self.small_slip_std_error if self.checked else math.nan
+
+    @property
+    def fits(self) -> bool:
+        """False when the gap is beyond the noise and beyond ``warning_share`` of C (unchecked: True)."""
+        noise = 2.0 * math.hypot(self.fiala_std_error, self.small_slip_std_error)
+        material = self.gap > self.warning_share * abs(self.fiala_stiffness)
+        return not (self.checked and self.gap > noise and material)
+
+    def as_dict(self) -> dict:
+        return {"fiala_stiffness": self.fiala_stiffness, "fiala_std_error": self.fiala_std_error,
+                "small_slip_stiffness": self.small_slip_stiffness,
+                "small_slip_std_error": self.small_slip_std_error, "samples": self.samples,
+                "fiala_rms_n": self.fiala_rms, "general_rms_n": self.general_rms, "checked": self.checked,
+                "fits": self.fits}
+
+    def warning(self) -> str:
+        gap = self.gap / abs(self.fiala_stiffness)
+        return (f"the {self.axle} tires do not fit the Fiala model: the fit's stiffness "
+                f"{self.fiala_stiffness:.0f} N/rad, the small-slip slope of a general curve "
+                f"{self.small_slip_stiffness:.0f} +- {self.small_slip_std_error:.0f} ({gap:.0%} apart; RMS "
+                f"{self.fiala_rms:.0f} N against {self.general_rms:.0f} N on {self.samples} samples): "
+                "the stiffness uncertainty includes the gap; mu and I_zz rest on the Fiala curve too")
+
+
+def check_tire_model(d: TireData, sel, v: VehicleParams, p: IdentifyParams, fit: _Fit,
+                     mu: float) -> tuple[TireModelCheck, TireModelCheck]:
+    """(front, rear) :class:`TireModelCheck` of ``fit`` (on the samples ``sel``, with mu ``mu``)."""
+    iz = fit.x.get("iz", v.yaw_inertia)
+    ff, fr = single_track_forces(v, d.ay, d.yaw_acc, iz)
+    out = []
+    for axle, key, alpha, force, fz in (("front", "cf", d.alpha_f, ff / np.cos(d.delta), v.front_tire_load),
+                                        ("rear", "cr", d.alpha_r, fr, v.rear_tire_load)):
+        c, c_se = fit.x[key], fit.se[key]
+        small = sel & (np.abs(force) <= p.linear_region_share * mu * fz)
+        n = int(small.sum())
+        t = np.tan(alpha[small])
+        x = -np.column_stack([t, np.abs(t) * t, t ** 3])
+        if n < 10 or np.linalg.matrix_rank(x) < 3:
+            out.append(TireModelCheck(axle, c, c_se, math.nan, math.nan, n, math.nan, math.nan,
+                                      p.model_error_warning, p.max_relative_uncertainty))
+            continue
+        coef = np.linalg.lstsq(x, force[small], rcond=None)[0]
+        general = force[small] - x @ coef
+        fiala = force[small] - tire.lateral_force(alpha[small], c, mu, fz)
+        out.append(TireModelCheck(axle, c, c_se, float(coef[0]), float(standard_errors(x, general)[0]), n,
+                                  float(np.sqrt(np.mean(fiala ** 2))), float(np.sqrt(np.mean(general ** 2))),
+                                  p.model_error_warning, p.max_relative_uncertainty))
+    return out[0], out[1]
+
+
+@dataclass
 class TireFit:
     front_stiffness: Estimate   # per tire, N/rad
     rear_stiffness: Estimate
@@ -123,9 +214,22 @@ class TireFit:
     linear: np.ndarray | None = None
     max_utilization: float = math.nan  # largest |F_axle| / Fz_axle the run used
     fit_friction: float = math.nan     # mu of the fitted curves (fitted along, or vehicle.*'s)
+    model_checks: tuple[TireModelCheck, ...] = ()   # (front, rear); () when nothing was fitted
 
     def estimates(self) -> list[Estimate]:
         return [self.front_stiffness, self.rear_stiffness, self.yaw_inertia, self.friction, self.mass]
+
+    def warnings(self) -> list[str]:
+        out = [c.warning() for c in self.model_checks if not c.fits]
+        for c in self.model_checks:
+            if not c.checked:
+                why = (f"{c.samples} samples at small slip" if not math.isfinite(c.small_slip_std_error) else
+                       f"the small-slip samples leave its slope at {c.small_slip_stiffness:.0f} +- "
+                       f"{c.small_slip_std_error:.0f} N/rad")
+                out.append(f"the {c.axle} tires' fit to the Fiala model is unchecked ({why}: the run held "
+                           "too little of the curve's start): the stiffness uncertainty has no model-error "
+                           "term")
+        return out
 
 
 def _tire_residual(x, d: TireData, sel, v: VehicleParams, names: Sequence[str], fixed: Mapping[str, float]):
@@ -176,7 +280,10 @@ def _fit(d: TireData, sel, v: VehicleParams, p: IdentifyParams, names: Sequence[
     with the split-half estimates."""
     x, se, r = _least_squares(d, sel, v, names, [fixed[k] for k in names], fixed)
     even, odd = block_masks(d.time, p.split_block_time)
-    halves = [_least_squares(d, sel & h, v, names, x, fixed)[0] for h in (even, odd)]
+    # a half too short to fit (a run shorter than two blocks) gives NaN: no split-half check, so
+    # the figure's uncertainty is unknown (identify_data._terms)
+    halves = [_least_squares(d, sel & h, v, names, x, fixed)[0] if int((sel & h).sum()) >= 2 * len(names)
+              else np.full(len(names), np.nan) for h in (even, odd)]
     return _Fit(dict(zip(names, map(float, x))), dict(zip(names, map(float, se))),
                 {k: (float(halves[0][i]), float(halves[1][i])) for i, k in enumerate(names)}, r)
 
@@ -228,14 +335,28 @@ def fit_tires(records: Sequence[Record], v: VehicleParams, p: IdentifyParams) ->
            f"{n_fit} samples of the linear range (|a_y| <= {p.linear_region_share:g} mu g), mu of vehicle.* "
            f"{mu0:g}: the run showed no bend of the tire curve")
 
-    def stiff(name, key):
-        u = fit.uncertainty(key)
-        ok = u <= tol * abs(fit.x[key])
-        why = how if ok else (f"uncertainty {u:.3g} N/rad > {tol:g} x value: the run did not corner enough, "
-                              "or the front and rear slip stayed in a fixed ratio (steady cornering only)")
-        return Estimate(name, fit.x[key], "N/rad", u, ok, why, fit.se[key], fit.split[key])
+    checks = check_tire_model(d, sel, v, p, fit, fit.x.get("mu", mu0))
 
-    front, rear = stiff("front_cornering_stiffness", "cf"), stiff("rear_cornering_stiffness", "cr")
+    def stiff(name, key, check):
+        model = check.model_error
+        u = _uncertainty(fit.se[key], fit.split[key], model)
+        ok = u <= tol * abs(fit.x[key])
+        if ok:
+            why = how
+        elif not all(map(math.isfinite, fit.split[key])):
+            why = (f"no split-half check: the fit's samples do not fill an even and an odd "
+                   f"{p.split_block_time:g} s block (identify.split_block_time): the uncertainty is "
+                   "unknown")
+        elif math.isfinite(model) and u == model:
+            why = (f"uncertainty {u:.3g} N/rad > {tol:g} x value: the tires do not fit the Fiala model "
+                   f"(its stiffness and the small-slip slope {check.small_slip_stiffness:.0f} differ)")
+        else:
+            why = (f"uncertainty {u:.3g} N/rad > {tol:g} x value: the run did not corner enough, "
+                   "or the front and rear slip stayed in a fixed ratio (steady cornering only)")
+        return Estimate(name, fit.x[key], "N/rad", u, ok, why, fit.se[key], fit.split[key], model_error=model)
+
+    front = stiff("front_cornering_stiffness", "cf", checks[0])
+    rear = stiff("rear_cornering_stiffness", "cr", checks[1])
     # friction: identified only where the run reached it (an axle at friction_min_utilization of mu Fz)
     iz = fit.x.get("iz", v.yaw_inertia)
     ff, fr = single_track_forces(v, d.ay, d.yaw_acc, iz)
@@ -253,4 +374,5 @@ def fit_tires(records: Sequence[Record], v: VehicleParams, p: IdentifyParams) ->
                             f"{reached:.0%} of it < {p.friction_min_utilization:g}); mu is at least that",
                             lower_bound=True)
     rms = float(np.sqrt(np.mean(fit.residual ** 2)))
-    return TireFit(front, rear, yaw, friction, mass, n_fit, rms, d, sel, max_use, fit.x.get("mu", mu0))
+    return TireFit(front, rear, yaw, friction, mass, n_fit, rms, d, sel, max_use, fit.x.get("mu", mu0),
+                   checks)

@@ -147,13 +147,24 @@ def test_standard_error_is_the_textbook_one_and_correlation_inflates_it():
 
 # --- the tires ------------------------------------------------------------------------------------
 
-def _single_track_run(vehicle, cf, cr, iz, mu, amplitude, ux=12.0, seconds=20.0):
+def magic_formula_force(alpha, c_alpha, mu, fz, shape=1.3, curvature=-1.0):
+    """Pacejka's magic formula, a tire that is not Fiala: D sin(C atan(B x - E (B x - atan(B x)))),
+    x = tan(alpha), peak D = mu Fz, and B from the cornering stiffness B C D = ``c_alpha``; the
+    paper's sign (a positive slip angle gives a negative force)."""
+    peak = mu * fz
+    bx = c_alpha / (shape * peak) * np.tan(alpha)
+    return -peak * np.sin(shape * np.arctan(bx - curvature * (bx - np.arctan(bx))))
+
+
+def _single_track_run(vehicle, cf, cr, iz, mu, amplitude, ux=12.0, seconds=20.0, tire_force=None):
     """The model identify assumes, integrated finely and sampled at 20 ms: (1)-(2) with Fiala
-    tires (3), at a constant Ux, steered by a smooth two-sine signal of ``amplitude`` (rad)."""
+    tires (3), or ``tire_force(alpha, C, mu, Fz)``, at a constant Ux, steered by a smooth two-sine
+    signal of ``amplitude`` (rad)."""
     from scipy.integrate import solve_ivp
 
     from path_tracking_mpc import tire
 
+    force = tire_force or tire.lateral_force
     m, a, b = vehicle.mass, vehicle.cg_to_front_axle, vehicle.cg_to_rear_axle
 
     def delta(t):
@@ -162,8 +173,8 @@ def _single_track_run(vehicle, cf, cr, iz, mu, amplitude, ux=12.0, seconds=20.0)
 
     def forces(vy, r, t):
         d = delta(t)
-        ff = tire.lateral_force(np.arctan((vy + a * r) / ux) - d, cf, mu, vehicle.front_tire_load)
-        fr = tire.lateral_force(np.arctan((vy - b * r) / ux), cr, mu, vehicle.rear_tire_load)
+        ff = force(np.arctan((vy + a * r) / ux) - d, cf, mu, vehicle.front_tire_load)
+        fr = force(np.arctan((vy - b * r) / ux), cr, mu, vehicle.rear_tire_load)
         return ff * np.cos(d), fr, d
 
     def rhs(t, y):
@@ -180,7 +191,8 @@ def _single_track_run(vehicle, cf, cr, iz, mu, amplitude, ux=12.0, seconds=20.0)
 @pytest.mark.parametrize("mu,amplitude,friction_reached", [(0.95, 0.03, False), (0.5, 0.2, True)])
 def test_fit_tires_recovers_the_single_track_model(mu, amplitude, friction_reached):
     """Known C_f, C_r, I_zz, mu (not vehicle.*'s): recovered to 1 % (I_zz: the central difference
-    of r at 20 ms costs 0.3 %); friction identified only where the run reached it."""
+    of r at 20 ms costs 0.3 %); friction identified only where the run reached it. The tires are
+    Fiala: the model check finds nothing, so the stiffness stays tight and nothing is warned."""
     from path_tracking_mpc.config import load_scenario_params
     from path_tracking_mpc.studies.identify_tires import fit_tires
 
@@ -198,6 +210,59 @@ def test_fit_tires_recovers_the_single_track_model(mu, amplitude, friction_reach
         assert fit.friction.value == pytest.approx(mu, rel=0.01)
     else:
         assert fit.friction.lower_bound and fit.friction.value < mu and "not reached" in fit.friction.reason
+    assert fit.warnings() == []
+    for e in (fit.front_stiffness, fit.rear_stiffness):
+        assert e.relative_uncertainty <= 0.02, e
+    assert all(c.checked and c.fits for c in fit.model_checks)
+
+
+def test_a_tire_that_is_not_fiala_widens_the_stiffness_uncertainty_and_is_warned(tmp_path):
+    """Issue 22: on tires that are not Fiala, identify gave a stiffness far off with a few per cent
+    of stated uncertainty. Magic-formula tires driven to 0.9 mu g: the Fiala fit is still tight
+    (standard error and split-half far below its error), but the model check sees the curve's
+    start steeper than the fit's, so the stated interval covers the truth, says it is the model
+    error, and the report and identify.json warn, per axle."""
+    import json
+
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify import format_table, identify, write_outputs
+    from path_tracking_mpc.studies.identify_data import UNCERTAINTY_KINDS, _terms
+
+    params = load_scenario_params("excite")
+    v = params.vehicle
+    rec = _single_track_run(v, 30000.0, 25000.0, 1500.0, 0.5, 0.2, tire_force=magic_formula_force)
+    ident = identify([rec], params)
+    fit = ident.tires
+    for e, truth in ((fit.front_stiffness, 30000.0), (fit.rear_stiffness, 25000.0)):
+        error = abs(e.value - truth)
+        assert max(_terms(e.std_error, e.split).values()) < error / 2, e   # noise terms alone: tight
+        assert error <= e.uncertainty, e
+        assert e.uncertainty_kind == "model_error"
+    assert [c.fits for c in fit.model_checks] == [False, False]
+    warnings = ident.warnings()
+    assert len(warnings) == 2 and all("do not fit the Fiala model" in w for w in warnings)
+    assert "front" in warnings[0] and "rear" in warnings[1]
+    assert "model error" in format_table(ident)
+    write_outputs(ident, tmp_path, ["magic formula"])
+    data = json.loads((tmp_path / "identify.json").read_text())
+    assert data["warnings"] == warnings
+    rear = data["estimates"]["rear_cornering_stiffness"]
+    assert rear["uncertainty_kind"] == UNCERTAINTY_KINDS["model_error"]
+    assert data["tire_model_check"]["front"]["fits"] is False
+    assert "**Warning:** the front tires do not fit" in (tmp_path / "identify.md").read_text()
+
+
+def test_a_run_shorter_than_two_split_blocks_leaves_the_stiffness_unknown():
+    """A run that fills only the even blocks (the 2 s circle) failed with scipy's "Method 'lm'
+    doesn't work ..." (exit 2); without a split-half the uncertainty is unknown, and said so."""
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify_tires import fit_tires
+
+    params = load_scenario_params("excite")
+    rec = _single_track_run(params.vehicle, 30000.0, 25000.0, 1500.0, 0.95, 0.05, seconds=1.5)
+    fit = fit_tires([rec], params.vehicle, params.identify)
+    for e in (fit.front_stiffness, fit.rear_stiffness):
+        assert not e.identifiable and "no split-half check" in e.reason and math.isinf(e.uncertainty)
 
 
 # --- overlay ----------------------------------------------------------------------------------
@@ -434,3 +499,114 @@ def test_identify_json_is_strict_json_when_a_figure_could_not_be_computed(tmp_pa
     assert finite_or_none({"a": (1.0, np.float64("inf"), [np.float32("nan")]), "b": np.int64(3)}) == \
         {"a": [1.0, None, [None]], "b": np.int64(3)}
     assert not math.isnan(finite_or_none(np.float64(2.5)))
+
+
+# --- a real car's bag: parameters it lacks ------------------------------------------------------
+
+def _vehicle_only_text(sections=("vehicle",)) -> str:
+    """The sports car's parameters (not the shipped car: the values must be the file's), only
+    ``sections``, as a parameter file."""
+    from path_tracking_mpc.config import load_scenario_params, overrides_from_files, to_param_file_text
+
+    p = load_scenario_params("excite", overrides_from_files([ROOT / "config/variants/sports_car.yaml"]))
+    return to_param_file_text({k: v for k, v in p.items() if k.split(".")[0] in sections})
+
+
+def test_a_bag_with_only_vehicle_parameters_gets_the_rest_from_the_shipped_files(tmp_path, capsys):
+    """Issue 22: a real car's params.yaml holds only vehicle.*; identify refused it ("missing
+    parameter(s): scenario.*"). Now the shipped files fill the rest (scenario.* from the
+    excitation's), the car is the bag's, and stderr names what was filled; analysis (no fill)
+    still refuses it, it needs the run's scenario."""
+    from path_tracking_mpc.analysis.from_bag import params_from_bag, stored_params
+    from path_tracking_mpc.config import ConfigError, load_scenario_params, overrides_from_files
+    from path_tracking_mpc.studies.identify import FILL_SCENARIO
+
+    bag = tmp_path / "run" / "bag"
+    bag.mkdir(parents=True)
+    (tmp_path / "run" / "params.yaml").write_text(_vehicle_only_text())
+    capsys.readouterr()
+    p, filled = stored_params(bag, None, FILL_SCENARIO)
+    sports = overrides_from_files([ROOT / "config/variants/sports_car.yaml"])
+    assert all(p[k] == v for k, v in sports.items() if k.startswith("vehicle."))
+    shipped = load_scenario_params(FILL_SCENARIO)
+    assert all(p[k] == shipped[k] for k in shipped if k.startswith(("scenario.", "identify.", "plant.")))
+    assert not [k for k in filled if k.startswith("vehicle.")] and "scenario.duration" in filled
+    assert "scenario.*" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="missing parameter"):
+        params_from_bag(bag)
+
+
+def test_a_bag_without_parameters_takes_them_from_params_before_validation(tmp_path):
+    """A bag with no parameters at all (no custom_data, no params.yaml beside it): the --params
+    overrides apply before validation, so they supply the car; what neither holds is the shipped
+    files' and listed as filled. Without the fill (analysis) such a bag is refused as before."""
+    from path_tracking_mpc.analysis.from_bag import stored_params
+    from path_tracking_mpc.config import ConfigError, overrides_from_files
+    from path_tracking_mpc.studies.identify import FILL_SCENARIO
+
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    car = tmp_path / "car.yaml"
+    car.write_text(_vehicle_only_text())
+    overrides = overrides_from_files([car])
+    overrides["identify.min_speed"] = 7.0
+    p, filled = stored_params(bag, overrides, FILL_SCENARIO)
+    assert all(p[k] == v for k, v in overrides.items())
+    assert not set(overrides) & set(filled) and "mpc.sample_time" in filled
+    none, filled_all = stored_params(bag, None, FILL_SCENARIO)
+    assert "vehicle.mass" in filled_all and none["vehicle.mass"] != p["vehicle.mass"]
+    with pytest.raises(ConfigError, match="no parameters in the bag metadata"):
+        stored_params(bag)
+
+
+@pytest.mark.ros
+def test_cli_identify_accepts_a_bag_with_only_vehicle_parameters_or_none(circle_beta_run, tmp_path, capsys):
+    """``ptmpc identify`` on a launched run's bag stripped to what a real car's bag holds: only
+    its vehicle.* (accepted, nothing assumed), nothing (accepted; the report and identify.json warn
+    that the shipped car is assumed), nothing plus ``--params`` with the car (accepted, no
+    warning)."""
+    import json
+    import shutil
+
+    import yaml
+
+    from path_tracking_mpc.analysis.from_bag import PARAMS_KEY
+    from path_tracking_mpc.bag.reader import read_metadata
+    from path_tracking_mpc.bag.writer import write_metadata_yaml
+    from path_tracking_mpc.cli import main
+
+    src = circle_beta_run.out / "bag"
+    tree = yaml.safe_load(read_metadata(src)["custom_data"][PARAMS_KEY])
+    vehicle_only = yaml.safe_dump({"/**": {"ros__parameters": {
+        "vehicle": tree["/**"]["ros__parameters"]["vehicle"]}}})
+
+    def bag_with(name, params_text):
+        bag = tmp_path / name / "bag"
+        shutil.copytree(src, bag)
+        info = read_metadata(bag)
+        custom = dict(info.get("custom_data") or {})
+        custom.pop(PARAMS_KEY)
+        if params_text is not None:
+            custom[PARAMS_KEY] = params_text
+        info["custom_data"] = custom
+        write_metadata_yaml(bag, info)
+        return bag
+
+    def identify(bag, *extra):
+        out = bag.parent / "id"
+        code = main(["identify", str(bag), "--out", str(out), *extra])
+        cap = capsys.readouterr()
+        assert code in (0, 1), cap.err + cap.out
+        assert "missing parameter" not in cap.err and "Traceback" not in cap.err + cap.out
+        return cap.out, json.loads((out / "identify.json").read_text())
+
+    assumed = "of the shipped vehicle.yaml"
+    out, data = identify(bag_with("vehicle_only", vehicle_only))
+    assert assumed not in out and data["assumed_vehicle_parameters"] == []
+    out, data = identify(bag_with("none", None))
+    assert assumed in out and "vehicle.mass" in data["assumed_vehicle_parameters"]
+    assert any(assumed in w for w in data["warnings"])
+    car = tmp_path / "car.yaml"
+    car.write_text(vehicle_only)
+    out, data = identify(bag_with("none_with_params", None), "--params", str(car))
+    assert assumed not in out and data["assumed_vehicle_parameters"] == []
