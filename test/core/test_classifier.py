@@ -241,8 +241,10 @@ def constant_profile(track, speed):
 def test_planned_grip_utilization_is_the_plans_peak_ahead(cp, clothoid_track):
     """max U_xd^2 |kappa| / (mu g) over s .. s + vx T of the profile, not of the measured speed."""
     at = replace(cp, plan_preview_time=0.5)
+
     def planned(profile, s, vx=20.0, cparams=at):
-        c = ConditionClassifier(cparams, 0.02, clothoid_track, profile, friction_coefficient=1.0, gravity=10.0)
+        c = ConditionClassifier(cparams, 0.02, clothoid_track, profile, friction_coefficient=1.0,
+                                gravity=10.0)
         return candidates(c.update(on_path(clothoid_track, s, vx=vx)))["planned_grip_utilization"]
 
     fast = constant_profile(clothoid_track, 20.0)

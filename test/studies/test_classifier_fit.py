@@ -105,7 +105,8 @@ def test_vectorised_alpha_equals_the_classifier(params):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
     # gated by the plan's grip use: the same product as the classifier's
     gated = replace(cand, gate=fit.Term("planned_grip_utilization", -1, (0.4, 1.2), "split"))
-    cp = ClassifierParams.from_params(params.with_overrides(gated.overlay({v: (0.0, 1.0) for v in VARIABLES})))
+    unit = {v: (0.0, 1.0) for v in VARIABLES}
+    cp = ClassifierParams.from_params(params.with_overrides(gated.overlay(unit)))
     assert cp.gate_variable == "planned_grip_utilization" and cp.planned_grip_utilization_direction == -1
     got = fit.alphas(rms, gated)
     np.testing.assert_allclose(got, [condition_indicator(row, cp)[0] for row in rms], rtol=0, atol=1e-15)
