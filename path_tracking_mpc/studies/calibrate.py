@@ -357,6 +357,12 @@ def lap_ratio(switched: Mapping, beta: Mapping, beta_ss: Mapping) -> dict:
     return out
 
 
+def _completed_rms(r) -> float | None:
+    """A fixed mode's RMS e on a lap, None if it left the road (the lap-level gate's reading)."""
+    row = _run_row(r)
+    return row["rms"] if row["completed"] else None
+
+
 def _run_row(r) -> dict:
     m = table3_metrics(r.trace)
     flags = np.asarray(r.switched["switch_flag"], dtype=int)
@@ -406,6 +412,8 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
                              "lap": []}
     run_rows = []
     peak_ay: dict[float, float] = {}
+    lap_plans = []  # the training laps' planned peak grip use and who won them, for the lap-level gate
+    grip_acceleration = params.vehicle.friction_coefficient * params.vehicle.gravity
     for n_lap, lap in enumerate(laps):
         kind, a_y, i = lap
         rb, rs = runs[(lap, "beta")], runs[(lap, "beta_ss")]
@@ -424,6 +432,9 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
         tr = rb.trace
         prof_ay = float(np.max(np.abs(np.asarray(track.curvature(tr.station))) * tr.speed_reference ** 2))
         peak_ay[a_y] = max(peak_ay.get(a_y, 0.0), prof_ay)
+        if kind == "train":
+            lap_plans.append({"level": a_y, "peak": prof_ay / grip_acceleration,
+                              "beta": _completed_rms(rb), "beta_ss": _completed_rms(rs)})
         for mode, r in (("beta", rb), ("beta_ss", rs)):
             run_rows.append({"roads": kind, "a_y": a_y, "path": i, "mode": mode,
                              "end_reason": r.trace.end_reason,
@@ -472,7 +483,9 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
     # ... and each blend gated (classifier.gate_variable) by the plan's grip use, falling, with the
     # limits its terms got from the fit: the switch closed where the lap is planned near the grip
     # limit, before the corner (classifier.py, "The gate")
-    gates = fit.gate_terms(terms, GATE_VARIABLE, opts.gates)
+    lap_gate = fit.lap_level_gate(lap_plans, GATE_VARIABLE)
+    gates = ([lap_gate] if lap_gate is not None else []) + fit.gate_terms(terms, GATE_VARIABLE, opts.gates)
+    gates = gates[:opts.gates]
     for c in blends + [replace(c, gate=g) for g in gates for c in blends]:
         candidates.append((c.label, c.overlay(shipped), c))
     sw_jobs = [(opts.scenario, "switched", {**_job_overrides(base, road_of[k][i][0], a_y), **ov}, plant)

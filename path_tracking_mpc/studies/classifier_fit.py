@@ -351,6 +351,30 @@ def span_term(rms: np.ndarray, variable: str, direction: int, quantiles: tuple[f
     return Term(variable, direction, (lo, hi), f"span_{quantiles[0]:g}_{quantiles[1]:g}") if hi > lo else None
 
 
+def lap_level_gate(laps: Sequence[Mapping], variable: str) -> Term | None:
+    """The gate a lap-level reading gives (a lap's plan is the gate's question): ``laps`` are the
+    training laps, each with its ``level`` (the a_y it was planned at), its ``peak`` (the plan's
+    peak of ``variable`` over the lap) and the RMS of ``beta`` and ``beta_ss`` (None: off the road).
+    Per level, the median peak and the share of laps y3 wins; L2 is the lowest level's peak from
+    which up y2 wins most laps at every level, L1 the peak of the level below; falling (a plan
+    above L2 closes the switch). None when y2 wins most laps at every level or at none."""
+    levels: dict[float, list] = {}
+    for lap in laps:
+        levels.setdefault(float(lap["level"]), []).append(lap)
+    rows = []
+    for level in sorted(levels):
+        group = levels[level]
+        y3 = sum(1 for g in group
+                 if g["beta_ss"] is not None and (g["beta"] is None or g["beta_ss"] < g["beta"]))
+        rows.append((float(np.median([g["peak"] for g in group])), y3 / len(group)))
+    k = len(rows)
+    while k > 0 and rows[k - 1][1] < 0.5:   # the levels, from the top, where y2 wins most laps
+        k -= 1
+    if k == 0 or k == len(rows) or not rows[k - 1][0] < rows[k][0]:
+        return None
+    return Term(variable, -1, (rows[k - 1][0], rows[k][0]), "lap_level")
+
+
 def gate_terms(terms: Sequence[Term], variable: str, count: int) -> list[Term]:
     """Up to ``count`` gates for ``variable``: its falling terms (a high value closes the switch),
     in the order the fit found them, one per distinct pair of limits."""

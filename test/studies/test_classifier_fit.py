@@ -171,3 +171,28 @@ def test_dataclass_replace_of_a_candidate_is_a_candidate():
     t = fit.Term("speed", 1, (10.0, 20.0), "paper_70")
     c = replace(fit.Candidate(((t, 1.0),)), hysteresis=0.2)
     assert "h 0.2" in c.label
+
+
+def _laps(level, peak, wins_y3, n=3):
+    return [{"level": level, "peak": peak + 0.001 * k, "beta": 1.0, "beta_ss": 0.9 if k < wins_y3 else 1.1}
+            for k in range(n)]
+
+
+def test_the_lap_level_gate_closes_above_the_levels_y2_wins():
+    v = "planned_grip_utilization"
+    laps = _laps(5.0, 0.54, 3) + _laps(6.5, 0.70, 2) + _laps(8.0, 0.86, 0)
+    gate = fit.lap_level_gate(laps, v)
+    assert gate == fit.Term(v, -1, (0.701, 0.861), "lap_level")  # the medians of the level's peaks
+    # y2 from 6.5 up: the ramp moves down a level
+    assert fit.lap_level_gate(_laps(5.0, 0.54, 3) + _laps(6.5, 0.70, 1) + _laps(8.0, 0.86, 0), v).limits == \
+        (0.541, 0.701)
+    # a level below the top that y3 wins does not reopen the top: the ramp is read from the top down
+    odd = _laps(5.0, 0.54, 0) + _laps(6.5, 0.70, 3) + _laps(8.0, 0.86, 0)
+    assert fit.lap_level_gate(odd, v).limits == (0.701, 0.861)
+    # y2 at every level, or at none: no gate to read
+    assert fit.lap_level_gate(_laps(5.0, 0.54, 0) + _laps(8.0, 0.86, 1), v) is None
+    assert fit.lap_level_gate(_laps(5.0, 0.54, 3) + _laps(8.0, 0.86, 2), v) is None
+    # a lap y3 completes and y2 loses is y3's; one y3 loses is y2's
+    lost = [{"level": 5.0, "peak": 0.5, "beta": None, "beta_ss": 1.0},
+            {"level": 8.0, "peak": 0.9, "beta": 1.0, "beta_ss": None}]
+    assert fit.lap_level_gate(lost, v).limits == (0.5, 0.9)
