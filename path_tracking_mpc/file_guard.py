@@ -11,6 +11,8 @@
   parse of its 1 kB. Nesting deeper than :data:`MAX_YAML_DEPTH` is refused too.
 * ``--out`` directories (:func:`check_out_dir`): new or empty, unless ``--overwrite``; never one
   that is or holds an input of the command.
+* Small outputs that must never be seen half-written (``run.json``, a bag's ``metadata.yaml``):
+  :func:`write_text_atomic` (a temporary file beside it, then a rename).
 
 Every refusal is a :class:`~path_tracking_mpc.errors.ConfigError` naming the file or argument
 (exit code 2 in ``ptmpc``).
@@ -28,7 +30,7 @@ import yaml
 from .errors import ConfigError
 
 __all__ = ["MAX_YAML_DEPTH", "check_out_dir", "check_regular_file", "load_yaml", "read_bytes",
-           "read_text"]
+           "read_text", "write_text_atomic"]
 
 #: libyaml's loader where PyYAML has it (~10x faster than the pure-Python one)
 YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -196,3 +198,22 @@ def check_out_dir(out: str | os.PathLike, inputs: Iterable[str | os.PathLike] = 
         raise ConfigError(f"{option} {out}: not empty (holds {shown}); use a new or empty directory, or "
                           "--overwrite to write over the files this command writes")
     return p
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` through ``.<name>.tmp`` beside it and a rename: readers see
+    the old file or the whole new one, never a part (a full disk leaves the old file, or none, and
+    no temporary file). Raises the ``OSError``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
+    return path

@@ -71,7 +71,8 @@ def recover(bag_dir: str | os.PathLike) -> dict:
         shutil.rmtree(work)
     tmp = work / bag_dir.name  # BagWriter names the file after its directory: the same name
     counts: dict[str, int] = {}
-    try:
+    kept = damaged.with_name(damaged.name + ".damaged")
+    try:  # whatever fails (a full disk, a rename across file systems), no work directory is left
         with BagWriter(tmp, custom_data=custom) as w:
             for name, info in topics.items():
                 w.add_topic(name, info.type, info.qos or None, type_hash=info.type_hash or None,
@@ -79,17 +80,19 @@ def recover(bag_dir: str | os.PathLike) -> dict:
             for raw in reader.raw_messages():
                 w.write(raw.topic, raw.data, raw.log_time_ns, raw.publish_time_ns)
                 counts[raw.topic] = counts.get(raw.topic, 0) + 1
+        if w.failed is not None:
+            raise w.failed
         if not counts:
             raise NoMessagesError(f"{bag_dir}: no complete message to recover ({check.summary()})")
-    except BaseException:
+        os.replace(damaged, kept)
+        try:
+            os.replace(tmp / w.file_name, bag_dir / w.file_name)
+        except OSError:
+            os.replace(kept, damaged)  # the bag as it was: still recoverable
+            raise
+        os.replace(tmp / "metadata.yaml", bag_dir / "metadata.yaml")
+    finally:
         shutil.rmtree(work, ignore_errors=True)
-        raise
-    new_file = tmp / w.file_name
-    kept = damaged.with_name(damaged.name + ".damaged")
-    os.replace(damaged, kept)
-    os.replace(new_file, bag_dir / w.file_name)
-    os.replace(tmp / "metadata.yaml", bag_dir / "metadata.yaml")
-    shutil.rmtree(work)
     return {"recovered": True, "messages": sum(counts.values()), "topics": counts,
             "damaged_file": str(kept), "dropped": [p.as_dict() for p in check.problems],
             "dropped_messages": lost_messages(check.problems)}

@@ -28,25 +28,39 @@ type, serialization_format ``cdr``, offered_qos_profiles as a YAML sequence (v9)
 _hash), compression_format/mode ``""``, relative_file_paths, files, custom_data, ros_distro
 ``jazzy``.  See :mod:`path_tracking_mpc.bag.qos` for the QoS mapping.
 
-Robustness: every completed chunk is flushed to the OS right away; ``metadata.yaml`` is written
-(atomically, tmp + rename) when the bag is opened, each time a topic is added, and on close.
-``close()`` is idempotent, never raises (errors are logged), always finishes the MCAP summary when
-possible and is also registered with ``atexit``.  If the process is killed hard, the MCAP lacks
-its summary; ``BagReader`` then scans the file linearly and recovers every complete chunk.
+Robustness: every completed chunk is flushed to the OS right away, and a chunk is completed
+early once its first message is ``max_cache_duration`` wall seconds old (default 1 s, like
+rosbag2's cache, which a SIGKILL costs at most), by the next :meth:`BagWriter.write` or
+:meth:`BagWriter.flush_if_due`; ``metadata.yaml`` is written (atomically, tmp + rename) when the
+bag is opened, each time a topic is added, and on close. ``close()`` is idempotent, never raises
+(errors are logged), always finishes the MCAP summary when possible and is also registered with
+``atexit``.  If the process is killed hard, the MCAP lacks its summary; ``BagReader`` then scans
+the file linearly and recovers every complete chunk.
+
+A write error (``OSError``: a full disk, an I/O error) is raised once and ends the bag: the writer
+is :attr:`~BagWriter.failed` from then on, writes nothing more (no summary: a partly written record
+would sit in the middle of the file) and ``close()`` only closes the file, which is then a cut MCAP
+that :mod:`.recover` rebuilds. ``fail_after_bytes`` (tests and ``ptmpc faults`` only) makes the
+MCAP file run out of space after that many bytes, as a full disk does.
 """
 
 from __future__ import annotations
 
 import atexit
+import errno
+import io
 import logging
 import os
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from mcap.writer import CompressionType, Writer
 from mcap.writer import __version__ as _MCAP_VERSION
 
+from ..file_guard import write_text_atomic
 from .qos import normalize_qos_list, qos_list_yaml
 from .schema import message_definition, normalize_type, type_description_hash
 from .yamlfmt import dump_yaml
@@ -70,10 +84,29 @@ _COMPRESSION = {
 def write_metadata_yaml(bag_dir: str | os.PathLike, info: dict[str, Any]) -> Path:
     """Atomically write ``{"rosbag2_bagfile_information": info}`` to ``bag_dir/metadata.yaml``."""
     path = Path(bag_dir) / "metadata.yaml"
-    tmp = path.with_name(".metadata.yaml.tmp")
-    tmp.write_text(dump_yaml({"rosbag2_bagfile_information": info}), encoding="utf-8")
-    os.replace(tmp, path)
+    write_text_atomic(path, dump_yaml({"rosbag2_bagfile_information": info}))
     return path
+
+
+#: rosbag2's default cache bound, in wall seconds: a chunk older than this is written out
+MAX_CACHE_DURATION = 1.0
+
+
+class _FullDisk(io.FileIO):
+    """A file with room for ``room`` bytes: the write past them fails with ENOSPC, like a full disk
+    (what ``fail_after_bytes`` injects; tests and ``ptmpc faults`` only)."""
+
+    def __init__(self, path: Path, room: int):
+        super().__init__(path, "wb")
+        self.room = int(room)
+
+    def write(self, data) -> int:
+        n = min(len(data), self.room)
+        if n == 0 and len(data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        written = super().write(memoryview(data)[:n])
+        self.room -= written
+        return written
 
 
 def _ros_type_of(message: Any) -> str:
@@ -98,9 +131,11 @@ class _Topic:
 class BagWriter:
     """Write a rosbag2 MCAP bag directory.
 
-    ``BagWriter(bag_dir, compression="zstd", chunk_size=1 MiB)``; ``add_topic(name, type, qos)``,
-    ``write(topic, data_or_msg, log_time_ns, publish_time_ns=None)``, ``close()``.  Thread-safe.
-    ``bag_dir`` must not exist or be an empty directory (like rosbag2).
+    ``BagWriter(bag_dir, compression="zstd", chunk_size=1 MiB, max_cache_duration=1 s)``;
+    ``add_topic(name, type, qos)``, ``write(topic, data_or_msg, log_time_ns, publish_time_ns=None)``,
+    ``flush_if_due()``, ``close()``.  Thread-safe.  ``bag_dir`` must not exist or be an empty
+    directory (like rosbag2). ``max_cache_duration`` 0 (or None) turns the time bound off;
+    ``clock`` (monotonic seconds) is what the bound is measured on.
     """
 
     def __init__(
@@ -111,12 +146,17 @@ class BagWriter:
         *,
         custom_data: dict[str, str] | None = None,
         ros_distro: str = ROS_DISTRO,
+        max_cache_duration: float | None = MAX_CACHE_DURATION,
+        clock: Callable[[], float] = time.monotonic,
+        fail_after_bytes: int | None = None,
     ):
         comp = (compression or "none").lower()
         if comp not in _COMPRESSION:
             raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', not {compression!r}")
         if int(chunk_size) <= 0:
             raise ValueError("chunk_size must be positive")
+        if max_cache_duration is not None and not max_cache_duration >= 0:
+            raise ValueError("max_cache_duration must be >= 0 seconds (0: no time bound)")
         self.path = Path(bag_dir)
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise FileExistsError(f"bag output {self.path} exists and is not an empty directory")
@@ -134,7 +174,15 @@ class BagWriter:
         self._t_max: int | None = None
         self._closed = False
         self._flushed_pos = 0
-        self._file = open(self.mcap_path, "wb")  # noqa: SIM115 - closed in close()
+        self.max_cache_duration = float(max_cache_duration or 0.0)
+        self._clock = clock
+        self._chunk_opened: float | None = None   # clock() at the open chunk's first message
+        #: the write error that ended the bag (None while it is healthy)
+        self.failed: OSError | None = None
+        if fail_after_bytes is not None:
+            self._file = io.BufferedWriter(_FullDisk(self.mcap_path, fail_after_bytes))
+        else:
+            self._file = open(self.mcap_path, "wb")  # noqa: SIM115 - closed in close()
         try:
             self._mcap = Writer(self._file, chunk_size=int(chunk_size),
                                 compression=_COMPRESSION[comp], enable_data_crcs=True)
@@ -237,18 +285,56 @@ class BagWriter:
                 info = self._topics[topic]
             elif msg_type is not None and msg_type != info.type:
                 raise TypeError(f"{msg_type} message written to {topic} of type {info.type}")
-            self._mcap.add_message(channel_id=info.channel_id, log_time=log_time_ns,
-                                   data=payload, publish_time=publish_time_ns,
-                                   sequence=info.seq + 1)
-            info.seq += 1
-            info.count += 1
-            pos = self._file.tell()
-            if pos != self._flushed_pos:  # a chunk was completed: push it to the OS so it
-                self._file.flush()        # survives a SIGKILL of this process
-                self._flushed_pos = pos
+            try:
+                self._mcap.add_message(channel_id=info.channel_id, log_time=log_time_ns,
+                                       data=payload, publish_time=publish_time_ns,
+                                       sequence=info.seq + 1)
+                info.seq += 1
+                info.count += 1
+                if self._chunk_opened is None:
+                    self._chunk_opened = self._clock()
+                pos = self._file.tell()
+                if pos != self._flushed_pos:  # a chunk was completed: push it to the OS so it
+                    self._file.flush()        # survives a SIGKILL of this process
+                    self._flushed_pos = pos
+                    self._chunk_opened = None
+                else:
+                    self._flush_if_due()
+            except OSError as exc:
+                self._fail(exc)
+                raise
             self._count += 1
             self._t_min = log_time_ns if self._t_min is None else min(self._t_min, log_time_ns)
             self._t_max = log_time_ns if self._t_max is None else max(self._t_max, log_time_ns)
+
+    def flush_if_due(self) -> bool:
+        """Write the open chunk out if its first message is ``max_cache_duration`` old (a writer
+        whose messages stopped coming calls this from a timer); whether it did. Raises the
+        ``OSError`` of a failed write (the bag is :attr:`failed` then)."""
+        with self._lock:
+            if self._closed or self.failed is not None:
+                return False
+            try:
+                return self._flush_if_due()
+            except OSError as exc:
+                self._fail(exc)
+                raise
+
+    def _flush_if_due(self) -> bool:
+        if not self.max_cache_duration or self._chunk_opened is None:
+            return False
+        if self._clock() - self._chunk_opened < self.max_cache_duration:
+            return False
+        self._mcap.flush()  # completes the chunk (with its message indexes), flushes the file
+        self._flushed_pos = self._file.tell()
+        self._chunk_opened = None
+        return True
+
+    def _fail(self, exc: OSError) -> None:
+        if self.failed is None:
+            self.failed = exc
+            _LOG.error("bag %s: write failed (%s); the bag ends here, recoverable with "
+                       "`ptmpc bag recover`", self.path, exc.strerror or exc)
 
     # ------------------------------------------------------------------ metadata
     def metadata(self) -> dict[str, Any]:
@@ -296,6 +382,9 @@ class BagWriter:
     def _check_open(self) -> None:
         if self._closed:
             raise ValueError(f"bag {self.path} is closed")
+        if self.failed is not None:
+            raise OSError(self.failed.errno, f"bag {self.path} failed earlier: "
+                          f"{self.failed.strerror or self.failed}")
 
     def close(self) -> None:
         """Finish the MCAP (summary, statistics, indexes) and write metadata.yaml.
@@ -307,6 +396,9 @@ class BagWriter:
                 return
             self._closed = True
             atexit.unregister(self.close)
+            if self.failed is not None:
+                self._close_failed()
+                return
             meta = self.metadata()
             try:
                 self._mcap.add_metadata(
@@ -315,12 +407,16 @@ class BagWriter:
                 _LOG.exception("bag %s: writing the rosbag2 metadata record failed", self.path)
             try:
                 self._mcap.finish()
-            except Exception:  # noqa: BLE001
+            except Exception as exc:  # noqa: BLE001
+                if isinstance(exc, OSError):
+                    self.failed = self.failed or exc
                 _LOG.exception("bag %s: finishing the MCAP failed; readers will scan", self.path)
             try:
                 self._file.flush()
                 os.fsync(self._file.fileno())
-            except (OSError, ValueError):
+            except OSError as exc:
+                self.failed = self.failed or exc
+            except ValueError:
                 pass
             finally:
                 try:
@@ -331,6 +427,18 @@ class BagWriter:
                 write_metadata_yaml(self.path, meta)
             except Exception:  # noqa: BLE001
                 _LOG.exception("bag %s: writing metadata.yaml failed", self.path)
+
+    def _close_failed(self) -> None:
+        """After a write error: close the file, writing nothing more (what the OS took ends in the
+        cut record; :mod:`.recover` keeps every complete chunk before it)."""
+        try:
+            self._file.close()  # its flush fails again on a full disk; the descriptor closes anyway
+        except OSError:
+            pass
+        try:
+            write_metadata_yaml(self.path, self.metadata())
+        except OSError as exc:
+            _LOG.error("bag %s: writing metadata.yaml failed: %s", self.path, exc.strerror or exc)
 
     def __enter__(self) -> BagWriter:  # noqa: PYI034
         return self
