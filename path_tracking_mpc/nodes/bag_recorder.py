@@ -33,9 +33,19 @@ Behaviour (mirrors ``ros2 bag record``):
   Publish time = the DDS source timestamp from the message info (falls back to the log time).
 * /diagnostics at 1 Hz: the message and topic counts; ERROR for topics it cannot record and write
   errors.
+* Chunks go to disk when full (``chunk_size``) or when their first message is
+  ``max_cache_duration`` wall seconds old (default 1 s; a steady timer checks it when messages
+  stop), so a SIGKILL loses at most that.
 * SIGINT and SIGTERM (our handlers, rclpy's are disabled) stop spinning, drain already received
-  messages, close the bag (summary + metadata.yaml), then exit 0.  Bad topic specs, unknown types,
-  type mismatches and write errors are logged and skipped; the node keeps running.
+  messages, close the bag (summary + metadata.yaml), then exit 0; so does the launcher's death
+  (its pid in ``PTMPC_PARENT_PID``: :func:`~path_tracking_mpc.ros.node.parent_watch`).  Bad topic
+  specs, unknown types and type mismatches are logged and skipped; the node keeps running.
+* A write error (``OSError``: disk full, I/O error) stops the recording at once: the bag is closed
+  as far as it got (recoverable with ``ptmpc bag recover``), the last log line is
+  ``recording stopped: write failed: <reason>`` and the exit code
+  :data:`~path_tracking_mpc.ros.interface.RECORDER_WRITE_FAILED_EXIT`, so the launcher ends the
+  run naming it.  ``fault_write_error_after_bytes`` (fault tests only) makes the MCAP file run out
+  of space after that many bytes.
 """
 
 from __future__ import annotations
@@ -60,9 +70,10 @@ from rclpy.topic_or_service_is_hidden import topic_or_service_is_hidden
 
 from ..bag.reader import get_message_class
 from ..bag.schema import normalize_type
-from ..bag.writer import BagWriter
+from ..bag.writer import MAX_CACHE_DURATION, BagWriter
+from ..ros import interface as iface
 from ..ros.diagnostics import NodeDiagnostics
-from ..ros.node import make_executor
+from ..ros.node import make_executor, parent_watch, steady_clock
 
 __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 
@@ -130,6 +141,12 @@ class BagRecorder(Node):
             "subscription history depth", ParameterType.PARAMETER_INTEGER))
         self.declare_parameter("include_hidden", False, desc(
             "also record hidden topics when recording all", ParameterType.PARAMETER_BOOL))
+        self.declare_parameter("max_cache_duration", MAX_CACHE_DURATION, desc(
+            "write a chunk out once its first message is this many wall seconds old (0: only when "
+            "full); a SIGKILL loses at most this", ParameterType.PARAMETER_DOUBLE))
+        self.declare_parameter("fault_write_error_after_bytes", 0, desc(
+            "fault test: the bag file runs out of space (ENOSPC) after this many bytes; 0: off",
+            ParameterType.PARAMETER_INTEGER))
 
         try:
             specs = list(self.get_parameter("topics").value or [])
@@ -156,11 +173,17 @@ class BagRecorder(Node):
             self.get_logger().warning(f"{requested} exists and is not empty; recording to {path}")
         compression = str(self.get_parameter("compression").value or "zstd")
         chunk_size = int(self.get_parameter("chunk_size").value)
+        cache_s = float(self.get_parameter("max_cache_duration").value)
+        room = int(self.get_parameter("fault_write_error_after_bytes").value)
+        fault = {"fail_after_bytes": room} if room > 0 else {}
+        if fault:
+            self.get_logger().warning(f"fault test: the bag runs out of space after {room} bytes")
         try:
-            self.writer = BagWriter(path, compression=compression, chunk_size=chunk_size)
+            self.writer = BagWriter(path, compression=compression, chunk_size=chunk_size,
+                                    max_cache_duration=cache_s, **fault)
         except ValueError as exc:
-            self.get_logger().error(f"{exc}; using zstd / 1 MiB chunks")
-            self.writer = BagWriter(path)
+            self.get_logger().error(f"{exc}; using zstd / 1 MiB chunks / {MAX_CACHE_DURATION:g} s")
+            self.writer = BagWriter(path, **fault)
         self.bag_path = path
         self._depth = max(1, int(self.get_parameter("queue_depth").value))
         self._include_hidden = bool(self.get_parameter("include_hidden").value)
@@ -168,6 +191,12 @@ class BagRecorder(Node):
         self._failed: set[str] = set()
         self._has_header: dict[str, bool] = {}
         self._errors = 0
+        #: the write error that stopped the recording (main() ends the process on it)
+        self.write_failure: OSError | None = None
+        if self.writer.max_cache_duration > 0:
+            # messages that stop coming must not hold a chunk in memory past the bound either
+            self._flush_timer = self.create_timer(max(0.05, self.writer.max_cache_duration / 4),
+                                                  self._flush_due, clock=steady_clock())
 
         period = float(self.get_parameter("discovery_period").value)
         # Steady clock: with use_sim_time a sim-time timer would wait for /clock, which the
@@ -276,13 +305,30 @@ class BagRecorder(Node):
         except Exception:  # noqa: BLE001 - parameter missing: a wall-clock recorder
             return False
 
+    def _flush_due(self) -> None:
+        if self.write_failure is not None:
+            return
+        try:
+            self.writer.flush_if_due()
+        except OSError as exc:
+            self._write_failed(exc)
+
+    def _write_failed(self, exc: OSError) -> None:
+        """A write error: the recording stops (main() sees :attr:`write_failure`)."""
+        if self.write_failure is None:
+            self.write_failure = exc
+            self.diagnostics.error(f"write failed: {exc.strerror or exc}")
+            self.diagnostics.publish()
+
     def _on_message(self, name: str, data: bytes) -> None:
-        if self.writer.closed:
+        if self.writer.closed or self.write_failure is not None:
             return
         try:
             # publish_time = log_time: both on the recorder's (sim) clock, so a bag's two times
             # never mix the sim clock with the publisher's wall-clock source timestamp
             self.writer.write(name, data, self._log_time(name, data))
+        except OSError as exc:  # disk full, I/O error: the bag cannot go on
+            self._write_failed(exc)
         except Exception as exc:  # noqa: BLE001
             self._errors += 1
             self.diagnostics.error("failed to write a message")
@@ -297,6 +343,11 @@ class BagRecorder(Node):
         """Close the bag (idempotent)."""
         if not self.writer.closed:
             self.writer.close()
+            if self.write_failure is not None:
+                self.get_logger().error(
+                    f"closed {self.bag_path} where the write failed: {self.writer.message_count} "
+                    f"messages taken; `ptmpc bag recover {self.bag_path}` keeps every complete chunk")
+                return
             self.get_logger().info(
                 f"closed {self.bag_path}: {self.writer.message_count} messages on "
                 f"{len(self.writer.topics)} topics")
@@ -313,15 +364,19 @@ def main(args: list[str] | None = None) -> int:
     node: BagRecorder | None = None
     executor = make_executor()
     rc = 0
+    parent_gone = parent_watch()
     try:
         node = BagRecorder()
         executor.add_node(node)
-        while not stop["flag"] and rclpy.ok():
+        while not stop["flag"] and rclpy.ok() and node.write_failure is None:
             executor.spin_once(timeout_sec=0.1)
+            if parent_gone():
+                break
         # Drain what DDS already delivered (bounded so a flood cannot block shutdown).
         deadline = time.monotonic() + 2.0
         quiet_since = time.monotonic()
-        while rclpy.ok() and time.monotonic() < deadline and time.monotonic() - quiet_since < 0.3:
+        while rclpy.ok() and time.monotonic() < deadline and time.monotonic() - quiet_since < 0.3 \
+                and node.write_failure is None:
             before = node.message_count
             executor.spin_once(timeout_sec=0.05)
             if node.message_count != before:
@@ -334,6 +389,15 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.close()
+            # by the watch, or by the launcher's PR_SET_PDEATHSIG (see ros.node.spin: looked at late)
+            if parent_gone(fresh=True):
+                node.get_logger().warning("closed the bag: the launcher is gone")
+            if node.write_failure is not None:
+                exc = node.write_failure
+                # the launcher reads the reason from this line (the last one of the log)
+                print(f"bag_recorder: {iface.RECORDER_WRITE_FAILED}{exc.strerror or exc}", file=sys.stderr,
+                      flush=True)
+                rc = iface.RECORDER_WRITE_FAILED_EXIT
             executor.remove_node(node)
             node.destroy_node()
         executor.shutdown()

@@ -84,6 +84,11 @@ STATUS_WATCHDOG_STOPPED = "running:watchdog_stopped"
 #: below this speed (m/s) a car braked by the watchdog counts as standing still
 STANDSTILL_SPEED = 0.1
 
+#: the recorder's exit code when it stopped because its bag could not be written (a full disk, an
+#: I/O error); its last log line then starts with :data:`RECORDER_WRITE_FAILED` and the reason
+RECORDER_WRITE_FAILED_EXIT = 3
+RECORDER_WRITE_FAILED = "recording stopped: write failed: "
+
 # the nodes of the records below (each node module's NODE_NAME; a test checks them against the
 # publishers and subscriptions the node modules create)
 _PLANT, _PATH, _CLASSIFIER, _CONTROLLER = "plant_simulator", "path_publisher", "condition_classifier", \

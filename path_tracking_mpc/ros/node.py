@@ -2,8 +2,8 @@
 
 :func:`spin` is every node's ``main``: ``rclpy.init``, build the node (its ``__init__`` declares
 and checks the parameters and may raise :class:`~path_tracking_mpc.config.ConfigError`), spin
-until SIGINT/SIGTERM, shut down. Exit code 0, or 2 for a configuration error, logged once as
-FATAL naming the parameter.
+until SIGINT/SIGTERM or the death of the launcher that started it (:func:`parent_watch`), shut
+down. Exit code 0, or 2 for a configuration error, logged once as FATAL naming the parameter.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
     set_process_args(args)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
+    parent_gone = parent_watch()
 
     def on_signal(signum, frame) -> None:
         stop.set()
@@ -66,7 +67,7 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
-        spin_until_shutdown(executor, stop=stop)
+        spin_until_shutdown(executor, stop=stop, parent_gone=parent_gone)
     except ConfigError as exc:
         rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
         return 2
@@ -95,6 +96,10 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
                 node.destroy_node()
             except Exception as exc:  # noqa: BLE001 - shutting down anyway
                 print(f"destroy_node failed: {exc!r}", file=sys.stderr)
+        # Looked at only now: the launcher's PR_SET_PDEATHSIG fires when the thread that started
+        # this process exits, while its other threads may still hold the pid for a moment.
+        if parent_gone(fresh=True):
+            rclpy.logging.get_logger(node_name).warning("shut down: the launcher is gone")
         try:
             rclpy.try_shutdown()
         except RuntimeError:
@@ -140,14 +145,46 @@ def make_executor(context=None):
     return SingleThreadedExecutor(context=context)
 
 
-def spin_until_shutdown(executor, poll_s: float = 0.1, stop: threading.Event | None = None) -> None:
-    """``executor.spin()`` as bounded waits, until ``stop`` is set or the context shuts down:
-    Jazzy's ``EventsExecutor.spin()`` busy-polls a core (measured ~50 % CPU on an idle node),
-    ``spin_once(timeout)`` sleeps until an event (``poll_s`` bounds the reaction to ``stop``)."""
+def spin_until_shutdown(executor, poll_s: float = 0.1, stop: threading.Event | None = None,
+                        parent_gone: Callable[[], bool] | None = None) -> None:
+    """``executor.spin()`` as bounded waits, until ``stop`` is set, ``parent_gone()`` or the context
+    shuts down: Jazzy's ``EventsExecutor.spin()`` busy-polls a core (measured ~50 % CPU on an
+    idle node), ``spin_once(timeout)`` sleeps until an event (``poll_s`` bounds the reaction)."""
     context = getattr(executor, "context", None)
     while (stop is None or not stop.is_set()) and (
             rclpy.ok(context=context) if context is not None else rclpy.ok()):
         executor.spin_once(timeout_sec=poll_s)
+        if parent_gone is not None and parent_gone():
+            return
+
+
+#: the launcher's pid, set in its nodes' environment (:func:`~path_tracking_mpc.stack.processes.child_env`)
+PARENT_PID_ENV = "PTMPC_PARENT_PID"
+#: wall seconds between two looks at the parent pid
+PARENT_CHECK_S = 0.2
+
+
+def parent_watch(check_s: float = PARENT_CHECK_S) -> Callable[[], bool]:
+    """``parent_gone()``: True once this process's parent is no longer the launcher named in
+    ``PTMPC_PARENT_PID`` (it died: the process was re-parented). The fallback of the launcher's
+    ``PR_SET_PDEATHSIG`` (which a parent that dies between fork and prctl escapes, and which
+    exists on Linux only). Without the variable (a node started by hand, by ``ros2 launch``)
+    always False. Looks at most every ``check_s`` seconds (it is called per executor event), or
+    now with ``parent_gone(fresh=True)``."""
+    want = os.environ.get(PARENT_PID_ENV, "")
+    if not want.isdigit():
+        return lambda fresh=False: False
+    pid = int(want)
+    state = {"next": 0.0, "gone": False}
+
+    def parent_gone(fresh: bool = False) -> bool:
+        now = time.monotonic()
+        if not state["gone"] and (fresh or now >= state["next"]):
+            state["next"] = now + check_s
+            state["gone"] = os.getppid() != pid
+        return state["gone"]
+
+    return parent_gone
 
 
 class WallTimer:

@@ -29,13 +29,20 @@ install, ``launch/stack.launch.py`` starts the same nodes from the same table,
    ``--stall-timeout`` wall seconds (:class:`~path_tracking_mpc.loop_timing.AnswerWatch`, lockstep
    and real time alike: the run is ``failed: <node> unresponsive``, also when it finished that
    way); stops every process (SIGINT, then SIGTERM and SIGKILL after a grace period);
-6. writes ``DIR/run.json`` (timings, domain, exit codes) and, with a ``score`` function
+6. writes ``DIR/run.json`` (atomically: tmp + rename; timings, domain, exit codes, ``completed``:
+   true only for exit 0, ``failure``: why not) and, with a ``score`` function
    (``ptmpc launch`` passes :func:`path_tracking_mpc.analysis.from_bag.score_launched_run`),
    ``DIR/metrics.json`` computed FROM THE BAG in the schema of the in-process experiment for one
    run, and the topic counts.
 
-Exit status: 0 completed, 1 incomplete run (timeout, deviation, an unresponsive node) or a node
-process died (its name and the last lines of its log are printed), 2 bad input.
+Exit status: 0 completed, 1 incomplete run (timeout, deviation, an unresponsive node), a node
+process died (its name and the last lines of its log are printed) or the recorder could not write
+its bag (``failed: recorder: No space left on device``: the stack is ended at once, the bag
+recovered where the disk allows), 2 bad input.
+
+The nodes die with the launcher: each is started with ``PR_SET_PDEATHSIG`` = SIGTERM (Linux) and
+watches its parent pid (``PTMPC_PARENT_PID``, :func:`~path_tracking_mpc.ros.node.parent_watch`), so
+a SIGKILLed launcher leaves no orphan; the recorder closes its bag on the way out.
 """
 
 from __future__ import annotations
@@ -60,6 +67,7 @@ from std_srvs.srv import Trigger
 from ..bag.recover import damaged_files, recover
 from ..config import ConfigError
 from ..controller import CONTROLLERS
+from ..file_guard import write_text_atomic
 from ..loop_timing import AnswerWatch
 from ..measurement import stamp_to_ns
 from ..ros import codecs
@@ -265,11 +273,14 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     if info.get("timing") is not None:
         run["timing"] = info["timing"]  # the plant's last 1 Hz /plant/timing
     if interrupted:
-        (out / "run.json").write_text(json.dumps(run, indent=2))
+        run["completed"] = False
+        _write_run_json(out, run)
         return LaunchResult(130, status, None, run)
     if failed is not None:
         run["failed_node"] = failed
-        (out / "run.json").write_text(json.dumps(run, indent=2))
+        run["completed"] = False
+        run["failure"] = status
+        _write_run_json(out, run)
         return LaunchResult(1, status, None, run, failed)
     run["run_wall_time_s"] = t_run
     run["sim_time_s"] = sim_end
@@ -289,9 +300,24 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
         metrics = score(out, bag_dir, params_file, params, scenario, run, lockstep=not opts.realtime,
                         sim_end=sim_end)
         ok = metrics is not None and bool(metrics.get("completed"))
-    (out / "run.json").write_text(json.dumps(run, indent=2))
     ok = ok and status.startswith(iface.STATUS_FINISHED)
+    run["completed"] = ok
+    if not ok:
+        run.setdefault("failure", status)
+    ok = _write_run_json(out, run) and ok
     return LaunchResult(0 if ok else 1, status, metrics, run)
+
+
+def _write_run_json(out: Path, run: dict) -> bool:
+    """``out/run.json``, whole or not at all (:func:`~path_tracking_mpc.file_guard.write_text_atomic`);
+    False (said on stderr) when it cannot be written, e.g. on a full disk."""
+    try:
+        write_text_atomic(out / "run.json", json.dumps(run, indent=2))
+    except OSError as exc:
+        print(f"ptmpc launch: error: cannot write {out / 'run.json'}: {exc.strerror or exc}",
+              file=sys.stderr, flush=True)
+        return False
+    return True
 
 
 def plan_children(opts: LaunchOptions, mode: str, params_file: Path, bag_dir: Path, out: Path) -> list[Child]:
@@ -531,7 +557,18 @@ def _let_the_watchdog_stop_the_car(executor, children, culprit: str, state: dict
 
 def _died(child: Child):
     code = child.poll()
+    if child.name == "bag_recorder" and code == iface.RECORDER_WRITE_FAILED_EXIT:
+        return f"failed: recorder: {_write_failure(child)}", child.name, 0.0, 0.0
     return f"node '{child.name}' died with exit code {code}", child.name, 0.0, 0.0
+
+
+def _write_failure(recorder: Child) -> str:
+    """Why the recorder could not write (its log's ``recording stopped: write failed:`` line; on
+    a disk too full for the log itself, the exit code says only that it was a write error)."""
+    for line in reversed(recorder.tail(20).splitlines()):
+        if iface.RECORDER_WRITE_FAILED in line:
+            return line.split(iface.RECORDER_WRITE_FAILED, 1)[1].strip()
+    return f"write error (exit code {iface.RECORDER_WRITE_FAILED_EXIT}; its log names no reason)"
 
 
 def _missing_connections(node, expected: Mapping[str, list[str]]) -> list[str]:

@@ -1,10 +1,12 @@
 """Child processes of a launch: DDS domains (a free ``ROS_DOMAIN_ID`` per run, leased), the
-environment and command line of each node, SCHED_FIFO and niceness, and stopping a process
-group in order (the recorder last, so its bag is closed).
+environment and command line of each node, SCHED_FIFO and niceness, children that die with the
+launcher (``PR_SET_PDEATHSIG``, and ``PTMPC_PARENT_PID`` for their own watch), and stopping a
+process group in order (the recorder last, so its bag is closed).
 """
 
 from __future__ import annotations
 
+import ctypes
 import fcntl
 import os
 import signal
@@ -19,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import default_config_dir
+from ..ros.node import PARENT_PID_ENV
 
 DOMAIN_RANGE = (1, 101)
 
@@ -105,6 +108,7 @@ def child_env(domain_id: int) -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["PYTHONUNBUFFERED"] = "1"
+    env[PARENT_PID_ENV] = str(os.getpid())  # the nodes shut down when this process is gone
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     root = str(Path(__file__).resolve().parents[2])  # the checkout holding path_tracking_mpc/
     if (Path(root) / "sim_plant").is_dir():  # running from a source tree
@@ -180,6 +184,20 @@ def set_fifo(pid: int, priority: int) -> str:
     return f"SCHED_FIFO {priority}"
 
 
+#: prctl(2) option: the signal this process gets when its parent dies (linux/prctl.h)
+PR_SET_PDEATHSIG = 1
+#: loaded here, in the launcher: a child between fork and exec must not dlopen
+_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
+
+
+def die_with_parent() -> None:
+    """In a child, before exec: SIGTERM when the launcher dies, even by SIGKILL (Linux; the node
+    then shuts down as on any SIGTERM, the recorder closing its bag). A launcher that died
+    before this call is caught by the node's own :func:`~path_tracking_mpc.ros.node.parent_watch`."""
+    if _LIBC is not None:
+        _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
 @dataclass
 class Child:
     name: str
@@ -195,7 +213,7 @@ class Child:
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - open for the child's lifetime
         self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT,
                                      stdin=subprocess.DEVNULL, env=dict(env), cwd=str(cwd),
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=die_with_parent)
         if self.niceness:
             try:  # lowering one's own child's priority needs no privilege
                 os.setpriority(os.PRIO_PROCESS, self.proc.pid, self.niceness)

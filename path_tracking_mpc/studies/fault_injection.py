@@ -1,5 +1,7 @@
-"""Junk input for the fault matrix: a node that publishes malformed, non-finite, out-of-range and
-wrongly stamped messages on one node's input topics, next to the real publishers.
+"""What the fault matrix puts on a run's DDS graph: junk (a node that publishes malformed,
+non-finite, out-of-range and wrongly stamped messages on one node's input topics, next to the
+real publishers), and a witness (a node that notes when each measurement the plant published
+arrived, to count what a killed recorder lost against what the plant published).
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ from ..bag.reader import get_message_class
 from ..measurement import Measurement
 from ..ros import codecs
 from ..ros import interface as iface
+from ..ros.cdr import read_stamp_ns
 from ..ros.codecs import measurement_to_msgs
+from ..ros.node import make_executor
 from ..speed_profile import SpeedProfile
 
 
@@ -197,3 +201,67 @@ def _profile_of(track):
 
     s = np.linspace(0.0, track.length, 50)
     return SpeedProfile(s, np.full(50, 15.0), np.zeros(50))
+
+
+class PublishedWitness:
+    """Subscribes one of the plant's topics in a run's domain, from a thread, and notes for each
+    message its stamp and the wall time it arrived (``time.monotonic``): what the plant published,
+    seen by a reader independent of the recorder. ``received_before(t)``: the stamps that had
+    arrived by wall time ``t``."""
+
+    def __init__(self, domain_id: int, topic: str = iface.TOPIC_ODOMETRY):
+        self.domain_id = domain_id
+        self.topic = topic
+        self.arrivals: list[tuple[float, int]] = []   # (monotonic s, stamp ns)
+        self.error: str | None = None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self, timeout: float = 30.0) -> bool:
+        """Start, and wait until the subscription exists (whether it does)."""
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self._ready.wait(timeout)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+
+    def received_before(self, t: float) -> set[int]:
+        return {stamp for at, stamp in list(self.arrivals) if at <= t}
+
+    def _run(self) -> None:
+        try:
+            self._listen()
+        except Exception as exc:  # noqa: BLE001 - reported in the row
+            self.error = repr(exc)
+        finally:
+            self._ready.set()
+
+    def _listen(self) -> None:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        node = rclpy.create_node("ptmpc_fault_witness", context=ctx)
+        msg_type = iface.TOPIC_TYPES[self.topic]
+
+        def on_message(data: bytes) -> None:
+            try:
+                self.arrivals.append((time.monotonic(), read_stamp_ns(data, msg_type)))
+            except ValueError:
+                pass
+
+        executor = make_executor(context=ctx)
+        executor.add_node(node)
+        try:
+            node.create_subscription(get_message_class(msg_type), self.topic, on_message, iface.data_qos(),
+                                     raw=True)
+            self._ready.set()
+            while not self._stop.is_set():
+                executor.spin_once(timeout_sec=0.05)
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)

@@ -22,7 +22,10 @@ clean reference run's bit for bit); a NaN measurement in lockstep; the controlle
 lockstep and in real time; the classifier killed (real time); the controller SIGSTOPped for 2 s
 (real time: it rejoins, or the run fails naming it); 10 % message drop and 50 ms delay
 on every hop of the loop (real time, the normal lap must still complete); the QP forced to
-fail; the recorder SIGKILLed (the launcher recovers the bag); SIGINT to the launcher.
+fail; the recorder SIGKILLed (real time: the launcher recovers the bag, which lacks at most the
+recorder's time bound of what the plant published); the recorder's disk full (the run fails naming
+it, the bag is recovered); SIGINT to the launcher; SIGKILL to the launcher (its nodes go by
+themselves, the bag is recoverable, nothing says the run completed).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ..analysis.from_bag import mpc_steps_from_bag
+from ..bag.writer import MAX_CACHE_DURATION
 from ..config import to_param_file_text
 from ..ros import codecs
 from ..ros import interface as iface
@@ -53,7 +57,7 @@ from .fault_checks import (
     lost_in_range,
     safe_stop_check,
 )
-from .fault_injection import JunkInjector
+from .fault_injection import JunkInjector, PublishedWitness
 
 #: wall seconds after the plant reports ``running`` before a kill or SIGINT
 KILL_AFTER_LOCKSTEP_S = 0.8
@@ -62,6 +66,15 @@ KILL_AFTER_REALTIME_S = 8.0
 STALL_S = 2.0
 #: mpc.input_delay of the 50 ms link case: the actuator's 0.04 s plus three 0.05 s hops
 LINK_DELAY_INPUT_DELAY = 0.18
+#: recorder_sigkill_recover: wall seconds, beyond the recorder's time bound, that a measurement may
+#: take to reach the recorder and the witness (the recorder runs niced: a busy machine delays it)
+RECEIVE_SLACK_S = 1.0
+#: recorder_disk_full: the bytes the bag's file may take before it runs out of space (a lockstep
+#: lap writes ~130 kB per second of sim time: a few seconds get recorded, then the disk is full)
+DISK_ROOM_BYTES = 600_000
+#: launcher_sigkill: wall seconds the nodes get to go by themselves (the recorder drains up to
+#: 2 s; a node's shutdown is forced after ros.node.SHUTDOWN_TIMEOUT = 6 s)
+ORPHAN_WAIT_S = 10.0
 
 
 @dataclass
@@ -205,7 +218,9 @@ CASES = (
     "link_delay_50ms",
     "qp_forced_to_fail",
     "recorder_sigkill_recover",
+    "recorder_disk_full",
     "launcher_sigint",
+    "launcher_sigkill",
 )
 
 #: words a node's log uses when it refuses input
@@ -472,31 +487,111 @@ class FaultMatrix:
                         f"command on: {check}" + _orphan_note(orphans))
 
     def _recorder_sigkill_recover(self, case: str) -> FaultRow:
-        run = self._launch(case, self._args())
-        killed = False
+        """Real time (the plant publishes at its own pace, however loaded the machine): the
+        recorder SIGKILLed KILL_AFTER_REALTIME_S s in, the launcher recovers the bag. What it lost
+        is counted against what the plant published, seen by a witness subscribed to its odometry:
+        every measurement that had arrived more than the recorder's time bound (plus
+        RECEIVE_SLACK_S) before the kill must be in the bag; only the last bound may be lost."""
+        run = self._launch(case, self._args(realtime=True, duration=self.duration))
+        witness = PublishedWitness(run.domain_id)
+        watching = witness.start()
+        killed, t_kill = False, None
         if run.wait_running():
-            time.sleep(KILL_AFTER_LOCKSTEP_S)
+            time.sleep(KILL_AFTER_REALTIME_S)
+            t_kill = time.monotonic()
             killed = run.kill("bag_recorder")
         rc, orphans, info = self._finish(run)
+        witness.stop()
         bag = run.out / "bag"
         opens, how = bag_opens(bag)
         lost, last = lost_in_range(bag, self.ts_ns, cut_at_first_end=True) if opens else (None, -1)
-        # the plant's count from its last /plant/timing (a typed field, never its log)
-        published = (info.get("timing") or {}).get("published")
-        chunk = "; the plant's count of published measurements is not known" if published is None else ""
-        if published is not None and last >= 0:
-            kept = last // self.ts_ns + 1
-            chunk = (f"; open chunk: the bag is complete up to t={last / 1e9:.2f} s ({kept} measurements); "
-                     f"the plant had published at least {int(published)} by its last /plant/timing (1 Hz), "
-                     f"so at least {max(0, int(published) - kept)} measurements went with the open chunk "
-                     "or came after the kill")
+        odom = iface.TOPIC_ODOMETRY
+        in_bag = set(_grid_messages(bag, [odom], self.ts_ns)[odom]) if opens else set()
+        bound = MAX_CACHE_DURATION + RECEIVE_SLACK_S
+        published = witness.received_before(t_kill) if t_kill is not None else set()
+        due = witness.received_before(t_kill - bound) if t_kill is not None else set()
+        lost_due = len(due - in_bag)
+        # nothing due (no witness, a kill too early): nothing was shown, and the row fails
+        messages_lost = lost + lost_due if lost is not None and due else None
         survived = killed and rc == 1 and info.get("failed_node") == "bag_recorder" and \
             self._clean_exit(info, except_node="bag_recorder") and not orphans
         recovered = info.get("bag_recovered") or {}
+        count = (f"; the plant published {len(published)} measurements before the kill (its odometry, "
+                 f"seen by a witness{'' if watching else ' that never subscribed'}"
+                 f"{f': {witness.error}' if witness.error else ''}), the bag holds "
+                 f"{len(published & in_bag)} of them: the last {len(published - in_bag)} went with the open "
+                 f"chunk (bound {MAX_CACHE_DURATION:g} s + {RECEIVE_SLACK_S:g} s slack: {len(due)} were due, "
+                 f"{lost_due} of them missing)")
         return FaultRow(case, "bag_recorder", survived and bool(recovered.get("recovered")),
-                        "node 'bag_recorder' died" in run.log(), None, lost, None,
-                        f"SIGKILL {'sent' if killed else 'NOT sent'}; recovered: {recovered}; "
-                        f"bag: {how}{chunk}" + _orphan_note(orphans))
+                        "node 'bag_recorder' died" in run.log(), None, messages_lost, None,
+                        f"SIGKILL {'sent' if killed else 'NOT sent'} (real time); recovered: {recovered}; "
+                        f"bag: {how}, complete up to t={last / 1e9:.2f} s{count}" + _orphan_note(orphans))
+
+    def _recorder_disk_full(self, case: str) -> FaultRow:
+        """The recorder's disk fills: its MCAP file runs out of space after DISK_ROOM_BYTES (the
+        recorder's fault hook raises ENOSPC as a full disk does). The run must stop at once as
+        ``failed: recorder: No space left on device`` (exit 1, no traceback), run.json whole with
+        ``completed: false``, the bag recovered up to the failure, no work directory left."""
+        hook = f"bag_recorder:fault_write_error_after_bytes:={DISK_ROOM_BYTES}"
+        run = self._launch(case, self._args("--node-param", hook))
+        rc, orphans, info = self._finish(run)
+        bag = run.out / "bag"
+        reason = "No space left on device"
+        status = info.get("status")
+        named = status == f"failed: recorder: {reason}" and info.get("failure") == status
+        codes = info.get("exit_codes") or {}
+        left = sorted(p.name for p in run.out.iterdir() if p.name.startswith(".") and p.name != ".")
+        traceback = "Traceback" in run.log() or "Traceback" in run.log("bag_recorder")
+        recovered = info.get("bag_recovered") or {}
+        opens, how = bag_opens(bag)
+        lost, last = lost_in_range(bag, self.ts_ns, cut_at_first_end=True) if opens else (None, -1)
+        survived = (rc == 1 and named and info.get("completed") is False
+                    and codes.get("bag_recorder") == iface.RECORDER_WRITE_FAILED_EXIT
+                    and self._clean_exit(info, except_node="bag_recorder") and not orphans and not left
+                    and not traceback and bool(recovered.get("recovered")))
+        return FaultRow(case, "bag_recorder", survived, f"recorder: {reason}" in run.log(), None, lost, None,
+                        f"the bag's file ran out of space after {DISK_ROOM_BYTES} bytes (ENOSPC); launcher "
+                        f"exit {rc}, {status}, run.json completed={info.get('completed')}; recorder exit "
+                        f"{codes.get('bag_recorder')}; traceback: {traceback}; left in the run directory: "
+                        f"{left or 'nothing stray'}; recovered: {recovered.get('recovered')} "
+                        f"({recovered.get('messages')} messages), bag: {how}, complete up to "
+                        f"t={last / 1e9:.2f} s"
+                        + _orphan_note(orphans))
+
+    def _launcher_sigkill(self, case: str) -> FaultRow:
+        """SIGKILL to the launcher (no handler runs): its nodes must go by themselves within
+        ORPHAN_WAIT_S (PR_SET_PDEATHSIG, and their parent watch), the recorder closing its bag;
+        ``ptmpc bag recover`` must take the bag (complete, or rebuilt) and nothing may say the run
+        completed."""
+        run = self._launch(case, self._args())
+        sent, nodes = False, {}
+        if run.wait_running():
+            time.sleep(KILL_AFTER_LOCKSTEP_S)
+            nodes = run.node_pids()
+            run.proc.kill()
+            sent = True
+        rc = run.wait(30.0)
+        t_end = time.monotonic() + ORPHAN_WAIT_S
+        while run.node_pids() and time.monotonic() < t_end:
+            time.sleep(0.1)
+        orphans = run.orphans()
+        info = run.run_json()
+        claimed = bool(info.get("completed")) or bool(_metrics(run.out).get("completed"))
+        bag = run.out / "bag"
+        rec = subprocess.run([sys.executable, "-m", "path_tracking_mpc.cli", "bag", "recover", str(bag)],
+                             capture_output=True, text=True, timeout=300)
+        said = (rec.stdout.strip().splitlines() or [rec.stderr.strip()])[-1]
+        recoverable = rec.returncode == 0 and ("nothing to recover" in said or "recovered" in said)
+        opens, how = bag_opens(bag)
+        lost, last = lost_in_range(bag, self.ts_ns, cut_at_first_end=True) if opens else (None, -1)
+        told = [n for n in nodes if ": the launcher is gone" in run.log(n)]
+        survived = sent and rc == -signal.SIGKILL and not orphans and recoverable and opens and not claimed
+        return FaultRow(case, "launcher", survived, bool(nodes) and len(told) == len(nodes), None, lost, None,
+                        f"SIGKILL {'sent' if sent else 'NOT sent'}; launcher exit {rc}; {len(nodes)} nodes, "
+                        f"{len(told)} logged that the launcher is gone, {len(orphans)} left after "
+                        f"{ORPHAN_WAIT_S:g} s; run.json: {'none' if not info else info.get('status')}, "
+                        f"completed claimed: {claimed}; `ptmpc bag recover`: exit {rec.returncode}, "
+                        f"{said!r}; bag: {how}, complete up to t={last / 1e9:.2f} s" + _orphan_note(orphans))
 
     def _launcher_sigint(self, case: str) -> FaultRow:
         run = self._launch(case, self._args())
