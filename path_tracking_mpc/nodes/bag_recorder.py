@@ -73,7 +73,7 @@ from ..bag.schema import normalize_type
 from ..bag.writer import MAX_CACHE_DURATION, BagWriter
 from ..ros import interface as iface
 from ..ros.diagnostics import NodeDiagnostics
-from ..ros.node import make_executor, parent_watch, steady_clock
+from ..ros.node import PDEATHSIG_REPARENT_S, make_executor, parent_watch, steady_clock
 
 __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 
@@ -354,10 +354,11 @@ class BagRecorder(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    stop = {"flag": False}
+    stop = {"flag": False, "signals": []}
 
     def handler(signum: int, _frame: Any) -> None:
         stop["flag"] = True
+        stop["signals"].append(signum)
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -389,8 +390,9 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.close()
-            # by the watch, or by the launcher's PR_SET_PDEATHSIG (see ros.node.spin: looked at late)
-            if parent_gone(fresh=True):
+            # by the watch, or by the launcher's PR_SET_PDEATHSIG (ros.node.PDEATHSIG_REPARENT_S)
+            sigterm = signal.SIGTERM in stop["signals"]
+            if parent_gone(fresh=True, wait_s=PDEATHSIG_REPARENT_S if sigterm else 0.0):
                 node.get_logger().warning("closed the bag: the launcher is gone")
             if node.write_failure is not None:
                 exc = node.write_failure

@@ -44,7 +44,10 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
     stop = threading.Event()
     parent_gone = parent_watch()
 
+    signals: list[int] = []
+
     def on_signal(signum, frame) -> None:
+        signals.append(signum)
         stop.set()
         # A shutdown that hangs (seen about once in 50-100 launches, in no reproducible place)
         # is bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to
@@ -96,9 +99,8 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
                 node.destroy_node()
             except Exception as exc:  # noqa: BLE001 - shutting down anyway
                 print(f"destroy_node failed: {exc!r}", file=sys.stderr)
-        # Looked at only now: the launcher's PR_SET_PDEATHSIG fires when the thread that started
-        # this process exits, while its other threads may still hold the pid for a moment.
-        if parent_gone(fresh=True):
+        # looked at only now, and after a SIGTERM for a while (PDEATHSIG_REPARENT_S says why)
+        if parent_gone(fresh=True, wait_s=PDEATHSIG_REPARENT_S if signal.SIGTERM in signals else 0.0):
             rclpy.logging.get_logger(node_name).warning("shut down: the launcher is gone")
         try:
             rclpy.try_shutdown()
@@ -170,21 +172,32 @@ def parent_watch(check_s: float = PARENT_CHECK_S) -> Callable[[], bool]:
     ``PR_SET_PDEATHSIG`` (which a parent that dies between fork and prctl escapes, and which
     exists on Linux only). Without the variable (a node started by hand, by ``ros2 launch``)
     always False. Looks at most every ``check_s`` seconds (it is called per executor event), or
-    now with ``parent_gone(fresh=True)``."""
+    now with ``parent_gone(fresh=True)``; ``wait_s`` > 0 keeps looking that long (see
+    :data:`PDEATHSIG_REPARENT_S`)."""
     want = os.environ.get(PARENT_PID_ENV, "")
     if not want.isdigit():
-        return lambda fresh=False: False
+        return lambda fresh=False, wait_s=0.0: False
     pid = int(want)
     state = {"next": 0.0, "gone": False}
 
-    def parent_gone(fresh: bool = False) -> bool:
+    def parent_gone(fresh: bool = False, wait_s: float = 0.0) -> bool:
         now = time.monotonic()
         if not state["gone"] and (fresh or now >= state["next"]):
             state["next"] = now + check_s
             state["gone"] = os.getppid() != pid
+        t_end = now + wait_s
+        while not state["gone"] and time.monotonic() < t_end:
+            time.sleep(0.02)
+            state["gone"] = os.getppid() != pid
         return state["gone"]
 
     return parent_gone
+
+
+#: after a SIGTERM, how long to look for the launcher's death before saying it is alive. Why:
+#: PR_SET_PDEATHSIG fires when the launcher's thread that started us exits; while its other
+#: threads are torn down (a few ms, longer on a busy machine) our parent pid is still its own
+PDEATHSIG_REPARENT_S = 1.0
 
 
 class WallTimer:

@@ -16,7 +16,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 CASES = ["bad_messages:mpc_controller", "bad_messages:plant_simulator", "nan_measurement_lockstep",
          "controller_killed_realtime", "controller_stalled_realtime", "qp_forced_to_fail",
-         "recorder_sigkill_recover", "launcher_sigint"]
+         "recorder_sigkill_recover", "recorder_disk_full", "launcher_sigint", "launcher_sigkill"]
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,15 @@ def test_rows_say_what_was_checked(rows):
     assert by_case["qp_forced_to_fail"].safe_stop is True
     rec = by_case["recorder_sigkill_recover"]
     assert "'recovered': True" in rec.detail and "rosbags open it" in rec.detail
+    # counted against what the plant published: only the last time bound may be missing
+    assert "were due, 0 of them missing" in rec.detail and rec.messages_lost == 0
+    full = by_case["recorder_disk_full"]
+    assert "failed: recorder: No space left on device" in full.detail and "completed=False" in full.detail
+    assert "nothing stray" in full.detail and "recovered: True" in full.detail
     assert "exit 130" in by_case["launcher_sigint"].detail
+    killed = by_case["launcher_sigkill"]
+    assert "0 left after" in killed.detail and "completed claimed: False" in killed.detail
+    assert "`ptmpc bag recover`: exit 0" in killed.detail
 
 
 def test_unknown_case_is_refused_by_name(tmp_path):

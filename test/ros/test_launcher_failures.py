@@ -1,0 +1,122 @@
+"""The launcher's ends that are not a lap (issue 22, items 4 and 5), without DDS: its children die
+with it, a recorder that could not write is named with its reason, run.json is whole or absent."""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from path_tracking_mpc.ros import interface as iface
+from path_tracking_mpc.ros.node import PARENT_PID_ENV, parent_watch
+from path_tracking_mpc.stack import launcher
+from path_tracking_mpc.stack.processes import Child
+
+#: a launcher stand-in: starts one child the way Child.start does (or without the death signal),
+#: prints its pid, waits to be killed
+MIDDLE = r"""
+import subprocess, sys, time
+from path_tracking_mpc.stack.processes import die_with_parent
+CHILD = ("import signal, sys, time\n"
+         "signal.signal(signal.SIGTERM, lambda *a: (print('SIGTERM', flush=True), sys.exit(0)))\n"
+         "print('ready', flush=True)\n"
+         "time.sleep(120)\n")
+with_signal = sys.argv[2] == "1"
+p = subprocess.Popen([sys.executable, "-c", CHILD], stdout=open(sys.argv[1], "w"), start_new_session=True,
+                     preexec_fn=die_with_parent if with_signal else None)
+print(p.pid, flush=True)
+time.sleep(120)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _orphan_after_launcher_sigkill(tmp_path: Path, with_signal: bool, wait_s: float) -> tuple[bool, str]:
+    """(the child still alive after its launcher's SIGKILL, what the child printed)."""
+    out = tmp_path / f"child_{with_signal}.txt"
+    middle = subprocess.Popen([sys.executable, "-c", MIDDLE, str(out), "1" if with_signal else "0"],
+                              stdout=subprocess.PIPE, text=True)
+    child = int(middle.stdout.readline())
+    t_end = time.monotonic() + 30.0
+    while "ready" not in (out.read_text() if out.exists() else "") and time.monotonic() < t_end:
+        time.sleep(0.05)
+    middle.kill()
+    middle.wait()
+    t_end = time.monotonic() + wait_s      # a bound on the wait, not a timed assertion
+    while _alive(child) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    alive = _alive(child)
+    if alive:
+        os.kill(child, signal.SIGKILL)
+    return alive, out.read_text()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_child_gets_sigterm_when_its_launcher_is_sigkilled(tmp_path):
+    alive, said = _orphan_after_launcher_sigkill(tmp_path, with_signal=True, wait_s=10.0)
+    assert not alive and "SIGTERM" in said        # a clean shutdown, by its own handler
+    alive, said = _orphan_after_launcher_sigkill(tmp_path, with_signal=False, wait_s=1.0)
+    assert alive and "SIGTERM" not in said        # the orphan the death signal prevents
+
+
+def test_parent_watch_sees_the_launcher_go(monkeypatch):
+    monkeypatch.delenv(PARENT_PID_ENV, raising=False)
+    assert parent_watch()() is False              # not started by a launcher: never
+    monkeypatch.setenv(PARENT_PID_ENV, str(os.getppid()))
+    assert parent_watch()() is False              # the launcher is the parent
+    monkeypatch.setenv(PARENT_PID_ENV, str(os.getppid() + 1_000_000))
+    assert parent_watch()() is True               # re-parented: the launcher is gone
+
+
+class _Exited:
+    def __init__(self, code: int):
+        self.code = code
+
+    def poll(self) -> int:
+        return self.code
+
+
+def _recorder(tmp_path: Path, code: int, log: str) -> Child:
+    path = tmp_path / "bag_recorder.log"
+    path.write_text(log)
+    return Child("bag_recorder", [], path, proc=_Exited(code))
+
+
+def test_a_recorder_that_could_not_write_fails_the_run_with_its_reason(tmp_path):
+    log = ("[INFO] [1.0] [bag_recorder]: subscribed /clock\n"
+           f"bag_recorder: {iface.RECORDER_WRITE_FAILED}No space left on device\n")
+    status, failed, _, _ = launcher._died(_recorder(tmp_path, iface.RECORDER_WRITE_FAILED_EXIT, log))
+    assert status == "failed: recorder: No space left on device" and failed == "bag_recorder"
+    # a disk too full for the log line: still a write error, never a plain death
+    status, _, _, _ = launcher._died(_recorder(tmp_path, iface.RECORDER_WRITE_FAILED_EXIT, ""))
+    assert status.startswith("failed: recorder: write error")
+    status, _, _, _ = launcher._died(_recorder(tmp_path, 1, log))
+    assert status == "node 'bag_recorder' died with exit code 1"
+
+
+def test_run_json_is_whole_or_not_written(tmp_path, monkeypatch, capsys):
+    run = {"status": "finished:completed", "completed": True}
+    assert launcher._write_run_json(tmp_path, run)
+    assert json.loads((tmp_path / "run.json").read_text()) == run
+
+    def full_disk(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "replace", full_disk)
+    assert not launcher._write_run_json(tmp_path, {"status": "failed: recorder: x", "completed": False})
+    assert json.loads((tmp_path / "run.json").read_text()) == run   # the old one, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.json"]  # no temporary file left
+    assert "cannot write" in capsys.readouterr().err
