@@ -173,3 +173,50 @@ def test_recorder_records_exactly_n(tmp_path, sig, monkeypatch):
               for t in meta["topics_with_message_count"]}
     assert counts == {"/test/latched": 1, "/test/odom": N, "/test/diag": N}
     assert meta["message_count"] == 2 * N + 1
+
+
+def test_a_write_error_stops_the_recorder_with_its_reason(tmp_path, monkeypatch):
+    """A full disk (the recorder's ENOSPC hook): the recorder stops by itself, exit code
+    RECORDER_WRITE_FAILED_EXIT, its last line names the reason, and the bag it leaves is recovered."""
+    from path_tracking_mpc.bag.recover import recover
+    from path_tracking_mpc.ros import interface as iface
+    from path_tracking_mpc.stack.processes import pick_domain_id
+
+    lease = pick_domain_id()
+    domain = lease.domain_id
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node("recorder_full_disk_pub", context=context)
+    out = tmp_path / "bag"
+    proc = None
+    try:
+        pub = node.create_publisher(String, "/test/text", QoSProfile(depth=50,
+                                    reliability=ReliabilityPolicy.RELIABLE))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "path_tracking_mpc.nodes.bag_recorder", "--ros-args",
+             "-p", f"output_dir:={out}", "-p", "topics:=['/test/text:std_msgs/msg/String']",
+             "-p", "discovery_period:=0.2", "-p", "chunk_size:=2048",
+             "-p", "fault_write_error_after_bytes:=20000"],
+            env=_env(domain), cwd=str(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        assert _wait(lambda: pub.get_subscription_count() > 0 or proc.poll() is not None, 60.0)
+        i = 0
+        deadline = time.monotonic() + 30.0   # bounds the loop; the recorder stops long before
+        while proc.poll() is None and time.monotonic() < deadline:
+            pub.publish(String(data=f"message {i:06d} " + "x" * 200))
+            i += 1
+            time.sleep(0.002)
+    finally:
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGINT)  # still recording: the feature is missing
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        lease.release()
+    code = proc.wait(timeout=30.0)
+    log = proc.stdout.read()
+    assert code == iface.RECORDER_WRITE_FAILED_EXIT, log
+    last = log.strip().splitlines()[-1]
+    assert last == f"bag_recorder: {iface.RECORDER_WRITE_FAILED}No space left on device", log
+    assert "Traceback" not in log
+    res = recover(out)
+    assert res["recovered"] and res["messages"] > 0
