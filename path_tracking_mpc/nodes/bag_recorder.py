@@ -17,6 +17,8 @@ Parameters (all declared with descriptors):
 * ``compression`` (``zstd`` | ``lz4`` | ``none``), ``chunk_size`` (bytes), ``queue_depth`` (int,
   subscription history depth, large so a slow Python callback does not lose reliable samples),
   ``include_hidden`` (bool).
+* ``max_cache_duration`` (double, 1.0 s): a chunk is written out once its first message is this
+  old (0: only when full).  ``fault_write_error_after_bytes`` (int, 0 = off): fault tests only.
 
 Behaviour (mirrors ``ros2 bag record``):
 
