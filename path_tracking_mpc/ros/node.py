@@ -71,6 +71,10 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
         for node in nodes:
             executor.add_node(node)
         spin_until_shutdown(executor, stop=stop, parent_gone=parent_gone)
+        # after a SIGTERM looked at for a while (PDEATHSIG_REPARENT_S says why); said before the
+        # teardown below, which on rare occasions hangs until SHUTDOWN_TIMEOUT
+        if parent_gone(fresh=True, wait_s=PDEATHSIG_REPARENT_S if signal.SIGTERM in signals else 0.0):
+            rclpy.logging.get_logger(node_name).warning("shutting down: the launcher is gone")
     except ConfigError as exc:
         rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
         return 2
@@ -99,9 +103,6 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
                 node.destroy_node()
             except Exception as exc:  # noqa: BLE001 - shutting down anyway
                 print(f"destroy_node failed: {exc!r}", file=sys.stderr)
-        # looked at only now, and after a SIGTERM for a while (PDEATHSIG_REPARENT_S says why)
-        if parent_gone(fresh=True, wait_s=PDEATHSIG_REPARENT_S if signal.SIGTERM in signals else 0.0):
-            rclpy.logging.get_logger(node_name).warning("shut down: the launcher is gone")
         try:
             rclpy.try_shutdown()
         except RuntimeError:
