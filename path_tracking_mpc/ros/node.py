@@ -2,8 +2,8 @@
 
 :func:`spin` is every node's ``main``: ``rclpy.init``, build the node (its ``__init__`` declares
 and checks the parameters and may raise :class:`~path_tracking_mpc.config.ConfigError`), spin
-until SIGINT/SIGTERM, shut down. Exit code 0, or 2 for a configuration error, logged once as
-FATAL naming the parameter.
+until SIGINT/SIGTERM or the death of the launcher that started it (:func:`parent_watch`), shut
+down. Exit code 0, or 2 for a configuration error, logged once as FATAL naming the parameter.
 """
 
 from __future__ import annotations
@@ -42,8 +42,12 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
     set_process_args(args)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
+    parent_gone = parent_watch()
+
+    signals: list[int] = []
 
     def on_signal(signum, frame) -> None:
+        signals.append(signum)
         stop.set()
         # A shutdown that hangs (seen about once in 50-100 launches, in no reproducible place)
         # is bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to
@@ -66,7 +70,11 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
-        spin_until_shutdown(executor, stop=stop)
+        spin_until_shutdown(executor, stop=stop, parent_gone=parent_gone)
+        # after a SIGTERM looked at for a while (PDEATHSIG_REPARENT_S says why); said before the
+        # teardown below, which on rare occasions hangs until SHUTDOWN_TIMEOUT
+        if parent_gone(fresh=True, wait_s=PDEATHSIG_REPARENT_S if signal.SIGTERM in signals else 0.0):
+            rclpy.logging.get_logger(node_name).warning("shutting down: the launcher is gone")
     except ConfigError as exc:
         rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
         return 2
@@ -140,14 +148,57 @@ def make_executor(context=None):
     return SingleThreadedExecutor(context=context)
 
 
-def spin_until_shutdown(executor, poll_s: float = 0.1, stop: threading.Event | None = None) -> None:
-    """``executor.spin()`` as bounded waits, until ``stop`` is set or the context shuts down:
-    Jazzy's ``EventsExecutor.spin()`` busy-polls a core (measured ~50 % CPU on an idle node),
-    ``spin_once(timeout)`` sleeps until an event (``poll_s`` bounds the reaction to ``stop``)."""
+def spin_until_shutdown(executor, poll_s: float = 0.1, stop: threading.Event | None = None,
+                        parent_gone: Callable[[], bool] | None = None) -> None:
+    """``executor.spin()`` as bounded waits, until ``stop`` is set, ``parent_gone()`` or the context
+    shuts down: Jazzy's ``EventsExecutor.spin()`` busy-polls a core (measured ~50 % CPU on an
+    idle node), ``spin_once(timeout)`` sleeps until an event (``poll_s`` bounds the reaction)."""
     context = getattr(executor, "context", None)
     while (stop is None or not stop.is_set()) and (
             rclpy.ok(context=context) if context is not None else rclpy.ok()):
         executor.spin_once(timeout_sec=poll_s)
+        if parent_gone is not None and parent_gone():
+            return
+
+
+#: the launcher's pid, set in its nodes' environment (:func:`~path_tracking_mpc.stack.processes.child_env`)
+PARENT_PID_ENV = "PTMPC_PARENT_PID"
+#: wall seconds between two looks at the parent pid
+PARENT_CHECK_S = 0.2
+
+
+def parent_watch(check_s: float = PARENT_CHECK_S) -> Callable[[], bool]:
+    """``parent_gone()``: True once this process's parent is no longer the launcher named in
+    ``PTMPC_PARENT_PID`` (it died: the process was re-parented). The fallback of the launcher's
+    ``PR_SET_PDEATHSIG`` (which a parent that dies between fork and prctl escapes, and which
+    exists on Linux only). Without the variable (a node started by hand, by ``ros2 launch``)
+    always False. Looks at most every ``check_s`` seconds (it is called per executor event), or
+    now with ``parent_gone(fresh=True)``; ``wait_s`` > 0 keeps looking that long (see
+    :data:`PDEATHSIG_REPARENT_S`)."""
+    want = os.environ.get(PARENT_PID_ENV, "")
+    if not want.isdigit():
+        return lambda fresh=False, wait_s=0.0: False
+    pid = int(want)
+    state = {"next": 0.0, "gone": False}
+
+    def parent_gone(fresh: bool = False, wait_s: float = 0.0) -> bool:
+        now = time.monotonic()
+        if not state["gone"] and (fresh or now >= state["next"]):
+            state["next"] = now + check_s
+            state["gone"] = os.getppid() != pid
+        t_end = now + wait_s
+        while not state["gone"] and time.monotonic() < t_end:
+            time.sleep(0.02)
+            state["gone"] = os.getppid() != pid
+        return state["gone"]
+
+    return parent_gone
+
+
+#: after a SIGTERM, how long to look for the launcher's death before saying it is alive. Why:
+#: PR_SET_PDEATHSIG fires when the launcher's thread that started us exits; while its other
+#: threads are torn down (a few ms, longer on a busy machine) our parent pid is still its own
+PDEATHSIG_REPARENT_S = 1.0
 
 
 class WallTimer:
