@@ -2,6 +2,7 @@
 ROS 2 Jazzy install (``launch`` and ``launch_ros``; the PyPI wheels have neither).
 
     ros2 launch path_tracking_mpc stack.launch.py scenario:=aggressive controller:=switched out:=runs/agg
+    ros2 launch path_tracking_mpc stack.launch.py namespace:=car1 out:=runs/car1  # /car1/vehicle/...
 
 The same five nodes as ``ptmpc launch`` from the same table
 (:mod:`path_tracking_mpc.stack.node_table`): the same executables, the run's parameters merged
@@ -29,6 +30,7 @@ ARGUMENTS = (
     ("realtime", "false", "true: real-time plant instead of lockstep"),
     ("autostart", "true", "the plant starts once its readers matched (false: call /plant/start)"),
     ("out", "runs/ros2_launch", "run directory: params.yaml and bag/"),
+    ("namespace", "", "ROS namespace of every node, like ptmpc launch --namespace (empty: none)"),
 )
 
 
@@ -47,7 +49,9 @@ def nodes(context, only=None):
         _text(context, "scenario"), _text(context, "controller") or None, _text(context, "plant") or None,
         _text(context, "out"), realtime=_flag(context, "realtime"),
         duration=float(duration) if duration else None, autostart=_flag(context, "autostart"), only=only)
-    return [Node(package=node_table.PACKAGE, executable=n.executable, name=n.name,
+    namespace = _text(context, "namespace").strip("/")
+    where = {"namespace": "/" + namespace} if namespace else {}
+    return [Node(package=node_table.PACKAGE, executable=n.executable, name=n.name, **where,
                  parameters=[str(n.params_file), n.parameters], output="screen", emulate_tty=True)
             for n in table]
 

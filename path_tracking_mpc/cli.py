@@ -194,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     _launch_arguments(la)
     la.set_defaults(func=cmd_launch)
 
-    an = sub.add_parser("analyze", help="metrics.json and Fig. 10-13 figures of one bag")
+    an = sub.add_parser("analyze", help="metrics.json and Fig. 10-13 figures of one bag (of each car: "
+                                        "a bag of ptmpc launch --cars N gives OUT/car1/metrics.json, ...)")
     an.add_argument("bag", help="bag directory (or a launcher run directory holding bag/)")
     an.add_argument("--out", required=True)
     an.add_argument("--force", action="store_true", help=FORCE_HELP)
@@ -461,14 +462,23 @@ def cmd_bag_recover(args) -> int:
 def cmd_analyze(args) -> int:
     import json
 
-    from .analysis.report import analyze, find_bag
+    from .analysis.report import analyze_cars, find_bag, format_runs_table
 
     bag = find_bag(args.bag)
     with _checked_bags([bag], args.force, "ptmpc analyze"):
-        metrics = analyze(bag, args.out)
-    print(json.dumps(metrics, indent=2))
-    print(f"wrote {args.out}/metrics.json and figures")
-    return 0 if metrics.get("completed") else 1
+        runs = analyze_cars(bag, args.out)
+    if list(runs) == ["/"]:
+        metrics = runs["/"].metrics
+        print(json.dumps(metrics, indent=2))
+        print(f"wrote {args.out}/metrics.json and figures")
+        return 0 if metrics.get("completed") else 1
+    # several cars (ptmpc launch --cars N): each car's metrics, then one row per car
+    for ns, run in runs.items():
+        print(f"{ns}:\n{json.dumps(run.metrics, indent=2)}")
+    print(format_runs_table(list(runs.values()), list(runs)))
+    written = ", ".join(str(Path(args.out) / ns.strip("/") / "metrics.json") for ns in runs)
+    print(f"wrote {written} and figures")
+    return 0 if all(run.metrics.get("completed") for run in runs.values()) else 1
 
 
 def cmd_compare(args) -> int:

@@ -10,6 +10,10 @@ solve times come from /control/mpc_step (:func:`mpc_steps_from_bag`; bags record
 existed carry the same values as strings on /control/diagnostics, which is read instead),
 counting one status per answered stamp before the end step (the in-process runner does not
 answer the measurement that ends the run).
+
+A bag of several cars (``ptmpc launch --cars N``) holds each car's topics under its namespace
+(``/car1/vehicle/odometry``, ...): :func:`car_namespaces` finds them, and every function here
+takes the ``namespace`` of the car to read (``/``, the default: a one-car bag, old bags too).
 """
 
 from __future__ import annotations
@@ -50,26 +54,45 @@ FIG4_SCENARIOS = ("circle",)
 PARAMS_KEY = "path_tracking_mpc/params.yaml"
 
 
-def store_params_in_bag(bag_dir, params_text: str) -> bool:
-    """Put the run's parameter file into the bag's ``metadata.yaml`` ``custom_data`` (after the
-    recorder closed it). Returns False when the bag has no metadata.yaml."""
+def params_key(namespace: str = "/") -> str:
+    """The ``custom_data`` key of a car's parameter file: :data:`PARAMS_KEY` for ``/``, else
+    ``path_tracking_mpc/car1/params.yaml``."""
+    ns = namespace.strip("/")
+    return PARAMS_KEY if not ns else f"path_tracking_mpc/{ns}/params.yaml"
+
+
+def car_namespaces(bag_dir) -> list[str]:
+    """The namespaces of the cars in a bag, sorted (``car10`` after ``car9``): where a
+    ``vehicle/odometry`` topic is; ``["/"]`` for a one-car bag (or a bag without odometry)."""
+    suffix = iface.resolve(iface.TOPIC_ODOMETRY)
+    found = [t[:-len(suffix)] or "/" for t in BagReader(bag_dir).topics() if t.endswith(suffix)]
+
+    def order(ns: str):
+        head = ns.rstrip("0123456789")
+        return (head, int(ns[len(head):]) if ns != head else -1, ns)
+
+    return sorted(found, key=order) or ["/"]
+
+
+def store_params_in_bag(bag_dir, params_text: str, namespace: str = "/") -> bool:
+    """Put the run's (the car's) parameter file into the bag's ``metadata.yaml`` ``custom_data``
+    (after the recorder closed it). Returns False when the bag has no metadata.yaml."""
     info = read_metadata(bag_dir)
     if info is None:
         return False
     custom = dict(info.get("custom_data") or {})
-    custom[PARAMS_KEY] = params_text
+    custom[params_key(namespace)] = params_text
     info["custom_data"] = custom
     write_metadata_yaml(bag_dir, info)
     return True
 
 
-def params_from_bag(bag_dir) -> dict:
-    """The parameters of a run: ``custom_data`` of the bag, else ``params.yaml`` beside it."""
-
-
-    text = ((read_metadata(bag_dir) or {}).get("custom_data") or {}).get(PARAMS_KEY)
+def params_from_bag(bag_dir, namespace: str = "/") -> dict:
+    """The parameters of a run (of the car in ``namespace``): ``custom_data`` of the bag, else
+    ``params.yaml`` beside it (``car1/params.yaml`` for ``/car1``)."""
+    text = ((read_metadata(bag_dir) or {}).get("custom_data") or {}).get(params_key(namespace))
     if text is None:
-        beside = Path(bag_dir).parent / "params.yaml"
+        beside = Path(bag_dir).parent / namespace.strip("/") / "params.yaml"
         if not beside.is_file():
             raise ConfigError(f"{bag_dir}: no parameters in the bag metadata and no {beside}")
         return _stored_params(beside, bag_dir)
@@ -105,11 +128,13 @@ def _stored_params(path: Path, bag_dir) -> dict:
     return out
 
 
-def first_per_stamp(bag_dir, topic: str, decode) -> dict[int, Any]:
-    """stamp -> the value ``decode`` gives for the first message of each stamp on ``topic`` ({}
-    when the bag lacks the topic). ``decode(msg)`` returns ``(stamp_ns, value)``, or None to skip a
-    message (one that does not decode: it does not count as its stamp's first)."""
+def first_per_stamp(bag_dir, topic: str, decode, namespace: str = "/") -> dict[int, Any]:
+    """stamp -> the value ``decode`` gives for the first message of each stamp on ``topic`` (an
+    interface name, resolved in ``namespace``; {} when the bag lacks the topic). ``decode(msg)``
+    returns ``(stamp_ns, value)``, or None to skip a message (one that does not decode: it does
+    not count as its stamp's first)."""
     out: dict[int, Any] = {}
+    topic = iface.resolve(topic, namespace)
     reader = BagReader(bag_dir)
     if topic not in reader.topics():
         return out
@@ -120,14 +145,17 @@ def first_per_stamp(bag_dir, topic: str, decode) -> dict[int, Any]:
     return out
 
 
-def _by_stamp(bag_dir, topic: str) -> dict[int, Any]:
+def _by_stamp(bag_dir, topic: str, namespace: str = "/") -> dict[int, Any]:
     """First message of each header stamp on ``topic``."""
-    return first_per_stamp(bag_dir, topic, lambda msg: (codecs.header_stamp_ns(msg), msg))
+    return first_per_stamp(bag_dir, topic, lambda msg: (codecs.header_stamp_ns(msg), msg), namespace)
 
 
-def topic_counts(bag_dir) -> dict[str, int]:
-    """Messages per topic in the bag (from the MCAP summary)."""
-    return {name: info.count for name, info in sorted(BagReader(bag_dir).topics().items())}
+def topic_counts(bag_dir, namespace: str | None = None) -> dict[str, int]:
+    """Messages per topic in the bag (from the MCAP summary); with ``namespace`` (not ``/``) only
+    that car's topics and the global ones (/diagnostics, ...)."""
+    prefix = None if namespace in (None, "/") else namespace.rstrip("/") + "/"
+    return {name: info.count for name, info in sorted(BagReader(bag_dir).topics().items())
+            if prefix is None or name.startswith(prefix) or name in iface.GLOBAL_TOPICS}
 
 
 #: the per-step topics of a lockstep run: one message (at least) per measurement stamp
@@ -137,35 +165,39 @@ ANSWER_TOPICS = (iface.TOPIC_COMMAND, iface.TOPIC_MPC_STEP, iface.TOPIC_PREDICTE
 
 
 def missing_stamps(bag_dir, sample_time: float, mode: str,
-                   last_stamp_ns: int | None = None) -> dict[str, int]:
-    """Per per-step topic, how many stamps of the run's measurement grid (0 .. the last
-    measurement: ``last_stamp_ns``, e.g. the plant's final /plant/timing, else the last recorded
-    odometry) the bag lacks: 0 everywhere on a run that recorded everything. Commands and the
-    classifier's condition answer every measurement but the last one."""
+                   last_stamp_ns: int | None = None, namespace: str = "/") -> dict[str, int]:
+    """Per per-step topic (its name in the bag), how many stamps of the run's measurement grid (0
+    .. the last measurement: ``last_stamp_ns``, e.g. the plant's final /plant/timing, else the
+    last recorded odometry) the bag lacks: 0 everywhere on a run that recorded everything.
+    Commands and the classifier's condition answer every measurement but the last one."""
     reader = BagReader(bag_dir)
     stamps: dict[str, set[int]] = {}
-    topics = [*PER_STEP_TOPICS, *ANSWER_TOPICS, *((iface.TOPIC_CONDITION,) if mode == "switched" else ())]
+    names = [*PER_STEP_TOPICS, *ANSWER_TOPICS, *((iface.TOPIC_CONDITION,) if mode == "switched" else ())]
+    topics = [iface.resolve(t, namespace) for t in names]
+    per_step = {iface.resolve(t, namespace) for t in PER_STEP_TOPICS}
+    utilization = iface.resolve(iface.TOPIC_TIRE_UTILIZATION, namespace)
     present = reader.topics()
     for raw in reader.raw_messages([t for t in topics if t in present]):
         try:
             stamps.setdefault(raw.topic, set()).add(read_stamp_ns(raw.data, raw.msg_type))
         except ValueError:
             continue  # not one of the run's messages (junk a fault test injected)
-    odom = stamps.get(iface.TOPIC_ODOMETRY, set())
+    odom = stamps.get(iface.resolve(iface.TOPIC_ODOMETRY, namespace), set())
     if not odom and last_stamp_ns is None:
         return {t: -1 for t in topics}
     ts_ns = round(sample_time * 1e9)
     n = round((max(odom) if last_stamp_ns is None else last_stamp_ns) / ts_ns) + 1
     out = {}
     for t in topics:
-        if t == iface.TOPIC_TIRE_UTILIZATION and t not in stamps:
+        if t == utilization and t not in stamps:
             continue  # a plant that does not model it (bicycle) publishes none
-        want = n if t in PER_STEP_TOPICS else n - 1
+        want = n if t in per_step else n - 1
         out[t] = want - len({s for s in stamps.get(t, set()) if s % ts_ns == 0 and s // ts_ns < want})
     return out
 
 
-def measurements_from_bag(bag_dir, sample_time: float | None = None) -> list[Measurement]:
+def measurements_from_bag(bag_dir, sample_time: float | None = None,
+                          namespace: str = "/") -> list[Measurement]:
     """One Measurement per stamp that has odometry, imu and steering, in stamp order, read and
     checked as the nodes read them (:func:`~path_tracking_mpc.ros.lockstep.read_measurement_part`):
     a message that is malformed, in the wrong frame or implausible is skipped, and so is a stamp
@@ -173,13 +205,14 @@ def measurements_from_bag(bag_dir, sample_time: float | None = None) -> list[Mea
     (``ptmpc faults``) never enters the metrics; the first usable part per stamp counts."""
     reader = BagReader(bag_dir)
     present = reader.topics()
-    topics = [t for t in MEASUREMENT_PARTS if t in present]
+    names = {iface.resolve(t, namespace): t for t in MEASUREMENT_PARTS}
+    topics = [t for t in names if t in present]
     ts_ns = round(sample_time * 1e9) if sample_time else None
     parts: dict[int, dict[str, Any]] = {}
     if len(topics) == len(MEASUREMENT_PARTS):
         for raw in reader.raw_messages(topics):
             try:
-                part, stamp, fields = read_measurement_part(raw.topic, raw.data)
+                part, stamp, fields = read_measurement_part(names[raw.topic], raw.data)
             except ValueError:
                 continue
             if ts_ns and stamp % ts_ns:
@@ -200,29 +233,29 @@ def measurements_from_bag(bag_dir, sample_time: float | None = None) -> list[Mea
     return out
 
 
-def utilization_from_bag(bag_dir) -> dict[int, tuple[float, float]]:
+def utilization_from_bag(bag_dir, namespace: str = "/") -> dict[int, tuple[float, float]]:
     """stamp -> (front, rear) tire utilization from /plant/tire_utilization (empty if absent)."""
     def decode(msg):
         stamp, front, rear = codecs.utilization_from_msg(msg)
         return stamp, (front, rear)
 
-    return first_per_stamp(bag_dir, iface.TOPIC_TIRE_UTILIZATION, decode)
+    return first_per_stamp(bag_dir, iface.TOPIC_TIRE_UTILIZATION, decode, namespace)
 
 
-def mpc_steps_from_bag(bag_dir) -> dict[int, dict[str, Any]]:
+def mpc_steps_from_bag(bag_dir, namespace: str = "/") -> dict[int, dict[str, Any]]:
     """stamp -> the /control/mpc_step row (:func:`~path_tracking_mpc.ros.codecs.mpc_step_from_msg`:
     ``qp_status`` and ``tracking_error`` as strings), first row per stamp. An old bag without the
     topic: the same values parsed from its /control/diagnostics strings."""
     reader = BagReader(bag_dir)
     topics = reader.topics()
     out: dict[int, dict[str, Any]] = {}
-    if iface.TOPIC_MPC_STEP in topics:
+    if iface.resolve(iface.TOPIC_MPC_STEP, namespace) in topics:
         def decode(msg):
             row = codecs.mpc_step_from_msg(msg)
             return row["stamp_ns"], row
 
-        out = first_per_stamp(bag_dir, iface.TOPIC_MPC_STEP, decode)
-    elif iface.LEGACY_TOPIC_CONTROL_DIAGNOSTICS in topics:
+        out = first_per_stamp(bag_dir, iface.TOPIC_MPC_STEP, decode, namespace)
+    elif iface.resolve(iface.LEGACY_TOPIC_CONTROL_DIAGNOSTICS) in topics:  # old bags: one car
         for stamp, msg in _by_stamp(bag_dir, iface.LEGACY_TOPIC_CONTROL_DIAGNOSTICS).items():
             values = codecs.legacy_diagnostics_values(msg)
             if values is not None:
@@ -230,15 +263,15 @@ def mpc_steps_from_bag(bag_dir) -> dict[int, dict[str, Any]]:
     return out
 
 
-def _load_params(bag_dir, params) -> dict:
+def _load_params(bag_dir, params, namespace: str = "/") -> dict:
     if params is None:
-        return params_from_bag(bag_dir)
+        return params_from_bag(bag_dir, namespace)
     if isinstance(params, Mapping):
         return dict(params)
     return load_params([Path(params)])
 
 
-def scenario_from_bag(bag_dir, params):
+def scenario_from_bag(bag_dir, params, namespace: str = "/"):
     """The run's scenario from the bag alone: the track and the speed profile from their latched
     topics (/planning/track, /planning/speed_profile, bit-identical to what the nodes used), the
     end rule and start from the stored ``scenario.*`` parameters. A bag copied to another
@@ -247,12 +280,13 @@ def scenario_from_bag(bag_dir, params):
     reader = BagReader(bag_dir)
     topics = reader.topics()
     p = as_params(params)
-    if iface.TOPIC_TRACK in topics and iface.TOPIC_SPEED_PROFILE in topics:
+    track = iface.resolve(iface.TOPIC_TRACK, namespace)
+    profile = iface.resolve(iface.TOPIC_SPEED_PROFILE, namespace)
+    if track in topics and profile in topics:
         # the first valid message of each (what the nodes kept: an invalid one never replaces it)
-        parse = {iface.TOPIC_TRACK: codecs.track_from_msg,
-                 iface.TOPIC_SPEED_PROFILE: codecs.profile_from_msg}
+        parse = {track: codecs.track_from_msg, profile: codecs.profile_from_msg}
         first = {}
-        for topic, _, _, msg in reader.messages([iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE]):
+        for topic, _, _, msg in reader.messages([track, profile]):
             if topic in first:
                 continue
             try:
@@ -262,23 +296,23 @@ def scenario_from_bag(bag_dir, params):
             if len(first) == 2:
                 break
         if len(first) == 2:
-            return Scenario.from_parts(p.scenario, first[iface.TOPIC_TRACK],
-                                       first[iface.TOPIC_SPEED_PROFILE])
+            return Scenario.from_parts(p.scenario, first[track], first[profile])
     return Scenario.from_params(p)
 
 
-def run_metrics_from_bag(bag_dir, params=None, scenario=None) -> dict:
-    """The metrics dict of one run. ``params``: the flat dict, a params.yaml path, or None (the
-    parameters stored with the bag, see :func:`params_from_bag`)."""
-    params = _load_params(bag_dir, params)
-    scenario = scenario or scenario_from_bag(bag_dir, params)
-    ms = measurements_from_bag(bag_dir, params["mpc.sample_time"])
+def run_metrics_from_bag(bag_dir, params=None, scenario=None, namespace: str = "/") -> dict:
+    """The metrics dict of one run (of the car in ``namespace``). ``params``: the flat dict, a
+    params.yaml path, or None (the parameters stored with the bag, see :func:`params_from_bag`)."""
+    params = _load_params(bag_dir, params, namespace)
+    scenario = scenario or scenario_from_bag(bag_dir, params, namespace)
+    ms = measurements_from_bag(bag_dir, params["mpc.sample_time"], namespace)
     if not ms:
-        raise ValueError(f"{bag_dir}: no complete measurement (odometry + imu + steering) in the bag")
-    trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag_dir))
+        where = "" if namespace == "/" else f" of {namespace}"
+        raise ValueError(f"{bag_dir}: no complete measurement{where} (odometry + imu + steering) in the bag")
+    trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag_dir, namespace))
     n = len(trace.time)
     answered = [m.stamp_ns for m in ms[:n - 1 if trace.end_reason != "incomplete" else n]]
-    diags = mpc_steps_from_bag(bag_dir)
+    diags = mpc_steps_from_bag(bag_dir, namespace)
     counts = Counter(diags[s]["qp_status"] for s in answered if s in diags)
     missing = sum(1 for s in answered if s not in diags)
     if missing:
@@ -304,20 +338,21 @@ def in_process_metrics(result) -> dict:
 
 
 def score_launched_run(out: Path, bag_dir: Path, params_file: Path, params: Mapping[str, Any], scenario,
-                       run: dict, *, lockstep: bool, sim_end: float | None) -> dict | None:
-    """The metrics of a finished ``ptmpc launch`` run, from its bag (the launcher's
-    :data:`~path_tracking_mpc.stack.launcher.Scorer`): stores the parameter file in the bag,
-    writes ``out/metrics.json``, and adds the topic counts and, in lockstep (where every stamp of
-    every per-step topic must be in the bag), the lost samples to ``run``. A bag that cannot be
-    read gives None and ``run["analysis_error"]``."""
+                       run: dict, *, lockstep: bool, sim_end: float | None,
+                       namespace: str = "/") -> dict | None:
+    """The metrics of a finished ``ptmpc launch`` run (of its car in ``namespace``), from its bag
+    (the launcher's :data:`~path_tracking_mpc.stack.launcher.Scorer`): stores the parameter file
+    in the bag, writes ``out/metrics.json``, and adds the topic counts and, in lockstep (where
+    every stamp of every per-step topic must be in the bag), the lost samples to ``run``. A bag
+    that cannot be read gives None and ``run["analysis_error"]``."""
     try:
-        store_params_in_bag(bag_dir, Path(params_file).read_text())
-        metrics = run_metrics_from_bag(bag_dir, params, scenario)
-        run["topic_counts"] = topic_counts(bag_dir)
+        store_params_in_bag(bag_dir, Path(params_file).read_text(), namespace)
+        metrics = run_metrics_from_bag(bag_dir, params, scenario, namespace)
+        run["topic_counts"] = topic_counts(bag_dir, namespace)
         if lockstep:
             last = round(sim_end * 1e9) if sim_end else None  # the plant's final /plant/timing
             lost = {t: n for t, n in missing_stamps(bag_dir, params["mpc.sample_time"], params["mpc.mode"],
-                                                    last).items() if n}
+                                                    last, namespace).items() if n}
             run["messages_lost"] = lost
             if lost:
                 print(f"ptmpc launch: WARNING: the bag lacks samples of a lockstep run: {lost}",

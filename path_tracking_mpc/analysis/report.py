@@ -4,7 +4,8 @@ Everything comes from the bag: the measured odometry/IMU/steering (projected on 
 run used, its parameters stored in the bag's metadata), the classifier's ``/classifier/condition``
 and the controller's ``/control/mpc_step`` (``/control/diagnostics`` in old bags). Figures are the
 paper's Fig. 10-13 (and Fig. 4 for the circle) drawn by :mod:`path_tracking_mpc.analysis.plots`, the same
-functions the in-process experiments use.
+functions the in-process experiments use. A bag of several cars (``ptmpc launch --cars N``) is
+scored car by car (:func:`analyze_cars`: the namespaces of its topics, one ``metrics.json`` each).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from ..ros import codecs
 from ..ros import interface as iface
 from . import plots
 from .from_bag import (
+    car_namespaces,
     first_per_stamp,
     measurements_from_bag,
     params_from_bag,
@@ -53,6 +55,7 @@ class BagRun:
     trace: object        # RunTrace
     metrics: dict
     series: dict         # station, alpha, switch_flag, rms (N, 4): the classifier over the run
+    namespace: str = "/"  # the car's, in a bag of several cars
 
     @property
     def scenario_name(self) -> str:
@@ -64,7 +67,7 @@ class BagRun:
         return on_paper_road(self.scenario.track)
 
 
-def _conditions_by_stamp(bag_dir) -> dict[int, tuple]:
+def _conditions_by_stamp(bag_dir, namespace: str = "/") -> dict[int, tuple]:
     def decode(msg):
         try:
             c = codecs.condition_from_msg(msg)  # the one-row matrix, or an old bag's JointState
@@ -72,7 +75,7 @@ def _conditions_by_stamp(bag_dir) -> dict[int, tuple]:
             return None  # junk a fault test injected: the controller refused it too
         return (c.stamp_ns, (c.alpha, float(c.switch_flag), tuple(c.rms))) if math.isfinite(c.alpha) else None
 
-    return first_per_stamp(bag_dir, iface.TOPIC_CONDITION, decode)
+    return first_per_stamp(bag_dir, iface.TOPIC_CONDITION, decode, namespace)
 
 
 def find_bag(path) -> Path:
@@ -85,14 +88,15 @@ def find_bag(path) -> Path:
     raise ConfigError(f"{path}: not a bag directory (no metadata.yaml or .mcap)")
 
 
-def load_bag_run(path) -> BagRun:
+def load_bag_run(path, namespace: str = "/") -> BagRun:
+    """One run of a bag: the car in ``namespace`` (``/``: a one-car bag)."""
     bag = find_bag(path)
-    params = params_from_bag(bag)
-    scenario = scenario_from_bag(bag, params)
-    metrics = run_metrics_from_bag(bag, params, scenario)
-    ms = measurements_from_bag(bag)
-    trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag))
-    conds = _conditions_by_stamp(bag)
+    params = params_from_bag(bag, namespace)
+    scenario = scenario_from_bag(bag, params, namespace)
+    metrics = run_metrics_from_bag(bag, params, scenario, namespace)
+    ms = measurements_from_bag(bag, namespace=namespace)
+    trace = trace_from_measurements(ms, scenario, utilization_from_bag(bag, namespace))
+    conds = _conditions_by_stamp(bag, namespace)
     stamps = [m.stamp_ns for m in ms[:len(trace.time)]]
     keep = [i for i, s in enumerate(stamps) if s in conds]
     rows = [conds[stamps[i]] for i in keep]
@@ -102,13 +106,15 @@ def load_bag_run(path) -> BagRun:
         "switch_flag": np.array([r[1] for r in rows], dtype=float),
         "rms": np.array([r[2] for r in rows], dtype=float).reshape(-1, len(VARIABLES)),
     }
-    return BagRun(bag, params, scenario, str(params["mpc.mode"]), trace, metrics, series)
+    return BagRun(bag, params, scenario, str(params["mpc.mode"]), trace, metrics, series, namespace)
 
 
-def analyze(path, out) -> dict:
-    """metrics.json and Fig. 10-13 style figures of one bag."""
-    run = load_bag_run(path)
-    out = Path(out)
+def analyze(path, out, namespace: str = "/") -> dict:
+    """metrics.json and Fig. 10-13 style figures of one bag (of its car in ``namespace``)."""
+    return _write_analysis(load_bag_run(path, namespace), Path(out))
+
+
+def _write_analysis(run: BagRun, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / "metrics.json").write_text(json.dumps(run.metrics, indent=2))
     name = f"{run.scenario_name}_{run.mode}"
@@ -118,6 +124,17 @@ def analyze(path, out) -> dict:
     series = run.series if run.series["alpha"].size else None
     write_scenario_figures(out, name, run.scenario, traces, series, ClassifierParams.from_params(run.params))
     return run.metrics
+
+
+def analyze_cars(path, out) -> dict[str, BagRun]:
+    """Every car of a bag (:func:`~.from_bag.car_namespaces`) analysed as :func:`analyze` does:
+    namespace -> its run; a one-car bag writes ``out/metrics.json``, the car ``/car1`` of several
+    ``out/car1/metrics.json`` (and its figures there)."""
+    bag = find_bag(path)
+    runs = {ns: load_bag_run(bag, ns) for ns in car_namespaces(bag)}
+    for ns, run in runs.items():
+        _write_analysis(run, Path(out) / ns.strip("/"))
+    return runs
 
 
 # --- compare ----------------------------------------------------------------------------------

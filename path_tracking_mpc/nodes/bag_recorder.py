@@ -3,7 +3,7 @@
 Usage::
 
     bag_recorder --ros-args -p output_dir:=runs/bag1 \\
-        -p "topics:=['/odom:nav_msgs/msg/Odometry', '/path']"
+        -p "topics:=['/odom:nav_msgs/msg/Odometry', 'vehicle/imu']"
 
 (The quotes are needed: inside a YAML flow list ``/a:pkg/msg/T`` must be a quoted string.)
 
@@ -11,8 +11,11 @@ Parameters (all declared with descriptors):
 
 * ``output_dir`` (string): bag directory; default ``rosbag2_<YYYY_MM_DD-HH_MM_SS>``.  If it already
   exists and is not empty, a warning is logged and ``<output_dir>.1`` (``.2`` ...) is used instead.
-* ``topics`` (string array): ``"name:pkg/msg/Type"`` or just ``"name"`` (type discovered).  Empty:
-  record every (non-hidden) topic seen by ``get_topic_names_and_types()``.
+* ``topics`` (string array): ``"name:pkg/msg/Type"`` or just ``"name"`` (type discovered).  A
+  relative name is resolved like any subscription of the node (its namespace and remaps, as
+  ``ros2 bag record`` does): ``vehicle/imu`` is recorded as ``/vehicle/imu``, or ``/car1/vehicle/imu``
+  with ``-r __ns:=/car1``; the bag holds the resolved names.  Empty: record every (non-hidden) topic
+  seen by ``get_topic_names_and_types()``.
 * ``discovery_period`` (double, 0.5 s): how often the graph is polled for new topics/publishers.
 * ``compression`` (``zstd`` | ``lz4`` | ``none``), ``chunk_size`` (bytes), ``queue_depth`` (int,
   subscription history depth, large so a slow Python callback does not lose reliable samples),
@@ -68,7 +71,8 @@ __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 
 
 def parse_topic_spec(spec: str) -> tuple[str, str | None]:
-    """``"/a:pkg/msg/T"`` / ``"/a pkg/msg/T"`` / ``"/a"`` -> (name, type or None)."""
+    """``"/a:pkg/msg/T"`` / ``"/a pkg/msg/T"`` / ``"/a"`` -> (name, type or None); a relative name
+    stays relative (the node resolves it)."""
     spec = spec.strip()
     if not spec:
         raise ValueError("empty topic spec")
@@ -79,8 +83,6 @@ def parse_topic_spec(spec: str) -> tuple[str, str | None]:
     name, msg_type = name.strip(), msg_type.strip()
     if not name:
         raise ValueError(f"no topic name in {spec!r}")
-    if not name.startswith("/"):
-        name = "/" + name
     if msg_type:
         pkg, ns, tname = normalize_type(msg_type)
         msg_type = f"{pkg}/{ns}/{tname}"
@@ -139,7 +141,8 @@ class BagRecorder(Node):
         for spec in specs:
             try:
                 name, msg_type = parse_topic_spec(str(spec))
-            except ValueError as exc:
+                name = self.resolve_topic_name(name)  # the namespace and remaps, like a subscription
+            except (ValueError, RuntimeError) as exc:  # RuntimeError: rcl's RCLError (an invalid name)
                 self.get_logger().error(f"ignoring bad topic spec {spec!r}: {exc}")
                 continue
             self._wanted[name] = msg_type

@@ -5,8 +5,9 @@ starts it beside the other nodes). Needs the optional ``foxglove-sdk`` package (
 .[live]``); without it the node says so and exits with code 2.
 
 Every topic of :data:`~path_tracking_mpc.ros.interface.TOPIC_TYPES` is subscribed raw (the CDR bytes
-as they travel on DDS, no deserialization) and forwarded on a Foxglove channel of the same name
-with message encoding ``cdr`` and its ``ros2msg`` schema (the ``.msg`` text with its ``MSG:``
+as they travel on DDS, no deserialization) and forwarded on a Foxglove channel named after the
+resolved topic (the node's namespace and remaps: ``/car1/vehicle/odometry`` under ``-r
+__ns:=/car1``) with message encoding ``cdr`` and its ``ros2msg`` schema (the ``.msg`` text with its ``MSG:``
 dependency blocks, as the bag recorder writes it), so the Foxglove app shows the path, the car's
 odometry, the predicted horizon and every number in its plots while the run goes. The server binds
 ``127.0.0.1`` unless ``host`` says otherwise, like the stack's localhost-only discovery; clients
@@ -47,7 +48,7 @@ class FoxgloveLive(Node):
         for topic, type_name in iface.TOPIC_TYPES.items():
             schema = foxglove.Schema(name=type_name, encoding="ros2msg",
                                      data=message_definition(type_name).encode())
-            channel = foxglove.Channel(topic, schema=schema, message_encoding="cdr")
+            channel = foxglove.Channel(self.resolve_topic_name(topic), schema=schema, message_encoding="cdr")
             self._channels[topic] = channel
             latched = topic in iface.LATCHED_TOPICS
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,

@@ -1,18 +1,19 @@
 """``link_relay``: a lossy, slow link between nodes, for fault tests (``ptmpc launch --link-drop``).
 
-Run: ``link_relay --ros-args -p topics:="['/vehicle/odometry:nav_msgs/msg/Odometry']" -p drop:=0.1
+Run: ``link_relay --ros-args -p topics:="['vehicle/odometry:nav_msgs/msg/Odometry']" -p drop:=0.1
 -p delay:=0.05``. Each listed topic is subscribed (raw CDR bytes, the data QoS of
-:mod:`path_tracking_mpc.ros.interface`) and republished on ``prefix + topic`` (``/link/...``),
-every message dropped with probability ``drop`` (seeded by ``seed``) and the rest held back by
-``delay`` s of wall time, in order. The launcher remaps the consumers of those topics onto the
-``/link`` copies, so the plant -> classifier -> controller -> plant hops go through it while
-the recorder still records what the publishers sent.
+:mod:`path_tracking_mpc.ros.interface`) and republished on ``prefix/topic`` (``link/...``,
+relative like the topics: in the node's namespace), every message dropped with probability
+``drop`` (seeded by ``seed``) and the rest held back by ``delay`` s of wall time, in order. The
+launcher remaps the consumers of those topics onto the ``link/`` copies, so the plant ->
+classifier -> controller -> plant hops go through it while the recorder still records what the
+publishers sent.
 
 Why a relay: Fast DDS delivers between processes of one machine through shared memory, where
 ``tc netem`` (which needs root anyway) has no effect; a node in the path is the one place a drop
 or a delay can be put, and it is seeded, so a fault run is repeatable.
 
-Node-local parameters: ``topics`` (string array ``name:type``), ``prefix`` (``/link``),
+Node-local parameters: ``topics`` (string array ``name:type``), ``prefix`` (``link``),
 ``drop`` (0..1, 0), ``delay`` (s, 0), ``seed`` (int, 0). /diagnostics at 1 Hz: relayed and
 dropped counts per topic.
 """
@@ -41,7 +42,7 @@ class LinkRelayNode(Node):
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
         topics = self.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or []
-        self.prefix = str(declare_local(self, "prefix", "/link", "Prefix of the republished topics"))
+        self.prefix = str(declare_local(self, "prefix", "link", "Prefix of the republished topics"))
         self.drop = float(declare_local(self, "drop", 0.0, "Probability of dropping a message", 0.0, 1.0))
         self.delay = float(declare_local(self, "delay", 0.0, "Wall seconds each message is held", 0.0, 10.0))
         seed = int(declare_local(self, "seed", 0, "Seed of the drop draws", 0, 2**31 - 1))
@@ -58,7 +59,7 @@ class LinkRelayNode(Node):
                 cls = get_message_class(type_name)
             except (ValueError, ImportError, AttributeError) as exc:
                 raise ConfigError(f"link_relay: bad topic spec {spec!r}: {exc}") from exc
-            pub = self.create_publisher(cls, self.prefix + name, qos)
+            pub = self.create_publisher(cls, f"{self.prefix.rstrip('/')}/{name.lstrip('/')}", qos)
             self.create_subscription(cls, name, self._relay(name, pub), qos, raw=True)
         if self.delay > 0.0:
             self.create_timer(0.001, self._release, clock=steady_clock())

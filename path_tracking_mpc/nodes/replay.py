@@ -2,6 +2,10 @@
 
 ``replay(bag_dir, rate=1.0, topics=None, loop=False, clock=True, node=None)`` republishes the
 recorded CDR bytes untouched (``Publisher.publish(bytes)``) on their recorded topics and types.
+The recorded names are published relative (``/vehicle/odometry`` as ``vehicle/odometry``; but
+``/clock``, ``/diagnostics``, ``/parameter_events`` absolute:
+:func:`~path_tracking_mpc.ros.interface.relative`), so a bag of the root namespace replays as
+recorded and ``--ros-args -r __ns:=/car3`` (or a remap) moves it like any node's topics.
 
 * QoS: from the recorded ``offered_qos_profiles`` (first profile), like rosbag2's
   ``adapt_offer_to_recorded_offers``: same reliability and durability (so a latched
@@ -48,6 +52,7 @@ from ..bag.errors import NoMessagesError
 from ..bag.qos import qos_to_profile
 from ..bag.reader import BagReader
 from ..bag.verify import checked_bags
+from ..ros.interface import relative
 
 __all__ = ["main", "replay"]
 
@@ -103,7 +108,7 @@ def replay(
         for name in sorted(selected):
             info = infos[name]
             cls = reader.message_class(info.type)
-            publishers[name] = node.create_publisher(cls, name, qos_to_profile(info.qos))
+            publishers[name] = node.create_publisher(cls, relative(name), qos_to_profile(info.qos))
         clock_pub = None
         if clock and "/clock" not in selected:
             clock_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,

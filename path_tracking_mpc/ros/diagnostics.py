@@ -4,7 +4,8 @@ Like ``diagnostic_updater``: each node owns a :class:`NodeDiagnostics`, reports 
 happen (:meth:`~NodeDiagnostics.ok`, :meth:`~NodeDiagnostics.warn`, :meth:`~NodeDiagnostics.error`
 with a reason) and gives a ``summary`` callback for the values of its status. Once a second (a
 steady-clock timer, so it runs before /clock starts and in lockstep) it publishes one
-``DiagnosticStatus`` named after the node (``hardware_id`` ``path_tracking_mpc``): the level is
+``DiagnosticStatus`` named after the node's fully qualified name (``/car1/mpc_controller``: one
+``/diagnostics`` serves every namespace; ``hardware_id`` ``path_tracking_mpc``): the level is
 the worst event of that second (OK when none), the message lists the reasons with their counts
 in that second (or the summary's message when all is well), ``values`` holds the summary values
 and the total count of every reason since the start. The per-step numbers are not here: they
@@ -45,7 +46,7 @@ class NodeDiagnostics:
         self.node = node
         self.summary = summary
         self.stamp_ns = stamp_ns  # the header stamp (default: the node's ROS clock)
-        self.name = node.get_name()
+        self.name = node.get_fully_qualified_name()  # /diagnostics is global: the namespace tells cars apart
         self._window: dict[str, list[int]] = {}   # reason -> [level, count] since the last report
         self.totals: dict[str, int] = {}
         self.pub = node.create_publisher(DiagnosticArray, TOPIC_DIAGNOSTICS, diagnostics_qos())

@@ -10,7 +10,10 @@ Float64MultiArray matrices the :class:`Column` list with units), :data:`SERVICES
 specs :data:`DATA_QOS`, :data:`LATCHED_QOS`, ... The labels (:data:`TIMING_LABEL`, ...) and
 :data:`TOPIC_TYPES` are derived from those records, and ``docs/ros_interface.md`` is generated
 from them (``tools/generate_docs.py``; a test fails when it is stale), so the table is never
-written by hand. All names are absolute; rename with ``-r /old:=/new``. Every message that
+written by hand. Names are relative (``vehicle/odometry``), so ``-r __ns:=/car1`` moves a whole
+stack to ``/car1/...`` and ``-r control/command:=control/cmd_x`` renames one topic, as in any ROS
+package; only :data:`GLOBAL_TOPICS` (``/clock``, ``/diagnostics``, ``/parameter_events``) are
+absolute (N cars in lockstep each remap ``-r /clock:=/carN/clock``). Every message that
 answers a measurement carries that measurement's stamp (sim time) - ``header.stamp``, or the
 ``stamp_ns`` column of a one-row matrix - which is the key that pairs messages.
 
@@ -53,24 +56,41 @@ from ..loop_timing import TIMING_KEYS
 # --- names ----------------------------------------------------------------------------------
 
 TOPIC_CLOCK = "/clock"
-TOPIC_ODOMETRY = "/vehicle/odometry"
-TOPIC_IMU = "/vehicle/imu"
-TOPIC_STEERING = "/vehicle/steering"
-TOPIC_PATH = "/planning/path"
-TOPIC_TRACK = "/planning/track"
-TOPIC_SPEED_PROFILE = "/planning/speed_profile"
-TOPIC_CONDITION = "/classifier/condition"
-TOPIC_COMMAND = "/control/command"
-TOPIC_PREDICTED_PATH = "/control/predicted_path"
-TOPIC_MPC_STEP = "/control/mpc_step"
+TOPIC_ODOMETRY = "vehicle/odometry"
+TOPIC_IMU = "vehicle/imu"
+TOPIC_STEERING = "vehicle/steering"
+TOPIC_PATH = "planning/path"
+TOPIC_TRACK = "planning/track"
+TOPIC_SPEED_PROFILE = "planning/speed_profile"
+TOPIC_CONDITION = "classifier/condition"
+TOPIC_COMMAND = "control/command"
+TOPIC_PREDICTED_PATH = "control/predicted_path"
+TOPIC_MPC_STEP = "control/mpc_step"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_PARAMETER_EVENTS = "/parameter_events"
 #: the per-step DiagnosticArray of bags recorded before /control/mpc_step (read by analyze only)
-LEGACY_TOPIC_CONTROL_DIAGNOSTICS = "/control/diagnostics"
-TOPIC_STATUS = "/plant/status"
-TOPIC_TIRE_UTILIZATION = "/plant/tire_utilization"
-TOPIC_TIMING = "/plant/timing"
-SERVICE_START = "/plant/start"
+LEGACY_TOPIC_CONTROL_DIAGNOSTICS = "control/diagnostics"
+TOPIC_STATUS = "plant/status"
+TOPIC_TIRE_UTILIZATION = "plant/tire_utilization"
+TOPIC_TIMING = "plant/timing"
+SERVICE_START = "plant/start"
+#: the names that stay absolute (ROS convention: one per graph); every other name is relative
+GLOBAL_TOPICS = (TOPIC_CLOCK, TOPIC_DIAGNOSTICS, TOPIC_PARAMETER_EVENTS)
+
+
+def resolve(name: str, namespace: str = "/") -> str:
+    """The fully qualified name of an interface name for a node in ``namespace`` (no remaps):
+    ``resolve(TOPIC_ODOMETRY, "/car1")`` is ``/car1/vehicle/odometry``; absolute names as they are."""
+    if name.startswith("/"):
+        return name
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+def relative(name: str) -> str:
+    """A recorded (fully qualified) name as a node publishes it, so ``__ns`` and remaps move it:
+    ``/vehicle/odometry`` -> ``vehicle/odometry``; :data:`GLOBAL_TOPICS` stay absolute."""
+    return name if name in GLOBAL_TOPICS else name.lstrip("/")
+
 
 MAP_FRAME = "map"
 BASE_FRAME = "base_link"

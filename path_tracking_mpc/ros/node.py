@@ -173,6 +173,7 @@ def parse_or_log(node, msg, parse: Callable[[Any], Any], topic: str, diagnostics
     try:
         return parse(msg)
     except ValueError as exc:
+        topic = node.resolve_topic_name(topic)  # the name in the node's namespace, as ros2 topic shows it
         node.get_logger().error(f"invalid {topic}: {exc}; waiting for a valid one")
         if diagnostics is not None:
             diagnostics.error(f"rejected an invalid {topic}")

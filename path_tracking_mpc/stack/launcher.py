@@ -42,11 +42,12 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import sys
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +68,14 @@ from ..ros import interface as iface
 from ..ros.diagnostics import diagnostics_qos
 from ..ros.node import make_executor
 from ..scenario import Scenario
-from .node_table import NODES, node_parameters, resolve_params, write_params_file
+from .node_table import (
+    NODES,
+    car_topics,
+    clock_remap,
+    node_parameters,
+    resolve_params,
+    write_params_file,
+)
 from .processes import (
     CONTAINER,
     DEFAULT_RT_PRIORITY,
@@ -120,6 +128,11 @@ class LaunchOptions:
     node_params: dict = field(default_factory=dict)   # node name -> ["name:=value", ...] (-p)
     rt_priority: int = DEFAULT_RT_PRIORITY  # --realtime: SCHED_FIFO priority of LOOP_CHAIN; 0 = off
     compose: bool = False                 # LOOP_CHAIN in one process (loop_container), not three
+    namespace: str = "/"                  # --namespace: every node of the stack under it
+    cars: int = 0                         # --cars N: N cars car1..carN in one domain, one bag (0: one stack)
+    # --car-args: car number -> its own LaunchOptions fields (scenario, controller, plant, track,
+    # window, laps, overrides merged over the run's)
+    car_options: dict = field(default_factory=dict)
 
     @property
     def link(self) -> bool:
@@ -143,7 +156,71 @@ LINKED_INPUTS = {
                        iface.TOPIC_CONDITION),
     "plant_simulator": (iface.TOPIC_COMMAND,),
 }
-LINK_PREFIX = "/link"
+#: where link_relay republishes (relative: in the stack's namespace)
+LINK_PREFIX = "link"
+
+
+@dataclass
+class Car:
+    """One car of a run: its namespace, options, parameters and where its results go. A run
+    without ``--cars`` is one car with ``label`` "" (in ``--namespace``, ``/`` by default) whose
+    ``out`` is the run directory; ``--cars N`` has ``car1`` .. ``carN`` in ``/car1`` .., each
+    with ``OUT/carI/params.yaml`` and ``OUT/carI/metrics.json``."""
+
+    label: str
+    namespace: str
+    opts: LaunchOptions
+    params: Any
+    scenario: Scenario
+    params_file: Path
+    out: Path
+
+    @property
+    def mode(self) -> str:
+        return self.params["mpc.mode"]
+
+    @property
+    def several(self) -> bool:
+        """One of ``--cars N``: its own clock, the recorder shared in ``/``."""
+        return bool(self.label)
+
+
+def check_namespace(namespace: str) -> str:
+    """``car1`` or ``/fleet/car1`` as an absolute ROS namespace (``/`` stays); ConfigError else."""
+    ns = "/" + namespace.strip().strip("/")
+    if ns != "/" and not re.fullmatch(r"(/[A-Za-z_][A-Za-z0-9_]*)+", ns):
+        raise ConfigError(f"--namespace {namespace!r}: a ROS namespace is '/'-separated tokens of letters, "
+                          "digits and '_', each not starting with a digit")
+    return ns
+
+
+def plan_cars(opts: LaunchOptions, out: Path) -> list[Car]:
+    """The cars of a run (their parameter files written): one in ``opts.namespace``, or
+    ``opts.cars`` in ``/car1`` .. with their ``car_options``."""
+    if not opts.cars:
+        params = resolve_params(opts.scenario, opts.controller, opts.plant, opts.track, opts.window,
+                                opts.overrides, opts.laps)
+        return [Car("", check_namespace(opts.namespace), opts, params, Scenario.from_params(params),
+                    write_params_file(params, out / "params.yaml"), out)]
+    if opts.cars < 1:
+        raise ConfigError(f"--cars {opts.cars}: at least 1")
+    unknown = sorted(set(opts.car_options) - set(range(1, opts.cars + 1)))
+    if unknown:
+        raise ConfigError(f"--car-args for car {unknown[0]}: the run has cars 1..{opts.cars}")
+    if opts.namespace != "/" or opts.compose or opts.link or opts.foxglove_port is not None:
+        raise ConfigError("--cars runs each car in /car1, /car2, ...: not with --namespace, --compose, "
+                          "--link-drop/--link-delay or --foxglove")
+    cars = []
+    for i in range(1, opts.cars + 1):
+        own = dict(opts.car_options.get(i, {}))
+        own["overrides"] = {**opts.overrides, **own.get("overrides", {})}
+        car_opts = replace(opts, **own)
+        params = resolve_params(car_opts.scenario, car_opts.controller, car_opts.plant, car_opts.track,
+                                car_opts.window, car_opts.overrides, car_opts.laps)
+        label = f"car{i}"
+        cars.append(Car(label, f"/{label}", car_opts, params, Scenario.from_params(params),
+                        write_params_file(params, out / label / "params.yaml"), out / label))
+    return cars
 
 
 def _expected_subscriptions(mode: str, link: bool = False) -> dict[str, list[str]]:
@@ -161,7 +238,7 @@ def _expected_subscriptions(mode: str, link: bool = False) -> dict[str, list[str
         linked = sorted({t for name, topics in LINKED_INPUTS.items() for t in topics
                          if t in expected[name]})
         for name, topics in LINKED_INPUTS.items():
-            expected[name] = [LINK_PREFIX + t if t in topics else t for t in expected[name]]
+            expected[name] = [f"{LINK_PREFIX}/{t}" if t in topics else t for t in expected[name]]
         expected["link_relay"] = linked
     return expected
 
@@ -200,7 +277,9 @@ Scorer = Callable[..., "dict | None"]
 def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     """Run one scenario on the ROS stack (see the module docstring). With ``score`` (a
     :data:`Scorer`) the result carries the run's metrics and exit code 0 only for a completed
-    lap; without it, ``metrics`` is None and 0 means the plant finished."""
+    lap; without it, ``metrics`` is None and 0 means the plant finished. ``--cars N``: every car
+    is scored (``OUT/carI/metrics.json``, run.json ``cars``), exit 0 only when every car
+    completed; the result's ``metrics`` is then car label -> metrics."""
     if opts.compose and opts.link:
         raise ConfigError("--compose cannot go with --link-drop/--link-delay: the relay sits "
                           "between the loop's processes")
@@ -208,27 +287,34 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     bag_dir = out / "bag"
     if bag_dir.exists() and any(bag_dir.iterdir()):
         raise ConfigError(f"{bag_dir} already holds a bag; use a new --out directory")
-    params = resolve_params(opts.scenario, opts.controller, opts.plant, opts.track, opts.window,
-                            opts.overrides, opts.laps)
-    scenario = Scenario.from_params(params)
-    params_file = write_params_file(params, out / "params.yaml")
+    cars = plan_cars(opts, out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
-    mode = params["mpc.mode"]
-    sim_total = scenario.params.duration if scenario.params.duration > 0 else scenario.track.length
-    timeout = opts.timeout if opts.timeout is not None else 120.0 + 20.0 * scenario.time_limit()
+    timeout = opts.timeout if opts.timeout is not None else max(
+        120.0 + 20.0 * car.scenario.time_limit() for car in cars)
 
-    children = plan_children(opts, mode, params_file, bag_dir, out)
+    children = plan_stack(opts, cars, bag_dir, out)
     lease = DomainLease(opts.domain_id) if opts.domain_id is not None else pick_domain_id()
     env = child_env(lease.domain_id)
-    run: dict[str, Any] = {"scenario": opts.scenario, "controller": mode, "plant": params["plant.model"],
+    one = cars[0]
+    run: dict[str, Any] = {"scenario": one.opts.scenario, "controller": one.mode,
+                           "plant": one.params["plant.model"],
                            "lockstep": not opts.realtime, "composed": opts.compose,
                            "domain_id": lease.domain_id,
-                           "params_file": str(params_file), "bag": str(bag_dir),
+                           "params_file": str(one.params_file), "bag": str(bag_dir),
                            "commands": {c.name: c.cmd for c in children}}
+    if one.namespace != "/":
+        run["namespace"] = one.namespace
+    # per car: what run.json says of it (the run itself for one car)
+    car_runs = [run] if not one.several else [
+        {"namespace": car.namespace, "scenario": car.opts.scenario, "controller": car.mode,
+         "plant": car.params["plant.model"], "params_file": str(car.params_file)} for car in cars]
+    if one.several:
+        run["cars"] = {car.label: r for car, r in zip(cars, car_runs)}
     status = "not started"
     failed = None
     t0 = time.perf_counter()
     info: dict[str, Any] = {"t0": t0}
+    car_infos = [info] if not one.several else [{} for _ in cars]
 
     def on_sigterm(signum, frame):  # stop the children like on Ctrl-C, never orphan them
         raise KeyboardInterrupt
@@ -238,8 +324,7 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     try:
         for c in children:
             c.start(env, out)
-        status, failed, t_run, sim_end = _supervise(children, lease.domain_id, mode, timeout, opts, sim_total,
-                                                           scenario.params.duration > 0, info)
+        status, failed, t_run = _supervise(children, lease.domain_id, cars, car_infos, timeout, opts, info)
     except KeyboardInterrupt:
         # SIGINT/SIGTERM to the launcher: every node is stopped as at the end of a run (the
         # recorder closes its bag), run.json says so, the exit code is 130
@@ -260,10 +345,11 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     except (OSError, ValueError) as exc:
         run["bag_recovery_error"] = str(exc)
     run["wall_time_s"] = time.perf_counter() - t0
-    if "safe_stop" in info:
-        run["safe_stop"] = info["safe_stop"]
-    if info.get("timing") is not None:
-        run["timing"] = info["timing"]  # the plant's last 1 Hz /plant/timing
+    for r, i in zip(car_runs, car_infos):
+        if "safe_stop" in i:
+            r["safe_stop"] = i["safe_stop"]
+        if i.get("timing") is not None:
+            r["timing"] = i["timing"]  # the plant's last 1 Hz /plant/timing
     if interrupted:
         (out / "run.json").write_text(json.dumps(run, indent=2))
         return LaunchResult(130, status, None, run)
@@ -271,35 +357,68 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
         run["failed_node"] = failed
         (out / "run.json").write_text(json.dumps(run, indent=2))
         return LaunchResult(1, status, None, run, failed)
-    run["run_wall_time_s"] = t_run
-    run["sim_time_s"] = sim_end
     # from the start of the launch to the first control step (process start, graph, /plant/start)
     run["startup_s"] = info.get("startup_s")
-    # the plant's deadline counts (/plant/timing): command later than its period, worst latency,
-    # measurements never answered
-    run["timing"] = info.get("timing")
-    if "stall_detected_after_s" in info:
-        run["stall_detected_after_s"] = info["stall_detected_after_s"]
-        run["unresponsive_node"] = info["unresponsive_node"]
-        run["failure"] = info["failure"]
-    run["wall_s_per_sim_s"] = t_run / sim_end if sim_end else None
-    if score is None:  # not scored: the exit code says only whether the plant finished its run
-        metrics, ok = None, True
-    else:
-        metrics = score(out, bag_dir, params_file, params, scenario, run, lockstep=not opts.realtime,
-                        sim_end=sim_end)
-        ok = metrics is not None and bool(metrics.get("completed"))
+    run["run_wall_time_s"] = t_run
+    all_ok = True
+    scored: dict[str, Any] = {}
+    for car, r, i in zip(cars, car_runs, car_infos):
+        sim_end = i.get("sim_end", 0.0)
+        r["status"] = i.get("status", status)
+        r["sim_time_s"] = sim_end
+        # the plant's deadline counts (/plant/timing): command later than its period, worst
+        # latency, measurements never answered
+        r["timing"] = i.get("timing")
+        if "stall_detected_after_s" in i:
+            r["stall_detected_after_s"] = i["stall_detected_after_s"]
+            r["unresponsive_node"] = i["unresponsive_node"]
+            r["failure"] = i["failure"]
+        r["wall_s_per_sim_s"] = t_run / sim_end if sim_end else None
+        if score is None:  # not scored: the exit code says only whether the plant finished its run
+            metrics, ok = None, True
+        else:
+            kwargs = {"namespace": car.namespace} if car.namespace != "/" else {}
+            metrics = score(car.out, bag_dir, car.params_file, car.params, car.scenario, r,
+                            lockstep=not opts.realtime, sim_end=sim_end, **kwargs)
+            ok = metrics is not None and bool(metrics.get("completed"))
+        all_ok = all_ok and ok and r["status"].startswith(iface.STATUS_FINISHED)
+        scored[car.label] = metrics
     (out / "run.json").write_text(json.dumps(run, indent=2))
-    ok = ok and status.startswith(iface.STATUS_FINISHED)
-    return LaunchResult(0 if ok else 1, status, metrics, run)
+    metrics = scored[one.label] if not one.several else (
+        None if score is None else scored)
+    return LaunchResult(0 if all_ok else 1, status, metrics, run)
 
 
-def plan_children(opts: LaunchOptions, mode: str, params_file: Path, bag_dir: Path, out: Path) -> list[Child]:
+def plan_stack(opts: LaunchOptions, cars: list[Car], bag_dir: Path, out: Path) -> list[Child]:
+    """Every process of a run (none started): :func:`plan_children` of its one car, or of each
+    of ``--cars N`` (child names ``carI/<node>``, logs in ``logs/carI/``, each car's nodes with
+    their own clock) with one recorder in ``/`` recording them all (with use_sim_time false: the
+    cars' sim times differ, so its log times are wall times)."""
+    if not cars[0].several:
+        car = cars[0]
+        return plan_children(opts, car.mode, car.params_file, bag_dir, out, namespace=car.namespace)
+    name, module = NODES[0]
+    items = node_parameters(cars[0].mode, bag_dir, opts.realtime,
+                            recorded=[car.namespace for car in cars])[name]
+    items += opts.node_params.get(name, [])
+    children = [Child(name, node_command(module, name, None, items, sim_time=False),
+                      out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0))]
+    for car in cars:
+        (out / "logs" / car.label).mkdir(parents=True, exist_ok=True)
+        children += plan_children(car.opts, car.mode, car.params_file, bag_dir, out, namespace=car.namespace,
+                                  label=car.label)
+    return children
+
+
+def plan_children(opts: LaunchOptions, mode: str, params_file: Path, bag_dir: Path, out: Path, *,
+                  namespace: str = "/", label: str = "") -> list[Child]:
     """The processes of a run (none started): :data:`~path_tracking_mpc.stack.node_table.NODES`
     with their node-local parameters, and the relay, the Foxglove bridge or the container the
-    options ask for."""
+    options ask for, every node in ``namespace``. ``label`` (a car of ``--cars N``): the
+    processes are named ``label/<node>``, log to ``logs/label/``, run with ``-r
+    /clock:=<namespace>/clock`` and without a recorder (:func:`plan_stack` starts one for all)."""
     extra = node_parameters(mode, bag_dir, opts.realtime)
-    nodes = list(NODES)
+    nodes = list(NODES) if not label else [n for n in NODES if n[0] != "bag_recorder"]
     remaps: dict[str, list[str]] = {}
     if opts.link:
         # the loop's hops through a lossy, slow relay; the recorder keeps what was published
@@ -309,7 +428,7 @@ def plan_children(opts: LaunchOptions, mode: str, params_file: Path, bag_dir: Pa
         extra["link_relay"] = [f"topics:={specs}", f"prefix:={LINK_PREFIX}", f"drop:={float(opts.link_drop)}",
                                f"delay:={float(opts.link_delay)}", f"seed:={int(opts.link_seed)}"]
         for name, topics in LINKED_INPUTS.items():
-            remaps[name] = [f"{t}:={LINK_PREFIX}{t}" for t in topics if t in linked]
+            remaps[name] = [f"{t}:={LINK_PREFIX}/{t}" for t in topics if t in linked]
         # the plant's sensor readers: the recorder and the relay
         extra["plant_simulator"] = [a if not a.startswith("min_subscribers") else "min_subscribers:=2"
                                     for a in extra["plant_simulator"]]
@@ -325,14 +444,21 @@ def plan_children(opts: LaunchOptions, mode: str, params_file: Path, bag_dir: Pa
         if name not in extra:
             raise ConfigError(f"--node-param: no node '{name}' in this run; nodes: {', '.join(extra)}")
         extra[name] = extra[name] + list(items)
-    children = [Child(name, node_command(module, name, params_file, extra[name], remaps.get(name, ())),
-                      out / "logs" / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0),
+    own_clock = [clock_remap(namespace)] if label else []  # each car its own sim time
+    logs = out / "logs" / label
+
+    def child_name(name: str) -> str:
+        return f"{label}/{name}" if label else name
+
+    children = [Child(child_name(name), node_command(module, name, params_file, extra[name],
+                                                     [*remaps.get(name, ()), *own_clock], namespace),
+                      logs / f"{name}.log", niceness=OBSERVER_NICENESS.get(name, 0),
                       rt_priority=opts.rt_priority if opts.realtime and name in LOOP_CHAIN else 0)
                 for name, module in nodes if not (opts.compose and name in LOOP_CHAIN)]
     if opts.compose:
         name = CONTAINER[0]
-        children.append(Child(name, container_command(params_file, extra), out / "logs" / f"{name}.log",
-                              rt_priority=opts.rt_priority if opts.realtime else 0))
+        children.append(Child(child_name(name), container_command(params_file, extra, namespace),
+                              logs / f"{name}.log", rt_priority=opts.rt_priority if opts.realtime else 0))
     if not 0 <= opts.rt_priority <= 99:
         raise ConfigError(f"--rt-priority {opts.rt_priority}: SCHED_FIFO priorities are 1-99 (0 = off)")
     return children
@@ -345,9 +471,49 @@ def _dead(children: list[Child]) -> Child | None:
     return None
 
 
-def _supervise(children, domain_id: int, mode: str, timeout: float, opts: LaunchOptions, sim_total: float,
-               timed: bool, info: dict):
-    """Graph wait, start, progress, end. Returns (status, failed node, run wall time, sim end)."""
+class _CarWatch:
+    """What the launcher follows of one car: its plant's /plant/status and /plant/timing, its
+    /plant/start client, the answers of its nodes (:class:`~path_tracking_mpc.loop_timing.AnswerWatch`)."""
+
+    def __init__(self, node, car: Car, info: dict):
+        self.car, self.info = car, info
+        # "plant": the plant's /plant/status; "status": the car's, the plant's until the launcher
+        # gives its own verdict (a timeout, an unresponsive node), which the plant's never overwrites
+        self.state = {"status": "", "plant": "", "t": 0.0, "s": 0.0, "verdict": False}
+        self.watch: AnswerWatch | None = None
+        ns = car.namespace
+        self.sub_status = node.create_subscription(String, iface.resolve(iface.TOPIC_STATUS, ns),
+                                                   self.on_status, iface.latched_qos())
+        self.sub_timing = node.create_subscription(Float64MultiArray, iface.resolve(iface.TOPIC_TIMING, ns),
+                                                   self.on_timing, iface.latched_qos())
+        self.client = node.create_client(Trigger, iface.resolve(iface.SERVICE_START, ns))
+        self.status_topic, self.timing_topic = self.sub_status.topic_name, self.sub_timing.topic_name
+        self.service = self.client.srv_name
+
+    def on_status(self, msg) -> None:
+        self.state["plant"] = msg.data
+        if not self.state["verdict"]:
+            self.state["status"] = msg.data
+
+    def on_timing(self, msg) -> None:  # 1 Hz: progress and deadline counts (no per-step topic here)
+        try:
+            timing = codecs.timing_from_msg(msg)
+        except ValueError:
+            return
+        self.state["t"], self.state["s"] = timing.pop("sim_time"), timing.pop("station")
+        self.info["timing"] = timing
+        if self.watch is not None:
+            self.watch.on_plant(int(timing["answered"]), round(self.state["t"] * 1e9), time.monotonic())
+
+    @property
+    def done(self) -> bool:
+        return self.state["status"].startswith(iface.STATUS_FINISHED) or self.state["verdict"]
+
+
+def _supervise(children, domain_id: int, cars: list[Car], car_infos: list[dict], timeout: float,
+               opts: LaunchOptions, info: dict):
+    """Graph wait, start, progress, end. Returns (status, failed node, run wall time); each car's
+    info gets its ``status`` and ``sim_end`` (the sim time of its last /plant/timing)."""
 
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -359,40 +525,24 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
     node = rclpy.create_node("ptmpc_launcher", context=ctx)
     executor = make_executor(context=ctx)
     executor.add_node(node)
-    # "plant": the plant's /plant/status; "status": the run's, the plant's until the launcher
-    # gives its own verdict (a timeout, an unresponsive node), which the plant's never overwrites
-    state = {"status": "", "plant": "", "t": 0.0, "s": 0.0, "verdict": False}
-
-    def on_status(msg):
-        state["plant"] = msg.data
-        if not state["verdict"]:
-            state["status"] = msg.data
-
-    watch: AnswerWatch | None = None
-
-    def on_timing(msg):  # 1 Hz: progress and deadline counts (no per-step topic for the launcher)
-        try:
-            timing = codecs.timing_from_msg(msg)
-        except ValueError:
-            return
-        state["t"], state["s"] = timing.pop("sim_time"), timing.pop("station")
-        info["timing"] = timing
-        if watch is not None:
-            watch.on_plant(int(timing["answered"]), round(state["t"] * 1e9), time.monotonic())
+    watched = [_CarWatch(node, car, i) for car, i in zip(cars, car_infos)]
+    by_namespace = {w.car.namespace: w for w in watched}
 
     def on_diagnostics(msg):  # 1 Hz per node: who is alive, and the last stamp it answered
-        if watch is not None:
-            stamp = stamp_to_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
-            for st in msg.status:
-                watch.on_node(st.name, stamp, time.monotonic())
+        stamp = stamp_to_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
+        for st in msg.status:
+            ns, _, name = st.name.rpartition("/")  # the node's fully qualified name
+            w = by_namespace.get(ns or "/")
+            if w is not None and w.watch is not None:
+                w.watch.on_node(name, stamp, time.monotonic())
 
-    sub_status = node.create_subscription(String, iface.TOPIC_STATUS, on_status, iface.latched_qos())
-    sub_timing = node.create_subscription(Float64MultiArray, iface.TOPIC_TIMING, on_timing,
-                                          iface.latched_qos())
     node.create_subscription(DiagnosticArray, iface.TOPIC_DIAGNOSTICS, on_diagnostics, diagnostics_qos())
-    client = node.create_client(Trigger, iface.SERVICE_START)
-    expected = _expected_subscriptions(mode, opts.link)
+    expected = _expected_graph(cars, opts.link)
     progress = None
+    first = watched[0]
+    sim_total = min(w.car.scenario.params.duration if w.car.scenario.params.duration > 0
+                    else w.car.scenario.track.length for w in watched)
+    timed = first.car.scenario.params.duration > 0
     try:
         # --- 1. graph connected ------------------------------------------------------------------
         deadline = time.monotonic() + opts.startup_timeout
@@ -402,17 +552,18 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
             executor.spin_once(timeout_sec=0.05)
             dead = _dead(children)
             if dead is not None:
-                return _died(dead)
+                return _died(dead)[:3]
             if time.monotonic() - last_check < 0.05:
                 continue
             last_check = time.monotonic()
             missing = _missing_connections(node, expected)
-            if sub_status.get_publisher_count() < 1:
-                missing.append(f"ptmpc_launcher <- {iface.TOPIC_STATUS}")
-            if sub_timing.get_publisher_count() < 1:
-                missing.append(f"ptmpc_launcher <- {iface.TOPIC_TIMING}")
-            if not client.service_is_ready():
-                missing.append(f"service {iface.SERVICE_START}")
+            for w in watched:
+                if w.sub_status.get_publisher_count() < 1:
+                    missing.append(f"ptmpc_launcher <- {w.status_topic}")
+                if w.sub_timing.get_publisher_count() < 1:
+                    missing.append(f"ptmpc_launcher <- {w.timing_topic}")
+                if not w.client.service_is_ready():
+                    missing.append(f"service {w.service}")
             if not missing:
                 break
             if time.monotonic() > deadline:
@@ -426,58 +577,70 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
         if refused:
             print(f"ptmpc launch: note: {', '.join(c.name for c in refused)} run at "
                   f"{refused[0].scheduling}", file=sys.stderr, flush=True)
-        future = client.call_async(Trigger.Request())
+        futures = [(w, w.client.call_async(Trigger.Request())) for w in watched]
         deadline = time.monotonic() + 30.0
-        while not future.done():
+        while not all(f.done() for _, f in futures):
             executor.spin_once(timeout_sec=0.05)
             dead = _dead(children)
             if dead is not None:
-                return _died(dead)
+                return _died(dead)[:3]
             if time.monotonic() > deadline:
-                raise LaunchError(f"{iface.SERVICE_START} did not answer within 30 s")
-        if not future.result().success:
-            raise LaunchError(f"{iface.SERVICE_START} refused: {future.result().message}")
+                late = next(w for w, f in futures if not f.done())
+                raise LaunchError(f"{late.service} did not answer within 30 s")
+        for w, f in futures:
+            if not f.result().success:
+                raise LaunchError(f"{w.service} refused: {f.result().message}")
         t_start = time.perf_counter()
         info["startup_s"] = t_start - info["t0"]
         unit = "s" if timed else "m"
         progress = _Progress(sim_total, unit, opts.progress)
         # --- 3. run -------------------------------------------------------------------------------
         deadline = time.monotonic() + timeout
-        chain = ["condition_classifier", "mpc_controller"] if mode == "switched" else ["mpc_controller"]
-        watch = AnswerWatch(opts.stall_timeout, chain, time.monotonic(), lockstep=not opts.realtime)
-        while not state["status"].startswith(iface.STATUS_FINISHED):
+        for w in watched:
+            chain = ["condition_classifier", "mpc_controller"] if w.car.mode == "switched" else \
+                ["mpc_controller"]
+            w.watch = AnswerWatch(opts.stall_timeout, chain, time.monotonic(), lockstep=not opts.realtime)
+        while not all(w.done for w in watched):
             executor.spin_once(timeout_sec=0.05)
             dead = _dead(children)
             if dead is not None:
                 if opts.realtime:
-                    _let_the_watchdog_stop_the_car(executor, children, dead.name, state, info,
+                    w = _car_of(dead, watched)
+                    _let_the_watchdog_stop_the_car(executor, children, dead.name, w.state, w.info,
                                                    f"died (exit code {dead.poll()})")
-                return _died(dead)
-            progress.update(state["t"] if unit == "s" else state["s"])
+                return _died(dead)[:3]
+            progress.update(min(w.state["t"] if unit == "s" else w.state["s"] for w in watched))
             now = time.monotonic()
-            if watch.unresponsive(now) is not None:
-                # every process is alive but the plant gets no answer (a measurement nobody
-                # answers, a node stopped or stuck); real time: the watchdog brakes meanwhile
-                _unresponsive(watch, now, state, info, opts)
-                if opts.realtime:
-                    _let_the_watchdog_stop_the_car(executor, children, info["unresponsive_node"], state,
-                                                   info)
-                break
+            for w in watched:
+                if not w.done and w.watch.unresponsive(now) is not None:
+                    # every process is alive but the plant gets no answer (a measurement nobody
+                    # answers, a node stopped or stuck); real time: the watchdog brakes meanwhile
+                    _unresponsive(w.watch, now, w.state, w.info, opts, w.car.label)
+                    if opts.realtime:
+                        _let_the_watchdog_stop_the_car(executor, children, w.info["unresponsive_node"],
+                                                       w.state, w.info)
             if now > deadline:
-                state["status"], state["verdict"] = f"timeout after {timeout:.0f} s wall", True
+                for w in watched:
+                    if not w.done:
+                        w.state["status"], w.state["verdict"] = f"timeout after {timeout:.0f} s wall", True
                 break
         t_run = time.perf_counter() - t_start
-        if state["status"].startswith(iface.STATUS_FINISHED) and watch.unresponsive(time.monotonic()):
-            # finished, but not under control: the last stall_timeout seconds went unanswered
-            _unresponsive(watch, time.monotonic(), state, info, opts)
+        for w in watched:
+            if w.state["status"].startswith(iface.STATUS_FINISHED) and w.watch.unresponsive(time.monotonic()):
+                # finished, but not under control: the last stall_timeout seconds went unanswered
+                _unresponsive(w.watch, time.monotonic(), w.state, w.info, opts, w.car.label)
         # Let the recorder take the last messages before everybody is stopped.
         settle = time.monotonic() + 1.0
         while time.monotonic() < settle:
             executor.spin_once(timeout_sec=0.05)
         dead = _dead(children)
         if dead is not None:
-            return _died(dead)
-        return state["status"], None, t_run, state["t"]
+            return _died(dead)[:3]
+        for w in watched:
+            w.info["status"], w.info["sim_end"] = w.state["status"], w.state["t"]
+        if len(watched) == 1 and not first.car.several:
+            return first.state["status"], None, t_run
+        return "; ".join(f"{w.car.label}: {w.state['status']}" for w in watched), None, t_run
     finally:
         if progress is not None:
             progress.close()
@@ -486,10 +649,18 @@ def _supervise(children, domain_id: int, mode: str, timeout: float, opts: Launch
         rclpy.try_shutdown(context=ctx)
 
 
-def _unresponsive(watch: AnswerWatch, now: float, state: dict, info: dict, opts: LaunchOptions) -> None:
-    """The run's verdict when the plant took no answer for ``--stall-timeout`` s: ``failed: <node>
-    unresponsive`` (exit 1), never ``finished``, with the why in run.json."""
+def _car_of(child: Child, watched: list[_CarWatch]) -> _CarWatch:
+    """The car a process belongs to (``carI/<node>``; the shared recorder: the first car)."""
+    label = child.name.partition("/")[0] if "/" in child.name else ""
+    return next((w for w in watched if w.car.label == label), watched[0])
+
+
+def _unresponsive(watch: AnswerWatch, now: float, state: dict, info: dict, opts: LaunchOptions,
+                  label: str = "") -> None:
+    """The run's (the car's) verdict when the plant took no answer for ``--stall-timeout`` s:
+    ``failed: <node> unresponsive`` (exit 1), never ``finished``, with the why in run.json."""
     name = watch.unresponsive(now) or watch.culprit(now)
+    name = f"{label}/{name}" if label else name
     silent = watch.silent_for(now)
     state["status"], state["verdict"] = f"failed: {name} unresponsive", True
     info["unresponsive_node"] = name
@@ -534,31 +705,73 @@ def _died(child: Child):
     return f"node '{child.name}' died with exit code {code}", child.name, 0.0, 0.0
 
 
-def _missing_connections(node, expected: Mapping[str, list[str]]) -> list[str]:
+def _expected_graph(cars: list[Car], link: bool) -> dict[tuple[str, str], list[str]]:
+    """(node namespace, node name) -> the fully qualified topics it subscribes before the start:
+    each car's nodes in its namespace; the recorder in the car's namespace, or in ``/`` recording
+    every car of ``--cars N``."""
+    out: dict[tuple[str, str], list[str]] = {}
+    for car in cars:
+        names = car_topics(car.namespace, own_clock=car.several)
+        for name, topics in _expected_subscriptions(car.mode, link).items():
+            key = ("/" if car.several and name == "bag_recorder" else car.namespace, name)
+            out.setdefault(key, []).extend(names.get(t) or iface.resolve(t, car.namespace) for t in topics)
+    return out
+
+
+def _missing_connections(node, expected: Mapping[tuple[str, str], list[str]]) -> list[str]:
     missing = []
     for topic in sorted({t for topics in expected.values() for t in topics}):
-        subs = {i.node_name for i in node.get_subscriptions_info_by_topic(topic)}
-        for name, topics in expected.items():
-            if topic in topics and name not in subs:
-                missing.append(f"{name} <- {topic}")
+        subs = {(i.node_namespace, i.node_name) for i in node.get_subscriptions_info_by_topic(topic)}
+        for (ns, name), topics in expected.items():
+            if topic in topics and (ns, name) not in subs:
+                missing.append(f"{name if ns == '/' else ns + '/' + name} <- {topic}")
     return missing
 
 
 # --- CLI ---------------------------------------------------------------------------------------
 
-def add_arguments(p) -> None:
-    p.add_argument("--scenario", default="circle", help="circle | normal | aggressive (config/scenarios)")
+def _add_car_arguments(p, scenario: str | None = "circle") -> None:
+    """The options that say what one car runs (also each car's own, in ``--car-args``: no defaults)."""
+    p.add_argument("--scenario", **({} if scenario is None else {"default": scenario}),
+                   help="circle | normal | aggressive (config/scenarios)")
     p.add_argument("--controller", choices=list(CONTROLLERS),
                    help="mpc.mode: an MPC or a baseline (default: the params file's)")
     p.add_argument("--plant", choices=["bicycle", "double_track"])
     p.add_argument("--track", help="clothoid table, x-y CSV, GPX or KML (default: the scenario's)")
     p.add_argument("--window", nargs=2, type=float, metavar=("S0", "S1"))
-    p.add_argument("--laps", type=int, default=None, metavar="N",
+    p.add_argument("--laps", type=int, metavar="N",
                    help="the track is a closed circuit: drive it whole, N times (scenario.closed)")
+    p.add_argument("--duration", type=float, help="override scenario.duration (s)")
+    p.add_argument("--params", nargs="+", metavar="FILE",
+                   help="ROS parameter files applied over the shipped ones (e.g. another car)")
+
+
+def car_arguments_parser():
+    """The parser of one ``--car-args`` item's options (only those given are set)."""
+    # argparse on use: the launcher's module is imported by code that never parses arguments
+    import argparse
+
+    p = argparse.ArgumentParser(prog="ptmpc launch --car-args", add_help=False,
+                                argument_default=argparse.SUPPRESS, exit_on_error=False)
+    _add_car_arguments(p, scenario=None)
+    return p
+
+
+def add_arguments(p) -> None:
+    _add_car_arguments(p)
     p.add_argument("--realtime", action="store_true", help="real-time plant instead of lockstep")
     p.add_argument("--out", required=True, help="run directory (params.yaml, logs/, bag/, metrics.json)")
     p.add_argument("--timeout", type=float, help="wall seconds for the run (default 120 + 20 x time limit)")
-    p.add_argument("--duration", type=float, help="override scenario.duration (s)")
+    p.add_argument("--namespace", default="/", metavar="NS",
+                   help="run every node of the stack under the ROS namespace NS (/NS/vehicle/odometry, "
+                        "/NS/plant/start, ...; /clock, /diagnostics stay global)")
+    p.add_argument("--cars", type=int, default=0, metavar="N",
+                   help="N cars in one domain, car I in the namespace /carI with its own plant and clock "
+                        "(/carI/clock), all recorded in one bag; each car scored (OUT/carI/metrics.json)")
+    p.add_argument("--car-args", action="append", default=[], metavar="I:OPTIONS",
+                   help="with --cars: what car I runs instead of the run's options, e.g. "
+                        "'2:--scenario aggressive --controller switched' (--scenario, --controller, --plant, "
+                        "--track, --window, --laps, --duration, --params); repeatable")
     p.add_argument("--domain-id", type=int, help="ROS_DOMAIN_ID to use (default: a free one)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
@@ -570,8 +783,6 @@ def add_arguments(p) -> None:
     p.add_argument("--stall-timeout", type=float, default=5.0,
                    help="end the run as 'failed: <node> unresponsive' (exit 1) when the plant takes no "
                         "answer for this many wall seconds (lockstep: no step; real time: on its watchdog)")
-    p.add_argument("--params", nargs="+", metavar="FILE",
-                   help="ROS parameter files applied over the shipped ones (e.g. another car)")
     p.add_argument("--link-drop", type=float, default=0.0, metavar="P",
                    help="fault test: the loop's hops (sensors, condition, command) go through link_relay, "
                         "which drops each message with probability P")

@@ -64,21 +64,53 @@ def write_params_file(params: Mapping[str, Any], path: Path) -> Path:
     return path
 
 
-def recorder_topics() -> str:
-    """The recorder's ``topics`` item: every topic of the interface, as ``name:type``."""
-    items = ", ".join(f"'{name}:{t}'" for name, t in iface.TOPIC_TYPES.items())
+def car_clock(namespace: str) -> str:
+    """The clock of the car in ``namespace`` when several cars run in one domain (``ptmpc launch
+    --cars N``): each steps at its own pace in lockstep, so each has its own sim time,
+    ``/car1/clock``; every node of the car runs with ``-r /clock:=/car1/clock``
+    (:func:`clock_remap`), which rclpy applies to its TimeSource's subscription and the plant's
+    publisher alike."""
+    return iface.resolve(iface.TOPIC_CLOCK.lstrip("/"), namespace)
+
+
+def clock_remap(namespace: str) -> str:
+    """The ``-r`` rule giving a car its own clock (:func:`car_clock`)."""
+    return f"{iface.TOPIC_CLOCK}:={car_clock(namespace)}"
+
+
+def car_topics(namespace: str = "/", own_clock: bool = False) -> dict[str, str]:
+    """Interface name -> the fully qualified name the nodes of a car in ``namespace`` use (no
+    remaps but ``own_clock``: /clock as :func:`car_clock`)."""
+    out = {name: iface.resolve(name, namespace) for name in iface.TOPIC_TYPES}
+    if own_clock:
+        out[iface.TOPIC_CLOCK] = car_clock(namespace)
+    return out
+
+
+def recorder_topics(namespaces: Sequence[str] | None = None) -> str:
+    """The recorder's ``topics`` item, as ``name:type``: every topic of the interface by its
+    (relative) name, which the recorder resolves in its own namespace; with ``namespaces``
+    (several cars, the recorder in ``/``) every car's topics by their fully qualified names
+    (each car its own clock), the global ones once."""
+    if namespaces is None:
+        topics = dict(iface.TOPIC_TYPES)
+    else:
+        topics = {car_topics(ns, own_clock=True)[name]: t for ns in namespaces
+                  for name, t in iface.TOPIC_TYPES.items()}
+    items = ", ".join(f"'{name}:{t}'" for name, t in topics.items())
     return f"topics:=[{items}]"
 
 
 def node_parameters(mode: str, bag_dir: Path | str, realtime: bool = False,
-                    autostart: bool = False) -> dict[str, list[str]]:
+                    autostart: bool = False, recorded: Sequence[str] | None = None) -> dict[str, list[str]]:
     """The node-local ``NAME:=VALUE`` items (``-p`` on a command line) of every node of
     :data:`NODES`, beside the run's parameter file. ``autostart``: the plant starts by itself once
     its readers matched (``ros2 launch``: nobody calls /plant/start); ``ptmpc launch`` passes
     false and calls /plant/start once the whole graph is connected. The ``min_subscribers``
-    make every publisher wait for its readers (the recorder among them) either way."""
+    make every publisher wait for its readers (the recorder among them) either way.
+    ``recorded``: the namespaces of the cars one recorder records (:func:`recorder_topics`)."""
     return {
-        "bag_recorder": [f"output_dir:={bag_dir}", recorder_topics(), "discovery_period:=0.1"],
+        "bag_recorder": [f"output_dir:={bag_dir}", recorder_topics(recorded), "discovery_period:=0.1"],
         "path_publisher": [],
         "condition_classifier": [f"min_subscribers:={2 if mode == 'switched' else 1}"],
         "mpc_controller": ["min_subscribers:=2"],

@@ -135,13 +135,16 @@ def _params_file_args(module: str, params_file) -> list[str]:
 
 
 def node_command(module: str, name: str, params_file, extra: list[str] = (),
-                 remaps: list[str] = ()) -> list[str]:
+                 remaps: list[str] = (), namespace: str = "/", sim_time: bool | None = None) -> list[str]:
     """``python -m module --ros-args --params-file F -p use_sim_time:=true -r __node:=name ...``
     (``params_file``: a path, a list of paths - later files win - or None); use_sim_time is
-    false for :data:`OWN_TIME_NODES`."""
+    false for :data:`OWN_TIME_NODES` (unless ``sim_time`` says); a ``namespace`` other than ``/``
+    adds ``-r __ns:=NAMESPACE``."""
     cmd = _params_file_args(module, params_file)
-    sim_time = "false" if name in OWN_TIME_NODES else "true"
-    cmd += ["-p", f"use_sim_time:={sim_time}", "-r", f"__node:={name}"]
+    if sim_time is None:
+        sim_time = name not in OWN_TIME_NODES
+    cmd += ["-p", f"use_sim_time:={'true' if sim_time else 'false'}", "-r", f"__node:={name}"]
+    cmd += namespace_args(namespace)
     for item in extra:
         cmd += ["-p", item]
     for item in remaps:
@@ -149,15 +152,21 @@ def node_command(module: str, name: str, params_file, extra: list[str] = (),
     return cmd
 
 
+def namespace_args(namespace: str) -> list[str]:
+    """``-r __ns:=NAMESPACE`` (nothing for ``/``): every name of the node resolves under it."""
+    return [] if namespace == "/" else ["-r", f"__ns:={namespace}"]
+
+
 #: ``--compose``: the loop chain's nodes in one process (:mod:`path_tracking_mpc.nodes.loop_container`)
 CONTAINER = ("loop_container", "path_tracking_mpc.nodes.loop_container")
 
 
-def container_command(params_file, extra: Mapping[str, list[str]]) -> list[str]:
+def container_command(params_file, extra: Mapping[str, list[str]], namespace: str = "/") -> list[str]:
     """The ``loop_container`` command: the same parameter file, each node's own ``-p`` items as
-    ``-p NODE:NAME:=VALUE`` (no ``__node`` remap: it would rename all three), use_sim_time false
-    (all of :data:`LOOP_CHAIN` are :data:`OWN_TIME_NODES`)."""
+    ``-p NODE:NAME:=VALUE`` (no ``__node`` remap: it would rename all three; ``__ns`` moves all
+    three, as wanted), use_sim_time false (all of :data:`LOOP_CHAIN` are :data:`OWN_TIME_NODES`)."""
     cmd = _params_file_args(CONTAINER[1], params_file) + ["-p", "use_sim_time:=false"]
+    cmd += namespace_args(namespace)
     for name in LOOP_CHAIN:
         for item in extra.get(name, ()):
             cmd += ["-p", f"{name}:{item}"]

@@ -22,19 +22,21 @@ from ..track import FrenetTracker
 
 def _grid_messages(bag: Path, topics: list[str], ts_ns: int,
                    keep: Callable[[str, bytes], bool] | None = None) -> dict[str, dict[int, bytes]]:
-    """topic -> stamp -> the first message's bytes (the first one ``keep`` accepts), for stamps
-    on the plant's grid."""
+    """topic (interface name) -> stamp -> the first message's bytes (the first one ``keep``
+    accepts), for stamps on the plant's grid (a one-car bag: names in the root namespace)."""
     reader = BagReader(bag)
     present = reader.topics()
+    names = {iface.resolve(t): t for t in topics}
     out: dict[str, dict[int, bytes]] = {t: {} for t in topics}
-    for raw in reader.raw_messages([t for t in topics if t in present]):
+    for raw in reader.raw_messages([t for t in names if t in present]):
+        topic = names[raw.topic]
         try:
             stamp = read_stamp_ns(raw.data, raw.msg_type)
         except ValueError:
             continue
-        if stamp >= 0 and stamp % ts_ns == 0 and stamp not in out[raw.topic] and (
-                keep is None or keep(raw.topic, raw.data)):
-            out[raw.topic][stamp] = raw.data
+        if stamp >= 0 and stamp % ts_ns == 0 and stamp not in out[topic] and (
+                keep is None or keep(topic, raw.data)):
+            out[topic][stamp] = raw.data
     return out
 
 
@@ -178,14 +180,15 @@ def command_silence(bag: Path, ts_ns: int) -> tuple[int, int]:
     stamps of its silence afterwards, so the gap is in arrival, not in stamps."""
     reader = BagReader(bag)
     plant, last_log, prev_log, best = -1, 0, None, (0, 0, -1)
-    for raw in reader.raw_messages([iface.TOPIC_ODOMETRY, iface.TOPIC_COMMAND]):
+    odometry = iface.resolve(iface.TOPIC_ODOMETRY)
+    for raw in reader.raw_messages([odometry, iface.resolve(iface.TOPIC_COMMAND)]):
         try:
             stamp = read_stamp_ns(raw.data, raw.msg_type)
         except ValueError:
             continue
         if stamp < 0 or stamp % ts_ns:
             continue
-        if raw.topic == iface.TOPIC_ODOMETRY:
+        if raw.topic == odometry:
             plant, last_log = max(plant, stamp), raw.log_time_ns
             continue
         if prev_log is not None and raw.log_time_ns - prev_log[0] > best[2]:

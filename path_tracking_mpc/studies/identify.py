@@ -373,7 +373,7 @@ def identify_bags(bags: Sequence, out,
                               "identify one car at a time")
     p = first.with_overrides(dict(overrides)) if overrides else first
     records = [record_from_bag(b, p) for b in bags]
-    simulated = all(iface.TOPIC_TIMING in topic_counts(b) for b in bags)
+    simulated = all(iface.resolve(iface.TOPIC_TIMING) in topic_counts(b) for b in bags)
     ident = identify(records, p, truth=simulated)
     files = write_outputs(ident, out, [str(b) for b in bags])
     return ident, files

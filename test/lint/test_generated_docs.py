@@ -30,7 +30,7 @@ def test_a_changed_topic_record_makes_the_interface_doc_stale(tmp_path, monkeypa
     changed = dataclasses.replace(timing, qos=iface.DATA_QOS, columns=timing.columns[:7])
     monkeypatch.setattr(iface, "TOPICS", tuple(changed if t is timing else t for t in iface.TOPICS))
     text = reference_docs.ros_interface_markdown()
-    assert "### `/plant/timing` (1, 7)" in text
+    assert f"### `{iface.TOPIC_TIMING}` (1, 7)" in text
     assert reference_docs.stale_reference_docs(tmp_path) == [tmp_path / "ros_interface.md"]
 
 
@@ -105,6 +105,8 @@ def _endpoints(path: Path) -> dict[str, set[str]]:
         fn = call.func.attr if isinstance(call.func, ast.Attribute) else getattr(call.func, "id", "")
         if fn in kinds and len(call.args) > 1:
             arg = call.args[1]
+            if isinstance(arg, ast.Call) and getattr(arg.func, "attr", "") == "resolve" and arg.args:
+                arg = arg.args[0]  # iface.resolve(iface.TOPIC_*, namespace): the name in a namespace
             if isinstance(arg, ast.Attribute) and isinstance(arg.value, ast.Name) and arg.value.id == "iface":
                 out[kinds[fn]].add(getattr(iface, arg.attr))
         elif fn == "subscribe_measurements":

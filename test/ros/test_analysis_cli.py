@@ -144,9 +144,11 @@ def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):
     src = circle_beta_run.out / "bag"
     assert set(analysis.missing_stamps(src, 0.02, "beta").values()) == {0}
     reader = BagReader(src)
-    last = max(codecs.message_stamp_ns(m) for _, _, _, m in reader.messages([iface.TOPIC_ODOMETRY]))
+    odometry = iface.resolve(iface.TOPIC_ODOMETRY)
+    last = max(codecs.message_stamp_ns(m) for _, _, _, m in reader.messages([odometry]))
     # the imu of the last measurement too: per-step topics cover it, answers do not
-    dropped = {iface.TOPIC_COMMAND: {3 * 20_000_000, 7 * 20_000_000}, iface.TOPIC_IMU: {0, last}}
+    dropped = {iface.resolve(iface.TOPIC_COMMAND): {3 * 20_000_000, 7 * 20_000_000},
+               iface.resolve(iface.TOPIC_IMU): {0, last}}
     with BagWriter(tmp_path / "holes") as w:
         for name, info in reader.topics().items():
             w.add_topic(name, info.type, info.qos)
@@ -161,7 +163,7 @@ def test_missing_stamps_counts_what_a_bag_lacks(circle_beta_run, tmp_path):
                     continue
             w.write(raw.topic, raw.data, raw.log_time_ns)
     missing = analysis.missing_stamps(tmp_path / "holes", 0.02, "beta")
-    assert missing[iface.TOPIC_COMMAND] == 2 and missing[iface.TOPIC_IMU] == 2
+    assert missing[iface.resolve(iface.TOPIC_COMMAND)] == 2 and missing[iface.resolve(iface.TOPIC_IMU)] == 2
     assert all(n == 0 for t, n in missing.items() if t not in dropped), missing
 
 
@@ -191,7 +193,7 @@ def test_a_bag_from_before_the_candidate_variables_analyses_like_today(circle_be
             w.add_topic(name, info.type, info.qos)
         for raw in reader.raw_messages(None):
             data = raw.data
-            if raw.topic == iface.TOPIC_CONDITION:
+            if raw.topic == iface.resolve(iface.TOPIC_CONDITION):
                 row = list(deserialize_message(raw.data, Float64MultiArray).data)
                 data = serialize_message(codecs.row_msg(iface.CONDITION_LABEL_V1, row[:12]))
             w.write(raw.topic, data, raw.log_time_ns)

@@ -47,7 +47,7 @@ def _recorded_count(health: list) -> int | None:
     """The recorder's latest "messages" count from its /diagnostics (1 Hz), or None before any."""
     for arr in reversed(health):
         for st in arr.status:
-            if st.name == "bag_recorder":
+            if st.name == "/bag_recorder":
                 values = {kv.key: kv.value for kv in st.values}
                 if "messages" in values:
                     return int(values["messages"])

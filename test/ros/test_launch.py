@@ -99,7 +99,7 @@ def test_launch_matches_in_process_run(case, request):
     # every stamp of every per-step topic is in the bag (the launcher's own check, and ours)
     assert run["messages_lost"] == {}, run["messages_lost"]
     missing = analysis.missing_stamps(out / "bag", 0.02, mode)
-    assert set(missing.values()) == {0} and iface.TOPIC_COMMAND in missing, missing
+    assert set(missing.values()) == {0} and iface.resolve(iface.TOPIC_COMMAND) in missing, missing
 
     params = resolve_params(scenario, mode, **resolve)
     ref = run_closed_loop(params)
@@ -124,28 +124,28 @@ def test_launch_matches_in_process_run(case, request):
     found = re.search(r"\((\d+) measurement publications, (\d+) resends\)", plant_log)
     pubs, resends = map(int, found.groups())
     assert pubs == len(ref.measurements) + resends
-    for topic in (iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING):
+    for topic in map(iface.resolve, (iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING)):
         assert counts[topic] == pubs, (topic, counts)
-    for topic in (iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE, iface.TOPIC_PATH):
+    for topic in map(iface.resolve, (iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE, iface.TOPIC_PATH)):
         assert counts[topic] == 1, (topic, counts)
     n = len(ref.commands)  # the measurement that ends the run is not answered in-process
-    conds = _first_per_stamp(bag, iface.TOPIC_CONDITION)
-    cmds = _first_per_stamp(bag, iface.TOPIC_COMMAND)
+    conds = _first_per_stamp(bag, iface.resolve(iface.TOPIC_CONDITION))
+    cmds = _first_per_stamp(bag, iface.resolve(iface.TOPIC_COMMAND))
     steps = analysis.mpc_steps_from_bag(bag)
-    preds = _first_per_stamp(bag, iface.TOPIC_PREDICTED_PATH)
+    preds = _first_per_stamp(bag, iface.resolve(iface.TOPIC_PREDICTED_PATH))
     stamps = [m.stamp_ns for m in ref.measurements[:n]]
     assert all(s in conds and s in cmds and s in steps and s in preds for s in stamps)
-    assert counts[iface.TOPIC_MPC_STEP] == len(steps)  # one solve per stamp
+    assert counts[iface.resolve(iface.TOPIC_MPC_STEP)] == len(steps)  # one solve per stamp
     # every node reports its health on /diagnostics (1 Hz)
     names = {st.name for _, _, _, a in BagReader(bag).messages([iface.TOPIC_DIAGNOSTICS]) for st in a.status}
-    assert {"plant_simulator", "path_publisher", "condition_classifier", "mpc_controller",
-            "bag_recorder"} <= names, names
+    assert {"/plant_simulator", "/path_publisher", "/condition_classifier", "/mpc_controller",
+            "/bag_recorder"} <= names, names
     for s, c, k in zip(stamps, ref.conditions, ref.commands):
         cond = codecs.condition_from_msg(conds[s])
         assert (cond.alpha, cond.transient, cond.rms) == (c.alpha, c.transient, c.rms)
         assert codecs.command_from_msg(cmds[s])[1:] == (k.steering_angle, k.acceleration, k.front_force)
         assert (steps[s]["qp_status"], steps[s]["station"]) == (k.solution.status, k.station)
-    statuses = [msg.data for _, _, _, msg in BagReader(bag).messages([iface.TOPIC_STATUS])]
+    statuses = [msg.data for _, _, _, msg in BagReader(bag).messages([iface.resolve(iface.TOPIC_STATUS)])]
     assert "finished:completed" in statuses  # (log times: "running" came before /clock ran)
     assert (out / "params.yaml").is_file()
     assert (out / "logs" / ("loop_container.log" if composed else "mpc_controller.log")).is_file()
@@ -302,7 +302,7 @@ def test_launch_sigint_ends_the_run_with_a_finalized_bag(tmp_path):
             os.kill(pid, 0)  # gone, not orphaned
     with Reader(out / "bag") as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
-    assert counts[iface.TOPIC_ODOMETRY] > 10 and counts[iface.TOPIC_COMMAND] > 10, counts
+    assert counts["/vehicle/odometry"] > 10 and counts["/control/command"] > 10, counts
 
 
 def test_launch_refuses_an_existing_bag(tmp_path):
@@ -347,11 +347,11 @@ def test_launch_serves_the_run_live_over_foxglove(tmp_path):
                 await asyncio.sleep(0.2)
         assert ws.subprotocol == "foxglove.sdk.v1"
         channels = {}
-        while iface.TOPIC_ODOMETRY not in channels:
+        while iface.resolve(iface.TOPIC_ODOMETRY) not in channels:
             msg = json.loads(await asyncio.wait_for(ws.recv(), 30.0))
             if msg.get("op") == "advertise":
                 channels.update({c["topic"]: c for c in msg["channels"]})
-        odom = channels[iface.TOPIC_ODOMETRY]
+        odom = channels[iface.resolve(iface.TOPIC_ODOMETRY)]
         assert odom["encoding"] == "cdr" and odom["schemaName"] == "nav_msgs/msg/Odometry"
         assert "MSG: geometry_msgs/PoseWithCovariance" in odom["schema"]
         await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": odom["id"]}]}))

@@ -111,27 +111,26 @@ def fake_launch(monkeypatch):
             sys.modules[k] = v
 
 
-def _ptmpc_commands(tmp_path: Path, scenario: str, controller: str, realtime: bool) -> tuple[Path, dict]:
-    """What ``ptmpc launch --scenario S --controller C [--realtime] --out DIR`` would start:
-    {node name: command}, built by the launcher itself (nothing started)."""
-    from path_tracking_mpc.stack.launcher import LaunchOptions, plan_children
-    from path_tracking_mpc.stack.node_table import resolve_params, write_params_file
+def _ptmpc_commands(tmp_path: Path, scenario: str, controller: str, realtime: bool,
+                    namespace: str = "/") -> tuple[Path, dict]:
+    """What ``ptmpc launch --scenario S --controller C [--realtime] [--namespace NS] --out DIR``
+    would start: {node name: command}, built by the launcher itself (nothing started)."""
+    from path_tracking_mpc.stack.launcher import LaunchOptions, plan_stack, plan_cars
 
     out = (tmp_path / "ptmpc").resolve()
-    opts = LaunchOptions(scenario=scenario, controller=controller, realtime=realtime, out=out)
-    params = resolve_params(scenario, controller)
-    params_file = write_params_file(params, out / "params.yaml")
-    children = plan_children(opts, params["mpc.mode"], params_file, out / "bag", out)
+    opts = LaunchOptions(scenario=scenario, controller=controller, realtime=realtime, out=out,
+                         namespace=namespace)
+    children = plan_stack(opts, plan_cars(opts, out), out / "bag", out)
     return out, {c.name: c.cmd for c in children}
 
 
-def _parse(cmd: list[str]) -> tuple[str, list[str], str, dict]:
-    """``python -m MODULE --ros-args --params-file F ... -p A:=V ... -r __node:=NAME`` ->
-    (module, [F, ...], NAME, {A: V typed as rcl reads -p})."""
+def _parse(cmd: list[str]) -> tuple[str, list[str], str, dict, str]:
+    """``python -m MODULE --ros-args --params-file F ... -p A:=V ... -r __node:=NAME [-r __ns:=NS]``
+    -> (module, [F, ...], NAME, {A: V typed as rcl reads -p}, NS or "")."""
     from path_tracking_mpc.stack.node_table import param_value
 
     assert cmd[1:2] == ["-m"] and cmd[3] == "--ros-args", cmd
-    files, params, name = [], {}, None
+    files, params, name, namespace = [], {}, None, ""
     args = cmd[4:]
     for flag, value in zip(args[::2], args[1::2]):
         if flag == "--params-file":
@@ -140,28 +139,34 @@ def _parse(cmd: list[str]) -> tuple[str, list[str], str, dict]:
             params.update([param_value(value)])
         elif flag == "-r" and value.startswith("__node:="):
             name = value.split(":=", 1)[1]
+        elif flag == "-r" and value.startswith("__ns:="):
+            namespace = value.split(":=", 1)[1]
         else:
             raise AssertionError(f"unexpected {flag} {value} in {cmd}")
-    return cmd[2], files, name, params
+    return cmd[2], files, name, params, namespace
 
 
-@pytest.mark.parametrize("scenario, controller, realtime", [("circle", "beta", False),
-                                                            ("aggressive", "switched", True)])
+@pytest.mark.parametrize("scenario, controller, realtime, namespace", [("circle", "beta", False, ""),
+                                                                       ("aggressive", "switched", True, ""),
+                                                                       ("circle", "beta", False, "car1")])
 def test_stack_launch_file_starts_what_ptmpc_launch_starts(fake_launch, tmp_path, scenario, controller,
-                                                          realtime):
+                                                          realtime, namespace):
     from path_tracking_mpc.stack.node_table import PACKAGE, executable
 
-    out, commands = _ptmpc_commands(tmp_path, scenario, controller, realtime)
+    out, commands = _ptmpc_commands(tmp_path, scenario, controller, realtime, namespace or "/")
     ros_out = (tmp_path / "ros2").resolve()
     declared, nodes = fake_launch.run(ROOT / "launch" / "stack.launch.py",
                                       {"scenario": scenario, "controller": controller,
-                                       "realtime": str(realtime).lower(), "out": str(ros_out)})
+                                       "realtime": str(realtime).lower(), "out": str(ros_out),
+                                       "namespace": namespace})
     assert declared["autostart"] == "true"
     assert [n.kwargs["name"] for n in nodes] == list(commands)  # the same nodes, in start order
     for node in nodes:
         kw = node.kwargs
-        module, files, name, params = _parse(commands[kw["name"]])
+        module, files, name, params, ns = _parse(commands[kw["name"]])
         assert (kw["package"], kw["executable"], name) == (PACKAGE, executable(module), kw["name"])
+        # the same namespace: launch_ros's Node(namespace=) is ptmpc launch's -r __ns:=
+        assert kw.get("namespace", "") == ns == (f"/{namespace}" if namespace else "")
         ros_file, ros_params = kw["parameters"]
         # the same parameter file: same place in the run directory, same text
         assert [Path(f).relative_to(out) for f in files] == [Path(ros_file).relative_to(ros_out)]

@@ -221,7 +221,7 @@ def test_path_publisher_relays_a_path_received_at_run_time(ros):
     pub.publish(path([(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)]))          # too few points
     ros.spin_for(2.2)                                                  # past the log throttle
     pub.publish(path(zip(xs, ys), frame="odom"))                       # wrong frame
-    assert ros.spin_until(lambda: any(st.name == "path_publisher" and st.level == b"\x02" for a in health
+    assert ros.spin_until(lambda: any(st.name == "/path_publisher" and st.level == b"\x02" for a in health
                                       for st in a.status), timeout=10.0)
     ros.spin_for(0.5)
     assert len(tracks) == n  # the last good path stays
@@ -336,7 +336,7 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
 
     def status_with(level: bytes, text: str):
         return next((st for a in health for st in a.status
-                     if st.name == "mpc_controller" and st.level == level and text in st.message), None)
+                     if st.name == "/mpc_controller" and st.level == level and text in st.message), None)
 
     assert ros.spin_until(lambda: status_with(b"\x02", "non-finite"), timeout=10.0)
     assert ros.spin_until(lambda: len(cmds) == 2, proc="mpc_controller")
@@ -715,6 +715,6 @@ def test_plant_watchdog_brakes_to_a_stop_without_commands(ros, params, tmp_path)
     assert max(e) - e[0] < 1.0
     # the standstill is announced (the launcher waits for it before it takes a stack down)
     assert ros.spin_until(lambda: status and status[-1].data == iface.STATUS_WATCHDOG_STOPPED, timeout=5.0)
-    assert ros.spin_until(lambda: any(st.name == "plant_simulator" and st.level == b"\x02" and "watchdog" in
+    assert ros.spin_until(lambda: any(st.name == "/plant_simulator" and st.level == b"\x02" and "watchdog" in
                                       st.message for a in health for st in a.status), timeout=10.0)
     assert ros.stop("plant_simulator") == 0

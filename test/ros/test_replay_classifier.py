@@ -34,7 +34,7 @@ def _recorded_conditions(bag) -> dict:
     from path_tracking_mpc.bag.reader import BagReader
 
     out: dict = {}
-    for _, _, _, msg in BagReader(bag).messages([iface.TOPIC_CONDITION]):
+    for _, _, _, msg in BagReader(bag).messages([iface.resolve(iface.TOPIC_CONDITION)]):
         out.setdefault(codecs.message_stamp_ns(msg), tuple(msg.data))
     return out
 
@@ -72,12 +72,13 @@ def test_replay_into_fresh_classifier_reproduces_alpha(aggressive_switched_run, 
     got: dict = {}
     try:
         node = rclpy.create_node("replay_probe", context=ctx)
-        node.create_subscription(Float64MultiArray, iface.TOPIC_CONDITION,
+        node.create_subscription(Float64MultiArray, iface.resolve(iface.TOPIC_CONDITION),
                                  lambda m: got.setdefault(codecs.message_stamp_ns(m), tuple(m.data)),
                                  iface.data_qos())
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
-        topics = [iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING, iface.TOPIC_TRACK]
+        topics = [iface.resolve(t) for t in (iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING,
+                                             iface.TOPIC_TRACK)]
         replay = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.cli", "replay", str(run / "bag"),
                                    "--rate", "1.0", "--wait-subscribers", "60", "--delay", "1.0",
                                    "--topics", *topics], env=env, stdout=subprocess.PIPE,
