@@ -418,7 +418,7 @@ def identify_bags(bags: Sequence, out,
                               "identify one car at a time")
     assumed = sorted({k for _, filled in loaded for k in filled if k.startswith("vehicle.")})
     records = [record_from_bag(b, first) for b in bags]
-    simulated = all(iface.TOPIC_TIMING in topic_counts(b) for b in bags)
+    simulated = all(iface.resolve(iface.TOPIC_TIMING) in topic_counts(b) for b in bags)
     ident = identify(records, first, truth=simulated)
     ident.assumed_vehicle = assumed
     files = write_outputs(ident, out, [str(b) for b in bags])
