@@ -5,7 +5,7 @@
       mode: switched                 # original (y1) | beta (y2) | beta_ss (y3) | switched (y2/y3)
       # Not in the paper: how switched uses alpha. hard: y3 while transient, else y2 (IV-B);
       # blend: [dpsi + (1 - w) beta + w beta_ss, e], w = blend_weight_scale x alpha.
-      # Shipped: the blend ptmpc calibrate chose for this car (README, "The switch"); the
+      # Shipped: the gated blend ptmpc calibrate chose for this car (README, "The switch"); the
       # paper's hard switch with Table 1: config/variants/paper_table1_classifier.yaml.
       switch_law: blend
       blend_weight_scale: 1.0
@@ -120,14 +120,17 @@
       # and published on /classifier/condition; its RMS over rms_window goes through Fig. 8's
       # membership with its own [L1, L2], inverted (1 - mu) with direction -1 (a high value meaning
       # y2), and enters alpha of Fig. 9 with its weight beside Table 1's. Weight 0: no part in
-      # alpha. grip_utilization is ptmpc calibrate's choice for this car (`ptmpc calibrate --out
-      # DIR`, seed 1: the ramp between the 10 % and 75 % quantiles of its RMS on the training
-      # roads, rounded to 3 decimals); the other limits are round placeholders, not calibrated.
+      # alpha. grip_utilization and the gate by planned_grip_utilization are ptmpc calibrate's
+      # choice for this car (`ptmpc calibrate --out DIR --no-table3 --gates 2`, seed 1: the grip
+      # ramp between the 10 % and 90 % quantiles of its RMS on the training roads; the gate between
+      # the planned peak grip use of the highest a_y level whose laps y3 wins most (5 m/s^2) and of
+      # the next (6.5), where y2 begins to win; rounded to 3 decimals). The other limits are round
+      # placeholders, not calibrated.
       preview_time: 0.5              # s, the path read at s + vx * this by the two below
       lateral_acceleration_limits: [4.0, 8.0]     # m/s^2, |a_y| (IMU)
       lateral_acceleration_weight: 0.0
       lateral_acceleration_direction: 1
-      grip_utilization_limits: [0.271, 0.694]     # -, sqrt(a_x^2 + a_y^2) / (mu g), mu g of vehicle.*
+      grip_utilization_limits: [0.271, 0.823]     # -, sqrt(a_x^2 + a_y^2) / (mu g), mu g of vehicle.*
       grip_utilization_weight: 1.0
       grip_utilization_direction: -1              # a high grip use means y2 (the measured beta)
       preview_curvature_limits: [0.005, 0.02]     # 1/m, |kappa| of the path at s + vx * preview_time
@@ -142,11 +145,12 @@
       # the plan's grip use: the peak of U_xd^2 |kappa| / (mu g) of the speed profile over the next
       # plan_preview_time of driving (classifier.py). 2 s: a corner is seen before its braking zone.
       plan_preview_time: 2.0                      # s
-      planned_grip_utilization_limits: [0.7, 0.85]  # -
+      planned_grip_utilization_limits: [0.537, 0.697]  # -, of the speed profile ahead
       planned_grip_utilization_weight: 0.0
-      planned_grip_utilization_direction: 1
-      # not in the paper: none, or the candidate whose membership multiplies alpha (a fuzzy AND)
-      gate_variable: none
+      planned_grip_utilization_direction: -1      # a lap planned near the grip limit closes the switch
+      # not in the paper: none, or the candidate whose membership multiplies alpha (a fuzzy AND):
+      # here the plan closes the blend to y2 where the lap is driven near the grip limit
+      gate_variable: planned_grip_utilization
     speed_controller:
       kp: 1.0                        # 1/s on speed error
       ki: 0.2                        # 1/s^2

@@ -145,9 +145,11 @@ def variable_directions(params: ClassifierParams) -> tuple[int, ...]:
 
 
 def shown_variables(params: ClassifierParams) -> tuple[str, ...]:
-    """What figures and summaries show: Table 1's four and the candidates that take part in alpha."""
+    """What figures and summaries show: Table 1's four and the candidates that take part in alpha
+    (a weight, or the gate)."""
     weights = dict(zip(VARIABLES, variable_weights(params)))
-    return PAPER_VARIABLES + tuple(v for v in CANDIDATE_VARIABLES if weights[v] > 0.0)
+    return PAPER_VARIABLES + tuple(v for v in CANDIDATE_VARIABLES
+                                   if weights[v] > 0.0 or v == params.gate_variable)
 
 
 def trapezoid_membership(value: float, lower: float, upper: float) -> float:

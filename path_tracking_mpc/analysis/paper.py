@@ -116,6 +116,8 @@ def classifier_summary(switched: Mapping, cp: ClassifierParams) -> dict:
                                   "weight": weights[i]}
         if name not in PAPER_VARIABLES:  # a candidate (Table 1's have no direction)
             out["variables"][name]["direction"] = directions[i]
+        if name == cp.gate_variable:
+            out["variables"][name]["gate"] = True
     return out
 
 
@@ -132,7 +134,8 @@ def format_classifier_rows(rows: Sequence[tuple[str, Mapping]], first_column: st
              "|---|---|---|---|---|---|---|"]
     for lab, c in rows:
         for name, v in c["variables"].items():
-            shown = name + (" (inverted)" if v.get("direction", 1) < 0 else "")
+            notes = [n for n, on in (("gate", v.get("gate")), ("inverted", v.get("direction", 1) < 0)) if on]
+            shown = name + (f" ({', '.join(notes)})" if notes else "")
             lines.append(f"| {lab} | {shown} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
                          f"{v['share_above_L1']:.3f} | {v['weight']:.1f} |")
         lines.append(f"| {lab} | **alpha** | {c['max_alpha']:.3f} "

@@ -157,13 +157,16 @@ def test_measurement_filter_reduces_noise_driven_alpha(cp):
 
 def test_the_shipped_classifier_is_the_calibrated_grip_ramp(shipped_cp):
     """The shipped classifier is ptmpc calibrate's choice for the shipped car: grip use alone,
-    falling (a high value means y2), Table 1's weights 0; the paper's is the variant file."""
+    falling (a high value means y2), Table 1's weights 0, gated by the plan's grip use (falling: a
+    lap planned near the limit closes it); the paper's is the variant file."""
     cp = shipped_cp
     weights = dict(zip(VARIABLES, variable_weights(cp)))
     assert {v for v, w in weights.items() if w > 0} == {"grip_utilization"}
     assert cp.grip_utilization_direction == -1
-    assert all(getattr(cp, f"{v}_direction") == 1 for v in CANDIDATE_VARIABLES if v != "grip_utilization")
-    assert shown_variables(cp) == PAPER_VARIABLES + ("grip_utilization",)
+    assert cp.gate_variable == "planned_grip_utilization" and cp.planned_grip_utilization_direction == -1
+    assert all(getattr(cp, f"{v}_direction") == 1 for v in CANDIDATE_VARIABLES
+               if v not in ("grip_utilization", "planned_grip_utilization"))
+    assert shown_variables(cp) == PAPER_VARIABLES + ("grip_utilization", "planned_grip_utilization")
     assert VARIABLES[:4] == ("yaw_acceleration", "lateral_jerk", "velocity_heading_error",
                              "velocity_heading_error_rate")
 
@@ -316,7 +319,7 @@ def test_direction_and_weights_are_checked():
     p = load_scenario_params("normal", {"classifier.weights": [0.0, 0.0, 0.0, 0.0],
                                         "classifier.grip_utilization_weight": 0.0,
                                         "classifier.speed_weight": 1.0})
-    assert shown_variables(p.classifier) == (*PAPER_VARIABLES, "speed")
+    assert shown_variables(p.classifier) == (*PAPER_VARIABLES, "speed", p.classifier.gate_variable)
 
 
 def _paper_alpha(rms4, cp) -> float:

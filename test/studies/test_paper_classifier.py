@@ -61,6 +61,8 @@ def test_the_paper_table1_variant_reproduces_table3_to_the_digit(tmp_path):
 def test_summary_and_figure_show_table1_and_the_weighted_candidates(tmp_path):
     """Table 1's four always; a candidate once its weight is above 0 (with its direction), none
     of weight 0."""
+    from dataclasses import replace
+
     import matplotlib.image
     import numpy as np
 
@@ -75,10 +77,17 @@ def test_summary_and_figure_show_table1_and_the_weighted_candidates(tmp_path):
     rms[:, VARIABLES.index("lateral_acceleration")] = np.nan  # weight 0: never looked at
     series = {"station": np.arange(n) * 2.0, "alpha": np.zeros(n), "switch_flag": np.zeros(n), "rms": rms}
     cp = load_scenario_params("normal", {"classifier.speed_weight": 0.5, "classifier.speed_direction": -1,
-                                         "classifier.grip_utilization_weight": 0.0}).classifier
+                                         "classifier.grip_utilization_weight": 0.0,
+                                         "classifier.gate_variable": "none"}).classifier
     s = classifier_summary(series, cp)
     assert list(s["variables"]) == ["yaw_acceleration", "lateral_jerk", "velocity_heading_error",
                                     "velocity_heading_error_rate", "speed"]
+    # the gate's variable is shown too, and said to be the gate
+    gated = classifier_summary(series, replace(cp, gate_variable="planned_grip_utilization",
+                                               planned_grip_utilization_direction=-1))
+    assert list(gated["variables"])[-1] == "planned_grip_utilization"
+    rows = format_classifier_rows([("x", gated)], "lap")
+    assert "| x | planned_grip_utilization (gate, inverted) |" in rows
     speed = s["variables"]["speed"]
     assert (speed["max_rms"], speed["L1"], speed["L2"], speed["weight"], speed["direction"]) == (
         30.0, 15.0, 30.0, 0.5, -1)
