@@ -89,14 +89,14 @@ def store_params_in_bag(bag_dir, params_text: str, namespace: str = "/") -> bool
 
 
 def params_from_bag(bag_dir, overrides: Mapping[str, Any] | None = None,
-                    fill_scenario: str | None = None, namespace: str = "/") -> dict:
+                    fill_scenario: str | None = None, *, namespace: str = "/") -> dict:
     """The parameters of a run (of the car in ``namespace``): ``custom_data`` of the bag, else
     ``params.yaml`` beside it (``car1/params.yaml`` for ``/car1``) (:func:`stored_params`)."""
-    return stored_params(bag_dir, overrides, fill_scenario, namespace)[0]
+    return stored_params(bag_dir, overrides, fill_scenario, namespace=namespace)[0]
 
 
 def stored_params(bag_dir, overrides: Mapping[str, Any] | None = None,
-                  fill_scenario: str | None = None, namespace: str = "/") -> tuple[dict, list[str]]:
+                  fill_scenario: str | None = None, *, namespace: str = "/") -> tuple[dict, list[str]]:
     """(parameters, the names taken from the shipped config) of a run's bag (of the car in
     ``namespace``): ``custom_data`` of the bag, else ``params.yaml`` beside it. ``overrides`` (e.g.
     of ``--params`` files) apply before validation, so they may supply what the bag lacks.
@@ -299,7 +299,7 @@ def mpc_steps_from_bag(bag_dir, namespace: str = "/") -> dict[int, dict[str, Any
 
 def _load_params(bag_dir, params, namespace: str = "/") -> dict:
     if params is None:
-        return params_from_bag(bag_dir, namespace)
+        return params_from_bag(bag_dir, namespace=namespace)
     if isinstance(params, Mapping):
         return dict(params)
     return load_params([Path(params)])

@@ -91,7 +91,7 @@ def find_bag(path) -> Path:
 def load_bag_run(path, namespace: str = "/") -> BagRun:
     """One run of a bag: the car in ``namespace`` (``/``: a one-car bag)."""
     bag = find_bag(path)
-    params = params_from_bag(bag, namespace)
+    params = params_from_bag(bag, namespace=namespace)
     scenario = scenario_from_bag(bag, params, namespace)
     metrics = run_metrics_from_bag(bag, params, scenario, namespace)
     ms = measurements_from_bag(bag, namespace=namespace)
