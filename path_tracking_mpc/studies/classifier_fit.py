@@ -356,8 +356,9 @@ def lap_level_gate(laps: Sequence[Mapping], variable: str) -> Term | None:
     training laps, each with its ``level`` (the a_y it was planned at), its ``peak`` (the plan's
     peak of ``variable`` over the lap) and the RMS of ``beta`` and ``beta_ss`` (None: off the road).
     Per level, the median peak and the share of laps y3 wins; L2 is the lowest level's peak from
-    which up y2 wins most laps at every level, L1 the peak of the level below; falling (a plan
-    above L2 closes the switch). None when y2 wins most laps at every level or at none."""
+    which up y2 wins most laps at every level, L1 the peak of the level below (0 when y2 wins
+    most laps at every level: the switch closed wherever the plan corners as the lowest level
+    does); falling (a plan above L2 closes the switch). None when y3 wins most laps at the top."""
     levels: dict[float, list] = {}
     for lap in laps:
         levels.setdefault(float(lap["level"]), []).append(lap)
@@ -370,9 +371,12 @@ def lap_level_gate(laps: Sequence[Mapping], variable: str) -> Term | None:
     k = len(rows)
     while k > 0 and rows[k - 1][1] < 0.5:   # the levels, from the top, where y2 wins most laps
         k -= 1
-    if k == 0 or k == len(rows) or not rows[k - 1][0] < rows[k][0]:
+    if k == len(rows):
         return None
-    return Term(variable, -1, (rows[k - 1][0], rows[k][0]), "lap_level")
+    lower = rows[k - 1][0] if k > 0 else 0.0
+    if not lower < rows[k][0]:
+        return None
+    return Term(variable, -1, (lower, rows[k][0]), "lap_level")
 
 
 def gate_terms(terms: Sequence[Term], variable: str, count: int) -> list[Term]:

@@ -189,8 +189,9 @@ def test_the_lap_level_gate_closes_above_the_levels_y2_wins():
     # a level below the top that y3 wins does not reopen the top: the ramp is read from the top down
     odd = _laps(5.0, 0.54, 0) + _laps(6.5, 0.70, 3) + _laps(8.0, 0.86, 0)
     assert fit.lap_level_gate(odd, v).limits == (0.701, 0.861)
-    # y2 at every level, or at none: no gate to read
-    assert fit.lap_level_gate(_laps(5.0, 0.54, 0) + _laps(8.0, 0.86, 1), v) is None
+    # y2 at every level: closed from the lowest level's plan down to a straight's
+    assert fit.lap_level_gate(_laps(5.0, 0.54, 0) + _laps(8.0, 0.86, 1), v).limits == (0.0, 0.541)
+    # y3 at the top: no gate to read
     assert fit.lap_level_gate(_laps(5.0, 0.54, 3) + _laps(8.0, 0.86, 2), v) is None
     # a lap y3 completes and y2 loses is y3's; one y3 loses is y2's
     lost = [{"level": 5.0, "peak": 0.5, "beta": None, "beta_ss": 1.0},
