@@ -14,7 +14,11 @@ install, ``launch/stack.launch.py`` starts the same nodes from the same table,
    first domain whose lock file ``$TMPDIR/ptmpc_domain_<id>.lock`` it can ``flock`` and whose
    first Fast DDS participant ports ``7410 + 250 id + 2 i`` (i < 10) are free), and sets
    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` for the children, so parallel runs never talk to
-   each other (``--domain-id`` forces one);
+   each other (``--domain-id`` forces one). One run per domain: a forced domain is claimed the
+   same way (:func:`~path_tracking_mpc.stack.processes.claim_domain`: held by another launch ->
+   exit 2 naming its pid; a dead launcher's file is no claim) and probed for foreign nodes
+   (:func:`foreign_nodes`: any publisher of the stack's topics, any node named like the
+   stack's) before any node starts, and every run once its graph is up -> exit 2 naming them;
 3. starts each node exactly as ``ros2 run`` would - ``python -m <module> --ros-args --params-file
    DIR/params.yaml -p use_sim_time:=true -r __node:=<name>`` (``false`` for
    :data:`OWN_TIME_NODES`) - plus the ``bag_recorder``
@@ -91,9 +95,9 @@ from .processes import (
     LOOP_CHAIN,
     OBSERVER_NICENESS,
     Child,
-    DomainLease,
     LaunchError,
     child_env,
+    claim_domain,
     container_command,
     fastdds_profile,
     node_command,
@@ -301,7 +305,7 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
         120.0 + 20.0 * car.scenario.time_limit() for car in cars)
 
     children = plan_stack(opts, cars, bag_dir, out)
-    lease = DomainLease(opts.domain_id) if opts.domain_id is not None else pick_domain_id()
+    lease = claim_domain(opts.domain_id) if opts.domain_id is not None else pick_domain_id()
     env = child_env(lease.domain_id)
     one = cars[0]
     run: dict[str, Any] = {"scenario": one.opts.scenario, "controller": one.mode,
@@ -330,9 +334,9 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     old_term = signal.signal(signal.SIGTERM, on_sigterm)
     interrupted = False
     try:
-        for c in children:
-            c.start(env, out)
-        status, failed, t_run = _supervise(children, lease.domain_id, cars, car_infos, timeout, opts, info)
+        status, failed, t_run = _supervise(children, lease.domain_id, cars, car_infos, timeout, opts, info,
+                                           start=lambda: [c.start(env, out) for c in children],
+                                           probe=opts.domain_id is not None)
     except KeyboardInterrupt:
         # SIGINT/SIGTERM to the launcher: every node is stopped as at the end of a run (the
         # recorder closes its bag), run.json says so, the exit code is 130
@@ -543,10 +547,10 @@ class _CarWatch:
 
 
 def _supervise(children, domain_id: int, cars: list[Car], car_infos: list[dict], timeout: float,
-               opts: LaunchOptions, info: dict):
-    """Graph wait, start, progress, end. Returns (status, failed node, run wall time); each car's
-    info gets its ``status`` and ``sim_end`` (the sim time of its last /plant/timing)."""
-
+               opts: LaunchOptions, info: dict, start: Callable[[], Any], probe: bool = False):
+    """Foreign probe (``probe``: a domain the user chose), ``start`` of the processes, graph
+    wait, start, progress, end. Returns (status, failed node, run wall time); each car's info gets
+    its ``status`` and ``sim_end`` (the sim time of its last /plant/timing)."""
 
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     profile = fastdds_profile()
@@ -576,6 +580,10 @@ def _supervise(children, domain_id: int, cars: list[Car], car_infos: list[dict],
                     else w.car.scenario.track.length for w in watched)
     timed = first.car.scenario.params.duration > 0
     try:
+        # --- 0. nobody else in the domain's stack topics, then our processes ----------------------
+        if probe:
+            _refuse_foreign(executor, node, cars, opts.domain_id, before_start=True)
+        start()
         # --- 1. graph connected ------------------------------------------------------------------
         deadline = time.monotonic() + opts.startup_timeout
         missing: list[str] = ["everything"]
@@ -597,6 +605,7 @@ def _supervise(children, domain_id: int, cars: list[Car], car_infos: list[dict],
                 if not w.client.service_is_ready():
                     missing.append(f"service {w.service}")
             if not missing:
+                _refuse_foreign(executor, node, cars, domain_id, before_start=False)
                 break
             if time.monotonic() > deadline:
                 raise LaunchError("the ROS graph did not connect within "
@@ -759,6 +768,65 @@ def _expected_graph(cars: list[Car], link: bool) -> dict[tuple[str, str], list[s
             key = ("/" if car.several and name == "bag_recorder" else car.namespace, name)
             out.setdefault(key, []).extend(names.get(t) or iface.resolve(t, car.namespace) for t in topics)
     return out
+
+
+#: wall seconds the launcher listens to a domain the user chose before it starts a node there:
+#: long enough for DDS discovery (on localhost, a participant announces itself within ~0.1 s)
+FOREIGN_PROBE_S = 1.0
+#: every name a node of the stack can have (any process, ``--compose`` and the optional nodes too)
+STACK_NODE_NAMES = frozenset({name for name, _ in NODES} | {"link_relay", "foxglove_live"})
+#: topics every ROS node publishes: no sign of a foreign stack
+_ANY_NODE_TOPICS = (iface.TOPIC_DIAGNOSTICS, iface.TOPIC_PARAMETER_EVENTS)
+
+
+def _stack_topics(cars: list[Car]) -> list[str]:
+    """The fully qualified topics the run's nodes publish (the recorder reads them all)."""
+    topics = {fq for car in cars for name, fq in car_topics(car.namespace, own_clock=car.several).items()
+              if name not in _ANY_NODE_TOPICS}
+    linked = {f"{iface.resolve(LINK_PREFIX, car.namespace)}/{t}" for car in cars
+              for topics_in in LINKED_INPUTS.values() for t in topics_in}
+    return sorted(topics | linked)
+
+
+def foreign_nodes(node, cars: list[Car], before_start: bool) -> list[str]:
+    """Who in the domain is not this run: before the start, any publisher of the stack's topics
+    and any node named like one of the stack's (or another launcher); after, any publisher of
+    them that is not one of the run's nodes, or one of its names twice (a second stack)."""
+    ours = {("/" if car.several and n == "bag_recorder" else car.namespace, n)
+            for car in cars for n in STACK_NODE_NAMES}
+    found = []
+    if before_start:
+        names = node.get_node_names_and_namespaces()
+        found += [_fq(ns, n) for n, ns in names if (ns, n) in ours]
+        if sum(1 for n, _ in names if n == node.get_name()) > 1:
+            found.append(f"another {node.get_name()}")
+    for topic in _stack_topics(cars):
+        seen: set[tuple[str, str]] = set()
+        for i in node.get_publishers_info_by_topic(topic):
+            key = (i.node_namespace, i.node_name)
+            if before_start or key not in ours or key in seen:
+                found.append(f"{_fq(*key)} (publishing {topic})")
+            seen.add(key)
+    return sorted(set(found))
+
+
+def _fq(namespace: str, name: str) -> str:
+    return f"{namespace.rstrip('/')}/{name}"
+
+
+def _refuse_foreign(executor, node, cars: list[Car], domain_id: int | None, before_start: bool) -> None:
+    """One run per domain: ConfigError (exit 2) naming whoever else is on the stack's topics;
+    before the start, after listening :data:`FOREIGN_PROBE_S` for discovery."""
+    t_end = time.monotonic() + (FOREIGN_PROBE_S if before_start else 0.0)
+    while True:
+        found = foreign_nodes(node, cars, before_start)
+        if found or time.monotonic() >= t_end:
+            break
+        executor.spin_once(timeout_sec=0.05)
+    if found:
+        raise ConfigError(f"ROS domain {domain_id} is in use by a node that is not this run: "
+                          f"{', '.join(found)}; "
+                          "one run per domain - stop it, or pass another --domain-id (or none)")
 
 
 def _missing_connections(node, expected: Mapping[tuple[str, str], list[str]]) -> list[str]:

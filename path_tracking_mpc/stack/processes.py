@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..config import default_config_dir
+from ..config import ConfigError, default_config_dir
 from ..ros.node import PARENT_PID_ENV
 
 DOMAIN_RANGE = (1, 101)
@@ -65,6 +65,47 @@ class DomainLease:
             self._lock = None
 
 
+def domain_lock_path(domain_id: int) -> Path:
+    """The lock file of one domain id: whoever holds its ``flock`` runs the only stack in that domain."""
+    return Path(tempfile.gettempdir()) / f"ptmpc_domain_{domain_id}.lock"
+
+
+def try_claim_domain(domain_id: int) -> DomainLease | None:
+    """The domain's lock (this process's pid written in it), or None when another process holds
+    it. A file left by a dead launcher is no claim: the kernel drops a dead process's ``flock``."""
+    # "a": never truncate before the lock is ours - the file names the holder
+    f = open(domain_lock_path(domain_id), "a+")  # noqa: SIM115 - held for the lease's life
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        return None
+    f.truncate(0)
+    f.write(f"{os.getpid()}\n")
+    f.flush()
+    return DomainLease(domain_id, f)
+
+
+def domain_holder(domain_id: int) -> str:
+    """Who holds a domain's lock, from its file: ``pid N`` (or ``an unknown process``)."""
+    try:
+        pid = domain_lock_path(domain_id).read_text().split()[0]
+    except (OSError, IndexError):
+        return "an unknown process"
+    return f"pid {pid}" if pid.isdigit() else "an unknown process"
+
+
+def claim_domain(domain_id: int) -> DomainLease:
+    """``--domain-id D``: the domain's lock, or ConfigError naming the launch that holds it (one
+    run per domain: two stacks in one domain answer each other's services and commands)."""
+    lease = try_claim_domain(domain_id)
+    if lease is None:
+        raise ConfigError(f"--domain-id {domain_id}: ROS domain {domain_id} is taken by another ptmpc "
+                          f"launch ({domain_holder(domain_id)}, lock {domain_lock_path(domain_id)}); "
+                          "one run per domain - pass another --domain-id, or none to get a free one")
+    return lease
+
+
 def pick_domain_id(lo: int = DOMAIN_RANGE[0], hi: int = DOMAIN_RANGE[1]) -> DomainLease:
     """A domain id in [lo, hi] no other ptmpc run holds and no DDS participant uses."""
 
@@ -72,16 +113,13 @@ def pick_domain_id(lo: int = DOMAIN_RANGE[0], hi: int = DOMAIN_RANGE[1]) -> Doma
     start = os.getpid() % n
     for i in range(n):
         d = lo + (start + i) % n
-        f = open(Path(tempfile.gettempdir()) / f"ptmpc_domain_{d}.lock", "w")  # noqa: SIM115 - held
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
+        lease = try_claim_domain(d)
+        if lease is None:
             continue
         if not _ports_free(d):
-            f.close()
+            lease.release()
             continue
-        return DomainLease(d, f)
+        return lease
     raise LaunchError(f"no free ROS domain id in {lo}..{hi}")
 
 
