@@ -25,7 +25,8 @@ on every hop of the loop (real time, the normal lap must still complete); the QP
 fail; the recorder SIGKILLed (real time: the launcher recovers the bag, which lacks at most the
 recorder's time bound of what the plant published); the recorder's disk full (the run fails naming
 it, the bag is recovered); SIGINT to the launcher; SIGKILL to the launcher (its nodes go by
-themselves, the bag is recoverable, nothing says the run completed).
+themselves, the bag is recoverable, nothing says the run completed); a second launch in the
+domain of a running one (refused, exit 2, naming the first's pid; the first runs on untouched).
 """
 
 from __future__ import annotations
@@ -221,6 +222,7 @@ CASES = (
     "recorder_disk_full",
     "launcher_sigint",
     "launcher_sigkill",
+    "two_launches_one_domain",
 )
 
 #: words a node's log uses when it refuses input
@@ -592,6 +594,29 @@ class FaultMatrix:
                         f"{ORPHAN_WAIT_S:g} s; run.json: {'none' if not info else info.get('status')}, "
                         f"completed claimed: {claimed}; `ptmpc bag recover`: exit {rec.returncode}, "
                         f"{said!r}; bag: {how}, complete up to t={last / 1e9:.2f} s" + _orphan_note(orphans))
+
+    def _two_launches_one_domain(self, case: str) -> FaultRow:
+        """A second ``ptmpc launch`` with the first's ``--domain-id`` while the first runs: it must
+        be refused (exit 2, naming the first launcher's pid, no run.json, no traceback) and the
+        first must run its lap as if alone (exit 0, nothing lost, lap completed)."""
+        first = self._launch(case, self._args())
+        second_rc, second = None, None
+        if first.wait_running():
+            second = LaunchedRun(self.out / f"{case}_second", self._args(), first.domain_id)
+            second_rc = second.wait(120.0)
+        rc, orphans, info = self._finish(first)
+        said = second.log() if second is not None else ""
+        named = f"pid {first.proc.pid}" in said
+        refused = (second is not None and second_rc == 2 and named and "Traceback" not in said
+                   and not second.run_json() and not second.orphans())
+        lost, _ = lost_in_range(first.out / "bag", self.ts_ns, commands=True)
+        metrics = _metrics(first.out)
+        return FaultRow(case, "launcher", refused and rc == 0 and self._clean_exit(info) and not orphans,
+                        "taken by another ptmpc launch" in said, None, lost, bool(metrics.get("completed")),
+                        f"second launch in domain {first.domain_id}: "
+                        f"{'exit ' + str(second_rc) if second is not None else 'NOT started'}, names the "
+                        f"first's pid: {named}; first launch: exit {rc}, {info.get('status')}"
+                        + _orphan_note(orphans))
 
     def _launcher_sigint(self, case: str) -> FaultRow:
         run = self._launch(case, self._args())

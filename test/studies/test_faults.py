@@ -16,7 +16,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 CASES = ["bad_messages:mpc_controller", "bad_messages:plant_simulator", "nan_measurement_lockstep",
          "controller_killed_realtime", "controller_stalled_realtime", "qp_forced_to_fail",
-         "recorder_sigkill_recover", "recorder_disk_full", "launcher_sigint", "launcher_sigkill"]
+         "recorder_sigkill_recover", "recorder_disk_full", "launcher_sigint", "launcher_sigkill",
+         "two_launches_one_domain"]
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +65,8 @@ def test_rows_say_what_was_checked(rows):
     killed = by_case["launcher_sigkill"]
     assert "0 left after" in killed.detail and "completed claimed: False" in killed.detail
     assert "`ptmpc bag recover`: exit 0" in killed.detail
+    two = by_case["two_launches_one_domain"]   # the second refused by name, the first untouched
+    assert "exit 2, names the first's pid: True" in two.detail and two.lap_completed is True
 
 
 def test_unknown_case_is_refused_by_name(tmp_path):
