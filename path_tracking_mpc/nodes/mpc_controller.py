@@ -57,7 +57,15 @@ from ..ros.codecs import PathEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
 from ..lockstep import ConditionPairing
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
-from ..ros.node import freeze_heap, parse_or_log, path_pair_mismatch, same_arrays, spin, steady_clock
+from ..ros.node import (
+    freeze_heap,
+    parse_or_log,
+    path_pair_mismatch,
+    same_arrays,
+    spin,
+    steady_clock,
+    wait_acked,
+)
 from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "mpc_controller"
@@ -279,6 +287,12 @@ class MpcControllerNode(Node):
             self.diagnostics.warn(f"QP {sol.status}")
             self.get_logger().warning(f"QP not solved at t={m.time:.3f} s: {sol.status}",
                                       throttle_duration_sec=2.0)
+
+    def destroy_node(self):
+        # stopped with the stack (another node died, SIGINT): the recorder, stopped last, takes
+        # every command published - the plant may have applied it
+        wait_acked((self.pub_cmd, self.pub_step, self.pub_pred))
+        return super().destroy_node()
 
 
 def main(args=None) -> int:

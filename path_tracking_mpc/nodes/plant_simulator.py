@@ -60,7 +60,7 @@ from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.codecs import MeasurementEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
-from ..ros.node import WallTimer, spin, steady_clock
+from ..ros.node import WallTimer, spin, steady_clock, wait_acked
 from ..ros.params import NODE_PREFIXES, declare_core_parameters, declare_local
 from ..scenario import Scenario
 
@@ -362,24 +362,15 @@ class PlantNode(Node):
         self.get_logger().info(f"stopped: {self.steps} steps, {self.published} measurement "
                                f"publications, last stamp t={(self._pending_stamp or 0) / 1e9:.3f} s")
         # stopped mid-run (real time: the plant publishes until SIGTERM; a finished run waited in
-        # _finish): the recorder gets every topic of the last measurement before the writers go,
-        # never its odometry without its imu. Bounded as a whole: readers already stopped (the
-        # controller's) never ack, and the shutdown must stay well inside SHUTDOWN_TIMEOUT.
+        # _finish): the recorder gets every topic of the last measurement, and the final
+        # /plant/timing (its count of applied commands, which the launcher checks the bag against)
         if self.state != FINISHED and self._pending_stamp is not None:
-            deadline = time.monotonic() + MIDRUN_ACK_WAIT_S
-            for pub in (self.pub_odom, self.pub_imu, self.pub_steer, self.pub_utilization):
-                left = deadline - time.monotonic()
-                if left <= 0.0:
-                    break
-                try:
-                    pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
-                except Exception:  # noqa: BLE001 - the context may already be down: nothing to wait for
-                    break
+            try:
+                self._publish_timing()
+            except Exception:  # noqa: BLE001 - the context may already be down: nothing to publish
+                pass
+            wait_acked((self.pub_timing, self.pub_odom, self.pub_imu, self.pub_steer, self.pub_utilization))
         return super().destroy_node()
-
-
-#: wall seconds a plant stopped mid-run waits, in all, for its last samples to be acked
-MIDRUN_ACK_WAIT_S = 0.5
 
 
 def main(args=None) -> int:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
@@ -212,6 +213,26 @@ class WallTimer:
 
     def elapsed(self) -> float:
         return time.monotonic() - self.t
+
+
+#: wall seconds a node stopped mid-run waits, in all, for its last samples to be acked
+MIDRUN_ACK_WAIT_S = 0.5
+
+
+def wait_acked(publishers: Iterable[Any], total_s: float = MIDRUN_ACK_WAIT_S) -> None:
+    """A node stopped mid-run: let the readers (the recorder, stopped after everybody) take what
+    it published before its writers go, never a command the plant applied missing from the bag.
+    Bounded as a whole: readers already stopped never ack, and the shutdown must stay well inside
+    SHUTDOWN_TIMEOUT."""
+    deadline = time.monotonic() + total_s
+    for pub in publishers:
+        left = deadline - time.monotonic()
+        if left <= 0.0:
+            break
+        try:
+            pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+        except Exception:  # noqa: BLE001 - the context may already be down: nothing to wait for
+            break
 
 
 def steady_clock() -> Clock:

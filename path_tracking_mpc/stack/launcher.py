@@ -69,6 +69,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from ..bag.reader import BagReader
 from ..bag.recover import damaged_files, recover
 from ..config import ConfigError
 from ..controller import CONTROLLERS
@@ -367,6 +368,8 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
         _write_run_json(out, run)
         return LaunchResult(130, status, None, run)
     if failed is not None:
+        for car, r in zip(cars, car_runs):
+            _check_commands_recorded(bag_dir, car.namespace, r)
         run["failed_node"] = failed
         run["completed"] = False
         run["failure"] = status
@@ -409,6 +412,44 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     metrics = scored[one.label] if not one.several else (
         None if score is None else scored)
     return LaunchResult(0 if all_ok else 1, status, metrics, run)
+
+
+def commands_lost(bag_dir: Path, namespace: str = "/") -> dict[str, int] | None:
+    """The commands the plant applied (the ``answered`` count of its last /plant/timing in the
+    bag: the plant publishes one when stopped mid-run) that the bag lacks, as ``{topic: n}``
+    (``{}``: none); None when the bag holds no /plant/timing to count against."""
+    cmd_topic = iface.resolve(iface.TOPIC_COMMAND, namespace)
+    timing_topic = iface.resolve(iface.TOPIC_TIMING, namespace)
+    stamps: set[int] = set()
+    applied = None
+    for topic, _, _, msg in BagReader(bag_dir).messages([cmd_topic, timing_topic]):
+        try:
+            if topic == cmd_topic:
+                stamps.add(codecs.command_from_msg(msg)[0])
+            else:
+                applied = int(codecs.timing_from_msg(msg)["answered"])
+        except ValueError:
+            continue
+    if applied is None:
+        return None
+    lost = applied - len(stamps)
+    return {cmd_topic: lost} if lost > 0 else {}
+
+
+def _check_commands_recorded(bag_dir: Path, namespace: str, run: dict) -> None:
+    """A run ended by a death: run.json ``messages_lost`` says whether the bag holds every
+    command the plant applied (a warning on stderr when not)."""
+    try:
+        lost = commands_lost(bag_dir, namespace) if bag_dir.is_dir() and any(bag_dir.glob("*.mcap")) else None
+    except (OSError, ValueError) as exc:
+        run["analysis_error"] = str(exc)
+        return
+    if lost is None:
+        return
+    run["messages_lost"] = lost
+    if lost:
+        print(f"ptmpc launch: WARNING: the bag lacks commands the plant applied: {lost}", file=sys.stderr,
+              flush=True)
 
 
 def _write_run_json(out: Path, run: dict) -> bool:
