@@ -1,6 +1,6 @@
 # The condition classifier ptmpc calibrate derived for sports_car (issue 20), copied unchanged from
 # the classifier.yaml of:
-#   ptmpc calibrate --out DIR --params config/variants/sports_car.yaml --paths 3 --validation-paths 1 --no-table3
+#   ptmpc calibrate --out DIR --params config/variants/sports_car.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
@@ -38,6 +38,9 @@
       speed_limits:
       - 15.0
       - 30.0
+      planned_grip_utilization_limits:
+      - 0.7
+      - 0.85
       weights:
       - 0.0
       - 0.0
@@ -57,11 +60,12 @@
       curvature_rate_weight: 0.0
       curvature_rate_direction: 1
       speed_weight: 0.0
-      planned_grip_utilization_weight: 0.0
-      gate_variable: none               # no gate (Fig. 9 alone)
       speed_direction: 1
+      planned_grip_utilization_weight: 0.0
+      planned_grip_utilization_direction: 1
       transient_threshold: 0.5
       hysteresis: 0.0
+      gate_variable: none
     mpc:
       switch_law: blend
       blend_weight_scale: 1.0
