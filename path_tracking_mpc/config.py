@@ -806,3 +806,59 @@ def as_params(params: Mapping[str, Any]) -> Params:
     """``params`` itself if it is a :class:`Params`, else a Params of the mapping (e.g. a dict
     made with ``{**params, ...}``; relative track files resolve against the shipped config)."""
     return params if isinstance(params, Params) else Params(params)
+
+
+# --- run identity: what every node of one graph must agree on ------------------------------------
+
+#: prefixes and single names whose values must agree across the nodes of one graph (one car):
+#: the scenario, the car and the speed planner (what the path publisher planned with) and the
+#: sample time. Node-local ones (plant.*, the controller's mpc.* and classifier.* tuning) may differ.
+SHARED_PREFIXES = ("scenario", "vehicle", "speed_profile")
+SHARED_NAMES = ("mpc.sample_time",)
+#: the track file's content digest, compared instead of its path (two paths, one file agree)
+TRACK_DIGEST_KEY = "scenario.track_file sha256"
+#: the digest over every shared value a node holds
+DIGEST_KEY = "digest"
+
+
+def _identity_text(value: Any) -> str:
+    # repr of floats round-trips exactly: two nodes agree on a value iff its text is equal
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_identity_text(v) for v in value) + "]"
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def run_identity(params: Mapping[str, Any]) -> dict[str, str]:
+    """The shared values ``params`` holds (:data:`SHARED_PREFIXES`, :data:`SHARED_NAMES`) as text,
+    with the track file replaced by its content digest (:data:`TRACK_DIGEST_KEY`), and
+    :data:`DIGEST_KEY`, a sha256 over all of them. A node holds only its own prefixes, so two
+    identities are compared on the keys both have (:func:`identity_difference`). Raises
+    :class:`ConfigError` when the track file cannot be read."""
+    # hashlib only here: the digest is this function's concern alone
+    import hashlib
+
+    out = {k: _identity_text(v) for k, v in sorted(params.items())
+           if (k.split(".")[0] in SHARED_PREFIXES or k in SHARED_NAMES) and k != "scenario.track_file"}
+    if "scenario.track_file" in params:
+        path = resolve_track_file(params)
+        try:
+            out[TRACK_DIGEST_KEY] = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError as exc:
+            raise ConfigError(f"scenario.track_file {str(path)!r}: {exc.strerror or exc}") from exc
+    text = "\n".join(f"{k}={v}" for k, v in sorted(out.items()))
+    out[DIGEST_KEY] = hashlib.sha256(text.encode()).hexdigest()
+    return out
+
+
+def identity_difference(node: str, identity: Mapping[str, str], ref_node: str,
+                        ref_identity: Mapping[str, str]) -> str | None:
+    """None when the two identities agree on every key both hold, else the first key (the
+    scenario name first) that differs, as ``parameter 'scenario.name' differs: plant_simulator
+    'aggressive', path_publisher 'normal'``."""
+    common = sorted(set(identity) & set(ref_identity) - {DIGEST_KEY},
+                    key=lambda k: (k != "scenario.name", k))
+    for key in common:
+        if identity[key] != ref_identity[key]:
+            return (f"parameter '{key}' differs: {node} '{identity[key]}', "
+                    f"{ref_node} '{ref_identity[key]}'")
+    return None

@@ -14,7 +14,9 @@ Publishes /classifier/condition (std_msgs/Float64MultiArray, one row of
 :data:`~path_tracking_mpc.ros.interface.CONDITION_LABEL`: the measurement's stamp_ns, alpha,
 switch_flag, updated, the RMS values and the instantaneous values of Table 1's four variables, then
 of the candidate variables, :data:`~path_tracking_mpc.classifier.VARIABLES`) and
-/diagnostics at 1 Hz (WARN: waiting for the track, lockstep repeats; ERROR: rejected inputs).
+``run/identity`` (:mod:`path_tracking_mpc.ros.identity`: no condition while its shared parameters
+differ from the path publisher's) and /diagnostics at 1 Hz (WARN: waiting for the track, lockstep
+repeats; ERROR: rejected inputs).
 
 Live tuning: ``classifier.*_limits``, ``classifier.weights``, the candidates' ``classifier.*_weight``
 and ``classifier.*_direction`` and ``classifier.transient_threshold`` can be set while running
@@ -39,6 +41,7 @@ from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.codecs import RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
+from ..ros.identity import RunIdentity
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
 from ..ros.node import freeze_heap, parse_or_log, path_pair_mismatch, same_arrays, spin, steady_clock
 from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
@@ -67,6 +70,8 @@ class ConditionClassifierNode(Node):
         self._encode_condition = RowEncoder(iface.CONDITION_LABEL)  # serialized (ros.codecs)
         self.last_condition = None
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
+        # shared parameters other than the path publisher's: no condition at all (ros.identity)
+        self.identity = RunIdentity(self, NODE_NAME, self.params, self.diagnostics)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())
         # the plan, for planned_grip_utilization (classifier.py): the same variables as in-process
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile,
@@ -129,6 +134,8 @@ class ConditionClassifierNode(Node):
         self.diagnostics.error(f"rejected a {topic} message (malformed or wrong frame)")
 
     def _on_measurement(self, m) -> None:
+        if self.identity.refused is not None:
+            return  # another car or sample time than the path publisher's: the lap must not run
         verdict = self.gate.admit(m)
         if verdict == LockstepGate.NON_FINITE:
             self.get_logger().error(f"non-finite or implausible measurement ({m.implausible_field()}) at "
@@ -148,7 +155,7 @@ class ConditionClassifierNode(Node):
         self._process()
 
     def _process(self) -> None:
-        if not self.pending or self.classifier is None:
+        if not self.pending or self.classifier is None or self.identity.refused is not None:
             return
         if not self.outputs.ready():
             return

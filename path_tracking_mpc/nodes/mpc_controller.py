@@ -22,7 +22,9 @@ with the measurement's stamp:
 * /control/mpc_step (std_msgs/Float64MultiArray): one row of
   :data:`~path_tracking_mpc.ros.interface.MPC_STEP_LABEL` (QP status code, solve time, ...);
 
-and /diagnostics at 1 Hz: WARN on QP fallbacks, solve times over ``mpc.sample_time`` and
+``run/identity`` (:mod:`path_tracking_mpc.ros.identity`: no answer while its shared parameters
+differ from the path publisher's, ERROR naming the key), and /diagnostics at 1 Hz: WARN on QP
+fallbacks, solve times over ``mpc.sample_time`` and
 lockstep repeats, ERROR on rejected inputs (non-finite measurements, bad track, profile or
 condition messages) and failed steps.
 
@@ -55,6 +57,7 @@ from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.codecs import PathEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
+from ..ros.identity import RunIdentity
 from ..lockstep import ConditionPairing
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
 from ..ros.node import freeze_heap, parse_or_log, path_pair_mismatch, same_arrays, spin, steady_clock
@@ -100,6 +103,8 @@ class MpcControllerNode(Node):
         self.safe_answers = 0      # measurements answered with the safe command
         self._qp_fault_on = False
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
+        # shared parameters other than the path publisher's: no answer at all (ros.identity)
+        self.identity = RunIdentity(self, NODE_NAME, self.params, self.diagnostics)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
         if self.mode == "switched":
@@ -206,6 +211,8 @@ class MpcControllerNode(Node):
         self.pairing.discard(stamp_ns)
 
     def _on_measurement(self, m) -> None:
+        if self.identity.refused is not None:
+            return  # another scenario or car than the path publisher's: the lap must not run
         verdict = self.gate.admit(m)
         if verdict == LockstepGate.NON_FINITE:
             # answered, so a lockstep loop never stalls: the steering held, braking (the safe
@@ -234,7 +241,8 @@ class MpcControllerNode(Node):
             self._process()
 
     def _process(self) -> None:
-        if self.controller is None or self.pairing.ready() is None or not self.outputs.ready():
+        if self.controller is None or self.pairing.ready() is None or not self.outputs.ready() \
+                or self.identity.refused is not None:
             return
         # the newest measurement (switched: the newest whose condition is here: when conditions
         # lag more than a period behind, a slow link, waiting for the newest one's would starve

@@ -14,7 +14,8 @@ Publishes (RELIABLE + TRANSIENT_LOCAL, depth 1, so late subscribers get them):
 * ``/planning/speed_profile`` (std_msgs/Float64MultiArray): ``(n, 3)``, dim[1]
   ``s,speed,acceleration`` (m, m/s, m/s^2); :func:`path_tracking_mpc.ros.codecs.profile_from_msg`;
 
-and /diagnostics at 1 Hz (OK, naming the scenario and the sizes).
+and /diagnostics at 1 Hz (OK, naming the scenario and the sizes), and its ``run/identity``
+(:mod:`path_tracking_mpc.ros.identity`): the reference the other nodes compare theirs with.
 
 **A path at run time.** With the node-local ``input_topic`` (string, default empty: off) it also
 subscribes a nav_msgs/Path there (frame ``map``, reliable), so another planner can drive the
@@ -43,6 +44,7 @@ from ..drive_limits import DriveLimits
 from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.diagnostics import NodeDiagnostics
+from ..ros.identity import RunIdentity
 from ..ros.node import spin
 from ..ros.params import NODE_PREFIXES, declare_core_parameters, declare_local
 from ..scenario import Scenario
@@ -70,6 +72,8 @@ class PathPublisher(Node):
         self.pub_profile.publish(codecs.profile_to_msg(profile))
         self.pub_path.publish(codecs.track_path_msg(track))
         self.diagnostics = NodeDiagnostics(self, self._summary)
+        # the reference every other node of the graph compares its shared parameters with
+        self.identity = RunIdentity(self, NODE_NAME, params, self.diagnostics, reference=True)
         self.params = params
         self.relayed = 0
         self.input_topic = str(declare_local(self, "input_topic", "",

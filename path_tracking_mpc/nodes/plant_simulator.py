@@ -15,6 +15,10 @@ Run: ``plant_simulator --ros-args --params-file params.yaml -p use_sim_time:=tru
   when its command has not come within this time (lockstep).
 * ``config_dir``: where relative ``scenario.track_file`` paths resolve.
 
+It publishes its ``run/identity`` (:mod:`path_tracking_mpc.ros.identity`) and does not start or
+step while its shared parameters (the scenario, the car, the track's content) differ from the path
+publisher's: ``/plant/status`` then says ``refused:parameter '...' differs: ...``.
+
 Publishes /clock (rosgraph_msgs/Clock), /vehicle/odometry (nav_msgs/Odometry, map -> base_link),
 /vehicle/imu (sensor_msgs/Imu), /vehicle/steering (sensor_msgs/JointState) and /plant/status
 (std_msgs/String, latched: ``running``, then ``finished:<end_reason>``; in real time
@@ -60,6 +64,7 @@ from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.codecs import MeasurementEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
+from ..ros.identity import RunIdentity
 from ..ros.node import WallTimer, spin, steady_clock
 from ..ros.params import NODE_PREFIXES, declare_core_parameters, declare_local
 from ..scenario import Scenario
@@ -67,6 +72,8 @@ from ..scenario import Scenario
 NODE_NAME = "plant_simulator"
 
 WAITING, STARTING, RUNNING, FINISHED = "waiting", "starting", "running", "finished"
+#: its shared parameters differ from the path publisher's (ros.identity): no step until they agree
+REFUSED = "refused"
 
 
 class PlantNode(Node):
@@ -138,6 +145,8 @@ class PlantNode(Node):
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.plant.stamp_ns)
         self.create_subscription(Float64MultiArray, iface.TOPIC_COMMAND, self._on_command, qos, raw=True)
         self.create_service(Trigger, iface.SERVICE_START, self._on_start)
+        self._state_before_refusal = WAITING
+        self.identity = RunIdentity(self, NODE_NAME, params, self.diagnostics, on_change=self._on_identity)
         clock = steady_clock()
         self._poll = self.create_timer(0.02, self._on_poll, clock=clock)
         self._rt_timer = None
@@ -174,6 +183,17 @@ class PlantNode(Node):
 
     # --- start ---------------------------------------------------------------------------------
 
+    def _on_identity(self, refused: str | None) -> None:
+        """Stop stepping while the shared parameters differ from the path publisher's; go on
+        from where it stood once they agree."""
+        if refused is not None and self.state not in (REFUSED, FINISHED):
+            self._state_before_refusal, self.state = self.state, REFUSED
+            self.pub_status.publish(String(data=f"{iface.STATUS_REFUSED}:{refused}"))
+        elif refused is None and self.state == REFUSED:
+            self.state = self._state_before_refusal
+            if self.state == RUNNING:
+                self.pub_status.publish(String(data=iface.STATUS_RUNNING))
+
     def _on_start(self, request, response):
         if self.state == WAITING:
             self.state = STARTING
@@ -182,7 +202,8 @@ class PlantNode(Node):
             self._on_poll()
         else:
             response.success = self.state in (STARTING, RUNNING)
-            response.message = f"already {self.state}"
+            response.message = f"already {self.state}" if self.state != REFUSED else \
+                f"refused: {self.identity.refused}"
         return response
 
     def _subscribers_ready(self) -> bool:

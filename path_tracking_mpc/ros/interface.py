@@ -74,6 +74,10 @@ TOPIC_STATUS = "plant/status"
 TOPIC_TIRE_UTILIZATION = "plant/tire_utilization"
 TOPIC_TIMING = "plant/timing"
 SERVICE_START = "plant/start"
+#: which scenario, track and shared parameters each node runs (ros.identity)
+TOPIC_RUN_IDENTITY = "run/identity"
+#: every node's own reset service (private: /NS/<node>/reset)
+SERVICE_RESET = "~/reset"
 #: the names that stay absolute (ROS convention: one per graph); every other name is relative
 GLOBAL_TOPICS = (TOPIC_CLOCK, TOPIC_DIAGNOSTICS, TOPIC_PARAMETER_EVENTS)
 
@@ -98,6 +102,8 @@ STEERING_JOINT = "front_steering_angle"
 
 STATUS_RUNNING = "running"
 STATUS_FINISHED = "finished"
+#: /plant/status (``refused:<why>``) while the plant's shared parameters differ from the path publisher's
+STATUS_REFUSED = "refused"
 #: /plant/status while the watchdog brakes (no valid command), then once the car stands still
 STATUS_WATCHDOG = "running:watchdog"
 STATUS_WATCHDOG_STOPPED = "running:watchdog_stopped"
@@ -415,7 +421,14 @@ TOPICS: tuple[Topic, ...] = (
     Topic(TOPIC_STATUS, "std_msgs/msg/String", LATCHED_QOS, (_PLANT,), (LAUNCHER_NODE,),
           f"{STATUS_RUNNING}, then {STATUS_FINISHED}:<reason> (Scenario.end_reason: completed, deviation, "
           f"timeout); in real time {STATUS_WATCHDOG} while the watchdog brakes and "
-          f"{STATUS_WATCHDOG_STOPPED} once the car stands still"),
+          f"{STATUS_WATCHDOG_STOPPED} once the car stands still; {STATUS_REFUSED}:<why> when its "
+          f"shared parameters differ from path_publisher's ({TOPIC_RUN_IDENTITY})"),
+    Topic(TOPIC_RUN_IDENTITY, "diagnostic_msgs/msg/DiagnosticArray", LATCHED_QOS,
+          (_PLANT, _PATH, _CLASSIFIER, _CONTROLLER), (_PLANT, _CLASSIFIER, _CONTROLLER, LAUNCHER_NODE),
+          "one message per node (each publisher keeps its last): a status named after the node with "
+          "values node (its role), the shared parameters it holds (config.run_identity: scenario.*, "
+          "vehicle.*, speed_profile.*, mpc.sample_time, the track file's sha256) and their digest; a node "
+          "whose shared value differs from path_publisher's refuses the lap (ros.identity)"),
     Topic(TOPIC_TIRE_UTILIZATION, "std_msgs/msg/Float64MultiArray", DATA_QOS, (_PLANT,), (),
           "plant truth for the metrics, once per stamp (not resent), where the plant models it", "",
           UTILIZATION_COLUMNS),

@@ -66,7 +66,7 @@ from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from ..bag.recover import damaged_files, recover
-from ..config import ConfigError
+from ..config import ConfigError, identity_difference
 from ..controller import CONTROLLERS
 from ..file_guard import write_text_atomic
 from ..loop_timing import AnswerWatch
@@ -74,6 +74,7 @@ from ..measurement import stamp_to_ns
 from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.diagnostics import diagnostics_qos
+from ..ros.identity import REFERENCE_NODE, identities_from_msg, reader_qos
 from ..ros.node import make_executor
 from ..scenario import Scenario
 from .node_table import (
@@ -521,6 +522,30 @@ class _CarWatch:
         self.client = node.create_client(Trigger, iface.resolve(iface.SERVICE_START, ns))
         self.status_topic, self.timing_topic = self.sub_status.topic_name, self.sub_timing.topic_name
         self.service = self.client.srv_name
+        self.identities: dict[str, dict[str, str]] = {}   # role -> its run/identity
+        self.refused_node: str | None = None
+        self.sub_identity = node.create_subscription(
+            DiagnosticArray, iface.resolve(iface.TOPIC_RUN_IDENTITY, ns), self.on_identity, reader_qos())
+
+    def on_identity(self, msg) -> None:
+        """The car's verdict ``failed: parameter '...' differs: ...`` as soon as a node's shared
+        parameters differ from the path publisher's (config.identity_difference, as the nodes do)."""
+        self.identities.update(identities_from_msg(msg))
+        ref = self.identities.get(REFERENCE_NODE)
+        if ref is None or self.state["verdict"]:
+            return
+        for role, identity in sorted(self.identities.items()):
+            diff = identity_difference(role, identity, REFERENCE_NODE, ref)
+            if diff is not None:
+                self.state["status"], self.state["verdict"] = f"failed: {diff}", True
+                self.info["failure"] = f"{role} refused the lap: {diff}"
+                self.refused_node = f"{self.car.label}/{role}" if self.car.label else role
+                return
+
+    @property
+    def identified(self) -> bool:
+        """The plant's and the path publisher's run/identity are here (compared before the start)."""
+        return {REFERENCE_NODE, "plant_simulator"} <= set(self.identities)
 
     def on_status(self, msg) -> None:
         self.state["plant"] = msg.data
@@ -596,6 +621,12 @@ def _supervise(children, domain_id: int, cars: list[Car], car_infos: list[dict],
                     missing.append(f"ptmpc_launcher <- {w.timing_topic}")
                 if not w.client.service_is_ready():
                     missing.append(f"service {w.service}")
+                if not w.identified:
+                    missing.append(f"ptmpc_launcher <- {w.sub_identity.topic_name} of plant_simulator and "
+                                   f"{REFERENCE_NODE}")
+            refusing = next((w for w in watched if w.refused_node is not None), None)
+            if refusing is not None:  # one graph, two scenarios (or cars, tracks): never started
+                return refusing.state["status"], refusing.refused_node, 0.0
             if not missing:
                 break
             if time.monotonic() > deadline:
@@ -643,6 +674,9 @@ def _supervise(children, domain_id: int, cars: list[Car], car_infos: list[dict],
                 return _died(dead)[:3]
             progress.update(min(w.state["t"] if unit == "s" else w.state["s"] for w in watched))
             now = time.monotonic()
+            refusing = next((w for w in watched if w.refused_node is not None), None)
+            if refusing is not None:
+                return refusing.state["status"], refusing.refused_node, time.perf_counter() - t_start
             for w in watched:
                 if not w.done and w.watch.unresponsive(now) is not None:
                     # every process is alive but the plant gets no answer (a measurement nobody

@@ -107,3 +107,32 @@ def test_huge_or_binary_parameter_and_track_files_are_refused_before_parsing(tmp
     bin_track.write_bytes(b"start_s_m\xff\xfe")
     with pytest.raises(ConfigError, match="bin.csv: not a text file"):
         track_files.load_track_file(bin_track)
+
+
+def test_run_identity_names_the_differing_shared_key_and_compares_the_track_by_content(tmp_path):
+    """config.run_identity / identity_difference: node-local values are left out, the track file
+    is compared by content (another path to the same bytes agrees), the scenario name first."""
+    import shutil
+
+    from path_tracking_mpc.config import identity_difference, load_scenario_params, run_identity, \
+        resolve_track_file
+
+    base = load_scenario_params("normal")
+    ident = run_identity(base)
+    assert identity_difference("plant_simulator", ident, "path_publisher", ident) is None
+    copy = tmp_path / "same.csv"
+    shutil.copy(resolve_track_file(base), copy)
+    same_track = run_identity(base.with_overrides({"scenario.track_file": str(copy),
+                                                   "mpc.weight_lateral": base["mpc.weight_lateral"] + 1}))
+    assert identity_difference("a", same_track, "b", ident) is None
+    other = run_identity(base.with_overrides({"scenario.name": "aggressive", "vehicle.mass": 1.0}))
+    assert other["digest"] != ident["digest"]
+    assert identity_difference("plant_simulator", other, "path_publisher", ident) == \
+        "parameter 'scenario.name' differs: plant_simulator 'aggressive', path_publisher 'normal'"
+    copy.write_text(copy.read_text() + "\n")
+    assert "'scenario.track_file sha256' differs" in identity_difference(
+        "a", run_identity(base.with_overrides({"scenario.track_file": str(copy)})), "b", ident)
+    # keys one node does not hold are not compared (the controller holds no scenario.*)
+    car_only = {k: v for k, v in ident.items() if k.startswith("vehicle.")}
+    assert identity_difference("mpc_controller", car_only, "path_publisher", other) is not None
+    assert identity_difference("mpc_controller", car_only, "path_publisher", ident) is None

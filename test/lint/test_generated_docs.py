@@ -95,7 +95,7 @@ def _endpoints(path: Path) -> dict[str, set[str]]:
     """What a module creates with an interface name: ``iface.TOPIC_*`` / ``iface.SERVICE_*`` as the
     second argument of ``create_publisher`` (pub), ``create_subscription`` (sub), ``create_service``
     (server), ``create_client`` (client); ``subscribe_measurements`` subscribes the three sensors
-    and a ``NodeDiagnostics`` publishes /diagnostics."""
+    and a ``NodeDiagnostics`` publishes /diagnostics, a ``RunIdentity`` run/identity."""
     kinds = {"create_publisher": "pub", "create_subscription": "sub", "create_service": "server",
              "create_client": "client"}
     out: dict[str, set[str]] = {k: set() for k in kinds.values()}
@@ -113,6 +113,10 @@ def _endpoints(path: Path) -> dict[str, set[str]]:
             out["sub"] |= {iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING}
         elif fn == "NodeDiagnostics":
             out["pub"].add(iface.TOPIC_DIAGNOSTICS)
+        elif fn == "RunIdentity":  # ros.identity: publishes; reads the others' unless the reference
+            out["pub"].add(iface.TOPIC_RUN_IDENTITY)
+            if not any(k.arg == "reference" and getattr(k.value, "value", False) for k in call.keywords):
+                out["sub"].add(iface.TOPIC_RUN_IDENTITY)
     return out
 
 

@@ -407,3 +407,17 @@ def test_launch_recovers_the_bag_of_a_killed_recorder(tmp_path):
     with Reader(out / "bag") as reader:
         n = sum(c.msgcount for c in reader.connections)
     assert n == run["bag_recovered"]["messages"] > 100
+
+
+def test_launch_refuses_a_graph_with_two_scenarios(tmp_path):
+    """The plant given another scenario name than the others: the run never starts, exit 1, and
+    the launcher names the key and both values (from the nodes' run/identity)."""
+    out = tmp_path / "run"
+    res = subprocess.run(launch_cmd(out, "beta", "--duration", "2", "--node-param",
+                                    "plant_simulator:scenario.name:=aggressive"),
+                         capture_output=True, text=True, env=_env(), timeout=300)
+    want = "failed: parameter 'scenario.name' differs: plant_simulator 'aggressive', path_publisher 'circle'"
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert want in res.stdout + res.stderr
+    run = json.loads((out / "run.json").read_text())
+    assert run["failed_node"] == "plant_simulator" and run["completed"] is False

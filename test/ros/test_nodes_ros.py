@@ -724,3 +724,33 @@ def test_plant_watchdog_brakes_to_a_stop_without_commands(ros, params, tmp_path)
     assert ros.spin_until(lambda: any(st.name == "/plant_simulator" and st.level == b"\x02" and "watchdog" in
                                       st.message for a in health for st in a.status), timeout=10.0)
     assert ros.stop("plant_simulator") == 0
+
+
+def test_nodes_with_other_shared_parameters_than_the_path_publisher_refuse_naming_the_key(ros, params,
+                                                                                         tmp_path):
+    """One graph, two scenario files: the plant started with another scenario name and the
+    controller with another car than the path publisher refuse the lap, each naming the key, on
+    its console, /plant/status and /diagnostics (ERROR)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import String
+
+    status = ros.collect(String, iface.TOPIC_STATUS, iface.latched_qos())
+    diags = ros.collect(DiagnosticArray, iface.TOPIC_DIAGNOSTICS, iface.DIAGNOSTICS_QOS.profile())
+    other_scenario = write_params_file(params.with_overrides({"scenario.name": "aggressive"}),
+                                       tmp_path / "aggressive.yaml")
+    other_car = write_params_file(params.with_overrides({"vehicle.mass": params["vehicle.mass"] + 100.0}),
+                                  tmp_path / "heavier.yaml")
+    ros.start("path_publisher", write_params_file(params, tmp_path / "normal.yaml"))
+    ros.start("plant_simulator", other_scenario, "min_subscribers:=0")
+    ros.start("mpc_controller", other_car)
+    want = "parameter 'scenario.name' differs: plant_simulator 'aggressive', path_publisher 'circle'"
+
+    def plant_error() -> bool:
+        return any(st.name == "/plant_simulator" and st.level == bytes([2]) and want in st.message
+                   for a in diags for st in a.status)
+
+    assert ros.spin_until(lambda: any(m.data == f"{iface.STATUS_REFUSED}:{want}" for m in status)
+                          and plant_error(), proc="plant_simulator")
+    heavier = "parameter 'vehicle.mass' differs: mpc_controller"
+    assert ros.spin_until(lambda: heavier in ros.log("mpc_controller"), proc="mpc_controller")
+    assert f"refusing to run the lap: {want}" in ros.log("plant_simulator")
