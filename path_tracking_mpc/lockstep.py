@@ -22,7 +22,9 @@ class LockstepGate:
     :meth:`admit` says what to do with a measurement: :data:`NEW` (a new, finite stamp: compute
     the answer, then :meth:`answered`), :data:`REPEAT` (the last answered stamp again, a plant
     resend: the cached answer has been republished through ``publish``), :data:`STALE` (older
-    than the last answer: dropped), :data:`FUTURE` (more than ``max_stamp_jump_ns`` after the
+    than the last answer: dropped), :data:`RESTART` (more than ``max_stamp_jump_ns`` before the
+    newest stamp: a new run; the gate started over, treat it as new after resetting the node),
+    :data:`FUTURE` (more than ``max_stamp_jump_ns`` after the
     newest stamp admitted: dropped) or :data:`NON_FINITE` (rejected). The counters feed the
     node's /diagnostics.
 
@@ -39,6 +41,9 @@ class LockstepGate:
     """
 
     NEW, REPEAT, STALE, FUTURE, NON_FINITE = "new", "repeat", "stale", "future", "non-finite"
+    #: a plausible stamp more than ``max_stamp_jump_ns`` before the newest admitted one: a new run
+    #: (a restarted plant, its time back at 0); the gate started over and admitted it as new
+    RESTART = "restart"
 
     def __init__(self, publish: Callable[[Any], None], max_stamp_jump_ns: int = 1_000_000_000,
                  resync_count: int = 5):
@@ -54,11 +59,23 @@ class LockstepGate:
         self.future = 0
         self.rejected = 0
         self.resyncs = 0
+        self.restarts = 0
+        self.jumped_back: tuple[int, int] | None = None   # (from, to) stamps of the last RESTART
         self._jumps: list[int] = []   # consecutive stamps that jumped (resync)
+
+    def reset(self) -> None:
+        """Forget the run (a new one starts: a restarted plant, a reset on request); the
+        counters stay."""
+        self.last_stamp = self.newest = self.cached = None
+        self._jumps.clear()
 
     def is_answered(self, stamp_ns: int) -> bool:
         """True for a stamp at or before the last answered one."""
         return self.last_stamp is not None and stamp_ns <= self.last_stamp
+
+    def is_jump_back(self, stamp_ns: int) -> bool:
+        """True for a stamp more than ``max_stamp_jump_ns`` before the newest admitted one."""
+        return self.newest is not None and self.newest - stamp_ns > self.max_stamp_jump_ns
 
     def is_next(self, stamp_ns: int) -> bool:
         """True for a stamp the plant could be waiting on: not answered yet, and not more than
@@ -68,6 +85,13 @@ class LockstepGate:
 
     def admit(self, m: Measurement) -> str:
         stamp = m.stamp_ns
+        if self.is_jump_back(stamp) and m.implausible_field() is None:
+            # time went back further than any backlog: a new run, not a late message of this one
+            self.jumped_back = (self.newest, stamp)
+            self.reset()
+            self.restarts += 1
+            self.newest = stamp
+            return self.RESTART
         if self.is_answered(stamp):
             if stamp == self.last_stamp:
                 self.repeats += 1
@@ -132,8 +156,9 @@ class ConditionPairing:
             del self.pending[next(iter(self.pending))]
 
     def add_condition(self, stamp_ns: int, cond: Any) -> bool:
-        """Keep ``cond`` for ``stamp_ns``; False (dropped) when that stamp is answered already."""
-        if self.gate.is_answered(stamp_ns):
+        """Keep ``cond`` for ``stamp_ns``; False (dropped) when that stamp is answered already
+        (unless it jumped back: the next run's, come before its measurement)."""
+        if self.gate.is_answered(stamp_ns) and not self.gate.is_jump_back(stamp_ns):
             return False
         self.conditions[stamp_ns] = cond
         while len(self.conditions) > self.capacity:

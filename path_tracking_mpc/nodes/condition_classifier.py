@@ -35,6 +35,7 @@ import sys
 
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from ..classifier import ConditionClassifier
 from ..ros import codecs
@@ -77,6 +78,7 @@ class ConditionClassifierNode(Node):
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile,
                                  iface.latched_qos())
         subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
+        self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self.create_timer(0.05, self._process, clock=steady_clock())
         self.get_logger().info(f"Ts={self.ts} s, Tb={self.cparams.buffer_time} s; waiting for "
                                f"{iface.TOPIC_TRACK}")
@@ -123,11 +125,31 @@ class ConditionClassifierNode(Node):
             self.get_logger().warning("new track or speed profile: the classifier restarts")
         self.tuning.take()
         self.cparams = self.tuning.params.classifier
-        self.classifier = ConditionClassifier(self.cparams, self.ts, self.track, self.profile,
-                                              friction_coefficient=self.params["vehicle.friction_coefficient"],
-                                              gravity=self.params["vehicle.gravity"])
+        self.classifier = self._new_classifier()
         freeze_heap()  # the working state out of the 1 Hz collection's way
         self._process()
+
+    def _new_classifier(self) -> ConditionClassifier:
+        return ConditionClassifier(self.cparams, self.ts, self.track, self.profile,
+                                   friction_coefficient=self.params["vehicle.friction_coefficient"],
+                                   gravity=self.params["vehicle.gravity"])
+
+    def _reset(self, reason: str, gate: bool = False) -> None:
+        """Start over (a new run, or ``~/reset``): the classifier rebuilt on the track it has, the
+        pending measurements forgotten, and with ``gate`` the lockstep gate too."""
+        self.get_logger().warning(f"reset: {reason}")
+        self.diagnostics.warn(f"reset: {reason}")
+        if gate:
+            self.gate.reset()
+        self.pending.clear()
+        self.last_condition = None
+        if self.classifier is not None:
+            self.classifier = self._new_classifier()
+
+    def _on_reset(self, request, response):
+        self._reset("reset on request", gate=True)
+        response.success, response.message = True, "reset"
+        return response
 
     def _on_rejected_sensor(self, topic: str, reason: str, stamp_ns: int | None) -> None:
         self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
@@ -147,7 +169,10 @@ class ConditionClassifierNode(Node):
             self.diagnostics.warn("lockstep repeat answered from the cache")
         if verdict == LockstepGate.FUTURE:
             self.gate.report_future(self, self.diagnostics, m)
-        if verdict != LockstepGate.NEW:
+        if verdict == LockstepGate.RESTART:
+            old, new = self.gate.jumped_back
+            self._reset(f"time jumped back from t={old / 1e9:.3f} s to t={new / 1e9:.3f} s")
+        elif verdict != LockstepGate.NEW:
             return
         self.pending[m.stamp_ns] = m
         while len(self.pending) > MAX_PENDING:

@@ -50,6 +50,7 @@ import sys
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from ..config import MpcParams
 from ..controller import PathTrackingController
@@ -111,6 +112,7 @@ class MpcControllerNode(Node):
             self.create_subscription(Float64MultiArray, iface.TOPIC_CONDITION, self._on_condition, qos,
                                      raw=True)  # bytes read by ros.cdr
         subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
+        self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self.create_timer(0.05, self._process, clock=steady_clock())
         mp = self.mpc_params
         self.get_logger().info(f"mode {self.mode}, Ts={mp.sample_time} s, "
@@ -228,7 +230,10 @@ class MpcControllerNode(Node):
             self.diagnostics.warn("lockstep repeat answered from the cache")
         elif verdict == LockstepGate.FUTURE:
             self.gate.report_future(self, self.diagnostics, m)
-        elif verdict == LockstepGate.NEW:
+        if verdict == LockstepGate.RESTART:
+            old, new = self.gate.jumped_back
+            self._reset(f"time jumped back from t={old / 1e9:.3f} s to t={new / 1e9:.3f} s", keep_upto=new)
+        if verdict in (LockstepGate.NEW, LockstepGate.RESTART):
             self.pairing.add_measurement(m)
             if self.controller is not None and self.mode == "switched" and \
                     not self.pairing.has_condition(m.stamp_ns):
@@ -239,6 +244,28 @@ class MpcControllerNode(Node):
                 except ValueError:
                     pass  # the step itself reports it
             self._process()
+
+    def _reset(self, reason: str, keep_upto: int | None = None) -> None:
+        """Start over (a new run: the plant restarted, or ``~/reset``): the controller rebuilt on
+        the track and profile it has, the pending measurements and the gate forgotten. The
+        conditions up to ``keep_upto`` stay: the new run's first may have come before its
+        measurement showed the jump."""
+        self.get_logger().warning(f"reset: {reason}")
+        self.diagnostics.warn(f"reset: {reason}")
+        if keep_upto is None:
+            self.gate.reset()
+        self.pairing.pending.clear()
+        self.pairing.conditions = {s: c for s, c in self.pairing.conditions.items()
+                                   if keep_upto is not None and s <= keep_upto}
+        self.last_steering = 0.0
+        if self.controller is not None:
+            self.controller = PathTrackingController.from_params(self.params, self.track, self.profile)
+            self._qp_fault_on = False
+
+    def _on_reset(self, request, response):
+        self._reset("reset on request")
+        response.success, response.message = True, "reset"
+        return response
 
     def _process(self) -> None:
         if self.controller is None or self.pairing.ready() is None or not self.outputs.ready() \

@@ -216,3 +216,29 @@ def test_a_backlog_after_a_stall_never_reaches_the_plant():
             taken.append(k)
             last = k * TS
     assert taken == list(range(275, 301))
+
+
+def test_gate_starts_over_when_time_jumps_back_further_than_a_backlog():
+    """A restarted plant (time back at 0): RESTART, the gate forgets the run and its t=0 is new;
+    a stamp only a little older than the last answer stays STALE. The next run's condition that
+    comes before its measurement is kept."""
+    from path_tracking_mpc.lockstep import ConditionPairing, LockstepGate
+    from path_tracking_mpc.measurement import Measurement
+
+    def m(t_ns):
+        return Measurement(stamp_ns=t_ns, x=0.0, y=0.0, yaw=0.0, vx=10.0, vy=0.0, yaw_rate=0.0, ax=0.0,
+                           ay=0.0, steering_angle=0.0)
+
+    sent = []
+    gate = LockstepGate(sent.append)
+    pairing = ConditionPairing(gate, needs_condition=True)
+    for k in range(1, 301):
+        assert gate.admit(m(k * 20_000_000)) == LockstepGate.NEW
+        gate.answered(k * 20_000_000, k)
+    assert gate.admit(m(299 * 20_000_000)) == LockstepGate.STALE
+    assert pairing.add_condition(0, "next run's first") is True
+    assert gate.admit(m(0)) == LockstepGate.RESTART
+    assert gate.jumped_back == (300 * 20_000_000, 0) and gate.restarts == 1
+    assert not gate.is_answered(0) and gate.is_next(20_000_000)
+    gate.answered(0, "first")
+    assert gate.admit(m(20_000_000)) == LockstepGate.NEW
