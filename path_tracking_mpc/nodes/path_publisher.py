@@ -38,6 +38,7 @@ import numpy as np
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from ..config import ConfigError
 from ..drive_limits import DriveLimits
@@ -67,10 +68,10 @@ class PathPublisher(Node):
         self.pub_path = self.create_publisher(Path, iface.TOPIC_PATH, latched)
         self.pub_track = self.create_publisher(Float64MultiArray, iface.TOPIC_TRACK, latched)
         self.pub_profile = self.create_publisher(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, latched)
+        self.own_scenario = self.scenario
+        self._publish_planning()
         track, profile = self.scenario.track, self.scenario.profile
-        self.pub_track.publish(codecs.track_to_msg(track))
-        self.pub_profile.publish(codecs.profile_to_msg(profile))
-        self.pub_path.publish(codecs.track_path_msg(track))
+        self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self.diagnostics = NodeDiagnostics(self, self._summary)
         # the reference every other node of the graph compares its shared parameters with
         self.identity = RunIdentity(self, NODE_NAME, params, self.diagnostics, reference=True)
@@ -85,6 +86,22 @@ class PathPublisher(Node):
             f"published '{self.scenario.params.name}': {track.num_samples} track samples over "
             f"{track.length:.1f} m, speed profile of {len(profile.s)} points "
             f"({float(profile.speed.min()):.2f}..{float(profile.speed.max()):.2f} m/s)")
+
+    def _publish_planning(self) -> None:
+        # the profile first: the controller rebuilds once both match (see mpc_controller)
+        track, profile = self.scenario.track, self.scenario.profile
+        self.pub_profile.publish(codecs.profile_to_msg(profile))
+        self.pub_track.publish(codecs.track_to_msg(track))
+        self.pub_path.publish(codecs.track_path_msg(track))
+
+    def _on_reset(self, request, response):
+        """Back to the scenario's own track (a relayed path forgotten), republished."""
+        self.scenario = self.own_scenario
+        self._publish_planning()
+        self.get_logger().warning("reset on request: the scenario's track and profile republished")
+        self.diagnostics.warn("reset on request")
+        response.success, response.message = True, "republished"
+        return response
 
     def _on_path(self, msg) -> None:
         sc = self.scenario.params
@@ -107,10 +124,7 @@ class PathPublisher(Node):
             return
         self.scenario = Scenario.from_parts(sc, track, profile)
         self.relayed += 1
-        # the profile first: the controller rebuilds once both match (see mpc_controller)
-        self.pub_profile.publish(codecs.profile_to_msg(profile))
-        self.pub_track.publish(codecs.track_to_msg(track))
-        self.pub_path.publish(codecs.track_path_msg(track))
+        self._publish_planning()
         self.get_logger().info(f"relayed a path from {self.input_topic}: {track.num_samples} samples "
                                f"over {track.length:.1f} m")
 

@@ -82,7 +82,6 @@ class PlantNode(Node):
         self.state = WAITING
         self.published = 0        # measurement publications (resends included)
         self.resends = 0
-        self.steps = 0
         prefixes, extra = NODE_PREFIXES[NODE_NAME]
         params = declare_core_parameters(self, prefixes, extra)
         self.lockstep = bool(declare_local(self, "lockstep", True, "Wait for each command (lockstep)"))
@@ -107,23 +106,11 @@ class PlantNode(Node):
         self.command_timeout = params.plant.command_timeout
         self.max_command_age_ns = round(params.plant.max_command_age * 1e9)
         self.watchdog_deceleration = params.plant.watchdog_deceleration
-        self.plant.reset(**self.scenario.initial_state())
-        self._monitor = self.scenario.monitor()
-        self._station = 0.0  # m, of the last measurement (/plant/timing)
-        self._last_msgs = None
-        self._pending_stamp = None
-        self._latest_cmd = (0.0, 0.0)
-        self._last_cmd_stamp = -1        # newest command stamp taken
+        self._new_lap()
         self.rejected_commands = 0
         self.stale_commands = 0          # ignored: older than plant.max_command_age
-        self._held_cmd = (0.0, 0.0)
-        self._last_valid_cmd_ns = 0      # plant time of the last valid command (watchdog)
-        self.watchdog_active = False
-        self.watchdog_stopped = False    # the car stands still under the watchdog
         self.watchdog_engagements = 0
-        self._speed = 0.0                # m/s, of the last measurement
         self._last_pub = WallTimer()
-        self._fault_done = False
         self._reported_misses = 0
 
         qos, latched = iface.data_qos(), iface.latched_qos()
@@ -138,13 +125,13 @@ class PlantNode(Node):
         self._encode_measurement = MeasurementEncoder()
         self._encode_utilization = RowEncoder(iface.UTILIZATION_LABEL)
         self.pub_timing = self.create_publisher(Float64MultiArray, iface.TOPIC_TIMING, latched)
-        self.timing = CommandTiming(self.ts)
         self._last_timing_pub = time.monotonic()
         # stamped with the sim time of the last measurement: the plant is the clock and does not
         # subscribe to its own /clock (launcher.OWN_TIME_NODES)
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.plant.stamp_ns)
         self.create_subscription(Float64MultiArray, iface.TOPIC_COMMAND, self._on_command, qos, raw=True)
         self.create_service(Trigger, iface.SERVICE_START, self._on_start)
+        self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self._state_before_refusal = WAITING
         self.identity = RunIdentity(self, NODE_NAME, params, self.diagnostics, on_change=self._on_identity)
         clock = steady_clock()
@@ -182,6 +169,41 @@ class PlantNode(Node):
         return f"{self.state}{t}", values
 
     # --- start ---------------------------------------------------------------------------------
+
+    def _new_lap(self) -> None:
+        """The car back at the scenario's start, time at 0, no command taken (start and ``~/reset``)."""
+        self.steps = 0
+        self.plant.reset(**self.scenario.initial_state())
+        self._monitor = self.scenario.monitor()
+        self.timing = CommandTiming(self.ts)
+        self._station = 0.0  # m, of the last measurement (/plant/timing)
+        self._last_msgs = None
+        self._pending_stamp = None
+        self._latest_cmd = (0.0, 0.0)
+        self._last_cmd_stamp = -1        # newest command stamp taken
+        self._held_cmd = (0.0, 0.0)
+        self._last_valid_cmd_ns = 0      # plant time of the last valid command (watchdog)
+        self.watchdog_active = False
+        self.watchdog_stopped = False    # the car stands still under the watchdog
+        self._speed = 0.0                # m/s, of the last measurement
+        self._fault_done = False
+        self._reported_misses = 0
+
+    def _on_reset(self, request, response):
+        """A new lap from t = 0 (the other nodes see the time jump back and start over too)."""
+        if self.state == REFUSED:
+            response.success, response.message = False, f"refused: {self.identity.refused}"
+            return response
+        if self._rt_timer is not None:
+            self._rt_timer.cancel()
+        was = self.state
+        self._new_lap()
+        self.get_logger().warning(f"reset on request ({was}): a new lap from t=0")
+        self.diagnostics.warn("reset on request")
+        self.state = STARTING if was != WAITING else WAITING
+        response.success, response.message = True, "a new lap from t=0"
+        self._on_poll()
+        return response
 
     def _on_identity(self, refused: str | None) -> None:
         """Stop stepping while the shared parameters differ from the path publisher's; go on

@@ -441,11 +441,12 @@ TOPICS: tuple[Topic, ...] = (
 SERVICES: tuple[Service, ...] = (
     Service(SERVICE_START, "std_srvs/srv/Trigger", SERVICES_QOS, (_PLANT,), (LAUNCHER_NODE,),
             "starts the plant (its autostart parameter false); ros2 service call works too"),
-    Service(SERVICE_RESET, "std_srvs/srv/Trigger", SERVICES_QOS, (_CLASSIFIER, _CONTROLLER), (),
-            "the node forgets the run (its lockstep gate, pending measurements, the classifier's or the "
-            "controller's state) and answers the next stamp as the first; WARN on /diagnostics 'reset on "
-            "request'. Without a call they do the same when a measurement stamp jumps back more than 1 s "
-            "(a restarted plant): WARN 'reset: time jumped back from t=... to t=...'"),
+    Service(SERVICE_RESET, "std_srvs/srv/Trigger", SERVICES_QOS, (_PLANT, _PATH, _CLASSIFIER, _CONTROLLER),
+            (), "WARN 'reset on request' on /diagnostics; the plant starts a new lap from t = 0, the path "
+            "publisher republishes the scenario's track, the classifier and the controller forget the run "
+            "(lockstep gate, pending measurements, their state). Without a call they do the same when a "
+            "measurement stamp jumps back more than 1 s (a restarted plant): WARN 'reset: time jumped "
+            "back from t=... to t=...'"),
 )
 
 #: every topic of the stack with its type (what the launcher records)

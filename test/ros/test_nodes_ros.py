@@ -754,3 +754,58 @@ def test_nodes_with_other_shared_parameters_than_the_path_publisher_refuse_namin
     heavier = "parameter 'vehicle.mass' differs: mpc_controller"
     assert ros.spin_until(lambda: heavier in ros.log("mpc_controller"), proc="mpc_controller")
     assert f"refusing to run the lap: {want}" in ros.log("plant_simulator")
+
+
+def _call_reset(ros, node_name: str):
+    from std_srvs.srv import Trigger
+
+    client = ros.node.create_client(Trigger, f"/{node_name}/reset")
+    assert ros.spin_until(client.service_is_ready), f"/{node_name}/reset not served"
+    future = client.call_async(Trigger.Request())
+    assert ros.spin_until(future.done)
+    return future.result()
+
+
+def test_a_plant_killed_and_restarted_mid_run_completes_the_next_lap_and_reset_restarts(ros, params,
+                                                                                      tmp_path):
+    """Lockstep, switched: the plant is killed mid-lap and a new one starts at t=0; the classifier
+    and the controller notice the time jump back, start over (WARN on /diagnostics) and the new
+    lap completes. Then ``~/reset`` on the plant runs another lap, and on the controller says
+    'reset on request'."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_msgs.msg import Float64MultiArray, String
+
+    lap = params.with_overrides({"scenario.duration": 15.0})
+    pfile = write_params_file(lap, tmp_path / "lap.yaml")
+    status = ros.collect(String, iface.TOPIC_STATUS, iface.latched_qos())
+    timing = ros.collect(Float64MultiArray, iface.TOPIC_TIMING, iface.latched_qos())
+    diags = ros.collect(DiagnosticArray, iface.TOPIC_DIAGNOSTICS, iface.DIAGNOSTICS_QOS.profile())
+    for name in ("path_publisher", "condition_classifier", "mpc_controller"):
+        ros.start(name, pfile)
+    ros.start("plant_simulator", pfile, "min_subscribers:=2")
+    # mid-lap: the plant's 1 Hz /plant/timing is past t = 1 s
+    assert ros.spin_until(lambda: any(codecs.timing_from_msg(t)["sim_time"] > 1.0 for t in timing),
+                          proc="plant_simulator")
+    ros.procs["plant_simulator"].kill()
+    ros.procs["plant_simulator"].wait()
+    status.clear()
+    ros.start("plant_simulator", pfile, "min_subscribers:=2")
+    finished = f"{iface.STATUS_FINISHED}:completed"
+    assert ros.spin_until(lambda: any(m.data == finished for m in status), proc="plant_simulator"), \
+        ros.log("plant_simulator")[-2000:]
+    for name in ("condition_classifier", "mpc_controller"):
+        assert "reset: time jumped back from t=" in ros.log(name)
+
+    def warned(node: str, text: str) -> bool:
+        return any(st.name == f"/{node}" and st.level == bytes([1]) and text in st.message
+                   for a in diags for st in a.status)
+
+    assert ros.spin_until(lambda: warned("mpc_controller", "reset: time jumped back"))
+    # ~/reset on the plant: a new lap from t=0, which the others follow again
+    status.clear()
+    assert _call_reset(ros, "plant_simulator").success
+    assert ros.spin_until(lambda: any(m.data == finished for m in status), proc="plant_simulator")
+    assert ros.log("mpc_controller").count("reset: time jumped back from t=") == 2
+    result = _call_reset(ros, "mpc_controller")
+    assert result.success
+    assert ros.spin_until(lambda: warned("mpc_controller", "reset on request"))
