@@ -14,7 +14,9 @@ Publishes /classifier/condition (std_msgs/Float64MultiArray, one row of
 :data:`~path_tracking_mpc.ros.interface.CONDITION_LABEL`: the measurement's stamp_ns, alpha,
 switch_flag, updated, the RMS values and the instantaneous values of Table 1's four variables, then
 of the candidate variables, :data:`~path_tracking_mpc.classifier.VARIABLES`) and
-/diagnostics at 1 Hz (WARN: waiting for the track, lockstep repeats; ERROR: rejected inputs).
+``run/identity`` (:mod:`path_tracking_mpc.ros.identity`: no condition while its shared parameters
+differ from the path publisher's) and /diagnostics at 1 Hz (WARN: waiting for the track, lockstep
+repeats; ERROR: rejected inputs).
 
 Live tuning: ``classifier.*_limits``, ``classifier.weights``, the candidates' ``classifier.*_weight``
 and ``classifier.*_direction`` and ``classifier.transient_threshold`` can be set while running
@@ -33,12 +35,14 @@ import sys
 
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from ..classifier import ConditionClassifier
 from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.codecs import RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
+from ..ros.identity import RunIdentity
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
 from ..ros.node import freeze_heap, parse_or_log, path_pair_mismatch, same_arrays, spin, steady_clock
 from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
@@ -67,11 +71,14 @@ class ConditionClassifierNode(Node):
         self._encode_condition = RowEncoder(iface.CONDITION_LABEL)  # serialized (ros.codecs)
         self.last_condition = None
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
+        # shared parameters other than the path publisher's: no condition at all (ros.identity)
+        self.identity = RunIdentity(self, NODE_NAME, self.params, self.diagnostics)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, iface.latched_qos())
         # the plan, for planned_grip_utilization (classifier.py): the same variables as in-process
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile,
                                  iface.latched_qos())
         subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
+        self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self.create_timer(0.05, self._process, clock=steady_clock())
         self.get_logger().info(f"Ts={self.ts} s, Tb={self.cparams.buffer_time} s; waiting for "
                                f"{iface.TOPIC_TRACK}")
@@ -118,17 +125,39 @@ class ConditionClassifierNode(Node):
             self.get_logger().warning("new track or speed profile: the classifier restarts")
         self.tuning.take()
         self.cparams = self.tuning.params.classifier
-        self.classifier = ConditionClassifier(self.cparams, self.ts, self.track, self.profile,
-                                              friction_coefficient=self.params["vehicle.friction_coefficient"],
-                                              gravity=self.params["vehicle.gravity"])
+        self.classifier = self._new_classifier()
         freeze_heap()  # the working state out of the 1 Hz collection's way
         self._process()
+
+    def _new_classifier(self) -> ConditionClassifier:
+        return ConditionClassifier(self.cparams, self.ts, self.track, self.profile,
+                                   friction_coefficient=self.params["vehicle.friction_coefficient"],
+                                   gravity=self.params["vehicle.gravity"])
+
+    def _reset(self, reason: str, gate: bool = False) -> None:
+        """Start over (a new run, or ``~/reset``): the classifier rebuilt on the track it has, the
+        pending measurements forgotten, and with ``gate`` the lockstep gate too."""
+        self.get_logger().warning(f"reset: {reason}")
+        self.diagnostics.warn(f"reset: {reason}")
+        if gate:
+            self.gate.reset()
+        self.pending.clear()
+        self.last_condition = None
+        if self.classifier is not None:
+            self.classifier = self._new_classifier()
+
+    def _on_reset(self, request, response):
+        self._reset("reset on request", gate=True)
+        response.success, response.message = True, "reset"
+        return response
 
     def _on_rejected_sensor(self, topic: str, reason: str, stamp_ns: int | None) -> None:
         self.get_logger().error(f"dropped a {topic} message: {reason}", throttle_duration_sec=2.0)
         self.diagnostics.error(f"rejected a {topic} message (malformed or wrong frame)")
 
     def _on_measurement(self, m) -> None:
+        if self.identity.refused is not None:
+            return  # another car or sample time than the path publisher's: the lap must not run
         verdict = self.gate.admit(m)
         if verdict == LockstepGate.NON_FINITE:
             self.get_logger().error(f"non-finite or implausible measurement ({m.implausible_field()}) at "
@@ -140,7 +169,10 @@ class ConditionClassifierNode(Node):
             self.diagnostics.warn("lockstep repeat answered from the cache")
         if verdict == LockstepGate.FUTURE:
             self.gate.report_future(self, self.diagnostics, m)
-        if verdict != LockstepGate.NEW:
+        if verdict == LockstepGate.RESTART:
+            old, new = self.gate.jumped_back
+            self._reset(f"time jumped back from t={old / 1e9:.3f} s to t={new / 1e9:.3f} s")
+        elif verdict != LockstepGate.NEW:
             return
         self.pending[m.stamp_ns] = m
         while len(self.pending) > MAX_PENDING:
@@ -148,7 +180,7 @@ class ConditionClassifierNode(Node):
         self._process()
 
     def _process(self) -> None:
-        if not self.pending or self.classifier is None:
+        if not self.pending or self.classifier is None or self.identity.refused is not None:
             return
         if not self.outputs.ready():
             return

@@ -22,7 +22,9 @@ with the measurement's stamp:
 * /control/mpc_step (std_msgs/Float64MultiArray): one row of
   :data:`~path_tracking_mpc.ros.interface.MPC_STEP_LABEL` (QP status code, solve time, ...);
 
-and /diagnostics at 1 Hz: WARN on QP fallbacks, solve times over ``mpc.sample_time`` and
+``run/identity`` (:mod:`path_tracking_mpc.ros.identity`: no answer while its shared parameters
+differ from the path publisher's, ERROR naming the key), and /diagnostics at 1 Hz: WARN on QP
+fallbacks, solve times over ``mpc.sample_time`` and
 lockstep repeats, ERROR on rejected inputs (non-finite measurements, bad track, profile or
 condition messages) and failed steps.
 
@@ -48,6 +50,7 @@ import sys
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from ..config import MpcParams
 from ..controller import PathTrackingController
@@ -55,6 +58,7 @@ from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.codecs import PathEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
+from ..ros.identity import RunIdentity
 from ..lockstep import ConditionPairing
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
 from ..ros.node import (
@@ -108,12 +112,15 @@ class MpcControllerNode(Node):
         self.safe_answers = 0      # measurements answered with the safe command
         self._qp_fault_on = False
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
+        # shared parameters other than the path publisher's: no answer at all (ros.identity)
+        self.identity = RunIdentity(self, NODE_NAME, self.params, self.diagnostics)
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
         if self.mode == "switched":
             self.create_subscription(Float64MultiArray, iface.TOPIC_CONDITION, self._on_condition, qos,
                                      raw=True)  # bytes read by ros.cdr
         subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
+        self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self.create_timer(0.05, self._process, clock=steady_clock())
         mp = self.mpc_params
         self.get_logger().info(f"mode {self.mode}, Ts={mp.sample_time} s, "
@@ -214,6 +221,8 @@ class MpcControllerNode(Node):
         self.pairing.discard(stamp_ns)
 
     def _on_measurement(self, m) -> None:
+        if self.identity.refused is not None:
+            return  # another scenario or car than the path publisher's: the lap must not run
         verdict = self.gate.admit(m)
         if verdict == LockstepGate.NON_FINITE:
             # answered, so a lockstep loop never stalls: the steering held, braking (the safe
@@ -229,7 +238,10 @@ class MpcControllerNode(Node):
             self.diagnostics.warn("lockstep repeat answered from the cache")
         elif verdict == LockstepGate.FUTURE:
             self.gate.report_future(self, self.diagnostics, m)
-        elif verdict == LockstepGate.NEW:
+        if verdict == LockstepGate.RESTART:
+            old, new = self.gate.jumped_back
+            self._reset(f"time jumped back from t={old / 1e9:.3f} s to t={new / 1e9:.3f} s", keep_upto=new)
+        if verdict in (LockstepGate.NEW, LockstepGate.RESTART):
             self.pairing.add_measurement(m)
             if self.controller is not None and self.mode == "switched" and \
                     not self.pairing.has_condition(m.stamp_ns):
@@ -241,8 +253,31 @@ class MpcControllerNode(Node):
                     pass  # the step itself reports it
             self._process()
 
+    def _reset(self, reason: str, keep_upto: int | None = None) -> None:
+        """Start over (a new run: the plant restarted, or ``~/reset``): the controller rebuilt on
+        the track and profile it has, the pending measurements and the gate forgotten. The
+        conditions up to ``keep_upto`` stay: the new run's first may have come before its
+        measurement showed the jump."""
+        self.get_logger().warning(f"reset: {reason}")
+        self.diagnostics.warn(f"reset: {reason}")
+        if keep_upto is None:
+            self.gate.reset()
+        self.pairing.pending.clear()
+        self.pairing.conditions = {s: c for s, c in self.pairing.conditions.items()
+                                   if keep_upto is not None and s <= keep_upto}
+        self.last_steering = 0.0
+        if self.controller is not None:
+            self.controller = PathTrackingController.from_params(self.params, self.track, self.profile)
+            self._qp_fault_on = False
+
+    def _on_reset(self, request, response):
+        self._reset("reset on request")
+        response.success, response.message = True, "reset"
+        return response
+
     def _process(self) -> None:
-        if self.controller is None or self.pairing.ready() is None or not self.outputs.ready():
+        if self.controller is None or self.pairing.ready() is None or not self.outputs.ready() \
+                or self.identity.refused is not None:
             return
         # the newest measurement (switched: the newest whose condition is here: when conditions
         # lag more than a period behind, a slow link, waiting for the newest one's would starve

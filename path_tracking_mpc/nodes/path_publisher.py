@@ -14,7 +14,8 @@ Publishes (RELIABLE + TRANSIENT_LOCAL, depth 1, so late subscribers get them):
 * ``/planning/speed_profile`` (std_msgs/Float64MultiArray): ``(n, 3)``, dim[1]
   ``s,speed,acceleration`` (m, m/s, m/s^2); :func:`path_tracking_mpc.ros.codecs.profile_from_msg`;
 
-and /diagnostics at 1 Hz (OK, naming the scenario and the sizes).
+and /diagnostics at 1 Hz (OK, naming the scenario and the sizes), and its ``run/identity``
+(:mod:`path_tracking_mpc.ros.identity`): the reference the other nodes compare theirs with.
 
 **A path at run time.** With the node-local ``input_topic`` (string, default empty: off) it also
 subscribes a nav_msgs/Path there (frame ``map``, reliable), so another planner can drive the
@@ -37,12 +38,14 @@ import numpy as np
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from ..config import ConfigError
 from ..drive_limits import DriveLimits
 from ..ros import codecs
 from ..ros import interface as iface
 from ..ros.diagnostics import NodeDiagnostics
+from ..ros.identity import RunIdentity
 from ..ros.node import spin
 from ..ros.params import NODE_PREFIXES, declare_core_parameters, declare_local
 from ..scenario import Scenario
@@ -65,11 +68,13 @@ class PathPublisher(Node):
         self.pub_path = self.create_publisher(Path, iface.TOPIC_PATH, latched)
         self.pub_track = self.create_publisher(Float64MultiArray, iface.TOPIC_TRACK, latched)
         self.pub_profile = self.create_publisher(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, latched)
+        self.own_scenario = self.scenario
+        self._publish_planning()
         track, profile = self.scenario.track, self.scenario.profile
-        self.pub_track.publish(codecs.track_to_msg(track))
-        self.pub_profile.publish(codecs.profile_to_msg(profile))
-        self.pub_path.publish(codecs.track_path_msg(track))
+        self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self.diagnostics = NodeDiagnostics(self, self._summary)
+        # the reference every other node of the graph compares its shared parameters with
+        self.identity = RunIdentity(self, NODE_NAME, params, self.diagnostics, reference=True)
         self.params = params
         self.relayed = 0
         self.input_topic = str(declare_local(self, "input_topic", "",
@@ -81,6 +86,22 @@ class PathPublisher(Node):
             f"published '{self.scenario.params.name}': {track.num_samples} track samples over "
             f"{track.length:.1f} m, speed profile of {len(profile.s)} points "
             f"({float(profile.speed.min()):.2f}..{float(profile.speed.max()):.2f} m/s)")
+
+    def _publish_planning(self) -> None:
+        # the profile first: the controller rebuilds once both match (see mpc_controller)
+        track, profile = self.scenario.track, self.scenario.profile
+        self.pub_profile.publish(codecs.profile_to_msg(profile))
+        self.pub_track.publish(codecs.track_to_msg(track))
+        self.pub_path.publish(codecs.track_path_msg(track))
+
+    def _on_reset(self, request, response):
+        """Back to the scenario's own track (a relayed path forgotten), republished."""
+        self.scenario = self.own_scenario
+        self._publish_planning()
+        self.get_logger().warning("reset on request: the scenario's track and profile republished")
+        self.diagnostics.warn("reset on request")
+        response.success, response.message = True, "republished"
+        return response
 
     def _on_path(self, msg) -> None:
         sc = self.scenario.params
@@ -103,10 +124,7 @@ class PathPublisher(Node):
             return
         self.scenario = Scenario.from_parts(sc, track, profile)
         self.relayed += 1
-        # the profile first: the controller rebuilds once both match (see mpc_controller)
-        self.pub_profile.publish(codecs.profile_to_msg(profile))
-        self.pub_track.publish(codecs.track_to_msg(track))
-        self.pub_path.publish(codecs.track_path_msg(track))
+        self._publish_planning()
         self.get_logger().info(f"relayed a path from {self.input_topic}: {track.num_samples} samples "
                                f"over {track.length:.1f} m")
 
