@@ -31,6 +31,7 @@ MODULES = {
     "path_publisher": "path_tracking_mpc.nodes.path_publisher",
     "condition_classifier": "path_tracking_mpc.nodes.condition_classifier",
     "mpc_controller": "path_tracking_mpc.nodes.mpc_controller",
+    "foxglove_live": "path_tracking_mpc.nodes.foxglove_live",
 }
 
 
@@ -809,3 +810,108 @@ def test_a_plant_killed_and_restarted_mid_run_completes_the_next_lap_and_reset_r
     result = _call_reset(ros, "mpc_controller")
     assert result.success
     assert ros.spin_until(lambda: warned("mpc_controller", "reset on request"))
+
+
+# --- late joiners: every latched topic reaches a subscriber that joins at any time -------------------
+def test_latched_topics_reach_a_subscriber_that_joins_late(ros, params_file):
+    """Each latched topic's publishers are transient local (LATCHED_QOS keeps >= 1 message); a
+    subscriber created seconds after the path publisher published gets the track, the path, the
+    speed profile and one run identity per node."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.qos import DurabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+
+    from path_tracking_mpc.ros.identity import reader_qos
+
+    assert iface.LATCHED_QOS.depth >= 1
+    early = ros.collect(Float64MultiArray, iface.TOPIC_TRACK, iface.latched_qos())
+    ros.start("path_publisher", params_file)
+    ros.start("plant_simulator", params_file, "autostart:=false")
+    assert ros.spin_until(lambda: early, proc="path_publisher")
+
+    def publishers(topic):
+        return ros.node.get_publishers_info_by_topic(iface.resolve(topic))
+
+    assert ros.spin_until(lambda: all(publishers(t) for t in iface.LATCHED_TOPICS), proc="plant_simulator")
+    for topic in iface.LATCHED_TOPICS:
+        for info in publishers(topic):
+            assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL, (topic, info.node_name)
+    ros.spin_for(5.0)  # long after the one publication
+    late = {topic: ros.collect(cls, topic, iface.latched_qos()) for topic, cls in [
+        (iface.TOPIC_TRACK, Float64MultiArray), (iface.TOPIC_PATH, PathMsg),
+        (iface.TOPIC_SPEED_PROFILE, Float64MultiArray)]}
+    # one message per publishing node: a depth-1 reader would keep only the last to arrive
+    late[iface.TOPIC_RUN_IDENTITY] = ros.collect(DiagnosticArray, iface.TOPIC_RUN_IDENTITY, reader_qos())
+
+    def nodes_identified():
+        return {s.name for m in late[iface.TOPIC_RUN_IDENTITY] for s in m.status}
+
+    assert ros.spin_until(lambda: all(late.values()) and len(nodes_identified()) >= 2), \
+        {t: len(v) for t, v in late.items()}
+    rebuilt, sent = (codecs.track_from_msg(m).to_samples() for m in (late[iface.TOPIC_TRACK][0], early[0]))
+    assert all(np.array_equal(rebuilt[k], v) for k, v in sent.items())
+    assert nodes_identified() == {"/path_publisher", "/plant_simulator"}
+
+
+def _foxglove_port(ros) -> int:
+    import re
+
+    found = []
+
+    def port_logged() -> bool:
+        found[:] = re.findall(r"ws://127\.0\.0\.1:(\d+)", ros.log("foxglove_live"))
+        return bool(found)
+
+    assert ros.spin_until(port_logged, proc="foxglove_live"), ros.log("foxglove_live")
+    return int(found[0])
+
+
+def test_foxglove_client_joining_late_gets_the_latched_road(ros, params_file, scenario):
+    """The bridge alone, fed by the path publisher: a Foxglove client connecting ~10 s after the one
+    publication is offered only channels that have data (no odometry without a plant) and, on
+    subscribing, receives the track (rebuilt bit for bit), the path and the speed profile."""
+    import asyncio
+    import json
+    import struct
+
+    pytest.importorskip("foxglove")
+    websockets = pytest.importorskip("websockets")
+    from std_msgs.msg import Float64MultiArray
+    from rclpy.serialization import deserialize_message
+
+    tracks = ros.collect(Float64MultiArray, iface.TOPIC_TRACK, iface.latched_qos())
+    ros.start("foxglove_live", None, "port:=0")
+    port = _foxglove_port(ros)
+    ros.start("path_publisher", params_file)
+    assert ros.spin_until(lambda: tracks, proc="path_publisher")
+    ros.spin_for(10.0)  # the client joins long after the path publisher published and the bridge forwarded
+    wanted = [iface.resolve(t) for t in (iface.TOPIC_TRACK, iface.TOPIC_PATH, iface.TOPIC_SPEED_PROFILE)]
+
+    async def client():
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            channels = {}
+            while not all(t in channels for t in wanted):
+                msg = json.loads(await asyncio.wait_for(ws.recv(), WAIT))
+                if msg.get("op") == "advertise":
+                    channels.update({c["topic"]: c for c in msg["channels"]})
+            subscriptions = dict(enumerate(wanted, start=1))
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": sub_id, "channelId": channels[topic]["id"]}
+                for sub_id, topic in subscriptions.items()]}))
+            got = {}
+            while len(got) < len(wanted):
+                data = await asyncio.wait_for(ws.recv(), WAIT)
+                # message data: op 1, subscription id, log time, the CDR bytes
+                if isinstance(data, bytes) and data[0] == 1:
+                    got.setdefault(subscriptions[struct.unpack_from("<I", data, 1)[0]], data[13:])
+            return channels, got
+
+    channels, got = asyncio.run(client())
+    assert iface.resolve(iface.TOPIC_ODOMETRY) not in channels, sorted(channels)
+    track = codecs.track_from_msg(deserialize_message(got[iface.resolve(iface.TOPIC_TRACK)],
+                                                      Float64MultiArray))
+    for k, v in scenario.track.to_samples().items():
+        assert np.array_equal(track.to_samples()[k], v), k
+    assert codecs.profile_from_msg(deserialize_message(got[iface.resolve(iface.TOPIC_SPEED_PROFILE)],
+                                                       Float64MultiArray)) == scenario.profile
