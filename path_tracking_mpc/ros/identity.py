@@ -49,9 +49,10 @@ def identity_msg(node, role: str, identity: Mapping[str, str]) -> DiagnosticArra
                               hardware_id=HARDWARE_ID,
                               values=[KeyValue(key=ROLE_KEY, value=role)]
                               + [KeyValue(key=k, value=v) for k, v in identity.items()])
-    arr = DiagnosticArray(status=[status])
-    arr.header.stamp = node.get_clock().now().to_msg()
-    return arr
+    # header stamp 0: a configuration, not a sample of the run; the loop's nodes keep their own
+    # (wall) clocks, whose stamp would put this message decades off the bag's sim-time base (the
+    # recorder logs a zero stamp at its receive time)
+    return DiagnosticArray(status=[status])
 
 
 def identities_from_msg(msg) -> dict[str, dict[str, str]]:

@@ -55,6 +55,10 @@ from ..loop_timing import TIMING_KEYS
 
 # --- names ----------------------------------------------------------------------------------
 
+#: the launcher's pid, set in its nodes' environment (:func:`~path_tracking_mpc.stack.processes.child_env`);
+#: a node whose parent is no longer this pid shuts down (:func:`~path_tracking_mpc.ros.node.parent_watch`)
+PARENT_PID_ENV = "PTMPC_PARENT_PID"
+
 TOPIC_CLOCK = "/clock"
 TOPIC_ODOMETRY = "vehicle/odometry"
 TOPIC_IMU = "vehicle/imu"

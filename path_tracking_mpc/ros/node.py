@@ -28,6 +28,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from ..config import ConfigError
 from .params import set_process_args
+from . import interface as iface
 
 
 def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name: str,
@@ -162,8 +163,8 @@ def spin_until_shutdown(executor, poll_s: float = 0.1, stop: threading.Event | N
             return
 
 
-#: the launcher's pid, set in its nodes' environment (:func:`~path_tracking_mpc.stack.processes.child_env`)
-PARENT_PID_ENV = "PTMPC_PARENT_PID"
+# the launcher's pid in its nodes' environment: ros.interface.PARENT_PID_ENV (ROS-free, the launcher reads it)
+PARENT_PID_ENV = iface.PARENT_PID_ENV
 #: wall seconds between two looks at the parent pid
 PARENT_CHECK_S = 0.2
 

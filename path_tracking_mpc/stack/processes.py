@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ..config import ConfigError, default_config_dir
-from ..ros.node import PARENT_PID_ENV
+from ..ros.interface import PARENT_PID_ENV
 
 DOMAIN_RANGE = (1, 101)
 

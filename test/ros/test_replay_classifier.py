@@ -77,8 +77,9 @@ def test_replay_into_fresh_classifier_reproduces_alpha(aggressive_switched_run, 
                                  iface.data_qos())
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
+        # the track and the plan (planned_grip_utilization): what the classifier node reads
         topics = [iface.resolve(t) for t in (iface.TOPIC_ODOMETRY, iface.TOPIC_IMU, iface.TOPIC_STEERING,
-                                             iface.TOPIC_TRACK)]
+                                             iface.TOPIC_TRACK, iface.TOPIC_SPEED_PROFILE)]
         replay = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.cli", "replay", str(run / "bag"),
                                    "--rate", "1.0", "--wait-subscribers", "60", "--delay", "1.0",
                                    "--topics", *topics], env=env, stdout=subprocess.PIPE,
