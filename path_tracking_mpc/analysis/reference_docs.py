@@ -81,7 +81,8 @@ def ros_interface_markdown() -> str:
     out += _table(["topic", "type", "QoS", "published by", "subscribed by", "frame", "meaning"],
                   ([_code(t.name), _code(t.type), _cell(_qos_cell(t.qos)), _codes(t.publishers),
                     _codes(t.subscribers), _cell(t.frame) or "-",
-                    _cell(t.meaning + (f"; {_shape(t)} matrix, columns below" if t.columns else ""))]
+                    _cell(t.meaning + (f"; {_shape(t)} matrix, columns below" if t.columns else "")
+                          + ("; fields below" if t.fields else ""))]
                    for t in iface.TOPICS))
     out += ["", "## Services", ""]
     out += _table(["service", "type", "QoS", "server", "clients", "meaning"],
@@ -99,6 +100,14 @@ def ros_interface_markdown() -> str:
                       ([str(i), _code(c.name), _cell(c.unit), _cell(c.meaning)]
                        for i, c in enumerate(t.columns)))
         out.append("")
+    out += ["## Typed per-step topics", "",
+            "Standard messages whose fields a ROS tool plots by name (the mapping and why: docs/ros.md).", ""]
+    for t in iface.TOPICS:
+        if t.fields:
+            out += [f"### `{t.name}` ({_code(t.type)})", ""]
+            out += _table(["field", "unit", "meaning"],
+                          ([_code(c.name), _cell(c.unit), _cell(c.meaning)] for c in t.fields))
+            out.append("")
     out += ["## Code tables", "", "### `qp_status` of `/control/mpc_step` (`QP_STATUS_CODES`)", "",
             f"A step that fell back (`fallback: <status>`, the shifted last plan applied) has "
             f"{iface.FALLBACK_CODE_OFFSET} + the code of its status; a status outside the table has "
@@ -112,6 +121,7 @@ def ros_interface_markdown() -> str:
             f"(status `{iface.LEGACY_DIAGNOSTIC_NAME}`) of bags recorded before `{iface.TOPIC_MPC_STEP}`; "
             "read by `ptmpc analyze` only.",
             f"- `{iface.TOPIC_TIMING}` of the older layout `{iface.TIMING_LABEL_V1}` still decodes.",
+            f"- `{iface.TOPIC_COMMAND}` as the one-row matrix `{iface.COMMAND_LABEL}` still decodes.",
             f"- `{iface.TOPIC_CONDITION}` and `{iface.TOPIC_COMMAND}` as sensor_msgs/msg/JointState "
             "(`name`/`position`, the same values) still decode.", ""]
     return "\n".join(out)

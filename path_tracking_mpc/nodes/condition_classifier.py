@@ -10,8 +10,8 @@ many matched readers (the launcher sets it so the recorder never misses the firs
 Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by ``header.stamp`` into
 the :class:`~path_tracking_mpc.measurement.Measurement` the in-process runner sees) and the
 latched /planning/track and /planning/speed_profile (the plan, for ``planned_grip_utilization``).
-Publishes /classifier/condition (std_msgs/Float64MultiArray, one row of
-:data:`~path_tracking_mpc.ros.interface.CONDITION_LABEL`: the measurement's stamp_ns, alpha,
+Publishes /classifier/condition (sensor_msgs/JointState stamped with the measurement's stamp,
+the values named :data:`~path_tracking_mpc.ros.interface.CONDITION_NAMES`: alpha,
 switch_flag, updated, the RMS values and the instantaneous values of Table 1's four variables, then
 of the candidate variables, :data:`~path_tracking_mpc.classifier.VARIABLES`) and
 ``run/identity`` (:mod:`path_tracking_mpc.ros.identity`: no condition while its shared parameters
@@ -34,13 +34,14 @@ from __future__ import annotations
 import sys
 
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from ..classifier import ConditionClassifier
 from ..ros import codecs
 from ..ros import interface as iface
-from ..ros.codecs import RowEncoder
+from ..ros.codecs import ConditionEncoder
 from ..ros.diagnostics import NodeDiagnostics
 from ..ros.identity import RunIdentity
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
@@ -65,10 +66,10 @@ class ConditionClassifierNode(Node):
         self.track = self.profile = None
         self.track_samples = None
         self.pending: dict = {}
-        self.pub = self.create_publisher(Float64MultiArray, iface.TOPIC_CONDITION, iface.data_qos())
+        self.pub = self.create_publisher(JointState, iface.TOPIC_CONDITION, iface.data_qos())
         self.gate = LockstepGate(self.pub.publish)
         self.outputs = MatchedReaders([(self.pub, self.min_subscribers)])
-        self._encode_condition = RowEncoder(iface.CONDITION_LABEL)  # serialized (ros.codecs)
+        self._encode_condition = ConditionEncoder()  # serialized (ros.codecs)
         self.last_condition = None
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.gate.last_stamp or 0)
         # shared parameters other than the path publisher's: no condition at all (ros.identity)
@@ -192,7 +193,7 @@ class ConditionClassifierNode(Node):
             m = self.pending.pop(stamp)
             cond = self.classifier.update(m)
             self.last_condition = cond
-            self.gate.answered(stamp, self._encode_condition.encode(codecs.condition_row(cond)))
+            self.gate.answered(stamp, self._encode_condition.encode(cond))
 
 
 def main(args=None) -> int:

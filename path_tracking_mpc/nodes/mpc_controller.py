@@ -15,9 +15,9 @@ Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by stamp
 measurement is answered only once the condition with the same stamp is there). Publishes, stamped
 with the measurement's stamp:
 
-* /control/command (std_msgs/Float64MultiArray, one row of
-  :data:`~path_tracking_mpc.ros.interface.COMMAND_LABEL`): stamp_ns, steering_angle (rad, road
-  wheel), acceleration (m/s^2), front_lateral_force (N, one tire);
+* /control/command (trajectory_msgs/JointTrajectory,
+  :data:`~path_tracking_mpc.ros.interface.COMMAND_FIELDS`): header.stamp, the steering angle (rad,
+  road wheel), the acceleration (m/s^2) and the front lateral force (N, one tire);
 * /control/predicted_path (nav_msgs/Path, map): the MPC's x_1..x_Np mapped along the track;
 * /control/mpc_step (std_msgs/Float64MultiArray): one row of
   :data:`~path_tracking_mpc.ros.interface.MPC_STEP_LABEL` (QP status code, solve time, ...);
@@ -49,14 +49,16 @@ import sys
 
 from nav_msgs.msg import Path
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 from std_srvs.srv import Trigger
 
 from ..config import MpcParams
 from ..controller import PathTrackingController
 from ..ros import codecs
 from ..ros import interface as iface
-from ..ros.codecs import PathEncoder, RowEncoder
+from ..ros.codecs import CommandEncoder, PathEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
 from ..ros.identity import RunIdentity
 from ..lockstep import ConditionPairing
@@ -94,7 +96,7 @@ class MpcControllerNode(Node):
         self.profile = None
         self._solve_ms: list[float] = []
         qos, latched = iface.data_qos(), iface.latched_qos()
-        self.pub_cmd = self.create_publisher(Float64MultiArray, iface.TOPIC_COMMAND, qos)
+        self.pub_cmd = self.create_publisher(JointTrajectory, iface.TOPIC_COMMAND, qos)
         self.pub_pred = self.create_publisher(Path, iface.TOPIC_PREDICTED_PATH, qos)
         self.pub_step = self.create_publisher(Float64MultiArray, iface.TOPIC_MPC_STEP, qos)
         self.gate = LockstepGate(self.pub_cmd.publish)
@@ -105,7 +107,7 @@ class MpcControllerNode(Node):
                                        (self.pub_pred, min(n, 1))])
         # per-step messages as serialized bytes (ros.codecs encoders: the same messages, without rclpy's
         # per-field conversion on every publish); x_1..x_Np is Np poses
-        self._encode_command = RowEncoder(iface.COMMAND_LABEL)
+        self._encode_command = CommandEncoder()
         self._encode_step = RowEncoder(iface.MPC_STEP_LABEL)
         self._encode_path = PathEncoder(self.mpc_params.prediction_horizon, iface.MAP_FRAME)
         self.last_steering = 0.0   # rad, the last commanded angle (held by the safe command)
@@ -117,7 +119,7 @@ class MpcControllerNode(Node):
         self.create_subscription(Float64MultiArray, iface.TOPIC_TRACK, self._on_track, latched)
         self.create_subscription(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, self._on_profile, latched)
         if self.mode == "switched":
-            self.create_subscription(Float64MultiArray, iface.TOPIC_CONDITION, self._on_condition, qos,
+            self.create_subscription(JointState, iface.TOPIC_CONDITION, self._on_condition, qos,
                                      raw=True)  # bytes read by ros.cdr
         subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
         self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
@@ -216,8 +218,7 @@ class MpcControllerNode(Node):
         """Steering held, braking at ``mpc.safe_stop_deceleration``; no state is touched."""
         self.safe_answers += 1
         brake = -self.mpc_params.safe_stop_deceleration
-        self.gate.answer_rejected(self._encode_command.encode(
-            codecs.command_row(stamp_ns, self.last_steering, brake, 0.0)))
+        self.gate.answer_rejected(self._encode_command.encode(stamp_ns, self.last_steering, brake, 0.0))
         self.pairing.discard(stamp_ns)
 
     def _on_measurement(self, m) -> None:
@@ -301,8 +302,8 @@ class MpcControllerNode(Node):
                                     throttle_duration_sec=2.0)
             self.diagnostics.error("controller step failed")
             return
-        self.gate.answered(stamp, self._encode_command.encode(codecs.command_row(
-            stamp, cmd.steering_angle, cmd.acceleration, cmd.front_force)))
+        self.gate.answered(stamp, self._encode_command.encode(stamp, cmd.steering_angle, cmd.acceleration,
+                                                              cmd.front_force))
         self.last_steering = cmd.steering_angle
         mp = self.mpc_params
         ux = max(m.vx, mp.min_speed)

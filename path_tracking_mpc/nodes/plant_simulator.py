@@ -27,8 +27,8 @@ still, ``running`` again if valid commands come back; a command answering a meas
 ``plant.max_command_age`` before the one the plant waits on is ignored: a stalled controller's
 backlog neither steers the car nor releases the watchdog) and
 /plant/tire_utilization (std_msgs/Float64MultiArray, where the plant models it); subscribes
-/control/command (std_msgs/Float64MultiArray, one row of
-:data:`~path_tracking_mpc.ros.interface.COMMAND_LABEL`). /diagnostics at 1 Hz: WARN on lockstep
+/control/command (trajectory_msgs/JointTrajectory,
+:data:`~path_tracking_mpc.ros.interface.COMMAND_FIELDS`). /diagnostics at 1 Hz: WARN on lockstep
 resends, missed control deadlines (real time), too old commands and while waiting to start,
 ERROR on rejected (bad or non-finite) commands. The topic table and the lockstep protocol are in
 :mod:`path_tracking_mpc.ros.interface`.
@@ -52,6 +52,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64MultiArray, String
+from trajectory_msgs.msg import JointTrajectory
 from std_srvs.srv import Trigger
 
 from sim_plant import make_plant_for
@@ -129,7 +130,7 @@ class PlantNode(Node):
         # stamped with the sim time of the last measurement: the plant is the clock and does not
         # subscribe to its own /clock (launcher.OWN_TIME_NODES)
         self.diagnostics = NodeDiagnostics(self, self._summary, stamp_ns=lambda: self.plant.stamp_ns)
-        self.create_subscription(Float64MultiArray, iface.TOPIC_COMMAND, self._on_command, qos, raw=True)
+        self.create_subscription(JointTrajectory, iface.TOPIC_COMMAND, self._on_command, qos, raw=True)
         self.create_service(Trigger, iface.SERVICE_START, self._on_start)
         self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self._state_before_refusal = WAITING

@@ -245,6 +245,25 @@ def read_joint_state(data: bytes) -> tuple[int, str, list[str], np.ndarray]:
     return stamp, frame, names, r.f64_sequence()
 
 
+def read_joint_trajectory(data: bytes) -> tuple[int, str, list[str], list[tuple[np.ndarray, ...]]]:
+    """trajectory_msgs/JointTrajectory: (stamp_ns, frame_id, joint_names, points), each point
+    (positions, velocities, accelerations, effort) (time_from_start not read)."""
+    r = CdrReader(data)
+    stamp, frame = r.header()
+    n = r.u32()
+    if n > len(data):
+        raise ValueError(f"{n} joint names in a {len(data)}-byte buffer")
+    names = [r.string() for _ in range(n)]
+    n_points = r.u32()
+    if n_points > len(data):
+        raise ValueError(f"{n_points} trajectory points in a {len(data)}-byte buffer")
+    points = []
+    for _ in range(n_points):
+        points.append(tuple(r.f64_sequence() for _ in range(4)))
+        r.i32(), r.u32()  # time_from_start
+    return stamp, frame, names, points
+
+
 def joint_state_size(data: bytes) -> int:
     """Bytes of a serialized sensor_msgs/JointState in standard XCDR1: up to the end of its last
     field (``effort``'s). rclpy's Fast-CDR 2 also aligns the elements of an EMPTY float64

@@ -17,14 +17,16 @@ from ..classifier import PAPER_VARIABLES, VARIABLES, Condition, condition_indica
 from ..measurement import Measurement, ns_to_stamp, quaternion_from_yaw, stamp_to_ns, yaw_from_quaternion
 from ..speed_profile import SpeedProfile
 from ..track import Track
-from .cdr import CdrTemplate, joint_state_size, read_matrix
+from .cdr import CdrTemplate, joint_state_size, read_joint_state, read_joint_trajectory, read_matrix
 from .interface import (
     BASE_FRAME,
+    COMMAND_JOINTS,
     COMMAND_LABEL,
     COMMAND_NAMES,
     CONDITION_LABEL,
     CONDITION_LABEL_V1,
     CONDITION_LABEL_V2,
+    CONDITION_NAMES,
     CONDITION_NAMES_V1,
     FALLBACK_CODE_OFFSET,
     LEGACY_DIAGNOSTIC_NAME,
@@ -61,7 +63,7 @@ def header_stamp_ns(msg) -> int:
 
 def message_stamp_ns(msg) -> int:
     """The measurement stamp a message of the stack carries: ``header.stamp``, or the
-    ``stamp_ns`` column of a one-row Float64MultiArray (condition, command, mpc_step, ...)."""
+    ``stamp_ns`` column of a one-row Float64MultiArray (mpc_step, tire_utilization, old bags)."""
     if hasattr(msg, "header"):
         return header_stamp_ns(msg)
     dims = list(msg.layout.dim)
@@ -322,32 +324,51 @@ def predicted_poses(track, station: float, ux: float, ts: float, states):
     return xs, ys, h + dpsi
 
 
-# --- condition and command <-> one-row Float64MultiArray --------------------------------------
+# --- condition <-> JointState, command <-> JointTrajectory (old bags: one-row matrices) ------
 
-def condition_row(c: Condition) -> list[float]:
-    """The values of :data:`CONDITION_LABEL` (the stamp as float64, exact below 2^53 ns): Table 1's
-    four variables' RMS and values, then the candidates' (the V1 layout extended)."""
+def condition_values(c: Condition) -> list[float]:
+    """The values of :data:`CONDITION_NAMES`: alpha, the flags, Table 1's four variables' RMS and
+    values, then the candidates' (the V1 layout extended)."""
     n = len(PAPER_VARIABLES)
-    return [float(c.stamp_ns), float(c.alpha), float(c.switch_flag), float(c.updated),
+    return [float(c.alpha), float(c.switch_flag), float(c.updated),
             *map(float, c.rms[:n]), *map(float, c.raw[:n]), *map(float, c.rms[n:]), *map(float, c.raw[n:])]
 
 
 def condition_to_msg(c: Condition):
-    """One row of :data:`CONDITION_LABEL` (:class:`RowEncoder` writes the same as bytes)."""
-    return row_msg(CONDITION_LABEL, condition_row(c))
+    """sensor_msgs/JointState stamped with the measurement's stamp: ``name`` =
+    :data:`CONDITION_NAMES`, ``position`` = their values, ``velocity`` NaN (no rates; never empty:
+    Fast-CDR pads an empty float64 sequence), ``effort`` empty. :class:`ConditionEncoder` writes
+    the same as bytes."""
+    # ROS on use: bags and their analysis load this module without rclpy
+    from sensor_msgs.msg import JointState
+
+    return JointState(header=_header(c.stamp_ns, ""), name=list(CONDITION_NAMES),
+                      position=condition_values(c), velocity=[math.nan] * len(CONDITION_NAMES))
+
+
+def _condition_values_by_name(names, values) -> dict[str, float]:
+    names = list(names)
+    unknown = [n for n in names if n not in CONDITION_NAMES]
+    if unknown or len(set(names)) != len(names) or len(values) != len(names) \
+            or not set(CONDITION_NAMES_V1) <= set(names):
+        raise ValueError(f"condition message needs names {list(CONDITION_NAMES_V1)} (then candidates of "
+                         f"{list(CONDITION_NAMES)}) with one value each; got {names}, {len(values)} values")
+    return dict(zip(names, (float(x) for x in values)))
 
 
 def condition_from_msg(msg, classifier_params=None) -> Condition:
-    """Rebuild a :class:`Condition` (memberships recomputed when ``classifier_params`` is given,
-    else NaN: they are not transmitted). Reads the layout before the candidate variables
-    (:data:`CONDITION_LABEL_V1`) and before the plan's grip use (:data:`CONDITION_LABEL_V2`), what
-    they lack NaN, and the JointState of older bags too."""
-    if hasattr(msg, "name"):  # sensor_msgs/JointState, bags before the typed topic (Table 1's four)
-        names = list(msg.name)
-        if names != list(CONDITION_NAMES_V1) or len(msg.position) != len(CONDITION_NAMES_V1):
-            raise ValueError(f"condition message needs names {list(CONDITION_NAMES_V1)}, got {names}")
-        stamp, v = header_stamp_ns(msg), dict(zip(names, (float(x) for x in msg.position)))
-    else:
+    """Rebuild a :class:`Condition` from the JointState (or its serialized bytes: a raw
+    subscription), its values read by name (memberships recomputed when ``classifier_params`` is
+    given, else NaN: they are not transmitted). Reads the one-row matrices of older bags
+    (:data:`CONDITION_LABEL`, before the plan's grip use :data:`CONDITION_LABEL_V2`, before the
+    candidates :data:`CONDITION_LABEL_V1`) and the oldest JointState (Table 1's four) too; what a
+    layout lacks is NaN."""
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        stamp, _, names, position = read_joint_state(bytes(msg))
+        v = _condition_values_by_name(names, position)
+    elif hasattr(msg, "name"):  # sensor_msgs/JointState
+        stamp, v = header_stamp_ns(msg), _condition_values_by_name(msg.name, msg.position)
+    elif hasattr(msg, "layout"):  # bags of the one-row matrices
         cols, errors = None, []
         for label in (CONDITION_LABEL, CONDITION_LABEL_V2, CONDITION_LABEL_V1):  # newest first
             try:
@@ -356,8 +377,10 @@ def condition_from_msg(msg, classifier_params=None) -> Condition:
             except ValueError as exc:
                 errors.append(exc)
         if cols is None:
-            raise errors[0]  # what the current layout lacks
+            raise errors[0]  # what the newest layout lacks
         stamp, v = int(cols["stamp_ns"][0]), {k: float(c[0]) for k, c in cols.items()}
+    else:
+        raise ValueError(f"not a condition message: {type(msg).__name__}")
     rms = tuple(v.get(f"rms_{name}", math.nan) for name in VARIABLES)  # NaN: not in an old layout
     raw = tuple(v.get(name, math.nan) for name in VARIABLES)
     if classifier_params is not None:
@@ -367,27 +390,56 @@ def condition_from_msg(msg, classifier_params=None) -> Condition:
     return Condition(stamp, v["alpha"], v["switch_flag"] >= 0.5, rms, tuple(mem), raw, v["updated"] >= 0.5)
 
 
-def command_row(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float) -> list[float]:
-    """The values of :data:`COMMAND_LABEL`."""
-    return [float(stamp_ns), float(steering_angle), float(acceleration), float(front_force)]
-
-
 def command_to_msg(stamp_ns: int, steering_angle: float, acceleration: float, front_force: float):
-    """One row of :data:`COMMAND_LABEL` (:class:`RowEncoder` writes the same as bytes)."""
-    return row_msg(COMMAND_LABEL, command_row(stamp_ns, steering_angle, acceleration, front_force))
+    """trajectory_msgs/JointTrajectory of :data:`COMMAND_JOINTS` (interface.COMMAND_FIELDS): one point,
+    the steering joint's position and effort, the longitudinal joint's acceleration, the rest NaN
+    (not commanded; never an empty sequence: Fast-CDR pads one). :class:`CommandEncoder` writes
+    the same as bytes."""
+    # ROS on use: bags and their analysis load this module without rclpy
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    nan = math.nan
+    point = JointTrajectoryPoint(positions=[float(steering_angle), nan], velocities=[nan, nan],
+                                 accelerations=[nan, float(acceleration)], effort=[float(front_force), nan])
+    return JointTrajectory(header=_header(stamp_ns, BASE_FRAME), joint_names=list(COMMAND_JOINTS),
+                           points=[point])
+
+
+def _command_of(stamp_ns: int, names, points) -> tuple[int, float, float, float]:
+    """The command of a JointTrajectory's joint names and points (positions, velocities,
+    accelerations, effort)."""
+    if list(names) != list(COMMAND_JOINTS):
+        raise ValueError(f"command message needs joint_names {list(COMMAND_JOINTS)}, got {list(names)}")
+    if not points:
+        raise ValueError("command message has no trajectory point")
+    positions, _, accelerations, effort = points[0]
+    n = len(COMMAND_JOINTS)
+    for what, values in (("positions", positions), ("accelerations", accelerations), ("effort", effort)):
+        if len(values) != n:
+            raise ValueError(f"command point needs {n} {what}, got {len(values)}")
+    return stamp_ns, float(positions[0]), float(accelerations[1]), float(effort[0])
 
 
 def command_from_msg(msg) -> tuple[int, float, float, float]:
-    """``(stamp_ns, steering_angle, acceleration, front_force)``; ValueError on a bad layout.
-    Reads the JointState of older bags too."""
-    if hasattr(msg, "name"):  # sensor_msgs/JointState, bags before the typed topic
+    """``(stamp_ns, steering_angle, acceleration, front_force)`` of a JointTrajectory (or its
+    serialized bytes: a raw subscription); ValueError on a bad layout. Reads the one-row matrix
+    (:data:`COMMAND_LABEL`) and the JointState of older bags too."""
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        stamp, _, names, points = read_joint_trajectory(bytes(msg))
+        return _command_of(stamp, names, points)
+    if hasattr(msg, "joint_names"):
+        return _command_of(header_stamp_ns(msg), msg.joint_names,
+                           [(p.positions, p.velocities, p.accelerations, p.effort) for p in msg.points])
+    if hasattr(msg, "name"):  # sensor_msgs/JointState, bags before the matrix
         names = list(msg.name)
         pos = [float(x) for x in msg.position]
         if len(pos) != len(names) or any(n not in names for n in COMMAND_NAMES[:2]):
             raise ValueError(f"command message needs names {list(COMMAND_NAMES)}, got {names}")
         d = dict(zip(names, pos))
         return header_stamp_ns(msg), d["steering_angle"], d["acceleration"], d.get("front_lateral_force", 0.0)
-    cols = matrix_from_msg(msg, COMMAND_LABEL, min_rows=1)
+    if not hasattr(msg, "layout"):
+        raise ValueError(f"not a command message: {type(msg).__name__}")
+    cols = matrix_from_msg(msg, COMMAND_LABEL, min_rows=1)  # bags before the JointTrajectory
     return (int(cols["stamp_ns"][0]), float(cols["steering_angle"][0]), float(cols["acceleration"][0]),
             float(cols["front_lateral_force"][0]))
 
@@ -499,6 +551,34 @@ class RowEncoder:
 
     def encode(self, values) -> bytes:
         return self._template.encode(values)
+
+
+class CommandEncoder:
+    """/control/command as bytes: :func:`command_to_msg`'s message with the stamp, the steering
+    angle, the acceleration and the front lateral force patched in."""
+
+    def __init__(self):
+        self._template = CdrTemplate(command_to_msg(0, 0.0, 0.0, 0.0),
+                                     ["points[0].positions[0]", "points[0].accelerations[1]",
+                                      "points[0].effort[0]"], ["header.stamp"])
+
+    def encode(self, stamp_ns: int, steering_angle: float, acceleration: float, front_force: float) -> bytes:
+        return self._template.encode((steering_angle, acceleration, front_force), stamp_ns)
+
+
+class ConditionEncoder:
+    """/classifier/condition as bytes: :func:`condition_to_msg`'s message with the stamp and the
+    values patched in, cut at its standard end (:func:`~path_tracking_mpc.ros.cdr.joint_state_size`:
+    rclpy pads the empty effort)."""
+
+    def __init__(self):
+        n, zeros = len(CONDITION_NAMES), (0.0,) * len(VARIABLES)
+        proto = condition_to_msg(Condition(0, 0.0, False, zeros, (math.nan,) * len(VARIABLES), zeros, False))
+        self._template = CdrTemplate(proto, [f"position[{i}]" for i in range(n)], ["header.stamp"],
+                                     joint_state_size)
+
+    def encode(self, c: Condition) -> bytes:
+        return self._template.encode(condition_values(c), c.stamp_ns)
 
 
 class MeasurementEncoder:

@@ -99,6 +99,10 @@ def relative(name: str) -> str:
 MAP_FRAME = "map"
 BASE_FRAME = "base_link"
 STEERING_JOINT = "front_steering_angle"
+#: /control/command's second joint: a virtual prismatic joint along base_link x (the car's travel),
+#: whose acceleration is the longitudinal acceleration request
+LONGITUDINAL_JOINT = "base_longitudinal"
+COMMAND_JOINTS = (STEERING_JOINT, LONGITUDINAL_JOINT)
 
 STATUS_RUNNING = "running"
 STATUS_FINISHED = "finished"
@@ -167,7 +171,8 @@ class Column:
 class Topic:
     """One topic of the stack: what the docs table and the recorder need to know about it.
     ``columns`` (Float64MultiArray only): ``layout.dim[1]`` in order, ``rows`` the ``dim[0]``
-    (``samples``) count: ``"1"`` for the per-step rows, ``"n"`` for the planning matrices."""
+    (``samples``) count: ``"1"`` for the per-step rows, ``"n"`` for the planning matrices;
+    ``fields`` (typed messages): the field paths a reader uses, with units."""
 
     name: str
     type: str
@@ -178,6 +183,8 @@ class Topic:
     frame: str = ""
     columns: tuple[Column, ...] = ()
     rows: str = "1"
+    #: a typed per-step message (not a matrix): the fields a reader uses, with units
+    fields: tuple[Column, ...] = ()
 
     @property
     def label(self) -> str:
@@ -256,7 +263,8 @@ def _variable_columns(variables) -> tuple[Column, ...]:
             *(Column(v, VARIABLE_UNITS[v], f"{VARIABLE_MEANINGS[v]}, at this step") for v in variables))
 
 
-# the classifier's variables (classifier.VARIABLES) with the units of their limits: Table 1's four
+# the classifier's values (the one-row matrix of bags before the JointState: stamp_ns, then
+# CONDITION_NAMES) and the variables (classifier.VARIABLES) with the units of their limits: Table 1's four
 # in the first 12 columns (the layout of bags before the candidates, CONDITION_LABEL_V1), the
 # candidates after them
 CONDITION_COLUMNS = (
@@ -268,6 +276,7 @@ CONDITION_COLUMNS = (
     *_variable_columns(PAPER_VARIABLES),
     *_variable_columns(CANDIDATE_VARIABLES),
 )
+#: the one-row matrix of /control/command in bags before the JointTrajectory (still decoded)
 COMMAND_COLUMNS = (
     _STAMP,
     Column("steering_angle", "rad", "road-wheel angle request"),
@@ -289,6 +298,21 @@ MPC_STEP_COLUMNS = (
     Column("speed_reference", "m/s", "U_xd at the station"),
     Column("steering_angle", "rad", "road-wheel angle commanded"),
     Column("acceleration", "m/s^2", "longitudinal acceleration commanded"),
+)
+_NOT_COMMANDED = "NaN (not commanded)"
+#: /control/command (trajectory_msgs/JointTrajectory of :data:`COMMAND_JOINTS`, one point): what
+#: each field carries; every other value of the point is NaN
+COMMAND_FIELDS = (
+    Column("header.stamp", "s", "stamp of the measurement answered (exact: the lockstep key)"),
+    Column("header.frame_id", "-", BASE_FRAME),
+    Column("joint_names", "-", ", ".join(COMMAND_JOINTS)),
+    Column("points[0].positions", "rad, -", f"[steering_angle: road-wheel angle request, {_NOT_COMMANDED}]"),
+    Column("points[0].velocities", "-", f"[{_NOT_COMMANDED}, {_NOT_COMMANDED}]"),
+    Column("points[0].accelerations", "-, m/s^2",
+           f"[{_NOT_COMMANDED}, acceleration: longitudinal acceleration request]"),
+    Column("points[0].effort", "N, -",
+           f"[front_lateral_force: F_yf* of (33), one front tire, {_NOT_COMMANDED}]"),
+    Column("points[0].time_from_start", "s", "0: applied from the stamp, held for mpc.sample_time"),
 )
 UTILIZATION_COLUMNS = (
     _STAMP,
@@ -326,6 +350,14 @@ def _documented_columns(keys, docs) -> tuple[Column, ...]:
 TIMING_COLUMNS = _documented_columns((*TIMING_KEYS, *TIMING_RUN_KEYS), _TIMING_DOCS)
 
 CONDITION_NAMES = tuple(c.name for c in CONDITION_COLUMNS[1:])
+#: /classifier/condition (sensor_msgs/JointState): one named value per entry of CONDITION_NAMES
+CONDITION_FIELDS = (
+    Column("header.stamp", "s", "stamp of the measurement answered (exact: the lockstep key)"),
+    Column("name", "-", "the value names below, in this order (readers look them up by name)"),
+    Column("velocity", "-", "NaN, one per name (no rates)"),
+    Column("effort", "-", "empty"),
+    *(Column(f"position[{i}] ({c.name})", c.unit, c.meaning) for i, c in enumerate(CONDITION_COLUMNS[1:])),
+)
 #: the condition's columns before the candidate variables: Table 1's four only (old bags, also
 #: as the JointState names of the oldest)
 CONDITION_NAMES_V1 = CONDITION_NAMES[:3 + 2 * len(PAPER_VARIABLES)]
@@ -399,12 +431,12 @@ TOPICS: tuple[Topic, ...] = (
     Topic(TOPIC_SPEED_PROFILE, "std_msgs/msg/Float64MultiArray", LATCHED_QOS, (_PATH,),
           (_CLASSIFIER, _CONTROLLER), "the planned speed profile (codecs.profile_from_msg)", "",
           PROFILE_COLUMNS, "n"),
-    Topic(TOPIC_CONDITION, "std_msgs/msg/Float64MultiArray", DATA_QOS, (_CLASSIFIER,), (_CONTROLLER,),
-          "the classifier's state (IV-A) at the stamp; the controller reads it in mpc.mode switched only; "
-          + _PER_STEP, "", CONDITION_COLUMNS),
-    Topic(TOPIC_COMMAND, "std_msgs/msg/Float64MultiArray", DATA_QOS, (_CONTROLLER,), (_PLANT,),
-          "the answer to measurement t_k: the plant steps on the one whose stamp is t_k", "",
-          COMMAND_COLUMNS),
+    Topic(TOPIC_CONDITION, "sensor_msgs/msg/JointState", DATA_QOS, (_CLASSIFIER,), (_CONTROLLER,),
+          "the classifier's state (IV-A) at the stamp, as named values; the controller reads it in "
+          "mpc.mode switched only; " + _PER_STEP, "", fields=CONDITION_FIELDS),
+    Topic(TOPIC_COMMAND, "trajectory_msgs/msg/JointTrajectory", DATA_QOS, (_CONTROLLER,), (_PLANT,),
+          "the answer to measurement t_k: the plant steps on the one whose header.stamp is t_k",
+          BASE_FRAME, fields=COMMAND_FIELDS),
     Topic(TOPIC_PREDICTED_PATH, "nav_msgs/msg/Path", DATA_QOS, (_CONTROLLER,), (),
           "the MPC's x_1..x_Np placed along the track (codecs.predicted_poses); " + _PER_STEP, MAP_FRAME),
     Topic(TOPIC_MPC_STEP, "std_msgs/msg/Float64MultiArray", DATA_QOS, (_CONTROLLER,), (),

@@ -17,7 +17,8 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.signals import SignalHandlerOptions
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 from ..bag.reader import get_message_class
 from ..measurement import Measurement
@@ -145,24 +146,37 @@ def _junk_makers(track) -> dict[str, Callable[[int, random.Random], Any]]:
             return msg
         return make
 
-    def row(label: str, width: int):
-        def make(stamp, rng):
-            kind = rng.randrange(5)
-            values = [float(stamp)] + [rng.choice(_ODD_VALUES + (0.5,)) for _ in range(width - 1)]
-            if kind == 0:
-                return Float64MultiArray()                  # empty
-            if kind == 1:
-                return codecs.row_msg("stamp_ns,wrong,columns", values[:3])
-            if kind == 2:
-                msg = codecs.row_msg(label, values)
-                msg.data = msg.data[:2]                      # shorter than its layout
-                return msg
-            if kind == 3:
-                msg = codecs.row_msg(label, values)
-                msg.layout.dim.append(MultiArrayDimension(label="extra", size=7, stride=7))
-                return msg
-            return codecs.row_msg(label, values)            # NaN / inf / 1e300 values
-        return make
+    names = list(iface.CONDITION_NAMES)
+
+    def condition(stamp, rng):
+        msg = JointState(name=names, position=[rng.choice(_ODD_VALUES + (0.5,)) for _ in names],
+                         velocity=[float("nan")] * len(names))
+        _set_stamp(msg.header, stamp)
+        kind = rng.randrange(5)
+        if kind == 0:
+            msg.name, msg.position, msg.velocity = [], [], []   # empty
+        elif kind == 1:
+            msg.name = ["stamp_ns", "wrong", "names"]
+        elif kind == 2:
+            msg.position = msg.position[:2]                 # fewer values than names
+        elif kind == 3:
+            msg.name = [*names[:3], *names[4:]]             # one of Table 1's values missing
+        return msg                                          # NaN / inf / 1e300 values
+
+    def command(stamp, rng):
+        steering, accel = rng.choice(_ODD_VALUES + (0.05,)), rng.choice(_ODD_VALUES + (0.5,))
+        msg = codecs.command_to_msg(0, steering, accel, 0.0)
+        _set_stamp(msg.header, stamp)
+        kind = rng.randrange(5)
+        if kind == 0:
+            msg.points = []                                 # no point
+        elif kind == 1:
+            msg.joint_names = ["front_steering_angle", "wrong"]
+        elif kind == 2:
+            msg.points[0].positions = [0.1]                 # shorter than its joints
+        elif kind == 3:
+            msg.joint_names, msg.points = [], []            # empty
+        return msg                                          # NaN / inf / 1e300 values
 
     good_track = codecs.track_to_msg(track)
     n_cols = good_track.layout.dim[1].size
@@ -189,8 +203,8 @@ def _junk_makers(track) -> dict[str, Callable[[int, random.Random], Any]]:
         iface.TOPIC_ODOMETRY: sensor(iface.TOPIC_ODOMETRY),
         iface.TOPIC_IMU: sensor(iface.TOPIC_IMU),
         iface.TOPIC_STEERING: sensor(iface.TOPIC_STEERING),
-        iface.TOPIC_CONDITION: row(iface.CONDITION_LABEL, len(iface.CONDITION_LABEL.split(","))),
-        iface.TOPIC_COMMAND: row(iface.COMMAND_LABEL, len(iface.COMMAND_LABEL.split(","))),
+        iface.TOPIC_CONDITION: condition,
+        iface.TOPIC_COMMAND: command,
         iface.TOPIC_TRACK: planning(good_track),
         iface.TOPIC_SPEED_PROFILE: planning(codecs.profile_to_msg(_profile_of(track))),
     }

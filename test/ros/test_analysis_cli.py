@@ -176,7 +176,7 @@ def test_a_bag_from_before_the_candidate_variables_analyses_like_today(circle_be
     import numpy as np
     import yaml
     from rclpy.serialization import deserialize_message, serialize_message
-    from std_msgs.msg import Float64MultiArray
+    from sensor_msgs.msg import JointState
 
     from path_tracking_mpc.analysis.from_bag import PARAMS_KEY, params_from_bag, store_params_in_bag
     from path_tracking_mpc.analysis.report import analyze, load_bag_run
@@ -189,12 +189,14 @@ def test_a_bag_from_before_the_candidate_variables_analyses_like_today(circle_be
     old = tmp_path / "old" / "bag"
     reader = BagReader(src)
     with BagWriter(old) as w:
-        for name, info in reader.topics().items():
-            w.add_topic(name, info.type, info.qos)
+        cond_topic = iface.resolve(iface.TOPIC_CONDITION)
+        for name, info in reader.topics().items():  # the condition as the matrix of then
+            w.add_topic(name, "std_msgs/msg/Float64MultiArray" if name == cond_topic else info.type, info.qos)
         for raw in reader.raw_messages(None):
             data = raw.data
             if raw.topic == iface.resolve(iface.TOPIC_CONDITION):
-                row = list(deserialize_message(raw.data, Float64MultiArray).data)
+                msg = deserialize_message(raw.data, JointState)
+                row = [codecs.message_stamp_ns(msg), *msg.position]
                 data = serialize_message(codecs.row_msg(iface.CONDITION_LABEL_V1, row[:12]))
             w.write(raw.topic, data, raw.log_time_ns)
     tree = yaml.safe_load(read_metadata(src)["custom_data"][PARAMS_KEY])

@@ -258,11 +258,11 @@ def test_path_publisher_latched_track_rebuilds_identically(ros, scenario):
 
 def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params, params_file, scenario,
                                                                       measurements):
-    from std_msgs.msg import Float64MultiArray
+    from sensor_msgs.msg import JointState
 
     from path_tracking_mpc.classifier import ConditionClassifier
 
-    conds = ros.collect(Float64MultiArray, iface.TOPIC_CONDITION)
+    conds = ros.collect(JointState, iface.TOPIC_CONDITION)
     sensors = SensorPublisher(ros)
     ros.start("condition_classifier", params_file)
     sensors.wait_matched()
@@ -299,8 +299,8 @@ def test_classifier_answers_each_stamp_once_and_repeats_idempotently(ros, params
     for e, g in zip(expected, got):
         assert (g.alpha, g.transient, g.rms, g.raw) == (e.alpha, e.transient, e.rms, e.raw)
         assert g.updated == e.updated
-    assert list(conds[-1].data) == list(conds[-2].data)
-    assert conds[0].layout.dim[1].label == iface.CONDITION_LABEL
+    assert list(conds[-1].position) == list(conds[-2].position)
+    assert list(conds[0].name) == list(iface.CONDITION_NAMES)
     assert ros.stop("condition_classifier") == 0
 
 
@@ -310,10 +310,11 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path as PathMsg
     from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
 
     from path_tracking_mpc.controller import PathTrackingController
 
-    cmds = ros.collect(Float64MultiArray, iface.TOPIC_COMMAND)
+    cmds = ros.collect(JointTrajectory, iface.TOPIC_COMMAND)
     steps = ros.collect(Float64MultiArray, iface.TOPIC_MPC_STEP)
     preds = ros.collect(PathMsg, iface.TOPIC_PREDICTED_PATH)
     health = ros.collect(DiagnosticArray, iface.TOPIC_DIAGNOSTICS)
@@ -358,7 +359,7 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     sensors.publish(measurements[2])      # repeated stamp: the cached command, no second solve
     assert ros.spin_until(lambda: len(cmds) == 3)
     ros.spin_for(0.3)
-    assert len(steps) == 2 and list(cmds[2].data) == list(cmds[1].data)
+    assert len(steps) == 2 and codecs.command_from_msg(cmds[2]) == codecs.command_from_msg(cmds[1])
     assert ros.spin_until(lambda: status_with(b"\x01", "lockstep repeat"), timeout=10.0)
     # odometry in the wrong frame: never used, but its stamp gets the safe command (no stall)
     odom, imu, steer = codecs.measurement_to_msgs(measurements[3])
@@ -408,11 +409,11 @@ def test_controller_live_tuning_applies_at_the_next_step(ros, params, params_fil
     """``ros2 param set`` over DDS: new weights and gains change the next command exactly as the
     in-process controller retuned the same way; invalid values and read-only names are refused."""
     from rcl_interfaces.msg import ParameterEvent
-    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
 
     from path_tracking_mpc.controller import PathTrackingController
 
-    cmds = ros.collect(Float64MultiArray, iface.TOPIC_COMMAND)
+    cmds = ros.collect(JointTrajectory, iface.TOPIC_COMMAND)
     events = ros.collect(ParameterEvent, "/parameter_events", rclpy.qos.qos_profile_parameter_events)
     sensors = SensorPublisher(ros)
     ros.start("mpc_controller", params_file, "mpc.mode:=beta")
@@ -456,13 +457,14 @@ def test_controller_live_tuning_applies_at_the_next_step(ros, params, params_fil
 
 
 def test_controller_switched_waits_for_the_condition(ros, params, params_file, scenario, measurements):
-    from std_msgs.msg import Float64MultiArray
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
 
     from path_tracking_mpc.classifier import ConditionClassifier
     from path_tracking_mpc.controller import PathTrackingController
 
-    cmds = ros.collect(Float64MultiArray, iface.TOPIC_COMMAND)
-    cond_pub = ros.node.create_publisher(Float64MultiArray, iface.TOPIC_CONDITION, iface.data_qos())
+    cmds = ros.collect(JointTrajectory, iface.TOPIC_COMMAND)
+    cond_pub = ros.node.create_publisher(JointState, iface.TOPIC_CONDITION, iface.data_qos())
     sensors = SensorPublisher(ros)
     ros.start("mpc_controller", params_file, "mpc.mode:=switched")
     publish_planning(ros, scenario)
@@ -486,7 +488,7 @@ def test_plant_publishes_initial_state_and_steps_once_per_command(ros, params, t
     from nav_msgs.msg import Odometry
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import Imu, JointState
-    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
@@ -501,7 +503,7 @@ def test_plant_publishes_initial_state_and_steps_once_per_command(ros, params, t
     steer = ros.collect(JointState, iface.TOPIC_STEERING)
     clock = ros.collect(Clock, iface.TOPIC_CLOCK, iface.clock_qos())
     status = ros.collect(String, iface.TOPIC_STATUS, iface.latched_qos())
-    cmd_pub = ros.node.create_publisher(Float64MultiArray, iface.TOPIC_COMMAND, iface.data_qos())
+    cmd_pub = ros.node.create_publisher(JointTrajectory, iface.TOPIC_COMMAND, iface.data_qos())
     client = ros.node.create_client(Trigger, iface.SERVICE_START)
     ros.start("plant_simulator", pfile, "autostart:=false", "resend_period:=0.7")
     assert ros.spin_until(lambda: client.service_is_ready() and cmd_pub.get_subscription_count() >= 1,
@@ -668,17 +670,17 @@ def test_plant_refuses_commands_for_measurements_it_has_not_published(ros, param
     nothing this plant published (junk, or another loop's); it is refused and never applied, so
     the car on the straight keeps going straight and the watchdog brakes it."""
     from nav_msgs.msg import Odometry
-    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
 
     odom = ros.collect(Odometry, iface.TOPIC_ODOMETRY)
-    pub = ros.node.create_publisher(Float64MultiArray, iface.TOPIC_COMMAND, iface.data_qos())
+    pub = ros.node.create_publisher(JointTrajectory, iface.TOPIC_COMMAND, iface.data_qos())
     straight = params.with_overrides({"scenario.duration": 10.0,
                                       "scenario.track_file": "tracks/straight.csv"})
     ros.start("plant_simulator", write_params_file(straight, tmp_path / "s.yaml"), "lockstep:=false",
               "min_subscribers:=0")
     assert ros.spin_until(lambda: len(odom) > 5 and pub.get_subscription_count() > 0, proc="plant_simulator")
     for k in range(40):  # 0.3 rad of steering for stamps 1000 s ahead
-        pub.publish(codecs.row_msg(iface.COMMAND_LABEL, [1e12 + k * 2e7, 0.3, 0.0, 0.0]))
+        pub.publish(codecs.command_to_msg(int(1e12 + k * 2e7), 0.3, 0.0, 0.0))
         ros.spin_for(0.02)
     assert ros.spin_until(lambda: len(odom) > 100, proc="plant_simulator")
     assert max(abs(m.twist.twist.angular.z) for m in odom) < 1e-6  # never steered

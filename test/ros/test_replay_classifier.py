@@ -35,7 +35,7 @@ def _recorded_conditions(bag) -> dict:
 
     out: dict = {}
     for _, _, _, msg in BagReader(bag).messages([iface.resolve(iface.TOPIC_CONDITION)]):
-        out.setdefault(codecs.message_stamp_ns(msg), tuple(msg.data))
+        out.setdefault(codecs.message_stamp_ns(msg), tuple(msg.position))
     return out
 
 
@@ -53,7 +53,7 @@ def test_replay_into_fresh_classifier_reproduces_alpha(aggressive_switched_run, 
 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import Float64MultiArray
+    from sensor_msgs.msg import JointState
 
     from path_tracking_mpc.stack.processes import pick_domain_id
 
@@ -72,8 +72,8 @@ def test_replay_into_fresh_classifier_reproduces_alpha(aggressive_switched_run, 
     got: dict = {}
     try:
         node = rclpy.create_node("replay_probe", context=ctx)
-        node.create_subscription(Float64MultiArray, iface.resolve(iface.TOPIC_CONDITION),
-                                 lambda m: got.setdefault(codecs.message_stamp_ns(m), tuple(m.data)),
+        node.create_subscription(JointState, iface.resolve(iface.TOPIC_CONDITION),
+                                 lambda m: got.setdefault(codecs.message_stamp_ns(m), tuple(m.position)),
                                  iface.data_qos())
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(node)

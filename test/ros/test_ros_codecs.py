@@ -109,27 +109,121 @@ def _condition(stamp_ns=1_020_000_000):
                      (math.nan,) * 10, (1.5, -2.5, 0.01, -0.02, 7.0, 0.8, 0.013, 0.005, 21.0, 0.86), True)
 
 
-def test_condition_and_command_are_labelled_one_row_matrices():
-    from std_msgs.msg import Float64MultiArray
+def _old_row(c) -> list[float]:
+    """The condition as the one-row matrix of bags before the JointState (CONDITION_LABEL)."""
+    return [float(c.stamp_ns), *codecs.condition_values(c)]
+
+
+def test_condition_is_a_stamped_joint_state_of_named_values():
+    from sensor_msgs.msg import JointState
 
     c = _condition()
     msg = codecs.condition_to_msg(c)
-    assert isinstance(msg, Float64MultiArray)
-    assert msg.layout.dim[1].label == iface.CONDITION_LABEL and msg.layout.dim[0].size == 1
-    assert list(msg.data)[:3] == [1_020_000_000.0, 0.625, 1.0]
+    assert isinstance(msg, JointState)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1, 20_000_000)
+    assert list(msg.name) == list(iface.CONDITION_NAMES)
+    named = dict(zip(msg.name, msg.position))
+    assert (named["alpha"], named["switch_flag"], named["updated"]) == (0.625, 1.0, 1.0)
+    assert named["rms_yaw_acceleration"] == c.rms[0] and named["planned_grip_utilization"] == c.raw[-1]
+    assert len(msg.velocity) == len(msg.name) and all(math.isnan(v) for v in msg.velocity)
     back = codecs.condition_from_msg(msg)
     assert (back.stamp_ns, back.alpha, back.transient, back.rms, back.raw, back.updated) == (
         c.stamp_ns, c.alpha, c.transient, c.rms, c.raw, c.updated)
-    cmd = codecs.command_to_msg(3_000_000_020, -0.031, 1.25, -2100.5)
-    assert cmd.layout.dim[1].label == iface.COMMAND_LABEL
-    assert codecs.command_from_msg(cmd) == (3_000_000_020, -0.031, 1.25, -2100.5)
-    assert codecs.message_stamp_ns(cmd) == 3_000_000_020 and codecs.message_stamp_ns(msg) == c.stamp_ns
+    assert codecs.message_stamp_ns(msg) == c.stamp_ns
+    # read by name: another order gives the same condition
+    msg.name, msg.position = list(reversed(msg.name)), list(reversed(msg.position))
+    assert codecs.condition_from_msg(msg).raw == c.raw
+    with pytest.raises(ValueError, match="names"):
+        codecs.condition_from_msg(JointState(name=["alpha", "x"], position=[0.1, 0.2]))
+    with pytest.raises(ValueError, match="names"):   # one value short
+        codecs.condition_from_msg(JointState(name=list(iface.CONDITION_NAMES), position=[0.0] * 3))
+    with pytest.raises(ValueError, match="command"):
+        codecs.command_from_msg(codecs.condition_to_msg(c))      # a condition is not a command
+    with pytest.raises(ValueError, match="condition"):
+        codecs.condition_from_msg(codecs.command_to_msg(3, 0.1, 0.2, 0.3))
     with pytest.raises(ValueError, match="stamp_ns"):
         codecs.message_stamp_ns(codecs.track_to_msg(_track()))
+
+
+def test_condition_encoder_bytes_are_the_message_rclpy_would_serialize():
+    """ConditionEncoder's bytes decode with rclpy to condition_to_msg's message and end at the
+    standard CDR end (no trailing pad after the empty effort: rosbags reads them)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    from path_tracking_mpc.ros.cdr import joint_state_size
+
+    enc = codecs.ConditionEncoder()
+    for c in (_condition(), _condition(7_000_000_000_123)):
+        raw = enc.encode(c)
+        assert len(raw) == joint_state_size(serialize_message(codecs.condition_to_msg(c)))
+        got = deserialize_message(raw, JointState)
+        want = codecs.condition_to_msg(c)
+        assert (got.header, list(got.name), list(got.position)) == (want.header, list(want.name),
+                                                                   list(want.position))
+        back = codecs.condition_from_msg(raw)
+        assert (back.stamp_ns, back.alpha, back.rms, back.raw) == (c.stamp_ns, c.alpha, c.rms, c.raw)
+
+
+def test_condition_of_a_bag_of_the_one_row_matrix_still_decodes():
+    c = _condition()
+    old = codecs.row_msg(iface.CONDITION_LABEL, _old_row(c))
+    back = codecs.condition_from_msg(old)
+    assert (back.stamp_ns, back.alpha, back.transient, back.rms, back.raw, back.updated) == (
+        c.stamp_ns, c.alpha, c.transient, c.rms, c.raw, c.updated)
     with pytest.raises(ValueError, match="layout"):
-        codecs.command_from_msg(msg)          # a condition is not a command
+        codecs.condition_from_msg(codecs.row_msg(iface.COMMAND_LABEL, [1.0, 2.0, 3.0, 4.0]))
+
+
+def test_command_is_a_stamped_joint_trajectory_with_named_joints():
+    from trajectory_msgs.msg import JointTrajectory
+
+    cmd = codecs.command_to_msg(3_000_000_020, -0.031, 1.25, -2100.5)
+    assert isinstance(cmd, JointTrajectory)
+    assert (cmd.header.stamp.sec, cmd.header.stamp.nanosec) == (3, 20)
+    assert cmd.header.frame_id == iface.BASE_FRAME
+    assert list(cmd.joint_names) == [iface.STEERING_JOINT, iface.LONGITUDINAL_JOINT]
+    (point,) = cmd.points
+    assert point.positions[0] == -0.031 and point.accelerations[1] == 1.25 and point.effort[0] == -2100.5
+    not_commanded = [point.positions[1], *point.velocities, point.accelerations[0], point.effort[1]]
+    assert len(not_commanded) == 5 and all(math.isnan(v) for v in not_commanded)
+    assert codecs.command_from_msg(cmd) == (3_000_000_020, -0.031, 1.25, -2100.5)
+    assert codecs.message_stamp_ns(cmd) == 3_000_000_020
+    cmd.joint_names = ["x", iface.LONGITUDINAL_JOINT]
+    with pytest.raises(ValueError, match="joint_names"):
+        codecs.command_from_msg(cmd)
+    cmd = codecs.command_to_msg(1, 0.0, 0.0, 0.0)
+    cmd.points = []
+    with pytest.raises(ValueError, match="no trajectory point"):
+        codecs.command_from_msg(cmd)
+    cmd = codecs.command_to_msg(1, 0.0, 0.0, 0.0)
+    cmd.points[0].accelerations = [0.5]
+    with pytest.raises(ValueError, match="accelerations"):
+        codecs.command_from_msg(cmd)
+
+
+def test_command_of_older_bags_still_decodes():
+    """The one-row matrix (COMMAND_LABEL) of bags before the JointTrajectory."""
+    old = codecs.row_msg(iface.COMMAND_LABEL, [3_000_000_020, -0.031, 1.25, -2100.5])
+    assert codecs.command_from_msg(old) == (3_000_000_020, -0.031, 1.25, -2100.5)
     with pytest.raises(ValueError, match="layout"):
-        codecs.condition_from_msg(cmd)
+        codecs.command_from_msg(codecs.row_msg("stamp_ns,steering_angle", [1.0, 2.0]))
+
+
+def test_command_encoder_bytes_are_the_message_rclpy_would_serialize():
+    from rclpy.serialization import deserialize_message, serialize_message
+    from trajectory_msgs.msg import JointTrajectory
+
+    enc = codecs.CommandEncoder()
+    for stamp, steer, accel, force in ((7, 0.1, -2.0, 30.0), (1_234_567_891_011, -0.4, 3.5, -1e4)):
+        raw = enc.encode(stamp, steer, accel, force)
+        # equal but for alignment padding (rclpy leaves those bytes uninitialised)
+        assert len(raw) == len(serialize_message(codecs.command_to_msg(stamp, steer, accel, force)))
+        got = deserialize_message(raw, JointTrajectory)
+        assert codecs.command_from_msg(got) == (stamp, steer, accel, force)
+        assert (got.header.frame_id, list(got.joint_names)) == (iface.BASE_FRAME, list(iface.COMMAND_JOINTS))
+        assert math.isnan(got.points[0].positions[1]) and math.isnan(got.points[0].effort[1])
+        assert codecs.command_from_msg(raw) == (stamp, steer, accel, force)
 
 
 def test_condition_columns_are_the_v1_layout_then_the_candidates():
@@ -138,7 +232,7 @@ def test_condition_columns_are_the_v1_layout_then_the_candidates():
     from path_tracking_mpc.classifier import CANDIDATE_VARIABLES
 
     c = _condition()
-    row = codecs.condition_row(c)
+    row = _old_row(c)
     assert iface.CONDITION_LABEL.startswith(iface.CONDITION_LABEL_V1 + ",")
     assert len(iface.CONDITION_LABEL_V1.split(",")) == 12
     assert iface.CONDITION_LABEL.split(",")[12:] == [*(f"rms_{v}" for v in CANDIDATE_VARIABLES),
@@ -148,20 +242,17 @@ def test_condition_columns_are_the_v1_layout_then_the_candidates():
 
 def test_condition_of_a_bag_before_the_candidates_still_decodes():
     """A V1 row (Table 1's four): the candidates come back NaN, memberships recomputed for all."""
-    from rclpy.serialization import serialize_message
-
     from path_tracking_mpc.classifier import membership
     from path_tracking_mpc.config import load_scenario_params
 
     c = _condition()
-    v1 = codecs.row_msg(iface.CONDITION_LABEL_V1, codecs.condition_row(c)[:12])
+    v1 = codecs.row_msg(iface.CONDITION_LABEL_V1, _old_row(c)[:12])
     params = load_scenario_params("normal")
-    for msg in (v1, serialize_message(v1)):
-        back = codecs.condition_from_msg(msg, params.classifier)
-        assert (back.stamp_ns, back.alpha, back.transient, back.updated) == (c.stamp_ns, c.alpha, True, True)
-        assert back.rms[:4] == c.rms[:4] and back.raw[:4] == c.raw[:4]
-        assert all(math.isnan(x) for x in (*back.rms[4:], *back.raw[4:], *back.memberships[4:]))
-        assert back.memberships[0] == membership(0.1, 0.25, 1.0)
+    back = codecs.condition_from_msg(v1, params.classifier)
+    assert (back.stamp_ns, back.alpha, back.transient, back.updated) == (c.stamp_ns, c.alpha, True, True)
+    assert back.rms[:4] == c.rms[:4] and back.raw[:4] == c.raw[:4]
+    assert all(math.isnan(x) for x in (*back.rms[4:], *back.raw[4:], *back.memberships[4:]))
+    assert back.memberships[0] == membership(0.1, 0.25, 1.0)
     with pytest.raises(ValueError, match="layout"):  # neither layout
         codecs.condition_from_msg(codecs.row_msg(iface.CONDITION_LABEL_V1 + ",x", [0.0] * 13))
 
@@ -174,7 +265,7 @@ def test_condition_of_a_bag_before_the_plan_still_decodes():
     c = _condition()
     names = iface.CONDITION_LABEL_V2.split(",")
     assert "planned_grip_utilization" not in names and len(names) == len(iface.CONDITION_LABEL.split(",")) - 2
-    values = dict(zip(iface.CONDITION_LABEL.split(","), codecs.condition_row(c)))
+    values = dict(zip(iface.CONDITION_LABEL.split(","), _old_row(c)))
     back = codecs.condition_from_msg(codecs.row_msg(iface.CONDITION_LABEL_V2, [values[k] for k in names]))
     plan = VARIABLES.index("planned_grip_utilization")
     assert math.isnan(back.rms[plan]) and math.isnan(back.raw[plan])
@@ -258,7 +349,7 @@ def test_measurement_encoder_bytes_are_the_messages_rclpy_would_serialize():
         assert got == codecs.measurement_from_msgs(want_odom, want_imu, want_steer)
 
 
-@pytest.mark.parametrize("label", ["COMMAND_LABEL", "CONDITION_LABEL", "MPC_STEP_LABEL", "UTILIZATION_LABEL"])
+@pytest.mark.parametrize("label", ["MPC_STEP_LABEL", "UTILIZATION_LABEL"])
 def test_row_encoder_bytes_are_the_matrix_rclpy_would_serialize(label):
     import numpy as np
     from rclpy.serialization import deserialize_message
@@ -292,7 +383,9 @@ def test_cdr_readers_read_what_rclpy_wrote_for_any_frame_ids():
     from rclpy.serialization import serialize_message
 
     from path_tracking_mpc.measurement import Measurement
-    from path_tracking_mpc.ros.cdr import read_imu, read_joint_state, read_matrix, read_odometry
+    from path_tracking_mpc.ros.cdr import (
+        read_imu, read_joint_state, read_joint_trajectory, read_matrix, read_odometry,
+    )
 
     rng = np.random.default_rng(11)
     for frame, child in (("map", "base_link"), ("", "x"), ("odom_with_a_long_name", "")):
@@ -310,8 +403,14 @@ def test_cdr_readers_read_what_rclpy_wrote_for_any_frame_ids():
         assert angular.tolist() == [0.0, 0.0, m.yaw_rate]
         steer.name, steer.position = ["other", "front_steering_angle"], [9.0, m.steering_angle]
         assert read_joint_state(serialize_message(steer))[2:][0] == ["other", "front_steering_angle"]
-    dims, off, data = read_matrix(serialize_message(codecs.command_to_msg(7, 0.1, -2.0, 30.0)))
+    old_command = codecs.row_msg(iface.COMMAND_LABEL, [7.0, 0.1, -2.0, 30.0])
+    dims, off, data = read_matrix(serialize_message(old_command))
     assert dims[1][0] == iface.COMMAND_LABEL and off == 0 and data.tolist() == [7.0, 0.1, -2.0, 30.0]
+    cmd = codecs.command_to_msg(7, 0.1, -2.0, 30.0)
+    cmd.header.frame_id, cmd.points = "a_longer_frame", [*cmd.points, *cmd.points]
+    stamp, f, names, points = read_joint_trajectory(serialize_message(cmd))
+    assert (stamp, f, names, len(points)) == (7, "a_longer_frame", list(iface.COMMAND_JOINTS), 2)
+    assert [points[1][0][0], points[1][2][1], points[1][3][0]] == [0.1, -2.0, 30.0]
     with pytest.raises(ValueError, match="ends at"):
         read_odometry(serialize_message(odom)[:100])
 
@@ -352,8 +451,10 @@ def test_condition_and_command_decode_from_raw_bytes():
     assert (back.stamp_ns, back.alpha, back.rms, back.raw) == (c.stamp_ns, c.alpha, c.rms, c.raw)
     raw = serialize_message(codecs.command_to_msg(3, 0.5, 1.5, -4.0))
     assert codecs.command_from_msg(raw) == (3, 0.5, 1.5, -4.0)
-    with pytest.raises(ValueError, match="layout"):
+    with pytest.raises(ValueError):
         codecs.condition_from_msg(raw)
+    with pytest.raises(ValueError):
+        codecs.command_from_msg(serialize_message(codecs.condition_to_msg(c)))
 
 
 def test_cdr_readers_refuse_garbage_with_value_error_only():
@@ -363,13 +464,16 @@ def test_cdr_readers_refuse_garbage_with_value_error_only():
     from rclpy.serialization import serialize_message
 
     from path_tracking_mpc.measurement import Measurement
-    from path_tracking_mpc.ros.cdr import read_imu, read_joint_state, read_matrix, read_odometry
+    from path_tracking_mpc.ros.cdr import (
+        read_imu, read_joint_state, read_joint_trajectory, read_matrix, read_odometry,
+    )
 
     m = Measurement(5, 1.0, 2.0, 0.3, 20.0, 0.5, 0.1, -1.0, 2.0, 0.02)
     odom, imu, steer = codecs.measurement_to_msgs(m)
     cases = [(read_odometry, serialize_message(odom)), (read_imu, serialize_message(imu)),
              (read_joint_state, serialize_message(steer)),
-             (read_matrix, serialize_message(codecs.command_to_msg(5, 0.1, 0.2, 0.3)))]
+             (read_matrix, serialize_message(codecs.row_msg(iface.COMMAND_LABEL, [5, 0.1, 0.2, 0.3]))),
+             (read_joint_trajectory, serialize_message(codecs.command_to_msg(5, 0.1, 0.2, 0.3)))]
     rng = np.random.default_rng(0)
     for read, good in cases:
         for cut in range(0, len(good) - 1, 7):
