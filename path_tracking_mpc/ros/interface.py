@@ -6,7 +6,8 @@ protocol is :class:`path_tracking_mpc.ros.lockstep.LockstepGate`.
 
 Every fact of the topic table lives once, as data here: :data:`TOPICS` (one :class:`Topic` per
 topic: type, :class:`QosSpec`, publishing and subscribing nodes, meaning, and for the
-Float64MultiArray matrices the :class:`Column` list with units), :data:`SERVICES` and the QoS
+Float64MultiArray matrices the :class:`Column` list with units, for the typed per-step messages
+(command, condition) their fields), :data:`SERVICES` and the QoS
 specs :data:`DATA_QOS`, :data:`LATCHED_QOS`, ... The labels (:data:`TIMING_LABEL`, ...) and
 :data:`TOPIC_TYPES` are derived from those records, and ``docs/ros_interface.md`` is generated
 from them (``tools/generate_docs.py``; a test fails when it is stale), so the table is never
