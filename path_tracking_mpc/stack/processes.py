@@ -310,7 +310,8 @@ def stop_children(children: list[Child], grace: float = GRACE_SECONDS) -> dict[s
 
 
 def _stop_group(children: list[Child], grace: float) -> None:
-    alive = [c for c in children if c.poll() is None]
+    # a child never started (a launch refused before its start) has nothing to stop
+    alive = [c for c in children if c.proc is not None and c.poll() is None]
     for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
         for c in alive:
             try:

@@ -15,7 +15,7 @@ from ..bag.reader import BagReader
 from ..measurement import implausible_command_field
 from ..ros import codecs
 from ..ros import interface as iface
-from ..ros.cdr import read_matrix, read_odometry, read_stamp_ns
+from ..ros.cdr import read_odometry, read_stamp_ns
 from ..ros.lockstep import MEASUREMENT_PARTS, read_measurement_part
 from ..track import FrenetTracker
 
@@ -63,12 +63,15 @@ def loop_trace(bag: Path, ts_ns: int) -> dict[str, dict[int, tuple]]:
 
 
 def _values(topic: str, data: bytes) -> tuple:
-    """The message's numbers (CDR padding bytes differ from process to process: not compared)."""
+    """The message's numbers (CDR padding bytes differ from process to process: not compared),
+    decoded as the nodes decode them (any layout codecs reads); floats by repr, so NaN equals NaN."""
     if topic == iface.TOPIC_ODOMETRY:
         stamp, frame, child, pose, twist = read_odometry(data)
         return (stamp, frame, child, *pose.tolist(), *twist.tolist())
-    dims, offset, values = read_matrix(data)
-    return (tuple((d[0], d[1]) for d in dims), *list(values[offset:]))
+    if topic == iface.TOPIC_COMMAND:
+        return tuple(repr(float(x)) for x in codecs.command_from_msg(data))
+    c = codecs.condition_from_msg(data)  # its memberships are not transmitted: not compared
+    return (c.stamp_ns, repr(c.alpha), c.transient, c.updated, *map(repr, c.rms), *map(repr, c.raw))
 
 
 def lost_in_range(bag: Path, ts_ns: int, commands: bool = False,

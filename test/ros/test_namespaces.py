@@ -131,6 +131,10 @@ def test_a_remapped_command_topic_closes_the_loop(tmp_path):
             ex.spin_once(timeout_sec=0.1)
             assert all(p.poll() is None for p in procs), [p.poll() for p in procs]
         assert "finished:completed" in status, status
+        # the latched status can be discovered before the controller's endpoints (a loaded host)
+        seen = time.monotonic() + 20
+        while time.monotonic() < seen and node.count_publishers("/control/cmd_x") == 0:
+            ex.spin_once(timeout_sec=0.1)
         assert node.count_publishers("/control/cmd_x") == 1
         assert node.count_publishers(iface.resolve(iface.TOPIC_COMMAND)) == 0
         ex.shutdown()
