@@ -21,6 +21,10 @@ with the measurement's stamp:
 * /control/predicted_path (nav_msgs/Path, map): the MPC's x_1..x_Np mapped along the track;
 * /control/mpc_step (std_msgs/Float64MultiArray): one row of
   :data:`~path_tracking_mpc.ros.interface.MPC_STEP_LABEL` (QP status code, solve time, ...);
+* /control/markers (visualization_msgs/MarkerArray, map): the car body as a CUBE at the measured
+  pose and the predicted path's points as a LINE_STRIP (:func:`path_tracking_mpc.ros.markers.car_markers`),
+  so RViz or Foxglove draws the car without TF; only every node-local ``marker_every_steps``-th
+  answered stamp (int, default 5; 0: off), after its command, so the loop stays fast;
 
 ``run/identity`` (:mod:`path_tracking_mpc.ros.identity`: no answer while its shared parameters
 differ from the path publisher's, ERROR naming the key), and /diagnostics at 1 Hz: WARN on QP
@@ -51,13 +55,15 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from trajectory_msgs.msg import JointTrajectory
 from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
 
 from ..config import MpcParams
 from ..controller import PathTrackingController
 from ..ros import codecs
 from ..ros import interface as iface
+from ..ros import markers
 from ..ros.codecs import CommandEncoder, PathEncoder, RowEncoder
 from ..ros.diagnostics import NodeDiagnostics
 from ..ros.identity import RunIdentity
@@ -91,6 +97,10 @@ class MpcControllerNode(Node):
         self.fault_qp_fail_from = float(declare_local(self, "fault_qp_fail_from", -1.0,
                                                       "Fault test: fail every QP from this sim time (s)",
                                                       -1.0, 1e6))
+        self.marker_every_steps = int(declare_local(self, "marker_every_steps", 5,
+                                                    "Publish control/markers every N answered steps (0: off)",
+                                                    0, 100000))
+        self._steps_since_markers = 0
         self.controller = None
         self.track = None
         self.profile = None
@@ -99,6 +109,7 @@ class MpcControllerNode(Node):
         self.pub_cmd = self.create_publisher(JointTrajectory, iface.TOPIC_COMMAND, qos)
         self.pub_pred = self.create_publisher(Path, iface.TOPIC_PREDICTED_PATH, qos)
         self.pub_step = self.create_publisher(Float64MultiArray, iface.TOPIC_MPC_STEP, qos)
+        self.pub_markers = self.create_publisher(MarkerArray, iface.TOPIC_CONTROL_MARKERS, qos)
         self.gate = LockstepGate(self.pub_cmd.publish)
         # measurements and (switched) conditions by stamp until both halves are here
         self.pairing = ConditionPairing(self.gate, needs_condition=self.mode == "switched")
@@ -313,6 +324,7 @@ class MpcControllerNode(Node):
             self._encode_path = PathEncoder(len(poses[0]), iface.MAP_FRAME)
         self.pub_pred.publish(self._encode_path.encode(*poses, stamp))
         self.pub_step.publish(self._encode_step.encode(codecs.mpc_step_row(cmd, stamp)))
+        self._publish_markers(m, poses)
         if self.controller.steering_limited > limited:
             self.diagnostics.warn("steering command at vehicle.steering_angle_limit")
         sol = cmd.solution
@@ -324,10 +336,25 @@ class MpcControllerNode(Node):
             self.get_logger().warning(f"QP not solved at t={m.time:.3f} s: {sol.status}",
                                       throttle_duration_sec=2.0)
 
+    def _publish_markers(self, m, poses) -> None:
+        """/control/markers every ``marker_every_steps``-th answered stamp (the first included),
+        after the command: the body at the measured pose, the predicted path's points."""
+        if self.marker_every_steps <= 0:
+            return
+        self._steps_since_markers -= 1
+        if self._steps_since_markers > 0:
+            return
+        self._steps_since_markers = self.marker_every_steps
+        p = self.params
+        width = max(p["vehicle.track_width_front"], p["vehicle.track_width_rear"])
+        self.pub_markers.publish(markers.car_markers(
+            m.x, m.y, m.yaw, poses[0], poses[1], m.stamp_ns, p["vehicle.cg_to_front_axle"],
+            p["vehicle.cg_to_rear_axle"], width))
+
     def destroy_node(self):
         # stopped with the stack (another node died, SIGINT): the recorder, stopped last, takes
         # every command published - the plant may have applied it
-        wait_acked((self.pub_cmd, self.pub_step, self.pub_pred))
+        wait_acked((self.pub_cmd, self.pub_step, self.pub_pred, self.pub_markers))
         return super().destroy_node()
 
 

@@ -39,11 +39,13 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
 from ..config import ConfigError
 from ..drive_limits import DriveLimits
 from ..ros import codecs
 from ..ros import interface as iface
+from ..ros import markers
 from ..ros.diagnostics import NodeDiagnostics
 from ..ros.identity import RunIdentity
 from ..ros.node import spin
@@ -68,6 +70,7 @@ class PathPublisher(Node):
         self.pub_path = self.create_publisher(Path, iface.TOPIC_PATH, latched)
         self.pub_track = self.create_publisher(Float64MultiArray, iface.TOPIC_TRACK, latched)
         self.pub_profile = self.create_publisher(Float64MultiArray, iface.TOPIC_SPEED_PROFILE, latched)
+        self.pub_road = self.create_publisher(MarkerArray, iface.TOPIC_ROAD_MARKERS, latched)
         self.own_scenario = self.scenario
         self._publish_planning()
         track, profile = self.scenario.track, self.scenario.profile
@@ -93,6 +96,7 @@ class PathPublisher(Node):
         self.pub_profile.publish(codecs.profile_to_msg(profile))
         self.pub_track.publish(codecs.track_to_msg(track))
         self.pub_path.publish(codecs.track_path_msg(track))
+        self.pub_road.publish(markers.road_markers(track))
 
     def _on_reset(self, request, response):
         """Back to the scenario's own track (a relayed path forgotten), republished."""

@@ -65,12 +65,14 @@ TOPIC_ODOMETRY = "vehicle/odometry"
 TOPIC_IMU = "vehicle/imu"
 TOPIC_STEERING = "vehicle/steering"
 TOPIC_PATH = "planning/path"
+TOPIC_ROAD_MARKERS = "planning/road_markers"
 TOPIC_TRACK = "planning/track"
 TOPIC_SPEED_PROFILE = "planning/speed_profile"
 TOPIC_CONDITION = "classifier/condition"
 TOPIC_COMMAND = "control/command"
 TOPIC_PREDICTED_PATH = "control/predicted_path"
 TOPIC_MPC_STEP = "control/mpc_step"
+TOPIC_CONTROL_MARKERS = "control/markers"
 TOPIC_DIAGNOSTICS = "/diagnostics"
 TOPIC_PARAMETER_EVENTS = "/parameter_events"
 #: the per-step DiagnosticArray of bags recorded before /control/mpc_step (read by analyze only)
@@ -430,6 +432,9 @@ TOPICS: tuple[Topic, ...] = (
           "the last period (rad/s; 0 at the first), effort empty (not modelled); " + _PER_STEP, BASE_FRAME),
     Topic(TOPIC_PATH, "nav_msgs/msg/Path", LATCHED_QOS, (_PATH,), (),
           "the track samples as poses (m), for RViz; at start and on every relayed path", MAP_FRAME),
+    Topic(TOPIC_ROAD_MARKERS, "visualization_msgs/msg/MarkerArray", LATCHED_QOS, (_PATH,), (),
+          "the centre line and the road edges at +-ros.markers.ROAD_HALF_WIDTH (m) as LINE_STRIPs "
+          "(ros.markers.road_markers), drawn without TF; with every /planning/path", MAP_FRAME),
     Topic(TOPIC_TRACK, "std_msgs/msg/Float64MultiArray", LATCHED_QOS, (_PATH,), (_CLASSIFIER, _CONTROLLER),
           "Track.to_samples(): rebuilds the track bit for bit (codecs.track_from_msg)", MAP_FRAME,
           TRACK_COLUMNS, "n"),
@@ -444,6 +449,10 @@ TOPICS: tuple[Topic, ...] = (
           BASE_FRAME, fields=COMMAND_FIELDS),
     Topic(TOPIC_PREDICTED_PATH, "nav_msgs/msg/Path", DATA_QOS, (_CONTROLLER,), (),
           "the MPC's x_1..x_Np placed along the track (codecs.predicted_poses); " + _PER_STEP, MAP_FRAME),
+    Topic(TOPIC_CONTROL_MARKERS, "visualization_msgs/msg/MarkerArray", DATA_QOS, (_CONTROLLER,), (),
+          "the car body (CUBE at the measured pose, ros.markers.body_box) and the predicted path "
+          "(LINE_STRIP, the points of /control/predicted_path), drawn without TF; every "
+          "marker_every_steps-th answered stamp, after its command, stamped t_k", MAP_FRAME),
     Topic(TOPIC_MPC_STEP, "std_msgs/msg/Float64MultiArray", DATA_QOS, (_CONTROLLER,), (),
           "what the MPC did, one row per answered stamp (codecs.mpc_step_from_msg)", "", MPC_STEP_COLUMNS),
     Topic(TOPIC_DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", DIAGNOSTICS_QOS,
