@@ -312,12 +312,14 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     from nav_msgs.msg import Path as PathMsg
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
+    from visualization_msgs.msg import Marker, MarkerArray
 
     from path_tracking_mpc.controller import PathTrackingController
 
     cmds = ros.collect(JointTrajectory, iface.TOPIC_COMMAND)
     steps = ros.collect(Float64MultiArray, iface.TOPIC_MPC_STEP)
     preds = ros.collect(PathMsg, iface.TOPIC_PREDICTED_PATH)
+    marks = ros.collect(MarkerArray, iface.TOPIC_CONTROL_MARKERS)
     health = ros.collect(DiagnosticArray, iface.TOPIC_DIAGNOSTICS)
     sensors = SensorPublisher(ros)
     ros.start("mpc_controller", params_file, "mpc.mode:=beta")
@@ -337,6 +339,20 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     assert row["tracking_error"] == "beta" and row["station"] == e0.station
     assert (row["lateral_error"], row["steering_angle"]) == (e0.lateral_error, e0.steering_angle)
     assert len(preds[0].poses) == params["mpc.prediction_horizon"]
+    # the car's markers (the first answered stamp; then every 5th): body at the measured pose,
+    # the predicted path's points, stamped with the measurement's stamp
+    assert ros.spin_until(lambda: marks, timeout=10.0)
+    body, line = marks[0].markers
+    m0 = received(measurements[0])
+    assert codecs.header_stamp_ns(body) == codecs.header_stamp_ns(line) == m0.stamp_ns
+    assert body.header.frame_id == line.header.frame_id == iface.MAP_FRAME
+    assert (body.type, line.type) == (Marker.CUBE, Marker.LINE_STRIP)
+    a, b = params["vehicle.cg_to_front_axle"], params["vehicle.cg_to_rear_axle"]
+    centre = (m0.x + 0.5 * (a - b) * math.cos(m0.yaw), m0.y + 0.5 * (a - b) * math.sin(m0.yaw))
+    assert (body.pose.position.x, body.pose.position.y) == pytest.approx(centre, abs=1e-12)
+    assert body.pose.orientation.z == pytest.approx(math.sin(m0.yaw / 2), abs=1e-12)
+    assert [(p.x, p.y) for p in line.points] == [(p.pose.position.x, p.pose.position.y)
+                                                 for p in preds[0].poses]
     # NaN odometry: logged and answered with the safe command (steering held, braking) so a lockstep
     # loop never stalls; the controller's state is untouched; /diagnostics says ERROR why
     bad = replace(measurements[1], x=float("nan"))
@@ -388,6 +404,7 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     assert ros.spin_until(lambda: len(steps) == 3 and cmds, proc="mpc_controller")
     e3 = ref.step(received(measurements[3]))
     assert codecs.command_from_msg(cmds[-1])[1:3] == (e3.steering_angle, e3.acceleration)
+    assert len(marks) == 1  # three MPC steps: markers on the first only (marker_every_steps 5)
     assert ros.stop("mpc_controller") == 0
 
 
@@ -815,15 +832,17 @@ def test_a_plant_killed_and_restarted_mid_run_completes_the_next_lap_and_reset_r
 
 
 # --- late joiners: every latched topic reaches a subscriber that joins at any time -------------------
-def test_latched_topics_reach_a_subscriber_that_joins_late(ros, params_file):
+def test_latched_topics_reach_a_subscriber_that_joins_late(ros, params_file, scenario):
     """Each latched topic's publishers are transient local (LATCHED_QOS keeps >= 1 message); a
     subscriber created seconds after the path publisher published gets the track, the path, the
-    speed profile and one run identity per node."""
+    speed profile, the road markers and one run identity per node."""
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Path as PathMsg
     from rclpy.qos import DurabilityPolicy
     from std_msgs.msg import Float64MultiArray
+    from visualization_msgs.msg import MarkerArray
 
+    from path_tracking_mpc.ros import markers
     from path_tracking_mpc.ros.identity import reader_qos
 
     assert iface.LATCHED_QOS.depth >= 1
@@ -842,7 +861,7 @@ def test_latched_topics_reach_a_subscriber_that_joins_late(ros, params_file):
     ros.spin_for(5.0)  # long after the one publication
     late = {topic: ros.collect(cls, topic, iface.latched_qos()) for topic, cls in [
         (iface.TOPIC_TRACK, Float64MultiArray), (iface.TOPIC_PATH, PathMsg),
-        (iface.TOPIC_SPEED_PROFILE, Float64MultiArray)]}
+        (iface.TOPIC_SPEED_PROFILE, Float64MultiArray), (iface.TOPIC_ROAD_MARKERS, MarkerArray)]}
     # one message per publishing node: a depth-1 reader would keep only the last to arrive
     late[iface.TOPIC_RUN_IDENTITY] = ros.collect(DiagnosticArray, iface.TOPIC_RUN_IDENTITY, reader_qos())
 
@@ -854,6 +873,12 @@ def test_latched_topics_reach_a_subscriber_that_joins_late(ros, params_file):
     rebuilt, sent = (codecs.track_from_msg(m).to_samples() for m in (late[iface.TOPIC_TRACK][0], early[0]))
     assert all(np.array_equal(rebuilt[k], v) for k, v in sent.items())
     assert nodes_identified() == {"/path_publisher", "/plant_simulator"}
+    # the road: centre line and edges at +-ROAD_HALF_WIDTH of the scenario's track, in map
+    road = late[iface.TOPIC_ROAD_MARKERS][0].markers
+    lines = markers.road_lines(scenario.track)
+    assert [m.header.frame_id for m in road] == [iface.MAP_FRAME] * 3
+    for m, key in zip(road, ("centre", "left", "right")):
+        assert np.array_equal([(p.x, p.y) for p in m.points], lines[key]), key
 
 
 def _foxglove_port(ros) -> int:
