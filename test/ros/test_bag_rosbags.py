@@ -40,6 +40,8 @@ def test_rosbags_decodes_every_message_of_every_topic(fixture, request):
     assert errors == {}
     assert dict(got) == {t: n for t, n in want.items() if n}
     assert sum(want.values()) == ours.message_count > 0
+    # the markers (issue 21 item 7) are recorded: the latched road once, the car every 5th step
+    assert want["/planning/road_markers"] >= 1 and want["/control/markers"] >= 2, want
 
 
 def test_rosbags_reads_the_steering_rate(circle_beta_run):
