@@ -45,7 +45,8 @@ from ..ros.codecs import ConditionEncoder
 from ..ros.diagnostics import NodeDiagnostics
 from ..ros.identity import RunIdentity
 from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
-from ..ros.node import freeze_heap, parse_or_log, path_pair_mismatch, same_arrays, spin, steady_clock
+from ..ros.node import (freeze_heap, parse_or_log, path_pair_ready, same_arrays, spin, steady_clock,
+                        take_profile)
 from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
 
 NODE_NAME = "condition_classifier"
@@ -107,20 +108,11 @@ class ConditionClassifierNode(Node):
         self._build()
 
     def _on_profile(self, msg) -> None:
-        profile = parse_or_log(self, msg, codecs.profile_from_msg, iface.TOPIC_SPEED_PROFILE,
-                               self.diagnostics)
-        if profile is None or (self.profile is not None and profile == self.profile):
-            return
-        self.profile = profile
-        self.get_logger().info(f"speed profile received: {len(profile.s)} points")
-        self._build()
+        if take_profile(self, msg):
+            self._build()
 
     def _build(self) -> None:
-        if self.track is None or self.profile is None:
-            return
-        mismatch = path_pair_mismatch(self.track, self.profile)
-        if mismatch is not None:
-            self.get_logger().info(mismatch)
+        if not path_pair_ready(self):
             return
         if self.classifier is not None:
             self.get_logger().warning("new track or speed profile: the classifier restarts")

@@ -72,10 +72,11 @@ from ..ros.lockstep import LockstepGate, MatchedReaders, subscribe_measurements
 from ..ros.node import (
     freeze_heap,
     parse_or_log,
-    path_pair_mismatch,
+    path_pair_ready,
     same_arrays,
     spin,
     steady_clock,
+    take_profile,
     wait_acked,
 )
 from ..ros.params import NODE_PREFIXES, NODE_TUNABLE, LiveTuning, declare_core_parameters, declare_local
@@ -175,24 +176,12 @@ class MpcControllerNode(Node):
         self._build()
 
     def _on_profile(self, msg) -> None:
-        profile = parse_or_log(self, msg, codecs.profile_from_msg, iface.TOPIC_SPEED_PROFILE,
-                               self.diagnostics)
-        if profile is None:
-            return
-        if self.profile is not None and profile == self.profile:
-            return
-        self.profile = profile
-        self.get_logger().info(f"speed profile received: {len(profile.s)} points")
-        self._build()
+        if take_profile(self, msg):
+            self._build()
 
     def _build(self) -> None:
-        if self.track is None or self.profile is None:
-            return
-        mismatch = path_pair_mismatch(self.track, self.profile)
-        if mismatch is not None:
-            # a new path is on its way (path_publisher relays the profile, then the track): the
-            # controller keeps steering on the pair it has until both match
-            self.get_logger().info(mismatch)
+        # a new path on its way (the profile first, then the track): steering on the pair it has
+        if not path_pair_ready(self):
             return
         if self.controller is not None:
             self.get_logger().warning("new track or speed profile: the controller restarts")

@@ -238,11 +238,15 @@ def read_joint_state(data: bytes) -> tuple[int, str, list[str], np.ndarray]:
     """sensor_msgs/JointState: (stamp_ns, frame_id, names, positions)."""
     r = CdrReader(data)
     stamp, frame = r.header()
+    return stamp, frame, _joint_names(r, len(data)), r.f64_sequence()
+
+
+def _joint_names(r: "CdrReader", size: int) -> list[str]:
+    """A string sequence of joint names, its length checked against the buffer's ``size``."""
     n = r.u32()
-    if n > len(data):
-        raise ValueError(f"{n} joint names in a {len(data)}-byte buffer")
-    names = [r.string() for _ in range(n)]
-    return stamp, frame, names, r.f64_sequence()
+    if n > size:
+        raise ValueError(f"{n} joint names in a {size}-byte buffer")
+    return [r.string() for _ in range(n)]
 
 
 def read_joint_trajectory(data: bytes) -> tuple[int, str, list[str], list[tuple[np.ndarray, ...]]]:
@@ -250,10 +254,7 @@ def read_joint_trajectory(data: bytes) -> tuple[int, str, list[str], list[tuple[
     (positions, velocities, accelerations, effort) (time_from_start not read)."""
     r = CdrReader(data)
     stamp, frame = r.header()
-    n = r.u32()
-    if n > len(data):
-        raise ValueError(f"{n} joint names in a {len(data)}-byte buffer")
-    names = [r.string() for _ in range(n)]
+    names = _joint_names(r, len(data))
     n_points = r.u32()
     if n_points > len(data):
         raise ValueError(f"{n_points} trajectory points in a {len(data)}-byte buffer")

@@ -28,6 +28,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from ..config import ConfigError
 from .params import set_process_args
+from . import codecs
 from . import interface as iface
 
 
@@ -269,3 +270,26 @@ def path_pair_mismatch(track, profile) -> str | None:
         return (f"the speed profile ends at {end:.3f} m, the track at {track.length:.3f} m: "
                 "waiting for the matching one")
     return None
+
+
+def take_profile(node, msg) -> bool:
+    """A speed profile message into ``node.profile`` (a bad one refused by :func:`parse_or_log`);
+    True when it is a new profile, for the node to rebuild on."""
+    profile = parse_or_log(node, msg, codecs.profile_from_msg, iface.TOPIC_SPEED_PROFILE, node.diagnostics)
+    if profile is None or (node.profile is not None and profile == node.profile):
+        return False
+    node.profile = profile
+    node.get_logger().info(f"speed profile received: {len(profile.s)} points")
+    return True
+
+
+def path_pair_ready(node) -> bool:
+    """``node.track`` and ``node.profile`` both there and of one path (:func:`path_pair_mismatch`,
+    logged while the matching one is on its way: the node keeps running on the pair it has)."""
+    if node.track is None or node.profile is None:
+        return False
+    mismatch = path_pair_mismatch(node.track, node.profile)
+    if mismatch is not None:
+        node.get_logger().info(mismatch)
+        return False
+    return True
