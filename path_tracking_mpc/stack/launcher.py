@@ -898,6 +898,11 @@ def _refuse_foreign(executor, node, cars: list[Car], domain_id: int | None, befo
         if found or time.monotonic() >= t_end:
             break
         executor.spin_once(timeout_sec=0.05)
+    # DDS can report an endpoint before its node's name: wait up to 2 s for the name to say who
+    named_by = time.monotonic() + 2.0
+    while found and any("_NODE_NAME_UNKNOWN_" in f for f in found) and time.monotonic() < named_by:
+        executor.spin_once(timeout_sec=0.05)
+        found = foreign_nodes(node, cars, before_start) or found
     if found:
         raise ConfigError(f"ROS domain {domain_id} is in use by a node that is not this run: "
                           f"{', '.join(found)}; "
