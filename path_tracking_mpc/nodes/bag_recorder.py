@@ -78,7 +78,8 @@ from ..bag.schema import normalize_type
 from ..bag.writer import MAX_CACHE_DURATION, BagWriter
 from ..ros import interface as iface
 from ..ros.diagnostics import NodeDiagnostics
-from ..ros.node import PDEATHSIG_REPARENT_S, make_executor, parent_watch, steady_clock
+from ..ros.node import (PDEATHSIG_REPARENT_S, Once, exit_after_timeout, guard_launcher, make_executor,
+                        parent_watch, steady_clock)
 
 __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 
@@ -371,6 +372,17 @@ def main(args: list[str] | None = None) -> int:
     executor = make_executor()
     rc = 0
     parent_gone = parent_watch()
+    say_gone = Once(lambda: rclpy.logging.get_logger("bag_recorder").warning(
+        "closing the bag: the launcher is gone"))
+
+    def on_launcher_gone() -> None:
+        # the drain and close below are bounded (2 s, one chunk); a hang is not: nobody is
+        # left to SIGKILL us, and `ptmpc bag recover` takes an unclosed bag
+        say_gone()
+        stop["flag"] = True
+        exit_after_timeout()
+
+    guard_launcher(parent_gone, on_launcher_gone)
     try:
         node = BagRecorder()
         executor.add_node(node)
@@ -398,7 +410,7 @@ def main(args: list[str] | None = None) -> int:
             # by the watch, or by the launcher's PR_SET_PDEATHSIG (ros.node.PDEATHSIG_REPARENT_S)
             sigterm = signal.SIGTERM in stop["signals"]
             if parent_gone(fresh=True, wait_s=PDEATHSIG_REPARENT_S if sigterm else 0.0):
-                node.get_logger().warning("closed the bag: the launcher is gone")
+                say_gone()
             if node.write_failure is not None:
                 exc = node.write_failure
                 # the launcher reads the reason from this line (the last one of the log)

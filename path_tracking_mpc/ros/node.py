@@ -49,13 +49,23 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
 
     signals: list[int] = []
 
+    say_gone = Once(lambda: rclpy.logging.get_logger(node_name).warning(
+        "shutting down: the launcher is gone"))
+
     def on_signal(signum, frame) -> None:
         signals.append(signum)
         stop.set()
         # A shutdown that hangs (seen about once in 50-100 launches, in no reproducible place)
         # is bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to
         # the log and the process exits with code 1, before the launcher's SIGKILL.
-        faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT, exit=True)
+        exit_after_timeout()
+
+    def on_launcher_gone() -> None:
+        say_gone()
+        stop.set()
+        exit_after_timeout()   # no launcher is left to SIGKILL us if the teardown hangs
+
+    guard_launcher(parent_gone, on_launcher_gone)
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     classes = list(node_class) if isinstance(node_class, Sequence) else [node_class]
@@ -77,7 +87,7 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
         # after a SIGTERM looked at for a while (PDEATHSIG_REPARENT_S says why); said before the
         # teardown below, which on rare occasions hangs until SHUTDOWN_TIMEOUT
         if parent_gone(fresh=True, wait_s=PDEATHSIG_REPARENT_S if signal.SIGTERM in signals else 0.0):
-            rclpy.logging.get_logger(node_name).warning("shutting down: the launcher is gone")
+            say_gone()
     except ConfigError as exc:
         rclpy.logging.get_logger(node_name).fatal(f"invalid configuration: {exc}")
         return 2
@@ -196,6 +206,47 @@ def parent_watch(check_s: float = PARENT_CHECK_S) -> Callable[[], bool]:
         return state["gone"]
 
     return parent_gone
+
+
+def guard_launcher(parent_gone: Callable[..., bool], on_gone: Callable[[], None],
+                   check_s: float = PARENT_CHECK_S) -> threading.Thread | None:
+    """Watch ``parent_gone`` from a daemon thread and call ``on_gone()`` once when the launcher is
+    gone (None, and no thread, without ``PTMPC_PARENT_PID``). Why a thread: the main loop looks
+    between executor waits, and a wait or a teardown that hangs (rare, in rclpy) never looks
+    again; a fault run saw such a node outlive a SIGKILLed launcher. ``on_gone`` sets the stop
+    request and arms :func:`exit_after_timeout`, which needs no Python thread to fire."""
+    if not os.environ.get(PARENT_PID_ENV, "").isdigit():
+        return None
+
+    def watch() -> None:
+        while not parent_gone(fresh=True):
+            time.sleep(check_s)
+        on_gone()
+
+    thread = threading.Thread(target=watch, name="launcher_watch", daemon=True)
+    thread.start()
+    return thread
+
+
+def exit_after_timeout(timeout_s: float | None = None) -> None:
+    """Bound a shutdown: ``timeout_s`` (default :data:`SHUTDOWN_TIMEOUT`) from now every thread's
+    traceback goes to stderr (the node's log) and the process exits with code 1. faulthandler's
+    timer is a C thread: it fires while the interpreter is stuck. Re-arming restarts the count."""
+    faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT if timeout_s is None else timeout_s, exit=True)
+
+
+class Once:
+    """Call ``fn`` the first time only (thread-safe): a message two paths may want to say."""
+
+    def __init__(self, fn: Callable[[], None]):
+        self._fn, self._lock, self.done = fn, threading.Lock(), False
+
+    def __call__(self) -> None:
+        with self._lock:
+            if self.done:
+                return
+            self.done = True
+        self._fn()
 
 
 #: after a SIGTERM, how long to look for the launcher's death before saying it is alive. Why:

@@ -174,15 +174,16 @@ class LaunchedRun:
         finally:
             self._log.close()
 
-    def orphans(self) -> list[int]:
-        """Processes of the run still alive after the launcher exited (killed, then reported)."""
+    def orphans(self) -> list[str]:
+        """Processes of the run still alive after the launcher exited (killed, then reported as
+        ``name[pid]``)."""
         left = self.node_pids()
         for pid in left.values():
             try:
                 os.kill(pid, signal.SIGKILL)
             except OSError:
                 pass
-        return sorted(left.values())
+        return sorted(f"{name}[{pid}]" for name, pid in left.items())
 
     def run_json(self) -> dict:
         try:
@@ -587,10 +588,13 @@ class FaultMatrix:
         opens, how = bag_opens(bag)
         lost, last = lost_in_range(bag, self.ts_ns, cut_at_first_end=True) if opens else (None, -1)
         told = [n for n in nodes if ": the launcher is gone" in run.log(n)]
+        silent = len(told) < len(nodes)
         survived = sent and rc == -signal.SIGKILL and not orphans and recoverable and opens and not claimed
         return FaultRow(case, "launcher", survived, bool(nodes) and len(told) == len(nodes), None, lost, None,
                         f"SIGKILL {'sent' if sent else 'NOT sent'}; launcher exit {rc}; {len(nodes)} nodes, "
-                        f"{len(told)} logged that the launcher is gone, {len(orphans)} left after "
+                        f"{len(told)} logged that the launcher is gone"
+                        + (f" (not: {', '.join(sorted(set(nodes) - set(told)))})" if silent else "")
+                        + f", {len(orphans)} left after "
                         f"{ORPHAN_WAIT_S:g} s; run.json: {'none' if not info else info.get('status')}, "
                         f"completed claimed: {claimed}; `ptmpc bag recover`: exit {rec.returncode}, "
                         f"{said!r}; bag: {how}, complete up to t={last / 1e9:.2f} s" + _orphan_note(orphans))
@@ -637,8 +641,8 @@ class FaultMatrix:
                         f"it ends at t={last / 1e9:.2f} s" + _orphan_note(orphans))
 
 
-def _orphan_note(orphans: list[int]) -> str:
-    return f"; ORPHANS left (killed now): {orphans}" if orphans else ""
+def _orphan_note(orphans: list[str]) -> str:
+    return f"; ORPHANS left (killed now): {', '.join(orphans)}" if orphans else ""
 
 
 def _metrics(run_dir: Path) -> dict:

@@ -81,6 +81,30 @@ def test_parent_watch_sees_the_launcher_go(monkeypatch):
     assert parent_watch()() is True               # re-parented: the launcher is gone
 
 
+#: a node whose main thread never looks again (stuck in C with SIGTERM ignored), guarded
+STUCK = r"""
+import ctypes, signal
+from path_tracking_mpc.ros.node import exit_after_timeout, guard_launcher, parent_watch
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+def on_gone():
+    print('gone', flush=True)
+    exit_after_timeout(0.5)
+guard_launcher(parent_watch(), on_gone)
+ctypes.CDLL(None).sleep(60)
+"""
+
+
+def test_a_stuck_node_still_exits_once_its_launcher_is_gone(tmp_path):
+    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid() + 1_000_000)})   # not its parent: gone
+    try:
+        done = subprocess.run([sys.executable, "-c", STUCK], env=env, capture_output=True, text=True,
+                              timeout=30)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the guarded node outlived its launcher (still stuck after 30 s)")
+    assert done.stdout.strip() == "gone"
+    assert done.returncode == 1 and "Thread" in done.stderr   # faulthandler's exit, tracebacks logged
+
+
 class _Exited:
     def __init__(self, code: int):
         self.code = code
