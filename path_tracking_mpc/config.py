@@ -819,6 +819,18 @@ SHARED_NAMES = ("mpc.sample_time",)
 TRACK_DIGEST_KEY = "scenario.track_file sha256"
 #: the digest over every shared value a node holds
 DIGEST_KEY = "digest"
+#: the launch a node belongs to (the node parameter ``run_id``: ``ptmpc launch`` gives each launch a
+#: fresh one, :func:`new_run_id`): not a shared parameter of the config (nor in the digest), but
+#: compared like one, and first: two runs in one domain differ there whatever their configs
+RUN_ID_KEY = "run_id"
+
+
+def new_run_id() -> str:
+    """A fresh run id, ``run-`` and 12 hex digits (text on a ``-p`` command line, never a number)."""
+    # uuid only here: run ids are this function's concern alone
+    import uuid
+
+    return f"run-{uuid.uuid4().hex[:12]}"
 
 
 def _identity_text(value: Any) -> str:
@@ -852,13 +864,17 @@ def run_identity(params: Mapping[str, Any]) -> dict[str, str]:
 
 def identity_difference(node: str, identity: Mapping[str, str], ref_node: str,
                         ref_identity: Mapping[str, str]) -> str | None:
-    """None when the two identities agree on every key both hold, else the first key (the
-    scenario name first) that differs, as ``parameter 'scenario.name' differs: plant_simulator
+    """None when the two identities agree on every key both hold, else the first key (the run id,
+    then the scenario name first) that differs, as ``parameter 'scenario.name' differs: plant_simulator
     'aggressive', path_publisher 'normal'``."""
     common = sorted(set(identity) & set(ref_identity) - {DIGEST_KEY},
-                    key=lambda k: (k != "scenario.name", k))
+                    key=lambda k: (k != RUN_ID_KEY, k != "scenario.name", k))
     for key in common:
-        if identity[key] != ref_identity[key]:
-            return (f"parameter '{key}' differs: {node} '{identity[key]}', "
-                    f"{ref_node} '{ref_identity[key]}'")
+        if identity[key] == ref_identity[key]:
+            continue
+        if key == RUN_ID_KEY:
+            return (f"another run in this domain: {node} is of {identity[key]}, {ref_node} of "
+                    f"{ref_identity[key]}")
+        return (f"parameter '{key}' differs: {node} '{identity[key]}', "
+                f"{ref_node} '{ref_identity[key]}'")
     return None

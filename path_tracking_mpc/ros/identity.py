@@ -7,6 +7,12 @@ named after the node's fully qualified name whose ``values`` are ``node`` (the n
 shared values, the track file's content digest and the ``digest`` over them). A late joiner
 gets the last message of every node (each publisher keeps its own).
 
+With ``ptmpc launch``, every node also carries the launch's run id (the node parameter
+``run_id``, :data:`~path_tracking_mpc.config.RUN_ID_KEY`; not part of the digest), compared first:
+the nodes of another run in the same domain (a second stack, a ``ptmpc replay`` of another run's
+bag, which republishes its recorded identities) differ there, so this run's nodes reject that
+graph's messages: they refuse as below, and the launcher ends the run naming both ids.
+
 The path publisher's identity is the reference: a node that holds a shared key with a value
 other than the path publisher's (:func:`~path_tracking_mpc.config.identity_difference`) is
 *refused*: it logs the key once as ERROR, reports ``refused: parameter ... differs: ...`` as
@@ -20,10 +26,11 @@ from collections.abc import Callable, Mapping
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-from ..config import identity_difference, run_identity
+from ..config import RUN_ID_KEY, identity_difference, run_identity
 from . import interface as iface
 from .diagnostics import HARDWARE_ID, PERIOD
 from .node import steady_clock
+from .params import declare_local
 
 #: the node every other one compares itself with
 REFERENCE_NODE = "path_publisher"
@@ -37,6 +44,9 @@ def reader_qos():
     qos.depth = READER_DEPTH
     return qos
 
+
+RUN_ID_DESCRIPTION = ("The launch this node belongs to (ptmpc launch sets a fresh one; empty: none, by "
+                      "hand): a graph whose path publisher holds another is refused (another run here)")
 
 #: identities a reader keeps at once (the nodes of one car, with room for restarts)
 READER_DEPTH = 50
@@ -75,6 +85,9 @@ class RunIdentity:
                  on_change: Callable[[str | None], None] | None = None):
         self.node, self.role, self.diagnostics, self.on_change = node, role, diagnostics, on_change
         self.identity = run_identity(params)
+        self.run_id = str(declare_local(node, RUN_ID_KEY, "", RUN_ID_DESCRIPTION))
+        if self.run_id:
+            self.identity[RUN_ID_KEY] = self.run_id
         self.refused: str | None = None
         latched = iface.latched_qos()
         self.pub = node.create_publisher(DiagnosticArray, iface.TOPIC_RUN_IDENTITY, latched)

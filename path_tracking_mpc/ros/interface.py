@@ -473,8 +473,9 @@ TOPICS: tuple[Topic, ...] = (
           (_PLANT, _PATH, _CLASSIFIER, _CONTROLLER), (_PLANT, _CLASSIFIER, _CONTROLLER, LAUNCHER_NODE),
           "one message per node (each publisher keeps its last): a status named after the node with "
           "values node (its role), the shared parameters it holds (config.run_identity: scenario.*, "
-          "vehicle.*, speed_profile.*, mpc.sample_time, the track file's sha256) and their digest; a node "
-          "whose shared value differs from path_publisher's refuses the lap (ros.identity)"),
+          "vehicle.*, speed_profile.*, mpc.sample_time, the track file's sha256) and their digest, and "
+          "under ptmpc launch the launch's run_id (the node parameter, not in the digest); a node whose "
+          "run id or shared value differs from path_publisher's refuses the lap (ros.identity)"),
     Topic(TOPIC_TIRE_UTILIZATION, "std_msgs/msg/Float64MultiArray", DATA_QOS, (_PLANT,), (),
           "plant truth for the metrics, once per stamp (not resent), where the plant models it", "",
           UTILIZATION_COLUMNS),

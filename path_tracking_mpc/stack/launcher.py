@@ -57,7 +57,7 @@ import re
 import signal
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -71,7 +71,7 @@ from std_srvs.srv import Trigger
 
 from ..bag.reader import BagReader
 from ..bag.recover import damaged_files, recover
-from ..config import ConfigError, identity_difference
+from ..config import ConfigError, identity_difference, new_run_id
 from ..controller import CONTROLLERS
 from ..file_guard import write_text_atomic
 from ..loop_timing import AnswerWatch
@@ -147,6 +147,9 @@ class LaunchOptions:
     # --car-args: car number -> its own LaunchOptions fields (scenario, controller, plant, track,
     # window, laps, overrides merged over the run's)
     car_options: dict = field(default_factory=dict)
+    # --allow-publisher: node names (or fully qualified) that may publish on the stack's topics
+    # while it runs (a fault injector, a user's own node); anyone else ends the run
+    allowed_publishers: tuple = ()
 
     @property
     def link(self) -> bool:
@@ -306,11 +309,12 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     timeout = opts.timeout if opts.timeout is not None else max(
         120.0 + 20.0 * car.scenario.time_limit() for car in cars)
 
-    children = plan_stack(opts, cars, bag_dir, out)
+    run_id = new_run_id()
+    children = plan_stack(opts, cars, bag_dir, out, run_id)
     lease = claim_domain(opts.domain_id) if opts.domain_id is not None else pick_domain_id()
     env = child_env(lease.domain_id)
     one = cars[0]
-    run: dict[str, Any] = {"scenario": one.opts.scenario, "controller": one.mode,
+    run: dict[str, Any] = {"run_id": run_id, "scenario": one.opts.scenario, "controller": one.mode,
                            "plant": one.params["plant.model"],
                            "lockstep": not opts.realtime, "composed": opts.compose,
                            "domain_id": lease.domain_id,
@@ -467,14 +471,16 @@ def _write_run_json(out: Path, run: dict) -> bool:
 
 
 
-def plan_stack(opts: LaunchOptions, cars: list[Car], bag_dir: Path, out: Path) -> list[Child]:
+def plan_stack(opts: LaunchOptions, cars: list[Car], bag_dir: Path, out: Path,
+               run_id: str = "") -> list[Child]:
     """Every process of a run (none started): :func:`plan_children` of its one car, or of each
     of ``--cars N`` (child names ``carI/<node>``, logs in ``logs/carI/``, each car's nodes with
     their own clock) with one recorder in ``/`` recording them all (with use_sim_time false: the
-    cars' sim times differ, so its log times are wall times)."""
+    cars' sim times differ, so its log times are wall times). ``run_id``: the launch's, every car's."""
     if not cars[0].several:
         car = cars[0]
-        return plan_children(opts, car.mode, car.params_file, bag_dir, out, namespace=car.namespace)
+        return plan_children(opts, car.mode, car.params_file, bag_dir, out, namespace=car.namespace,
+                             run_id=run_id)
     name, module = NODES[0]
     items = node_parameters(cars[0].mode, bag_dir, opts.realtime,
                             recorded=[car.namespace for car in cars])[name]
@@ -484,18 +490,18 @@ def plan_stack(opts: LaunchOptions, cars: list[Car], bag_dir: Path, out: Path) -
     for car in cars:
         (out / "logs" / car.label).mkdir(parents=True, exist_ok=True)
         children += plan_children(car.opts, car.mode, car.params_file, bag_dir, out, namespace=car.namespace,
-                                  label=car.label)
+                                  label=car.label, run_id=run_id)
     return children
 
 
 def plan_children(opts: LaunchOptions, mode: str, params_file: Path, bag_dir: Path, out: Path, *,
-                  namespace: str = "/", label: str = "") -> list[Child]:
+                  namespace: str = "/", label: str = "", run_id: str = "") -> list[Child]:
     """The processes of a run (none started): :data:`~path_tracking_mpc.stack.node_table.NODES`
     with their node-local parameters, and the relay, the Foxglove bridge or the container the
     options ask for, every node in ``namespace``. ``label`` (a car of ``--cars N``): the
     processes are named ``label/<node>``, log to ``logs/label/``, run with ``-r
     /clock:=<namespace>/clock`` and without a recorder (:func:`plan_stack` starts one for all)."""
-    extra = node_parameters(mode, bag_dir, opts.realtime)
+    extra = node_parameters(mode, bag_dir, opts.realtime, run_id=run_id)
     nodes = list(NODES) if not label else [n for n in NODES if n[0] != "bag_recorder"]
     remaps: dict[str, list[str]] = {}
     if opts.link:
@@ -709,6 +715,7 @@ def _supervise(children, domain_id: int, cars: list[Car], car_infos: list[dict],
         progress = _Progress(sim_total, unit, opts.progress)
         # --- 3. run -------------------------------------------------------------------------------
         deadline = time.monotonic() + timeout
+        intruders = _IntruderWatch(node, cars, opts.allowed_publishers)
         for w in watched:
             chain = ["condition_classifier", "mpc_controller"] if w.car.mode == "switched" else \
                 ["mpc_controller"]
@@ -727,6 +734,17 @@ def _supervise(children, domain_id: int, cars: list[Car], car_infos: list[dict],
             refusing = next((w for w in watched if w.refused_node is not None), None)
             if refusing is not None:
                 return refusing.state["status"], refusing.refused_node, time.perf_counter() - t_start
+            foreign = intruders.check(now)
+            if foreign:
+                # one run per domain, while it runs too: nobody can tell their messages from ours
+                why = f"foreign publisher in ROS domain {domain_id}: {', '.join(foreign)}"
+                for w in watched:
+                    w.state["status"], w.state["verdict"] = f"failed: {why}", True
+                info["failure"] = (f"{why}; its messages reach the run's nodes (another run, a replay, a "
+                                   "node of yours: --allow-publisher NODE admits it)")
+                print(f"ptmpc launch: failed: {info['failure']}; stopping the stack", file=sys.stderr,
+                      flush=True)
+                return f"failed: {why}", None, time.perf_counter() - t_start
             for w in watched:
                 if not w.done and w.watch.unresponsive(now) is not None:
                     # every process is alive but the plant gets no answer (a measurement nobody
@@ -885,6 +903,34 @@ def foreign_nodes(node, cars: list[Car], before_start: bool) -> list[str]:
     return sorted(set(found))
 
 
+class _IntruderWatch:
+    """While the run runs: :func:`foreign_nodes` every :data:`INTRUDER_CHECK_S`, less the allowed
+    (``--allow-publisher``); a finding is the verdict once a second look confirms it (a name DDS
+    had not reported yet, an endpoint of ours re-announced). ``check(now)`` returns it, or []."""
+
+    def __init__(self, node, cars: list[Car], allowed: Sequence[str]):
+        self.node, self.cars, self.allowed = node, cars, set(allowed)
+        self.next, self.seen = 0.0, set()
+
+    def check(self, now: float) -> list[str]:
+        if now < self.next:
+            return []
+        self.next = now + INTRUDER_CHECK_S
+        found = {f for f in foreign_nodes(self.node, self.cars, before_start=False)
+                 if not {_publisher_of(f), _publisher_of(f).rpartition("/")[2]} & self.allowed}
+        confirmed, self.seen = sorted(found & self.seen), found
+        return confirmed
+
+
+def _publisher_of(finding: str) -> str:
+    """The node of a :func:`foreign_nodes` finding (``/ns/name (publishing /topic)``)."""
+    return finding.partition(" (publishing ")[0]
+
+
+#: wall seconds between two looks for a foreign publisher while the run runs
+INTRUDER_CHECK_S = 0.5
+
+
 def _fq(namespace: str, name: str) -> str:
     return f"{namespace.rstrip('/')}/{name}"
 
@@ -987,6 +1033,10 @@ def add_arguments(p) -> None:
                    help="--realtime: run the plant, classifier and controller under SCHED_FIFO PRIO "
                         f"(1-99, where the OS allows it; 0 = off; default {DEFAULT_RT_PRIORITY}); "
                         "run.json 'scheduling' says what was applied")
+    p.add_argument("--allow-publisher", action="append", default=[], metavar="NODE",
+                   help="a node that is not the stack's but may publish on its topics while it runs (its "
+                        "name, or /ns/name); anyone else is another run: the run ends 'failed: foreign "
+                        "publisher ...' (exit 1); repeatable")
     p.add_argument("--compose", action="store_true",
                    help="run the plant, classifier and controller as three nodes composed in one "
                         "process (loop_container, like a component container) instead of one process each")

@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from ..config import load_scenario_params, to_param_file_text
+from ..config import RUN_ID_KEY, load_scenario_params, new_run_id, to_param_file_text
 from ..ros import interface as iface
 from ..scenario import track_overrides
 from .processes import OWN_TIME_NODES
@@ -102,20 +102,24 @@ def recorder_topics(namespaces: Sequence[str] | None = None) -> str:
 
 
 def node_parameters(mode: str, bag_dir: Path | str, realtime: bool = False,
-                    autostart: bool = False, recorded: Sequence[str] | None = None) -> dict[str, list[str]]:
+                    autostart: bool = False, recorded: Sequence[str] | None = None,
+                    run_id: str = "") -> dict[str, list[str]]:
     """The node-local ``NAME:=VALUE`` items (``-p`` on a command line) of every node of
     :data:`NODES`, beside the run's parameter file. ``autostart``: the plant starts by itself once
     its readers matched (``ros2 launch``: nobody calls /plant/start); ``ptmpc launch`` passes
     false and calls /plant/start once the whole graph is connected. The ``min_subscribers``
     make every publisher wait for its readers (the recorder among them) either way.
-    ``recorded``: the namespaces of the cars one recorder records (:func:`recorder_topics`)."""
+    ``recorded``: the namespaces of the cars one recorder records (:func:`recorder_topics`).
+    ``run_id``: the launch's (:func:`~path_tracking_mpc.config.new_run_id`), for every node that
+    publishes a run identity (:mod:`~path_tracking_mpc.ros.identity`)."""
+    ident = [f"{RUN_ID_KEY}:={run_id}"] if run_id else []
     return {
         "bag_recorder": [f"output_dir:={bag_dir}", recorder_topics(recorded), "discovery_period:=0.1"],
-        "path_publisher": [],
-        "condition_classifier": [f"min_subscribers:={2 if mode == 'switched' else 1}"],
-        "mpc_controller": ["min_subscribers:=2"],
+        "path_publisher": [*ident],
+        "condition_classifier": [f"min_subscribers:={2 if mode == 'switched' else 1}", *ident],
+        "mpc_controller": ["min_subscribers:=2", *ident],
         "plant_simulator": [f"autostart:={'true' if autostart else 'false'}", "min_subscribers:=3",
-                            f"lockstep:={'false' if realtime else 'true'}"],
+                            f"lockstep:={'false' if realtime else 'true'}", *ident],
     }
 
 
@@ -151,13 +155,16 @@ def ros2_launch_nodes(scenario: str = "circle", controller: str | None = None, p
     """The nodes ``launch/stack.launch.py`` starts: the parameters of ``ptmpc launch --scenario
     S --controller C [--plant P] [--duration D] [--realtime]`` merged into ``OUT/params.yaml`` (the
     same file ``ptmpc launch --out OUT`` writes), the same node-local parameters (the recorder's
-    bag in ``OUT/bag``), ``autostart`` for the plant. ``only``: these nodes of :data:`NODES`;
+    bag in ``OUT/bag``), ``autostart`` for the plant, a fresh run id for the whole stack.
+    ``only``: these nodes of :data:`NODES` (without a run id: they join nodes started elsewhere);
     ``extra``: more ``NAME:=VALUE`` items per node (they win)."""
     out = Path(out).resolve()
     overrides = {} if duration is None else {"scenario.duration": float(duration)}
     params = resolve_params(scenario, controller, plant, overrides=overrides)
     params_file = write_params_file(params, out / "params.yaml")
-    local = node_parameters(params["mpc.mode"], out / "bag", realtime, autostart)
+    # the whole stack is one run; a part of one (``only``) joins nodes started elsewhere: no id
+    local = node_parameters(params["mpc.mode"], out / "bag", realtime, autostart,
+                            run_id=new_run_id() if only is None else "")
     nodes = []
     for name, module in NODES:
         if only is not None and name not in only:

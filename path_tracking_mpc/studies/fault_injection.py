@@ -29,6 +29,9 @@ from ..ros.codecs import measurement_to_msgs
 from ..ros.node import make_executor
 from ..speed_profile import SpeedProfile
 
+#: the junk injector's node name: the fault runs admit it (``ptmpc launch --allow-publisher``)
+INJECTOR_NODE = "ptmpc_fault_injector"
+
 
 class JunkInjector:
     """Publishes malformed, non-finite, absurd, backwards- and far-future-stamped messages on the
@@ -81,7 +84,7 @@ class JunkInjector:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         ctx = Context()
         rclpy.init(context=ctx, domain_id=self.domain_id, signal_handler_options=SignalHandlerOptions.NO)
-        node = rclpy.create_node("ptmpc_fault_injector", context=ctx)
+        node = rclpy.create_node(INJECTOR_NODE, context=ctx)
         try:
             makers = _junk_makers(self.track)
             pubs = {}

@@ -58,7 +58,7 @@ from .fault_checks import (
     lost_in_range,
     safe_stop_check,
 )
-from .fault_injection import JunkInjector, PublishedWitness
+from .fault_injection import INJECTOR_NODE, JunkInjector, PublishedWitness
 
 #: wall seconds after the plant reports ``running`` before a kill or SIGINT
 KILL_AFTER_LOCKSTEP_S = 0.8
@@ -224,6 +224,7 @@ CASES = (
     "launcher_sigint",
     "launcher_sigkill",
     "two_launches_one_domain",
+    "replay_into_run",
 )
 
 #: words a node's log uses when it refuses input
@@ -247,7 +248,9 @@ class FaultMatrix:
 
     # -- helpers
     def _args(self, *more: str, realtime: bool = False, duration: float | None = None) -> list[str]:
-        args = ["--scenario", self.scenario, "--controller", "switched", *self.extra, *more]
+        # the junk injector publishes on the stack's topics by design: admitted, not an intruder
+        args = ["--scenario", self.scenario, "--controller", "switched", "--allow-publisher", INJECTOR_NODE,
+                *self.extra, *more]
         d = duration if duration is not None else self.duration
         if d is not None:
             args += ["--duration", str(d)]
@@ -598,6 +601,37 @@ class FaultMatrix:
                         f"{ORPHAN_WAIT_S:g} s; run.json: {'none' if not info else info.get('status')}, "
                         f"completed claimed: {claimed}; `ptmpc bag recover`: exit {rec.returncode}, "
                         f"{said!r}; bag: {how}, complete up to t={last / 1e9:.2f} s" + _orphan_note(orphans))
+
+    def _replay_into_run(self, case: str) -> FaultRow:
+        """``ptmpc replay --loop`` of another run's bag (the reference's) into a running launch's
+        domain, the mistake of issue 22 item 2: the run must end ``failed`` (exit 1) naming the
+        foreign publisher or the other run, never complete on mixed data; no orphan, no traceback."""
+        bag = self.out / "reference" / "bag"
+        self.reference()
+        run = self._launch(case, self._args())
+        replay, said = None, ""
+        if run.wait_running():
+            env = dict(os.environ, ROS_DOMAIN_ID=str(run.domain_id),
+                       ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+            replay = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.cli", "replay", str(bag),
+                                       "--loop"], env=env, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE, text=True, start_new_session=True)
+        rc, orphans, info = self._finish(run)
+        if replay is not None:
+            replay.send_signal(signal.SIGINT)
+            try:
+                said = replay.communicate(timeout=30)[1]
+            except subprocess.TimeoutExpired:
+                replay.kill()
+                said = replay.communicate()[1]
+        status = str(info.get("status", ""))
+        named = "foreign publisher" in status or "another run in this domain" in status
+        survived = (replay is not None and rc == 1 and status.startswith("failed:") and named
+                    and info.get("completed") is False and not orphans and "Traceback" not in run.log())
+        return FaultRow(case, "launcher", survived, named and status in run.log(), None, None, None,
+                        f"replay of {bag.parent.name}'s bag {'started' if replay else 'NOT started'} "
+                        f"mid-run; launcher exit {rc}, {status!r}, completed={info.get('completed')}; "
+                        f"replay traceback: {'Traceback' in said}" + _orphan_note(orphans))
 
     def _two_launches_one_domain(self, case: str) -> FaultRow:
         """A second ``ptmpc launch`` with the first's ``--domain-id`` while the first runs: it must

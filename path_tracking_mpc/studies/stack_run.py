@@ -74,7 +74,8 @@ def run_cli(args) -> int:
                          link_delay=args.link_delay, link_seed=args.link_seed,
                          node_params=_node_params(args.node_param), rt_priority=args.rt_priority,
                          compose=args.compose, namespace=args.namespace, cars=args.cars,
-                         car_options=car_options(args.car_args))
+                         car_options=car_options(args.car_args),
+                         allowed_publishers=tuple(args.allow_publisher))
     if args.car_args and not args.cars:
         raise ConfigError("--car-args needs --cars N")
     if not (0.0 <= opts.link_drop < 1.0 and 0.0 <= opts.link_delay <= 10.0):

@@ -115,12 +115,13 @@ def _ptmpc_commands(tmp_path: Path, scenario: str, controller: str, realtime: bo
                     namespace: str = "/") -> tuple[Path, dict]:
     """What ``ptmpc launch --scenario S --controller C [--realtime] [--namespace NS] --out DIR``
     would start: {node name: command}, built by the launcher itself (nothing started)."""
+    from path_tracking_mpc.config import new_run_id
     from path_tracking_mpc.stack.launcher import LaunchOptions, plan_stack, plan_cars
 
     out = (tmp_path / "ptmpc").resolve()
     opts = LaunchOptions(scenario=scenario, controller=controller, realtime=realtime, out=out,
                          namespace=namespace)
-    children = plan_stack(opts, plan_cars(opts, out), out / "bag", out)
+    children = plan_stack(opts, plan_cars(opts, out), out / "bag", out, run_id=new_run_id())
     return out, {c.name: c.cmd for c in children}
 
 
@@ -178,6 +179,11 @@ def test_stack_launch_file_starts_what_ptmpc_launch_starts(fake_launch, tmp_path
                 Path(ros_params.pop("output_dir")).relative_to(ros_out)
         if name == "plant_simulator":
             assert (params.pop("autostart"), ros_params.pop("autostart")) == (False, True)
+        # each launch its own run id, on the same nodes
+        ids = (params.pop("run_id", None), ros_params.pop("run_id", None))
+        assert (ids[0] is None) == (ids[1] is None) and ids[0] != ids[1] or ids == (None, None), name
+        assert (ids[0] is not None) == (name in ("path_publisher", "plant_simulator", "condition_classifier",
+                                                  "mpc_controller")), name
         assert ros_params == params, name
 
 

@@ -17,7 +17,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 CASES = ["bad_messages:mpc_controller", "bad_messages:plant_simulator", "nan_measurement_lockstep",
          "controller_killed_realtime", "controller_stalled_realtime", "qp_forced_to_fail",
          "recorder_sigkill_recover", "recorder_disk_full", "launcher_sigint", "launcher_sigkill",
-         "two_launches_one_domain"]
+         "two_launches_one_domain", "replay_into_run"]
 
 
 @pytest.fixture(scope="module")
