@@ -285,6 +285,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ptmpc: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        # a file or directory that cannot be made, read or written (a full disk, a path under
+        # /proc, a read-only mount): the reason and the path, never a traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"ptmpc: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
     except ValueError as exc:
         from .bag.errors import BagError
 

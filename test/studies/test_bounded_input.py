@@ -307,3 +307,42 @@ def test_an_out_naming_a_file_is_refused(tmp_path):
     res = ptmpc("experiment", "fig4", "--out", f, "--overwrite")
     assert_refused(res, f"--out {f}: exists and is not a directory")
     assert f.read_bytes() == data and f.stat().st_mtime_ns == mtime
+
+
+#: a directory nobody can make (under /proc even root gets ENOENT)
+UNMAKEABLE = Path("/proc/1/ptmpc_out")
+#: the --out commands that read no bag first (those refuse the missing bag before any write)
+WRITING_COMMANDS = [k for k in OUT_COMMANDS if k not in BAG_COMMANDS]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
+@pytest.mark.parametrize("command", WRITING_COMMANDS)
+def test_an_out_that_cannot_be_made_is_refused(tmp_path, command):
+    res = ptmpc(*fill(OUT_COMMANDS[command], tmp_path, out=UNMAKEABLE))
+    assert_refused(res, str(UNMAKEABLE), "No such file or directory")
+
+
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 64 kB tmpfs, filled to the last byte (where this process may mount one: root)."""
+    mnt = tmp_path / "full"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        with open(mnt / "filler", "wb", buffering=0) as f:
+            try:
+                while True:
+                    f.write(b"\0" * 4096)
+            except OSError:
+                pass
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_full_disk_under_out_is_an_error_not_a_traceback(full_disk):
+    res = ptmpc("launch", "--scenario", "circle", "--duration", "1", "--no-progress",
+                "--out", full_disk / "run")
+    assert_refused(res, "No space left on device")
