@@ -231,8 +231,20 @@ def guard_launcher(parent_gone: Callable[..., bool], on_gone: Callable[[], None]
 def exit_after_timeout(timeout_s: float | None = None) -> None:
     """Bound a shutdown: ``timeout_s`` (default :data:`SHUTDOWN_TIMEOUT`) from now every thread's
     traceback goes to stderr (the node's log) and the process exits with code 1. faulthandler's
-    timer is a C thread: it fires while the interpreter is stuck. Re-arming restarts the count."""
-    faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT if timeout_s is None else timeout_s, exit=True)
+    timer is a C thread: it fires while the interpreter is stuck. Re-arming restarts the count.
+
+    And :data:`ALARM_AFTER_S` later a SIGALRM at its default action ends the process (exit by
+    signal 14). Why: the interpreter's finalization disarms faulthandler, and what runs after it
+    (the DDS library's static destructors) can hang: a fresh-clone CI run had a controller that
+    logged the launcher's death, then outlived it by more than 10 s. Nothing here handles SIGALRM."""
+    timeout_s = SHUTDOWN_TIMEOUT if timeout_s is None else timeout_s
+    faulthandler.dump_traceback_later(timeout_s, exit=True)
+    if hasattr(signal, "alarm"):
+        signal.alarm(math.ceil(timeout_s + ALARM_AFTER_S))
+
+
+#: seconds after the faulthandler timer that the SIGALRM falls (:func:`exit_after_timeout`)
+ALARM_AFTER_S = 1.0
 
 
 class Once:

@@ -105,6 +105,34 @@ def test_a_stuck_node_still_exits_once_its_launcher_is_gone(tmp_path):
     assert done.returncode == 1 and "Thread" in done.stderr   # faulthandler's exit, tracebacks logged
 
 
+#: a node that finishes, then hangs after the interpreter's finalization (a C exit handler that
+#: never returns, as a DDS static destructor can): faulthandler is disarmed by then
+HANGS_AFTER_FINALIZATION = r"""
+import ctypes, threading
+from path_tracking_mpc.ros.node import exit_after_timeout, guard_launcher, parent_watch
+libc = ctypes.CDLL(None)
+libc.__cxa_atexit(ctypes.cast(libc.pause, ctypes.c_void_p), None, None)
+gone = threading.Event()
+def on_gone():
+    exit_after_timeout(0.5)
+    gone.set()
+guard_launcher(parent_watch(), on_gone)
+gone.wait(10)
+print('finishing', flush=True)
+"""
+
+
+def test_a_node_that_hangs_after_finalization_still_exits():
+    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid() + 1_000_000)})   # not its parent: gone
+    try:
+        done = subprocess.run([sys.executable, "-c", HANGS_AFTER_FINALIZATION], env=env, capture_output=True,
+                              text=True, timeout=30)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the node hung after finalization for 30 s")
+    assert done.stdout.strip() == "finishing"
+    assert done.returncode == -signal.SIGALRM, (done.returncode, done.stderr)
+
+
 class _Exited:
     def __init__(self, code: int):
         self.code = code
