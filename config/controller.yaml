@@ -200,10 +200,11 @@
       split_block_time: 2.0          # s, the split-half check: even vs odd blocks of this length
       # The tire model check: the Fiala fit's stiffness against the slope at zero slip of a curve of
       # no assumed shape (F = -(c1 t + c2 |t| t + c3 t^3), t = tan(alpha)) on the samples with
-      # |F| <= linear_region_share mu Fz. Their gap always widens the stiffness uncertainty; when it
-      # exceeds this share of the stiffness (and its noise), the report warns that the tires do not
-      # fit the Fiala model.
-      model_error_warning: 0.05
+      # |F| <= linear_region_share mu Fz. Their gap always widens the stiffness uncertainty; when the
+      # lack-of-fit F test of the Fiala curve against the general one (residual sums of squares,
+      # samples discounted for autocorrelation) rejects at this level, the report warns that the
+      # tires do not fit the Fiala model.
+      model_misfit_significance: 0.001
       # s, tire fit: one zero-phase first-order low-pass of vx, vy, r, a_y and delta before dr/dt,
       # for noisy sensors (noise in dr/dt biases I_zz low); 0 = the raw signals (the simulator)
       signal_filter_time_constant: 0.0

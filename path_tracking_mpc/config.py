@@ -214,6 +214,13 @@ ADDED = {
     # (the classifier's candidate variables: added below, from the schema)
 }
 
+#: parameters no longer read, which bags recorded before may still store: dropped from them
+#: (``migrate``), refused anywhere else
+RETIRED = {
+    # 2026-12-21: the tire-misfit warning is a test at identify.model_misfit_significance
+    "identify.model_error_warning",
+}
+
 
 def validate_params(raw: Mapping[str, Any], source: str = "", require_all: bool = True,
                     prefixes: Iterable[str] | None = None) -> dict[str, Any]:
@@ -270,14 +277,15 @@ def load_params(files: Iterable[Path | str], overrides: Mapping[str, Any] | None
                 require_all: bool = True, migrate: bool = False) -> Params:
     """Merge parameter files (later wins), apply overrides, validate: one :class:`Params`, whose
     ``config_dir`` is the first file's directory. ``migrate`` (the stored parameters of an older
-    bag) renames parameters that moved (:data:`MOVED`) instead of refusing them, and gives the
-    parameters added since (:data:`ADDED`) the value the run had."""
+    bag) renames parameters that moved (:data:`MOVED`) instead of refusing them, drops the
+    retired ones (:data:`RETIRED`), and gives the parameters added since (:data:`ADDED`) the value
+    the run had."""
     files = [Path(f) for f in files]
     merged: dict[str, Any] = dict(ADDED) if migrate else {}
     for f in files:
         raw = read_param_file(f)
         if migrate:
-            raw = {MOVED.get(k, k): v for k, v in raw.items()}
+            raw = {MOVED.get(k, k): v for k, v in raw.items() if k not in RETIRED}
         merged.update(validate_params(raw, str(f), require_all=False))
     if overrides:
         merged.update(validate_params(dict(overrides), "overrides", require_all=False))
@@ -691,9 +699,9 @@ class IdentifyParams(_Section):
     friction_min_utilization: float = param(
         'Friction counts as identified when an axle used this share of its fitted mu Fz', 0.1, 1.0)
     split_block_time: float = param('Split-half check: interleaved blocks of this length (s)', 0.02, 600.0)
-    model_error_warning: float = param(
-        'Warn that the tires are not Fiala when the fit and the small-slip slope differ by this share',
-        0.0, 10.0)
+    model_misfit_significance: float = param(
+        'Warn that the tires are not Fiala when the lack-of-fit test rejects their curve at this level',
+        0.0, 0.5)
     signal_filter_time_constant: float = param(
         'Tire fit: zero-phase low-pass of vx, vy, r, a_y, delta alike, before dr/dt (s); 0: raw', 0.0, 10.0)
 

@@ -13,6 +13,7 @@ and the command.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,6 +139,8 @@ class Identification:
                 "rate_limited_time_s": self.actuator.rate_limited_time,
                 "tire_fit_samples": self.tires.samples, "tire_rms_residual_n": self.tires.rms_residual,
                 "tire_model_check": {c.axle: c.as_dict() for c in self.tires.model_checks},
+                "tire_shape_free_fit": (dataclasses.asdict(self.tires.shape_free) if self.tires.shape_free
+                                        else None),
                 "assumed_vehicle_parameters": list(self.assumed_vehicle),
                 "warnings": self.warnings(), "overlay": overlay(self)}
 
@@ -291,10 +294,11 @@ def write_outputs(ident: Identification, out, sources: Sequence[str] = ()) -> di
           "Uncertainty (\"+-\"; \"+- is\" names the term that set it): the largest of the fit's "
           "standard error (s.e.: the residual variance, inflated for correlated residuals), half the "
           "difference between the estimates of the even and the odd "
-          f"{ident.params.identify.split_block_time:g} s blocks (split) and, for the stiffness, the model "
-          "error: the gap between the Fiala fit's "
-          "stiffness and the zero-slip slope of a general curve fitted at small slip, plus twice that "
-          "slope's standard error. A figure is identifiable when this is at "
+          f"{ident.params.identify.split_block_time:g} s blocks (split) and the model error: how far the "
+          "Fiala fit is from tire curves of no assumed shape (the stiffness: from the zero-slip slope of a "
+          "general curve fitted at small slip; I_zz: from the single-track fit with piecewise-linear tire "
+          "curves, and that fit's change with dr/dt over twice the step / 3; mu: from those curves' peak "
+          "|F| / Fz; each plus twice its standard error). A figure is identifiable when this is at "
           f"most {ident.params.identify.max_relative_uncertainty:g} of its value (dead time and lag: of "
           "their sum).", "",
           "## identified.yaml", "", "```yaml", to_param_file_text(ov).rstrip(), "```", ""]

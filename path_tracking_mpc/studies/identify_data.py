@@ -6,11 +6,15 @@ in-process run, and every figure as an :class:`Estimate` with its uncertainty.
 sigma^2 (J^T J)^-1 with sigma^2 the actual residual variance, inflated by (1 + rho) / (1 - rho)
 for the lag-1 autocorrelation rho of the residuals (a time series is not independent samples),
 (b) half the difference between the estimates of two disjoint halves of the data (even and odd
-blocks of ``identify.split_block_time`` seconds), and (c) for the cornering stiffness, the model
-error: how far the Fiala fit's stiffness is from the slope at zero slip of a curve of no assumed
-shape fitted to the small-slip samples, plus twice that slope's standard error
-(:func:`~.identify_tires.check_tire_model`). (a) and (b) see noise and excitation that differs
-over time; only (c) sees a tire that is not Fiala (every block holds the same wrong curve).
+blocks of ``identify.split_block_time`` seconds), and (c) the model error: how far the Fiala fit
+is from fits of tire curves of no assumed shape. For the cornering stiffness, from the slope at
+zero slip of a curve fitted to the small-slip samples, plus twice that slope's standard error
+(:func:`~.identify_tires.check_tire_model`); for I_zz, from the I_zz of the single-track
+equations with free curves, plus that fit's change with dr/dt over twice the step / 3 (the
+central difference's own error); for mu, from the free curves' peak |F| / Fz (each also with the
+free curve's change with half its knots and 2 s.e.: :class:`~.identify_tires.ShapeFreeFit`).
+(a) and (b) see noise and excitation that differs over time; only (c) sees a tire that is not
+Fiala (every block holds the same wrong curve).
 Each estimate says which of the three it is (``uncertainty_kind``). A figure is
 identifiable (and written to the overlay) only if this uncertainty is at most
 ``identify.max_relative_uncertainty`` of its value (dead time, lag and their sum: of the sum, or
@@ -98,7 +102,8 @@ def block_masks(time: np.ndarray, block: float) -> tuple[np.ndarray, np.ndarray]
 #: what an estimate's uncertainty is, by the term that set it (:func:`_uncertainty`)
 UNCERTAINTY_KINDS = {"std_error": "standard error (residual-based, inflated for correlated residuals)",
                      "split": "split-half (even vs odd time blocks)",
-                     "model_error": "model error (Fiala fit vs the small-slip slope of a general curve)"}
+                     "model_error": "model error (the Fiala fit vs tire curves of no assumed shape: "
+                                    "C their small-slip slope, mu their peak, I_zz their fit)"}
 
 
 @dataclass

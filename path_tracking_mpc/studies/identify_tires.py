@@ -28,9 +28,22 @@ formula tires fitted as Fiala at 0.9 mu g: C 20 % high with a standard error of 
 axle's force (from the two equations with the fitted I_zz) is also fitted, on the samples with
 |F| <= ``identify.linear_region_share`` mu Fz, by F = -(c1 t + c2 |t| t + c3 t^3), t = tan(alpha):
 exactly Fiala below saturation, and to third order any tire curve, so c1 is the stiffness at
-zero slip whatever the tire. |C - c1| + 2 se(c1) is the stiffness's model-error term; when
-|C - c1| is both beyond the noise (2 x their combined standard error) and more than
-``identify.model_error_warning`` of C, the report warns that the tires do not fit the model.
+zero slip whatever the tire. |C - c1| + 2 se(c1) is the stiffness's model-error term. Whether
+the tire is Fiala at all, two tests: a lack-of-fit F test on every fitted sample (the best Fiala
+curve (C, mu) against a piecewise-linear curve of no assumed shape, :func:`shape_free_basis`,
+their residual sums of squares against the free curve's, its samples discounted for their
+autocorrelation), and |C - c1| against its standard error (a lap's samples, mostly at few slips,
+leave the free curve coarse there). The report warns when either rejects at
+``identify.model_misfit_significance``. The residuals decide, not a share of C: a 3 % misfit of
+a noiseless run is far beyond its noise, the same misfit under 20 N of sensor noise may not be.
+
+**Model error of I_zz and mu** (:func:`shape_free_fit`). The two equations again, each axle's force
+now that free curve: linear in its knot values and I_zz. Its I_zz against the Fiala fit's is the
+tire shape's share of I_zz's error; its I_zz with dr/dt over twice the step is that of the
+central difference (x4 for a smooth r: on the 20 ms grid +0.3 % at 1.1 Hz, which no other term
+sees); its peak |F| / Fz against the Fiala mu is how much of mu the run's data hold and how much
+(3)'s shape adds. Each with the free curve's own resolution (every other knot) and 2 s.e.: the
+model-error terms of :class:`ShapeFreeFit`.
 
 The mass is not identifiable from lateral data: every force scales with it, so the stiffness
 found is the one relative to ``vehicle.mass``. Friction counts as identified only if an axle
@@ -86,7 +99,8 @@ class TireData:
 
     time: np.ndarray
     ay: np.ndarray
-    yaw_acc: np.ndarray      # dr/dt (rad/s^2)
+    yaw_acc: np.ndarray      # dr/dt (rad/s^2), central difference over +-1 sample ...
+    yaw_acc_coarse: np.ndarray   # ... and over +-2 samples (its error, x4 for a smooth r: see ShapeFreeFit)
     alpha_f: np.ndarray      # rad
     alpha_r: np.ndarray
     delta: np.ndarray
@@ -101,13 +115,15 @@ def tire_data(records: Sequence[Record], v: VehicleParams, p: IdentifyParams) ->
         vx, vy, r, ay, delta = (zero_phase_lowpass(x, rec.sample_time, p.signal_filter_time_constant)
                                 for x in (rec.vx, rec.vy, rec.yaw_rate, rec.ay, rec.steering))
         rdot = np.gradient(r, rec.time)
+        rdot_coarse = np.zeros_like(r)
+        rdot_coarse[2:-2] = (r[4:] - r[:-4]) / (rec.time[4:] - rec.time[:-4])
         ux = np.maximum(vx, 1e-3)
         af = np.arctan((vy + v.cg_to_front_axle * r) / ux) - delta
         ar = np.arctan((vy - v.cg_to_rear_axle * r) / ux)
         valid = (rec.vx >= p.min_speed) & (np.abs(rec.ax) <= p.max_longitudinal_acceleration)
-        valid[[0, -1]] = False  # central differences
-        parts.append((rec.time, ay, rdot, af, ar, delta, valid))
-    cols = [np.concatenate([x[i] for x in parts]) for i in range(7)]
+        valid[[0, 1, -2, -1]] = False  # central differences (the coarse one over +-2 samples)
+        parts.append((rec.time, ay, rdot, rdot_coarse, af, ar, delta, valid))
+    cols = [np.concatenate([x[i] for x in parts]) for i in range(8)]
     return TireData(*cols)
 
 
@@ -120,20 +136,43 @@ def single_track_forces(v: VehicleParams, ay, yaw_acc, yaw_inertia: float):
     return ff, fr
 
 
+#: knots per axle of the curves of no assumed shape (:func:`shape_free_basis`), at quantiles of the
+#: run's |tan(alpha)|: enough that a saturating curve is piecewise straight within the residual,
+#: few enough for a few hundred samples
+SHAPE_FREE_KNOTS = 12
+
+
+def shape_free_basis(alpha: np.ndarray, knot_count: int) -> np.ndarray:
+    """Columns of a tire curve of no assumed shape, F(alpha) = -sgn(alpha) f(|tan(alpha)|) with f
+    piecewise linear, 0 at 0 and with its value at ``knot_count`` knots (quantiles of |tan(alpha)|)
+    as the coefficients: column j is 1 at knot j, 0 at its neighbours."""
+    t = np.tan(alpha)
+    q = np.quantile(np.abs(t), np.linspace(0.0, 1.0, knot_count + 1)[1:])
+    knots = np.unique(np.concatenate([[0.0], q[q > 0.0]]))
+    eye = np.eye(knots.size)
+    hat = np.column_stack([np.interp(np.abs(t), knots, eye[j]) for j in range(1, knots.size)])
+    return -np.sign(t)[:, None] * hat
+
+
 @dataclass
 class TireModelCheck:
-    """One axle's Fiala stiffness against the zero-slip slope c1 of a curve of no assumed shape
-    (see the module docstring); per tire, N/rad. NaN where the run had too few small-slip samples."""
+    """One axle's Fiala curve against curves of no assumed shape (see the module docstring): the
+    stiffness against the zero-slip slope c1 of the small-slip general curve (per tire, N/rad; NaN
+    where the run had too few small-slip samples), and the lack-of-fit test of the best Fiala curve
+    against a piecewise-linear one on every fitted sample."""
 
     axle: str
     fiala_stiffness: float
     fiala_std_error: float
     small_slip_stiffness: float
     small_slip_std_error: float
-    samples: int
-    fiala_rms: float             # N per tire, the Fiala curve on those samples ...
-    general_rms: float           # ... and the general curve
-    warning_share: float         # identify.model_error_warning
+    samples: int                 # small-slip samples (c1)
+    curve_samples: int           # every fitted sample (the lack-of-fit test) ...
+    fiala_rms: float             # ... N per tire, the best Fiala curve (C, mu) on them ...
+    shape_free_rms: float        # ... and the piecewise-linear curve ...
+    shape_free_parameters: int   # ... of this many knot values
+    effective_samples: float     # curve_samples / autocorrelation factor of the piecewise-linear residual
+    significance: float          # identify.model_misfit_significance
     tolerance: float             # identify.max_relative_uncertainty
 
     @property
@@ -153,26 +192,59 @@ class TireModelCheck:
         return self.gap + 2.0 * self.small_slip_std_error if self.checked else math.nan
 
     @property
+    def misfit_p_value(self) -> float:
+        """Lack-of-fit F test: F = ((SSE_Fiala - SSE_free) / (k - 2)) / (SSE_free / (n - k)) / g,
+        k the knot values, 2 the Fiala curve's (C, mu), g = n / n_eff the autocorrelation factor
+        of the free curve's residual (a smooth residual is few independent samples), against
+        F(k - 2, n_eff - k). The free curve also bends by the knots' spacing, so a true Fiala tire
+        without noise gives SSE_free >= SSE_Fiala (p = 1). NaN when untestable (too few effective
+        samples, or no residual)."""
+        n, k = self.curve_samples, self.shape_free_parameters
+        dof = self.effective_samples - k
+        sse_f, sse_g = n * self.fiala_rms ** 2, n * self.shape_free_rms ** 2
+        if not (k > 2 and dof >= 1.0 and sse_g > 0.0 and math.isfinite(sse_f)):
+            return math.nan
+        # scipy on use: its import takes ~0.8 s, which a node that never calls this should not pay
+        from scipy.stats import f as f_dist
+
+        stat = max(sse_f - sse_g, 0.0) / (k - 2) / (sse_g / (n - k)) / (n / self.effective_samples)
+        return float(f_dist.sf(stat, k - 2, dof))
+
+    @property
+    def gap_p_value(self) -> float:
+        """Two-sided p of |C - c1| against its noise, hypot(se(C), se(c1)) (normal): the slope test,
+        which sees a curve's start where few knots of the free curve lie (a lap, mostly at one
+        slip). NaN when unchecked."""
+        noise = math.hypot(self.fiala_std_error, self.small_slip_std_error)
+        if not (self.checked and noise > 0.0):
+            return math.nan
+        return math.erfc(self.gap / noise / math.sqrt(2.0))
+
+    @property
     def fits(self) -> bool:
-        """False when the gap is beyond the noise and beyond ``warning_share`` of C (unchecked: True)."""
-        noise = 2.0 * math.hypot(self.fiala_std_error, self.small_slip_std_error)
-        material = self.gap > self.warning_share * abs(self.fiala_stiffness)
-        return not (self.checked and self.gap > noise and material)
+        """False when the lack-of-fit test or the slope test rejects the Fiala curve at
+        ``significance`` (a misfit beyond the noise of the residuals); untestable: True."""
+        return not any(math.isfinite(p) and p < self.significance
+                       for p in (self.misfit_p_value, self.gap_p_value))
 
     def as_dict(self) -> dict:
         return {"fiala_stiffness": self.fiala_stiffness, "fiala_std_error": self.fiala_std_error,
                 "small_slip_stiffness": self.small_slip_stiffness,
                 "small_slip_std_error": self.small_slip_std_error, "samples": self.samples,
-                "fiala_rms_n": self.fiala_rms, "general_rms_n": self.general_rms, "checked": self.checked,
-                "fits": self.fits}
+                "curve_samples": self.curve_samples, "fiala_rms_n": self.fiala_rms,
+                "shape_free_rms_n": self.shape_free_rms, "shape_free_parameters": self.shape_free_parameters,
+                "effective_samples": self.effective_samples, "misfit_p_value": self.misfit_p_value,
+                "gap_p_value": self.gap_p_value, "checked": self.checked, "fits": self.fits}
 
     def warning(self) -> str:
         gap = self.gap / abs(self.fiala_stiffness)
-        return (f"the {self.axle} tires do not fit the Fiala model: the fit's stiffness "
-                f"{self.fiala_stiffness:.0f} N/rad, the small-slip slope of a general curve "
-                f"{self.small_slip_stiffness:.0f} +- {self.small_slip_std_error:.0f} ({gap:.0%} apart; RMS "
-                f"{self.fiala_rms:.0f} N against {self.general_rms:.0f} N on {self.samples} samples): "
-                "the stiffness uncertainty includes the gap; mu and I_zz rest on the Fiala curve too")
+        return (f"the {self.axle} tires do not fit the Fiala model (a test's p < {self.significance:g}): on "
+                f"{self.curve_samples} samples the best Fiala curve leaves an RMS residual of "
+                f"{self.fiala_rms:.1f} N per tire against {self.shape_free_rms:.1f} N of a curve of no "
+                f"assumed shape (lack-of-fit F test p = {self.misfit_p_value:.2g}); the fit's stiffness "
+                f"{self.fiala_stiffness:.0f} N/rad, the small-slip slope {self.small_slip_stiffness:.0f} +- "
+                f"{self.small_slip_std_error:.0f} ({gap:.1%} apart, p = {self.gap_p_value:.2g}): the "
+                "uncertainties of the stiffness, mu and I_zz include their model error")
 
 
 def check_tire_model(d: TireData, sel, v: VehicleParams, p: IdentifyParams, fit: _Fit,
@@ -184,21 +256,114 @@ def check_tire_model(d: TireData, sel, v: VehicleParams, p: IdentifyParams, fit:
     for axle, key, alpha, force, fz in (("front", "cf", d.alpha_f, ff / np.cos(d.delta), v.front_tire_load),
                                         ("rear", "cr", d.alpha_r, fr, v.rear_tire_load)):
         c, c_se = fit.x[key], fit.se[key]
+        # the lack-of-fit test on every fitted sample
+        n_all = int(sel.sum())
+        free_x = shape_free_basis(alpha[sel], SHAPE_FREE_KNOTS)
+        k = free_x.shape[1]
+        if n_all >= 4 * k and np.linalg.matrix_rank(free_x) == k:
+            free = force[sel] - free_x @ np.linalg.lstsq(free_x, force[sel], rcond=None)[0]
+            fiala = _best_fiala_residual(alpha[sel], force[sel], c, mu, fz)
+            curve = (n_all, float(np.sqrt(np.mean(fiala ** 2))), float(np.sqrt(np.mean(free ** 2))), k,
+                     n_all / autocorrelation_factor(free))
+        else:
+            curve = (n_all, math.nan, math.nan, k, math.nan)
+        # c1 on the small-slip samples
         small = sel & (np.abs(force) <= p.linear_region_share * mu * fz)
         n = int(small.sum())
         t = np.tan(alpha[small])
         x = -np.column_stack([t, np.abs(t) * t, t ** 3])
         if n < 10 or np.linalg.matrix_rank(x) < 3:
-            out.append(TireModelCheck(axle, c, c_se, math.nan, math.nan, n, math.nan, math.nan,
-                                      p.model_error_warning, p.max_relative_uncertainty))
-            continue
-        coef = np.linalg.lstsq(x, force[small], rcond=None)[0]
-        general = force[small] - x @ coef
-        fiala = force[small] - tire.lateral_force(alpha[small], c, mu, fz)
-        out.append(TireModelCheck(axle, c, c_se, float(coef[0]), float(standard_errors(x, general)[0]), n,
-                                  float(np.sqrt(np.mean(fiala ** 2))), float(np.sqrt(np.mean(general ** 2))),
-                                  p.model_error_warning, p.max_relative_uncertainty))
+            c1, c1_se = math.nan, math.nan
+        else:
+            coef = np.linalg.lstsq(x, force[small], rcond=None)[0]
+            c1, c1_se = float(coef[0]), float(standard_errors(x, force[small] - x @ coef)[0])
+        out.append(TireModelCheck(axle, c, c_se, c1, c1_se, n, *curve, p.model_misfit_significance,
+                                  p.max_relative_uncertainty))
     return out[0], out[1]
+
+
+def _best_fiala_residual(alpha, force, c: float, mu: float, fz: float) -> np.ndarray:
+    """Residual of the Fiala curve (3) with C and mu fitted to (alpha, force), from (c, mu): the
+    nested model of the lack-of-fit test (:attr:`TireModelCheck.misfit_p_value`)."""
+    # scipy on use: its import takes ~0.8 s, which a node that never calls this should not pay
+    from scipy.optimize import least_squares
+
+    def residual(z):
+        return force - tire.lateral_force(alpha, z[0] * c, z[1] * mu, fz)
+
+    return least_squares(residual, [1.0, 1.0], method="lm").fun
+
+
+@dataclass
+class ShapeFreeFit:
+    """The single-track equations with each axle's force a curve of no assumed shape
+    (:func:`shape_free_fit`): what I_zz and mu are without the Fiala curve (3)."""
+
+    yaw_inertia: float
+    yaw_inertia_std_error: float
+    yaw_inertia_coarse: float    # the same fit with dr/dt over +-2 samples ...
+    yaw_inertia_half_knots: float    # ... and with every other knot
+    peak_friction: float         # the larger axle's peak |F| / Fz of the curve ...
+    peak_friction_std_error: float
+    peak_friction_half_knots: float  # ... and with every other knot
+
+    def yaw_inertia_model_error(self, fiala: float) -> float:
+        """|I_zz,Fiala - I_zz,free| (the tire shape) + |I_zz,coarse - I_zz,free| / 3 (the central
+        difference of r: its error grows with the step squared, so the coarse one's is four times
+        as large) + |I_zz,half knots - I_zz,free| (the free curve's resolution) + 2 se(I_zz,free)."""
+        return (abs(fiala - self.yaw_inertia) + abs(self.yaw_inertia_coarse - self.yaw_inertia) / 3.0
+                + abs(self.yaw_inertia_half_knots - self.yaw_inertia) + 2.0 * self.yaw_inertia_std_error)
+
+    def friction_model_error(self, fiala: float) -> float:
+        """|mu_Fiala - peak of the free curve| + |peak, half knots - peak| (the curve's resolution:
+        a knot can miss the top) + 2 se(peak): how far the Fiala curve puts mu from the largest force
+        the run's data hold (a curve that bends otherwise, or one the run did not take to its peak,
+        sets mu by (3)'s shape alone)."""
+        return (abs(fiala - self.peak_friction) + abs(self.peak_friction_half_knots - self.peak_friction)
+                + 2.0 * self.peak_friction_std_error)
+
+
+def shape_free_fit(d: TireData, sel, v: VehicleParams) -> ShapeFreeFit | None:
+    """Equations (1)-(2) in force form as in :func:`fit_tires`, each axle's force per tire
+    F(alpha) = -sgn(alpha) f(|tan(alpha)|), f piecewise linear on :data:`SHAPE_FREE_KNOTS` knots:
+    linear in f's knot values and I_zz, so one linear least squares. I_zz is determined because the
+    forces the two equations give must each be a function of its axle's slip alone. Fitted three
+    times (the knots, dr/dt over +-2 samples, every other knot: see :class:`ShapeFreeFit`). None
+    when the samples cannot determine it."""
+    fine = _shape_free_lstsq(d, sel, v, d.yaw_acc, SHAPE_FREE_KNOTS)
+    coarse = _shape_free_lstsq(d, sel, v, d.yaw_acc_coarse, SHAPE_FREE_KNOTS)
+    half = _shape_free_lstsq(d, sel, v, d.yaw_acc, SHAPE_FREE_KNOTS // 2)
+    if fine is None or coarse is None or half is None:
+        return None
+    return ShapeFreeFit(fine[0], fine[1], coarse[0], half[0], fine[2], fine[3], half[2])
+
+
+def _shape_free_lstsq(d: TireData, sel, v: VehicleParams, yaw_acc, knot_count: int):
+    """(I_zz, se, peak |F| / Fz, its se) of one shape-free fit (:func:`shape_free_fit`); None when
+    the samples cannot determine it."""
+    m, a, b, wb = v.mass, v.cg_to_front_axle, v.cg_to_rear_axle, v.wheelbase
+    cos_d = np.cos(d.delta[sel])
+    hf, hr = (shape_free_basis(alpha, knot_count) for alpha in (d.alpha_f[sel], d.alpha_r[sel]))
+    n, kf, kr = int(sel.sum()), hf.shape[1], hr.shape[1]
+    if n < 4 * (kf + kr + 1):
+        return None
+    # rows: 2 F_f cos(delta) + 2 F_r = m a_y, and (2 a F_f cos(delta) - 2 b F_r - I_zz dr/dt) / wb = 0
+    # (the yaw equation in N, as in _tire_residual)
+    x = np.vstack([np.hstack([2.0 * cos_d[:, None] * hf, 2.0 * hr, np.zeros((n, 1))]),
+                   np.hstack([2.0 * a / wb * cos_d[:, None] * hf, -2.0 * b / wb * hr,
+                              -yaw_acc[sel][:, None] / wb])])
+    rhs = np.concatenate([m * d.ay[sel], np.zeros(n)])
+    if np.linalg.matrix_rank(x) < x.shape[1]:
+        return None
+    coef = np.linalg.lstsq(x, rhs, rcond=None)[0]
+    r = rhs - x @ coef
+    se = standard_errors(x, r, max(autocorrelation_factor(r[:n]), autocorrelation_factor(r[n:])))
+    peaks = []
+    for lo, hi, fz in ((0, kf, v.front_tire_load), (kf, kf + kr, v.rear_tire_load)):
+        j = lo + int(np.argmax(coef[lo:hi]))
+        peaks.append((float(coef[j] / fz), float(se[j] / fz)))
+    peak, peak_se = max(peaks)
+    return float(coef[-1]), float(se[-1]), peak, peak_se
 
 
 @dataclass
@@ -215,6 +380,7 @@ class TireFit:
     max_utilization: float = math.nan  # largest |F_axle| / Fz_axle the run used
     fit_friction: float = math.nan     # mu of the fitted curves (fitted along, or vehicle.*'s)
     model_checks: tuple[TireModelCheck, ...] = ()   # (front, rear); () when nothing was fitted
+    shape_free: ShapeFreeFit | None = None          # None when nothing was fitted or it was not determined
 
     def estimates(self) -> list[Estimate]:
         return [self.front_stiffness, self.rear_stiffness, self.yaw_inertia, self.friction, self.mass]
@@ -319,12 +485,24 @@ def fit_tires(records: Sequence[Record], v: VehicleParams, p: IdentifyParams) ->
         if int(sel.sum()) < 10:
             sel = d.valid
         fit = _fit(d, sel, v, p, names, nominal)
-    iz_u, iz_split, iz_se = fit.uncertainty("iz"), fit.split["iz"], fit.se["iz"]
-    iz_ok = fit.relative("iz") <= tol
-    yaw = Estimate("yaw_inertia", fit.x["iz"], "kg m^2", iz_u, iz_ok,
-                   f"dr/dt excited enough: uncertainty {iz_u:.3g} <= {tol:g} x value" if iz_ok else
-                   f"uncertainty {iz_u:.3g} kg m^2 > {tol:g} x value: dr/dt not excited enough; the "
-                   f"stiffness is fitted with vehicle.yaw_inertia {v.yaw_inertia:g}", iz_se, iz_split)
+    free = shape_free_fit(d, sel, v)
+    iz_split, iz_se = fit.split["iz"], fit.se["iz"]
+    iz_model = free.yaw_inertia_model_error(fit.x["iz"]) if free else math.nan
+    iz_u = _uncertainty(iz_se, iz_split, iz_model)
+    iz_ok = iz_u <= tol * abs(fit.x["iz"])
+    if iz_ok:
+        iz_why = f"dr/dt excited enough: uncertainty {iz_u:.3g} <= {tol:g} x value"
+    elif math.isfinite(iz_model) and iz_u == iz_model:
+        iz_why = (f"uncertainty {iz_u:.3g} kg m^2 > {tol:g} x value (model error): without the Fiala "
+                  "shape the run does not determine I_zz (with tire curves of no assumed shape "
+                  f"{free.yaw_inertia:.0f}, {free.yaw_inertia_half_knots:.0f} with half the knots, s.e. "
+                  f"{free.yaw_inertia_std_error:.0f}); the stiffness is fitted with vehicle.yaw_inertia "
+                  f"{v.yaw_inertia:g}")
+    else:
+        iz_why = (f"uncertainty {iz_u:.3g} kg m^2 > {tol:g} x value: dr/dt not excited enough; the "
+                  f"stiffness is fitted with vehicle.yaw_inertia {v.yaw_inertia:g}")
+    yaw = Estimate("yaw_inertia", fit.x["iz"], "kg m^2", iz_u, iz_ok, iz_why, iz_se, iz_split,
+                   model_error=iz_model)
     if not iz_ok:
         names.remove("iz")
         fit = _fit(d, sel, v, p, names, nominal)
@@ -364,9 +542,18 @@ def fit_tires(records: Sequence[Record], v: VehicleParams, p: IdentifyParams) ->
     max_use = float(use.max())
     reached = max_use / mu_bend if math.isfinite(mu_bend) and mu_bend > 0 else 0.0
     if "mu" in names and reached >= p.friction_min_utilization:
-        u = fit.uncertainty("mu")
-        friction = Estimate("friction_coefficient", mu_bend, "-", u, True,
-                            f"an axle used {reached:.0%} of the fitted mu Fz", fit.se["mu"], fit.split["mu"])
+        mu_model = free.friction_model_error(mu_bend) if free else math.nan
+        u = _uncertainty(fit.se["mu"], fit.split["mu"], mu_model)
+        mu_ok = u <= tol * mu_bend
+        why = f"an axle used {reached:.0%} of the fitted mu Fz"
+        if not mu_ok:
+            why += (f", but uncertainty {u:.3g} > {tol:g} x value (model error): the peak of a tire curve "
+                    f"of no assumed shape is {free.peak_friction:.3g} Fz "
+                    f"({free.peak_friction_half_knots:.3g} with half the knots)"
+                    if math.isfinite(mu_model) and u == mu_model
+                    else f", but uncertainty {u:.3g} > {tol:g} x value")
+        friction = Estimate("friction_coefficient", mu_bend, "-", u, mu_ok, why, fit.se["mu"],
+                            fit.split["mu"], model_error=mu_model)
     else:
         bend = f"the curve's bend says mu ~ {mu_bend:.2f}, " if math.isfinite(mu_bend) else ""
         friction = Estimate("friction_coefficient", max_use, "-", math.nan, False,
@@ -375,4 +562,4 @@ def fit_tires(records: Sequence[Record], v: VehicleParams, p: IdentifyParams) ->
                             lower_bound=True)
     rms = float(np.sqrt(np.mean(fit.residual ** 2)))
     return TireFit(front, rear, yaw, friction, mass, n_fit, rms, d, sel, max_use, fit.x.get("mu", mu0),
-                   checks)
+                   checks, free)

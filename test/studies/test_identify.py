@@ -214,6 +214,13 @@ def test_fit_tires_recovers_the_single_track_model(mu, amplitude, friction_reach
     for e in (fit.front_stiffness, fit.rear_stiffness):
         assert e.relative_uncertainty <= 0.02, e
     assert all(c.checked and c.fits for c in fit.model_checks)
+    # the model-error terms of I_zz and mu stay small on Fiala tires, and I_zz's covers the central
+    # difference's +0.3 % (the standard error alone is 0.06 %)
+    assert fit.yaw_inertia.relative_uncertainty <= 0.01 and math.isfinite(fit.yaw_inertia.model_error)
+    assert abs(fit.yaw_inertia.value - 1500.0) <= fit.yaw_inertia.uncertainty
+    if friction_reached:
+        assert fit.friction.relative_uncertainty <= 0.02 and math.isfinite(fit.friction.model_error)
+        assert abs(fit.friction.value - mu) <= fit.friction.uncertainty
 
 
 def test_a_tire_that_is_not_fiala_widens_the_stiffness_uncertainty_and_is_warned(tmp_path):
@@ -250,6 +257,92 @@ def test_a_tire_that_is_not_fiala_widens_the_stiffness_uncertainty_and_is_warned
     assert rear["uncertainty_kind"] == UNCERTAINTY_KINDS["model_error"]
     assert data["tire_model_check"]["front"]["fits"] is False
     assert "**Warning:** the front tires do not fit" in (tmp_path / "identify.md").read_text()
+
+
+def mildly_non_fiala_force(alpha, c_alpha, mu, fz):
+    """A tire a little off Fiala: 85 % the Fiala curve (3), 15 % :func:`magic_formula_force` (same
+    C and peak); fitted as Fiala at 0.9 mu g, C comes out 3 % high."""
+    from path_tracking_mpc import tire
+
+    return (0.85 * tire.lateral_force(alpha, c_alpha, mu, fz)
+            + 0.15 * magic_formula_force(alpha, c_alpha, mu, fz))
+
+
+@pytest.mark.parametrize("tire_force", [mildly_non_fiala_force, magic_formula_force], ids=["mild", "strong"])
+def test_on_a_tire_that_is_not_fiala_every_stated_uncertainty_covers_the_error(tire_force):
+    """Issue 22: the stiffness had a model-error term, mu and I_zz none, and a mild misfit (C 3 %
+    off) was not warned (the warning wanted a 5 % gap). Now, on a mild and a strong misfit, each of
+    C_f, C_r, I_zz and mu is within its stated uncertainty; the model error is what covers it (the
+    noise terms alone: not for I_zz on the mild tire, not for mu on the strong one); and the
+    lack-of-fit test warns, per axle."""
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify_data import _terms
+    from path_tracking_mpc.studies.identify_tires import fit_tires
+
+    params = load_scenario_params("excite")
+    rec = _single_track_run(params.vehicle, 30000.0, 25000.0, 1500.0, 0.5, 0.2, tire_force=tire_force)
+    fit = fit_tires([rec], params.vehicle, params.identify)
+    truth = ((fit.front_stiffness, 30000.0), (fit.rear_stiffness, 25000.0), (fit.yaw_inertia, 1500.0),
+             (fit.friction, 0.5))
+    for e, true in truth:
+        assert math.isfinite(e.model_error), e
+        assert abs(e.value - true) <= e.uncertainty, (e, true)
+    # the strong misfit's stiffness, 20 % off, is stated so and left out of the overlay
+    assert fit.front_stiffness.identifiable is (tire_force is mildly_non_fiala_force)
+    noise_only = {e.name: max(_terms(e.std_error, e.split).values()) for e, _ in truth}
+    uncovered = "yaw_inertia" if tire_force is mildly_non_fiala_force else "friction_coefficient"
+    e, true = next(x for x in truth if x[0].name == uncovered)
+    assert noise_only[uncovered] < abs(e.value - true), e
+    warnings = fit.warnings()
+    assert len(warnings) == 2 and all("do not fit the Fiala model" in w for w in warnings), warnings
+    assert "front" in warnings[0] and "rear" in warnings[1] and "lack-of-fit F test p = " in warnings[0]
+    assert all(c.misfit_p_value < params.identify.model_misfit_significance for c in fit.model_checks)
+
+
+def test_the_tire_misfit_warning_is_judged_against_the_noise():
+    """The same tires under sensor noise (a_y 0.05 m/s^2, r 1 mrad/s, vy 5 mm/s): Fiala tires give
+    no warning (the lack-of-fit test compares against the residual, not a share of C), the
+    uncertainties stay within the tolerance, and on the mild misfit every figure stays covered."""
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.studies.identify_data import Record
+    from path_tracking_mpc.studies.identify_tires import fit_tires
+
+    params = load_scenario_params("excite")
+    v = params.vehicle
+    for tire_force in (None, mildly_non_fiala_force):
+        clean = _single_track_run(v, 30000.0, 25000.0, 1500.0, 0.5, 0.2, tire_force=tire_force)
+        rng = np.random.default_rng(1)
+        n = clean.time.size
+        rec = Record(time=clean.time, command=clean.command, steering=clean.steering, vx=clean.vx,
+                     vy=clean.vy + rng.normal(0.0, 0.005, n),
+                     yaw_rate=clean.yaw_rate + rng.normal(0.0, 0.001, n),
+                     ay=clean.ay + rng.normal(0.0, 0.05, n), ax=clean.ax)
+        fit = fit_tires([rec], v, params.identify)
+        for e, true in ((fit.front_stiffness, 30000.0), (fit.rear_stiffness, 25000.0),
+                        (fit.yaw_inertia, 1500.0), (fit.friction, 0.5)):
+            assert e.identifiable and abs(e.value - true) <= e.uncertainty, (e, true)
+        if tire_force is None:
+            assert fit.warnings() == []
+
+
+def test_a_bag_with_the_retired_misfit_share_still_reads(tmp_path):
+    """identify.model_error_warning (a 5 % share of C) gave way to identify.model_misfit_significance:
+    a bag stored before has the old one, which is dropped (config.RETIRED) and the new one filled
+    from the shipped files; a parameter file of today that sets it is refused."""
+    from path_tracking_mpc.analysis.from_bag import _stored_params
+    from path_tracking_mpc.config import (ConfigError, load_scenario_params, to_param_file_text,
+                                          validate_params)
+
+    old = dict(load_scenario_params("excite"))
+    del old["identify.model_misfit_significance"]
+    old["identify.model_error_warning"] = 0.05
+    path = tmp_path / "params.yaml"
+    path.write_text(to_param_file_text(old))
+    params, filled = _stored_params(path, path.parent, None, "excite")
+    assert params["identify.model_misfit_significance"] == 0.001
+    assert "identify.model_misfit_significance" in filled
+    with pytest.raises(ConfigError, match="unknown parameter 'identify.model_error_warning'"):
+        validate_params({"identify.model_error_warning": 0.05})
 
 
 def test_a_run_shorter_than_two_split_blocks_leaves_the_stiffness_unknown():
