@@ -626,9 +626,11 @@ class FaultMatrix:
                 said = replay.communicate()[1]
         status = str(info.get("status", ""))
         named = "foreign publisher" in status or "another run in this domain" in status
+        # what the run's plant published is all in its bag (the replayed messages come on top)
+        lost, _ = lost_in_range(run.out / "bag", self.ts_ns) if bag_opens(run.out / "bag")[0] else (None, -1)
         survived = (replay is not None and rc == 1 and status.startswith("failed:") and named
                     and info.get("completed") is False and not orphans and "Traceback" not in run.log())
-        return FaultRow(case, "launcher", survived, named and status in run.log(), None, None, None,
+        return FaultRow(case, "launcher", survived, named and status in run.log(), None, lost, None,
                         f"replay of {bag.parent.name}'s bag {'started' if replay else 'NOT started'} "
                         f"mid-run; launcher exit {rc}, {status!r}, completed={info.get('completed')}; "
                         f"replay traceback: {'Traceback' in said}" + _orphan_note(orphans))

@@ -62,6 +62,8 @@ def test_rows_say_what_was_checked(rows):
     assert "failed: recorder: No space left on device" in full.detail and "completed=False" in full.detail
     assert "nothing stray" in full.detail and "recovered: True" in full.detail
     assert "exit 130" in by_case["launcher_sigint"].detail
+    replayed = by_case["replay_into_run"].detail
+    assert "launcher exit 1, 'failed: " in replayed and "completed=False" in replayed
     killed = by_case["launcher_sigkill"]
     assert "0 left after" in killed.detail and "completed claimed: False" in killed.detail
     assert "`ptmpc bag recover`: exit 0" in killed.detail
