@@ -51,8 +51,14 @@ def _intruder(domain_id: int, monkeypatch):
     return rclpy, ctx
 
 
-def _end(run, timeout: float = 120.0) -> int:
-    rc = run.wait(timeout)
+def _end(run, each=lambda: None, within: float = 60.0) -> int:
+    """Call ``each`` every 0.05 s while the launch runs (at most ``within`` s), then its exit code;
+    no process of it may be left."""
+    t_end = time.monotonic() + within
+    while run.proc.poll() is None and time.monotonic() < t_end:
+        each()
+        time.sleep(0.05)
+    rc = run.wait(120.0)
     assert not run.orphans()
     return rc
 
@@ -67,11 +73,7 @@ def test_a_publisher_that_appears_mid_run_ends_it_naming_it(tmp_path, monkeypatc
     try:
         node = rclpy.create_node("intruder_odometry", context=ctx)
         pub = node.create_publisher(Odometry, iface.TOPIC_ODOMETRY, 10)
-        t_end = time.monotonic() + 60.0
-        while run.proc.poll() is None and time.monotonic() < t_end:
-            pub.publish(Odometry())
-            time.sleep(0.05)
-        rc = _end(run)
+        rc = _end(run, lambda: pub.publish(Odometry()))
     finally:
         rclpy.try_shutdown(context=ctx)
     info = run.run_json()
@@ -95,9 +97,6 @@ def test_the_nodes_refuse_another_runs_graph(tmp_path, monkeypatch):
         node = rclpy.create_node("path_publisher", context=ctx)
         pub = node.create_publisher(DiagnosticArray, iface.TOPIC_RUN_IDENTITY, iface.latched_qos())
         pub.publish(identity_msg(node, "path_publisher", {RUN_ID_KEY: "run-foreign00000"}))
-        t_end = time.monotonic() + 60.0
-        while run.proc.poll() is None and time.monotonic() < t_end:
-            time.sleep(0.1)
         rc = _end(run)
     finally:
         rclpy.try_shutdown(context=ctx)
