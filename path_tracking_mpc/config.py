@@ -218,7 +218,8 @@ ADDED = {
 #: (``migrate``), refused anywhere else
 RETIRED = {
     # 2026-12-21: the tire-misfit warning is a test at identify.model_misfit_significance
-    "identify.model_error_warning",
+    "identify.model_error_warning": "the tire-misfit warning is now a significance test: "
+                                    "identify.model_misfit_significance",
 }
 
 
@@ -229,7 +230,8 @@ def validate_params(raw: Mapping[str, Any], source: str = "", require_all: bool 
     for name, value in raw.items():
         spec = SCHEMA.get(name)
         if spec is None:
-            hint = f"; it is now '{MOVED[name]}'" if name in MOVED else ""
+            hint = (f"; it is now '{MOVED[name]}'" if name in MOVED
+                    else f"; retired: {RETIRED[name]}" if name in RETIRED else "")
             raise ConfigError(f"unknown parameter '{name}'" + (f" (in {source})" if source else "") + hint)
         out[name] = spec.validate(value, source)
     if require_all:

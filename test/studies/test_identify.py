@@ -341,7 +341,8 @@ def test_a_bag_with_the_retired_misfit_share_still_reads(tmp_path):
     params, filled = _stored_params(path, path.parent, None, "excite")
     assert params["identify.model_misfit_significance"] == 0.001
     assert "identify.model_misfit_significance" in filled
-    with pytest.raises(ConfigError, match="unknown parameter 'identify.model_error_warning'"):
+    with pytest.raises(ConfigError, match="unknown parameter 'identify.model_error_warning'.*retired: .*"
+                                          "identify.model_misfit_significance"):
         validate_params({"identify.model_error_warning": 0.05})
 
 
