@@ -148,9 +148,13 @@
       planned_grip_utilization_limits: [0.537, 0.697]  # -, of the speed profile ahead
       planned_grip_utilization_weight: 0.0
       planned_grip_utilization_direction: -1      # a lap planned near the grip limit closes the switch
-      # not in the paper: none, or the candidate whose membership multiplies alpha (a fuzzy AND):
+      # not in the paper: none, or the candidate whose membership g meets alpha by gate_law:
       # here the plan closes the blend to y2 where the lap is driven near the grip limit
       gate_variable: planned_grip_utilization
+      # not in the paper: and = alpha g (the gate can only close the switch toward y2), or =
+      # alpha + g - alpha g (it can only open it toward y3: a car whose y3 wins every lap planned
+      # far from the limit, e.g. config/variants/sports_car.yaml). and: this car's calibrated choice
+      gate_law: and
     speed_controller:
       kp: 1.0                        # 1/s on speed error
       ki: 0.2                        # 1/s^2

@@ -47,13 +47,26 @@ about):
   begins, where a measured level (``grip_utilization``) only sees the corner once it is under way.
   Lateral only: the sideslip a tracking error is built from is the cornering's.
 
-The gate (not in the paper). ``classifier.gate_variable`` names one candidate whose membership
-multiplies alpha (a fuzzy AND, the product t-norm): alpha = (sum w_i mu_i / sum w_i) mu_gate. With
-the gate closed (mu_gate = 0) the classifier says steady, y2, whatever the weighted mean says;
-``none`` (the default of an old bag) is Fig. 9 alone. Why: y3's beta_ss of (13) is the linear
-tire's steady state; a lap planned near the grip limit drives the rear tire into saturation,
-where the real sideslip leaves beta_ss, and the blend's or the switch's move to y3 between corners
-then costs at the next corner entry (measured: ``ptmpc experiment switching``, docs/results.md).
+The gate (not in the paper). ``classifier.gate_variable`` names one candidate whose membership g
+(its own limits and direction) meets alpha of Fig. 9 by ``classifier.gate_law``
+(:func:`gated_alpha`, not in the paper either):
+
+* ``and`` (the default, and an old bag's): alpha g, the product t-norm, a fuzzy AND. With the gate
+  closed (g = 0) the classifier says steady, y2, whatever the weighted mean says; g = 1 leaves the
+  weighted mean in charge. The gate can only lower alpha;
+* ``or``: alpha + g - alpha g, the probabilistic sum (the product t-norm's dual s-norm), a fuzzy
+  OR. With g = 1 the classifier says transient, y3 (a blend's weight 1), whatever the weighted mean
+  says; g = 0 leaves it in charge. The gate can only raise alpha. With a falling gate (direction
+  -1) a lap planned far below the grip limit drives y3 for the whole stretch.
+
+``none`` (the default of an old bag) is Fig. 9 alone, whatever the law. Why the AND: y3's beta_ss
+of (13) is the linear tire's steady state; a lap planned near the grip limit drives the rear tire
+into saturation, where the real sideslip leaves beta_ss, and the blend's or the switch's move to
+y3 between corners then costs at the next corner entry (measured: ``ptmpc experiment switching``,
+docs/results.md). Why the OR: on a car whose y3 wins every lap planned well below its limit
+(config/variants/sports_car.yaml: y3 ahead on every normal lap, y2 on most aggressive ones), a
+blend that follows the measured grip use sits between the two on the normal laps; the OR gate
+gives those laps y3 whole and leaves the aggressive ones to the blend.
 
 The levels (|a_y|, the friction share, vx) come from the raw measurement even with the low-pass
 on: the RMS over the window already averages their noise; the filter is for the differences.
@@ -80,7 +93,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .config import GATE_CHOICES, ClassifierParams
+from .config import GATE_CHOICES, GATE_LAWS, ClassifierParams
 from .measurement import Measurement, wrap_angle
 from .speed_profile import interp_scalar
 from .track import FrenetTracker
@@ -167,11 +180,23 @@ def membership(value: float, lower: float, upper: float, direction: int = 1) -> 
     return mu if direction > 0 else 1.0 - mu
 
 
+def gated_alpha(alpha, gate, law: str):
+    """alpha of Fig. 9 met by a gate's membership ``gate`` (not in the paper, module docstring):
+    ``and`` alpha g (the product t-norm), ``or`` alpha + g - alpha g (the probabilistic sum).
+    Floats or numpy arrays alike: the runtime classifier (:func:`condition_indicator`) and the
+    fit's vectorised alpha (:func:`~path_tracking_mpc.studies.classifier_fit.alphas`) both call it."""
+    if law == "and":
+        return alpha * gate
+    if law == "or":  # alpha + g - alpha g as alpha + g (1 - alpha): g = 1 gives 1 and g = 0 alpha exactly
+        return alpha + gate * (1.0 - alpha)
+    raise ValueError(f"classifier.gate_law must be one of {list(GATE_LAWS)}, got {law!r}")
+
+
 def condition_indicator(rms_values, params: ClassifierParams) -> tuple[float, tuple[float, ...]]:
-    """Fig. 9: alpha = sum w_i mu_i / sum w_i over the variables of nonzero weight, times the
-    membership of ``classifier.gate_variable`` unless it is ``none`` (not in the paper, module
-    docstring); returns (alpha, the memberships of every variable). ``rms_values`` in
-    :data:`VARIABLES` order."""
+    """Fig. 9: alpha = sum w_i mu_i / sum w_i over the variables of nonzero weight, met by the
+    membership of ``classifier.gate_variable`` by ``classifier.gate_law`` (:func:`gated_alpha`)
+    unless it is ``none`` (not in the paper, module docstring); returns (alpha, the memberships of
+    every variable). ``rms_values`` in :data:`VARIABLES` order."""
     memberships = tuple(membership(v, lo, hi, d) for v, (lo, hi), d in
                         zip(rms_values, variable_limits(params), variable_directions(params), strict=True))
     weighted = total = 0.0
@@ -180,8 +205,8 @@ def condition_indicator(rms_values, params: ClassifierParams) -> tuple[float, tu
             weighted += w * mu
             total += w
     alpha = weighted / total
-    if params.gate_variable != "none":  # not in the paper: a fuzzy AND with one membership
-        alpha *= memberships[VARIABLES.index(params.gate_variable)]
+    if params.gate_variable != "none":  # not in the paper: a fuzzy AND or OR with one membership
+        alpha = gated_alpha(alpha, memberships[VARIABLES.index(params.gate_variable)], params.gate_law)
     return alpha, memberships
 
 

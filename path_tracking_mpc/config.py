@@ -552,6 +552,9 @@ class MpcParams(_Section):
 #: ``classifier.gate_variable``: none (Fig. 9 as the paper) or a candidate (classifier.CANDIDATE_VARIABLES)
 GATE_CHOICES = ("none", "planned_grip_utilization", "grip_utilization", "lateral_acceleration", "speed",
                 "preview_curvature", "curvature_rate")
+#: ``classifier.gate_law``: how the gate's membership g meets alpha (classifier.gated_alpha): ``and``
+#: alpha g (the product t-norm), ``or`` alpha + g - alpha g (the probabilistic sum, a fuzzy OR)
+GATE_LAWS = ("and", "or")
 
 
 @dataclass(frozen=True)
@@ -613,8 +616,12 @@ class ClassifierParams(_Section):
         'planned_grip_utilization: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
     # Not in the paper: alpha of Fig. 9 times one variable's membership (a fuzzy AND), so that a
     # condition of the plan can close the switch whatever the weighted mean says (classifier.py)
-    gate_variable: str = param('none, or the candidate whose membership multiplies alpha (a fuzzy AND)',
+    gate_variable: str = param('none, or the candidate whose membership meets alpha by gate_law',
                                choices=GATE_CHOICES)
+    # Not in the paper: and (alpha x g, the gate can only close the switch) or or (alpha + g -
+    # alpha g, the gate can only open it); g the gate's membership (classifier.gated_alpha)
+    gate_law: str = param('How the gate membership g meets alpha: and (alpha g) or or (alpha + g - alpha g)',
+                          choices=GATE_LAWS)
 
 
 @dataclass(frozen=True)
@@ -743,6 +750,8 @@ ADDED.update({**{n: 0.0 for n in _CLASSIFIER_WEIGHTS[1:]}, **{n: 1 for n in _CLA
               "classifier.directions": [1.0, 1.0, 1.0, 1.0], "classifier.hysteresis": 0.0,
               # 2026-12-20: the plan's grip use and the gate; before, no gate (Fig. 9 as the paper)
               "classifier.gate_variable": "none",
+              # 2026-12-21: the gate's law; before it, the gate was the product (a fuzzy AND)
+              "classifier.gate_law": "and",
               # and the switch law: before it, switched switched hard (IV-B)
               "mpc.switch_law": "hard", "mpc.blend_weight_scale": 1.0})
 

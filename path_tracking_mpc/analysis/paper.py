@@ -118,6 +118,7 @@ def classifier_summary(switched: Mapping, cp: ClassifierParams) -> dict:
             out["variables"][name]["direction"] = directions[i]
         if name == cp.gate_variable:
             out["variables"][name]["gate"] = True
+            out["variables"][name]["gate_law"] = cp.gate_law
     return out
 
 
@@ -134,7 +135,8 @@ def format_classifier_rows(rows: Sequence[tuple[str, Mapping]], first_column: st
              "|---|---|---|---|---|---|---|"]
     for lab, c in rows:
         for name, v in c["variables"].items():
-            notes = [n for n, on in (("gate", v.get("gate")), ("inverted", v.get("direction", 1) < 0)) if on]
+            gate = "or gate" if v.get("gate_law") == "or" else "gate"  # and: the gate of old summaries
+            notes = [n for n, on in ((gate, v.get("gate")), ("inverted", v.get("direction", 1) < 0)) if on]
             shown = name + (f" ({', '.join(notes)})" if notes else "")
             lines.append(f"| {lab} | {shown} | {v['max_rms']:.4g} | {v['L1']:.4g} | {v['L2']:.4g} | "
                          f"{v['share_above_L1']:.3f} | {v['weight']:.1f} |")

@@ -56,7 +56,11 @@ Here, step by step (every tunable is a ``ptmpc calibrate`` argument, defaults in
    found is a term. The terms alone and in pairs, at hysteresis 0 and 0.2, are ranked by an
    open-loop score (each lap stitched window by window from the two runs as the flag picks, over
    min(beta, beta_ss)); the ``--candidates`` best, the paper's Table 1 classifier and Table 1 with
-   the limits of step 5 are then each run as ``switched`` on every training and held-out lap. The
+   the limits of step 5, the blends of :data:`~.classifier_fit.BLEND_RAMPS` and each blend gated
+   by up to ``--gates`` gates of the plan's grip use with each law of ``--gate-laws``
+   (``classifier.gate_law``: and closes the blend to y2 on a lap planned near the grip limit, or
+   opens it to y3 on one planned far below it) are then each run as ``switched`` on every training
+   and held-out lap. The
    one with the lowest mean ratio of switched RMS e to min(beta, beta_ss) **on the training
    roads** is chosen (a lap switched loses where a fixed mode completes counts
    :data:`LOST_LAP_RATIO`); a tie keeps the paper's.
@@ -87,7 +91,7 @@ import numpy as np
 from .. import json_out
 from ..analysis.paper import PAPER_TABLE3, TABLE3_SCENARIOS, paper_classifier_overrides
 from ..classifier import PAPER_VARIABLES, VARIABLES, rms_window_steps
-from ..config import ConfigError, load_scenario_params
+from ..config import GATE_LAWS, ConfigError, load_scenario_params
 from ..controller import MODES
 from ..drive_limits import DriveLimits
 from ..metrics import table3_metrics
@@ -143,6 +147,7 @@ class CalibrateOptions:
     validation_paths: int = 3
     candidates: int = 3
     gates: int = 1
+    gate_laws: tuple[str, ...] = GATE_LAWS   # classifier.gate_law of each gated blend
 
     def check(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -170,6 +175,9 @@ class CalibrateOptions:
         need(self.validation_paths >= 1, f"--validation-paths must be >= 1, got {self.validation_paths}")
         need(self.candidates >= 1, f"--candidates must be >= 1, got {self.candidates}")
         need(self.gates >= 0, f"--gates must be >= 0, got {self.gates}")
+        need(len(self.gate_laws) >= 1 and set(self.gate_laws) <= set(GATE_LAWS)
+             and len(set(self.gate_laws)) == len(self.gate_laws),
+             f"--gate-laws needs distinct laws of {list(GATE_LAWS)}, got {list(self.gate_laws)}")
 
 
 # --- 1. paths ------------------------------------------------------------------------------------
@@ -481,12 +489,13 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
         if t is not None:
             blends.append(fit.Candidate(((t, 1.0),), switch_law="blend", blend_scale=scale))
     # ... and each blend gated (classifier.gate_variable) by the plan's grip use, falling, with the
-    # limits its terms got from the fit: the switch closed where the lap is planned near the grip
-    # limit, before the corner (classifier.py, "The gate")
+    # limits its terms got from the fit, by each law of --gate-laws (classifier.gate_law): and, the
+    # switch closed where the lap is planned near the grip limit, before the corner; or, opened to
+    # y3 where the lap is planned far below it (classifier.py, "The gate")
     lap_gate = fit.lap_level_gate(lap_plans, GATE_VARIABLE)
     gates = ([lap_gate] if lap_gate is not None else []) + fit.gate_terms(terms, GATE_VARIABLE, opts.gates)
     gates = gates[:opts.gates]
-    for c in blends + [replace(c, gate=g) for g in gates for c in blends]:
+    for c in fit.gated_blends(blends, gates, opts.gate_laws):
         candidates.append((c.label, c.overlay(shipped), c))
     sw_jobs = [(opts.scenario, "switched", {**_job_overrides(base, road_of[k][i][0], a_y), **ov}, plant)
                for _, ov, _ in candidates for k, a_y, i in laps]
@@ -504,8 +513,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
                           "train": _ratio_stats([r for r in per_lap if r["roads"] == "train"]),
                           "held_out": _ratio_stats([r for r in per_lap if r["roads"] == "held_out"]),
                           "laps": per_lap})
-    # chosen on the training roads alone; a tie keeps the earlier (the paper's classifier first)
-    chosen = min(range(len(cand_rows)), key=lambda k: cand_rows[k]["train"]["mean_ratio"])
+    chosen = choose(cand_rows)
     overlay = cand_rows[chosen]["overlay"]
     write_classifier(out / "classifier.yaml", overlay, cand_rows[chosen], opts)
 
@@ -647,7 +655,15 @@ def add_arguments(p) -> None:
                    help=f"best open-loop classifiers checked in closed loop, beside Table 1's {d}")
     p.add_argument("--gates", type=int, default=1,
                    help=f"gates of the blends from the fit's terms of {GATE_VARIABLE} (0: no gated blend)")
+    p.add_argument("--gate-laws", nargs="+", choices=GATE_LAWS, default=list(GATE_LAWS), metavar="LAW",
+                   help=f"classifier.gate_law of each gated blend, each scored: {' / '.join(GATE_LAWS)} {d}")
     p.add_argument("--no-table3", action="store_true", help="skip the Table 3 rerun")
+
+
+def choose(cand_rows: Sequence[Mapping]) -> int:
+    """The candidate calibrate ships: the lowest mean ratio on the training roads alone (never the
+    held-out ones); a tie keeps the earlier (the paper's classifier first, the and law before or)."""
+    return min(range(len(cand_rows)), key=lambda k: cand_rows[k]["train"]["mean_ratio"])
 
 
 def options_from_args(args) -> CalibrateOptions:
@@ -660,12 +676,14 @@ def options_from_args(args) -> CalibrateOptions:
         steady_share=args.steady_share,
         transient_share=args.transient_share, tie_tolerance=args.tie_tolerance,
         window_updates=args.window_updates, seed=args.seed, table3=not args.no_table3,
-        validation_paths=args.validation_paths, candidates=args.candidates, gates=args.gates)
+        validation_paths=args.validation_paths, candidates=args.candidates, gates=args.gates,
+        gate_laws=tuple(args.gate_laws))
 
 
 def run_count(opts: CalibrateOptions, params) -> int:
     """Runs the procedure will make (for a progress bar)."""
     levels = {lv["run"] for lv in run_levels(opts.ay_levels, grip_limit(params))}
     laps = (opts.paths + opts.validation_paths) * len(levels)
-    blends = len(fit.BLEND_RAMPS) * (1 + opts.gates)  # at most: a gate the fit cannot derive is left out
+    blends = len(fit.BLEND_RAMPS) * (1 + opts.gates * len(opts.gate_laws))  # at most: a gate the fit
+    # cannot derive is left out
     return 2 * laps + (2 + opts.candidates + blends) * laps + (10 if opts.table3 else 0)

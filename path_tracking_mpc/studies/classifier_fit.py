@@ -33,7 +33,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..classifier import PAPER_VARIABLES, VARIABLES, switch_decision
+from ..classifier import PAPER_VARIABLES, VARIABLES, gated_alpha, switch_decision
 
 
 # --- Fig. 7: segments and the criterion (calibrate's steps 4 and 5) ------------------------------
@@ -161,7 +161,8 @@ class Candidate:
     hysteresis: float = 0.0
     switch_law: str = "hard"          # mpc.switch_law
     blend_scale: float = 1.0          # mpc.blend_weight_scale (blend only)
-    gate: Term | None = None          # classifier.gate_variable: alpha x this term's membership
+    gate: Term | None = None          # classifier.gate_variable: alpha met by this term's membership
+    gate_law: str = "and"             # classifier.gate_law: and (alpha g) or or (alpha + g - alpha g)
     name: str = ""
     score: float | None = None
     details: Mapping = field(default_factory=dict)
@@ -172,7 +173,7 @@ class Candidate:
             return self.name
         parts = [f"{w:g} x {t.key}" for t, w in self.terms]
         law = f", blend x {self.blend_scale:g}" if self.switch_law == "blend" else ""
-        gate = f", gate {self.gate.key}" if self.gate is not None else ""
+        gate = "" if self.gate is None else f", {'or ' if self.gate_law == 'or' else ''}gate {self.gate.key}"
         return " + ".join(parts) + (f", h {self.hysteresis:g}" if self.hysteresis else "") + law + gate
 
     def overlay(self, base_limits: Mapping[str, Sequence[float]]) -> dict:
@@ -199,6 +200,7 @@ class Candidate:
         out["mpc.switch_law"] = self.switch_law
         out["mpc.blend_weight_scale"] = float(self.blend_scale)
         out["classifier.gate_variable"] = self.gate.variable if self.gate is not None else "none"
+        out["classifier.gate_law"] = self.gate_law
         return out
 
 
@@ -261,8 +263,8 @@ def memberships(values: np.ndarray, limits: tuple[float, float], direction: int)
 
 
 def alphas(rms: np.ndarray, cand: Candidate) -> np.ndarray:
-    """Fig. 9 at every point: sum w mu / sum w over the candidate's terms, times the gate's
-    membership (classifier.condition_indicator)."""
+    """Fig. 9 at every point: sum w mu / sum w over the candidate's terms, met by the gate's
+    membership by its law (classifier.gated_alpha, as classifier.condition_indicator)."""
     total = sum(w for _, w in cand.terms)
     acc = np.zeros(rms.shape[0])
     for term, w in cand.terms:
@@ -270,7 +272,8 @@ def alphas(rms: np.ndarray, cand: Candidate) -> np.ndarray:
     alpha = acc / total
     if cand.gate is not None:
         g = cand.gate
-        alpha = alpha * memberships(rms[:, VARIABLES.index(g.variable)], g.limits, g.direction)
+        alpha = gated_alpha(alpha, memberships(rms[:, VARIABLES.index(g.variable)], g.limits, g.direction),
+                            cand.gate_law)
     return alpha
 
 
@@ -388,6 +391,12 @@ def gate_terms(terms: Sequence[Term], variable: str, count: int) -> list[Term]:
             seen.add(t.limits)
             out.append(t)
     return out
+
+
+def gated_blends(blends: Sequence[Candidate], gates: Sequence[Term], laws: Sequence[str]) -> list[Candidate]:
+    """The blends, then each blend met by each gate with each law (``classifier.gate_law``), gate
+    by gate, law by law in ``laws`` order: what ``ptmpc calibrate`` scores in closed loop."""
+    return list(blends) + [replace(c, gate=g, gate_law=law) for g in gates for law in laws for c in blends]
 
 
 def search(terms: Sequence[Term], rms: np.ndarray, laps: np.ndarray, e_beta: np.ndarray,

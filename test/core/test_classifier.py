@@ -15,12 +15,20 @@ from path_tracking_mpc.classifier import (
     VARIABLES,
     ConditionClassifier,
     condition_indicator,
+    gated_alpha,
     membership,
     shown_variables,
     trapezoid_membership,
     variable_weights,
 )
-from path_tracking_mpc.config import ClassifierParams, ConfigError, load_scenario_params, overrides_from_files
+from path_tracking_mpc.config import (
+    ADDED,
+    SCHEMA,
+    ClassifierParams,
+    ConfigError,
+    load_scenario_params,
+    overrides_from_files,
+)
 from path_tracking_mpc.measurement import Measurement
 from path_tracking_mpc.speed_profile import SpeedProfile
 from path_tracking_mpc.track import Track
@@ -289,6 +297,52 @@ def test_the_gate_multiplies_alpha_by_its_membership(cp):
     assert paper > 0.3
 
 
+def test_the_gate_laws_by_hand():
+    """gate_law: and is alpha g (the product t-norm), or alpha + g - alpha g (the probabilistic
+    sum): 0 and 1 of the gate are the identities / absorbing elements of each."""
+    assert gated_alpha(0.2, 0.5, "or") == pytest.approx(0.6)        # 0.2 + 0.5 - 0.1
+    assert gated_alpha(0.5, 0.5, "or") == pytest.approx(0.75)
+    assert gated_alpha(0.3, 0.25, "or") == pytest.approx(0.475)     # 0.3 + 0.25 - 0.075
+    assert gated_alpha(0.4, 0.0, "or") == 0.4 and gated_alpha(0.4, 1.0, "or") == 1.0
+    assert gated_alpha(0.0, 0.7, "or") == 0.7 and gated_alpha(1.0, 0.7, "or") == 1.0
+    assert gated_alpha(0.2, 0.5, "and") == pytest.approx(0.1)
+    assert gated_alpha(0.4, 0.0, "and") == 0.0 and gated_alpha(0.4, 1.0, "and") == 0.4
+    got = gated_alpha(np.array([0.2, 0.5, 0.0]), np.array([0.5, 0.5, 1.0]), "or")
+    np.testing.assert_allclose(got, [0.6, 0.75, 1.0], rtol=0, atol=1e-15)
+    a = np.random.default_rng(3).uniform(0.0, 1.0, 10000)   # the ends exactly: w = 1 is y3 whole
+    assert np.all(gated_alpha(a, 1.0, "or") == 1.0) and np.all(gated_alpha(a, 0.0, "or") == a)
+    with pytest.raises(ValueError, match="gate_law"):
+        gated_alpha(0.2, 0.5, "xor")
+
+
+def test_the_or_gate_opens_alpha_and_the_and_gate_is_todays_product(cp):
+    """gate_law or: alpha + mu - alpha mu of the gate's membership; and: alpha x mu, bit for bit the
+    product the gate was before the law existed; old bags read and."""
+    rms = rms_of(yaw_acceleration=0.8, lateral_jerk=12.0, velocity_heading_error=0.03,
+                 planned_grip_utilization=0.8)
+    paper = condition_indicator(rms, cp)[0]
+    gated = replace(cp, gate_variable="planned_grip_utilization", planned_grip_utilization_limits=(0.7, 0.9))
+    opened = condition_indicator(rms, replace(gated, gate_law="or"))[0]
+    assert opened == pytest.approx(paper + 0.5 - 0.5 * paper)
+    falling = replace(gated, gate_law="or", planned_grip_utilization_direction=-1)
+    assert condition_indicator(rms, replace(falling, planned_grip_utilization_limits=(0.9, 1.0)))[0] == 1.0
+    assert condition_indicator(rms, replace(falling, planned_grip_utilization_limits=(0.5, 0.6)))[0] == paper
+    rng = np.random.default_rng(7)
+    for _ in range(500):
+        plan = float(rng.uniform(0.0, 1.2))
+        row = rms_of(yaw_acceleration=float(rng.uniform(0, 1.5)), lateral_jerk=float(rng.uniform(0, 15)),
+                     velocity_heading_error=float(rng.uniform(0, 0.06)),
+                     velocity_heading_error_rate=float(rng.uniform(0, 0.1)), planned_grip_utilization=plan)
+        p = replace(gated, planned_grip_utilization_direction=int(rng.choice([-1, 1])))
+        assert p.gate_law == "and"
+        before = condition_indicator(row, replace(p, gate_variable="none"))[0]   # today's: alpha *= mu
+        before *= membership(plan, 0.7, 0.9, p.planned_grip_utilization_direction)
+        assert _bits(condition_indicator(row, p)[0]) == _bits(before)
+    assert ADDED["classifier.gate_law"] == "and" and SCHEMA["classifier.gate_law"].choices == ("and", "or")
+    with pytest.raises(ConfigError, match="gate_law"):
+        SCHEMA["classifier.gate_law"].validate("xor")
+
+
 def test_the_direction_flag_inverts_the_membership(cp):
     for value, up in ((0.0, 0.0), (1.0, 0.0), (2.0, 0.5), (3.0, 1.0), (5.0, 1.0)):
         assert membership(value, 1.0, 3.0, 1) == up
@@ -343,7 +397,8 @@ def test_weight_0_leaves_alpha_bit_identical_to_the_papers_classifier(cp, clotho
         paper = [float(rng.choice([lo, hi, rng.uniform(0.0, 1.5 * hi)])) for lo, hi in table1]
         cand = [float(rng.choice(odd)) if rng.random() < 0.5 else float(rng.normal(0.0, 10.0))
                 for _ in CANDIDATE_VARIABLES]
-        other = replace(cp, **{f"{v}_direction": int(rng.choice([-1, 1])) for v in CANDIDATE_VARIABLES},
+        other = replace(cp, gate_law=str(rng.choice(["and", "or"])),  # no gate: the law changes nothing
+                        **{f"{v}_direction": int(rng.choice([-1, 1])) for v in CANDIDATE_VARIABLES},
                         **{f"{v}_limits": tuple(sorted(rng.uniform(0.0, 5.0, 2)))
                            for v in CANDIDATE_VARIABLES})
         alpha = condition_indicator((*paper, *cand), other)[0]

@@ -10,7 +10,7 @@ import pytest
 from path_tracking_mpc.classifier import VARIABLES, condition_indicator
 from path_tracking_mpc.config import ClassifierParams, load_scenario_params
 from path_tracking_mpc.studies import classifier_fit as fit
-from path_tracking_mpc.studies.calibrate import LOST_LAP_RATIO, lap_ratio
+from path_tracking_mpc.studies.calibrate import LOST_LAP_RATIO, choose, lap_ratio
 
 GRIP = VARIABLES.index("grip_utilization")
 JERK = VARIABLES.index("lateral_jerk")
@@ -111,6 +111,13 @@ def test_vectorised_alpha_equals_the_classifier(params):
     got = fit.alphas(rms, gated)
     np.testing.assert_allclose(got, [condition_indicator(row, cp)[0] for row in rms], rtol=0, atol=1e-15)
     assert np.any(got < fit.alphas(rms, cand) - 0.1) and np.any(got == fit.alphas(rms, cand))
+    # ... by the or law: the same probabilistic sum as the classifier's, never below the ungated alpha
+    opened = replace(gated, gate_law="or")
+    cp = ClassifierParams.from_params(params.with_overrides(opened.overlay(unit)))
+    assert cp.gate_law == "or" and opened.overlay(unit)["classifier.gate_law"] == "or"
+    got = fit.alphas(rms, opened)
+    np.testing.assert_allclose(got, [condition_indicator(row, cp)[0] for row in rms], rtol=0, atol=1e-15)
+    assert np.any(got > fit.alphas(rms, cand) + 0.1) and np.all(got >= fit.alphas(rms, cand))
 
 
 def test_gate_terms_are_the_falling_terms_of_the_variable_once_per_limits():
@@ -122,6 +129,9 @@ def test_gate_terms_are_the_falling_terms_of_the_variable_once_per_limits():
     assert fit.gate_terms(terms, v, 1) == [terms[1]] and fit.gate_terms(terms, v, 0) == []
     label = replace(fit.Candidate(((terms[2], 1.0),)), gate=terms[1]).label
     assert label.endswith(f"gate {terms[1].key}")
+    assert ", gate " in label and "or gate" not in label  # and: the label it had before the law
+    assert replace(fit.Candidate(((terms[2], 1.0),)), gate=terms[1], gate_law="or").label.endswith(
+        f", or gate {terms[1].key}")
 
 
 def test_flags_follow_the_hysteresis_and_restart_each_lap():
@@ -197,3 +207,58 @@ def test_the_lap_level_gate_closes_above_the_levels_y2_wins():
     lost = [{"level": 5.0, "peak": 0.5, "beta": None, "beta_ss": 1.0},
             {"level": 8.0, "peak": 0.9, "beta": 1.0, "beta_ss": None}]
     assert fit.lap_level_gate(lost, v).limits == (0.5, 0.9)
+
+
+PLAN = VARIABLES.index("planned_grip_utilization")
+
+
+def _plan_points(top_y2: bool, n_laps=8, per_lap=300, seed=5):
+    """Half the laps planned low (0.4 of the grip), half high (0.9); grip_utilization uniform. Low
+    plan: y3 wins every point (``top_y2`` False) or where grip < 0.5 (True: the blend's rule is
+    right there). High plan: y3 wins where grip < 0.5 (False) or nowhere (True). Where y3 loses it
+    loses by more, so that y2 wins the high laps as a whole."""
+    rng = np.random.default_rng(seed)
+    n = n_laps * per_lap
+    laps = np.repeat(np.arange(n_laps), per_lap)
+    low = laps < n_laps // 2
+    rms = np.abs(rng.normal(0.0, 1.0, (n, len(VARIABLES))))
+    rms[:, GRIP] = rng.uniform(0.0, 1.0, n)
+    rms[:, PLAN] = np.where(low, 0.4, 0.9)
+    if top_y2:
+        y3 = low & (rms[:, GRIP] < 0.5)
+    else:
+        y3 = low | (rms[:, GRIP] < 0.5)
+    e_beta = np.where(y3, 0.006, 0.004)
+    e_beta_ss = np.where(y3, 0.004, np.where(low, 0.005, 0.008))
+    lap_rows = [{"level": 5.0 if low[laps == k][0] else 8.0, "peak": float(rms[laps == k, PLAN][0]),
+                 "beta": float(np.sqrt(np.mean(e_beta[laps == k] ** 2))),
+                 "beta_ss": float(np.sqrt(np.mean(e_beta_ss[laps == k] ** 2)))} for k in range(n_laps)]
+    return rms, laps, e_beta, e_beta_ss, lap_rows
+
+
+@pytest.mark.parametrize("top_y2, law", [(False, "or"), (True, "and")])
+def test_calibrate_picks_the_gate_law_the_laps_call_for(top_y2, law):
+    """calibrate's gated blends (each gate with both laws) and its choice (the lowest training mean
+    ratio, here the open-loop one): y3 winning every lap planned low wants the or gate (y3 whole
+    there, the blend's rule on the high laps); y2 winning every point at the top the and gate."""
+    rms, laps, e_b, e_s, lap_rows = _plan_points(top_y2)
+    gate = fit.lap_level_gate(lap_rows, "planned_grip_utilization")
+    assert gate == fit.Term("planned_grip_utilization", -1, (0.4, 0.9), "lap_level")
+    blend = fit.Candidate(((fit.Term("grip_utilization", -1, (0.3, 0.7), "span"), 1.0),), switch_law="blend")
+    cands = fit.gated_blends([blend], [gate], ("and", "or"))
+    assert [(c.gate, c.gate_law) for c in cands] == [(None, "and"), (gate, "and"), (gate, "or")]
+    rows = [{"label": c.label, "train": {"mean_ratio": fit.proxy_score(rms, laps, e_b, e_s, c)["mean_ratio"]}}
+            for c in cands]
+    best = cands[choose(rows)]
+    assert best.gate == gate and best.gate_law == law
+    oracle = np.mean([p["ratio"] for p in fit.lap_ratios(e_s < e_b, laps, e_b, e_s).values()])
+    assert rows[choose(rows)]["train"]["mean_ratio"] == pytest.approx(oracle, abs=0.01)  # the planted rule
+    others = [r["train"]["mean_ratio"] for c, r in zip(cands, rows) if c is not best]
+    assert min(others) > oracle + 0.05
+
+
+def test_choose_goes_by_the_training_laps_alone_and_keeps_the_earlier_on_a_tie():
+    rows = [{"train": {"mean_ratio": 1.03}, "held_out": {"mean_ratio": 0.9}},
+            {"train": {"mean_ratio": 1.01}, "held_out": {"mean_ratio": 1.2}},
+            {"train": {"mean_ratio": 1.01}, "held_out": {"mean_ratio": 1.0}}]
+    assert choose(rows) == 1

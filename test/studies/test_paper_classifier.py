@@ -88,6 +88,11 @@ def test_summary_and_figure_show_table1_and_the_weighted_candidates(tmp_path):
     assert list(gated["variables"])[-1] == "planned_grip_utilization"
     rows = format_classifier_rows([("x", gated)], "lap")
     assert "| x | planned_grip_utilization (gate, inverted) |" in rows
+    opened = classifier_summary(series, replace(cp, gate_variable="planned_grip_utilization", gate_law="or",
+                                                planned_grip_utilization_direction=-1))
+    assert opened["variables"]["planned_grip_utilization"]["gate_law"] == "or"
+    rows = format_classifier_rows([("x", opened)], "lap")
+    assert "| x | planned_grip_utilization (or gate, inverted) |" in rows
     speed = s["variables"]["speed"]
     assert (speed["max_rms"], speed["L1"], speed["L2"], speed["weight"], speed["direction"]) == (
         30.0, 15.0, 30.0, 0.5, -1)
