@@ -211,6 +211,8 @@ def test_cli_rejects_bad_options(tmp_path, capsys):
 
     assert main(["calibrate", "--out", str(tmp_path), "--steady-share", "0.4"]) == 2
     assert "--steady-share" in capsys.readouterr().err
+    assert main(["calibrate", "--out", str(tmp_path), "--gate-laws", "and", "and"]) == 2
+    assert "--gate-laws" in capsys.readouterr().err
     # a curvature the car cannot turn (tan(0.55) / 2.6 m = 0.236 1/m)
     assert main(["calibrate", "--out", str(tmp_path), "--paths", "1", "--path-length", "100",
                  "--kappa-range", "0.3", "0.4", "--rate-range", "0.01", "0.02", "--no-table3"]) == 2
