@@ -1,6 +1,7 @@
 # The condition classifier ptmpc calibrate derived for slow_steering_soft_tires (issue 20), copied unchanged from
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --params config/variants/slow_steering_soft_tires.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2
+#   (re-run 2026-12-21 with both gate laws, the default --gate-laws and or: the same choice, the AND)
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
@@ -66,6 +67,7 @@
       transient_threshold: 0.5
       hysteresis: 0.0
       gate_variable: planned_grip_utilization
+      gate_law: and
     mpc:
       switch_law: blend
       blend_weight_scale: 1.0

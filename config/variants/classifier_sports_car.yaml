@@ -1,12 +1,12 @@
 # The condition classifier ptmpc calibrate derived for sports_car (issue 20), copied unchanged from
 # the classifier.yaml of:
-#   ptmpc calibrate --out DIR --params config/variants/sports_car.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2
+#   ptmpc calibrate --out DIR --params config/variants/sports_car.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2 --gate-laws and or
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
-# chosen: 1 x grip_utilization-@span_0.1_0.9, blend x 1
-# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 1.013, within 1.02 x on 6 of 9 laps
-# held-out roads (1 paths, never trained on): mean 1.003, within 1.02 x on 2 of 3 laps, below 0.95 x on 0
+# chosen: 1 x grip_utilization-@span_0.1_0.75, blend x 1, or gate planned_grip_utilization-@split
+# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.999, within 1.02 x on 9 of 9 laps
+# held-out roads (1 paths, never trained on): mean 1.007, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
 #   ptmpc experiment table3 --out DIR --params <this file>
 /**:
   ros__parameters:
@@ -28,7 +28,7 @@
       - 8.0
       grip_utilization_limits:
       - 0.2915451152457004
-      - 0.733480116897402
+      - 0.6003894510758303
       preview_curvature_limits:
       - 0.005
       - 0.02
@@ -39,8 +39,8 @@
       - 15.0
       - 30.0
       planned_grip_utilization_limits:
-      - 0.7
-      - 0.85
+      - 0.6023538133629875
+      - 0.7205751341427619
       weights:
       - 0.0
       - 0.0
@@ -62,10 +62,11 @@
       speed_weight: 0.0
       speed_direction: 1
       planned_grip_utilization_weight: 0.0
-      planned_grip_utilization_direction: 1
+      planned_grip_utilization_direction: -1
       transient_threshold: 0.5
       hysteresis: 0.0
-      gate_variable: none
+      gate_variable: planned_grip_utilization
+      gate_law: or
     mpc:
       switch_law: blend
       blend_weight_scale: 1.0
