@@ -85,7 +85,7 @@ def test_a_publisher_that_appears_mid_run_ends_it_naming_it(tmp_path, monkeypatc
 
 def test_the_nodes_refuse_another_runs_graph(tmp_path, monkeypatch):
     """A node of another run (here a path publisher with another run id, admitted by name so that
-    only the nodes' own check can see it): the run's nodes refuse it and the lap stops."""
+    the intruder watch lets it be): the identity check ends the run naming both run ids."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from path_tracking_mpc.ros import interface as iface
@@ -105,5 +105,6 @@ def test_the_nodes_refuse_another_runs_graph(tmp_path, monkeypatch):
     ours = info["run_id"]
     assert info["status"].startswith("failed: another run in this domain: ")
     assert "run-foreign00000" in info["status"] and info["completed"] is False
-    assert f"refusing to run the lap: another run in this domain: plant_simulator is of {ours}" \
-        in run.log("plant_simulator")
+    assert f" is of {ours}, path_publisher of run-foreign00000" in info["status"]
+    # the nodes' own refusal races the launcher's verdict here (which of them reads the foreign
+    # identity first): test_nodes_ros tests it without a launcher

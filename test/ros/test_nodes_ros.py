@@ -19,6 +19,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 
+from path_tracking_mpc.config import RUN_ID_KEY  # noqa: E402
 from path_tracking_mpc.ros import codecs, interface as iface  # noqa: E402
 from path_tracking_mpc.stack.processes import child_env, node_command, pick_domain_id
 from path_tracking_mpc.stack.launcher import resolve_params  # noqa: E402
@@ -773,6 +774,22 @@ def test_nodes_with_other_shared_parameters_than_the_path_publisher_refuse_namin
                           and plant_error(), proc="plant_simulator")
     heavier = "parameter 'vehicle.mass' differs: mpc_controller"
     assert ros.spin_until(lambda: heavier in ros.log("mpc_controller"), proc="mpc_controller")
+    assert f"refusing to run the lap: {want}" in ros.log("plant_simulator")
+
+
+def test_nodes_of_another_launch_are_refused_naming_both_run_ids(ros, params, tmp_path):
+    """Issue 22, item 2: a plant of one launch (run id A) beside the path publisher of another
+    (run id B, same scenario otherwise) refuses the lap naming both ids, first of all keys."""
+    from std_msgs.msg import String
+
+    status = ros.collect(String, iface.TOPIC_STATUS, iface.latched_qos())
+    pfile = write_params_file(params, tmp_path / "same.yaml")
+    ros.start("path_publisher", pfile, f"{RUN_ID_KEY}:=run-bbbbbbbbbbbb")
+    ros.start("plant_simulator", pfile, "min_subscribers:=0", f"{RUN_ID_KEY}:=run-aaaaaaaaaaaa")
+    want = ("another run in this domain: plant_simulator is of run-aaaaaaaaaaaa, "
+            "path_publisher of run-bbbbbbbbbbbb")
+    assert ros.spin_until(lambda: any(m.data == f"{iface.STATUS_REFUSED}:{want}" for m in status),
+                          proc="plant_simulator")
     assert f"refusing to run the lap: {want}" in ros.log("plant_simulator")
 
 
