@@ -45,7 +45,12 @@ about):
   use in cornering ahead, from the profile and the path (the classifier is given both), not from
   the car's state. It reads the plan: how close to its grip the lap is driven before a corner
   begins, where a measured level (``grip_utilization``) only sees the corner once it is under way.
-  Lateral only: the sideslip a tracking error is built from is the cornering's.
+  Lateral only: the sideslip a tracking error is built from is the cornering's. With
+  ``classifier.plan_window: lap`` s' runs over the whole profile instead: one value per lap, how
+  hard the lap is planned. That is the reading ``ptmpc calibrate``'s lap-level gate derives its
+  limits from (the training laps' planned peaks); read over the preview, the same limits open the
+  gate on every straight of a lap planned near the limit (measured on the paper road's
+  aggressive lap, shipped car: switched 0.0902 m RMS with the preview, 0.0879 = beta with the lap).
 
 The gate (not in the paper). ``classifier.gate_variable`` names one candidate whose membership g
 (its own limits and direction) meets alpha of Fig. 9 by ``classifier.gate_law``
@@ -123,7 +128,8 @@ VARIABLE_MEANINGS = {
     "curvature_rate": "|dkappa/ds| vx of the path at s + vx * classifier.preview_time (not in the paper)",
     "speed": "vx (not in the paper)",
     "planned_grip_utilization": "peak of U_xd^2 |kappa| / (mu g) of the speed profile over s .. s + vx * "
-                                "classifier.plan_preview_time (not in the paper)",
+                                "classifier.plan_preview_time, or the whole profile with "
+                                "classifier.plan_window lap (not in the paper)",
 }
 
 # a candidate added here needs its three parameters in config.ClassifierParams, a unit and a meaning
@@ -281,6 +287,9 @@ class ConditionClassifier:
         if self._plan is None and _reads_plan(params):
             raise ValueError("classifier.planned_grip_utilization takes part in alpha (a weight or the "
                              "gate) but the classifier was given no speed profile")
+        # plan_window lap: one reading for the whole lap, the profile's peak
+        self._lap_plan = (None if self._plan is None or params.plan_window != "lap"
+                          else max(self._plan[1], default=0.0))
         self._frenet = FrenetTracker(track)
         tau = params.measurement_filter_time_constant
         self._gain = 1.0 if tau <= 0.0 else sample_time / (tau + sample_time)  # discrete 1st order
@@ -322,8 +331,12 @@ class ConditionClassifier:
             paper = ((r - r0) / self.ts, (ay - ay0) / self.ts, dphi, wrap_angle(dphi - dphi0) / self.ts)
         self._prev = (r, ay, dphi)
         kappa, slope = self.track.curvature_and_slope(proj.s + max(m.vx, 0.0) * self.p.preview_time)
-        planned = (math.nan if self._plan is None
-                   else _window_peak(self._plan, proj.s, proj.s + max(m.vx, 0.0) * self.p.plan_preview_time))
+        if self._plan is None:
+            planned = math.nan
+        elif self._lap_plan is not None:
+            planned = self._lap_plan
+        else:
+            planned = _window_peak(self._plan, proj.s, proj.s + max(m.vx, 0.0) * self.p.plan_preview_time)
         return (*paper, abs(m.ay), math.hypot(m.ax, m.ay) / self.grip_acceleration, abs(kappa),
                 abs(slope) * abs(m.vx), m.vx, planned)
 

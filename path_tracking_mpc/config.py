@@ -557,6 +557,9 @@ GATE_CHOICES = ("none", "planned_grip_utilization", "grip_utilization", "lateral
 #: ``classifier.gate_law``: how the gate's membership g meets alpha (classifier.gated_alpha): ``and``
 #: alpha g (the product t-norm), ``or`` alpha + g - alpha g (the probabilistic sum, a fuzzy OR)
 GATE_LAWS = ("and", "or")
+#: ``classifier.plan_window``: what planned_grip_utilization reads of the speed profile: ``preview``
+#: its peak over s .. s + vx plan_preview_time, ``lap`` its peak over the whole profile (the lap's plan)
+PLAN_WINDOWS = ("preview", "lap")
 
 
 @dataclass(frozen=True)
@@ -610,6 +613,10 @@ class ClassifierParams(_Section):
         'speed: +1 a high value -> transient (Fig. 8), -1 inverted (1 - mu)', -1, 1)
     plan_preview_time: float = param(
         'Preview of planned_grip_utilization: the speed profile over s .. s + vx * this (s)', 0.0, 30.0)
+    # Not in the paper: lap = one reading per lap, the level calibrate's lap-level gate was derived
+    # at (classifier.py, "The gate"); preview = the stretch ahead
+    plan_window: str = param('planned_grip_utilization over: preview (s .. s + vx plan_preview_time) or lap '
+                             '(the whole speed profile)', choices=PLAN_WINDOWS)
     planned_grip_utilization_limits: tuple = param(
         'L1, L2 of the peak planned v^2 |kappa| / (mu g) ahead (-); not in the paper', 0.0, BIG, length=2)
     planned_grip_utilization_weight: float = param('Weight of planned_grip_utilization in alpha (0: no part)',
@@ -754,6 +761,8 @@ ADDED.update({**{n: 0.0 for n in _CLASSIFIER_WEIGHTS[1:]}, **{n: 1 for n in _CLA
               "classifier.gate_variable": "none",
               # 2026-12-21: the gate's law; before it, the gate was the product (a fuzzy AND)
               "classifier.gate_law": "and",
+              # 2026-12-21: the plan's window; before it, the plan was read over the preview only
+              "classifier.plan_window": "preview",
               # and the switch law: before it, switched switched hard (IV-B)
               "mpc.switch_law": "hard", "mpc.blend_weight_scale": 1.0})
 

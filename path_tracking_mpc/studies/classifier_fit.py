@@ -138,6 +138,10 @@ BLEND_RAMPS = ((0.1, 0.5, 1.0), (0.1, 0.75, 1.0), (0.1, 0.9, 1.0), (0.1, 0.9, 0.
 SPLIT_QUANTILES = 24
 
 
+#: Term.reading of :func:`lap_level_gate`'s gate: limits from the laps' planned peaks
+LAP_LEVEL = "lap_level"
+
+
 @dataclass(frozen=True)
 class Term:
     """One variable in alpha: its direction, [L1, L2] and the reading that gave them."""
@@ -201,6 +205,11 @@ class Candidate:
         out["mpc.blend_weight_scale"] = float(self.blend_scale)
         out["classifier.gate_variable"] = self.gate.variable if self.gate is not None else "none"
         out["classifier.gate_law"] = self.gate_law
+        # a lap-level gate reads the lap's plan, as its limits were derived (lap_level_gate), unless
+        # a term reads the same variable over the preview
+        lap = (self.gate is not None and self.gate.reading == LAP_LEVEL
+               and all(t.variable != self.gate.variable for t, _ in self.terms))
+        out["classifier.plan_window"] = "lap" if lap else "preview"
         return out
 
 
@@ -379,7 +388,7 @@ def lap_level_gate(laps: Sequence[Mapping], variable: str) -> Term | None:
     lower = rows[k - 1][0] if k > 0 else 0.0
     if not lower < rows[k][0]:
         return None
-    return Term(variable, -1, (lower, rows[k][0]), "lap_level")
+    return Term(variable, -1, (lower, rows[k][0]), LAP_LEVEL)
 
 
 def gate_terms(terms: Sequence[Term], variable: str, count: int) -> list[Term]:

@@ -281,6 +281,22 @@ def test_planned_grip_utilization_is_the_plans_peak_ahead(cp, clothoid_track):
             classifier(reads, clothoid_track)
 
 
+def test_plan_window_lap_reads_the_whole_profiles_peak_everywhere(cp, clothoid_track):
+    """plan_window lap: one value per lap, the profile's peak U_xd^2 |kappa| / (mu g), on the
+    straight as in the arc; preview reads the stretch ahead (0 on the straight)."""
+    fast = constant_profile(clothoid_track, 20.0)
+    peak = 400.0 * 0.02 / 10.0  # the arc's kappa 0.02 at 20 m/s, mu g 10
+
+    def planned(window, s):
+        c = ConditionClassifier(replace(cp, plan_preview_time=0.5, plan_window=window), 0.02, clothoid_track,
+                                fast, friction_coefficient=1.0, gravity=10.0)
+        return candidates(c.update(on_path(clothoid_track, s)))["planned_grip_utilization"]
+
+    assert planned("preview", 40.0) == 0.0
+    for s in (40.0, 140.0, 195.0):
+        assert planned("lap", s) == pytest.approx(peak, rel=1e-9)
+
+
 def test_the_gate_multiplies_alpha_by_its_membership(cp):
     """gate_variable: alpha of Fig. 9 times the gate's membership (its own limits and direction);
     none is Fig. 9 alone, bit for bit."""

@@ -209,6 +209,21 @@ def test_the_lap_level_gate_closes_above_the_levels_y2_wins():
     assert fit.lap_level_gate(lost, v).limits == (0.5, 0.9)
 
 
+def test_a_lap_level_gate_reads_the_laps_plan_and_a_term_gate_the_preview():
+    """The lap-level gate's limits are lap peaks, so its candidate reads the plan over the lap
+    (classifier.plan_window lap); a gate from the window points reads the preview, as does a
+    lap-level gate whose variable is also a term (read over the preview by that term)."""
+    v, unit = "planned_grip_utilization", {u: (0.0, 1.0) for u in VARIABLES}
+    grip = fit.Term("grip_utilization", -1, (0.2, 0.8), "span_0.1_0.9")
+    lap_gate = fit.lap_level_gate(_laps(5.0, 0.54, 3) + _laps(8.0, 0.86, 0), v)
+    assert fit.Candidate(((grip, 1.0),), gate=lap_gate).overlay(unit)["classifier.plan_window"] == "lap"
+    split = fit.Term(v, -1, (0.5, 0.7), "split")
+    assert fit.Candidate(((grip, 1.0),), gate=split).overlay(unit)["classifier.plan_window"] == "preview"
+    both = fit.Candidate(((grip, 1.0), (split, 0.5)), gate=lap_gate)
+    assert both.overlay(unit)["classifier.plan_window"] == "preview"
+    assert fit.Candidate(((grip, 1.0),)).overlay(unit)["classifier.plan_window"] == "preview"
+
+
 PLAN = VARIABLES.index("planned_grip_utilization")
 
 
