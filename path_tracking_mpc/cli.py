@@ -224,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
 
     bench = sub.add_parser("bench", help="speed figures of the core over one aggressive lap (table + JSON)")
     bench.add_argument("--out", default=None, help="write DIR/bench.json (and the Table 3 run under DIR)")
-    bench.add_argument("--json", default=None, help="also write the figures as JSON to this file")
+    bench.add_argument("--json", default=None, help="also write the figures as JSON to this file (new, "
+                                                     "unless --overwrite; checked before the bench runs)")
     bench.add_argument("--no-table3", action="store_true", help="skip table3_wall_s (the 8 Table 3 laps)")
     bench.add_argument("--stack", action="store_true",
                        help="also the DDS stack: lockstep and real-time laps (fullstack_lap_rtf, startup_s, "
@@ -307,7 +308,7 @@ FORCE_HELP = ("read a damaged bag anyway: skip every chunk that fails its CRC or
 
 OVERWRITE_HELP = ("write into an --out directory that is not empty, replacing the files this command writes "
                   "(without it --out must be new or empty; an --out that is or holds an input is refused "
-                  "either way)")
+                  "either way, and a recorded bag in it is never replaced)")
 
 #: the arguments naming a command's input files or directories (never written: --out may not be
 #: or hold one)
@@ -443,7 +444,11 @@ def cmd_faults(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    from .file_guard import check_out_file
     from .studies.bench import main as bench_main
+
+    if args.json:
+        check_out_file(args.json, overwrite=args.overwrite, option="--json")
 
     return bench_main(args.json, args.out, table3=not args.no_table3, stack=args.stack)
 

@@ -200,6 +200,23 @@ def check_out_dir(out: str | os.PathLike, inputs: Iterable[str | os.PathLike] = 
     return p
 
 
+def check_out_file(out: str | os.PathLike, overwrite: bool = False, option: str = "--json") -> Path:
+    """Refuse, before any work, an output file ``out`` that exists (unless ``overwrite``), is not a
+    regular file, or whose directory does not exist: a long command must not find out at its end
+    that it cannot write, or silently replace a file. ConfigError names ``option`` and the path."""
+    p = Path(out)
+    if p.exists() and not p.is_file():
+        raise ConfigError(f"{option} {out}: exists and is not a regular file")
+    if p.exists() and not overwrite:
+        raise ConfigError(f"{option} {out}: exists; choose another file, or --overwrite to replace it")
+    parent = p.absolute().parent
+    if not parent.is_dir():
+        raise ConfigError(f"{option} {out}: its directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise ConfigError(f"{option} {out}: its directory {parent} is not writable")
+    return p
+
+
 def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` through ``.<name>.tmp`` beside it and a rename: readers see
     the old file or the whole new one, never a part (a full disk leaves the old file, or none, and

@@ -303,7 +303,9 @@ def launch(opts: LaunchOptions, score: Scorer | None = None) -> LaunchResult:
     out = Path(opts.out).resolve()
     bag_dir = out / "bag"
     if bag_dir.exists() and any(bag_dir.iterdir()):
-        raise ConfigError(f"{bag_dir} already holds a bag; use a new --out directory")
+        # a recorded bag is data, not an output to write over: --overwrite never removes one
+        raise ConfigError(f"{bag_dir} already holds a bag, which --overwrite never replaces (a run's "
+                          "record); use a new --out directory, or remove that bag first")
     cars = plan_cars(opts, out)
     (out / "logs").mkdir(parents=True, exist_ok=True)
     timeout = opts.timeout if opts.timeout is not None else max(

@@ -37,6 +37,7 @@ from sim_plant import make_plant
 
 from ..classifier import ConditionClassifier
 from ..config import MpcParams, PlantParams, VehicleParams, load_scenario_params
+from ..file_guard import write_text_atomic
 from ..json_out import dumps as strict_json
 from ..measurement import Measurement
 from ..qp_solvers import solve_dense_reference
@@ -467,5 +468,5 @@ def main(json_out: str | None = None, out_dir: str | None = None, table3: bool =
         (Path(out_dir) / "bench.json").write_text(text)
         print(f"wrote {Path(out_dir) / 'bench.json'}")
     if json_out:
-        Path(json_out).write_text(text)
+        write_text_atomic(json_out, text)
     return 0

@@ -315,7 +315,8 @@ def test_launch_refuses_an_existing_bag(tmp_path):
     # --overwrite writes over the run's own files, never over a bag
     r = subprocess.run(launch_cmd(out, "beta", "--duration", "2", "--overwrite"), capture_output=True,
                        text=True, env=_env(), timeout=300)
-    assert r.returncode == 2 and "already holds a bag" in r.stderr, r.stderr
+    assert r.returncode == 2 and "already holds a bag, which --overwrite never replaces" in r.stderr, r.stderr
+    assert (out / "bag" / "x.mcap").exists()
 
 
 def test_launch_serves_the_run_live_over_foxglove(tmp_path):

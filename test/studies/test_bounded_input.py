@@ -309,6 +309,19 @@ def test_an_out_naming_a_file_is_refused(tmp_path):
     assert f.read_bytes() == data and f.stat().st_mtime_ns == mtime
 
 
+def test_bench_json_is_checked_before_the_bench_runs(tmp_path):
+    """``bench --json FILE``: an existing file is kept (refused without --overwrite), a file in a
+    missing directory or a directory is refused, all before any lap runs."""
+    f, data, mtime = _user_file(tmp_path / "d", "figures.json")
+    assert_refused(ptmpc("bench", "--no-table3", "--json", f), f"--json {f}: exists; choose another file")
+    assert f.read_bytes() == data and f.stat().st_mtime_ns == mtime
+    missing = tmp_path / "nowhere" / "b.json"
+    assert_refused(ptmpc("bench", "--no-table3", "--json", missing),
+                   f"its directory {missing.parent} does not")
+    assert_refused(ptmpc("bench", "--no-table3", "--json", tmp_path, "--overwrite"),
+                   f"--json {tmp_path}: exists and is not a regular file")
+
+
 #: a directory nobody can make (under /proc even root gets ENOENT)
 UNMAKEABLE = Path("/proc/1/ptmpc_out")
 #: the --out commands that read no bag first (those refuse the missing bag before any write)
