@@ -175,8 +175,16 @@ def format_targets(summary: Mapping) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: what the table's switches and peak alpha count, said under it
+SWITCH_NOTE = ("switches: transitions of the switch flag (alpha >= classifier.transient_threshold, with its "
+               "hysteresis). Under mpc.switch_law blend the tracking error is the blend of y2 and y3 by "
+               "alpha's weight, so a switch there is that weight crossing the threshold, not a hard change "
+               "of error.")
+
+
 def format_report(summary: Mapping) -> str:
     return ("# Switching: the room a switched tracking error has\n\n" + format_table(summary) + "\n"
+            + SWITCH_NOTE + "\n\n"
             + "## Targets (issue 20; every lap here is held out from calibration)\n\n"
             + format_targets(summary) + "\n"
             + format_summary(summary) + "\n## Where y3 wins (windows of the laps both modes complete)\n\n"

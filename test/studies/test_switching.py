@@ -186,7 +186,7 @@ def test_cli_tiny_run_writes_the_three_files(tmp_path, capsys):
     rows = [ln for ln in md.splitlines() if ln.startswith("| shipped |")]
     assert [ln.split(" | ")[1:3] for ln in rows[:4]] == [["paper", "normal"], ["paper", "aggressive"],
                                                          ["random_00", "normal"], ["random_00", "aggressive"]]
-    assert "## Summary" in md and "### y3 win share by mean |a_y| (m/s^2)" in md
+    assert "## Summary" in md and "### y3 win share by mean |a_y| (m/s^2)" in md and swr.SWITCH_NOTE in md
     assert "| shipped | paper | normal |" in printed
     windows = (out / "switching_windows.csv").read_text().strip().splitlines()
     assert len(windows) - 1 == sum(r["window_oracle"]["windows"] for r in s["laps"])
