@@ -146,8 +146,10 @@
       # plan_preview_time of driving (classifier.py). 2 s: a corner is seen before its braking zone.
       plan_preview_time: 2.0                      # s
       # not in the paper: preview (the peak above) or lap (the peak of the whole profile, one value
-      # per lap: the reading calibrate's lap-level gate is derived at)
-      plan_window: preview
+      # per lap: the reading calibrate's lap-level gate is derived at). lap: calibrate's choice for
+      # this car's lap-level gate (read over the preview, its limits opened the gate on every
+      # straight of the aggressive lap: 11.8 switches per training lap, 5.3 with lap)
+      plan_window: lap
       planned_grip_utilization_limits: [0.537, 0.697]  # -, of the speed profile ahead
       planned_grip_utilization_weight: 0.0
       planned_grip_utilization_direction: -1      # a lap planned near the grip limit closes the switch

@@ -1,13 +1,13 @@
 # The condition classifier ptmpc calibrate derived for slow_steering_soft_tires (issue 20), copied unchanged from
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --params config/variants/slow_steering_soft_tires.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2
-#   (re-run 2026-12-21 with both gate laws, the default --gate-laws and or: the same choice, the AND)
+#   (re-run 2026-12-21 with classifier.plan_window, which calibrate writes: the same choice, its lap-level gate now read over the lap, closed on every lap)
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
 # chosen: 1 x grip_utilization-@span_0.1_0.5, blend x 1, gate planned_grip_utilization-@lap_level
-# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 1.001, within 1.02 x on 9 of 9 laps
-# held-out roads (1 paths, never trained on): mean 1.008, within 1.02 x on 2 of 3 laps, below 0.95 x on 0
+# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 1.000, within 1.02 x on 9 of 9 laps
+# held-out roads (1 paths, never trained on): mean 1.000, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
 #   ptmpc experiment table3 --out DIR --params <this file>
 /**:
   ros__parameters:
@@ -68,6 +68,7 @@
       hysteresis: 0.0
       gate_variable: planned_grip_utilization
       gate_law: and
+      plan_window: lap
     mpc:
       switch_law: blend
       blend_weight_scale: 1.0
