@@ -1,7 +1,7 @@
 # The condition classifier ptmpc calibrate derived for bicycle (issue 20), copied unchanged from
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --plant bicycle --paths 3 --validation-paths 1 --no-table3 --gates 2
-#   (re-run 2026-12-21 with both gate laws, the default --gate-laws and or: the same choice, no gate)
+#   (re-run 2026-12-21 with classifier.plan_window, which calibrate writes: the same choice, no gate)
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
@@ -68,6 +68,7 @@
       hysteresis: 0.2
       gate_variable: none
       gate_law: and
+      plan_window: preview
     mpc:
       switch_law: hard
       blend_weight_scale: 1.0

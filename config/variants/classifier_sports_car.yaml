@@ -1,12 +1,13 @@
 # The condition classifier ptmpc calibrate derived for sports_car (issue 20), copied unchanged from
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --params config/variants/sports_car.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2 --gate-laws and or
+#   (re-run 2026-12-21 with classifier.plan_window, which calibrate writes: now the OR with the lap-level gate, read over the lap (training 0.996, 9 / 9; the split gate 0.999))
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
-# chosen: 1 x grip_utilization-@span_0.1_0.75, blend x 1, or gate planned_grip_utilization-@split
-# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.999, within 1.02 x on 9 of 9 laps
-# held-out roads (1 paths, never trained on): mean 1.007, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
+# chosen: 1 x grip_utilization-@span_0.1_0.75, blend x 1, or gate planned_grip_utilization-@lap_level
+# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.996, within 1.02 x on 9 of 9 laps
+# held-out roads (1 paths, never trained on): mean 1.002, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
 #   ptmpc experiment table3 --out DIR --params <this file>
 /**:
   ros__parameters:
@@ -39,8 +40,8 @@
       - 15.0
       - 30.0
       planned_grip_utilization_limits:
-      - 0.6023538133629875
-      - 0.7205751341427619
+      - 0.6023538133629877
+      - 0.7413585395236771
       weights:
       - 0.0
       - 0.0
@@ -67,6 +68,7 @@
       hysteresis: 0.0
       gate_variable: planned_grip_utilization
       gate_law: or
+      plan_window: lap
     mpc:
       switch_law: blend
       blend_weight_scale: 1.0
