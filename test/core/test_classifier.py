@@ -251,7 +251,7 @@ def constant_profile(track, speed):
 
 def test_planned_grip_utilization_is_the_plans_peak_ahead(cp, clothoid_track):
     """max U_xd^2 |kappa| / (mu g) over s .. s + vx T of the profile, not of the measured speed."""
-    at = replace(cp, plan_preview_time=0.5)
+    at = replace(cp, plan_preview_time=0.5, plan_window="preview")
 
     def planned(profile, s, vx=20.0, cparams=at):
         c = ConditionClassifier(cparams, 0.02, clothoid_track, profile, friction_coefficient=1.0,
@@ -270,7 +270,7 @@ def test_planned_grip_utilization_is_the_plans_peak_ahead(cp, clothoid_track):
     # a plan that slows into the arc: the peak is where speed^2 kappa is largest, inside the window
     s = np.linspace(0.0, clothoid_track.length, 801)
     braking = SpeedProfile.from_arrays(s, np.where(s < 150.0, 30.0, 15.0), np.zeros_like(s))
-    got = planned(braking, 140.0, cparams=replace(cp, plan_preview_time=2.0))  # [140, 180]
+    got = planned(braking, 140.0, cparams=replace(at, plan_preview_time=2.0))  # [140, 180]
     assert got == pytest.approx(900.0 * 0.02 * (149.5 - 100.0) / 100.0 / 10.0, rel=1e-9)  # 30 m/s at 149.5 m
     # no profile: NaN, and refused where it would take part
     c = classifier(at, clothoid_track)
