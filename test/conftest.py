@@ -75,22 +75,35 @@ def circle_beta_run(tmp_path_factory) -> LaunchedRun:
                       "--scenario", "circle", "--controller", "beta", "--duration", "2")
 
 
+#: what the aggressive switched runs below change of the shipped config: the gate reads the plan
+#: over the 2 s preview, so that the blend's weight moves on this window (read over the lap, the
+#: shipped way, the aggressive plan closes the gate and alpha is 0 throughout: no switch to test)
+SWITCHING_OVERRIDES = {"classifier.plan_window": "preview"}
+
+
+def _overrides_file(d: Path) -> Path:
+    f = d / "switching.yaml"
+    f.write_text("/**:\n  ros__parameters:\n    classifier:\n      plan_window: preview\n")
+    return f
+
+
 @pytest.fixture(scope="session")
 def aggressive_switched_run(tmp_path_factory) -> LaunchedRun:
-    """150 m of the aggressive road (stations 2750-2900, it switches), switched controller,
-    lockstep (test_launch, test_replay_classifier)."""
+    """150 m of the aggressive road (stations 2750-2900, it switches with SWITCHING_OVERRIDES),
+    switched controller, lockstep (test_launch, test_replay_classifier)."""
     pytest.importorskip("rclpy")
-    return launch_run(tmp_path_factory.mktemp("aggressive_switched") / "run",
-                      "--scenario", "aggressive", "--controller", "switched", "--window", "2750", "2900")
+    d = tmp_path_factory.mktemp("aggressive_switched")
+    return launch_run(d / "run", "--scenario", "aggressive", "--controller", "switched", "--window", "2750",
+                      "2900", "--params", str(_overrides_file(d)))
 
 
 @pytest.fixture(scope="session")
 def aggressive_switched_composed_run(tmp_path_factory) -> LaunchedRun:
     """The same 150 m with the loop's three nodes composed in one process (``--compose``)."""
     pytest.importorskip("rclpy")
-    return launch_run(tmp_path_factory.mktemp("aggressive_switched_composed") / "run",
-                      "--scenario", "aggressive", "--controller", "switched", "--window", "2750", "2900",
-                      "--compose")
+    d = tmp_path_factory.mktemp("aggressive_switched_composed")
+    return launch_run(d / "run", "--scenario", "aggressive", "--controller", "switched", "--window", "2750",
+                      "2900", "--params", str(_overrides_file(d)), "--compose")
 
 
 @pytest.fixture(scope="session")

@@ -78,8 +78,8 @@ from ..bag.schema import normalize_type
 from ..bag.writer import MAX_CACHE_DURATION, BagWriter
 from ..ros import interface as iface
 from ..ros.diagnostics import NodeDiagnostics
-from ..ros.node import (PDEATHSIG_REPARENT_S, Once, exit_after_timeout, guard_launcher, make_executor,
-                        parent_watch, steady_clock)
+from ..ros.node import (PDEATHSIG_REPARENT_S, Once, exit_after_timeout, guard_launcher, kill_later,
+                        make_executor, parent_watch, steady_clock)
 
 __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 
@@ -381,6 +381,7 @@ def main(args: list[str] | None = None) -> int:
         say_gone()
         stop["flag"] = True
         exit_after_timeout()
+        kill_later()
 
     guard_launcher(parent_gone, on_launcher_gone)
     try:

@@ -13,6 +13,7 @@ import gc
 import math
 import os
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -64,6 +65,7 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
         say_gone()
         stop.set()
         exit_after_timeout()   # no launcher is left to SIGKILL us if the teardown hangs
+        kill_later()
 
     guard_launcher(parent_gone, on_launcher_gone)
 
@@ -245,6 +247,47 @@ def exit_after_timeout(timeout_s: float | None = None) -> None:
 
 #: seconds after the faulthandler timer that the SIGALRM falls (:func:`exit_after_timeout`)
 ALARM_AFTER_S = 1.0
+#: seconds after the SIGALRM that :func:`kill_later` SIGKILLs from outside
+KILL_AFTER_S = 2.0
+
+#: the outside killer: sleeps, then SIGKILLs the process (its group when it leads one) if it is
+#: still the same process (its start time in /proc/PID/stat, field 22), never a reused pid
+_KILLER = """
+import os, sys, time
+pid, start, group, wait = int(sys.argv[1]), sys.argv[2], sys.argv[3] == "1", float(sys.argv[4])
+time.sleep(wait)
+try:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+except OSError:
+    sys.exit(0)
+if fields[19] == start and fields[0] != "Z":
+    try:
+        os.killpg(pid, 9) if group else os.kill(pid, 9)
+    except OSError:
+        pass
+"""
+
+
+def kill_later(timeout_s: float | None = None) -> bool:
+    """The last bound, for a node whose launcher is gone: :data:`KILL_AFTER_S` after
+    :func:`exit_after_timeout`'s SIGALRM a separate process SIGKILLs this one, with its process
+    group when it leads one (the launcher starts every node in its own session: a child it forked
+    goes too). Why: a fresh-clone CI run had a controller that logged the launcher's death and was
+    still alive 20 s later, with no faulthandler traceback and no SIGALRM death; whatever held it,
+    only a signal from outside that cannot be blocked ends it. Linux (/proc); False if not started."""
+    timeout_s = SHUTDOWN_TIMEOUT if timeout_s is None else timeout_s
+    pid = os.getpid()
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            start = f.read().rsplit(")", 1)[1].split()[19]
+        subprocess.Popen([sys.executable, "-S", "-c", _KILLER, str(pid), start,
+                          "1" if os.getpgrp() == pid else "0", str(timeout_s + ALARM_AFTER_S + KILL_AFTER_S)],
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True, close_fds=True)
+    except (OSError, IndexError):
+        return False
+    return True
 
 
 class Once:

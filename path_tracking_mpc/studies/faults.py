@@ -176,20 +176,36 @@ class LaunchedRun:
 
     def orphans(self) -> list[str]:
         """Processes of the run still alive after the launcher exited (killed, then reported as
-        ``name[pid]``)."""
+        ``name[pid: state, parent, threads, kernel wait]``, so that a recurrence says what held it)."""
         left = self.node_pids()
+        said = {name: f"{name}[{pid}: {_process_state(pid)}]" for name, pid in left.items()}
         for pid in left.values():
             try:
                 os.kill(pid, signal.SIGKILL)
             except OSError:
                 pass
-        return sorted(f"{name}[{pid}]" for name, pid in left.items())
+        return sorted(said.values())
 
     def run_json(self) -> dict:
         try:
             return json.loads((self.out / "run.json").read_text())
         except (OSError, ValueError):
             return {}
+
+
+def _process_state(pid: int) -> str:
+    """What /proc says of a live process: its state, parent pid, thread count and kernel wait
+    channel (e.g. ``S, ppid 1, 14 threads, wchan futex_wait_queue``); '?' where it cannot be read."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        state, ppid, threads = fields[0], fields[1], fields[17]
+    except (OSError, IndexError):
+        return "?"
+    try:
+        wchan = Path(f"/proc/{pid}/wchan").read_text().strip() or "-"
+    except OSError:
+        wchan = "?"
+    return f"{state}, ppid {ppid}, {threads} threads, wchan {wchan}"
 
 
 # --- reading a run's bag ---------------------------------------------------------------------

@@ -25,6 +25,7 @@ pytest.importorskip("rclpy")
 from path_tracking_mpc.analysis import from_bag as analysis
 from path_tracking_mpc.ros import codecs, interface as iface  # noqa: E402
 from path_tracking_mpc.stack.launcher import resolve_params  # noqa: E402
+from conftest import SWITCHING_OVERRIDES  # noqa: E402
 
 DURATION = 2.0
 TOL = 1e-9
@@ -42,10 +43,10 @@ def launch_cmd(out: Path, mode: str, *extra: str, scenario: str = "circle") -> l
 CASES = {
     "circle-beta": ("circle", "beta", "circle_beta_run", dict(overrides={"scenario.duration": DURATION})),
     "aggressive-switched": ("aggressive", "switched", "aggressive_switched_run",
-                            dict(window=(2750.0, 2900.0))),
+                            dict(window=(2750.0, 2900.0), overrides=SWITCHING_OVERRIDES)),
     # the loop's three nodes in one process (loop_container): the same data flow, bit for bit
     "aggressive-switched-composed": ("aggressive", "switched", "aggressive_switched_composed_run",
-                                     dict(window=(2750.0, 2900.0))),
+                                     dict(window=(2750.0, 2900.0), overrides=SWITCHING_OVERRIDES)),
 }
 
 

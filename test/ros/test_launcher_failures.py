@@ -133,6 +133,38 @@ def test_a_node_that_hangs_after_finalization_still_exits():
     assert done.returncode == -signal.SIGALRM, (done.returncode, done.stderr)
 
 
+#: the same, with SIGALRM ignored behind Python's back (libc's signal(), SIG_IGN): neither
+#: faulthandler nor the alarm can end it, only the outside kill
+HANGS_DEAF = r"""
+import ctypes, signal, threading
+from path_tracking_mpc.ros.node import exit_after_timeout, guard_launcher, kill_later, parent_watch
+libc = ctypes.CDLL(None)
+libc.signal(signal.SIGALRM, ctypes.c_void_p(1))
+libc.__cxa_atexit(ctypes.cast(libc.pause, ctypes.c_void_p), None, None)
+gone = threading.Event()
+def on_gone():
+    exit_after_timeout(0.5)
+    print('killer started' if kill_later(0.5) else 'no killer', flush=True)
+    gone.set()
+guard_launcher(parent_watch(), on_gone)
+gone.wait(10)
+print('finishing', flush=True)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
+def test_a_node_deaf_to_its_alarm_is_killed_from_outside():
+    """Not its own process group (a child of this test): the outside kill takes the pid alone."""
+    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid() + 1_000_000)})   # not its parent: gone
+    try:
+        done = subprocess.run([sys.executable, "-c", HANGS_DEAF], env=env, capture_output=True, text=True,
+                              timeout=30)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the node outlived its launcher by 30 s with its alarm blocked")
+    assert done.stdout.split() == ["killer", "started", "finishing"], done.stdout
+    assert done.returncode == -signal.SIGKILL, (done.returncode, done.stderr)
+
+
 class _Exited:
     def __init__(self, code: int):
         self.code = code

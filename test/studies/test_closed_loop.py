@@ -42,13 +42,21 @@ def test_switched_uses_both_tracking_errors_when_transient():
 
 def test_switched_as_shipped_blends_by_grip_use():
     """The shipped switched (calibrated): every MPC step the blend, the y3 weight = alpha, which
-    falls where the grip use rises (the grip_utilization ramp, inverted)."""
-    params = load_scenario_params("aggressive", {"scenario.window": [2750.0, 3000.0]})
-    result = run_closed_loop(params, mode="switched")
-    mpc_steps = [(c, k) for c, k in zip(result.conditions, result.commands) if k.law == "mpc"]
-    assert mpc_steps and {k.tracking_error for _, k in mpc_steps} == {"blend"}
-    alpha = np.array([c.alpha for c, _ in mpc_steps])
-    assert alpha.min() < 0.2 and alpha.max() > 0.8   # both ends of the ramp on this window
+    falls where the grip use rises (the grip_utilization ramp, inverted), and the gate, read over
+    the lap (classifier.plan_window lap), closes it on a lap planned near the grip limit."""
+    window = {"scenario.window": [2750.0, 3000.0]}
+
+    def alphas(overrides):
+        result = run_closed_loop(load_scenario_params("aggressive", {**window, **overrides}), mode="switched")
+        mpc_steps = [(c, k) for c, k in zip(result.conditions, result.commands) if k.law == "mpc"]
+        assert mpc_steps and {k.tracking_error for _, k in mpc_steps} == {"blend"}
+        return np.array([c.alpha for c, _ in mpc_steps])
+
+    ramp = alphas({"classifier.gate_variable": "none"})
+    assert ramp.min() < 0.2 and ramp.max() > 0.8   # both ends of the ramp on this window
+    assert np.all(alphas({}) == 0.0)              # the aggressive plan (86 % of the grip) closes the gate
+    # read over the 2 s preview, the same gate opens where the plan ahead is gentle
+    assert alphas({"classifier.plan_window": "preview"}).max() > 0.5
 
 
 def test_offset_at_30_mps_dies_out_without_yaw_oscillation():
