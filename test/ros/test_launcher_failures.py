@@ -94,13 +94,19 @@ ctypes.CDLL(None).sleep(60)
 """
 
 
-def test_a_stuck_node_still_exits_once_its_launcher_is_gone(tmp_path):
-    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid() + 1_000_000)})   # not its parent: gone
+def _orphaned(code: str, what: str) -> subprocess.CompletedProcess:
+    """Run ``code`` as a node whose launcher is gone (its PTMPC_PARENT_PID is not its parent); a
+    process still alive after 30 s fails the test with ``what``."""
+    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid() + 1_000_000)})
     try:
-        done = subprocess.run([sys.executable, "-c", STUCK], env=env, capture_output=True, text=True,
+        return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                               timeout=30)
     except subprocess.TimeoutExpired:
-        pytest.fail("the guarded node outlived its launcher (still stuck after 30 s)")
+        pytest.fail(f"{what} (still alive after 30 s)")
+
+
+def test_a_stuck_node_still_exits_once_its_launcher_is_gone(tmp_path):
+    done = _orphaned(STUCK, "the guarded node outlived its launcher")
     assert done.stdout.strip() == "gone"
     assert done.returncode == 1 and "Thread" in done.stderr   # faulthandler's exit, tracebacks logged
 
@@ -123,12 +129,7 @@ print('finishing', flush=True)
 
 
 def test_a_node_that_hangs_after_finalization_still_exits():
-    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid() + 1_000_000)})   # not its parent: gone
-    try:
-        done = subprocess.run([sys.executable, "-c", HANGS_AFTER_FINALIZATION], env=env, capture_output=True,
-                              text=True, timeout=30)
-    except subprocess.TimeoutExpired:
-        pytest.fail("the node hung after finalization for 30 s")
+    done = _orphaned(HANGS_AFTER_FINALIZATION, "the node hung after finalization")
     assert done.stdout.strip() == "finishing"
     assert done.returncode == -signal.SIGALRM, (done.returncode, done.stderr)
 
@@ -155,12 +156,7 @@ print('finishing', flush=True)
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
 def test_a_node_deaf_to_its_alarm_is_killed_from_outside():
     """Not its own process group (a child of this test): the outside kill takes the pid alone."""
-    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid() + 1_000_000)})   # not its parent: gone
-    try:
-        done = subprocess.run([sys.executable, "-c", HANGS_DEAF], env=env, capture_output=True, text=True,
-                              timeout=30)
-    except subprocess.TimeoutExpired:
-        pytest.fail("the node outlived its launcher by 30 s with its alarm blocked")
+    done = _orphaned(HANGS_DEAF, "the node outlived its launcher with its alarm ignored")
     assert done.stdout.split() == ["killer", "started", "finishing"], done.stdout
     assert done.returncode == -signal.SIGKILL, (done.returncode, done.stderr)
 
