@@ -82,8 +82,10 @@ SWITCHING_OVERRIDES = {"classifier.plan_window": "preview"}
 
 
 def _overrides_file(d: Path) -> Path:
+    from path_tracking_mpc.config import to_param_file_text
+
     f = d / "switching.yaml"
-    f.write_text("/**:\n  ros__parameters:\n    classifier:\n      plan_window: preview\n")
+    f.write_text(to_param_file_text(SWITCHING_OVERRIDES))
     return f
 
 

@@ -250,8 +250,19 @@ ALARM_AFTER_S = 1.0
 #: seconds after the SIGALRM that :func:`kill_later` SIGKILLs from outside
 KILL_AFTER_S = 2.0
 
+def proc_stat(pid: int) -> list[str] | None:
+    """The fields of /proc/PID/stat after the command name (index 0 the state, 1 the parent pid,
+    17 the thread count, 19 the start time); None when it cannot be read (gone, not Linux)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+
+
 #: the outside killer: sleeps, then SIGKILLs the process (its group when it leads one) if it is
-#: still the same process (its start time in /proc/PID/stat, field 22), never a reused pid
+#: still the same process (its start time, field 19 of proc_stat), never a reused pid. A script of
+#: its own (python -S, no package import: rclpy would cost it a second): proc_stat inlined
 _KILLER = """
 import os, sys, time
 pid, start, group, wait = int(sys.argv[1]), sys.argv[2], sys.argv[3] == "1", float(sys.argv[4])
@@ -278,14 +289,15 @@ def kill_later(timeout_s: float | None = None) -> bool:
     only a signal from outside that cannot be blocked ends it. Linux (/proc); False if not started."""
     timeout_s = SHUTDOWN_TIMEOUT if timeout_s is None else timeout_s
     pid = os.getpid()
+    fields = proc_stat(pid)
+    if fields is None:
+        return False
     try:
-        with open(f"/proc/{pid}/stat") as f:
-            start = f.read().rsplit(")", 1)[1].split()[19]
-        subprocess.Popen([sys.executable, "-S", "-c", _KILLER, str(pid), start,
+        subprocess.Popen([sys.executable, "-S", "-c", _KILLER, str(pid), fields[19],
                           "1" if os.getpgrp() == pid else "0", str(timeout_s + ALARM_AFTER_S + KILL_AFTER_S)],
                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                          start_new_session=True, close_fds=True)
-    except (OSError, IndexError):
+    except OSError:
         return False
     return True
 

@@ -46,6 +46,7 @@ from ..bag.writer import MAX_CACHE_DURATION
 from ..config import to_param_file_text
 from ..ros import codecs
 from ..ros import interface as iface
+from ..ros.node import proc_stat
 from ..scenario import Scenario
 from ..stack.launcher import resolve_params
 from ..stack.processes import pick_domain_id
@@ -196,11 +197,10 @@ class LaunchedRun:
 def _process_state(pid: int) -> str:
     """What /proc says of a live process: its state, parent pid, thread count and kernel wait
     channel (e.g. ``S, ppid 1, 14 threads, wchan futex_wait_queue``); '?' where it cannot be read."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        state, ppid, threads = fields[0], fields[1], fields[17]
-    except (OSError, IndexError):
+    fields = proc_stat(pid)
+    if fields is None:
         return "?"
+    state, ppid, threads = fields[0], fields[1], fields[17]
     try:
         wchan = Path(f"/proc/{pid}/wchan").read_text().strip() or "-"
     except OSError:

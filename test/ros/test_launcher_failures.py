@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from path_tracking_mpc.ros import interface as iface
-from path_tracking_mpc.ros.node import PARENT_PID_ENV, parent_watch
+from path_tracking_mpc.ros.node import PARENT_PID_ENV, parent_watch, proc_stat
 from path_tracking_mpc.stack import launcher
 from path_tracking_mpc.stack.processes import Child
 
@@ -37,11 +37,8 @@ time.sleep(120)
 
 
 def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
-        return False
+    fields = proc_stat(pid)
+    return fields is not None and fields[0] != "Z"
 
 
 def _orphan_after_launcher_sigkill(tmp_path: Path, with_signal: bool, wait_s: float) -> tuple[bool, str]:
