@@ -9,6 +9,9 @@
       # paper's hard switch with Table 1: config/variants/paper_table1_classifier.yaml.
       switch_law: blend
       blend_weight_scale: 1.0
+      # Not in the paper: w (0 = y2, 1 = y3) moves at most this fast, a bumpless transfer between
+      # the two errors (controller.SwitchWeight). 0: w steps, as the paper's switch does.
+      switch_weight_rate: 0.0        # 1/s
       sample_time: 0.02              # s, Ts of (31)
       control_horizon: 15            # Nc of (31)
       prediction_horizon: 50         # Np of (31)

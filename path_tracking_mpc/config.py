@@ -498,6 +498,9 @@ class MpcParams(_Section):
     switch_law: str = param('switched: hard (IV-B, y2 or y3 by the flag) or blend (y2, y3 mixed by alpha)',
                             choices=('hard', 'blend'))
     blend_weight_scale: float = param('blend: the beta_ss weight w = this x alpha (-)', 0.0, 1.0)
+    # not in the paper: the beta_ss weight w moves at most this fast (bumpless transfer); 0: a step
+    switch_weight_rate: float = param('switched: the largest rate of the beta_ss weight w '
+                                      '(1/s; 0: unlimited)', 0.0, 1000.0)
     sample_time: float = param('Ts (s), (31)', 0.001, 1.0)
     control_horizon: int = param('Nc, (31)', 1, 200)
     prediction_horizon: int = param('Np, (31)', 1, 500)
@@ -764,7 +767,9 @@ ADDED.update({**{n: 0.0 for n in _CLASSIFIER_WEIGHTS[1:]}, **{n: 1 for n in _CLA
               # 2026-12-21: the plan's window; before it, the plan was read over the preview only
               "classifier.plan_window": "preview",
               # and the switch law: before it, switched switched hard (IV-B)
-              "mpc.switch_law": "hard", "mpc.blend_weight_scale": 1.0})
+              "mpc.switch_law": "hard", "mpc.blend_weight_scale": 1.0,
+              # 2026-12-21: the weight's rate limit; before it, w stepped (the paper's switch)
+              "mpc.switch_weight_rate": 0.0})
 
 
 class Params(Mapping):

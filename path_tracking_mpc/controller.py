@@ -65,6 +65,43 @@ def tracking_error_for(mode: str, condition: Condition | None, switch_law: str =
     return mode
 
 
+class SwitchWeight:
+    """The beta_ss weight w of switched: the target w is the flag (hard: 0 or 1, IV-B) or
+    ``blend_weight_scale`` x alpha (blend); with ``mpc.switch_weight_rate`` > 0, w moves toward it
+    by at most that rate x Ts per step (not in the paper: a bumpless transfer). Why: y2 and y3
+    differ by beta - beta_ss, which near the grip limit is 0.02-0.05 rad; a step of w is a step
+    of that size in the heading-type error Q[0,0] = 1000 weighs, and the MPC answers it with a
+    steering kick at the moment the car is least able to take one. Rate 0 keeps the step."""
+
+    def __init__(self, params: MpcParams):
+        self.params = params
+        self.weight: float | None = None   # w of the last step; None: no step yet
+
+    def reset(self) -> None:
+        self.weight = None
+
+    def update(self, condition: Condition) -> tuple[str, float | None]:
+        """The tracking error of this step and, for the blend, its w."""
+        p = self.params
+        if p.switch_law == "blend":
+            target = min(1.0, max(0.0, p.blend_weight_scale * condition.alpha))
+        else:
+            target = 1.0 if condition.transient else 0.0
+        w = target
+        if p.switch_weight_rate > 0.0 and self.weight is not None:
+            step = p.switch_weight_rate * p.sample_time
+            if abs(target - self.weight) > step * (1.0 + 1e-9):   # else w lands on the target exactly
+                w = self.weight + math.copysign(step, target - self.weight)
+        self.weight = w
+        if p.switch_law == "blend":
+            return BLEND, w
+        if w == 0.0:
+            return "beta", None
+        if w == 1.0:
+            return "beta_ss", None
+        return BLEND, w      # a hard switch on its ramp
+
+
 class PathTrackingController:
     """MPC steering + PID speed for one track and speed profile."""
 
@@ -80,6 +117,7 @@ class PathTrackingController:
         self.track = track
         self.profile = profile
         self.mpc = PathTrackingMPC(vehicle, mpc_params)
+        self.switch_weight = SwitchWeight(mpc_params)
         # The speed loop's drive budget: the car's limits the profile was planned with.
         budget = None
         if drive_limits is not None:
@@ -120,6 +158,7 @@ class PathTrackingController:
         self._frame_cache = None
         self.mpc.retune(p.mpc)
         self.params = p.mpc
+        self.switch_weight.params = p.mpc
         self.speed.p = p.speed_controller
         if self.own_classifier is not None:
             self.own_classifier.p = p.classifier
@@ -127,6 +166,7 @@ class PathTrackingController:
     def reset(self) -> None:
         self._frame_cache = None
         self.mpc.reset()
+        self.switch_weight.reset()
         self.speed.reset()
         self._frenet.reset()
         self._frenet_front.reset()
@@ -159,7 +199,11 @@ class PathTrackingController:
             if self.own_classifier is None:
                 raise ValueError("switched mode needs a condition or classifier parameters")
             condition = self.own_classifier.update(m)
-        tracking_error = tracking_error_for(self.mode, condition, self.params.switch_law)
+        weight = None
+        if self.mode == "switched":
+            tracking_error, weight = self.switch_weight.update(condition)
+        else:
+            tracking_error = tracking_error_for(self.mode, condition, self.params.switch_law)
         proj, dpsi, ux, stations, kappa, v_ref, a_ref = self._frame(m)
         alpha = condition.alpha if (condition is not None and self.mode == "switched") else float("nan")
         if self.mode in BASELINES:
@@ -171,8 +215,6 @@ class PathTrackingController:
             return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
         speed_preview = (self.profile.speed_at(stations) if tracking_error in ("beta_ss", BLEND)
                          and self.params.beta_ss_source == "profile_preview" else None)
-        weight = (min(1.0, max(0.0, self.params.blend_weight_scale * condition.alpha))
-                  if tracking_error == BLEND else None)
         sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error,
                              speed_preview=speed_preview, lateral_acceleration=m.ay, beta_ss_weight=weight)
         self.consecutive_fallbacks = 0 if sol.solved else self.consecutive_fallbacks + 1

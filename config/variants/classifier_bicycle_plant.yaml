@@ -1,13 +1,13 @@
 # The condition classifier ptmpc calibrate derived for bicycle (issue 20), copied unchanged from
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --plant bicycle --paths 3 --validation-paths 1 --no-table3 --gates 2
-#   (re-run 2026-12-21 with classifier.plan_window, which calibrate writes: the same choice, no gate)
+#   (re-run 2026-12-21 with the second stage of mpc.switch_weight_rate: the same classifier, w ramped at 2 1/s (training 0.961 against 0.962 stepped))
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
-# chosen: 1 x grip_utilization-@split + 0.5 x velocity_heading_error+@split, h 0.2
-# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.962, within 1.02 x on 9 of 9 laps
-# held-out roads (1 paths, never trained on): mean 0.991, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
+# chosen: 1 x grip_utilization-@split + 0.5 x velocity_heading_error+@split, h 0.2, w rate 2 1/s
+# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.961, within 1.02 x on 9 of 9 laps
+# held-out roads (1 paths, never trained on): mean 1.017, within 1.02 x on 2 of 3 laps, below 0.95 x on 0
 #   ptmpc experiment table3 --out DIR --params <this file>
 /**:
   ros__parameters:
@@ -72,3 +72,4 @@
     mpc:
       switch_law: hard
       blend_weight_scale: 1.0
+      switch_weight_rate: 2.0

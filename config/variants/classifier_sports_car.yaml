@@ -1,13 +1,13 @@
 # The condition classifier ptmpc calibrate derived for sports_car (issue 20), copied unchanged from
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --params config/variants/sports_car.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2 --gate-laws and or
-#   (re-run 2026-12-21 with classifier.plan_window, which calibrate writes: now the OR with the lap-level gate, read over the lap (training 0.996, 9 / 9; the split gate 0.999))
+#   (re-run 2026-12-21 with the second stage of mpc.switch_weight_rate: the OR-gated blend, its grip ramp now q10-q50, w ramped at 1 1/s (training 0.995; stepped, the best 0.996; the margins are in the third decimal))
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
-# chosen: 1 x grip_utilization-@span_0.1_0.75, blend x 1, or gate planned_grip_utilization-@lap_level
-# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.996, within 1.02 x on 9 of 9 laps
-# held-out roads (1 paths, never trained on): mean 1.002, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
+# chosen: 1 x grip_utilization-@span_0.1_0.5, blend x 1, or gate planned_grip_utilization-@lap_level, w rate 1 1/s
+# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.995, within 1.02 x on 9 of 9 laps
+# held-out roads (1 paths, never trained on): mean 1.000, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
 #   ptmpc experiment table3 --out DIR --params <this file>
 /**:
   ros__parameters:
@@ -29,7 +29,7 @@
       - 8.0
       grip_utilization_limits:
       - 0.2915451152457004
-      - 0.6003894510758303
+      - 0.46302552846038403
       preview_curvature_limits:
       - 0.005
       - 0.02
@@ -72,3 +72,4 @@
     mpc:
       switch_law: blend
       blend_weight_scale: 1.0
+      switch_weight_rate: 1.0

@@ -9,6 +9,7 @@
   ros__parameters:
     mpc:
       switch_law: hard               # IV-B: y3 while transient, else y2
+      switch_weight_rate: 0.0        # IV-B: the switch is a step of the tracking error
     classifier:
       buffer_time: 0.2
       rms_window: 0.2

@@ -60,7 +60,10 @@ Here, step by step (every tunable is a ``ptmpc calibrate`` argument, defaults in
    by up to ``--gates`` gates of the plan's grip use with each law of ``--gate-laws``
    (``classifier.gate_law``: and closes the blend to y2 on a lap planned near the grip limit, or
    opens it to y3 on one planned far below it) are then each run as ``switched`` on every training
-   and held-out lap. The
+   and held-out lap, the tracking error stepping between y2 and y3 (``mpc.switch_weight_rate``
+   0, IV-B). Then the :data:`RATE_STAGE_CANDIDATES` best on the training roads run again with
+   the y3 weight ramped at each nonzero rate of ``--switch-weight-rates`` (:func:`rate_stage`;
+   :class:`~path_tracking_mpc.controller.SwitchWeight`). The
    one with the lowest mean ratio of switched RMS e to min(beta, beta_ss) **on the training
    roads** is chosen (a lap switched loses where a fixed mode completes counts
    :data:`LOST_LAP_RATIO`); a tie keeps the paper's.
@@ -71,7 +74,8 @@ Here, step by step (every tunable is a ``ptmpc calibrate`` argument, defaults in
    carries over to roads it did not see.
 
 Outputs: ``DIR/classifier.yaml`` (the chosen classifier as a ``--params`` overlay of every
-``classifier.*`` limit, weight and direction, the threshold and the hysteresis),
+``classifier.*`` limit, weight and direction, the threshold, the hysteresis and ``mpc.*``'s
+switch law, blend scale and weight rate),
 ``DIR/table1_limits.yaml`` (step 5's four limits alone), ``DIR/calibrate.md``, ``DIR/calibrate.json``,
 ``DIR/points.csv`` and ``DIR/fig7.png`` (Fig. 7 redrawn), plus Table 3 with every controller as
 shipped and the switched one with the chosen classifier.
@@ -148,6 +152,9 @@ class CalibrateOptions:
     candidates: int = 3
     gates: int = 1
     gate_laws: tuple[str, ...] = GATE_LAWS   # classifier.gate_law of each gated blend
+    #: mpc.switch_weight_rate (1/s) of the second stage: the best RATE_STAGE_CANDIDATES classifiers
+    #: of the first (every one at rate 0, the paper's step) checked again at each nonzero rate
+    switch_weight_rates: tuple[float, ...] = (0.0,)
 
     def check(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -178,6 +185,11 @@ class CalibrateOptions:
         need(len(self.gate_laws) >= 1 and set(self.gate_laws) <= set(GATE_LAWS)
              and len(set(self.gate_laws)) == len(self.gate_laws),
              f"--gate-laws needs distinct laws of {list(GATE_LAWS)}, got {list(self.gate_laws)}")
+        need(len(self.switch_weight_rates) >= 1 and all(math.isfinite(r) and 0.0 <= r <= 1000.0
+                                                         for r in self.switch_weight_rates)
+             and len(set(self.switch_weight_rates)) == len(self.switch_weight_rates),
+             "--switch-weight-rates needs distinct rates in [0, 1000] 1/s, "
+             f"got {list(self.switch_weight_rates)}")
 
 
 # --- 1. paths ------------------------------------------------------------------------------------
@@ -497,22 +509,33 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
     gates = gates[:opts.gates]
     for c in fit.gated_blends(blends, gates, opts.gate_laws):
         candidates.append((c.label, c.overlay(shipped), c))
-    sw_jobs = [(opts.scenario, "switched", {**_job_overrides(base, road_of[k][i][0], a_y), **ov}, plant)
-               for _, ov, _ in candidates for k, a_y, i in laps]
-    sw_results = run_jobs(sw_jobs, workers, progress)
-    cand_rows = []
-    for c_i, (label, ov, cand) in enumerate(candidates):
-        per_lap = []
-        for l_i, lap in enumerate(laps):
-            sw = _run_row(sw_results[c_i * len(laps) + l_i])
-            row = lap_ratio(sw, _run_row(runs[(lap, "beta")]), _run_row(runs[(lap, "beta_ss")]))
-            per_lap.append({"roads": lap[0], "a_y": lap[1], "path": lap[2], **row, "switches": sw["switches"],
-                            "end_reason": sw["end_reason"]})
-        cand_rows.append({"label": label, "overlay": ov,
-                          "open_loop": dict(cand.details) if cand is not None and cand.details else None,
-                          "train": _ratio_stats([r for r in per_lap if r["roads"] == "train"]),
-                          "held_out": _ratio_stats([r for r in per_lap if r["roads"] == "held_out"]),
-                          "laps": per_lap})
+    # every candidate at rate 0 (the paper's step of the tracking error), stated in its overlay
+    candidates = [(label, {**ov, RATE_KEY: 0.0}, cand) for label, ov, cand in candidates]
+
+    def closed_loop(cands) -> list[dict]:
+        sw_jobs = [(opts.scenario, "switched", {**_job_overrides(base, road_of[k][i][0], a_y), **ov}, plant)
+                   for _, ov, _ in cands for k, a_y, i in laps]
+        sw_results = run_jobs(sw_jobs, workers, progress)
+        rows = []
+        for c_i, (label, ov, cand) in enumerate(cands):
+            per_lap = []
+            for l_i, lap in enumerate(laps):
+                sw = _run_row(sw_results[c_i * len(laps) + l_i])
+                row = lap_ratio(sw, _run_row(runs[(lap, "beta")]), _run_row(runs[(lap, "beta_ss")]))
+                per_lap.append({"roads": lap[0], "a_y": lap[1], "path": lap[2], **row,
+                                "switches": sw["switches"], "end_reason": sw["end_reason"]})
+            rows.append({"label": label, "overlay": ov,
+                         "open_loop": dict(cand.details) if cand is not None and cand.details else None,
+                         "train": _ratio_stats([r for r in per_lap if r["roads"] == "train"]),
+                         "held_out": _ratio_stats([r for r in per_lap if r["roads"] == "held_out"]),
+                         "laps": per_lap})
+        return rows
+
+    cand_rows = closed_loop(candidates)
+    # 7. the weight's rate (mpc.switch_weight_rate): a step of the tracking error from y2 to y3 is
+    # a step of beta - beta_ss in the error the MPC weighs most; the best classifiers on the
+    # training roads, checked again with w ramped at each nonzero rate of --switch-weight-rates
+    cand_rows += closed_loop(rate_stage(cand_rows, candidates, opts.switch_weight_rates))
     chosen = choose(cand_rows)
     overlay = cand_rows[chosen]["overlay"]
     write_classifier(out / "classifier.yaml", overlay, cand_rows[chosen], opts)
@@ -657,7 +680,27 @@ def add_arguments(p) -> None:
                    help=f"gates of the blends from the fit's terms of {GATE_VARIABLE} (0: no gated blend)")
     p.add_argument("--gate-laws", nargs="+", choices=GATE_LAWS, default=list(GATE_LAWS), metavar="LAW",
                    help=f"classifier.gate_law of each gated blend, each scored: {' / '.join(GATE_LAWS)} {d}")
+    p.add_argument("--switch-weight-rates", nargs="+", type=float, default=[0.0, 1.0, 2.0], metavar="R",
+                   help=f"mpc.switch_weight_rate (1/s) of the second stage: the best "
+                        f"{RATE_STAGE_CANDIDATES} classifiers checked again at each nonzero R {d}")
     p.add_argument("--no-table3", action="store_true", help="skip the Table 3 rerun")
+
+
+#: the overlay key of the switch weight's rate, and how many first-stage classifiers get each rate
+RATE_KEY = "mpc.switch_weight_rate"
+RATE_STAGE_CANDIDATES = 3
+
+
+def rate_stage(cand_rows: Sequence[Mapping], candidates: Sequence[tuple],
+               rates: Sequence[float]) -> list[tuple]:
+    """The second stage's candidates: the best :data:`RATE_STAGE_CANDIDATES` first-stage ones by
+    the training roads' mean ratio (never the held-out roads), each at every nonzero rate."""
+    best = sorted(range(len(cand_rows)), key=lambda k: cand_rows[k]["train"]["mean_ratio"])
+    out = []
+    for k in best[:RATE_STAGE_CANDIDATES]:
+        label, ov, cand = candidates[k]
+        out += [(f"{label}, w rate {r:g} 1/s", {**ov, RATE_KEY: float(r)}, cand) for r in rates if r > 0.0]
+    return out
 
 
 def choose(cand_rows: Sequence[Mapping]) -> int:
@@ -677,7 +720,7 @@ def options_from_args(args) -> CalibrateOptions:
         transient_share=args.transient_share, tie_tolerance=args.tie_tolerance,
         window_updates=args.window_updates, seed=args.seed, table3=not args.no_table3,
         validation_paths=args.validation_paths, candidates=args.candidates, gates=args.gates,
-        gate_laws=tuple(args.gate_laws))
+        gate_laws=tuple(args.gate_laws), switch_weight_rates=tuple(args.switch_weight_rates))
 
 
 def run_count(opts: CalibrateOptions, params) -> int:
@@ -686,4 +729,5 @@ def run_count(opts: CalibrateOptions, params) -> int:
     laps = (opts.paths + opts.validation_paths) * len(levels)
     blends = len(fit.BLEND_RAMPS) * (1 + opts.gates * len(opts.gate_laws))  # at most: a gate the fit
     # cannot derive is left out
-    return 2 * laps + (2 + opts.candidates + blends) * laps + (10 if opts.table3 else 0)
+    rated = RATE_STAGE_CANDIDATES * sum(1 for r in opts.switch_weight_rates if r > 0.0)
+    return 2 * laps + (2 + opts.candidates + blends + rated) * laps + (10 if opts.table3 else 0)

@@ -452,15 +452,18 @@ def test_the_paper_table1_variant_is_table1_with_no_candidate():
     assert (v["classifier.buffer_time"], v["classifier.rms_window"], v["classifier.transient_threshold"],
             v["classifier.measurement_filter_time_constant"]) == (0.2, 0.2, 0.5, 0.0)
     assert all(v[f"classifier.{c}_weight"] == 0.0 for c in CANDIDATE_VARIABLES)
-    assert set(v) - {n for n in v if n.startswith("classifier.")} == {"mpc.switch_law"}
+    assert set(v) - {n for n in v if n.startswith("classifier.")} == {"mpc.switch_law",
+                                                                      "mpc.switch_weight_rate"}
     assert v["mpc.switch_law"] == "hard" and v["classifier.hysteresis"] == 0.0
+    assert v["mpc.switch_weight_rate"] == 0.0   # IV-B's switch: a step of the tracking error
     assert v["classifier.directions"] == [1.0, 1.0, 1.0, 1.0]
     # over the shipped config (the calibrated blend) it changes only what calibration changed
     shipped = load_scenario_params("aggressive")
     paper = shipped.with_overrides(v)
     changed = {k for k in shipped if paper[k] != shipped[k]}
     assert changed <= {"classifier.weights", "classifier.grip_utilization_weight", "mpc.switch_law",
-                       "classifier.hysteresis", "classifier.directions", "classifier.gate_variable",
+                       "mpc.switch_weight_rate", "classifier.hysteresis", "classifier.directions",
+                       "classifier.gate_variable",
                        "classifier.planned_grip_utilization_weight"}
     assert paper["classifier.gate_variable"] == "none"
     assert paper["mpc.switch_law"] == "hard" and tuple(paper["classifier.weights"]) == (0.2, 0.2, 0.3, 0.3)

@@ -213,10 +213,27 @@ def test_cli_rejects_bad_options(tmp_path, capsys):
     assert "--steady-share" in capsys.readouterr().err
     assert main(["calibrate", "--out", str(tmp_path), "--gate-laws", "and", "and"]) == 2
     assert "--gate-laws" in capsys.readouterr().err
+    assert main(["calibrate", "--out", str(tmp_path), "--switch-weight-rates", "0", "-1"]) == 2
+    assert "--switch-weight-rates" in capsys.readouterr().err
     # a curvature the car cannot turn (tan(0.55) / 2.6 m = 0.236 1/m)
     assert main(["calibrate", "--out", str(tmp_path), "--paths", "1", "--path-length", "100",
                  "--kappa-range", "0.3", "0.4", "--rate-range", "0.01", "0.02", "--no-table3"]) == 2
     assert "beyond what the car can turn" in capsys.readouterr().err
+
+
+def test_the_rate_stage_takes_the_best_on_the_training_roads_alone():
+    """Step 7: the best RATE_STAGE_CANDIDATES first-stage classifiers by the training roads' mean
+    ratio (the held-out roads ranked the other way round here, and ignored), each at every nonzero
+    rate, its overlay the first stage's with mpc.switch_weight_rate set."""
+    train = [1.0, 0.9, 1.1, 0.95, 0.8]
+    rows = [{"train": {"mean_ratio": t}, "held_out": {"mean_ratio": 2.0 - t}} for t in train]
+    cands = [(f"c{k}", {"classifier.hysteresis": 0.1 * k, cal.RATE_KEY: 0.0}, None) for k in range(5)]
+    got = cal.rate_stage(rows, cands, (0.0, 1.0, 2.5))
+    assert [label for label, _, _ in got] == ["c4, w rate 1 1/s", "c4, w rate 2.5 1/s", "c1, w rate 1 1/s",
+                                              "c1, w rate 2.5 1/s", "c3, w rate 1 1/s", "c3, w rate 2.5 1/s"]
+    assert got[1][1] == {"classifier.hysteresis": 0.4, cal.RATE_KEY: 2.5}
+    assert cands[4][1][cal.RATE_KEY] == 0.0          # the first stage's overlay is left as it was
+    assert cal.rate_stage(rows, cands, (0.0,)) == []   # rate 0 only: no second stage
 
 
 @pytest.mark.slow  # runs closed-loop laps (~30 s): not in make test-fast
@@ -226,7 +243,7 @@ def test_cli_tiny_run_writes_everything(tmp_path, capsys):
     out = tmp_path / "cal"
     rc = main(["calibrate", "--out", str(out), "--paths", "1", "--path-length", "250", "--lead-length", "30",
                "--ay", "5", "8", "--min-points", "1", "--workers", "2", "--seed", "7",
-               "--validation-paths", "1", "--candidates", "1"])
+               "--validation-paths", "1", "--candidates", "1", "--switch-weight-rates", "0", "2"])
     assert rc == 0
     printed = capsys.readouterr().out
     for name in ("classifier.yaml", "table1_limits.yaml", "calibrate.md", "calibrate.json", "points.csv",
@@ -260,6 +277,14 @@ def test_cli_tiny_run_writes_everything(tmp_path, capsys):
     assert labels[:2] == ["paper Table 1", "Table 1, derived limits"] and s["chosen"] in labels
     for c in s["candidates"]:
         assert c["train"]["laps"] + c["held_out"]["laps"] <= 4 and len(c["laps"]) == 4
+    # the first stage at rate 0 (the paper's step), then the best three again at 2 1/s
+    rated = [c for c in s["candidates"] if c["overlay"][cal.RATE_KEY] == 2.0]
+    assert len(rated) == cal.RATE_STAGE_CANDIDATES
+    assert all(c["label"].endswith(", w rate 2 1/s") for c in rated)
+    first = s["candidates"][:len(s["candidates"]) - len(rated)]
+    assert all(c["overlay"][cal.RATE_KEY] == 0.0 for c in first)
+    best = sorted(first, key=lambda c: c["train"]["mean_ratio"])[:cal.RATE_STAGE_CANDIDATES]
+    assert [c["label"] + ", w rate 2 1/s" for c in best] == [c["label"] for c in rated]
     chosen = next(c for c in s["candidates"] if c["label"] == s["chosen"])
     assert chosen["train"]["mean_ratio"] == min(c["train"]["mean_ratio"] for c in s["candidates"])
     # classifier.yaml: the chosen classifier, whole
