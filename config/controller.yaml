@@ -10,7 +10,8 @@
       switch_law: blend
       blend_weight_scale: 1.0
       # Not in the paper: w (0 = y2, 1 = y3) moves at most this fast, a bumpless transfer between
-      # the two errors (controller.SwitchWeight). 0: w steps, as the paper's switch does.
+      # the two errors (controller.SwitchWeight). 0: w steps, as the paper's switch does. 0 is
+      # calibrate's choice for this car: 1 and 2 1/s tie with it on the training roads (0.988).
       switch_weight_rate: 0.0        # 1/s
       sample_time: 0.02              # s, Ts of (31)
       control_horizon: 15            # Nc of (31)

@@ -1,7 +1,7 @@
 # The condition classifier ptmpc calibrate derived for slow_steering_soft_tires (issue 20), copied unchanged from
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --params config/variants/slow_steering_soft_tires.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2
-#   (re-run 2026-12-21 with classifier.plan_window, which calibrate writes: the same choice, its lap-level gate now read over the lap, closed on every lap)
+#   (re-run 2026-12-21 with the second stage of mpc.switch_weight_rate: the same choice at rate 0 (its gate closed on every lap, so no rate changes a lap))
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
@@ -72,3 +72,4 @@
     mpc:
       switch_law: blend
       blend_weight_scale: 1.0
+      switch_weight_rate: 0.0
