@@ -49,6 +49,7 @@ class ControlCommand:
     alpha: float               # condition indicator used (nan when not switched)
     solution: MpcSolution
     law: str = "mpc"           # mpc | low_speed | safe_stop | kapania | pure_pursuit | stanley | excitation
+    beta_ss_weight: float = math.nan  # w of switched (0: y2, 1: y3, between: the blend); nan otherwise
 
 
 def tracking_error_for(mode: str, condition: Condition | None, switch_law: str = "hard") -> str:
@@ -185,6 +186,8 @@ class PathTrackingController:
         applied is unchanged), and the command on /control/command now says what the car can
         do. ``steering_limited`` counts the steps that needed it."""
         cmd = self._command(m, condition)
+        if self.mode == "switched" and self.switch_weight.weight is not None:
+            cmd = replace(cmd, beta_ss_weight=self.switch_weight.weight)
         lim = self.vehicle.steering_angle_limit
         if abs(cmd.steering_angle) > lim:
             self.steering_limited += 1

@@ -32,6 +32,7 @@ from .interface import (
     LEGACY_DIAGNOSTIC_NAME,
     MAP_FRAME,
     MPC_STEP_LABEL,
+    MPC_STEP_LABEL_BEFORE_WEIGHT,
     PROFILE_LABEL,
     QP_STATUS_CODES,
     STEERING_JOINT,
@@ -476,14 +477,22 @@ def mpc_step_row(cmd, stamp_ns: int) -> list[float]:
            "front_lateral_force": float(cmd.front_force), "station": float(cmd.station),
            "lateral_error": float(cmd.lateral_error), "heading_error": float(cmd.heading_error),
            "speed_reference": float(cmd.speed_reference), "steering_angle": float(cmd.steering_angle),
-           "acceleration": float(cmd.acceleration)}
+           "acceleration": float(cmd.acceleration), "beta_ss_weight": float(cmd.beta_ss_weight)}
     return [row[k] for k in MPC_STEP_LABEL.split(",")]
 
 
 def mpc_step_from_msg(msg) -> dict[str, Any]:
     """The row of :func:`mpc_step_to_msg` as a dict: ``stamp_ns`` and ``iterations`` as int,
-    ``qp_status`` and ``tracking_error`` decoded to their strings, the rest float."""
-    cols = matrix_from_msg(msg, MPC_STEP_LABEL, min_rows=1)
+    ``qp_status`` and ``tracking_error`` decoded to their strings, the rest float. A row of a bag
+    before ``beta_ss_weight`` (:data:`MPC_STEP_LABEL_BEFORE_WEIGHT`) has it NaN."""
+    try:
+        cols = matrix_from_msg(msg, MPC_STEP_LABEL, min_rows=1)
+    except ValueError as current:
+        try:
+            cols = matrix_from_msg(msg, MPC_STEP_LABEL_BEFORE_WEIGHT, min_rows=1)
+        except ValueError:
+            raise current from None
+        cols["beta_ss_weight"] = np.array([math.nan])
     out: dict[str, Any] = {k: float(v[0]) for k, v in cols.items()}
     out["stamp_ns"] = int(out["stamp_ns"])
     out["iterations"] = int(out["iterations"])

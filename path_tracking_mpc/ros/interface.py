@@ -305,6 +305,8 @@ MPC_STEP_COLUMNS = (
     Column("speed_reference", "m/s", "U_xd at the station"),
     Column("steering_angle", "rad", "road-wheel angle commanded"),
     Column("acceleration", "m/s^2", "longitudinal acceleration commanded"),
+    Column("beta_ss_weight", "-", "w of switched: 0 y2, 1 y3, between the blend of both (NaN unless "
+                                  "mpc.mode is switched; mpc.switch_weight_rate ramps it)"),
 )
 _NOT_COMMANDED = "NaN (not commanded)"
 #: /control/command (trajectory_msgs/JointTrajectory of :data:`COMMAND_JOINTS`, one point): what
@@ -385,6 +387,8 @@ TIMING_LABEL = ",".join(c.name for c in TIMING_COLUMNS)
 #: the layout before max_publish_lateness_ms / misses_after_late_publish (old bags still decode)
 TIMING_LABEL_V1 = "published,answered,deadline_misses,max_latency_ms,dropped,sim_time,station"
 MPC_STEP_LABEL = ",".join(c.name for c in MPC_STEP_COLUMNS)
+#: the columns of /control/mpc_step in bags before beta_ss_weight (2026-12-21; still decoded, w NaN)
+MPC_STEP_LABEL_BEFORE_WEIGHT = ",".join(c.name for c in MPC_STEP_COLUMNS[:-1])
 #: the status name of the legacy per-step DiagnosticArray (old bags)
 LEGACY_DIAGNOSTIC_NAME = "mpc_controller"
 

@@ -46,8 +46,37 @@ def test_mpc_step_row_round_trips_a_command():
         cmd.station, cmd.lateral_error, cmd.heading_error)
     assert (row["steering_angle"], row["acceleration"], row["front_lateral_force"]) == (
         cmd.steering_angle, cmd.acceleration, cmd.front_force)
+    assert math.isnan(row["beta_ss_weight"])     # a fixed mode has no y3 weight
     with pytest.raises(ValueError, match="layout"):
         codecs.mpc_step_from_msg(codecs.utilization_to_msg(0, 0.1, 0.2))
+
+
+def test_mpc_step_carries_the_switched_weight_and_old_rows_still_decode():
+    """beta_ss_weight: the w the switched controller used (0 y2, 1 y3, between on a ramp of
+    mpc.switch_weight_rate, 2 1/s: 0.04 a step); a row of a bag before the column decodes, w NaN."""
+    from dataclasses import replace
+
+    from path_tracking_mpc.config import load_scenario_params
+    from path_tracking_mpc.controller import PathTrackingController
+    from path_tracking_mpc.scenario import Scenario
+    from path_tracking_mpc.studies.runner import run_closed_loop
+
+    params = load_scenario_params("normal").with_overrides(
+        {"scenario.duration": 0.5, "mpc.switch_law": "hard", "mpc.switch_weight_rate": 2.0})
+    ref = run_closed_loop(params, mode="switched")
+    scen = Scenario.from_params(params)
+    ctl = PathTrackingController.from_params(params, scen.track, scen.profile)
+    cmds = [ctl.step(m, replace(c, transient=k >= 3, alpha=float(k >= 3)))
+            for k, (m, c) in enumerate(zip(ref.measurements[:8], ref.conditions[:8]))]
+    rows = [codecs.mpc_step_from_msg(codecs.mpc_step_to_msg(c, c.stamp_ns)) for c in cmds]
+    assert [round(r["beta_ss_weight"], 12) for r in rows] == [0.0, 0.0, 0.0, 0.04, 0.08, 0.12, 0.16, 0.2]
+    assert [r["tracking_error"] for r in rows] == ["beta"] * 3 + ["blend"] * 5
+    before = iface.MPC_STEP_LABEL_BEFORE_WEIGHT
+    assert before + ",beta_ss_weight" == iface.MPC_STEP_LABEL
+    old = codecs.row_msg(before, codecs.mpc_step_row(cmds[4], cmds[4].stamp_ns)[:-1])
+    row = codecs.mpc_step_from_msg(old)
+    assert math.isnan(row["beta_ss_weight"]) and row["tracking_error"] == "blend"
+    assert row["station"] == cmds[4].station
 
 
 def test_old_per_step_diagnostics_strings_still_parse():
