@@ -94,13 +94,9 @@ class SwitchWeight:
             if abs(target - self.weight) > step * (1.0 + 1e-9):   # else w lands on the target exactly
                 w = self.weight + math.copysign(step, target - self.weight)
         self.weight = w
-        if p.switch_law == "blend":
-            return BLEND, w
-        if w == 0.0:
-            return "beta", None
-        if w == 1.0:
-            return "beta_ss", None
-        return BLEND, w      # a hard switch on its ramp
+        # at its target: the law's own error (IV-B's flag, or the blend); on a ramp: the blend
+        tracking_error = tracking_error_for("switched", condition, p.switch_law) if w == target else BLEND
+        return tracking_error, (w if tracking_error == BLEND else None)
 
 
 class PathTrackingController:
@@ -186,8 +182,6 @@ class PathTrackingController:
         applied is unchanged), and the command on /control/command now says what the car can
         do. ``steering_limited`` counts the steps that needed it."""
         cmd = self._command(m, condition)
-        if self.mode == "switched" and self.switch_weight.weight is not None:
-            cmd = replace(cmd, beta_ss_weight=self.switch_weight.weight)
         lim = self.vehicle.steering_angle_limit
         if abs(cmd.steering_angle) > lim:
             self.steering_limited += 1
@@ -202,9 +196,10 @@ class PathTrackingController:
             if self.own_classifier is None:
                 raise ValueError("switched mode needs a condition or classifier parameters")
             condition = self.own_classifier.update(m)
-        weight = None
+        weight, used_weight = None, math.nan   # w for the QP (blend only); w as published
         if self.mode == "switched":
             tracking_error, weight = self.switch_weight.update(condition)
+            used_weight = self.switch_weight.weight
         else:
             tracking_error = tracking_error_for(self.mode, condition, self.params.switch_law)
         proj, dpsi, ux, stations, kappa, v_ref, a_ref = self._frame(m)
@@ -215,7 +210,8 @@ class PathTrackingController:
             return self._excite(m, proj, dpsi, float(kappa[0]))
         low_speed = m.vx < self.params.low_speed_threshold
         if low_speed and not self.safe_stop_latched:
-            return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
+            return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha,
+                                   used_weight)
         speed_preview = (self.profile.speed_at(stations) if tracking_error in ("beta_ss", BLEND)
                          and self.params.beta_ss_source == "profile_preview" else None)
         sol = self.mpc.solve(m.sideslip, m.yaw_rate, dpsi, proj.lateral_error, ux, kappa, tracking_error,
@@ -235,12 +231,13 @@ class PathTrackingController:
             steer = self._kinematic_steering(m, proj.lateral_error, dpsi, float(kappa[0]))
             return ControlCommand(m.stamp_ns, steer, -self.params.safe_stop_deceleration,
                                   sol.front_force, tracking_error, proj.s, proj.lateral_error, dpsi, v_ref,
-                                  alpha, sol, law="safe_stop")
+                                  alpha, sol, law="safe_stop", beta_ss_weight=used_weight)
         if low_speed:  # recovered while nearly standing: the low-speed law again
-            return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha)
+            return self._low_speed(m, proj, dpsi, float(kappa[0]), tracking_error, v_ref, a_ref, alpha,
+                                   used_weight)
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         return ControlCommand(m.stamp_ns, sol.steering_angle, accel, sol.front_force, tracking_error,
-                              proj.s, proj.lateral_error, dpsi, v_ref, alpha, sol)
+                              proj.s, proj.lateral_error, dpsi, v_ref, alpha, sol, beta_ss_weight=used_weight)
 
     def prepare(self, m: Measurement) -> None:
         """The part of :meth:`step` that does not need the condition: the projection, the
@@ -321,7 +318,7 @@ class PathTrackingController:
                 - math.atan(self.params.low_speed_lateral_gain * lateral_error / (v + 1.0)))
 
     def _low_speed(self, m: Measurement, proj, dpsi: float, kappa: float, tracking_error: str, v_ref: float,
-                   a_ref: float, alpha: float) -> ControlCommand:
+                   a_ref: float, alpha: float, beta_ss_weight: float = math.nan) -> ControlCommand:
         """Near standstill (16) divides by Ux ~ 0: a kinematic law steers instead,
         delta = atan(L kappa) - dpsi - atan(k e / (v + 1 m/s)) (path curvature feedforward, heading
         and Stanley lateral feedback; well defined at v = 0). The speed loop runs as usual."""
@@ -331,4 +328,4 @@ class PathTrackingController:
         self.mpc.reset_plan()
         accel = self.speed.update(v_ref, m.vx, a_ref, m.ay)
         return ControlCommand(m.stamp_ns, delta, accel, 0.0, tracking_error, proj.s, e, dpsi, v_ref, alpha,
-                              sol, law=LOW_SPEED)
+                              sol, law=LOW_SPEED, beta_ss_weight=beta_ss_weight)
