@@ -102,6 +102,10 @@
       osqp_eps_abs: 1.0e-6
       osqp_eps_rel: 1.0e-6
       osqp_max_iter: 4000
+      # Not in the paper: the per-step prediction (18) and QP fill (25)-(28) compiled with numba
+      # (path_tracking_mpc/mpc_kernels.py; pip extra "fast"). false or numba missing: the numpy
+      # references, the same QP to ~1e-15 and ~0.1 ms slower per step (`ptmpc bench`).
+      compiled: true
     classifier:
       buffer_time: 0.2               # s, Tb: alpha is recomputed every Tb and held between
       rms_window: 0.2                # s, window of the RMS of each variable

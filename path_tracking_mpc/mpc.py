@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -425,6 +426,21 @@ def condense(Ad: np.ndarray, bd: np.ndarray, bkd: np.ndarray, dd: np.ndarray, x0
     return Prediction(x_free, responses, layout.gather, layout.state_take)
 
 
+def _compiled_kernels(wanted: bool):
+    """:mod:`.mpc_kernels` for ``mpc.compiled``, compiled (or loaded from numba's cache) now and
+    not in the first step; None when not wanted, or (with a warning) when numba is missing."""
+    if not wanted:
+        return None
+    from . import mpc_kernels  # optional numba (extra "fast"): imported only when compiled is asked for
+
+    if not mpc_kernels.AVAILABLE:
+        warnings.warn(f"mpc.compiled is true but numba is not importable ({mpc_kernels.IMPORT_ERROR}): "
+                      "the MPC runs its numpy references (the same QP, ~0.1 ms slower per step); "
+                      "`pip install numba` (extra \"fast\") to compile it", RuntimeWarning, stacklevel=3)
+        return None
+    return mpc_kernels
+
+
 class PathTrackingMPC:
     """Condensed QP (24)-(30) over Nc front forces and four slacks (backend: ``mpc.qp_solver``)."""
 
@@ -472,6 +488,20 @@ class PathTrackingMPC:
         self._prepared = None       # (inputs, result) of the last prepare()
         #: set to a list to keep every step's (QuadraticProgram, QPResult), e.g. for ``ptmpc bench``
         self.qp_log: list | None = None
+        self._kernels = _compiled_kernels(params.compiled)
+        if self._kernels is not None:
+            self._warm_up_kernels()
+
+    def _warm_up_kernels(self) -> None:
+        """Call each compiled kernel once with this MPC's shapes and types: numba compiles (or loads
+        its cache) here, at construction, not inside the first 20 ms step."""
+        k, npred = self._kernels, self.np_
+        E = k.expm_small(np.zeros((7, 7)))
+        _, _, x_free, responses = k.predict(E, np.zeros(4), np.zeros(npred + 1), np.zeros(self.delay_steps),
+                                            npred)
+        pred = Prediction(x_free, responses, self.layout.gather, self.layout.state_take)
+        H, G = stability_envelope(self.v, max(self.p.min_speed, 1.0), self._alpha_sat)
+        self.build_qp(pred, self._outputs["beta"], np.zeros((npred, 2)), H, G, 0.0)
 
     def _set_cost(self, params: MpcParams) -> None:
         """Cost (25): the constant part of P (rate weight R of (27), quadratic slack weight), the
@@ -533,6 +563,13 @@ class PathTrackingMPC:
         previous force in the first row; (26) envelope rows over Ne steps with slacks.
         """
         p, lay = self.p, self.layout
+        if self._kernels is not None:  # mpc.compiled: the same numbers, compiled (mpc_kernels.fill_qp)
+            P, q, A, lo, up = self._kernels.fill_qp(
+                pred.responses, pred.x_free, C, H, G, y_offset, float(f_prev), float(p.weight_force_rate),
+                bool(p.envelope_enabled), self._p_const, self._qdiag, self._q_slack, self._a_template,
+                self._lo_template, self._up_template, lay.output_take, lay.envelope_take,
+                lay.envelope_sign, lay.envelope.start)
+            return QuadraticProgram(P, q, self._lb, self._ub, A, lo, up)
         npred, ne = self.np_, self.ne
         R = _dot(pred.responses, np.concatenate((C, H)).T)  # (2 Np + 1, 4): C rows, then H rows
         psi_t = R.take(lay.output_take)                    # d y / d z_forces, transposed (Nc, 2 Np)
@@ -590,8 +627,19 @@ class PathTrackingMPC:
         x0 = np.array([sideslip, yaw_rate, heading_error, lateral_error], dtype=float)
         lin = rear_tire_linearization(v, ux, float(kappa[0]), sideslip, yaw_rate,
                                       p.linearization_slip_epsilon)
+        exponent = zoh_exponent(v, ux, lin, unit, p.sample_time)
+        k = self._kernels
+        if k is not None:  # mpc.compiled: the same steps as below, compiled (mpc_kernels)
+            E = k.expm_small(exponent)
+            delayed = np.array(self._force_history, dtype=float) / unit
+            x0, kappa, x_free, responses = k.predict(E, x0, np.ascontiguousarray(kappa), delayed, npred)
+            pred = Prediction(x_free, responses, self.layout.gather, self.layout.state_take)
+            H, G = stability_envelope(v, ux, self._alpha_sat)
+            out = (ux, kappa, x0, lin, pred, H, G)
+            self._prepared = (key, out)
+            return out
         # (16) discretized by (18): discretize_zoh(continuous_model(...)) with one array built
-        E = expm_small(zoh_exponent(v, ux, lin, unit, p.sample_time))
+        E = expm_small(exponent)
         Ad = E[:4, :4]
         bd, bkd, dd = E[:4, 4:].T.copy()  # the three input columns, each contiguous
         if self.delay_steps:

@@ -10,6 +10,8 @@ Everything is measured in one run over one full aggressive lap in switched mode,
   cvxpy's default solver, every ``CVXPY_EVERY``-th QP); null, with a note, without cvxpy
   (``pip install .[bench]``);
 * ``inprocess_lap_rtf``: simulated seconds per wall second of that lap;
+* ``mpc_build_s``: the process's first :class:`PathTrackingMPC` (``mpc.compiled``: numba compiles
+  its kernels or loads them from its cache), built before the lap and not in its wall time;
 * ``table3_wall_s``: the 8 Table 3 laps in-process (``experiments.run_table3``, one worker).
 
 Targets (2-core machine, issue 8): step median <= 0.25 ms, p99 <= 0.6 ms, max <= 2 ms;
@@ -40,6 +42,7 @@ from ..config import MpcParams, PlantParams, VehicleParams, load_scenario_params
 from ..file_guard import write_text_atomic
 from ..json_out import dumps as strict_json
 from ..measurement import Measurement
+from ..mpc import PathTrackingMPC
 from ..qp_solvers import solve_dense_reference
 from ..scenario import Scenario
 from ..speed_profile import CACHE_ENV
@@ -197,6 +200,11 @@ def run_bench(scenario: str = "aggressive", out_dir: str | Path | None = None, t
     Scenario.from_params(params)
     out["scenario_build_cached_s"] = time.perf_counter() - t0
     out.update(_micro(params, scen))
+    # the first MPC of the process: numba compiles its kernels (mpc.compiled), or loads them from
+    # its cache; kept out of the lap's wall time, as it is out of a node's 20 ms steps
+    t0 = time.perf_counter()
+    PathTrackingMPC(VehicleParams.from_params(params), MpcParams.from_params(params))
+    out["mpc_build_s"] = time.perf_counter() - t0
 
     qp_log: list = []
     r = run_closed_loop(params, mode="switched", scenario=scen, qp_log=qp_log)
@@ -286,6 +294,7 @@ def format_bench(b: dict) -> str:
         ("classifier_us", _fmt(b["classifier_us"]), ""),
         ("scenario_build_s (LP solved)", _fmt(b["scenario_build_s"]), ""),
         ("scenario_build_cached_s (profile cache)", _fmt(b.get("scenario_build_cached_s")), ""),
+        ("mpc_build_s (first MPC: numba compile or cache)", _fmt(b.get("mpc_build_s")), ""),
         ("peak_rss_mb", _fmt(b["peak_rss_mb"]), ""),
     ]
     w0, w1 = max(len(r[0]) for r in rows), max(len(r[1]) for r in rows)
