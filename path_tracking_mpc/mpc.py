@@ -492,6 +492,11 @@ class PathTrackingMPC:
         if self._kernels is not None:
             self._warm_up_kernels()
 
+    @property
+    def compiled(self) -> bool:
+        """Whether the per-step prediction and QP fill run compiled (mpc.compiled and numba)."""
+        return self._kernels is not None
+
     def _warm_up_kernels(self) -> None:
         """Call each compiled kernel once with this MPC's shapes and types: numba compiles (or loads
         its cache) here, at construction, not inside the first 20 ms step."""

@@ -10,9 +10,11 @@ before /control/command has that many matched readers and /control/mpc_step and
 Both loops live here: :class:`~path_tracking_mpc.controller.PathTrackingController` runs the MPC
 (mode ``mpc.mode``: original | beta | beta_ss | switched) and the speed PID tracking the profile.
 
-Subscribes /vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by stamp), the latched
-/planning/track and /planning/speed_profile, and in ``switched`` mode /classifier/condition (a
-measurement is answered only once the condition with the same stamp is there). Publishes, stamped
+Subscribes the latched /planning/track and /planning/speed_profile, then, once it has built its
+controller from them (so that a reader of the measurements is one that can answer them),
+/vehicle/odometry + /vehicle/imu + /vehicle/steering (paired by stamp), and in ``switched`` mode
+/classifier/condition (a measurement is answered only once the condition with the same stamp is
+there). Publishes, stamped
 with the measurement's stamp:
 
 * /control/command (trajectory_msgs/JointTrajectory,
@@ -59,8 +61,9 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from ..config import MpcParams
+from ..config import MpcParams, VehicleParams
 from ..controller import PathTrackingController
+from ..mpc import PathTrackingMPC
 from ..ros import codecs
 from ..ros import interface as iface
 from ..ros import markers
@@ -91,6 +94,9 @@ class MpcControllerNode(Node):
         self.params = declare_core_parameters(self, prefixes, extra, NODE_TUNABLE[NODE_NAME])
         self.mode = self.params["mpc.mode"]
         self.mpc_params = MpcParams.from_params(self.params)
+        # One MPC built now, while the path is on its way: numba compiles or loads its kernels
+        # (mpc.compiled, ~0.6 s) here, not in the first step's 20 ms.
+        self.compiled = PathTrackingMPC(VehicleParams.from_params(self.params), self.mpc_params).compiled
         self.min_subscribers = int(declare_local(self, "min_subscribers", 0,
                                                  "Matched readers needed before answering", 0, 1000))
         self.tuning = LiveTuning(self, self.params, NODE_TUNABLE[NODE_NAME])
@@ -133,12 +139,16 @@ class MpcControllerNode(Node):
         if self.mode == "switched":
             self.create_subscription(JointState, iface.TOPIC_CONDITION, self._on_condition, qos,
                                      raw=True)  # bytes read by ros.cdr
-        subscribe_measurements(self, self._on_measurement, self._on_rejected_sensor)
+        # the measurements are subscribed once the controller can answer them (_build): the launcher
+        # and the plant's autostart wait for that reader, so a real-time lap's first tick is not
+        # due while the path is still on its way
+        self._measurement_reader = None
         self.create_service(Trigger, iface.SERVICE_RESET, self._on_reset)
         self.create_timer(0.05, self._process, clock=steady_clock())
         mp = self.mpc_params
         self.get_logger().info(f"mode {self.mode}, Ts={mp.sample_time} s, "
-                               f"Nc={mp.control_horizon}, Np={mp.prediction_horizon}; "
+                               f"Nc={mp.control_horizon}, Np={mp.prediction_horizon}, "
+                               f"{'compiled' if self.compiled else 'numpy'} MPC step; "
                                f"waiting for {iface.TOPIC_TRACK} and {iface.TOPIC_SPEED_PROFILE}")
 
     # --- health ----------------------------------------------------------------------------------
@@ -189,6 +199,9 @@ class MpcControllerNode(Node):
         self.params = self.tuning.params
         self.controller = PathTrackingController.from_params(self.params, self.track, self.profile)
         self._qp_fault_on = False
+        if self._measurement_reader is None:
+            self._measurement_reader = subscribe_measurements(self, self._on_measurement,
+                                                              self._on_rejected_sensor)
         freeze_heap()  # the working state out of the 1 Hz collection's way
         self._process()
 

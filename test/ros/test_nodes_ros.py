@@ -424,6 +424,30 @@ def _set_parameters(ros, node_name: str, **values):
     return fut.result().results
 
 
+def test_controller_reads_the_measurements_only_once_it_can_answer_them(ros, params_file, scenario,
+                                                                       measurements):
+    """The launcher and the plant's autostart start the clock once the controller reads the
+    measurements: that reader must come after the controller is built from the path, or a
+    real-time lap's first ticks fall due while the path is still on its way."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    health = ros.collect(DiagnosticArray, iface.TOPIC_DIAGNOSTICS)
+    cmds = ros.collect(JointTrajectory, iface.TOPIC_COMMAND)
+    sensors = SensorPublisher(ros)
+    ros.start("mpc_controller", params_file, "mpc.mode:=beta")
+    waiting = lambda: any(st.name == "/mpc_controller" and "waiting for" in st.message  # noqa: E731
+                          for a in health for st in a.status)
+    assert ros.spin_until(waiting, proc="mpc_controller")
+    ros.spin_until(lambda: False, timeout=1.0)  # discovery has had its time
+    assert [p.get_subscription_count() for p in sensors.pubs] == [0, 0, 0]
+    publish_planning(ros, scenario)
+    sensors.wait_matched()
+    sensors.publish(measurements[0])
+    assert ros.spin_until(lambda: cmds, proc="mpc_controller")
+    assert codecs.command_from_msg(cmds[0])[0] == measurements[0].stamp_ns
+
+
 def test_controller_live_tuning_applies_at_the_next_step(ros, params, params_file, scenario, measurements):
     """``ros2 param set`` over DDS: new weights and gains change the next command exactly as the
     in-process controller retuned the same way; invalid values and read-only names are refused."""
