@@ -104,7 +104,7 @@
       osqp_max_iter: 4000
       # Not in the paper: the per-step prediction (18) and QP fill (25)-(28) compiled with numba
       # (path_tracking_mpc/mpc_kernels.py; pip extra "fast"). false or numba missing: the numpy
-      # references, the same QP to ~1e-15 and ~0.1 ms slower per step (`ptmpc bench`).
+      # references, the same QP to ~1e-13 and ~0.1 ms slower per step (`ptmpc bench`).
       compiled: true
     classifier:
       buffer_time: 0.2               # s, Tb: alpha is recomputed every Tb and held between

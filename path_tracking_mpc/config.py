@@ -211,7 +211,7 @@ ADDED = {
     "scenario.speed_scale": 1.0,
     # 2026-12-15: closed circuits; before, every path was driven once, open
     "scenario.closed": False, "scenario.laps": 1,
-    # 2026-12-21: the MPC's per-step arithmetic compiled; before, numpy (the same QP to ~1e-15)
+    # 2026-12-21: the MPC's per-step arithmetic compiled; before, numpy (the same QP to ~1e-13)
     "mpc.compiled": False,
     # (the classifier's candidate variables: added below, from the schema)
 }
@@ -549,7 +549,7 @@ class MpcParams(_Section):
                                            0.0, 100.0)
     qp_solver: str = param('QP backend (see qp_solvers.QP_SOLVERS)', choices=('daqp', 'osqp'))
     compiled: bool = param('Compile the per-step prediction and QP fill with numba (else, or without '
-                           'numba: numpy, same QP to ~1e-15)')
+                           'numba: numpy, same QP to ~1e-13)')
     daqp_max_iter: int = param('DAQP iter_limit (active-set changes)', 1, 10**6)
     daqp_primal_tol: float = param('DAQP primal_tol', 1e-15, 1.0)
     daqp_dual_tol: float = param('DAQP dual_tol', 1e-15, 1.0)

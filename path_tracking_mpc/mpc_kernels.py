@@ -12,10 +12,10 @@ Three kernels, each the compiled form of a numpy reference in :mod:`path_trackin
   templates through its own gather indices (the layout stays the one place that says where a
   variable or a row lives).
 
-Why: at Nc = 15, Np = 50 these three are ~0.15 ms of numpy calls on ~10 kflop, most of it the
-calls' overhead; the closed loop spends half of its 20 ms step there (``ptmpc bench``). The
-results agree with the references to ~1e-15 (test_mpc_compiled.py), not bit for bit: the sums run
-in another order.
+Why: at Nc = 15, Np = 50 these three were ~0.15 ms of numpy calls on ~10 kflop, most of it the
+calls' overhead, and about a third of the in-process loop's compute per step (``ptmpc bench``).
+The results agree with the references to ~1e-13 relative, not bit for bit (the sums run in
+another order); test_mpc_compiled.py holds them to 1e-12.
 
 ``AVAILABLE`` is False when numba cannot be imported; the MPC then warns and runs the numpy
 references. Compiled code is cached on disk (``cache=True``): only the first process compiles.

@@ -907,12 +907,15 @@ def foreign_nodes(node, cars: list[Car], before_start: bool) -> list[str]:
 
 class _IntruderWatch:
     """While the run runs: :func:`foreign_nodes` every :data:`INTRUDER_CHECK_S`, less the allowed
-    (``--allow-publisher``); a finding is the verdict once a second look confirms it (a name DDS
-    had not reported yet, an endpoint of ours re-announced). ``check(now)`` returns it, or []."""
+    (``--allow-publisher``); a finding is the verdict once a second look confirms it (an endpoint
+    of ours re-announced). A publisher whose node DDS has not named yet (``_NODE_NAME_UNKNOWN_``:
+    an allowed node may be one) is the verdict only once it has stayed unnamed for
+    :data:`UNNAMED_PUBLISHER_GRACE_S`. ``check(now)`` returns it, or []."""
 
     def __init__(self, node, cars: list[Car], allowed: Sequence[str]):
         self.node, self.cars, self.allowed = node, cars, set(allowed)
-        self.next, self.seen = 0.0, set()
+        self.next = 0.0
+        self.first_seen: dict[str, float] = {}  # finding -> when it was first seen, while it lasts
 
     def check(self, now: float) -> list[str]:
         if now < self.next:
@@ -920,8 +923,9 @@ class _IntruderWatch:
         self.next = now + INTRUDER_CHECK_S
         found = {f for f in foreign_nodes(self.node, self.cars, before_start=False)
                  if not {_publisher_of(f), _publisher_of(f).rpartition("/")[2]} & self.allowed}
-        confirmed, self.seen = sorted(found & self.seen), found
-        return confirmed
+        self.first_seen = {f: self.first_seen.get(f, now) for f in found}
+        return sorted(f for f, t0 in self.first_seen.items()
+                      if t0 < now and (UNNAMED not in f or now - t0 >= UNNAMED_PUBLISHER_GRACE_S))
 
 
 def _publisher_of(finding: str) -> str:
@@ -931,6 +935,12 @@ def _publisher_of(finding: str) -> str:
 
 #: wall seconds between two looks for a foreign publisher while the run runs
 INTRUDER_CHECK_S = 0.5
+#: the node name DDS reports for an endpoint whose node it has not named yet
+UNNAMED = "_NODE_NAME_UNKNOWN_"
+#: wall seconds an unnamed publisher of the stack's topics may stay unnamed before it is an
+#: intruder: on a loaded 2-core machine an allowed node's name came later than 0.5 s (CI,
+#: 2026-12-21: the fault injector failed a run as a foreign publisher)
+UNNAMED_PUBLISHER_GRACE_S = 3.0
 
 
 def _fq(namespace: str, name: str) -> str:
@@ -948,7 +958,7 @@ def _refuse_foreign(executor, node, cars: list[Car], domain_id: int | None, befo
         executor.spin_once(timeout_sec=0.05)
     # DDS can report an endpoint before its node's name: wait up to 2 s for the name to say who
     named_by = time.monotonic() + 2.0
-    while found and any("_NODE_NAME_UNKNOWN_" in f for f in found) and time.monotonic() < named_by:
+    while found and any(UNNAMED in f for f in found) and time.monotonic() < named_by:
         executor.spin_once(timeout_sec=0.05)
         found = foreign_nodes(node, cars, before_start) or found
     if found:

@@ -42,3 +42,31 @@ def test_a_held_domain_is_skipped():
             pick_domain_id(a.domain_id, a.domain_id)
     finally:
         a.release()
+
+
+def test_running_watch_confirms_a_named_intruder_on_its_second_look_and_an_unnamed_one_after_its_grace(
+        monkeypatch):
+    from path_tracking_mpc.stack import launcher
+
+    unnamed = f"_NODE_NAMESPACE_UNKNOWN_/{launcher.UNNAMED} (publishing /vehicle/odometry)"
+    named = "/intruder (publishing /vehicle/odometry)"
+    allowed_later = f"_NODE_NAMESPACE_UNKNOWN_/{launcher.UNNAMED} (publishing /planning/track)"
+    looks = {0.0: [unnamed, named, allowed_later], 0.5: [unnamed, named, allowed_later],
+             1.0: [unnamed, named], 2.5: [unnamed, named, "/junk_injector (publishing /planning/track)"],
+             3.0: [unnamed, named], 3.5: []}
+    now = {"t": 0.0}
+    monkeypatch.setattr(launcher, "foreign_nodes", lambda node, cars, before_start: looks[now["t"]])
+    watch = launcher._IntruderWatch(None, [], ["junk_injector"])
+
+    def check(t):
+        now["t"] = t
+        return watch.check(t)
+
+    assert check(0.0) == []                      # a first look confirms nothing
+    assert check(0.2) == []                      # not yet time for the next look
+    assert check(0.5) == [named]                 # named: the second look is the verdict
+    assert check(1.0) == [named]                 # the unnamed one is still within its grace
+    assert check(2.5) == [named]                 # the allowed node got its name: never a verdict
+    assert launcher.UNNAMED_PUBLISHER_GRACE_S == 3.0
+    assert check(3.0) == sorted([named, unnamed])  # unnamed for 3 s: an intruder after all
+    assert check(3.5) == []                      # gone
