@@ -18,7 +18,8 @@ sees a channel the bridge cannot serve yet), and the last message of every latch
 (:data:`~path_tracking_mpc.ros.interface.LATCHED_TOPICS`; of the run identity one per node, as
 each node's transient-local publisher keeps its own) is sent again, with its original log time,
 when a client subscribes: a client that connects at any time gets the track, the path, the speed
-profile, the status. The SDK has no per-client send
+profile, the status. A node's identity is forgotten once the node no longer publishes it (two
+looks, 1 s apart), as DDS forgets a gone writer's transient-local sample. The SDK has no per-client send
 (its ``sink_id`` is not the client's id), so the clients already subscribed get that message again.
 """
 
@@ -37,7 +38,7 @@ from ..bag.reader import get_message_class
 from ..bag.schema import message_definition
 from ..config import ConfigError
 from ..ros import interface as iface
-from ..ros.node import spin
+from ..ros.node import spin, steady_clock
 from ..ros.params import declare_local
 
 NODE_NAME = "foxglove_live"
@@ -68,6 +69,10 @@ class FoxgloveLive(Node):
                 qos = iface.clock_qos()
             forward = self._forwarder(topic, self.resolve_topic_name(topic), type_name, latched)
             self.create_subscription(get_message_class(type_name), topic, forward, qos, raw=True)
+        # a node's run identity is re-sent to late clients only while that node publishes it (wall
+        # time: the bridge needs no /clock)
+        self._identity_topic = self.resolve_topic_name(iface.TOPIC_RUN_IDENTITY)
+        self.create_timer(1.0, self._forget_gone_identities, clock=steady_clock())
         self.get_logger().info(f"Foxglove WebSocket server on ws://{host}:{self.server.port} "
                                f"({len(iface.TOPIC_TYPES)} topics, each advertised at its first message; "
                                "subprotocol foxglove.sdk.v1)")
@@ -78,6 +83,17 @@ class FoxgloveLive(Node):
             self.channels.forward(name, type_name, data, _latched_key(topic, data) if latched else None)
             self.forwarded += 1
         return forward
+
+    def _forget_gone_identities(self) -> None:
+        """Drop the kept identity of a node that no longer publishes it, as DDS drops a gone
+        writer's transient-local sample: a client joining later sees the nodes there are."""
+        infos = self.get_publishers_info_by_topic(self._identity_topic)
+        if any(i.node_name == iface.UNNAMED_NODE for i in infos):
+            return  # a writer DDS has not named yet may be any node's: forget nothing this time
+        alive = {f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos}
+        for key in self.channels.forget_latched(self._identity_topic, alive):
+            self.get_logger().info(f"{', '.join(key)} no longer publishes {self._identity_topic}: "
+                                   "its identity is no longer re-sent to new clients")
 
     def destroy_node(self):
         if self.server is not None:
@@ -99,6 +115,7 @@ class LiveChannels:
         # one lock around "remember, then log" and "log what is remembered": a subscriber never gets
         # an older latched message after a newer one
         self._lock = threading.Lock()
+        self._absent: dict[str, set] = {}  # resolved topic -> kept keys whose nodes were gone last look
 
     @property
     def advertised(self) -> list[str]:
@@ -120,6 +137,19 @@ class LiveChannels:
                 kept.pop(latched_key, None)  # re-inserted last: the newest is re-sent last
                 kept[latched_key] = (data, log_time)
             channel.log(data, log_time=log_time)
+
+    def forget_latched(self, name: str, alive) -> list:
+        """Drop ``name``'s kept messages whose key (the publishing nodes' names) has no name in
+        ``alive`` on this call and on the one before (an identity may arrive before discovery
+        lists its writer); returns the keys dropped."""
+        with self._lock:
+            kept = self._latched.get(name, {})
+            absent = {key for key in kept if not set(key) & set(alive)}
+            gone = [key for key in kept if key in absent and key in self._absent.get(name, set())]
+            for key in gone:
+                del kept[key]
+            self._absent[name] = absent - set(gone)
+        return gone
 
     def on_subscribe(self, client, channel) -> None:
         with self._lock:

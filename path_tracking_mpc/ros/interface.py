@@ -504,3 +504,5 @@ SERVICES: tuple[Service, ...] = (
 TOPIC_TYPES: dict[str, str] = {t.name: t.type for t in TOPICS}
 #: topics whose publisher keeps the last message for late joiners (transient local)
 LATCHED_TOPICS: frozenset[str] = frozenset(t.name for t in TOPICS if t.qos is LATCHED_QOS)
+#: the node name DDS reports for an endpoint whose node it has not named yet (rmw's placeholder)
+UNNAMED_NODE = "_NODE_NAME_UNKNOWN_"

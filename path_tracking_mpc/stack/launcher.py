@@ -925,7 +925,7 @@ class _IntruderWatch:
                  if not {_publisher_of(f), _publisher_of(f).rpartition("/")[2]} & self.allowed}
         self.first_seen = {f: self.first_seen.get(f, now) for f in found}
         return sorted(f for f, t0 in self.first_seen.items()
-                      if t0 < now and (UNNAMED not in f or now - t0 >= UNNAMED_PUBLISHER_GRACE_S))
+                      if t0 < now and (iface.UNNAMED_NODE not in f or now - t0 >= UNNAMED_PUBLISHER_GRACE_S))
 
 
 def _publisher_of(finding: str) -> str:
@@ -935,8 +935,6 @@ def _publisher_of(finding: str) -> str:
 
 #: wall seconds between two looks for a foreign publisher while the run runs
 INTRUDER_CHECK_S = 0.5
-#: the node name DDS reports for an endpoint whose node it has not named yet
-UNNAMED = "_NODE_NAME_UNKNOWN_"
 #: wall seconds an unnamed publisher of the stack's topics may stay unnamed before it is an
 #: intruder: on a loaded 2-core machine an allowed node's name came later than 0.5 s (CI,
 #: 2026-12-21: the fault injector failed a run as a foreign publisher)
@@ -958,7 +956,7 @@ def _refuse_foreign(executor, node, cars: list[Car], domain_id: int | None, befo
         executor.spin_once(timeout_sec=0.05)
     # DDS can report an endpoint before its node's name: wait up to 2 s for the name to say who
     named_by = time.monotonic() + 2.0
-    while found and any(UNNAMED in f for f in found) and time.monotonic() < named_by:
+    while found and any(iface.UNNAMED_NODE in f for f in found) and time.monotonic() < named_by:
         executor.spin_once(timeout_sec=0.05)
         found = foreign_nodes(node, cars, before_start) or found
     if found:

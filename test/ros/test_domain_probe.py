@@ -48,9 +48,9 @@ def test_running_watch_confirms_a_named_intruder_on_its_second_look_and_an_unnam
         monkeypatch):
     from path_tracking_mpc.stack import launcher
 
-    unnamed = f"_NODE_NAMESPACE_UNKNOWN_/{launcher.UNNAMED} (publishing /vehicle/odometry)"
+    unnamed = f"_NODE_NAMESPACE_UNKNOWN_/{launcher.iface.UNNAMED_NODE} (publishing /vehicle/odometry)"
     named = "/intruder (publishing /vehicle/odometry)"
-    allowed_later = f"_NODE_NAMESPACE_UNKNOWN_/{launcher.UNNAMED} (publishing /planning/track)"
+    allowed_later = f"_NODE_NAMESPACE_UNKNOWN_/{launcher.iface.UNNAMED_NODE} (publishing /planning/track)"
     looks = {0.0: [unnamed, named, allowed_later], 0.5: [unnamed, named, allowed_later],
              1.0: [unnamed, named], 2.5: [unnamed, named, "/junk_injector (publishing /planning/track)"],
              3.0: [unnamed, named], 3.5: []}

@@ -983,3 +983,18 @@ def test_foxglove_client_joining_late_gets_the_latched_road(ros, params_file, sc
         assert np.array_equal(track.to_samples()[k], v), k
     assert codecs.profile_from_msg(deserialize_message(got[iface.resolve(iface.TOPIC_SPEED_PROFILE)],
                                                        Float64MultiArray)) == scenario.profile
+
+
+def test_foxglove_bridge_forgets_the_identity_of_a_node_that_is_gone(ros, params_file):
+    """A dead node's run identity is not re-sent to clients that join later: the bridge drops it
+    once the node no longer publishes it (and not while it does)."""
+    pytest.importorskip("foxglove")
+    ros.start("foxglove_live", None, "port:=0")
+    _foxglove_port(ros)
+    ros.start("path_publisher", params_file)
+    forgotten = "/path_publisher no longer publishes /run/identity"
+    ros.spin_for(4.0)  # the identity forwarded, and more than two of the bridge's 1 Hz looks
+    assert forgotten not in ros.log("foxglove_live")
+    ros.stop("path_publisher")
+    assert ros.spin_until(lambda: forgotten in ros.log("foxglove_live"), timeout=15.0,
+                          proc="foxglove_live"), ros.log("foxglove_live")
