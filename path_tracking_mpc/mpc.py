@@ -632,17 +632,22 @@ class PathTrackingMPC:
         x0 = np.array([sideslip, yaw_rate, heading_error, lateral_error], dtype=float)
         lin = rear_tire_linearization(v, ux, float(kappa[0]), sideslip, yaw_rate,
                                       p.linearization_slip_epsilon)
-        exponent = zoh_exponent(v, ux, lin, unit, p.sample_time)
+        pred, x0, kappa = self._predict(zoh_exponent(v, ux, lin, unit, p.sample_time), x0, kappa)
+        H, G = stability_envelope(v, ux, self._alpha_sat)
+        out = (ux, kappa, x0, lin, pred, H, G)
+        self._prepared = (key, out)
+        return out
+
+    def _predict(self, exponent: np.ndarray, x0: np.ndarray, kappa: np.ndarray):
+        """(18) over the horizon from ``exponent`` (M Ts of :func:`zoh_exponent`): the input delay,
+        then :func:`condense`; returns ``(pred, x0, kappa)``, the horizon's start state and preview."""
+        npred, unit = self.np_, self.unit
         k = self._kernels
         if k is not None:  # mpc.compiled: the same steps as below, compiled (mpc_kernels)
-            E = k.expm_small(exponent)
             delayed = np.array(self._force_history, dtype=float) / unit
-            x0, kappa, x_free, responses = k.predict(E, x0, np.ascontiguousarray(kappa), delayed, npred)
-            pred = Prediction(x_free, responses, self.layout.gather, self.layout.state_take)
-            H, G = stability_envelope(v, ux, self._alpha_sat)
-            out = (ux, kappa, x0, lin, pred, H, G)
-            self._prepared = (key, out)
-            return out
+            x0, kappa, x_free, responses = k.predict(k.expm_small(exponent), x0, np.ascontiguousarray(kappa),
+                                                     delayed, npred)
+            return Prediction(x_free, responses, self.layout.gather, self.layout.state_take), x0, kappa
         # (16) discretized by (18): discretize_zoh(continuous_model(...)) with one array built
         E = expm_small(exponent)
         Ad = E[:4, :4]
@@ -661,11 +666,7 @@ class PathTrackingMPC:
             shifted[:-d] = kappa[d:]
             shifted[-d:] = kappa[-1]
             kappa = shifted
-        pred = condense(Ad, bd, bkd, dd, x0, kappa, self.nc, npred, self.layout)
-        H, G = stability_envelope(v, ux, self._alpha_sat)
-        out = (ux, kappa, x0, lin, pred, H, G)
-        self._prepared = (key, out)
-        return out
+        return condense(Ad, bd, bkd, dd, x0, kappa, self.nc, npred, self.layout), x0, kappa
 
     def solve(self, sideslip: float, yaw_rate: float, heading_error: float, lateral_error: float,
               speed: float, curvature_preview, tracking_error: str, speed_preview=None,

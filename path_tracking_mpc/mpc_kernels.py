@@ -27,19 +27,7 @@ import math
 
 import numpy as np
 
-try:
-    from numba import njit
-except ImportError as exc:  # pragma: no cover - depends on the environment
-    AVAILABLE = False
-    IMPORT_ERROR: ImportError | None = exc
-
-    def njit(*_args, **_kwargs):
-        return lambda f: f
-else:
-    AVAILABLE = True
-    IMPORT_ERROR = None
-
-jit = njit(cache=True, nogil=True)
+from .jit import AVAILABLE, IMPORT_ERROR, jit  # noqa: F401 - AVAILABLE, IMPORT_ERROR: read by mpc.py
 
 
 @jit

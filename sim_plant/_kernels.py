@@ -20,19 +20,7 @@ from __future__ import annotations
 
 import math
 
-try:
-    from numba import njit
-except ImportError as exc:  # pragma: no cover - depends on the environment
-    AVAILABLE = False
-    IMPORT_ERROR: ImportError | None = exc
-
-    def njit(*_args, **_kwargs):
-        return lambda f: f
-else:
-    AVAILABLE = True
-    IMPORT_ERROR = None
-
-jit = njit(cache=True, nogil=True)
+from path_tracking_mpc.jit import AVAILABLE, IMPORT_ERROR, jit  # noqa: F401 - read by the plants
 
 
 # --- double track ------------------------------------------------------------------------------
