@@ -111,7 +111,7 @@
       rms_window: 0.2                # s, window of the RMS of each variable
       # Table 1: L1, L2 of each variable. Its weights [0.2, 0.2, 0.3, 0.3] are the paper's
       # (config/variants/paper_table1_classifier.yaml); the calibrated classifier shipped here
-      # gives them 0 and reads grip_utilization alone (below).
+      # gives them 0 and reads grip_utilization and curvature_rate (below).
       yaw_acceleration_limits: [0.25, 1.0]          # rad/s^2
       lateral_jerk_limits: [3.33, 10.0]             # m/s^3
       velocity_heading_error_limits: [0.013, 0.04]  # rad
@@ -128,12 +128,13 @@
       # and published on /classifier/condition; its RMS over rms_window goes through Fig. 8's
       # membership with its own [L1, L2], inverted (1 - mu) with direction -1 (a high value meaning
       # y2), and enters alpha of Fig. 9 with its weight beside Table 1's. Weight 0: no part in
-      # alpha. grip_utilization and the gate by planned_grip_utilization are ptmpc calibrate's
-      # choice for this car (`ptmpc calibrate --out DIR --no-table3 --gates 2`, seed 1: the grip
-      # ramp between the 10 % and 90 % quantiles of its RMS on the training roads; the gate between
-      # the planned peak grip use of the highest a_y level whose laps y3 wins most (5 m/s^2) and of
-      # the next (6.5), where y2 begins to win; rounded to 3 decimals). The other limits are round
-      # placeholders, not calibrated.
+      # alpha. grip_utilization, curvature_rate and the gate by planned_grip_utilization are ptmpc
+      # calibrate's choice for this car (`ptmpc calibrate --out DIR --no-table3 --gates 2`, seed 1:
+      # alpha the mean of the grip ramp, falling between the 10 % and 90 % quantiles of its RMS on
+      # the training roads, and the curvature-rate ramp, rising from 0 to its 90 % quantile (y3 in
+      # curvature transitions); the gate between the planned peak grip use of the highest a_y level
+      # whose laps y3 wins most (5 m/s^2) and of the next (6.5), where y2 begins to win; rounded to
+      # 3 significant digits). The other limits are round placeholders, not calibrated.
       preview_time: 0.5              # s, the path read at s + vx * this by the two below
       lateral_acceleration_limits: [4.0, 8.0]     # m/s^2, |a_y| (IMU)
       lateral_acceleration_weight: 0.0
@@ -144,8 +145,8 @@
       preview_curvature_limits: [0.005, 0.02]     # 1/m, |kappa| of the path at s + vx * preview_time
       preview_curvature_weight: 0.0
       preview_curvature_direction: 1
-      curvature_rate_limits: [0.003, 0.012]       # 1/(m s), |dkappa/ds| vx there
-      curvature_rate_weight: 0.0
+      curvature_rate_limits: [0.0, 0.0236]        # 1/(m s), |dkappa/ds| vx there
+      curvature_rate_weight: 1.0                  # with grip_utilization's: alpha their mean
       curvature_rate_direction: 1
       speed_limits: [15.0, 30.0]                  # m/s, vx
       speed_weight: 0.0

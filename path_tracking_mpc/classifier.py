@@ -241,6 +241,13 @@ def _planned_grip(track, profile, grip_acceleration: float) -> tuple[list, list]
     return grid.tolist(), share.tolist()
 
 
+def planned_lap_peak(track, profile, grip_acceleration: float) -> float:
+    """The lap's planned peak grip use, max U_xd^2 |kappa| / (mu g) over the profile's grid: what
+    ``classifier.plan_window: lap`` reads on every step, and the one reading ``ptmpc calibrate``'s
+    lap-level gate derives its limits from (not in the paper)."""
+    return max(_planned_grip(track, profile, grip_acceleration)[1], default=0.0)
+
+
 def _window_peak(plan: tuple[list, list], start: float, end: float) -> float:
     """The largest planned share over [start, end]: the grid points inside and both ends (linear
     between grid points, the end values beyond the profile's ends)."""
@@ -289,7 +296,7 @@ class ConditionClassifier:
                              "gate) but the classifier was given no speed profile")
         # plan_window lap: one reading for the whole lap, the profile's peak
         self._lap_plan = (None if self._plan is None or params.plan_window != "lap"
-                          else max(self._plan[1], default=0.0))
+                          else planned_lap_peak(track, profile, self.grip_acceleration))
         self._frenet = FrenetTracker(track)
         tau = params.measurement_filter_time_constant
         self._gain = 1.0 if tau <= 0.0 else sample_time / (tau + sample_time)  # discrete 1st order

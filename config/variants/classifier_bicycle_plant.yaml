@@ -2,6 +2,7 @@
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --plant bicycle --paths 3 --validation-paths 1 --no-table3 --gates 2
 #   (re-run 2026-12-21 with the second stage of mpc.switch_weight_rate: the same classifier, w ramped at 2 1/s (training 0.961 against 0.962 stepped))
+#   (re-run 2026-12-21 with each blend also tried with the curvature-rate ramp: the same choice, its limits the same to 1e-11; the best of those blends 1.217)
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).

@@ -2,6 +2,7 @@
 # the classifier.yaml of:
 #   ptmpc calibrate --out DIR --params config/variants/slow_steering_soft_tires.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2
 #   (re-run 2026-12-21 with the second stage of mpc.switch_weight_rate: the same choice at rate 0 (its gate closed on every lap, so no rate changes a lap))
+#   (re-run 2026-12-21 with each blend also tried with the curvature-rate ramp: the same choice, its limits the same to 1e-14)
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).

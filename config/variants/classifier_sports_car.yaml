@@ -1,13 +1,13 @@
 # The condition classifier ptmpc calibrate derived for sports_car (issue 20), copied unchanged from
 # the classifier.yaml of:
-#   ptmpc calibrate --out DIR --params config/variants/sports_car.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2 --gate-laws and or
-#   (re-run 2026-12-21 with the second stage of mpc.switch_weight_rate: the OR-gated blend, its grip ramp now q10-q50, w ramped at 1 1/s (training 0.995; stepped, the best 0.996; the margins are in the third decimal))
+#   ptmpc calibrate --out DIR --params config/variants/sports_car.yaml --paths 3 --validation-paths 1 --no-table3 --gates 2
+#   (re-run 2026-12-21 with each blend also tried with the curvature-rate ramp: the grip ramp q10-q90 plus the curvature rate, OR-gated by the plan's grip use over the preview (training 0.991; the OR-gated grip blend that shipped before 0.995))
 # (training roads seed 1, held-out roads seed 10001; the switching test set's roads are seed 500).
 # Used by ptmpc experiment switching for this car; apply it with --params after the car's own file.
 # ptmpc calibrate: the condition classifier derived from data (calibrate.md).
-# chosen: 1 x grip_utilization-@span_0.1_0.5, blend x 1, or gate planned_grip_utilization-@lap_level, w rate 1 1/s
-# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.995, within 1.02 x on 9 of 9 laps
-# held-out roads (1 paths, never trained on): mean 1.000, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
+# chosen: 1 x grip_utilization-@span_0.1_0.9 + 1 x curvature_rate+@span_0_0.9, blend x 1, or gate planned_grip_utilization-@paper_70
+# training roads (seed 1, 3 paths): mean switched / min(beta, beta_ss) RMS 0.991, within 1.02 x on 9 of 9 laps
+# held-out roads (1 paths, never trained on): mean 0.998, within 1.02 x on 3 of 3 laps, below 0.95 x on 0
 #   ptmpc experiment table3 --out DIR --params <this file>
 /**:
   ros__parameters:
@@ -28,20 +28,20 @@
       - 4.0
       - 8.0
       grip_utilization_limits:
-      - 0.2915451152457004
-      - 0.46302552846038403
+      - 0.29154511524569954
+      - 0.7334801168974072
       preview_curvature_limits:
       - 0.005
       - 0.02
       curvature_rate_limits:
-      - 0.003
-      - 0.012
+      - 0.0
+      - 0.021017809993009375
       speed_limits:
       - 15.0
       - 30.0
       planned_grip_utilization_limits:
-      - 0.6023538133629877
-      - 0.7413585395236771
+      - 0.5189509776665739
+      - 0.6672226855713095
       weights:
       - 0.0
       - 0.0
@@ -58,7 +58,7 @@
       grip_utilization_direction: -1
       preview_curvature_weight: 0.0
       preview_curvature_direction: 1
-      curvature_rate_weight: 0.0
+      curvature_rate_weight: 1.0
       curvature_rate_direction: 1
       speed_weight: 0.0
       speed_direction: 1
@@ -68,8 +68,8 @@
       hysteresis: 0.0
       gate_variable: planned_grip_utilization
       gate_law: or
-      plan_window: lap
+      plan_window: preview
     mpc:
       switch_law: blend
       blend_weight_scale: 1.0
-      switch_weight_rate: 1.0
+      switch_weight_rate: 0.0

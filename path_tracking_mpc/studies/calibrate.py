@@ -56,7 +56,8 @@ Here, step by step (every tunable is a ``ptmpc calibrate`` argument, defaults in
    found is a term. The terms alone and in pairs, at hysteresis 0 and 0.2, are ranked by an
    open-loop score (each lap stitched window by window from the two runs as the flag picks, over
    min(beta, beta_ss)); the ``--candidates`` best, the paper's Table 1 classifier and Table 1 with
-   the limits of step 5, the blends of :data:`~.classifier_fit.BLEND_RAMPS` and each blend gated
+   the limits of step 5, the blends of :data:`~.classifier_fit.BLEND_RAMPS`, each also with y3's
+   share raised in curvature transitions (:func:`~.classifier_fit.with_transition`), and each blend gated
    by up to ``--gates`` gates of the plan's grip use with each law of ``--gate-laws``
    (``classifier.gate_law``: and closes the blend to y2 on a lap planned near the grip limit, or
    opens it to y3 on one planned far below it) are then each run as ``switched`` on every training
@@ -94,12 +95,12 @@ import numpy as np
 
 from .. import json_out
 from ..analysis.paper import PAPER_TABLE3, TABLE3_SCENARIOS, paper_classifier_overrides
-from ..classifier import PAPER_VARIABLES, VARIABLES, rms_window_steps
+from ..classifier import PAPER_VARIABLES, VARIABLES, planned_lap_peak, rms_window_steps
 from ..config import GATE_LAWS, ConfigError, load_scenario_params
 from ..controller import MODES
 from ..drive_limits import DriveLimits
 from ..metrics import table3_metrics
-from ..scenario import check_turnable
+from ..scenario import Scenario, check_turnable
 from ..track import Track
 from ..track_files import TABLE_COLUMNS
 from . import classifier_fit as fit
@@ -449,11 +450,14 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
             cols["rms"] += pts["rms"].tolist()
         else:
             n = None
-        tr = rb.trace
-        prof_ay = float(np.max(np.abs(np.asarray(track.curvature(tr.station))) * tr.speed_reference ** 2))
-        peak_ay[a_y] = max(peak_ay.get(a_y, 0.0), prof_ay)
+        # the lap's planned peak as the classifier reads it (the profile's whole grid), not from the
+        # run's trace, which covers only what was driven of a lost lap
+        plan = Scenario.from_params(load_scenario_params(opts.scenario,
+                                                         _job_overrides(base, road_of[kind][i][0], a_y)))
+        lap_peak = planned_lap_peak(plan.track, plan.profile, grip_acceleration)
+        peak_ay[a_y] = max(peak_ay.get(a_y, 0.0), lap_peak * grip_acceleration)
         if kind == "train":
-            lap_plans.append({"level": a_y, "peak": prof_ay / grip_acceleration,
+            lap_plans.append({"level": a_y, "peak": lap_peak,
                               "beta": _completed_rms(rb), "beta_ss": _completed_rms(rs)})
         for mode, r in (("beta", rb), ("beta_ss", rs)):
             run_rows.append({"roads": kind, "a_y": a_y, "path": i, "mode": mode,
@@ -500,6 +504,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
         t = fit.span_term(rms, "grip_utilization", -1, (q_lo, q_hi))
         if t is not None:
             blends.append(fit.Candidate(((t, 1.0),), switch_law="blend", blend_scale=scale))
+    blends = fit.with_transition(blends, rms)   # ... and each with y3's share raised in curvature transitions
     # ... and each blend gated (classifier.gate_variable) by the plan's grip use, falling, with the
     # limits its terms got from the fit, by each law of --gate-laws (classifier.gate_law): and, the
     # switch closed where the lap is planned near the grip limit, before the corner; or, opened to
@@ -550,6 +555,7 @@ def calibrate(out: Path, opts: CalibrateOptions, overrides: Mapping | None = Non
                        "window_steps": window_steps},
         "grip_limit_mps2": limit,
         "levels": [{**lv, "profile_peak_ay_mps2": peak_ay.get(lv["run"])} for lv in levels],
+        "lap_plans": lap_plans,
         "runs": run_rows,
         "points": int(rms.shape[0]), "decided_points": int(decided_all.sum()),
         "y3_win_share": float(np.mean(e_s[decided_all] < e_b[decided_all])) if decided_all.any() else None,
@@ -727,7 +733,7 @@ def run_count(opts: CalibrateOptions, params) -> int:
     """Runs the procedure will make (for a progress bar)."""
     levels = {lv["run"] for lv in run_levels(opts.ay_levels, grip_limit(params))}
     laps = (opts.paths + opts.validation_paths) * len(levels)
-    blends = len(fit.BLEND_RAMPS) * (1 + opts.gates * len(opts.gate_laws))  # at most: a gate the fit
+    blends = 2 * len(fit.BLEND_RAMPS) * (1 + opts.gates * len(opts.gate_laws))  # at most: a gate the fit
     # cannot derive is left out
     rated = RATE_STAGE_CANDIDATES * sum(1 for r in opts.switch_weight_rates if r > 0.0)
     return 2 * laps + (2 + opts.candidates + blends + rated) * laps + (10 if opts.table3 else 0)

@@ -134,6 +134,12 @@ HYSTERESIS_CHOICES = (0.0, 0.2)
 #: blend candidates (step 4): a ``span`` term ramping between these quantiles of the variable, with
 #: this mpc.blend_weight_scale; ramps ending lower hand back to y2 earlier
 BLEND_RAMPS = ((0.1, 0.5, 1.0), (0.1, 0.75, 1.0), (0.1, 0.9, 1.0), (0.1, 0.9, 0.5))
+#: each blend again with a second, rising term of equal weight (alpha the mean of the two): the
+#: rate of the previewed curvature, ramping from its least value to this quantile of its RMS. Its
+#: reason: y3's beta_ss of (13) follows the path's curvature as it changes, while y2's measured beta
+#: builds up behind the yaw motion, so y3 wins in curvature transitions (``ptmpc experiment
+#: switching``'s windows: its win share rises with |dkappa/dt| on every car)
+TRANSITION_VARIABLE, TRANSITION_SPAN = "curvature_rate", (0.0, 0.9)
 #: the split reading's thresholds: this many quantiles of the variable (step 1)
 SPLIT_QUANTILES = 24
 
@@ -400,6 +406,13 @@ def gate_terms(terms: Sequence[Term], variable: str, count: int) -> list[Term]:
             seen.add(t.limits)
             out.append(t)
     return out
+
+
+def with_transition(blends: Sequence[Candidate], rms: np.ndarray) -> list[Candidate]:
+    """The blends, then each with the rising :data:`TRANSITION_VARIABLE` term beside its own, of
+    equal weight (none when that variable's span is empty on the training points)."""
+    t = span_term(rms, TRANSITION_VARIABLE, 1, TRANSITION_SPAN)
+    return list(blends) + ([] if t is None else [replace(c, terms=(*c.terms, (t, 1.0))) for c in blends])
 
 
 def gated_blends(blends: Sequence[Candidate], gates: Sequence[Term], laws: Sequence[str]) -> list[Candidate]:

@@ -497,7 +497,11 @@ def lap_ratio_row(row: Mapping) -> dict:
     runs = {m: {"completed": r["completed"], "rms": r["rms_dev_m"], "max": r["max_dev_m"]}
             for m, r in row["runs"].items()}
     r = cal.lap_ratio(runs["switched"], *(runs[m] for m in ORACLE_MODES))   # calibrate's measure
+    window = (row.get("window_oracle") or {}).get("rms_dev_m")
+    best = r["best_fixed_rms"]
     return {"ratio": None if r["lost"] else r["ratio"], "lost": r["lost"],
+            # the per-window oracle on the same scale: the hindsight ceiling of the below target
+            "window_oracle_ratio": None if window is None or not best else window / best,
             "lost_where_both_complete": all(runs[m]["completed"] for m in ORACLE_MODES)
             and not runs["switched"]["completed"],
             "max_beyond_worse": r["switched_max"] is not None and r["switched_max"] > r["worse_fixed_max"]}
@@ -515,7 +519,11 @@ def targets(rows: Sequence[Mapping], cars: Sequence[str]) -> dict:
         below = sum(1 for p in scored if p["ratio"] is not None and p["ratio"] <= BELOW)
         worse = sum(p["max_beyond_worse"] for p in per)
         lost = sum(p["lost_where_both_complete"] for p in per)
-        return {"laps": n, "within": within, "below": below, "max_beyond_worse": worse,
+        # laps where even a hindsight pick of the better mode in every window is below BELOW x min
+        ceiling = sum(1 for p in scored
+                      if p["window_oracle_ratio"] is not None and p["window_oracle_ratio"] <= BELOW)
+        return {"laps": n, "within": within, "below": below, "below_window_oracle": ceiling,
+                "max_beyond_worse": worse,
                 "lost_where_both_complete": lost,
                 "median_ratio": float(np.median(ratios)) if ratios else None,
                 "worst_ratio": float(np.max(ratios)) if ratios else None,

@@ -154,8 +154,9 @@ def format_targets(summary: Mapping) -> str:
     lines = [f"| car | laps | switched <= {d['within']:g} x min(beta, beta_ss) "
              f"(target {100 * d['share_within']:.0f} %) | <= {d['below']:g} x min "
              f"(target {100 * d['share_below']:.0f} %) | max dev beyond the worse fixed mode (target 0) "
-             "| lost where both fixed complete (target 0) | median / worst ratio |",
-             "|---|---|---|---|---|---|---|"]
+             "| lost where both fixed complete (target 0) | median / worst ratio "
+             f"| per-window oracle <= {d['below']:g} x min (the below target's hindsight ceiling) |",
+             "|---|---|---|---|---|---|---|---|"]
 
     def ok(flag: bool) -> str:
         return "met" if flag else "**missed**"
@@ -167,7 +168,8 @@ def format_targets(summary: Mapping) -> str:
                      f"| {s['below']} ({100 * s['below'] / n:.0f} %, {ok(s['met']['below'])}) "
                      f"| {s['max_beyond_worse']} ({ok(s['met']['max_dev'])}) "
                      f"| {s['lost_where_both_complete']} ({ok(s['met']['lost'])}) "
-                     f"| {_num(s['median_ratio'])} / {_num(s['worst_ratio'])} |")
+                     f"| {_num(s['median_ratio'])} / {_num(s['worst_ratio'])} "
+                     f"| {s['below_window_oracle']} ({100 * s['below_window_oracle'] / n:.0f} %) |")
     for sc, p in t["paper_road"].items():
         lines.append("")
         lines.append(f"- paper road, {sc}, shipped car: switched {_num(p['switched_rms_m'])} m RMS against "

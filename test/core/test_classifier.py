@@ -163,18 +163,21 @@ def test_measurement_filter_reduces_noise_driven_alpha(cp):
 # --- the candidate variables (not in the paper) ------------------------------------------------
 
 
-def test_the_shipped_classifier_is_the_calibrated_grip_ramp(shipped_cp):
-    """The shipped classifier is ptmpc calibrate's choice for the shipped car: grip use alone,
-    falling (a high value means y2), Table 1's weights 0, gated by the plan's grip use (falling: a
-    lap planned near the limit closes it); the paper's is the variant file."""
+def test_the_shipped_classifier_is_the_calibrated_grip_and_transition_ramp(shipped_cp):
+    """The shipped classifier is ptmpc calibrate's choice for the shipped car: the mean of grip
+    use, falling (a high value means y2), and the curvature rate, rising (y3 in transitions),
+    Table 1's weights 0, gated by the plan's grip use (falling: a lap planned near the limit closes
+    it); the paper's is the variant file."""
     cp = shipped_cp
     weights = dict(zip(VARIABLES, variable_weights(cp)))
-    assert {v for v, w in weights.items() if w > 0} == {"grip_utilization"}
-    assert cp.grip_utilization_direction == -1
+    assert {v for v, w in weights.items() if w > 0} == {"grip_utilization", "curvature_rate"}
+    assert weights["grip_utilization"] == weights["curvature_rate"]
+    assert cp.grip_utilization_direction == -1 and cp.curvature_rate_direction == 1
     assert cp.gate_variable == "planned_grip_utilization" and cp.planned_grip_utilization_direction == -1
     assert all(getattr(cp, f"{v}_direction") == 1 for v in CANDIDATE_VARIABLES
                if v not in ("grip_utilization", "planned_grip_utilization"))
-    assert shown_variables(cp) == PAPER_VARIABLES + ("grip_utilization", "planned_grip_utilization")
+    assert shown_variables(cp) == PAPER_VARIABLES + ("grip_utilization", "curvature_rate",
+                                                     "planned_grip_utilization")
     assert VARIABLES[:4] == ("yaw_acceleration", "lateral_jerk", "velocity_heading_error",
                              "velocity_heading_error_rate")
 
@@ -230,7 +233,8 @@ def test_each_candidate_variable_against_a_hand_checked_value(cp, clothoid_track
 
 def test_candidates_rms_and_membership_over_the_window(cp, clothoid_track):
     """Held for a window, a candidate's RMS is its value and its membership Fig. 8's at its own limits."""
-    at = replace(cp, preview_time=0.5, grip_utilization_limits=(0.5, 0.9), grip_utilization_direction=1)
+    at = replace(cp, preview_time=0.5, grip_utilization_limits=(0.5, 0.9), grip_utilization_direction=1,
+                 curvature_rate_limits=(0.003, 0.012))
     c = classifier(at, clothoid_track, friction_coefficient=1.0, gravity=10.0)
     conds = [c.update(on_path(clothoid_track, 140.0, k)) for k in range(11)]
     assert conds[10].updated
@@ -382,13 +386,12 @@ def test_direction_and_weights_are_checked():
         load_scenario_params("normal", {"classifier.speed_direction": 2})
     with pytest.raises(ConfigError, match="L1 < L2"):
         load_scenario_params("normal", {"classifier.preview_curvature_limits": [0.02, 0.01]})
+    none = {"classifier.weights": [0.0, 0.0, 0.0, 0.0], "classifier.grip_utilization_weight": 0.0,
+            "classifier.curvature_rate_weight": 0.0}
     with pytest.raises(ConfigError, match="sum to 0"):
-        load_scenario_params("normal", {"classifier.weights": [0.0, 0.0, 0.0, 0.0],
-                                        "classifier.grip_utilization_weight": 0.0})
+        load_scenario_params("normal", none)
     # a classifier of candidates only is a classifier
-    p = load_scenario_params("normal", {"classifier.weights": [0.0, 0.0, 0.0, 0.0],
-                                        "classifier.grip_utilization_weight": 0.0,
-                                        "classifier.speed_weight": 1.0})
+    p = load_scenario_params("normal", {**none, "classifier.speed_weight": 1.0})
     assert shown_variables(p.classifier) == (*PAPER_VARIABLES, "speed", p.classifier.gate_variable)
 
 
@@ -461,7 +464,8 @@ def test_the_paper_table1_variant_is_table1_with_no_candidate():
     shipped = load_scenario_params("aggressive")
     paper = shipped.with_overrides(v)
     changed = {k for k in shipped if paper[k] != shipped[k]}
-    assert changed <= {"classifier.weights", "classifier.grip_utilization_weight", "mpc.switch_law",
+    assert changed <= {"classifier.weights", "classifier.grip_utilization_weight",
+                       "classifier.curvature_rate_weight", "mpc.switch_law",
                        "mpc.switch_weight_rate", "classifier.hysteresis", "classifier.directions",
                        "classifier.gate_variable",
                        "classifier.planned_grip_utilization_weight"}

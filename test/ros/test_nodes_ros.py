@@ -424,6 +424,21 @@ def _set_parameters(ros, node_name: str, **values):
     return fut.result().results
 
 
+def _set_parameters_atomically(ros, node_name: str, **values):
+    """Call /<node>/set_parameters_atomically (all or none); returns the one SetParametersResult."""
+    from rcl_interfaces.srv import SetParametersAtomically
+    from rclpy.parameter import Parameter
+
+    cli = ros.node.create_client(SetParametersAtomically, f"/{node_name}/set_parameters_atomically")
+    assert cli.wait_for_service(timeout_sec=20.0)
+    msgs = [Parameter(k.replace("__", "."), value=v).to_parameter_msg() for k, v in values.items()]
+    req = SetParametersAtomically.Request(parameters=msgs)
+    fut = cli.call_async(req)
+    assert ros.spin_until(fut.done, timeout=20.0)
+    ros.node.destroy_client(cli)
+    return fut.result().result
+
+
 def test_controller_reads_the_measurements_only_once_it_can_answer_them(ros, params_file, scenario,
                                                                        measurements):
     """The launcher and the plant's autostart start the clock once the controller reads the
@@ -473,13 +488,16 @@ def test_controller_live_tuning_applies_at_the_next_step(ros, params, params_fil
     assert all(r.successful for r in results), [r.reason for r in results]
     # refused, with the reason: out of range, a cross-check, a parameter that shapes the QP
     refused = {name: _set_parameters(ros, "mpc_controller", **{name: v})[0] for name, v in [
-        ("mpc__weight_lateral", -1.0), ("classifier__grip_utilization_weight", 0.0),
+        ("mpc__weight_lateral", -1.0),
         ("classifier__lateral_jerk_limits", [5.0, 1.0]), ("mpc__prediction_horizon", 5),
         ("mpc__weight_slack", [1.0, 2.0])]}
     assert not any(r.successful for r in refused.values()), refused
     assert "read-only" in refused["mpc__prediction_horizon"].reason
-    # the shipped classifier weighs grip use alone (Table 1's weights 0): without it none is left
-    assert "sum to 0" in refused["classifier__grip_utilization_weight"].reason
+    # the shipped classifier weighs grip use and the curvature rate (Table 1's weights 0): without
+    # both, set together, no weight is left
+    atomic = _set_parameters_atomically(ros, "mpc_controller", classifier__grip_utilization_weight=0.0,
+                                        classifier__curvature_rate_weight=0.0)
+    assert not atomic.successful and "sum to 0" in atomic.reason
     assert "L1 < L2" in refused["classifier__lateral_jerk_limits"].reason
     assert "4 numbers" in refused["mpc__weight_slack"].reason
     tuned = base.with_overrides({"mpc.weight_lateral": 25.0, "mpc.weight_heading": 400.0,

@@ -303,3 +303,44 @@ def test_cli_tiny_run_writes_everything(tmp_path, capsys):
     assert "| aggressive | switched | calibrated |" in md
     assert "**(chosen)**" in md
     assert "Table 1 L1 / L2" in printed and "chosen: " in printed
+
+
+
+def test_the_lap_level_gate_reads_the_whole_plan_of_a_lap_the_run_does_not_finish(tmp_path, capsys):
+    """A lap's planned peak grip use is the profile's, as the classifier reads it under
+    ``plan_window: lap`` (classifier.planned_lap_peak), not the peak of what the run drove: runs
+    cut off after 5 s on the lead straight still give each lap the plan of its corners."""
+    from path_tracking_mpc.classifier import ConditionClassifier, planned_lap_peak
+    from path_tracking_mpc.cli import main
+    from path_tracking_mpc.measurement import Measurement
+    from path_tracking_mpc.scenario import Scenario
+
+    overlay = tmp_path / "short.yaml"
+    overlay.write_text("/**:\n  ros__parameters:\n    scenario:\n      duration: 5.0\n")
+    out = tmp_path / "cal"
+    rc = main(["calibrate", "--out", str(out), "--paths", "1", "--path-length", "250", "--lead-length", "150",
+               "--ay", "5", "8", "--min-points", "1", "--workers", "2", "--seed", "7",
+               "--validation-paths", "1", "--candidates", "1", "--gates", "1", "--switch-weight-rates", "0",
+               "--no-table3",
+               "--params", str(overlay)])
+    capsys.readouterr()
+    assert rc == 0
+    s = json.loads((out / "calibrate.json").read_text())
+    assert s["runs"] and all(r["end_reason"] == "completed" and r["length_m"] > 250 for r in s["runs"])
+    plans = s["lap_plans"]
+    assert [p["level"] for p in plans] == [5.0, 8.0]
+    for p in plans:
+        base = overrides_from_files([overlay])
+        params = load_scenario_params("aggressive",
+                                      cal._job_overrides(base, out / "paths/path_00.csv", p["level"]))
+        sc = Scenario.from_params(params)
+        mu_g = params.vehicle.friction_coefficient * params.vehicle.gravity
+        assert p["peak"] == planned_lap_peak(sc.track, sc.profile, mu_g)
+        # the classifier's own lap reading is the same number
+        clf = ConditionClassifier.from_params(params.with_overrides({"classifier.plan_window": "lap"}),
+                                              sc.track, sc.profile)
+        x, y = sc.track.position(0.0)
+        m = Measurement(0, float(x), float(y), float(sc.track.heading(0.0)), 20.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        assert clf.variables(m)[VARIABLES.index("planned_grip_utilization")] == p["peak"]
+        # the corners' plan (the level's a_y, or the car's limit), far above the 5 s of lead straight
+        assert p["peak"] > 0.9 * min(p["level"], s["grip_limit_mps2"]) / mu_g

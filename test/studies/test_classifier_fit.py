@@ -277,3 +277,34 @@ def test_choose_goes_by_the_training_laps_alone_and_keeps_the_earlier_on_a_tie()
             {"train": {"mean_ratio": 1.01}, "held_out": {"mean_ratio": 1.2}},
             {"train": {"mean_ratio": 1.01}, "held_out": {"mean_ratio": 1.0}}]
     assert choose(rows) == 1
+
+
+def test_each_blend_gets_a_twin_that_raises_y3_in_curvature_transitions():
+    """with_transition: each blend again with a rising curvature-rate ramp of equal weight, from
+    the least value to the 0.9 quantile of its RMS; on points where y3 wins in transitions (a high
+    curvature rate) the twin scores better than the grip blend alone. No span, no twin."""
+    rng = np.random.default_rng(3)
+    n, n_laps = 4000, 8
+    rate = fit.VARIABLES.index("curvature_rate")
+    rms = np.zeros((n, len(VARIABLES)))
+    rms[:, GRIP] = rng.uniform(0.0, 1.0, n)
+    moving = rng.uniform(size=n) < 0.3                     # 30 % of the windows in a transition
+    rms[:, rate] = np.where(moving, rng.uniform(0.0, 0.03, n), 0.0)
+    laps = np.repeat(np.arange(n_laps), n // n_laps)
+    y3 = (rms[:, rate] > 0.01) | (rms[:, GRIP] < 0.2)
+    e_b, e_s = np.where(y3, 0.006, 0.004), np.where(y3, 0.004, 0.006)
+    grip = fit.span_term(rms, "grip_utilization", -1, (0.1, 0.9))
+    blend = fit.Candidate(((grip, 1.0),), switch_law="blend")
+    plain, twin = fit.with_transition([blend], rms)
+    assert plain == blend
+    assert twin.terms[0] == blend.terms[0] and twin.switch_law == "blend"
+    term, weight = twin.terms[1]
+    assert weight == 1.0 and term.variable == "curvature_rate" and term.direction == 1
+    assert term.limits == pytest.approx((0.0, np.quantile(rms[:, rate], 0.9)))
+    ov = twin.overlay({v: (0.0, 1.0) for v in VARIABLES})
+    assert ov["classifier.curvature_rate_weight"] == 1.0 and ov["classifier.grip_utilization_weight"] == 1.0
+    alone = fit.proxy_score(rms, laps, e_b, e_s, blend)["mean_ratio"]
+    both = fit.proxy_score(rms, laps, e_b, e_s, twin)["mean_ratio"]
+    assert both < alone - 0.05
+    rms[:, rate] = 0.0
+    assert fit.with_transition([blend], rms) == [blend]

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from path_tracking_mpc.analysis.paper import paper_classifier_overrides
+from path_tracking_mpc.classifier import VARIABLES
 from path_tracking_mpc.config import load_scenario_params
 from path_tracking_mpc.controller import MODES
 from path_tracking_mpc.metrics import fig4_metrics, table3_metrics
@@ -40,20 +41,29 @@ def test_switched_uses_both_tracking_errors_when_transient():
         assert cmd.tracking_error == ("beta_ss" if cond.alpha >= 0.5 else "beta")
 
 
-def test_switched_as_shipped_blends_by_grip_use():
-    """The shipped switched (calibrated): every MPC step the blend, the y3 weight = alpha, which
-    falls where the grip use rises (the grip_utilization ramp, inverted), and the gate, read over
-    the lap (classifier.plan_window lap), closes it on a lap planned near the grip limit."""
+def test_switched_as_shipped_blends_by_grip_use_and_curvature_rate():
+    """The shipped switched (calibrated): every MPC step the blend, the y3 weight = alpha, the mean
+    of the grip ramp's membership (inverted: it falls where the grip use rises) and the curvature
+    rate's (it rises in curvature transitions), and the gate, read over the lap
+    (classifier.plan_window lap), closes it on a lap planned near the grip limit."""
     window = {"scenario.window": [2750.0, 3000.0]}
+    grip, rate = VARIABLES.index("grip_utilization"), VARIABLES.index("curvature_rate")
 
-    def alphas(overrides):
+    def alphas(overrides, conditions=None):
         result = run_closed_loop(load_scenario_params("aggressive", {**window, **overrides}), mode="switched")
         mpc_steps = [(c, k) for c, k in zip(result.conditions, result.commands) if k.law == "mpc"]
         assert mpc_steps and {k.tracking_error for _, k in mpc_steps} == {"blend"}
+        if conditions is not None:
+            conditions.extend(c for c, _ in mpc_steps)
         return np.array([c.alpha for c, _ in mpc_steps])
 
-    ramp = alphas({"classifier.gate_variable": "none"})
-    assert ramp.min() < 0.2 and ramp.max() > 0.8   # both ends of the ramp on this window
+    conds = []
+    ramp = alphas({"classifier.gate_variable": "none"}, conds)
+    both = np.array([(c.memberships[grip], c.memberships[rate]) for c in conds])
+    assert np.array_equal(ramp, both.mean(axis=1))          # Fig. 9's weighted mean, weights 1 and 1
+    assert both[:, 0].min() < 0.2 and both[:, 0].max() > 0.8   # both ends of the grip ramp
+    assert both[:, 1].min() == 0.0 and both[:, 1].max() > 0.5  # constant curvature, and a transition
+    assert ramp.min() < 0.2 and ramp.max() > 0.5
     assert np.all(alphas({}) == 0.0)              # the aggressive plan (86 % of the grip) closes the gate
     # read over the 2 s preview, the same gate opens where the plan ahead is gentle
     assert alphas({"classifier.plan_window": "preview"}).max() > 0.5

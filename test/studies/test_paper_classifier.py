@@ -78,6 +78,7 @@ def test_summary_and_figure_show_table1_and_the_weighted_candidates(tmp_path):
     series = {"station": np.arange(n) * 2.0, "alpha": np.zeros(n), "switch_flag": np.zeros(n), "rms": rms}
     cp = load_scenario_params("normal", {"classifier.speed_weight": 0.5, "classifier.speed_direction": -1,
                                          "classifier.grip_utilization_weight": 0.0,
+                                         "classifier.curvature_rate_weight": 0.0,
                                          "classifier.gate_variable": "none"}).classifier
     s = classifier_summary(series, cp)
     assert list(s["variables"]) == ["yaw_acceleration", "lateral_jerk", "velocity_heading_error",

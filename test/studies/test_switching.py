@@ -226,22 +226,23 @@ def test_cli_off_the_road_is_a_result_an_exception_is_not(tmp_path, capsys):
 # --- issue 20's targets ---------------------------------------------------------------------------
 
 
-def _lap(car, road, sc, beta, beta_ss, switched):
-    """A row of the report: each mode's (completed, rms, max)."""
+def _lap(car, road, sc, beta, beta_ss, switched, window=None):
+    """A row of the report: each mode's (completed, rms, max), and the per-window oracle's RMS."""
     def run(v):
         done, rms, mx = v
         return {"completed": done, "ran": True, "rms_dev_m": rms if done else None,
                 "max_dev_m": mx if done else None}
-    return {"car": car, "road": road, "scenario": sc,
+    return {"car": car, "road": road, "scenario": sc, "window_oracle": {"rms_dev_m": window},
             "runs": {"beta": run(beta), "beta_ss": run(beta_ss), "switched": run(switched)}}
 
 
 def test_targets_count_each_lap_against_the_better_fixed_mode():
     c = "shipped"
     rows = [
-        _lap(c, "paper", "normal", (True, 0.041, 0.11), (True, 0.044, 0.12), (True, 0.037, 0.09)),  # 0.90
-        _lap(c, "r1", "normal", (True, 0.050, 0.2), (True, 0.040, 0.1), (True, 0.0405, 0.15)),  # 1.0125
-        _lap(c, "r2", "aggressive", (True, 0.10, 0.3), (True, 0.20, 0.5), (True, 0.11, 0.6)),  # 1.1, max
+        # the per-window oracle (last), over min(beta, beta_ss): the hindsight ceiling of the 0.95 x target
+        _lap(c, "paper", "normal", (True, 0.041, 0.11), (True, 0.044, 0.12), (True, 0.037, 0.09), 0.03),
+        _lap(c, "r1", "normal", (True, 0.050, 0.2), (True, 0.04, 0.1), (True, 0.0405, 0.15), 0.0375),  # 1.01
+        _lap(c, "r2", "aggressive", (True, 0.1, 0.3), (True, 0.2, 0.5), (True, 0.11, 0.6), 0.0951),  # max
         _lap(c, "r3", "aggressive", (True, 0.10, 0.3), (True, 0.20, 0.5), (False, 0, 0)),  # lost
         _lap(c, "paper", "aggressive", (False, 0, 0), (False, 0, 0), (False, 0, 0)),  # unscored
     ]
@@ -249,9 +250,11 @@ def test_targets_count_each_lap_against_the_better_fixed_mode():
     a = t["by_car"]["shipped"]
     got = (a["laps"], a["within"], a["below"], a["max_beyond_worse"], a["lost_where_both_complete"])
     assert got == (4, 2, 1, 1, 1)
+    assert a["below_window_oracle"] == 2     # paper 0.73 x and r1 0.94 x; r2 0.951 x is above
     assert not a["met"]["within"] and a["met"]["below"] and not a["met"]["max_dev"] and not a["met"]["lost"]
     assert a["median_ratio"] == pytest.approx(np.median([0.037 / 0.041, 0.0405 / 0.040, 1.1]))
     # the paper road against today's beta: met on the normal lap; the aggressive one did not complete
     assert t["paper_road"]["normal"]["met"] and not t["paper_road"]["aggressive"]["met"]
     text = swr.format_targets({"targets": t})
     assert "| shipped | 4 | 2 (50 %, **missed**)" in text and "1 (25 %, met)" in text
+    assert text.splitlines()[2].endswith("| 2 (50 %) |")
