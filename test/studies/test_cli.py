@@ -47,7 +47,8 @@ def test_table3_on_a_custom_track_and_window(tmp_path):
     assert table.count("\n") == 2 + 10 - 1   # 4 controllers and switched_table1 on each lap
     # not the paper's road: its Table 3 is not set beside these rows
     assert all(row.count("| n/a | n/a | n/a |") == 1 for row in table.splitlines()[2:]), table
-    assert classifier.count("\n") == 2 + 2 * 7  # Table 1, grip use, the gate's plan, alpha; per lap
+    # Table 1's four, grip use, the curvature rate, the gate's plan, alpha; per lap
+    assert classifier.count("\n") == 2 + 2 * 8
     assert m["aggressive"]["switched"]["classifier"]["variables"]["lateral_jerk"]["L2"] == 10.0
     for name in ("normal_track.png", "normal_deviation.png", "aggressive_classifier.png"):
         assert (tmp_path / "o" / name).is_file()
