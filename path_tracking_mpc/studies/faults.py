@@ -624,7 +624,9 @@ class FaultMatrix:
         foreign publisher or the other run, never complete on mixed data; no orphan, no traceback."""
         bag = self.out / "reference" / "bag"
         self.reference()
-        run = self._launch(case, self._args())
+        # in real time: a lockstep lap of 16 s simulated takes ~3 s of wall time with the compiled
+        # MPC, less than the replay needs to start and be seen, so the case would test nothing
+        run = self._launch(case, self._args(realtime=True))
         replay, said = None, ""
         if run.wait_running():
             env = dict(os.environ, ROS_DOMAIN_ID=str(run.domain_id),
