@@ -409,34 +409,31 @@ def test_controller_answers_valid_and_refuses_nan(ros, params, params_file, scen
     assert ros.stop("mpc_controller") == 0
 
 
-def _set_parameters(ros, node_name: str, **values):
-    """Call /<node>/set_parameters (one request); returns the SetParametersResult list."""
-    from rcl_interfaces.srv import SetParameters
+def _call_set_parameters(ros, node_name: str, atomically: bool, values: dict):
+    """Call /<node>/set_parameters (each parameter on its own) or set_parameters_atomically (all or
+    none) with one request; returns the service's response."""
+    from rcl_interfaces.srv import SetParameters, SetParametersAtomically
     from rclpy.parameter import Parameter
 
-    cli = ros.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+    srv, name = ((SetParametersAtomically, "set_parameters_atomically") if atomically
+                 else (SetParameters, "set_parameters"))
+    cli = ros.node.create_client(srv, f"/{node_name}/{name}")
     assert cli.wait_for_service(timeout_sec=20.0)
-    req = SetParameters.Request(parameters=[Parameter(k.replace("__", "."), value=v).to_parameter_msg()
-                                            for k, v in values.items()])
-    fut = cli.call_async(req)
+    msgs = [Parameter(k.replace("__", "."), value=v).to_parameter_msg() for k, v in values.items()]
+    fut = cli.call_async(srv.Request(parameters=msgs))
     assert ros.spin_until(fut.done, timeout=20.0)
     ros.node.destroy_client(cli)
-    return fut.result().results
+    return fut.result()
+
+
+def _set_parameters(ros, node_name: str, **values):
+    """/<node>/set_parameters; returns the SetParametersResult list."""
+    return _call_set_parameters(ros, node_name, False, values).results
 
 
 def _set_parameters_atomically(ros, node_name: str, **values):
-    """Call /<node>/set_parameters_atomically (all or none); returns the one SetParametersResult."""
-    from rcl_interfaces.srv import SetParametersAtomically
-    from rclpy.parameter import Parameter
-
-    cli = ros.node.create_client(SetParametersAtomically, f"/{node_name}/set_parameters_atomically")
-    assert cli.wait_for_service(timeout_sec=20.0)
-    msgs = [Parameter(k.replace("__", "."), value=v).to_parameter_msg() for k, v in values.items()]
-    req = SetParametersAtomically.Request(parameters=msgs)
-    fut = cli.call_async(req)
-    assert ros.spin_until(fut.done, timeout=20.0)
-    ros.node.destroy_client(cli)
-    return fut.result().result
+    """/<node>/set_parameters_atomically; returns the one SetParametersResult."""
+    return _call_set_parameters(ros, node_name, True, values).result
 
 
 def test_controller_reads_the_measurements_only_once_it_can_answer_them(ros, params_file, scenario,
