@@ -78,8 +78,8 @@ from ..bag.schema import normalize_type
 from ..bag.writer import MAX_CACHE_DURATION, BagWriter
 from ..ros import interface as iface
 from ..ros.diagnostics import NodeDiagnostics
-from ..ros.node import (PDEATHSIG_REPARENT_S, Once, exit_after_timeout, guard_launcher, kill_later,
-                        make_executor, parent_watch, steady_clock)
+from ..ros.node import (PDEATHSIG_REPARENT_S, Once, exit_after_timeout, guard_launcher,
+                        make_executor, parent_watch, start_reaper, steady_clock)
 
 __all__ = ["BagRecorder", "main", "parse_topic_spec", "unique_output_dir"]
 
@@ -378,11 +378,11 @@ def main(args: list[str] | None = None) -> int:
     def on_launcher_gone() -> None:
         # the drain and close below are bounded (2 s, one chunk); a hang is not: nobody is
         # left to SIGKILL us, and `ptmpc bag recover` takes an unclosed bag
-        say_gone()
+        exit_after_timeout()   # the bound first: logging publishes on /rosout, which can block
         stop["flag"] = True
-        exit_after_timeout()
-        kill_later()
+        say_gone()
 
+    start_reaper()
     guard_launcher(parent_gone, on_launcher_gone)
     try:
         node = BagRecorder()

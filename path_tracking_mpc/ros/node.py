@@ -62,11 +62,12 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
         exit_after_timeout()
 
     def on_launcher_gone() -> None:
-        say_gone()
-        stop.set()
+        # the bound first: logging publishes on /rosout, which can block
         exit_after_timeout()   # no launcher is left to SIGKILL us if the teardown hangs
-        kill_later()
+        stop.set()
+        say_gone()
 
+    start_reaper()
     guard_launcher(parent_gone, on_launcher_gone)
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -247,8 +248,8 @@ def exit_after_timeout(timeout_s: float | None = None) -> None:
 
 #: seconds after the faulthandler timer that the SIGALRM falls (:func:`exit_after_timeout`)
 ALARM_AFTER_S = 1.0
-#: seconds after the SIGALRM that :func:`kill_later` SIGKILLs from outside
-KILL_AFTER_S = 2.0
+#: seconds after the SIGALRM that the reaper (:func:`start_reaper`) SIGKILLs from outside
+KILL_AFTER_S = 1.0
 
 def proc_stat(pid: int) -> list[str] | None:
     """The fields of /proc/PID/stat after the command name (index 0 the state, 1 the parent pid,
@@ -260,19 +261,33 @@ def proc_stat(pid: int) -> list[str] | None:
         return None
 
 
-#: the outside killer: sleeps, then SIGKILLs the process (its group when it leads one) if it is
-#: still the same process (its start time, field 19 of proc_stat), never a reused pid. A script of
-#: its own (python -S, no package import: rclpy would cost it a second): proc_stat inlined
-_KILLER = """
+#: the reaper: watches the node's parent pid from outside; once it is no longer the launcher's,
+#: sleeps, then SIGKILLs the node (its group when it leads one) if it is still the same process
+#: (its start time, field 19 of proc_stat), never a reused pid; exits when the node does. Forks
+#: once, so that it is nobody's zombie. A script of its own (python -S, no package import: rclpy
+#: would cost it a second); proc_stat inlined
+_REAPER = """
 import os, sys, time
-pid, start, group, wait = int(sys.argv[1]), sys.argv[2], sys.argv[3] == "1", float(sys.argv[4])
+pid, start, launcher, group = int(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.argv[4] == "1"
+wait, check = float(sys.argv[5]), float(sys.argv[6])
+if os.fork():
+    os._exit(0)
+def stat():
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields if fields[19] == start and fields[0] not in ("Z", "X") else None
+while True:
+    fields = stat()
+    if fields is None:
+        sys.exit(0)
+    if int(fields[1]) != launcher:
+        break
+    time.sleep(check)
 time.sleep(wait)
-try:
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rsplit(")", 1)[1].split()
-except OSError:
-    sys.exit(0)
-if fields[19] == start and fields[0] != "Z":
+if stat() is not None:
     try:
         os.killpg(pid, 9) if group else os.kill(pid, 9)
     except OSError:
@@ -280,24 +295,35 @@ if fields[19] == start and fields[0] != "Z":
 """
 
 
-def kill_later(timeout_s: float | None = None) -> bool:
-    """The last bound, for a node whose launcher is gone: :data:`KILL_AFTER_S` after
-    :func:`exit_after_timeout`'s SIGALRM a separate process SIGKILLs this one, with its process
-    group when it leads one (the launcher starts every node in its own session: a child it forked
-    goes too). Why: a fresh-clone CI run had a controller that logged the launcher's death and was
-    still alive 20 s later, with no faulthandler traceback and no SIGALRM death; whatever held it,
-    only a signal from outside that cannot be blocked ends it. Linux (/proc); False if not started."""
-    timeout_s = SHUTDOWN_TIMEOUT if timeout_s is None else timeout_s
+def start_reaper(timeout_s: float | None = None, check_s: float = PARENT_CHECK_S) -> bool:
+    """The last bound, for a node whose launcher is gone, armed when the node starts (with
+    ``PTMPC_PARENT_PID`` only): a small outside process looks at the node's parent pid every
+    ``check_s``; once the launcher is gone it waits ``timeout_s`` (default
+    :data:`SHUTDOWN_TIMEOUT`) + :data:`ALARM_AFTER_S` + :data:`KILL_AFTER_S`, past every bound
+    of :func:`exit_after_timeout`, and SIGKILLs the node with its process group when it leads one
+    (the launcher starts every node in its own session: a child it forked goes too).
+
+    Why from the start and from outside: the launcher-death guard is a Python thread of the node,
+    and two fresh-clone CI runs had a controller that logged the launcher's death, then was still
+    alive 20 s later (19 threads, in a futex wait) with no faulthandler traceback and no SIGALRM
+    death: the bounds the guard arms were never armed, as when the guard cannot get the GIL from
+    a main thread stuck in C. A process that needs nothing of the node is not held by whatever
+    holds it. Linux (/proc); False if not started."""
+    want = os.environ.get(PARENT_PID_ENV, "")
     pid = os.getpid()
     fields = proc_stat(pid)
-    if fields is None:
+    if not want.isdigit() or fields is None:
         return False
+    timeout_s = SHUTDOWN_TIMEOUT if timeout_s is None else timeout_s
     try:
-        subprocess.Popen([sys.executable, "-S", "-c", _KILLER, str(pid), fields[19],
-                          "1" if os.getpgrp() == pid else "0", str(timeout_s + ALARM_AFTER_S + KILL_AFTER_S)],
-                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                         start_new_session=True, close_fds=True)
-    except OSError:
+        child = subprocess.Popen(
+            [sys.executable, "-S", "-c", _REAPER, str(pid), fields[19], want,
+             "1" if os.getpgrp() == pid else "0", str(timeout_s + ALARM_AFTER_S + KILL_AFTER_S),
+             str(check_s)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True, close_fds=True, env={})
+        child.wait(timeout=10.0)   # the fork's parent exits at once; the reaper is init's child
+    except (OSError, subprocess.TimeoutExpired):
         return False
     return True
 

@@ -131,20 +131,17 @@ def test_a_node_that_hangs_after_finalization_still_exits():
     assert done.returncode == -signal.SIGALRM, (done.returncode, done.stderr)
 
 
-#: the same, with SIGALRM ignored behind Python's back (libc's signal(), SIG_IGN): neither
-#: faulthandler nor the alarm can end it, only the outside kill
+#: the same, with SIGALRM ignored behind Python's back (libc's signal(), SIG_IGN), and a guard
+#: that never arms a bound (as when it cannot get the GIL): only the reaper, armed at start, ends it
 HANGS_DEAF = r"""
 import ctypes, signal, threading
-from path_tracking_mpc.ros.node import exit_after_timeout, guard_launcher, kill_later, parent_watch
+from path_tracking_mpc.ros.node import guard_launcher, parent_watch, start_reaper
 libc = ctypes.CDLL(None)
 libc.signal(signal.SIGALRM, ctypes.c_void_p(1))
 libc.__cxa_atexit(ctypes.cast(libc.pause, ctypes.c_void_p), None, None)
+print('reaper started' if start_reaper(0.5) else 'no reaper', flush=True)
 gone = threading.Event()
-def on_gone():
-    exit_after_timeout(0.5)
-    print('killer started' if kill_later(0.5) else 'no killer', flush=True)
-    gone.set()
-guard_launcher(parent_watch(), on_gone)
+guard_launcher(parent_watch(), gone.set)
 gone.wait(10)
 print('finishing', flush=True)
 """
@@ -152,10 +149,47 @@ print('finishing', flush=True)
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
 def test_a_node_deaf_to_its_alarm_is_killed_from_outside():
-    """Not its own process group (a child of this test): the outside kill takes the pid alone."""
+    """Not its own process group (a child of this test): the reaper takes the pid alone."""
     done = _orphaned(HANGS_DEAF, "the node outlived its launcher with its alarm ignored")
-    assert done.stdout.split() == ["killer", "started", "finishing"], done.stdout
+    assert done.stdout.split() == ["reaper", "started", "finishing"], done.stdout
     assert done.returncode == -signal.SIGKILL, (done.returncode, done.stderr)
+
+
+#: a node whose launcher is alive: the reaper must leave it alone, and go when the node goes
+LAUNCHER_ALIVE = r"""
+import os, sys, time
+from path_tracking_mpc.ros.node import start_reaper
+print('reaper started' if start_reaper(0.0, check_s=0.05) else 'no reaper', flush=True)
+time.sleep(3.0)   # past the 2 s a wrongly armed reaper would wait
+print(os.getpid(), flush=True)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc is Linux's")
+def test_the_reaper_spares_a_node_whose_launcher_lives_and_leaves_with_it():
+    env = dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())})
+    done = subprocess.run([sys.executable, "-c", LAUNCHER_ALIVE], env=env, capture_output=True,
+                          text=True, timeout=30)
+    said = done.stdout.split()
+    assert done.returncode == 0 and said[:2] == ["reaper", "started"], (done.returncode, done.stdout)
+    node_pid = said[2]
+    # no reaper of that node is left: each is a `python -S -c` whose first argument is the node's pid
+    t_end = time.monotonic() + 5.0
+    while time.monotonic() < t_end and _reapers_of(node_pid):
+        time.sleep(0.05)
+    assert not _reapers_of(node_pid)
+
+
+def _reapers_of(pid: str) -> list[int]:
+    found = []
+    for d in Path("/proc").iterdir():
+        try:
+            args = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"-S" in args and pid.encode() in args[3:5]:
+            found.append(int(d.name))
+    return found
 
 
 class _Exited:
