@@ -102,7 +102,6 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
         if rclpy.ok() and not stop.is_set():
             raise
     finally:
-        wait_for_acks(nodes)
         # The executor lets go of the node's entities before the node destroys them. Why: with
         # the EventsExecutor freed only when spin() returned (after destroy_node), its destructor
         # re-entered a QoS event handler the node had marked for destruction and hung there
@@ -127,38 +126,6 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
         for sig, handler in old.items():
             signal.signal(sig, handler)
     return 0
-
-
-#: wall seconds a stopping node waits, in all, for its reliable subscribers' acknowledgements
-ACK_WAIT_S = 0.5
-
-
-def wait_for_acks(nodes: Iterable, timeout_s: float = ACK_WAIT_S, poll_s: float = 0.01) -> list[str]:
-    """Before a stopping node destroys its publishers: wait until every reliable subscriber has
-    acknowledged what each publisher sent (``Publisher.wait_for_all_acked``), for all of them
-    together at most ``timeout_s``; returns the topics still unacknowledged then (a subscriber
-    stopping at the same time may never acknowledge: that costs the bound, nothing else).
-
-    Why: a fresh-clone CI run's bag lacked the plant's last /plant/tire_utilization, published
-    last in the step whose odometry, imu and steering the recorder had: the sample was still on
-    its way when the plant, stopped before the recorder, destroyed its writer. Each publisher is
-    polled (timeout 0), so one that waits on a dying subscriber takes no time from the others."""
-    pending = [pub for node in nodes for pub in list(node.publishers)]
-    deadline = time.monotonic() + timeout_s
-    zero = Duration(nanoseconds=0)
-    while True:
-        still = []
-        for pub in pending:
-            try:
-                done = pub.wait_for_all_acked(zero)
-            except Exception:  # noqa: BLE001 - a publisher already gone has nothing left to send
-                done = True
-            if not done:
-                still.append(pub)
-        pending = still
-        if not pending or time.monotonic() >= deadline:
-            return [pub.topic_name for pub in pending]
-        time.sleep(poll_s)
 
 
 def freeze_heap() -> None:

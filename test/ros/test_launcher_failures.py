@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from path_tracking_mpc.ros import interface as iface
-from path_tracking_mpc.ros.node import PARENT_PID_ENV, parent_watch, proc_stat, wait_for_acks
+from path_tracking_mpc.ros.node import PARENT_PID_ENV, parent_watch, proc_stat
 from path_tracking_mpc.stack import launcher
 from path_tracking_mpc.stack.processes import Child
 
@@ -190,39 +190,6 @@ def _reapers_of(pid: str) -> list[int]:
         if b"-S" in args and pid.encode() in args[3:5]:
             found.append(int(d.name))
     return found
-
-
-class _Publisher:
-    """A publisher whose data is acknowledged at its ``acked_after``-th look (None: never)."""
-
-    def __init__(self, topic: str, acked_after: int | None, raises: bool = False):
-        self.topic_name, self.acked_after, self.raises, self.looks = topic, acked_after, raises, []
-
-    def wait_for_all_acked(self, timeout) -> bool:
-        self.looks.append(timeout.nanoseconds)
-        if self.raises:
-            raise RuntimeError("publisher already destroyed")
-        return self.acked_after is not None and len(self.looks) >= self.acked_after
-
-
-class _Node:
-    def __init__(self, *publishers):
-        self.publishers = iter(publishers)   # rclpy's Node.publishers is an iterator too
-
-
-def test_a_stopping_node_waits_for_acknowledgements_within_one_bound():
-    slow, never, gone, done = (_Publisher("/slow", 5), _Publisher("/dead_reader", None),
-                               _Publisher("/gone", None, raises=True), _Publisher("/done", 1))
-    t0 = time.monotonic()
-    late = wait_for_acks([_Node(never, slow), _Node(gone, done)], timeout_s=0.3, poll_s=0.01)
-    took = time.monotonic() - t0
-    assert late == ["/dead_reader"]
-    assert 0.3 <= took < 2.0                       # the one bound, for all publishers together
-    assert len(slow.looks) == 5 and len(done.looks) == 1 and len(gone.looks) == 1
-    assert set(never.looks) == {0}                 # polled, never blocked on: the others kept their time
-    t0 = time.monotonic()
-    assert wait_for_acks([_Node(_Publisher("/a", 1))], timeout_s=5.0) == []
-    assert time.monotonic() - t0 < 1.0             # nothing pending: no wait
 
 
 class _Exited:
