@@ -376,8 +376,9 @@ def main(args: list[str] | None = None) -> int:
         "closing the bag: the launcher is gone"))
 
     def on_launcher_gone() -> None:
-        # the drain and close below are bounded (2 s, one chunk); a hang is not: nobody is
-        # left to SIGKILL us, and `ptmpc bag recover` takes an unclosed bag
+        # the drain and close below are bounded (2 s, one chunk); a hang is not, and no launcher
+        # is left to SIGKILL us: these bounds and the reaper do, and `ptmpc bag recover` takes
+        # an unclosed bag
         exit_after_timeout()   # the bound first: logging publishes on /rosout, which can block
         stop["flag"] = True
         say_gone()

@@ -45,21 +45,11 @@ def spin(node_class: Callable[[], Any] | Sequence[Callable[[], Any]], node_name:
     odometry but not its imu and steering (seen in the ``launcher_sigint`` fault case)."""
     set_process_args(args)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
+    stop, signals, on_signal = stop_request()
     parent_gone = parent_watch()
-
-    signals: list[int] = []
 
     say_gone = Once(lambda: rclpy.logging.get_logger(node_name).warning(
         "shutting down: the launcher is gone"))
-
-    def on_signal(signum, frame) -> None:
-        signals.append(signum)
-        stop.set()
-        # A shutdown that hangs (seen about once in 50-100 launches, in no reproducible place)
-        # is bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to
-        # the log and the process exits with code 1, before the launcher's SIGKILL.
-        exit_after_timeout()
 
     def on_launcher_gone() -> None:
         # the bound first: logging publishes on /rosout, which can block
@@ -164,7 +154,7 @@ def make_executor(context=None):
     return SingleThreadedExecutor(context=context)
 
 
-def spin_until_shutdown(executor, poll_s: float = 0.1, stop: threading.Event | None = None,
+def spin_until_shutdown(executor, poll_s: float = 0.1, stop: StopFlag | threading.Event | None = None,
                         parent_gone: Callable[[], bool] | None = None) -> None:
     """``executor.spin()`` as bounded waits, until ``stop`` is set, ``parent_gone()`` or the context
     shuts down: Jazzy's ``EventsExecutor.spin()`` busy-polls a core (measured ~50 % CPU on an
@@ -306,9 +296,9 @@ def start_reaper(timeout_s: float | None = None, check_s: float = PARENT_CHECK_S
     Why from the start and from outside: the launcher-death guard is a Python thread of the node,
     and two fresh-clone CI runs had a controller that logged the launcher's death, then was still
     alive 20 s later (19 threads, in a futex wait) with no faulthandler traceback and no SIGALRM
-    death: the bounds the guard arms were never armed, as when the guard cannot get the GIL from
-    a main thread stuck in C. A process that needs nothing of the node is not held by whatever
-    holds it. Linux (/proc); False if not started."""
+    death: the bounds the guard arms were never armed (the guard waited on a lock a deadlocked
+    signal handler held: :class:`StopFlag`). A process that needs nothing of the node is not held
+    by whatever holds it. Linux (/proc); False if not started."""
     want = os.environ.get(PARENT_PID_ENV, "")
     pid = os.getpid()
     fields = proc_stat(pid)
@@ -326,6 +316,45 @@ def start_reaper(timeout_s: float | None = None, check_s: float = PARENT_CHECK_S
     except (OSError, subprocess.TimeoutExpired):
         return False
     return True
+
+
+class StopFlag:
+    """A stop request that a signal handler may set: ``set()`` and ``is_set()`` as
+    ``threading.Event``'s, without its lock (no ``wait``).
+
+    Why: a handler runs between two bytecodes of the main thread, even inside another handler, and
+    ``Event.set()`` takes a lock. A launcher SIGKILLed with many threads sends its child a burst of
+    SIGTERMs (PR_SET_PDEATHSIG fires each time the child is handed to the next dying thread:
+    measured, 7 in 5 ms), and a handler entered while another held that lock waited on it forever,
+    and so did the launcher-death guard (a CI controller's traceback; a many-threaded stand-in
+    launcher hung 5 of 15 children that way). Assigning a bool needs no lock."""
+
+    __slots__ = ("_set",)
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+
+def stop_request() -> tuple[StopFlag, list[int], Callable[[int, Any], None]]:
+    """:func:`spin`'s stop request, the signals received, and its SIGINT/SIGTERM handler: it
+    records the signal, sets the request (no lock: :class:`StopFlag`) and arms
+    :func:`exit_after_timeout`. Why the bound: a shutdown that hangs (seen about once in 50-100
+    launches) is bounded: SHUTDOWN_TIMEOUT s after SIGINT/SIGTERM every thread's traceback goes to
+    the log and the process exits with code 1, before the launcher's SIGKILL."""
+    stop, signals = StopFlag(), []
+
+    def on_signal(signum: int, frame: Any) -> None:
+        signals.append(signum)
+        stop.set()
+        exit_after_timeout()
+
+    return stop, signals, on_signal
 
 
 class Once:

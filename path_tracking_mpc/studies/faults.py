@@ -644,8 +644,12 @@ class FaultMatrix:
                 said = replay.communicate()[1]
         status = str(info.get("status", ""))
         named = "foreign publisher" in status or "another run in this domain" in status
-        # what the run's plant published is all in its bag (the replayed messages come on top)
-        lost, _ = lost_in_range(run.out / "bag", self.ts_ns) if bag_opens(run.out / "bag")[0] else (None, -1)
+        # what the run's plant published is all in its bag (the replayed messages come on top).
+        # The range ends where the first per-step topic ends: the bag's tail is the replay's (the
+        # run's plant refuses the lap at once), and the replay, still publishing when the recorder
+        # closed, can leave its last step cut apart (a CI run: its last tire utilization missing)
+        lost, _ = (lost_in_range(run.out / "bag", self.ts_ns, cut_at_first_end=True)
+                   if bag_opens(run.out / "bag")[0] else (None, -1))
         survived = (replay is not None and rc == 1 and status.startswith("failed:") and named
                     and info.get("completed") is False and not orphans and "Traceback" not in run.log())
         return FaultRow(case, "launcher", survived, named and status in run.log(), None, lost, None,

@@ -192,6 +192,92 @@ def _reapers_of(pid: str) -> list[int]:
     return found
 
 
+#: a launcher stand-in with many threads: SIGKILLed, it hands its child from dying thread to dying
+#: thread, each time with PR_SET_PDEATHSIG's SIGTERM (a burst: measured 7 in 5 ms)
+MANY_THREADED = r"""
+import os, subprocess, sys, threading, time
+from path_tracking_mpc.ros.node import PARENT_PID_ENV
+from path_tracking_mpc.stack.processes import die_with_parent
+for _ in range(30):
+    threading.Thread(target=time.sleep, args=(120,), daemon=True).start()
+log = open(sys.argv[1], "w")
+p = subprocess.Popen([sys.executable, "-c", sys.argv[2]], stdout=log, stderr=subprocess.STDOUT,
+                     start_new_session=True, preexec_fn=die_with_parent,
+                     env=dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())}))
+print(p.pid, flush=True)
+time.sleep(120)
+"""
+
+#: spin()'s stop request and signal handler in a process whose main thread is busy in Python (as
+#: a controller computing its step) when the burst lands: each handler runs between its bytecodes
+BUSY = r"""
+import math, signal
+from path_tracking_mpc.ros.node import stop_request
+stop, signals, on_signal = stop_request()
+signal.signal(signal.SIGTERM, on_signal)
+print("ready", flush=True)
+x = 0.0
+while not stop.is_set():
+    x += math.sin(x)
+print("stopped after", len(signals), "SIGTERM", flush=True)
+"""
+
+#: the same through the whole spin() of an rclpy node
+BUSY_NODE = r"""
+import math, sys
+from rclpy.node import Node
+from path_tracking_mpc.ros.node import spin
+
+class Busy(Node):
+    def __init__(self):
+        super().__init__("busy")
+        self.create_timer(0.001, self.work)
+        print("ready", flush=True)
+
+    def work(self):
+        x = 0.0
+        for _ in range(20000):
+            x += math.sin(x)
+
+sys.exit(spin(Busy, "busy"))
+"""
+
+
+def _bursts(tmp_path: Path, code: str, runs: int, done: str) -> list[str]:
+    """Start ``code`` under a many-threaded stand-in launcher ``runs`` times, SIGKILL the launcher
+    each time; what went wrong (a child alive 4 s later, or whose log lacks ``done``)."""
+    problems = []
+    for i in range(runs):
+        log = tmp_path / f"burst_{i}.log"
+        middle = subprocess.Popen([sys.executable, "-c", MANY_THREADED, str(log), code],
+                                  stdout=subprocess.PIPE, text=True)
+        child = int(middle.stdout.readline())
+        t_end = time.monotonic() + 60.0
+        while "ready" not in log.read_text() and time.monotonic() < t_end:
+            time.sleep(0.02)
+        middle.kill()
+        middle.wait()
+        t_end = time.monotonic() + 4.0   # a bound on the wait (the forced exit is at 6 s)
+        while _alive(child) and time.monotonic() < t_end:
+            time.sleep(0.02)
+        if _alive(child):
+            os.kill(child, signal.SIGKILL)
+            problems.append(f"run {i}: still alive 4 s after the launcher's SIGKILL")
+        said = log.read_text()
+        if done not in said or "Timeout" in said or "Traceback" in said:
+            problems.append(f"run {i}: {said[-600:]!r}")
+    return problems
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_burst_of_sigterms_from_a_dying_launcher_stops_a_node_cleanly(tmp_path):
+    """The stop request a signal handler sets takes no lock: with threading.Event's, a handler
+    entered while another held it waited forever (and the guard thread with it), until the 6 s
+    bound killed the node with tracebacks (a CI run's controller; 5 of 15 children of this test)."""
+    assert not _bursts(tmp_path, BUSY, 15, "stopped after")
+    assert not _bursts(tmp_path, BUSY_NODE, 3, "the launcher is gone")
+
+
 class _Exited:
     def __init__(self, code: int):
         self.code = code
