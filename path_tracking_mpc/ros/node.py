@@ -154,7 +154,7 @@ def make_executor(context=None):
     return SingleThreadedExecutor(context=context)
 
 
-def spin_until_shutdown(executor, poll_s: float = 0.1, stop: StopFlag | threading.Event | None = None,
+def spin_until_shutdown(executor, poll_s: float = 0.1, stop: StopFlag | None = None,
                         parent_gone: Callable[[], bool] | None = None) -> None:
     """``executor.spin()`` as bounded waits, until ``stop`` is set, ``parent_gone()`` or the context
     shuts down: Jazzy's ``EventsExecutor.spin()`` busy-polls a core (measured ~50 % CPU on an

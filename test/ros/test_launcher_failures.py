@@ -19,21 +19,29 @@ from path_tracking_mpc.ros.node import PARENT_PID_ENV, parent_watch, proc_stat
 from path_tracking_mpc.stack import launcher
 from path_tracking_mpc.stack.processes import Child
 
-#: a launcher stand-in: starts one child the way Child.start does (or without the death signal),
-#: prints its pid, waits to be killed
-MIDDLE = r"""
-import subprocess, sys, time
+#: a launcher stand-in: starts one child (the code argv[2]) the way Child.start does (argv[3] "1"),
+#: or without the death signal ("0"), from a process with argv[4] extra threads; prints its pid and
+#: waits to be killed. With many threads, SIGKILLed, it hands its child from dying thread to dying
+#: thread, each time with PR_SET_PDEATHSIG's SIGTERM (a burst: measured 7 in 5 ms)
+LAUNCHER = r"""
+import os, subprocess, sys, threading, time
+from path_tracking_mpc.ros.node import PARENT_PID_ENV
 from path_tracking_mpc.stack.processes import die_with_parent
-CHILD = ("import signal, sys, time\n"
-         "signal.signal(signal.SIGTERM, lambda *a: (print('SIGTERM', flush=True), sys.exit(0)))\n"
-         "print('ready', flush=True)\n"
-         "time.sleep(120)\n")
-with_signal = sys.argv[2] == "1"
-p = subprocess.Popen([sys.executable, "-c", CHILD], stdout=open(sys.argv[1], "w"), start_new_session=True,
-                     preexec_fn=die_with_parent if with_signal else None)
+for _ in range(int(sys.argv[4])):
+    threading.Thread(target=time.sleep, args=(120,), daemon=True).start()
+log = open(sys.argv[1], "w")
+p = subprocess.Popen([sys.executable, "-c", sys.argv[2]], stdout=log, stderr=subprocess.STDOUT,
+                     start_new_session=True, preexec_fn=die_with_parent if sys.argv[3] == "1" else None,
+                     env=dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())}))
 print(p.pid, flush=True)
 time.sleep(120)
 """
+
+#: a child that says when SIGTERM came
+SIGTERM_CHILD = ("import signal, sys, time\n"
+                 "signal.signal(signal.SIGTERM, lambda *a: (print('SIGTERM', flush=True), sys.exit(0)))\n"
+                 "print('ready', flush=True)\n"
+                 "time.sleep(120)\n")
 
 
 def _alive(pid: int) -> bool:
@@ -41,24 +49,30 @@ def _alive(pid: int) -> bool:
     return fields is not None and fields[0] != "Z"
 
 
-def _orphan_after_launcher_sigkill(tmp_path: Path, with_signal: bool, wait_s: float) -> tuple[bool, str]:
-    """(the child still alive after its launcher's SIGKILL, what the child printed)."""
-    out = tmp_path / f"child_{with_signal}.txt"
-    middle = subprocess.Popen([sys.executable, "-c", MIDDLE, str(out), "1" if with_signal else "0"],
-                              stdout=subprocess.PIPE, text=True)
+def _launcher_sigkilled(log: Path, code: str, with_signal: bool, threads: int,
+                        wait_s: float) -> tuple[bool, str]:
+    """Start ``code`` under :data:`LAUNCHER`, SIGKILL the launcher once the child is ready:
+    (the child still alive ``wait_s`` later, then killed; what the child printed)."""
+    middle = subprocess.Popen([sys.executable, "-c", LAUNCHER, str(log), code, "1" if with_signal else "0",
+                               str(threads)], stdout=subprocess.PIPE, text=True)
     child = int(middle.stdout.readline())
-    t_end = time.monotonic() + 30.0
-    while "ready" not in (out.read_text() if out.exists() else "") and time.monotonic() < t_end:
-        time.sleep(0.05)
+    t_end = time.monotonic() + 60.0
+    while "ready" not in (log.read_text() if log.exists() else "") and time.monotonic() < t_end:
+        time.sleep(0.02)
     middle.kill()
     middle.wait()
     t_end = time.monotonic() + wait_s      # a bound on the wait, not a timed assertion
     while _alive(child) and time.monotonic() < t_end:
-        time.sleep(0.05)
+        time.sleep(0.02)
     alive = _alive(child)
     if alive:
         os.kill(child, signal.SIGKILL)
-    return alive, out.read_text()
+    return alive, log.read_text()
+
+
+def _orphan_after_launcher_sigkill(tmp_path: Path, with_signal: bool, wait_s: float) -> tuple[bool, str]:
+    """(the child still alive after its launcher's SIGKILL, what the child printed)."""
+    return _launcher_sigkilled(tmp_path / f"child_{with_signal}.txt", SIGTERM_CHILD, with_signal, 0, wait_s)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
@@ -192,22 +206,6 @@ def _reapers_of(pid: str) -> list[int]:
     return found
 
 
-#: a launcher stand-in with many threads: SIGKILLed, it hands its child from dying thread to dying
-#: thread, each time with PR_SET_PDEATHSIG's SIGTERM (a burst: measured 7 in 5 ms)
-MANY_THREADED = r"""
-import os, subprocess, sys, threading, time
-from path_tracking_mpc.ros.node import PARENT_PID_ENV
-from path_tracking_mpc.stack.processes import die_with_parent
-for _ in range(30):
-    threading.Thread(target=time.sleep, args=(120,), daemon=True).start()
-log = open(sys.argv[1], "w")
-p = subprocess.Popen([sys.executable, "-c", sys.argv[2]], stdout=log, stderr=subprocess.STDOUT,
-                     start_new_session=True, preexec_fn=die_with_parent,
-                     env=dict(os.environ, **{PARENT_PID_ENV: str(os.getpid())}))
-print(p.pid, flush=True)
-time.sleep(120)
-"""
-
 #: spin()'s stop request and signal handler in a process whose main thread is busy in Python (as
 #: a controller computing its step) when the burst lands: each handler runs between its bytecodes
 BUSY = r"""
@@ -244,26 +242,14 @@ sys.exit(spin(Busy, "busy"))
 
 
 def _bursts(tmp_path: Path, code: str, runs: int, done: str) -> list[str]:
-    """Start ``code`` under a many-threaded stand-in launcher ``runs`` times, SIGKILL the launcher
-    each time; what went wrong (a child alive 4 s later, or whose log lacks ``done``)."""
+    """Start ``code`` under a 30-thread :data:`LAUNCHER` ``runs`` times, SIGKILL the launcher each
+    time; what went wrong (a child alive 4 s later, or whose log lacks ``done``)."""
     problems = []
     for i in range(runs):
-        log = tmp_path / f"burst_{i}.log"
-        middle = subprocess.Popen([sys.executable, "-c", MANY_THREADED, str(log), code],
-                                  stdout=subprocess.PIPE, text=True)
-        child = int(middle.stdout.readline())
-        t_end = time.monotonic() + 60.0
-        while "ready" not in log.read_text() and time.monotonic() < t_end:
-            time.sleep(0.02)
-        middle.kill()
-        middle.wait()
-        t_end = time.monotonic() + 4.0   # a bound on the wait (the forced exit is at 6 s)
-        while _alive(child) and time.monotonic() < t_end:
-            time.sleep(0.02)
-        if _alive(child):
-            os.kill(child, signal.SIGKILL)
+        # 4 s: a bound on the wait (the forced exit is at 6 s)
+        alive, said = _launcher_sigkilled(tmp_path / f"burst_{i}.log", code, True, 30, 4.0)
+        if alive:
             problems.append(f"run {i}: still alive 4 s after the launcher's SIGKILL")
-        said = log.read_text()
         if done not in said or "Timeout" in said or "Traceback" in said:
             problems.append(f"run {i}: {said[-600:]!r}")
     return problems
