@@ -322,7 +322,9 @@ def test_launch_refuses_an_existing_bag(tmp_path):
 
 def test_launch_serves_the_run_live_over_foxglove(tmp_path):
     """``ptmpc launch --foxglove PORT``: a Foxglove WebSocket client (subprotocol foxglove.sdk.v1)
-    sees the stack's channels advertised with ros2msg schemas and receives odometry as CDR."""
+    sees the stack's channels advertised with ros2msg schemas and receives odometry as CDR. The run
+    is paced in real time, as one watched live is: a lockstep lap may end (and the server with it)
+    before a client on a loaded machine has subscribed (a CI run did, ConnectionClosedOK)."""
     import asyncio
     import socket
     import struct
@@ -334,8 +336,8 @@ def test_launch_serves_the_run_live_over_foxglove(tmp_path):
         port = s.getsockname()[1]
     out = tmp_path / "live"
     proc = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--scenario", "circle",
-                             "--controller", "beta", "--duration", "20", "--out", str(out), "--no-progress",
-                             "--foxglove", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             "--controller", "beta", "--duration", "30", "--realtime", "--out", str(out),
+                             "--no-progress", "--foxglove", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
 
     async def client():
