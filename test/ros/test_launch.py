@@ -337,8 +337,8 @@ def test_launch_serves_the_run_live_over_foxglove(tmp_path):
     out = tmp_path / "live"
     proc = subprocess.Popen([sys.executable, "-m", "path_tracking_mpc.cli", "launch", "--scenario", "circle",
                              "--controller", "beta", "--duration", "30", "--realtime", "--out", str(out),
-                             "--no-progress", "--foxglove", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+                             "--no-progress", "--foxglove", str(port)], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
 
     async def client():
         deadline = time.monotonic() + 90.0
