@@ -200,3 +200,44 @@ def command_silence(bag: Path, ts_ns: int) -> tuple[int, int]:
     if prev_log is not None and last_log - prev_log[0] > best[2]:  # silent to the end
         best = (prev_log[1], plant, last_log - prev_log[0])
     return best[0], best[1]
+
+
+#: rclpy calls whose rare hang in the DDS library, after a node's work, its shutdown bound cuts
+TEARDOWN_CALLS = frozenset({"destroy_node", "try_shutdown", "shutdown", "destroy_publisher",
+                            "destroy_subscription", "destroy_timer", "destroy_client", "destroy_service",
+                            "destroy_guard_condition", "destroy_when_not_in_use"})
+
+
+def teardown_hung(log: str) -> bool:
+    """Whether a node's log shows that its teardown hung inside rclpy and was cut by its shutdown
+    bound (``ros.node.exit_after_timeout``: faulthandler's ``Timeout (...)!`` dump, exit code 1).
+    That is: a thread of the dump stands in ``ros/node.py``'s ``spin`` past its loop (the teardown
+    after the run: no ``spin_until_shutdown`` on its stack), its most recent frame an rclpy
+    teardown call (:data:`TEARDOWN_CALLS`), and the log holds no Python traceback. Seen about once
+    in 50-100 launches (a plant in ``rclpy/node.py`` ``destroy_node``, 2026-12-21 CI). A hang in
+    the node's own code, a crash or an exception is not one."""
+    if "Traceback (most recent call last)" in log:
+        return False
+    _, sep, dump = log.partition("\nTimeout (")
+    if not sep and log.startswith("Timeout ("):
+        dump = log
+    elif not sep:
+        return False
+    blocks: list[list[str]] = []
+    for line in dump.splitlines()[1:]:
+        if line.startswith(("Thread 0x", "Current thread 0x")):
+            blocks.append([])
+        elif blocks and line.startswith("  File "):
+            blocks[-1].append(line)
+    for frames in blocks:
+        if not frames:
+            continue
+        top = frames[0]
+        ours = [f for f in frames if "path_tracking_mpc/ros/node.py" in f]
+        # spin's teardown: spin on the stack, its loop (spin_until_shutdown) no longer
+        in_teardown = (any(f.endswith(" in spin") for f in ours)
+                       and not any(f.endswith(" in spin_until_shutdown") for f in ours))
+        in_rclpy = "/rclpy/" in top and top.rsplit(" in ", 1)[-1] in TEARDOWN_CALLS
+        if in_teardown and in_rclpy:
+            return True
+    return False

@@ -46,7 +46,7 @@ from ..bag.writer import MAX_CACHE_DURATION
 from ..config import to_param_file_text
 from ..ros import codecs
 from ..ros import interface as iface
-from ..ros.node import proc_stat
+from ..ros.node import SHUTDOWN_TIMEOUT, proc_stat
 from ..scenario import Scenario
 from ..stack.launcher import resolve_params
 from ..stack.processes import pick_domain_id
@@ -58,6 +58,7 @@ from .fault_checks import (
     loop_trace,
     lost_in_range,
     safe_stop_check,
+    teardown_hung,
 )
 from .fault_injection import INJECTOR_NODE, JunkInjector, PublishedWitness
 
@@ -261,6 +262,7 @@ class FaultMatrix:
         self.ts_ns = round(self.params["mpc.sample_time"] * 1e9)
         self.progress = progress or (lambda s: None)
         self._reference: dict | None = None
+        self._hung_teardowns: set[str] = set()  # the case's nodes whose teardown hung (_clean)
 
     # -- helpers
     def _args(self, *more: str, realtime: bool = False, duration: float | None = None) -> list[str]:
@@ -310,11 +312,16 @@ class FaultMatrix:
                 raise ValueError(f"unknown fault case {case!r}; known: {', '.join(CASES)}")
             self.progress(case)
             t0 = time.perf_counter()
+            self._hung_teardowns = set()
             try:
                 row = self._case(case)
             except Exception as exc:  # noqa: BLE001 - a broken case is a failed row, never a crash
                 row = FaultRow(case, case.split(":")[-1], False, False, None, None, None,
                                f"the case itself failed: {exc!r}")
+            if self._hung_teardowns:
+                hung = ", ".join(sorted(self._hung_teardowns))
+                row.detail += (f"; teardown hung in rclpy/DDS after the run, cut by the node's "
+                               f"{SHUTDOWN_TIMEOUT:g} s bound (exit 1): {hung}")
             row.detail += f" [{time.perf_counter() - t0:.0f} s]"
             rows.append(row)
         return rows
@@ -324,10 +331,15 @@ class FaultMatrix:
             return self._bad_messages(case, case.split(":", 1)[1])
         return getattr(self, "_" + case)(case)
 
-    @staticmethod
-    def _clean_exit(info: dict, except_node: str | None = None) -> bool:
+    def _clean(self, run: LaunchedRun, info: dict, except_node: str | None = None) -> bool:
+        """Every node but ``except_node`` exited 0, or 1 where its log shows that its teardown hung
+        in rclpy/DDS after its work and the node's own bound cut it (:func:`teardown_hung`); those
+        are named in the row's detail (:meth:`run`), never passed over in silence."""
         codes = info.get("exit_codes") or {}
-        return bool(codes) and all(c == 0 for n, c in codes.items() if n != except_node)
+        hung = sorted(n for n, c in codes.items()
+                      if n != except_node and c == 1 and teardown_hung(run.log(n)))
+        self._hung_teardowns.update(hung)
+        return bool(codes) and all(c == 0 or n in hung for n, c in codes.items() if n != except_node)
 
     # -- junk into each node, then: does it still command correctly?
     def _bad_messages(self, case: str, node: str) -> FaultRow:
@@ -352,7 +364,7 @@ class FaultMatrix:
                   + (f" (injector error {injector.error})" if injector and injector.error else "")
                   + "; loop identical to the clean run: "
                   + ", ".join(f"{t} {'yes' if ok else 'NO'}" for t, ok in same.items()))
-        return FaultRow(case, node, rc == 0 and self._clean_exit(info) and not orphans and sent > 0,
+        return FaultRow(case, node, rc == 0 and self._clean(run, info) and not orphans and sent > 0,
                         logged, None, lost, bool(metrics.get("completed")) and all(same.values()),
                         detail + _orphan_note(orphans))
 
@@ -373,7 +385,7 @@ class FaultMatrix:
         logged = "non-finite" in run.log("mpc_controller")
         lost, _ = lost_in_range(bag, self.ts_ns, commands=True)
         metrics = _metrics(run.out)
-        return FaultRow(case, "mpc_controller", rc == 0 and self._clean_exit(info) and not orphans, logged,
+        return FaultRow(case, "mpc_controller", rc == 0 and self._clean(run, info) and not orphans, logged,
                         bool(safe), lost, bool(metrics.get("completed")),
                         f"NaN speed in the measurement at t={t_nan} s: answered with the safe command "
                         f"(steering held, {-self.params['mpc.safe_stop_deceleration']} m/s^2): {bool(safe)}; "
@@ -402,7 +414,7 @@ class FaultMatrix:
             stop_note = (f"the plant froze at t={last / 1e9:.2f} s, its last command at "
                          f"t={t_fault / 1e9:.2f} s (lockstep: no step without a command)")
         survived = killed and rc == 1 and info.get("failed_node") == node and \
-            self._clean_exit(info, except_node=node) and not orphans
+            self._clean(run, info, except_node=node) and not orphans
         return FaultRow(case, node, survived, named, safe, lost, None,
                         f"SIGKILL {'sent' if killed else 'NOT sent'}; launcher exit {rc}, "
                         f"{info.get('status')}; {stop_note}; bag: {how}" + _orphan_note(orphans))
@@ -445,7 +457,7 @@ class FaultMatrix:
             bool(metrics.get("completed"))
         named = info.get("unresponsive_node")
         failed_named = rc == 1 and named is not None and status == f"failed: {named} unresponsive"
-        survived = stopped and (recovered or failed_named) and self._clean_exit(info) and not orphans
+        survived = stopped and (recovered or failed_named) and self._clean(run, info) and not orphans
         timing = info.get("timing") or {}
         verdict = "recovered" if recovered else "failed, named" if failed_named else "NEITHER"
         return FaultRow(case, node, survived, "no valid command" in run.log("plant_simulator"),
@@ -466,7 +478,7 @@ class FaultMatrix:
         metrics = _metrics(run.out)
         timing = info.get("timing") or {}
         logged = "deadline" in run.log("plant_simulator") or "dropped" in run.log("link_relay")
-        return FaultRow(case, "link_relay", rc == 0 and self._clean_exit(info) and not orphans, logged, None,
+        return FaultRow(case, "link_relay", rc == 0 and self._clean(run, info) and not orphans, logged, None,
                         lost, bool(metrics.get("completed")),
                         f"{' '.join(link_args)}, real time: {info.get('status')}; deadline misses "
                         f"{timing.get('deadline_misses')}, unanswered {timing.get('dropped')}; RMS e "
@@ -502,7 +514,7 @@ class FaultMatrix:
         t_first = failed[n - 1] if len(failed) >= n else None
         check = safe_stop_check(bag, self.params, t_first) if t_first is not None else {"ok": False}
         logged = "QP not solved" in run.log("mpc_controller")
-        survived = rc in (0, 1) and self._clean_exit(info) and not orphans
+        survived = rc in (0, 1) and self._clean(run, info) and not orphans
         return FaultRow(case, "mpc_controller", survived, logged, bool(check.get("ok")), lost, None,
                         f"every QP fails from t={t_fail} s: {len(failed)} of {len(steps)} steps fell back "
                         f"(the first {n - 1} on the shifted plan, then the safe command); from the safe "
@@ -536,7 +548,7 @@ class FaultMatrix:
         # nothing due (no witness, a kill too early): nothing was shown, and the row fails
         messages_lost = lost + lost_due if lost is not None and due else None
         survived = killed and rc == 1 and info.get("failed_node") == "bag_recorder" and \
-            self._clean_exit(info, except_node="bag_recorder") and not orphans
+            self._clean(run, info, except_node="bag_recorder") and not orphans
         recovered = info.get("bag_recovered") or {}
         count = (f"; the plant published {len(published)} measurements before the kill (its odometry, "
                  f"seen by a witness{'' if watching else ' that never subscribed'}"
@@ -569,7 +581,7 @@ class FaultMatrix:
         lost, last = lost_in_range(bag, self.ts_ns, cut_at_first_end=True) if opens else (None, -1)
         survived = (rc == 1 and named and info.get("completed") is False
                     and codes.get("bag_recorder") == iface.RECORDER_WRITE_FAILED_EXIT
-                    and self._clean_exit(info, except_node="bag_recorder") and not orphans and not left
+                    and self._clean(run, info, except_node="bag_recorder") and not orphans and not left
                     and not traceback and bool(recovered.get("recovered")))
         return FaultRow(case, "bag_recorder", survived, f"recorder: {reason}" in run.log(), None, lost, None,
                         f"the bag's file ran out of space after {DISK_ROOM_BYTES} bytes (ENOSPC); launcher "
@@ -673,7 +685,7 @@ class FaultMatrix:
                    and not second.run_json() and not second.orphans())
         lost, _ = lost_in_range(first.out / "bag", self.ts_ns, commands=True)
         metrics = _metrics(first.out)
-        return FaultRow(case, "launcher", refused and rc == 0 and self._clean_exit(info) and not orphans,
+        return FaultRow(case, "launcher", refused and rc == 0 and self._clean(first, info) and not orphans,
                         "taken by another ptmpc launch" in said, None, lost, bool(metrics.get("completed")),
                         f"second launch in domain {first.domain_id}: "
                         f"{'exit ' + str(second_rc) if second is not None else 'NOT started'}, names the "
@@ -692,7 +704,7 @@ class FaultMatrix:
         opens, how = bag_opens(bag)
         lost, last = lost_in_range(bag, self.ts_ns) if opens else (None, -1)
         recovered = bool((info.get("bag_recovered") or {}).get("recovered"))
-        survived = sent and rc == 130 and self._clean_exit(info) and not orphans and opens and not recovered
+        survived = sent and rc == 130 and self._clean(run, info) and not orphans and opens and not recovered
         return FaultRow(case, "launcher", survived, "interrupted" in run.log(), None, lost, None,
                         f"SIGINT {'sent' if sent else 'NOT sent'}; exit {rc}; {info.get('status')}; "
                         f"bag closed by the recorder (no recovery needed: {not recovered}), {how}; "
