@@ -241,3 +241,9 @@ def teardown_hung(log: str) -> bool:
         if in_teardown and in_rclpy:
             return True
     return False
+
+
+def stopped_cleanly(code: int | None, log: str) -> bool:
+    """A node's exit, read as the fault matrix reads it: 0, or 1 where its log shows a teardown
+    hung inside rclpy and cut by the node's own bound (:func:`teardown_hung`)."""
+    return code == 0 or (code == 1 and teardown_hung(log))

@@ -58,7 +58,7 @@ from .fault_checks import (
     loop_trace,
     lost_in_range,
     safe_stop_check,
-    teardown_hung,
+    stopped_cleanly,
 )
 from .fault_injection import INJECTOR_NODE, JunkInjector, PublishedWitness
 
@@ -336,10 +336,10 @@ class FaultMatrix:
         in rclpy/DDS after its work and the node's own bound cut it (:func:`teardown_hung`); those
         are named in the row's detail (:meth:`run`), never passed over in silence."""
         codes = info.get("exit_codes") or {}
-        hung = sorted(n for n, c in codes.items()
-                      if n != except_node and c == 1 and teardown_hung(run.log(n)))
+        others = {n: c for n, c in codes.items() if n != except_node}
+        hung = {n for n, c in others.items() if c != 0 and stopped_cleanly(c, run.log(n))}
         self._hung_teardowns.update(hung)
-        return bool(codes) and all(c == 0 or n in hung for n, c in codes.items() if n != except_node)
+        return bool(codes) and all(c == 0 or n in hung for n, c in others.items())
 
     # -- junk into each node, then: does it still command correctly?
     def _bad_messages(self, case: str, node: str) -> FaultRow:

@@ -25,7 +25,7 @@ pytest.importorskip("rclpy")
 from path_tracking_mpc.analysis import from_bag as analysis
 from path_tracking_mpc.ros import codecs, interface as iface  # noqa: E402
 from path_tracking_mpc.stack.launcher import resolve_params  # noqa: E402
-from path_tracking_mpc.studies.fault_checks import teardown_hung  # noqa: E402
+from path_tracking_mpc.studies.fault_checks import stopped_cleanly  # noqa: E402
 from conftest import SWITCHING_OVERRIDES  # noqa: E402
 
 DURATION = 2.0
@@ -93,7 +93,7 @@ def test_launch_matches_in_process_run(case, request):
     assert run["status"] == "finished:completed"
     # exit 0, or a teardown hung in rclpy after the run and cut by the node's bound (docs/faults.md)
     unclean = {n: c for n, c in run["exit_codes"].items()
-               if c != 0 and not (c == 1 and teardown_hung((out / "logs" / f"{n}.log").read_text()))}
+               if not stopped_cleanly(c, (out / "logs" / f"{n}.log").read_text())}
     assert not unclean, run["exit_codes"]
     # the plant's deadline counts travel on /plant/timing into run.json: in lockstep every
     # measurement but the last is answered, none dropped

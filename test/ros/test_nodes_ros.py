@@ -24,7 +24,7 @@ from path_tracking_mpc.ros import codecs, interface as iface  # noqa: E402
 from path_tracking_mpc.stack.processes import child_env, node_command, pick_domain_id
 from path_tracking_mpc.stack.launcher import resolve_params  # noqa: E402
 from path_tracking_mpc.stack.launcher import write_params_file  # noqa: E402
-from path_tracking_mpc.studies.fault_checks import teardown_hung  # noqa: E402
+from path_tracking_mpc.studies.fault_checks import stopped_cleanly  # noqa: E402
 
 WAIT = 60.0  # generous: a loaded 2-core machine starts a Python ROS node in a few seconds
 
@@ -709,7 +709,7 @@ def test_loop_container_without_arguments_composes_the_three_nodes(ros, tmp_path
     finally:
         _terminate(proc)
     # exit 0, or a teardown hung in rclpy and cut by the node's own bound (docs/faults.md)
-    assert proc.returncode == 0 or (proc.returncode == 1 and teardown_hung(log.read_text())), log.read_text()
+    assert stopped_cleanly(proc.returncode, log.read_text()), log.read_text()
     r = subprocess.run([sys.executable, "-m", module, "--ros-args", "-p", "classifier.buffer_time:=-1.0"],
                        env=child_env(ros.domain_id), capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "classifier.buffer_time" in r.stdout + r.stderr, r.stdout + r.stderr
